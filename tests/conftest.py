@@ -1,0 +1,15 @@
+"""Shared test configuration: tests import the project's source tree (not a stale install)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC_PACKAGES = [ROOT / 'src' / name for name in ('micro_platform_control', 'micro_platform_sim', 'micro_platform_hw')]
+for path in reversed(SRC_PACKAGES):
+    if str(path) not in sys.path:
+        sys.path.insert(0, str(path))
+# child processes started by tests see the same source tree
+os.environ['PYTHONPATH'] = os.pathsep.join([str(p) for p in SRC_PACKAGES] + [os.environ.get('PYTHONPATH', '')])
