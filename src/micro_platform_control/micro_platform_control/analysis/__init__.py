@@ -1,0 +1,1 @@
+"""Bag analysis: step detection and metrics, plots, model validation (replay) and identification (sysid)."""
