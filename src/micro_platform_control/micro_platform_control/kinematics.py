@@ -83,8 +83,8 @@ class Geometry:
     -----
     The platform hangs below the coarse joints (y - Y_c < 0) and the base joints sit inside the platform
     joints (R3 < R1). This is the assembly for which the whole workspace is reachable *and* free of
-    singularities: with the platform above the joints (y - Y_c > 0, R3 > R1) the same gains put a parallel
-    singularity of leg 3 (J_p[2, 2] = 0) inside alpha in [-50, -30] deg for every link length.
+    singularities: with the platform above the joints (y - Y_c > 0, R3 > R1) the link inclination of eq. (9)
+    puts a parallel singularity of leg 3 (J_p[2, 2] = 0) inside alpha in [-50, 0] deg (docs/modelling.md).
     """
 
     r1_m: float = _R1_M
