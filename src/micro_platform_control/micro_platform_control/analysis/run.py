@@ -1,0 +1,251 @@
+"""One recorded run as plain arrays: pose, pose commands and voltages from a bag, in SI and seconds.
+
+Topics (SPEC section 3/6, full names under a namespace, default ``/platform``): ``pose_cmd`` and ``pose``
+(geometry_msgs/msg/PoseStamped), ``fine/voltage_cmd`` (std_msgs/msg/Float64MultiArray, [V1, V2, V3]).
+
+Timing:
+
+* pose sample time = ``header.stamp`` (the scale sample time); a message with a zero stamp falls back to
+  its MCAP log time;
+* command time of a pose_cmd: ``t_cmd = max(header.stamp, log time)`` (a command stamped ahead takes effect
+  at its stamp; a hand-sent command with stamp 0 takes effect when it was logged);
+* voltage command time = MCAP log time (the message has no header).
+
+Times are returned in seconds relative to ``t0_ns``, the earliest pose or command time, so that a
+wall-clock epoch does not eat the float resolution.
+
+Rotation: the pose's orientation is a rotation alpha about x, q = (sin(alpha/2), 0, 0, cos(alpha/2)).
+Any sign or normalisation is accepted: ``alpha = 2 atan2(qx, qw)`` wrapped to (-pi, pi]. A quaternion whose
+y/z part is significant (``|q_yz| > 1e-6 |q|``, i.e. a rotation of more than ~2 urad about another axis),
+or of zero norm, is skipped with a warning.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from micro_platform_control.bag.decode import (decode_float64_multiarray, decode_pose_stamped,
+                                               PoseStampedArrays)
+from micro_platform_control.bag.reader import read_raw_bag
+from micro_platform_control.errors import BagError
+
+__all__ = ['RunData', 'load_run', 'alpha_from_quaternion', 'detect_namespace', 'RUN_METADATA_NAME',
+           'QUATERNION_OFF_AXIS_TOL']
+
+#: Name of our recorder's MCAP metadata record (holds ``controller`` and other run facts).
+RUN_METADATA_NAME = 'micro_platform_run'
+#: Largest accepted |(qy, qz)| / |q| for a rotation about x.
+QUATERNION_OFF_AXIS_TOL = 1e-6
+
+
+@dataclass
+class RunData:
+    """One run's signals.
+
+    Attributes
+    ----------
+    bag : str
+        Label of the bag (directory name or file stem).
+    path : Path
+        The .mcap file.
+    controller : str or None
+        ``controller`` from the ``micro_platform_run`` metadata record, if present.
+    namespace : str
+        Topic namespace used (``/platform`` by default).
+    t0_ns : int
+        Time origin (ns) of every ``*_s`` array.
+    pose_t_s : ndarray, shape (n,)
+        Pose sample times (s), increasing.
+    pose : ndarray, shape (n, 3)
+        Measured (x m, y m, alpha rad).
+    cmd_t_s : ndarray, shape (m,)
+        Command times t_cmd (s), non-decreasing (stable order of equal times kept).
+    cmd : ndarray, shape (m, 3)
+        Commanded (x, y, alpha).
+    volts_t_s : ndarray, shape (k,)
+        Voltage command log times (s); empty when the topic is absent.
+    volts : ndarray, shape (k, 3)
+        V1..V3 (V).
+    truncated : bool
+        The bag was cut short (everything before the cut was read).
+    warnings : list of str
+    """
+
+    bag: str
+    path: Path
+    controller: str | None
+    namespace: str
+    t0_ns: int
+    pose_t_s: NDArray[np.float64]
+    pose: NDArray[np.float64]
+    cmd_t_s: NDArray[np.float64]
+    cmd: NDArray[np.float64]
+    volts_t_s: NDArray[np.float64]
+    volts: NDArray[np.float64]
+    truncated: bool = False
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def sample_period_s(self) -> float:
+        """Median spacing of the pose samples (s); NaN with fewer than two samples."""
+        if self.pose_t_s.size < 2:
+            return float('nan')
+        return float(np.median(np.diff(self.pose_t_s)))
+
+
+def alpha_from_quaternion(q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Rotation about x from quaternions (x, y, z, w): ``alpha = 2 atan2(qx, qw)`` wrapped to (-pi, pi].
+
+    Returns
+    -------
+    alpha : ndarray, shape (n,)
+    valid : ndarray of bool, shape (n,)
+        False for a zero-norm quaternion or one with a significant y/z part (see module docstring).
+    """
+    q = np.asarray(q, dtype=float).reshape(-1, 4)
+    norm = np.linalg.norm(q, axis=1)
+    off_axis = np.hypot(q[:, 1], q[:, 2])
+    valid = np.isfinite(norm) & (norm > 0) & (off_axis <= QUATERNION_OFF_AXIS_TOL * norm)
+    alpha = 2.0 * np.arctan2(q[:, 0], q[:, 3])
+    alpha = np.pi - np.mod(np.pi - alpha, 2.0 * np.pi)  # wrap to (-pi, pi]
+    return alpha, valid
+
+
+def detect_namespace(channel_types: dict[str, str], *, namespace: str | None = None) -> str:
+    """The namespace to read: the given one, else ``/platform`` if present, else the single ``*/pose_cmd``.
+
+    Raises
+    ------
+    BagError
+        If no namespace has a ``pose_cmd`` topic, or several do and none was chosen.
+    """
+    if namespace is not None:
+        return '/' + namespace.strip('/') if namespace.strip('/') else ''
+    if '/platform/pose_cmd' in channel_types:
+        return '/platform'
+    found = sorted(t[:-len('/pose_cmd')] for t in channel_types if t.endswith('/pose_cmd'))
+    if len(found) == 1:
+        return found[0]
+    if not found:
+        listing = ', '.join(sorted(channel_types)) or '(none)'
+        raise BagError(f'no pose_cmd topic in the bag (topics: {listing}); is this a platform run?')
+    raise BagError(f'several pose_cmd topics ({", ".join(f + "/pose_cmd" for f in found)}); choose one with '
+                   '--namespace')
+
+
+def _pose_arrays(arr: PoseStampedArrays, what: str, warnings: list[str]) -> tuple[
+        NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:
+    """(stamp_ns, pose (n,3), log_ns) of the valid messages, warning about the skipped ones."""
+    alpha, valid = alpha_from_quaternion(arr.orientation)
+    finite = np.all(np.isfinite(arr.position[:, :2]), axis=1) & np.isfinite(alpha)
+    bad_q = int(np.sum(~valid))
+    if bad_q:
+        warnings.append(f'{what}: skipped {bad_q} message(s) whose orientation is not a rotation about x '
+                        '(zero quaternion or significant y/z component)')
+    bad_f = int(np.sum(valid & ~finite))
+    if bad_f:
+        warnings.append(f'{what}: skipped {bad_f} message(s) with non-finite values')
+    keep = valid & finite
+    pose = np.column_stack([arr.position[keep, 0], arr.position[keep, 1], alpha[keep]])
+    return arr.stamp_ns[keep], pose, arr.log_time_ns[keep]
+
+
+def _is_run_topic(topic: str) -> bool:
+    """The topics analysis decodes (in any namespace); the rest (scales, diagnostics) is not copied."""
+    return topic.endswith(('/pose_cmd', '/pose', '/fine/voltage_cmd'))
+
+
+def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool = False,
+             progress: bool | None = None) -> RunData:
+    """Read a bag into :class:`RunData`.
+
+    Parameters
+    ----------
+    path : str or Path
+        Bag directory or .mcap file.
+    namespace : str, optional, keyword-only
+        Topic namespace; default ``/platform`` or the only ``*/pose_cmd`` (see :func:`detect_namespace`).
+    need_volts : bool, keyword-only
+        Raise if ``fine/voltage_cmd`` is missing (replay, sysid) instead of returning no voltages.
+    progress : bool, optional, keyword-only
+        Progress bar override (default: automatic, see :func:`read_raw_bag`).
+
+    Raises
+    ------
+    BagError
+        Missing topics (named), wrong message types, empty topics, unreadable file.
+    """
+    ns_given = namespace
+    raw = read_raw_bag(path, progress=progress, topics=_is_run_topic)
+    warnings = list(raw.warnings)
+    if not raw.channel_types:
+        raise BagError(f'{raw.path}: the bag holds no topics (empty bag)')
+    pose_topic_needed = ns_given is None and not any(t.endswith('/pose_cmd') for t in raw.channel_types)
+    if need_volts and pose_topic_needed:
+        # replay/sysid bags need not have pose_cmd: find the namespace from */pose instead
+        found = sorted(t[:-len('/pose')] for t in raw.channel_types if t.endswith('/pose'))
+        if '/platform/pose' in raw.channel_types:
+            ns = '/platform'
+        elif len(found) == 1:
+            ns = found[0]
+        else:
+            ns = detect_namespace(raw.channel_types)
+    else:
+        ns = detect_namespace(raw.channel_types, namespace=ns_given)
+    topics = {'pose_cmd': f'{ns}/pose_cmd', 'pose': f'{ns}/pose', 'volts': f'{ns}/fine/voltage_cmd'}
+    required = ['pose'] + (['volts'] if need_volts else ['pose_cmd'])
+    missing = [topics[k] for k in required if topics[k] not in raw.topics]
+    if missing:
+        listing = ', '.join(sorted(raw.channel_types)) or '(none)'
+        raise BagError(f'{raw.path}: missing topic(s) {", ".join(missing)} (the bag has: {listing})')
+    controller = raw.metadata.get(RUN_METADATA_NAME, {}).get('controller') or None
+
+    pose_arr = decode_pose_stamped(raw.topics[topics['pose']])
+    stamp, pose, log_ns = _pose_arrays(pose_arr, topics['pose'], warnings)
+    pose_ns = np.where(stamp > 0, stamp, log_ns)
+    if pose_ns.size == 0:
+        raise BagError(f'{raw.path}: topic {topics["pose"]} has no usable messages')
+
+    cmd_ns = np.zeros(0, np.int64)
+    cmd = np.zeros((0, 3))
+    if topics['pose_cmd'] in raw.topics:
+        cmd_arr = decode_pose_stamped(raw.topics[topics['pose_cmd']])
+        cstamp, cmd, clog = _pose_arrays(cmd_arr, topics['pose_cmd'], warnings)
+        cmd_ns = np.maximum(cstamp, clog)
+        order = np.argsort(cmd_ns, kind='stable')
+        cmd_ns, cmd = cmd_ns[order], cmd[order]
+
+    volts_ns = np.zeros(0, np.int64)
+    volts = np.zeros((0, 3))
+    if topics['volts'] in raw.topics:
+        raw_v = raw.topics[topics['volts']]
+        varr = decode_float64_multiarray(raw_v, width=3)
+        dropped = raw_v.count - varr.values.shape[0]
+        if dropped:
+            warnings.append(f'{topics["volts"]}: skipped {dropped} message(s) that do not hold 3 values')
+        finite = np.all(np.isfinite(varr.values), axis=1)
+        if not np.all(finite):
+            warnings.append(f'{topics["volts"]}: skipped {int(np.sum(~finite))} non-finite message(s)')
+        order = np.argsort(varr.log_time_ns[finite], kind='stable')
+        volts_ns = varr.log_time_ns[finite][order]
+        volts = varr.values[finite][order]
+    elif need_volts:  # pragma: no cover - handled by `missing` above
+        raise BagError(f'{raw.path}: missing topic {topics["volts"]}')
+
+    order = np.argsort(pose_ns, kind='stable')
+    pose_ns, pose = pose_ns[order], pose[order]
+    t0 = int(min(pose_ns[0], cmd_ns[0] if cmd_ns.size else pose_ns[0]))
+    if volts_ns.size and need_volts:
+        t0 = min(t0, int(volts_ns[0]))
+
+    def rel(ns: NDArray[np.int64]) -> NDArray[np.float64]:
+        return (ns - t0).astype(float) * 1e-9
+
+    return RunData(bag=raw.label, path=raw.path, controller=controller, namespace=ns, t0_ns=t0,
+                   pose_t_s=rel(pose_ns), pose=pose, cmd_t_s=rel(cmd_ns), cmd=cmd,
+                   volts_t_s=rel(volts_ns), volts=volts, truncated=raw.truncated, warnings=warnings)
+
