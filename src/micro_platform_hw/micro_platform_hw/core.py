@@ -1,0 +1,245 @@
+"""The bridge without ROS: supervisor + link monitor + driver + unit conversions, one ``cycle`` per sample.
+
+The ROS node (:mod:`micro_platform_hw.hardware_bridge`) only calls these methods from its timer, its
+subscription and its services. Per cycle, at host time ``now_s``:
+
+1. ``volts = supervisor.step(now_s)`` (watchdog, slew toward the goal or the safe voltage);
+2. ``codes = volts_to_codes(volts)``; ``driver.exchange(codes, enable=state is RUNNING)``;
+3. a reply updates the link monitor, unwraps the int32 counters to int64 and converts them to metres,
+   ``position_m = sign * counts * resolution_m``; its ``fault_latched``/encoder bits latch faults;
+4. the link monitor's timeout/stale checks latch faults.
+
+The sample time of a reply is estimated as the midpoint of its round trip, ``sent + rtt / 2``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from micro_platform_control.errors import HardwareError, InvalidInputError
+from micro_platform_hw import protocol as P
+from micro_platform_hw.drivers.base import DeviceConfig, DeviceReading, Driver
+from micro_platform_hw.safety import (BridgeState, CommandVerdict, Fault, LinkLimits, LinkMonitor,
+                                      SafetyLimits, SafetySupervisor)
+
+__all__ = ['ScaleConversion', 'Sample', 'BridgeCore']
+
+
+@dataclass(frozen=True)
+class ScaleConversion:
+    """Counts -> metres: ``sign * counts * resolution_m`` per channel."""
+
+    resolution_m: float = 5e-9
+    sign: tuple[int, int, int] = (1, 1, 1)
+
+    def __post_init__(self) -> None:
+        """Validate."""
+        if not (math.isfinite(self.resolution_m) and 0 < self.resolution_m < 1e-3):
+            raise InvalidInputError(f'scale resolution must be in (0, 1e-3) m per count, got {self.resolution_m!r}')
+        if len(self.sign) != 3 or any(s not in (-1, 1) for s in self.sign):
+            raise InvalidInputError(f'scale sign must be 3 entries of +1/-1, got {list(self.sign)}')
+
+
+@dataclass(frozen=True)
+class Sample:
+    """What one cycle produced: applied volts and, if a reply came, positions (m) and the sample time."""
+
+    volts: NDArray[np.float64]
+    codes: tuple[int, int, int]
+    positions_m: NDArray[np.float64] | None
+    sample_time_s: float | None
+    reading: DeviceReading | None
+    new_faults: Fault = Fault.NONE
+
+
+@dataclass
+class _LinkStats:
+    cycles: int = 0
+    replies: int = 0
+    missed: int = 0
+    rtt_s: list[float] = field(default_factory=list)
+
+
+class BridgeCore:
+    """See the module docstring. ``clock`` gives host monotonic seconds (``time.monotonic`` by default)."""
+
+    def __init__(self, driver: Driver, *, limits: SafetyLimits, link: LinkLimits, scale: ScaleConversion,
+                 v_lo: float = 0.0, v_hi: float = 10.0, device_watchdog_ms: int = 50,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if not (math.isfinite(v_lo) and math.isfinite(v_hi) and v_lo < v_hi):
+            raise InvalidInputError(f'DAC range must be finite with v_lo < v_hi, got [{v_lo}, {v_hi}] V')
+        if not (limits.voltage_min[0] >= v_lo - 1e-12 and max(limits.voltage_max) <= v_hi + 1e-12
+                and min(limits.voltage_min) >= v_lo - 1e-12):
+            raise InvalidInputError(f'voltage limits {limits.voltage_min}..{limits.voltage_max} V exceed the '
+                                    f'DAC range [{v_lo}, {v_hi}] V')
+        self.driver = driver
+        self.limits = limits
+        self.scale = scale
+        self.v_lo, self.v_hi = v_lo, v_hi
+        self.device_watchdog_ms = int(device_watchdog_ms)
+        self.clock = clock
+        self.supervisor = SafetySupervisor(limits)
+        self.monitor = LinkMonitor(link, resolution_m=scale.resolution_m)
+        self.stats = _LinkStats()
+        self._unwrapped: NDArray[np.int64] | None = None
+        self._raw_prev: tuple[int, int, int] | None = None
+        self._last_dev_time_us: int | None = None
+        self.last_reading: DeviceReading | None = None
+        self.is_open = False
+
+    # ------------------------------------------------------------------ lifecycle
+    def safe_codes(self) -> tuple[int, int, int]:
+        """The safe voltage as DAC codes."""
+        c = P.volts_to_codes(self.limits.safe_voltage, v_lo=self.v_lo, v_hi=self.v_hi)
+        return (int(c[0]), int(c[1]), int(c[2]))
+
+    def open(self, *, timeout_s: float = 2.0) -> DeviceReading:
+        """Open the driver and configure the device (its watchdog, slew limit and safe codes)."""
+        self.driver.open()
+        try:
+            slew_codes_per_ms = int(min(0xFFFF, math.floor(self.limits.slew_rate_v_per_s * 1e-3
+                                                           / (self.v_hi - self.v_lo) * P.CODE_MAX)))
+            reading = self.driver.configure(DeviceConfig(self.device_watchdog_ms, max(1, slew_codes_per_ms),
+                                                         self.safe_codes()),
+                                            now_s=self.clock(), timeout_s=timeout_s)
+        except Exception:
+            self.driver.close()
+            raise
+        self.is_open = True
+        now = self.clock()
+        self.monitor.start(now)
+        self._absorb(reading, now)
+        return reading
+
+    def enable(self) -> None:
+        """Arm the supervisor (commands apply from the first valid one)."""
+        self.supervisor.enable(self.clock())
+
+    def disable(self) -> None:
+        """Disarm (outputs ramp to safe in the following cycles)."""
+        self.supervisor.disable(self.clock())
+
+    def command(self, volts: object) -> CommandVerdict:
+        """Offer a voltage command (validated, clamped; applied only when armed/running)."""
+        return self.supervisor.command(volts, self.clock())
+
+    # ------------------------------------------------------------------ cycle
+    def _absorb(self, reading: DeviceReading, now_s: float) -> tuple[NDArray[np.float64], Fault, str]:
+        raw = reading.counts
+        if self._unwrapped is None or self._raw_prev is None:
+            self._unwrapped = np.asarray(raw, dtype=np.int64)
+        else:
+            self._unwrapped = self._unwrapped + np.asarray(
+                [P.i32_delta(raw[i], self._raw_prev[i]) for i in range(3)], dtype=np.int64)
+        self._raw_prev = raw
+        pos = np.asarray(self.scale.sign, dtype=float) * self._unwrapped.astype(float) * self.scale.resolution_m
+        dev_dt = 0.0 if self._last_dev_time_us is None else P.u32_delta(reading.dev_time_us,
+                                                                         self._last_dev_time_us) * 1e-6
+        self._last_dev_time_us = reading.dev_time_us
+        fault, detail = self.monitor.on_reply(now_s, dev_time_us=reading.dev_time_us, dev_dt_s=dev_dt,
+                                              positions_m=pos)
+        if reading.fault_latched:
+            fault |= Fault.DEVICE_FAULT
+            detail = (detail + '; ' if detail else '') + f'device latched {reading.fault_latched!r}'
+        if reading.status & P.ENCODER_ERRORS:
+            fault |= Fault.ENCODER
+            detail = (detail + '; ' if detail else '') + f'encoder error bits {int(reading.status & P.ENCODER_ERRORS):#x}'
+        self.last_reading = reading
+        return pos, fault, detail
+
+    def cycle(self) -> Sample:
+        """One sample: step the supervisor, exchange with the device, supervise the link."""
+        if not self.is_open:
+            raise HardwareError('bridge core: cycle() before open()')
+        now = self.clock()
+        before = self.supervisor.faults
+        volts = self.supervisor.step(now)
+        codes_arr = P.volts_to_codes(volts, v_lo=self.v_lo, v_hi=self.v_hi)
+        codes = (int(codes_arr[0]), int(codes_arr[1]), int(codes_arr[2]))
+        enable = self.supervisor.state is BridgeState.RUNNING
+        reading = self.driver.exchange(codes, enable=enable, now_s=now)
+        self.stats.cycles += 1
+        pos = None
+        t_sample = None
+        after = self.clock()
+        if reading is not None:
+            self.stats.replies += 1
+            if len(self.stats.rtt_s) < 100_000:
+                self.stats.rtt_s.append(reading.rtt_s)
+            pos, fault, detail = self._absorb(reading, after)
+            t_sample = reading.sent_s + 0.5 * reading.rtt_s
+            if fault:
+                self.supervisor.latch(fault, after, detail)
+        else:
+            self.stats.missed += 1
+        fault, detail = self.monitor.check(after)
+        if fault:
+            self.supervisor.latch(fault, after, detail)
+        return Sample(volts, codes, pos, t_sample, reading, Fault(self.supervisor.faults & ~before))
+
+    def causes_present(self) -> Fault:
+        """Latched causes that are still there now (reset is refused while any is)."""
+        now = self.clock()
+        present = Fault.NONE
+        link_fault, _ = self.monitor.check(now)
+        present |= link_fault
+        if self.monitor.last_reply_s is None:
+            present |= Fault.LINK_TIMEOUT
+        r = self.last_reading
+        if r is not None and r.status & P.ENCODER_ERRORS:
+            present |= Fault.ENCODER
+        if r is not None and r.fault_latched:
+            present |= Fault.DEVICE_FAULT
+        return present
+
+    def reset_fault(self, *, timeout_s: float = 0.5) -> tuple[bool, str]:
+        """Clear the device latch, then the host latch if every cause is gone."""
+        if self.supervisor.state is not BridgeState.FAULT:
+            return False, f'no fault latched (state {self.supervisor.state.value})'
+        if self.supervisor.faults & Fault.DEVICE_FAULT or (self.last_reading and self.last_reading.fault_latched):
+            reading = self.driver.clear_fault(now_s=self.clock(), timeout_s=timeout_s)
+            if reading is None:
+                return False, 'device did not answer CLEAR_FAULT; check the link, then reset again'
+            self._absorb(reading, self.clock())
+        if self.supervisor.faults & Fault.COUNT_JUMP:
+            self._unwrapped = None   # re-reference the counters after a jump fault
+        return self.supervisor.reset(self.clock(), causes_present=self.causes_present())
+
+    def ramp_to_safe(self, *, period_s: float, max_time_s: float = 2.0) -> bool:
+        """Disable and run cycles at ``period_s`` until the outputs are at the safe voltage (bounded).
+
+        Returns True if the safe voltage was reached within ``max_time_s``.
+        """
+        if not self.is_open:
+            return True
+        self.supervisor.disable(self.clock())
+        deadline = self.clock() + max_time_s
+        n_max = int(max_time_s / max(period_s, 1e-4)) + 10
+        for _ in range(n_max):
+            try:
+                self.cycle()
+            except HardwareError:
+                return False
+            if self.supervisor.at_safe():
+                # one more frame so that the device has the final safe codes
+                try:
+                    self.cycle()
+                except HardwareError:
+                    return False
+                return True
+            if self.clock() >= deadline:
+                break
+            time.sleep(period_s)
+        return self.supervisor.at_safe()
+
+    def close(self) -> None:
+        """Close the driver."""
+        if self.is_open:
+            self.driver.close()
+            self.is_open = False

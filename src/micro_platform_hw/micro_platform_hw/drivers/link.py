@@ -1,0 +1,299 @@
+"""``link`` driver: the binary protocol of :mod:`micro_platform_hw.protocol` over UDP or a serial stream.
+
+Addresses (parameter ``device_address``):
+
+- ``udp://127.0.0.1:PORT`` - one frame per datagram; the socket is connected, so only the device answers.
+- ``serial:///dev/ttyACM0?baudrate=2000000`` or ``serial:///dev/pts/N`` - COBS frames with 0x00
+  delimiters over pyserial (USB-CDC, FTDI, pty); any pyserial URL works after ``serial+``, e.g.
+  ``serial+socket://127.0.0.1:PORT``.
+
+Each ``exchange`` sends one CMD_SET, then waits at most ``reply_wait_s`` for replies and keeps the newest
+one by echoed sequence number; late replies are picked up by the next cycle. Duplicated or out-of-order
+replies (echo_seq not newer than the newest seen) are counted and dropped, bad frames are counted.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import time
+from urllib.parse import parse_qs, urlparse
+
+from micro_platform_control.errors import HardwareError
+from micro_platform_hw import protocol as P
+from micro_platform_hw.drivers.base import DeviceConfig, DeviceReading, Driver
+
+__all__ = ['LinkDriver', 'UdpTransport', 'SerialTransport', 'parse_address']
+
+_LOOPBACK = {'127.0.0.1', 'localhost', '::1'}
+
+
+class UdpTransport:
+    """Connected UDP socket; ``recv_frames(timeout_s)`` returns the datagrams that arrived."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.host, self.port = host, port
+        self.sock: socket.socket | None = None
+
+    def open(self) -> None:
+        """Create and connect the socket."""
+        try:
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.connect((self.host, self.port))
+            self.sock.setblocking(False)
+        except OSError as exc:
+            raise HardwareError(f'link driver: cannot open udp://{self.host}:{self.port}: {exc}') from None
+
+    def send(self, frame: bytes) -> None:
+        """Send one datagram (errors such as ECONNREFUSED just mean the device is not there: ignored)."""
+        assert self.sock is not None
+        try:
+            self.sock.send(frame)
+        except OSError:
+            pass
+
+    def recv_frames(self, timeout_s: float) -> list[bytes]:
+        """Wait up to ``timeout_s`` for the first datagram, then drain what is queued (bounded)."""
+        assert self.sock is not None
+        frames: list[bytes] = []
+        ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
+        if not ready:
+            return frames
+        for _ in range(64):
+            try:
+                frames.append(self.sock.recv(2048))
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:          # ICMP port unreachable surfaces here on Linux
+                break
+        return frames
+
+    def close(self) -> None:
+        """Close the socket."""
+        if self.sock is not None:
+            self.sock.close()
+            self.sock = None
+
+    def describe(self) -> str:
+        """Address."""
+        return f'udp://{self.host}:{self.port}'
+
+
+class SerialTransport:
+    """pyserial port with COBS framing."""
+
+    def __init__(self, url: str, *, baudrate: int) -> None:
+        self.url, self.baudrate = url, baudrate
+        self.port = None
+        self.deframer = P.StreamDeframer()
+
+    def open(self) -> None:
+        """Open the port (pyserial must be installed)."""
+        try:
+            import serial  # noqa: PLC0415 (optional dependency)
+        except ImportError:
+            raise HardwareError('link driver over serial needs pyserial: pip install pyserial==3.5') from None
+        try:
+            self.port = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=0, write_timeout=0.1)
+        except (serial.SerialException, ValueError, OSError) as exc:
+            raise HardwareError(f'link driver: cannot open serial port {self.url}: {exc}') from None
+
+    def send(self, frame: bytes) -> None:
+        """Write one COBS frame + delimiter."""
+        assert self.port is not None
+        try:
+            self.port.write(P.cobs_encode(frame) + b'\x00')
+        except Exception as exc:  # noqa: BLE001 (pyserial raises several types)
+            raise HardwareError(f'link driver: write to {self.url} failed: {exc}') from None
+
+    def recv_frames(self, timeout_s: float) -> list[bytes]:
+        """Read what arrives within ``timeout_s`` (returns early once a frame is complete)."""
+        assert self.port is not None
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        frames: list[bytes] = []
+        for _ in range(1000):
+            try:
+                fd = self.port.fileno()
+            except Exception:  # noqa: BLE001 (non-fd URL handlers)
+                fd = None
+            remaining = deadline - time.monotonic()
+            if fd is not None:
+                ready, _, _ = select.select([fd], [], [], max(0.0, remaining))
+                if not ready:
+                    break
+            data = self.port.read(4096)
+            if data:
+                frames.extend(self.deframer.feed(data))
+            if frames or time.monotonic() >= deadline:
+                break
+            if fd is None:
+                time.sleep(min(1e-4, max(0.0, remaining)))
+        return frames
+
+    def close(self) -> None:
+        """Close the port."""
+        if self.port is not None:
+            self.port.close()
+            self.port = None
+
+    def describe(self) -> str:
+        """Address."""
+        return f'serial+{self.url}'
+
+
+def parse_address(address: str) -> tuple[str, dict[str, object]]:
+    """Split ``device_address`` into a transport kind and its options.
+
+    Raises
+    ------
+    HardwareError
+        For an unknown scheme, a missing port, or a UDP host that is not loopback (this project only ever
+        talks to 127.0.0.1; set ``allow_remote`` in code to lift that for a lab network).
+    """
+    if address.startswith('udp://'):
+        u = urlparse(address)
+        if u.port is None:
+            raise HardwareError(f'device_address {address!r}: udp needs a port, e.g. udp://127.0.0.1:47000')
+        if u.hostname not in _LOOPBACK:
+            raise HardwareError(f'device_address {address!r}: only loopback (127.0.0.1) is allowed here')
+        return 'udp', {'host': '127.0.0.1' if u.hostname == 'localhost' else u.hostname, 'port': u.port}
+    if address.startswith('serial://') or address.startswith('serial+'):
+        if address.startswith('serial://'):
+            rest = address[len('serial://'):]
+        else:
+            rest = address[len('serial+'):]
+        path, _, query = rest.partition('?')
+        opts = parse_qs(query)
+        baud = int(opts.get('baudrate', ['2000000'])[0])
+        if not path:
+            raise HardwareError(f'device_address {address!r}: serial needs a device path')
+        return 'serial', {'url': path, 'baudrate': baud}
+    raise HardwareError(f'device_address {address!r}: use udp://127.0.0.1:PORT or serial:///dev/ttyXXX')
+
+
+class LinkDriver(Driver):
+    """Host end of the link protocol (see the module docstring)."""
+
+    name = 'link'
+
+    def __init__(self, address: str, *, reply_wait_s: float = 0.0005) -> None:
+        kind, opts = parse_address(address)
+        self.address = address
+        self.transport: UdpTransport | SerialTransport
+        if kind == 'udp':
+            self.transport = UdpTransport(str(opts['host']), int(opts['port']))  # type: ignore[arg-type]
+        else:
+            self.transport = SerialTransport(str(opts['url']), baudrate=int(opts['baudrate']))  # type: ignore[arg-type]
+        if not (math.isfinite(reply_wait_s) and 0 <= reply_wait_s <= 0.1):
+            raise HardwareError(f'reply_wait_s must be in [0, 0.1] s, got {reply_wait_s!r}')
+        self.reply_wait_s = reply_wait_s
+        self._seq = 0
+        self._sent: dict[int, float] = {}          # seq -> host send time (bounded)
+        self._newest_echo: int | None = None
+        self._opened = False
+        self.n_sent = 0
+        self.n_replies = 0
+        self.n_bad = 0
+        self.n_stale = 0
+        self.last_rtt_s = math.nan
+
+    # -------------------------------------------------------------- helpers
+    def _send(self, payload: P.Payload, now_s: float) -> int:
+        self._seq = (self._seq + 1) & 0xFFFFFFFF
+        frame = P.encode(payload, seq=self._seq, host_time_us=int(round(now_s * 1e6)))
+        self._sent[self._seq] = now_s
+        if len(self._sent) > 4096:
+            for key in list(self._sent)[:2048]:
+                del self._sent[key]
+        self.transport.send(frame)
+        self.n_sent += 1
+        return self._seq
+
+    def _collect(self, wait_s: float) -> DeviceReading | None:
+        newest: DeviceReading | None = None
+        for frame in self.transport.recv_frames(wait_s):
+            try:
+                msg = P.decode(frame)
+            except P.ProtocolError:
+                self.n_bad += 1
+                continue
+            rsp = msg.payload
+            if not isinstance(rsp, P.RspState):
+                self.n_bad += 1
+                continue
+            if self._newest_echo is not None and not P.seq_newer(rsp.echo_seq, self._newest_echo):
+                self.n_stale += 1          # duplicate or reordered reply
+                continue
+            sent = self._sent.get(rsp.echo_seq)
+            if sent is None:
+                self.n_bad += 1            # not an answer to anything we sent
+                continue
+            self._newest_echo = rsp.echo_seq
+            now = time.monotonic()
+            self.n_replies += 1
+            newest = DeviceReading(rsp.echo_seq, rsp.dev_time_us, rsp.count, rsp.dac_applied, rsp.status,
+                                   rsp.fault_latched, sent, now)
+            self.last_rtt_s = now - sent
+        return newest
+
+    def _await_answer(self, seq: int, timeout_s: float) -> DeviceReading | None:
+        deadline = time.monotonic() + timeout_s
+        for _ in range(100000):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            reading = self._collect(min(remaining, 0.01))
+            if reading is not None and not P.seq_newer(seq, reading.echo_seq):
+                return reading
+        return None
+
+    # -------------------------------------------------------------- interface
+    def open(self) -> None:
+        """Open the transport."""
+        self.transport.open()
+        self._opened = True
+
+    def configure(self, config: DeviceConfig, *, now_s: float, timeout_s: float) -> DeviceReading:
+        """Send CMD_CONFIG (retried every 50 ms) and wait for the device's state reply."""
+        deadline = time.monotonic() + timeout_s
+        for _ in range(1000):
+            seq = self._send(P.CmdConfig(config.watchdog_ms, config.slew_codes_per_ms, config.safe_code),
+                             time.monotonic())
+            reading = self._await_answer(seq, min(0.05, max(0.0, deadline - time.monotonic())))
+            if reading is not None:
+                return reading
+            if time.monotonic() >= deadline:
+                break
+        raise HardwareError(f'link driver: no reply from the device at {self.describe()} within {timeout_s:.1f} s '
+                            '(is device_emulator or the board running and is the address right?)')
+
+    def exchange(self, codes: tuple[int, int, int], *, enable: bool, now_s: float) -> DeviceReading | None:
+        """Send CMD_SET and collect replies for up to ``reply_wait_s``."""
+        flags = P.CmdFlags.REQUEST_STATUS | (P.CmdFlags.ENABLE if enable else P.CmdFlags.NONE)
+        seq = self._send(P.CmdSet((int(codes[0]), int(codes[1]), int(codes[2])), flags), now_s)
+        reading = self._collect(self.reply_wait_s)
+        if reading is not None and reading.echo_seq != seq and self.reply_wait_s > 0:
+            more = self._collect(0.0)
+            reading = more or reading
+        return reading
+
+    def clear_fault(self, *, now_s: float, timeout_s: float) -> DeviceReading | None:
+        """Send CMD_CLEAR_FAULT and wait for the answer."""
+        seq = self._send(P.CmdClearFault(), now_s)
+        return self._await_answer(seq, timeout_s)
+
+    def close(self) -> None:
+        """Close the transport (idempotent)."""
+        if self._opened:
+            self.transport.close()
+            self._opened = False
+
+    def describe(self) -> str:
+        """Address."""
+        return self.transport.describe()
+
+    def stats(self) -> dict[str, float]:
+        """Counters for diagnostics."""
+        return {'frames_sent': self.n_sent, 'replies': self.n_replies, 'bad_frames': self.n_bad,
+                'stale_replies': self.n_stale, 'last_rtt_s': self.last_rtt_s}

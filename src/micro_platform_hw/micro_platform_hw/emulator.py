@@ -1,0 +1,340 @@
+"""Device emulator: the board's firmware state machine in Python, with the plant inside (ROS-free).
+
+What it does per frame (protocol in ``docs/hw_protocol.md``):
+
+- decode; a bad frame (CRC, magic, length, ...) is counted and sets the CRC_ERRORS status bit of the next
+  reply; a frame whose ``seq`` is not newer than the last accepted one (mod 2**32) is a duplicate/stale frame:
+  counted and dropped without reply;
+- CMD_CONFIG sets the device watchdog, the device slew limit and the safe codes;
+- CMD_SET feeds the watchdog; with ENABLE and no latched fault its codes become the DAC goal, otherwise the
+  goal is the safe codes; CMD_CLEAR_FAULT with the right token clears the latch (an encoder fault only if the
+  encoder is healthy again); every accepted frame is answered with RSP_STATE.
+
+Device watchdog: no valid CMD_SET for ``watchdog_ms`` -> latch WATCHDOG, ramp to the safe codes, ignore
+set-points until CLEAR_FAULT and a CMD_SET with ENABLE.
+
+Plant: DAC codes -> volts -> :class:`~micro_platform_control.simulation.PlantSimulator` (``dt_s``, default
+1 kHz) -> pose -> :func:`~micro_platform_control.kinematics.scales_from_pose` -> counts
+``round(sign * s / resolution_m)`` (default 5 nm per count: a Heidenhain ST 3088, 1 Vpp with a 20 um signal
+period, interpolated 4096-fold; counters zeroed at the nominal pose). Two stepping modes:
+
+- ``wall`` (default): the plant advances in real time; every :meth:`DeviceEmulator.tick` (and every frame)
+  first steps it ``floor((now - t0)/dt) - k`` times with the DAC output held (zero-order hold), so host
+  jitter shows up exactly as it would on hardware. Counters are latched at frame arrival: they are the
+  plant output at the latest completed sample, stamped ``dev_time_us = k * dt``.
+- ``lockstep``: one plant step per accepted CMD_SET (latch counts at k, then hold the new codes over
+  [k, k+1)); deterministic, independent of wall time; the watchdog still runs on wall time.
+
+The plant starts settled at the safe voltage. Fault injection (:class:`FaultPlan`), all times relative to
+the first accepted CMD_SET: dropped commands/replies, delayed, duplicated and corrupted replies, frozen
+counters, a disconnect window (nothing received or sent), an encoder error.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from micro_platform_control.kinematics import scales_from_pose
+from micro_platform_control.simulation import PlantSimulator
+from micro_platform_hw import protocol as P
+
+__all__ = ['EmulatorConfig', 'FaultPlan', 'DeviceEmulator']
+
+#: Ramp rate used for the watchdog ramp when no device slew limit is configured (codes per ms = 100 V/s).
+DEFAULT_TRIP_RAMP_CODES_PER_MS = 655
+
+
+@dataclass(frozen=True)
+class FaultPlan:
+    """Fault injection knobs (probabilities per frame; times in s after the first accepted CMD_SET)."""
+
+    drop_rx_prob: float = 0.0
+    drop_tx_prob: float = 0.0
+    corrupt_prob: float = 0.0
+    duplicate_prob: float = 0.0
+    delay_s: float = 0.0
+    delay_jitter_s: float = 0.0
+    freeze_at_s: float | None = None
+    freeze_for_s: float = math.inf
+    disconnect_at_s: float | None = None
+    disconnect_for_s: float = math.inf
+    encoder_error_at_s: float | None = None
+    encoder_error_for_s: float = math.inf
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    """Emulated board: plant rate, stepping mode, scales, DAC range and defaults before CMD_CONFIG."""
+
+    dt_s: float = 0.001
+    stepping: Literal['wall', 'lockstep'] = 'wall'
+    resolution_m: float = 5e-9
+    scale_sign: tuple[int, int, int] = (1, 1, 1)
+    v_lo: float = 0.0
+    v_hi: float = 10.0
+    voltage_bias: float = 5.0
+    watchdog_ms: int = 50
+    slew_codes_per_ms: int = 0
+    safe_code: tuple[int, int, int] = (0, 0, 0)
+    settle_steps: int = 300
+    trace_limit: int = 200_000
+
+
+@dataclass
+class EmulatorStats:
+    """What the device saw (for tests: limits and slew checked against the frames received)."""
+
+    frames: int = 0
+    bad_frames: int = 0
+    stale_frames: int = 0
+    dropped_rx: int = 0
+    dropped_tx: int = 0
+    corrupted_tx: int = 0
+    duplicated_tx: int = 0
+    replies: int = 0
+    accepted_set: int = 0
+    watchdog_trips: int = 0
+    clears: int = 0
+    min_code: list[int] = field(default_factory=lambda: [P.CODE_MAX] * 3)
+    max_code: list[int] = field(default_factory=lambda: [0] * 3)
+    max_rate_v_per_s: float = 0.0           # max |dV| / d(host time) between consecutive CMD_SET frames
+    max_step_excess_v: float = -math.inf    # max(|dV| - slew * dt_host) seen (needs slew_v_per_s)
+
+
+class DeviceEmulator:
+    """Board state machine; time is passed in (``now_s``, any monotonic clock)."""
+
+    def __init__(self, config: EmulatorConfig | None = None, faults: FaultPlan | None = None, *,
+                 check_slew_v_per_s: float | None = None, now_s: float = 0.0) -> None:
+        self.cfg = config or EmulatorConfig()
+        self.faults = faults or FaultPlan()
+        self.check_slew_v_per_s = check_slew_v_per_s
+        self.rng = random.Random(self.faults.seed)
+        self.plant = PlantSimulator(dt_s=self.cfg.dt_s, voltage_bias=self.cfg.voltage_bias)
+        self.watchdog_ms = int(self.cfg.watchdog_ms)
+        self.slew_codes_per_ms = int(self.cfg.slew_codes_per_ms)
+        self.safe_code = np.asarray(self.cfg.safe_code, dtype=float)
+        self.applied = self.safe_code.copy()       # DAC output now (float codes while ramping)
+        self.goal = self.safe_code.copy()
+        self.enabled = False
+        self.fault_latched = P.DeviceFault.NONE
+        self.configured = False
+        self._crc_flag = False
+        self._clamp_flag = False
+        self._last_seq: int | None = None
+        self._last_set_s: float | None = None
+        self._first_set_s: float | None = None
+        self._last_applied_s = now_s
+        self._reply_seq = 0
+        self.k = 0
+        self._t0 = now_s
+        for _ in range(self.cfg.settle_steps):        # start at rest at the safe voltage
+            self.plant.advance(self._volts())
+        self._frozen: tuple[tuple[int, int, int], int] | None = None
+        self._last_host_set: tuple[int, np.ndarray] | None = None
+        self.stats = EmulatorStats()
+        self.trace: list[tuple[int, tuple[int, int, int], int]] = []   # (host_time_us, codes, flags)
+
+    # ------------------------------------------------------------------ helpers
+    def _volts(self) -> np.ndarray:
+        return P.codes_to_volts(np.rint(self.applied), v_lo=self.cfg.v_lo, v_hi=self.cfg.v_hi)
+
+    def _since_first(self, now_s: float) -> float | None:
+        return None if self._first_set_s is None else now_s - self._first_set_s
+
+    def _window(self, now_s: float, start: float | None, length: float) -> bool:
+        rel = self._since_first(now_s)
+        return start is not None and rel is not None and start <= rel < start + length
+
+    def disconnected(self, now_s: float) -> bool:
+        """True inside the injected disconnect window."""
+        return self._window(now_s, self.faults.disconnect_at_s, self.faults.disconnect_for_s)
+
+    def _encoder_bad(self, now_s: float) -> bool:
+        return self._window(now_s, self.faults.encoder_error_at_s, self.faults.encoder_error_for_s)
+
+    def _update_applied(self, now_s: float) -> None:
+        """Move the DAC output toward its goal (device slew limit, or the trip ramp while faulted)."""
+        dt_ms = max(0.0, (now_s - self._last_applied_s) * 1e3)
+        self._last_applied_s = now_s
+        rate = self.slew_codes_per_ms
+        if rate <= 0 and (self.fault_latched or not self.enabled):
+            rate = DEFAULT_TRIP_RAMP_CODES_PER_MS
+        if rate <= 0:
+            self.applied = self.goal.copy()
+        else:
+            self.applied = self.applied + np.clip(self.goal - self.applied, -rate * dt_ms, rate * dt_ms)
+
+    def _step_plant(self) -> None:
+        self.plant.advance(self._volts())
+        self.k += 1
+
+    def _latch_counts(self, now_s: float) -> tuple[tuple[int, int, int], int]:
+        if self._window(now_s, self.faults.freeze_at_s, self.faults.freeze_for_s):
+            if self._frozen is None:
+                self._frozen = self._counts_now()
+            return self._frozen
+        self._frozen = None
+        return self._counts_now()
+
+    def _counts_now(self) -> tuple[tuple[int, int, int], int]:
+        s = scales_from_pose(self.plant.output())
+        c = np.rint(np.asarray(self.cfg.scale_sign) * s / self.cfg.resolution_m).astype(np.int64)
+        return (int(c[0]), int(c[1]), int(c[2])), int(round(self.k * self.cfg.dt_s * 1e6)) & 0xFFFFFFFF
+
+    def _trip(self, fault: P.DeviceFault) -> None:
+        if not (self.fault_latched & fault) and fault is P.DeviceFault.WATCHDOG:
+            self.stats.watchdog_trips += 1
+        self.fault_latched |= fault
+        self.enabled = False
+        self.goal = self.safe_code.copy()
+
+    # ------------------------------------------------------------------ time
+    def tick(self, now_s: float) -> None:
+        """Run the watchdog and (wall mode) advance the plant to ``now_s``."""
+        if (self._last_set_s is not None and self.watchdog_ms > 0
+                and (now_s - self._last_set_s) * 1e3 > self.watchdog_ms
+                and not (self.fault_latched & P.DeviceFault.WATCHDOG)):
+            self._trip(P.DeviceFault.WATCHDOG)
+        if self._encoder_bad(now_s):
+            self._trip(P.DeviceFault.ENCODER)
+        if self.cfg.stepping == 'wall':
+            target_k = int(math.floor((now_s - self._t0) / self.cfg.dt_s))
+            n = target_k - self.k
+            if n > 5000:                       # a stall (suspended process): skip time, keep state
+                self.k = target_k - 5000
+                n = 5000
+            for _ in range(max(0, n)):
+                self._update_applied(self._t0 + (self.k + 1) * self.cfg.dt_s)
+                self._step_plant()
+        self._update_applied(max(now_s, self._last_applied_s))
+
+    # ------------------------------------------------------------------ frames
+    def handle_frame(self, data: bytes, now_s: float) -> list[tuple[float, bytes]]:
+        """Process one received frame; returns the replies to send as (due time, bytes)."""
+        self.tick(now_s)
+        if self.disconnected(now_s):
+            return []
+        if self.faults.drop_rx_prob and self.rng.random() < self.faults.drop_rx_prob:
+            self.stats.dropped_rx += 1
+            return []
+        self.stats.frames += 1
+        try:
+            msg = P.decode(data)
+        except P.ProtocolError:
+            self.stats.bad_frames += 1
+            self._crc_flag = True
+            return []
+        hdr = msg.header
+        if hdr.msg_type is P.MsgType.RSP_STATE:
+            self.stats.bad_frames += 1
+            return []
+        if self._last_seq is not None and not P.seq_newer(hdr.seq, self._last_seq):
+            self.stats.stale_frames += 1
+            return []
+        self._last_seq = hdr.seq
+        pay = msg.payload
+        lockstep_advance = False
+        if isinstance(pay, P.CmdConfig):
+            self.watchdog_ms = pay.watchdog_ms
+            self.slew_codes_per_ms = pay.slew_codes_per_ms
+            self.safe_code = np.asarray(pay.safe_code, dtype=float)
+            if not self.enabled:
+                self.goal = self.safe_code.copy()
+            self.configured = True
+        elif isinstance(pay, P.CmdClearFault):
+            if pay.token == P.CLEAR_FAULT_TOKEN:
+                keep = P.DeviceFault.ENCODER if self._encoder_bad(now_s) else P.DeviceFault.NONE
+                self.fault_latched = P.DeviceFault(self.fault_latched & ~pay.fault_mask | (self.fault_latched & keep))
+                self.stats.clears += 1
+        elif isinstance(pay, P.CmdSet):
+            self._record_set(hdr.host_time_us, pay)
+            self._last_set_s = now_s
+            if self._first_set_s is None:
+                self._first_set_s = now_s
+            if (pay.flags & P.CmdFlags.ENABLE) and not self.fault_latched:
+                self.enabled = True
+                self.goal = np.asarray(pay.dac, dtype=float)
+            else:
+                self.enabled = False
+                self.goal = self.safe_code.copy()
+            lockstep_advance = self.cfg.stepping == 'lockstep'
+            if not lockstep_advance:
+                self._update_applied(now_s)
+        counts, dev_time = self._latch_counts(now_s)
+        if lockstep_advance:
+            self._update_applied(self._last_applied_s + self.cfg.dt_s)
+            self._step_plant()
+        status = P.Status.NONE
+        if self.enabled:
+            status |= P.Status.ENABLED
+        if self.fault_latched & P.DeviceFault.WATCHDOG:
+            status |= P.Status.WATCHDOG_TRIPPED
+        if self._crc_flag:
+            status |= P.Status.CRC_ERRORS
+            self._crc_flag = False
+        if self._encoder_bad(now_s):
+            status |= P.Status.ENCODER_ERROR_1
+        if np.any(np.rint(self.applied) != self.goal):
+            status |= P.Status.SLEW_LIMITED
+        if self.configured:
+            status |= P.Status.CONFIGURED
+        rsp = P.RspState(hdr.seq, dev_time, counts, tuple(int(c) for c in np.rint(self.applied)),  # type: ignore[arg-type]
+                         status, self.fault_latched)
+        self._reply_seq += 1
+        frame = P.encode(rsp, seq=self._reply_seq, host_time_us=hdr.host_time_us)
+        return self._outgoing(frame, now_s)
+
+    def _outgoing(self, frame: bytes, now_s: float) -> list[tuple[float, bytes]]:
+        f = self.faults
+        if f.drop_tx_prob and self.rng.random() < f.drop_tx_prob:
+            self.stats.dropped_tx += 1
+            return []
+        if f.corrupt_prob and self.rng.random() < f.corrupt_prob:
+            b = bytearray(frame)
+            b[self.rng.randrange(len(b))] ^= 1 << self.rng.randrange(8)
+            frame = bytes(b)
+            self.stats.corrupted_tx += 1
+        due = now_s + f.delay_s + (self.rng.random() * f.delay_jitter_s if f.delay_jitter_s else 0.0)
+        out = [(due, frame)]
+        if f.duplicate_prob and self.rng.random() < f.duplicate_prob:
+            out.append((due, frame))
+            self.stats.duplicated_tx += 1
+        self.stats.replies += 1
+        return out
+
+    def _record_set(self, host_time_us: int, pay: P.CmdSet) -> None:
+        st = self.stats
+        st.accepted_set += 1
+        codes = np.asarray(pay.dac, dtype=np.int64)
+        for i in range(3):
+            st.min_code[i] = min(st.min_code[i], int(codes[i]))
+            st.max_code[i] = max(st.max_code[i], int(codes[i]))
+        if len(self.trace) < self.cfg.trace_limit:
+            self.trace.append((host_time_us, pay.dac, int(pay.flags)))
+        volts = P.codes_to_volts(codes, v_lo=self.cfg.v_lo, v_hi=self.cfg.v_hi)
+        if self._last_host_set is not None:
+            t_prev, v_prev = self._last_host_set
+            dt = P.u32_delta(host_time_us, t_prev) * 1e-6
+            dv = float(np.max(np.abs(volts - v_prev)))
+            if dt > 0:
+                st.max_rate_v_per_s = max(st.max_rate_v_per_s, dv / dt)
+            if self.check_slew_v_per_s is not None:
+                st.max_step_excess_v = max(st.max_step_excess_v, dv - self.check_slew_v_per_s * max(dt, 0.0))
+        self._last_host_set = (host_time_us, volts)
+
+    def stats_dict(self) -> dict[str, object]:
+        """Stats as plain JSON-able values, plus the volts range seen."""
+        st = self.stats
+        d = dict(st.__dict__)
+        d['min_volts'] = [float(v) for v in P.codes_to_volts(st.min_code, v_lo=self.cfg.v_lo, v_hi=self.cfg.v_hi)]
+        d['max_volts'] = [float(v) for v in P.codes_to_volts(st.max_code, v_lo=self.cfg.v_lo, v_hi=self.cfg.v_hi)]
+        d['fault_latched'] = int(self.fault_latched)
+        d['plant_steps'] = self.k
+        return d

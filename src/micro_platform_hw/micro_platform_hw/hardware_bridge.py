@@ -1,0 +1,282 @@
+"""``hardware_bridge``: lifecycle node between the graph and the platform (drop-in for plant_simulator).
+
+Topics (namespace ``/platform``): subscribes ``fine/voltage_cmd`` (std_msgs/Float64MultiArray, [V1, V2, V3]
+absolute volts), publishes ``scales`` (sensor_msgs/JointState, scale_1..3 in m, stamp = sample time) at the
+sample rate and ``/diagnostics``. Service ``~/reset_fault`` (std_srvs/Trigger).
+
+Lifecycle: configure validates the parameters, opens the driver and configures the device; activate
+clears a device latch left from the inactive period (outputs were safe), arms the supervisor and starts the
+sample timer; deactivate / cleanup / shutdown / error ramp the outputs to the safe voltage (bounded), and
+cleanup / shutdown close the device. ``--autostart`` configures and activates at start. All safety logic is
+in :mod:`micro_platform_hw.safety`; this module only wires ROS to :class:`~micro_platform_hw.core.BridgeCore`.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+from sensor_msgs.msg import JointState
+
+from micro_platform_control.errors import MicroPlatformError
+from micro_platform_control.nodes import diagnostics as diag
+from micro_platform_control.nodes.conversions import CONTROL_QOS, DIAGNOSTICS_QOS, scales_msg
+from micro_platform_hw.config import DEFAULTS, BridgeConfig, validate_params
+from micro_platform_hw.core import BridgeCore
+from micro_platform_hw.drivers import make_driver
+from micro_platform_hw.safety import BridgeState, Fault
+
+__all__ = ['HardwareBridge', 'main']
+
+_OK, _WARN, _ERROR = 0, 1, 2
+
+
+class HardwareBridge(LifecycleNode):
+    """See the module docstring."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('hardware_bridge', **kwargs)
+        for name, default in DEFAULTS.items():
+            self.declare_parameter(name, default)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.cfg: BridgeConfig | None = None
+        self.core: BridgeCore | None = None
+        self._timer = None
+        self._diag_timer = None
+        self._sub = None
+        self._scales_pub = self.create_publisher(JointState, 'scales', CONTROL_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        self._reset_srv = self.create_service(Trigger, '~/reset_fault', self._on_reset)
+        self._period = diag.WindowStats()
+        self._rtt = diag.WindowStats()
+        self._last_tick: float | None = None
+        self._active = False
+        self._inactive_cmds = 0
+        self._last_reject_log = 0.0
+
+    # ------------------------------------------------------------------ parameters
+    def _params(self) -> dict[str, Any]:
+        return {name: self.get_parameter(name).value for name in DEFAULTS}
+
+    def _on_set_parameters(self, params: list) -> SetParametersResult:
+        candidate = self._params()
+        for p in params:
+            if p.name in DEFAULTS:
+                candidate[p.name] = p.value
+        try:
+            validate_params(candidate)
+        except MicroPlatformError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        if self.core is not None and any(p.name in DEFAULTS for p in params):
+            self.get_logger().info('parameter change accepted; it takes effect at the next configure')
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Validate parameters, open and configure the device. FAILURE keeps the node unconfigured."""
+        try:
+            self.cfg = validate_params(self._params())
+            driver = make_driver(self.cfg.driver, self.cfg.device_address, sample_rate_hz=self.cfg.sample_rate_hz,
+                                 v_lo=self.cfg.v_lo, v_hi=self.cfg.v_hi, reply_wait_s=self.cfg.reply_wait_s)
+            core = BridgeCore(driver, limits=self.cfg.limits, link=self.cfg.link, scale=self.cfg.scale,
+                              v_lo=self.cfg.v_lo, v_hi=self.cfg.v_hi, device_watchdog_ms=self.cfg.device_watchdog_ms)
+            core.open(timeout_s=self.cfg.configure_timeout_s)
+        except MicroPlatformError as exc:
+            self.get_logger().error(f'configure failed: {exc}')
+            self.cfg = None
+            return TransitionCallbackReturn.FAILURE
+        self.core = core
+        self._sub = self.create_subscription(Float64MultiArray, 'fine/voltage_cmd', self._on_cmd, CONTROL_QOS)
+        self._diag_timer = self.create_timer(1.0 / self.cfg.diagnostics_rate_hz, self._publish_diagnostics)
+        self.get_logger().info(f'configured: {driver.describe()}, {self.cfg.sample_rate_hz:g} Hz, '
+                               f'safe {list(self.cfg.limits.safe_voltage)} V, state {core.supervisor.state.value}')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Arm the supervisor and start sampling."""
+        assert self.core is not None and self.cfg is not None
+        try:
+            self.core.driver.clear_fault(now_s=time.monotonic(), timeout_s=0.2)
+        except MicroPlatformError as exc:
+            self.get_logger().warning(f'activate: clearing the device latch failed: {exc}')
+        self.core.monitor.start(time.monotonic())
+        self.core.enable()
+        self._last_tick = None
+        self._timer = self.create_timer(1.0 / self.cfg.sample_rate_hz, self._on_tick)
+        self._active = True
+        self.get_logger().info(f'active: state {self.core.supervisor.state.value}')
+        return super().on_activate(state)
+
+    def _stop_sampling(self, why: str) -> bool:
+        ok = True
+        self._active = False
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+            self._timer = None
+        if self.core is not None and self.core.is_open and self.cfg is not None:
+            ok = self.core.ramp_to_safe(period_s=1.0 / self.cfg.sample_rate_hz)
+            self.get_logger().info(f'{why}: outputs ramped to safe: {ok}')
+            self._publish_diagnostics()
+        return ok
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Ramp to safe and stop sampling; the device stays open."""
+        self._stop_sampling('deactivate')
+        return super().on_deactivate(state)
+
+    def _teardown(self, why: str) -> None:
+        self._stop_sampling(why)
+        if self._sub is not None:
+            self.destroy_subscription(self._sub)
+            self._sub = None
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = None
+        if self.core is not None:
+            self.core.close()
+            self.core = None
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Ramp to safe and close the device."""
+        self._teardown('cleanup')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Ramp to safe and close the device."""
+        self._teardown('shutdown')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Ramp to safe, close; SUCCESS returns the node to unconfigured."""
+        self._teardown('error')
+        return TransitionCallbackReturn.SUCCESS
+
+    def safe_stop(self) -> None:
+        """Ramp and close without ROS (used after SIGINT, when the context is already shut down)."""
+        if self._timer is not None:
+            self._timer = None
+        if self.core is not None and self.core.is_open and self.cfg is not None:
+            self.core.ramp_to_safe(period_s=1.0 / self.cfg.sample_rate_hz)
+            self.core.close()
+        self.core = None
+
+    # ------------------------------------------------------------------ loop
+    def _on_cmd(self, msg: Float64MultiArray) -> None:
+        if self.core is None or not self._active:
+            self._inactive_cmds += 1
+            return
+        verdict = self.core.command(list(msg.data))
+        if not verdict.accepted:
+            now = time.monotonic()
+            if now - self._last_reject_log > 1.0:
+                self._last_reject_log = now
+                self.get_logger().warning(f'fine/voltage_cmd rejected: {verdict.reason} (holding last good output)')
+
+    def _on_tick(self) -> None:
+        core = self.core
+        if core is None:
+            return
+        now = time.monotonic()
+        if self._last_tick is not None:
+            self._period.add(now - self._last_tick)
+        self._last_tick = now
+        try:
+            sample = core.cycle()
+        except MicroPlatformError as exc:
+            self.get_logger().error(f'driver failed: {exc}')
+            core.supervisor.latch(Fault.LINK_TIMEOUT, time.monotonic(), str(exc))
+            return
+        if sample.reading is not None:
+            self._rtt.add(sample.reading.rtt_s)
+        if sample.positions_m is not None and sample.sample_time_s is not None:
+            t_ns = self.get_clock().now().nanoseconds - int((time.monotonic() - sample.sample_time_s) * 1e9)
+            self._scales_pub.publish(scales_msg(sample.positions_m, t_ns))
+        if sample.new_faults:
+            self.get_logger().error(f'FAULT {sample.new_faults.name}: {core.supervisor.fault_detail}; outputs '
+                                    'ramp to safe; call ~/reset_fault once the cause is gone')
+            self._publish_diagnostics()
+
+    # ------------------------------------------------------------------ services and diagnostics
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self.core is None:
+            response.success = False
+            response.message = 'not configured'
+            return response
+        ok, message = self.core.reset_fault()
+        response.success, response.message = ok, message
+        (self.get_logger().info if ok else self.get_logger().warning)(f'reset_fault: {message}')
+        self._publish_diagnostics()
+        return response
+
+    def _publish_diagnostics(self) -> None:
+        core = self.core
+        if core is None:
+            return
+        sup = core.supervisor
+        c = sup.counters
+        # levels as ints: DiagnosticStatus.OK/WARN/ERROR are bytes in rclpy's generated messages
+        level = {BridgeState.FAULT: _ERROR, BridgeState.DISABLED: _WARN}.get(sup.state, _OK)
+        if level == _OK and (any(c.clamped) or c.rejected):
+            level = _WARN
+        message = f'{sup.state.value}' + (f': {sup.faults.name}: {sup.fault_detail}' if sup.faults else '')
+        period = self._period.summary()
+        rtt = self._rtt.summary()
+        values: dict[str, object] = {
+            'state': sup.state.value, 'faults': sup.faults.name or 'NONE', 'fault_detail': sup.fault_detail,
+            'output_v': [round(float(v), 6) for v in sup.output],
+            'commands': c.commands, 'rejected': c.rejected, 'ignored': c.ignored,
+            'clamped_ch1': c.clamped[0], 'clamped_ch2': c.clamped[1], 'clamped_ch3': c.clamped[2],
+            'slew_limited_steps': c.slew_limited_steps, 'faults_latched_total': c.faults, 'resets': c.resets,
+            'cycles': core.stats.cycles, 'replies': core.stats.replies, 'missed_replies': core.stats.missed,
+            'period_p50_s': period['p50'], 'period_p99_s': period['p99'], 'period_max_s': period['max'],
+            'rtt_p50_s': rtt['p50'], 'rtt_p99_s': rtt['p99'], 'rtt_max_s': rtt['max'],
+            'device': core.driver.describe(),
+        }
+        for k, v in core.driver.stats().items():
+            values[f'link_{k}'] = v
+        r = core.last_reading
+        if r is not None:
+            values['device_status'] = f'{int(r.status):#06x}'
+            values['device_fault_latched'] = f'{int(r.fault_latched):#x}'
+        st = diag.status(self.get_fully_qualified_name(), level, message, values)
+        self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), [st]))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point: ``hardware_bridge [--autostart] [--ros-args ...]``."""
+    argv = list(sys.argv if args is None else args)
+    autostart = '--autostart' in argv
+    argv = [a for a in argv if a != '--autostart']
+    rclpy.init(args=argv)
+    node = HardwareBridge(namespace='platform') if not _has_namespace_remap(argv) else HardwareBridge()
+    try:
+        if autostart:
+            node.trigger_configure()
+            if node.core is None:
+                node.get_logger().error('autostart: configure failed; staying unconfigured')
+                return 1
+            node.trigger_activate()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.safe_stop()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def _has_namespace_remap(argv: list[str]) -> bool:
+    return any(a.startswith('__ns:=') for a in argv)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
