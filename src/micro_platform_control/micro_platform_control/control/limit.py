@@ -99,25 +99,38 @@ class SettlingLimit:
             sum(t / INDEX_SETTLING_SCALE_S for t in self.settling_time_s) / 6.0
 
 
-def _prediction_matrices(ad: NDArray[np.float64], bd: NDArray[np.float64], c: NDArray[np.float64],
-                         horizon: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Phi (3(H+1) x 3H) with y = Phi u (y_0..y_H), and Psi (6 x 3H) with x_H = Psi u."""
-    n, m = bd.shape
-    powers = [np.eye(n)]
-    for _ in range(horizon):
-        powers.append(ad @ powers[-1])
-    markov = [c @ powers[i] @ bd for i in range(horizon)]  # y_k gets C A^(k-1-j) B u_j
-    phi = np.zeros((3 * (horizon + 1), m * horizon))
-    for k in range(1, horizon + 1):
-        for j in range(k):
-            phi[3 * k:3 * k + 3, m * j:m * j + m] = markov[k - 1 - j]
-    psi = np.hstack([powers[horizon - 1 - j] @ bd for j in range(horizon)])
-    return phi, psi
+def response_matrices(params: PlantParameters, dt_s: float, horizon: int, substeps: int = 1
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Linear maps from H piecewise-constant input vectors (held dt_s each) to the sampled response.
+
+    Returns ``(phi, psi, ad, bd)``: ``y = phi u`` stacks the outputs at ``t_q = q dt_s / substeps`` for
+    q = 0 .. H substeps (so ``substeps > 1`` also sees between the loop samples), ``x_H = psi u`` is the state
+    at the end, and ``ad, bd`` the ZOH matrices at dt_s.
+    """
+    sys = state_space_model(params)
+    a, b, c = np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C)
+    ad_f, bd_f = zoh_discretise(a, b, dt_s / substeps)
+    ad, bd = zoh_discretise(a, b, dt_s)
+    n_q = horizon * substeps
+    powers = [np.eye(6)]
+    for _ in range(n_q):
+        powers.append(ad_f @ powers[-1])
+    markov = [c @ powers[i] @ bd_f for i in range(n_q)]
+    phi = np.zeros((3 * (n_q + 1), 3 * horizon))
+    for q in range(1, n_q + 1):
+        for r in range(q):  # fine step r uses coarse input r // substeps
+            j = r // substeps
+            phi[3 * q:3 * q + 3, 3 * j:3 * j + 3] += markov[q - 1 - r]
+    psi = np.zeros((6, 3 * horizon))
+    for r in range(n_q):
+        j = r // substeps
+        psi[:, 3 * j:3 * j + 3] += powers[n_q - 1 - r] @ bd_f
+    return phi, psi, ad, bd
 
 
 def _solve(k_settle: int, *, horizon: int, phi: NDArray[np.float64], psi: NDArray[np.float64],
            x_ss: NDArray[np.float64], target: NDArray[np.float64], tolerance: NDArray[np.float64],
-           axis: int, du_bounds: tuple[float, float], delay: int,
+           axis: int, du_bounds: tuple[float, float], delay: int, substeps: int = 1,
            minimise_overshoot: bool = False) -> tuple[NDArray[np.float64], float] | None:
     """One linear program: settle from sample ``k_settle`` on; optionally minimise the overshoot.
 
@@ -139,11 +152,11 @@ def _solve(k_settle: int, *, horizon: int, phi: NDArray[np.float64], psi: NDArra
         rows.append(row)
         rhs.append(bound)
 
-    for k in range(horizon + 1):
+    for q in range(horizon * substeps + 1):
         for out in range(3):
             centre = target[out] if out == axis else 0.0
-            row = phi[3 * k + out] / tolerance[out]
-            if out != axis or k >= k_settle:
+            row = phi[3 * q + out] / tolerance[out]
+            if out != axis or q >= k_settle * substeps:
                 add(row, centre / tolerance[out] + 1.0)
                 add(-row, -centre / tolerance[out] + 1.0)
             if out == axis and minimise_overshoot:
@@ -169,7 +182,7 @@ def minimum_time_step(axis: int, *, step_size: float | None = None, dt_s: float 
                       band: float = 0.02, params: PlantParameters | None = None, voltage_bias: float = 5.0,
                       voltage_min: float = 0.0, voltage_max: float = 10.0, max_settle_s: float = 0.02,
                       tail_samples: int = 10, minimise_index: bool = False,
-                      index_search_samples: int = 10) -> AxisLimit:
+                      index_search_samples: int = 10, substeps: int = 1) -> AxisLimit:
     """Minimum-time settling of one single-axis step (see module docstring).
 
     Parameters
@@ -193,6 +206,9 @@ def minimum_time_step(axis: int, *, step_size: float | None = None, dt_s: float 
         ``T/0.02 + overshoot/10``, over K (each K with the least overshoot).
     index_search_samples : int, keyword-only
         How many K beyond the minimum are tried when ``minimise_index``.
+    substeps : int, keyword-only
+        Also constrain the response at ``substeps - 1`` instants between grid samples (1: grid samples only).
+        With a coarse grid (the loop rate) the sampled-only optimum may ring between samples.
 
     Raises
     ------
@@ -200,23 +216,20 @@ def minimum_time_step(axis: int, *, step_size: float | None = None, dt_s: float 
         If no input inside the bounds settles within ``max_settle_s``.
     """
     p = params if params is not None else PlantParameters()
-    sys = state_space_model(p)
-    ad, bd = zoh_discretise(np.asarray(sys.A), np.asarray(sys.B), dt_s)
-    c = np.asarray(sys.C)
     size = float(PAPER_STEP_SIZES[axis] if step_size is None else step_size)
     target = np.zeros(3)
     target[axis] = size
     tolerance = band * np.abs(PAPER_STEP_SIZES)
     tolerance[axis] = band * abs(size)
     u_ss = np.linalg.solve(p.dc_gain, target)
-    # rest state for constant input u_ss: x = (I - Ad)^-1 Bd u_ss
-    x_ss = np.linalg.solve(np.eye(6) - ad, bd @ u_ss)
     du_bounds = (voltage_min - voltage_bias, voltage_max - voltage_bias)
     k_max = int(np.ceil(max_settle_s / dt_s))
     horizon = k_max + tail_samples
-    phi, psi = _prediction_matrices(ad, bd, c, horizon)
+    phi, psi, ad, bd = response_matrices(p, dt_s, horizon, substeps)
+    # rest state for constant input u_ss: x = (I - Ad)^-1 Bd u_ss
+    x_ss = np.linalg.solve(np.eye(6) - ad, bd @ u_ss)
     args = dict(horizon=horizon, phi=phi, psi=psi, x_ss=x_ss, target=target, tolerance=tolerance, axis=axis,
-                du_bounds=du_bounds, delay=delay_samples)
+                du_bounds=du_bounds, delay=delay_samples, substeps=substeps)
     best = _solve(k_max, **args)
     if best is None:
         raise SynthesisError(f'no input in [{voltage_min}, {voltage_max}] V settles the {AXES[axis]} step of '
@@ -242,18 +255,20 @@ def minimum_time_step(axis: int, *, step_size: float | None = None, dt_s: float 
             if term < best_term - 1e-12:
                 best_term, best, k_settle = term, sol, k
     du = best[0]
-    outputs = (phi @ du).reshape(horizon + 1, 3)
+    outputs = (phi @ du).reshape(horizon * substeps + 1, 3)[::substeps]
     volts = voltage_bias + du.reshape(horizon, 3)
-    overshoot = max(0.0, float(np.max(np.sign(size) * (outputs[:, axis] - size)))) / abs(size) * 100.0
+    fine_outputs = (phi @ du).reshape(horizon * substeps + 1, 3)
+    overshoot = max(0.0, float(np.max(np.sign(size) * (fine_outputs[:, axis] - size)))) / abs(size) * 100.0
     return AxisLimit(axis=AXES[axis], step_size=size, settling_time_s=k_settle * dt_s, overshoot_pct=overshoot,
                      volts=volts, outputs=outputs, dt_s=dt_s, delay_samples=delay_samples)
 
 
 def settling_limit(*, dt_s: float = 1e-4, delay_samples: int = 0, band: float = 0.02,
                    params: PlantParameters | None = None, max_settle_s: float = 0.02,
-                   minimise_index: bool = False) -> SettlingLimit:
+                   minimise_index: bool = False, substeps: int = 1) -> SettlingLimit:
     """:func:`minimum_time_step` on each axis with the paper's steps; the Index lower bound."""
     axes = tuple(minimum_time_step(a, dt_s=dt_s, delay_samples=delay_samples, band=band, params=params,
-                                   max_settle_s=max_settle_s, minimise_index=minimise_index) for a in range(3))
+                                   max_settle_s=max_settle_s, minimise_index=minimise_index, substeps=substeps)
+                 for a in range(3))
     return SettlingLimit(axes=axes, dt_s=dt_s, delay_samples=delay_samples, band=band,  # type: ignore[arg-type]
                          minimise_index=minimise_index)
