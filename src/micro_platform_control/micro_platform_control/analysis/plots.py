@@ -146,8 +146,12 @@ def plot_bode(result: SysidResult, *, out_path: str | Path) -> Path:
             axes[0, out].semilogx(result.frequencies_hz[ok], 20 * np.log10(np.abs(pts[ok])), markers[inp],
                                   color=c, ms=5, mfc='none', label=f'V{inp + 1} measured')
             axes[1, out].semilogx(f_line, np.rad2deg(np.unwrap(np.angle(model[:, out, inp]))), lw=1.0, color=c)
-            axes[1, out].semilogx(result.frequencies_hz[ok], np.rad2deg(np.angle(pts[ok])), markers[inp],
-                                  color=c, ms=5, mfc='none')
+            # measured phase shifted by whole turns to lie next to the (unwrapped) model curve
+            ref = np.interp(result.frequencies_hz[ok], f_line,
+                            np.rad2deg(np.unwrap(np.angle(model[:, out, inp]))))
+            phase = np.rad2deg(np.angle(pts[ok]))
+            phase = phase + 360.0 * np.round((ref - phase) / 360.0)
+            axes[1, out].semilogx(result.frequencies_hz[ok], phase, markers[inp], color=c, ms=5, mfc='none')
         axes[0, out].set_title(f'output {AXES[out]}')
         axes[0, out].set_ylabel('magnitude (dB, SI/V)')
         axes[1, out].set_ylabel('phase (deg)')
