@@ -71,12 +71,14 @@ def write_rosbags(path: Path, series: dict[str, tuple[str, list[Message]]], *,
 
 
 def write_mcap_ros2(path: Path, series: dict[str, tuple[str, list[Message]]], *,
-                    metadata: dict[str, dict[str, str]] | None = None, chunk_size: int = 1024 * 1024) -> Path:
+                    metadata: dict[str, dict[str, str]] | None = None, chunk_size: int = 1024 * 1024,
+                    compression: object = None) -> Path:
     """Write a bare .mcap with mcap-ros2-support's writer (zstd chunks, no rosbag2 record)."""
     from mcap_ros2.writer import Writer
 
     with path.open('wb') as f:
-        writer = Writer(f, chunk_size=chunk_size)
+        kwargs = {} if compression is None else {'compression': compression}
+        writer = Writer(f, chunk_size=chunk_size, **kwargs)
         schemas = {}
         for topic, (msgtype, _) in series.items():
             if msgtype not in schemas:

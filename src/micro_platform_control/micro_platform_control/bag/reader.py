@@ -12,8 +12,10 @@ of :mod:`micro_platform_control.bag.decode`.
 
 The same path serves intact and truncated files: a file cut short by a killed writer has no summary or
 footer, and reading simply stops at the first incomplete record; every complete record before the cut
-(including every complete chunk) is returned and :attr:`RawBag.truncated` is set. Messages inside the
-incomplete last chunk are lost (a chunk is the unit of compression and CRC).
+(including every complete chunk, and the complete messages of an uncompressed chunk that was cut) is
+returned and :attr:`RawBag.truncated` is set. Messages inside a cut *compressed* chunk are lost (a chunk is
+the unit of compression). A file whose Channel records live only in its summary (rosbags writes them at
+close) has nothing readable once cut before the summary.
 """
 
 from __future__ import annotations
@@ -281,6 +283,35 @@ def _read_definitions(buf: bytes, others: list[tuple[int, int, int]], schemas: d
             channels[ch.id] = (ch.topic, schemas.get(ch.schema_id, ''), ch.message_encoding)
 
 
+def _partial_last_chunk(path: Path) -> bytes | None:
+    """The records of an uncompressed Chunk cut short at the end of the file (None if there is none).
+
+    Walks the top-level records by their (opcode, length) prefixes to the one that runs past the end of the
+    file; if it is an uncompressed Chunk, returns its available record bytes (a compressed one cannot be
+    read partially). Chunk layout: start u64, end u64, uncompressed size u64, crc u32, compression string
+    (u32 length + bytes), records length u64, records.
+    """
+    data = path.read_bytes()
+    pos = len(MCAP_MAGIC)
+    while pos + 9 <= len(data):
+        opcode, length = struct.unpack_from('<BQ', data, pos)
+        if pos + 9 + length > len(data):
+            break
+        pos += 9 + length
+    else:
+        return None
+    if opcode != 0x06:  # Chunk
+        return None
+    body = pos + 9
+    if body + 32 > len(data):
+        return None
+    (name_len,) = struct.unpack_from('<I', data, body + 28)
+    if name_len != 0:
+        return None
+    records = body + 32 + 8
+    return data[records:] if records < len(data) else None
+
+
 def _progress(total_bytes: int, show: bool | None, label: str):  # noqa: ANN202 - tqdm or a no-op
     """A byte-based progress bar on stderr, only for long reads on a terminal (or when forced)."""
     if show is None:
@@ -375,6 +406,13 @@ def read_raw_bag(path: str | Path, *, topics: Iterable[str] | Callable[[str], bo
         finally:
             if bar is not None:
                 bar.close()
+    if truncated:
+        tail = _partial_last_chunk(mcap_path)
+        if tail is not None:
+            starts, lengths, others = _walk_chunk(tail)
+            if others:
+                _read_definitions(tail, others, schemas, channels)
+            _split_chunk(tail, starts, lengths, wanted, acc)
     for cid, msgs in loose.items():
         a = acc.setdefault(cid, _TopicAccumulator())
         payloads = [m.data for m in msgs]
