@@ -1,0 +1,130 @@
+"""Sine-dwell plan, identification round trip and replay through bags written by rosbags.
+
+Round trip: an offline PlantSimulator run with known, non-nominal parameters is driven by the sine-dwell
+plan, written to a bag (rosbags writer), read back and identified from the recorded voltages alone.
+Tolerances: with sensor noise of 2 nm / 50 nrad (about 1e-4 of the response amplitudes) the fit is
+limited by noise averaged over ~300 cycles; 0.5 % on wn and zeta and 1 % on the significant gains are
+well above that (the reference run recovers them to ~1e-5) and well below the 15 % / 30 % perturbation
+applied, so a fit that ignored the data would fail.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import analysis_bagfactory as fac
+from micro_platform_control.analysis.replay import replay_run
+from micro_platform_control.analysis.run import load_run
+from micro_platform_control.analysis.sine_dwell import SineDwellPlan
+from micro_platform_control.analysis.sysid import normalised_response, sysid_run
+from micro_platform_control.errors import BagError, InvalidInputError
+from micro_platform_control.plant import PlantParameters, state_space_model
+from micro_platform_control.simulation import NonIdealities, PlantSimulator
+
+DT = 1e-3
+TRUE = PlantParameters().scaled(frequency_factor=1.15, damping_factor=0.7)
+
+
+@pytest.fixture(scope='module')
+def dwell_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """rosbags directory bag of a sine-dwell run of the TRUE plant (pose stamped, voltages logged at t_k)."""
+    plan = SineDwellPlan()
+    sim = PlantSimulator(dt_s=DT, params=TRUE, pose_offset=np.array([1e-4, -2e-4, 0.01]),
+                         nonideal=NonIdealities(noise_std=(2e-9, 2e-9, 5e-8), seed=3))
+    t = np.arange(int(plan.duration_s / DT) + 1) * DT
+    u = plan.volts_at(t)
+    y = sim.run_open_loop(u)
+    t0 = 1_700_000_000 * 10**9
+    stamps = [t0 + int(round(tk * 1e9)) for tk in t]
+    series = {'/platform/pose': (fac.POSE_T, [(s, fac.pose_msg(s, *y[k])) for k, s in enumerate(stamps)]),
+              '/platform/fine/voltage_cmd': (fac.ARRAY_T, [(s, fac.array_msg(u[k])) for k, s in enumerate(stamps)])}
+    return fac.write_rosbags(tmp_path_factory.mktemp('sysid') / 'dwell', series)
+
+
+def test_plan_volts_segments_and_validation() -> None:
+    """The plan is continuous, one channel at a time, at bias in the gaps; bad plans are rejected by field."""
+    plan = SineDwellPlan(frequencies_hz=(10.0, 40.0), amplitude_v=0.5, dwell_cycles=4, settle_cycles=2)
+    segs = plan.segments()
+    assert [(s.channel, s.frequency_hz) for s in segs] == [(c, f) for c in range(3) for f in (10.0, 40.0)]
+    assert segs[0].t_end_s - segs[0].t_start_s == pytest.approx(6 / 10.0)
+    t = np.arange(0, plan.duration_s, 1e-4)
+    v = plan.volts_at(t)
+    assert np.all(np.sum(np.abs(v - 5.0) > 1e-12, axis=1) <= 1)
+    assert np.max(np.abs(np.diff(v, axis=0))) <= 0.5 * 2 * np.pi * 40.0 * 1e-4 * 1.001  # continuous
+    assert plan.volts_at(segs[1].t_start_s + 0.25 / 40.0)[0] == pytest.approx(5.5)
+    with pytest.raises(InvalidInputError, match='amplitude_v'):
+        SineDwellPlan(amplitude_v=float('nan'))
+    with pytest.raises(InvalidInputError, match='leaves'):
+        SineDwellPlan(amplitude_v=6.0)
+
+
+def test_normalised_response_matches_python_control() -> None:
+    """Our ZOH 2nd-order response equals python-control's c2d(zoh) frequency response (independent code)."""
+    import control
+
+    wn, zeta = 256.0, 0.64
+    sysd = control.c2d(control.tf([wn**2], [1, 2 * zeta * wn, wn**2]), DT, method='zoh')
+    f = np.array([1.0, 10.0, 50.0, 200.0])
+    ref = np.array([complex(sysd(np.exp(2j * np.pi * fk * DT))) for fk in f])
+    np.testing.assert_allclose(normalised_response(f, wn=wn, zeta=zeta, dt_s=DT), ref, rtol=1e-9)
+
+
+def test_sysid_round_trip_recovers_parameters(dwell_bag: Path) -> None:
+    """wn, zeta within 0.5 %, significant DC gains within 1 %, x/V3 ~ 0; segments found from voltages alone."""
+    r = sysid_run(load_run(dwell_bag, need_volts=True))
+    assert len(r.segments) == 27 and r.delay_samples == 0
+    assert r.natural_frequency_rad_s == pytest.approx(TRUE.natural_frequency_rad_s, rel=5e-3)
+    assert r.damping_ratio == pytest.approx(TRUE.damping_ratio, rel=5e-3)
+    true_gain = TRUE.dc_gain
+    big = np.abs(true_gain) > 0
+    np.testing.assert_allclose(r.dc_gain[big], true_gain[big], rtol=1e-2)
+    assert abs(r.dc_gain[0, 2]) < 1e-3 * np.max(np.abs(true_gain[0]))
+    # the stated uncertainty is consistent with the actual error (within 5 sigma, and not zero)
+    assert 0 < r.natural_frequency_std and abs(r.natural_frequency_rad_s - TRUE.natural_frequency_rad_s) < \
+        5 * r.natural_frequency_std + 1e-3
+    params = r.plant_parameters()
+    np.testing.assert_allclose(np.asarray(state_space_model(params).poles()),
+                               np.asarray(state_space_model(TRUE).poles()), rtol=5e-3)
+
+
+def test_replay_fits_true_model_and_not_nominal(dwell_bag: Path) -> None:
+    """Replaying through the true plant fits > 99 % per axis; the nominal plant (15 % off in wn) fits worse."""
+    run = load_run(dwell_bag, need_volts=True)
+    true_fit = replay_run(run, params=TRUE)
+    nominal = replay_run(run)
+    assert np.all(true_fit.fit_pct > 99.0) and true_fit.delay_samples == 0
+    assert np.all(nominal.fit_pct < 90.0)
+
+
+def test_sysid_without_dwell_segments_is_a_clear_error(tmp_path: Path) -> None:
+    """A step run (constant voltages) is not a sine-dwell run: one BagError saying so."""
+    p = fac.write_rosbags(tmp_path / 'b', fac.step_run_series(dt_s=1e-3))
+    with pytest.raises(BagError, match='no sine-dwell segment'):
+        sysid_run(load_run(p, need_volts=True))
+
+
+def test_cli_sysid_and_replay_json(dwell_bag: Path, tmp_path: Path) -> None:
+    """Both commands run as processes, print JSON and write their PNG; a missing topic exits 2 in one line."""
+    code = 'import sys; from micro_platform_control.cli import main; sys.exit(main())'
+    out = subprocess.run([sys.executable, '-c', code, 'sysid', str(dwell_bag), '--json', '--plot',
+                          str(tmp_path / 'bode.png')], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    obj = json.loads(out.stdout)
+    assert obj['natural_frequency_rad_s'] == pytest.approx(TRUE.natural_frequency_rad_s, rel=5e-3)
+    assert (tmp_path / 'bode.png').stat().st_size > 0
+    out = subprocess.run([sys.executable, '-c', code, 'replay', str(dwell_bag), '--json'],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and set(json.loads(out.stdout)['fit_pct']) == {'x', 'y', 'alpha'}
+    series = fac.step_run_series(dt_s=1e-3)
+    del series['/platform/fine/voltage_cmd']
+    p = fac.write_rosbags(tmp_path / 'novolts', series)
+    out = subprocess.run([sys.executable, '-c', code, 'replay', str(p)], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 2 and 'Traceback' not in out.stderr
+    assert 'missing topic(s) /platform/fine/voltage_cmd' in out.stderr and len(out.stderr.splitlines()) == 1
