@@ -1,0 +1,3 @@
+# kinematics node: no tunable parameters yet (geometry defaults: docs/modelling.md).
+/platform/kinematics:
+  ros__parameters: {}

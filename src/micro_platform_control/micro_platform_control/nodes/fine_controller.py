@@ -1,0 +1,278 @@
+"""fine_controller node: one voltage command per measured pose sample (SPEC sections 3, 4, 7).
+
+Wiring only; the control law is :class:`~micro_platform_control.control.runtime.RuntimeController` with the
+laws of :func:`~micro_platform_control.control.laws.design_laws`.
+
+* ``pose`` (PoseStamped, the measurement) triggers one step: the reference in force at the sample's stamp,
+  then ``ctl.step(reference, measurement)``, published at once on ``fine/voltage_cmd``. Exactly one command
+  answers each pose sample (the lockstep simulator pairs them by count), also when the sample is invalid:
+  a non-finite pose is answered with ``ctl.hold()`` (last applied volts, no integration) and counted.
+* ``pose_cmd`` (PoseStamped, absolute target) goes into a queue ordered by stamp; a command applies from the
+  first pose sample whose stamp is >= its ``header.stamp`` (one stamped in the past, e.g. 0, applies at the
+  next sample). Non-finite fields, a foreign frame and targets outside the fine stroke
+  (:class:`~micro_platform_control.nodes.stroke.FineStroke`) are rejected with a warning; the queue is unchanged.
+* Stale pose: no sample for ``stale_timeout_s`` of steady (wall) time after the first one -> the output is
+  held (nothing is published or integrated; the actuator keeps the last command) and ``/diagnostics``
+  reports it (WARN) until samples resume. Before the first sample the status is STALE ("waiting").
+* Parameters (ranges enforced by rclpy, cross-checks by the on-set callback with a reason on rejection):
+  ``controller`` (pid | h2 | hinf, switchable at run time, bumpless), ``rate_hz``, ``voltage_min``,
+  ``voltage_max``, ``voltage_bias`` and ``design_options`` (JSON passed to ``design_laws``: tau_c_s,
+  derivative_filter_n, integral_rule, antiwindup_rho), all read-only after start except ``controller``,
+  ``stale_timeout_s`` and ``diagnostics_period_s``.
+* ``/diagnostics`` every ``diagnostics_period_s``: active law, loop period (between pose arrivals, steady
+  clock) and latency (sample stamp -> command publish, graph clock) p50/p99/max, saturation count, rejected
+  samples and commands, stale state.
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+import math
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64MultiArray
+
+from micro_platform_control.control.laws import design_laws
+from micro_platform_control.control.runtime import RuntimeController
+from micro_platform_control.errors import InvalidInputError, MicroPlatformError
+from micro_platform_control.nodes import diagnostics as diag
+from micro_platform_control.nodes.conversions import (
+    COMMAND_SUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, pose_from_msg, stamp_to_ns, voltage_msg)
+from micro_platform_control.nodes.stroke import FineStroke
+
+__all__ = ['FineController', 'main', 'LAW_NAMES']
+
+#: The laws the ``controller`` parameter accepts (SPEC section 4).
+LAW_NAMES: tuple[str, ...] = ('pid', 'h2', 'hinf')
+
+
+def _float_param(value: float, lo: float, hi: float, text: str, *, read_only: bool) -> tuple[float, ParameterDescriptor]:
+    return value, ParameterDescriptor(description=text, read_only=read_only,
+                                      floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi, step=0.0)])
+
+
+class FineController(Node):
+    """The fine-stage controller node (module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('fine_controller', **kwargs)
+        self._declare_parameters()
+        gp = self.get_parameter
+        self._rate_hz = float(gp('rate_hz').value)
+        vmin, vmax, vbias = (float(gp(n).value) for n in ('voltage_min', 'voltage_max', 'voltage_bias'))
+        problem = _limits_problem(vmin, vmax, vbias)
+        if problem:
+            raise InvalidInputError(problem)
+        try:
+            options = json.loads(gp('design_options').value or '{}')
+        except json.JSONDecodeError as exc:
+            raise InvalidInputError(f'design_options is not valid JSON: {exc}') from None
+        if not isinstance(options, dict):
+            raise InvalidInputError('design_options must be a JSON object, e.g. {"tau_c_s": 0.002}')
+        self._design_options = options
+        laws = design_laws(loop_rate_hz=self._rate_hz, **options)
+        active = str(gp('controller').value)
+        self._ctl = RuntimeController(laws, active=active, voltage_bias=vbias, voltage_min=vmin, voltage_max=vmax)
+        self._laws_info = {name: dict(getattr(law, 'info', {}) or {}) for name, law in laws.items()}
+        self._stroke = FineStroke.nominal(voltage_bias=vbias, voltage_min=vmin, voltage_max=vmax)
+        self._reference = np.zeros(3)  # the nominal pose until the first command applies
+        self._queue: list[tuple[int, int, np.ndarray]] = []  # (stamp ns, arrival no., pose)
+        self._arrivals = 0
+        self._period = diag.WindowStats(2000)
+        self._latency = diag.WindowStats(2000)
+        self._last_arrival: float | None = None
+        self._stale = False
+        self._samples = 0
+        self._published = 0
+        self._held_invalid = 0
+        self._cmd_accepted = 0
+        self._cmd_rejected = 0
+        self._switches = 0
+        self._last_problem = ''
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        # pose_cmd first: a command already in the reader is taken before a pose sample of the same wait
+        self.create_subscription(PoseStamped, 'pose_cmd', self._on_pose_cmd, COMMAND_SUB_QOS)
+        self.create_subscription(PoseStamped, 'pose', self._on_pose, CONTROL_QOS)
+        self._pub = self.create_publisher(Float64MultiArray, 'fine/voltage_cmd', CONTROL_QOS)
+        self._diag_pub = self.create_publisher(diag.DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._stale_timer = self.create_timer(self._stale_timeout_s() / 4.0, self._check_stale, clock=steady)
+        self._diag_timer = self.create_timer(float(gp('diagnostics_period_s').value), self._publish_diagnostics,
+                                             clock=steady)
+        self.get_logger().info(f'fine_controller: law {active} at {self._rate_hz:g} Hz, '
+                               f'{vmin:g}..{vmax:g} V around {vbias:g} V')
+
+    # -- parameters -----------------------------------------------------------------------------------------
+    def _declare_parameters(self) -> None:
+        self.declare_parameter('controller', 'hinf', ParameterDescriptor(
+            description=f'active control law, one of {", ".join(LAW_NAMES)}; switchable at run time (bumpless)',
+            additional_constraints=f'one of {list(LAW_NAMES)}'))
+        for name, (value, desc) in {
+            'rate_hz': _float_param(1000.0, 1.0, 20000.0, 'loop rate the laws are discretised for (Hz)',
+                                    read_only=True),
+            'voltage_min': _float_param(0.0, 0.0, 10.0, 'lowest amplifier command (V)', read_only=True),
+            'voltage_max': _float_param(10.0, 0.0, 10.0, 'highest amplifier command (V)', read_only=True),
+            'voltage_bias': _float_param(5.0, 0.0, 10.0, 'operating-point voltage of every leg (V)', read_only=True),
+            'stale_timeout_s': _float_param(0.05, 0.001, 10.0, 'pose older than this (steady time) is stale (s)',
+                                            read_only=False),
+            'diagnostics_period_s': _float_param(1.0, 0.05, 60.0, 'period of /diagnostics (s)', read_only=True),
+        }.items():
+            self.declare_parameter(name, value, desc)
+        self.declare_parameter('design_options', '{}', ParameterDescriptor(
+            description='JSON object of design_laws options (tau_c_s, derivative_filter_n, integral_rule, '
+                        'antiwindup_rho); read-only', read_only=True))
+
+    def _stale_timeout_s(self) -> float:
+        return float(self.get_parameter('stale_timeout_s').value)
+
+    def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """Reject with a reason; no side effects (rclpy already enforced types, ranges and read-only)."""
+        for p in params:
+            if p.name == 'controller':
+                if p.type_ != Parameter.Type.STRING or p.value not in self._ctl.laws:
+                    return SetParametersResult(successful=False, reason=(
+                        f'controller must be one of {sorted(self._ctl.laws)}, got {p.value!r}; '
+                        f'the active law stays {self._ctl.active}'))
+            elif p.type_ == Parameter.Type.DOUBLE and not math.isfinite(p.value):
+                return SetParametersResult(successful=False, reason=f'{p.name} must be finite, got {p.value!r}')
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params: list[Parameter]) -> None:
+        for p in params:
+            if p.name == 'controller' and p.value != self._ctl.active:
+                old = self._ctl.active
+                self._ctl.switch(p.value)
+                self._switches += 1
+                self.get_logger().info(f'control law switched {old} -> {p.value} (bumpless)')
+            elif p.name == 'stale_timeout_s' and hasattr(self, '_stale_timer'):
+                self._stale_timer.timer_period_ns = int(p.value / 4.0 * 1e9)
+
+    # -- commands -------------------------------------------------------------------------------------------
+    def _on_pose_cmd(self, msg: PoseStamped) -> None:
+        try:
+            if msg.header.frame_id not in ('', FRAME_BASE):
+                raise InvalidInputError(f'pose_cmd frame_id must be {FRAME_BASE!r}, got {msg.header.frame_id!r}')
+            pose = pose_from_msg(msg.pose, what='pose_cmd.pose')
+            problem = self._stroke.violation(pose)
+            if problem:
+                raise InvalidInputError(problem)
+        except InvalidInputError as exc:
+            self._cmd_rejected += 1
+            self._last_problem = f'pose_cmd rejected: {exc}'
+            self.get_logger().warning(f'pose_cmd rejected: {exc}')
+            self._publish_diagnostics()
+            return
+        key = (stamp_to_ns(msg.header.stamp), self._arrivals)
+        self._arrivals += 1
+        bisect.insort(self._queue, (key[0], key[1], pose), key=lambda item: (item[0], item[1]))
+        self._cmd_accepted += 1
+        self._publish_diagnostics()  # reported at once: the lockstep simulator waits for the schedule
+
+    # -- the loop -------------------------------------------------------------------------------------------
+    def _on_pose(self, msg: PoseStamped) -> None:
+        arrival = time.monotonic()
+        if self._last_arrival is not None:
+            self._period.add(arrival - self._last_arrival)
+        self._last_arrival = arrival
+        if self._stale:
+            self._stale = False
+            self.get_logger().info('pose samples resumed')
+        self._samples += 1
+        t_ns = stamp_to_ns(msg.header.stamp)
+        while self._queue and self._queue[0][0] <= t_ns:
+            self._reference = self._queue.pop(0)[2]
+        try:
+            measurement = pose_from_msg(msg.pose)
+        except InvalidInputError as exc:
+            measurement = None
+            self._held_invalid += 1
+            self._last_problem = f'pose sample held: {exc}'
+            self.get_logger().warning(f'pose sample held: {exc}', throttle_duration_sec=1.0)
+        if measurement is None:
+            volts = self._ctl.hold()
+        else:
+            volts = self._ctl.step(self._reference, measurement)
+        self._pub.publish(voltage_msg(volts))
+        self._published += 1
+        now_ns = self.get_clock().now().nanoseconds
+        self._latency.add((now_ns - t_ns) * 1e-9)
+
+    def _check_stale(self) -> None:
+        if self._last_arrival is None or self._stale:
+            return
+        if time.monotonic() - self._last_arrival > self._stale_timeout_s():
+            self._stale = True
+            self.get_logger().warning(f'pose stale (no sample for {self._stale_timeout_s():g} s): holding '
+                                      f'{np.round(self._ctl.last_output, 4).tolist()} V, not integrating')
+
+    def _publish_diagnostics(self) -> None:
+        period, latency = self._period.summary(), self._latency.summary()
+        if self._last_arrival is None:
+            level, text = diag.STALE, 'waiting for the first pose sample'
+        elif self._stale:
+            level, text = diag.WARN, 'pose stale: output held'
+        elif self._last_problem:
+            level, text = diag.WARN, self._last_problem
+        else:
+            level, text = diag.OK, f'running {self._ctl.active}'
+        values = {
+            'active_law': self._ctl.active,
+            'rate_hz': self._rate_hz,
+            'samples': self._samples,
+            'commands_published': self._published,
+            'loop_period_p50_s': period['p50'], 'loop_period_p99_s': period['p99'],
+            'loop_period_max_s': period['max'],
+            'latency_p50_s': latency['p50'], 'latency_p99_s': latency['p99'], 'latency_max_s': latency['max'],
+            'saturation_count': int(self._ctl.saturation_count),
+            'rejected_samples': int(self._ctl.rejected_count) + self._held_invalid,
+            'pose_cmd_accepted': self._cmd_accepted,
+            'pose_cmd_rejected': self._cmd_rejected,
+            'pose_cmd_queued': len(self._queue),
+            'law_switches': self._switches,
+            'stale': str(self._stale).lower(),
+            'last_output_v': json.dumps([float(v) for v in self._ctl.last_output]),
+        }
+        self._last_problem = ''
+        status = diag.status(self.get_fully_qualified_name(), level, text, values)
+        self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), [status]))
+
+
+def _limits_problem(vmin: float, vmax: float, vbias: float) -> str:
+    if not (vmin < vmax and vmin <= vbias <= vmax):
+        return (f'need voltage_min < voltage_max with voltage_bias between them, got min={vmin}, '
+                f'bias={vbias}, max={vmax}')
+    return ''
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node (Jazzy idiom: spin until Ctrl-C or external shutdown)."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = FineController()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except MicroPlatformError as exc:
+        print(f'fine_controller: {exc}', flush=True)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

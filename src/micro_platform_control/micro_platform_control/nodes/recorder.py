@@ -1,0 +1,186 @@
+"""recorder node: records the graph's topics into a rosbag2 bag directory (SPEC section 6).
+
+Wiring only; the file format is :class:`micro_platform_control.bag.writer.BagWriter`. Every topic is taken as
+serialized CDR (``raw=True`` subscriptions, no decode/encode) and written with log time = this node's clock
+(the simulated time under ``use_sim_time``); the publish time is set to the log time.
+
+Parameters: ``out`` (bag directory, required, must not exist or be empty), ``topics`` (names relative to the
+namespace or absolute; default the contract's five), ``run_metadata`` (JSON object stored as the MCAP metadata
+record ``micro_platform_run``: controller, loop_rate_hz, gains/params as JSON text, software version; the
+recorder adds ``software_version`` and ``recorder_started_ns`` itself), ``flush_period_s`` (steady time; every
+period the chunk in progress is flushed, so a kill loses at most that much or one chunk).
+
+QoS: reliable subscriptions (volatile, so they match every publisher of the topic) with deep queues; each
+channel's ``offered_qos_profiles`` is the publishers' QoS as seen on the live graph when the topic is added.
+Topics of the contract have known types and are subscribed at start; other topics are subscribed once their
+type shows up on the graph. The bag is closed (summary, rosbag2 record, final metadata.yaml) on shutdown.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import time
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+import micro_platform_control
+from micro_platform_control.bag.writer import BagWriter, qos_profile_dict
+from micro_platform_control.errors import InvalidInputError, MicroPlatformError
+
+__all__ = ['Recorder', 'main', 'DEFAULT_TOPICS', 'CONTRACT_TYPES']
+
+#: What ``micro-platform run`` records (SPEC section 3).
+DEFAULT_TOPICS = ['pose_cmd', 'pose', 'scales', 'fine/voltage_cmd', '/diagnostics']
+#: Known types of the contract's topics (by their name relative to the namespace, or absolute).
+CONTRACT_TYPES = {
+    'pose_cmd': 'geometry_msgs/msg/PoseStamped',
+    'pose': 'geometry_msgs/msg/PoseStamped',
+    'scales': 'sensor_msgs/msg/JointState',
+    'fine/voltage_cmd': 'std_msgs/msg/Float64MultiArray',
+    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+    '/clock': 'rosgraph_msgs/msg/Clock',
+}
+
+_RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+_CLOCK_RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                               reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+
+
+def get_message(type_name: str) -> Any:
+    """The Python class of a ROS message type ``pkg/msg/Type`` (rosidl_runtime_py is not on PyPI)."""
+    parts = type_name.split('/')
+    if len(parts) != 3 or parts[1] != 'msg':
+        raise InvalidInputError(f'message type must look like pkg/msg/Type, got {type_name!r}')
+    try:
+        return getattr(importlib.import_module(f'{parts[0]}.msg'), parts[2])
+    except (ImportError, AttributeError):
+        raise InvalidInputError(f'message type {type_name} is not installed') from None
+
+
+def _software_version() -> str:
+    return getattr(micro_platform_control, '__version__', None) or _dist_version()
+
+
+def _dist_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version('micro_platform_control')
+    except Exception:  # not installed (source tree): the setup.py version
+        return '0.1.0+source'
+
+
+class Recorder(Node):
+    """The recorder node (module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('recorder', **kwargs)
+        self.declare_parameter('out', '', ParameterDescriptor(description='bag directory to create', read_only=True))
+        self.declare_parameter('topics', DEFAULT_TOPICS, ParameterDescriptor(
+            description='topics to record (relative to the namespace or absolute)', read_only=True))
+        self.declare_parameter('run_metadata', '{}', ParameterDescriptor(
+            description='JSON object stored as the MCAP metadata record micro_platform_run', read_only=True))
+        self.declare_parameter('flush_period_s', 0.5, ParameterDescriptor(
+            description='steady-time period of flushing the chunk in progress (s)', read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0, step=0.0)]))
+        out = str(self.get_parameter('out').value)
+        if not out:
+            raise InvalidInputError('recorder needs the parameter out (bag directory), e.g. -p out:=bags/run1')
+        try:
+            run_meta = json.loads(self.get_parameter('run_metadata').value or '{}')
+        except json.JSONDecodeError as exc:
+            raise InvalidInputError(f'run_metadata is not valid JSON: {exc}') from None
+        if not isinstance(run_meta, dict):
+            raise InvalidInputError('run_metadata must be a JSON object')
+        self.bag = BagWriter(out)
+        run_meta.setdefault('software_version', _software_version())
+        run_meta['recorder_started_ns'] = str(self.get_clock().now().nanoseconds)
+        self.bag.add_metadata('micro_platform_run', run_meta)
+        self._pending: dict[str, str | None] = {}
+        for name in self.get_parameter('topics').value:
+            full = self.resolve_topic_name(name)
+            known = CONTRACT_TYPES.get(name) or CONTRACT_TYPES.get(full)
+            self._pending[full] = known
+        self._subs: dict[str, Any] = {}
+        self.received = 0
+        self.get_logger().info(f'recording {sorted(self._pending)} into {out}')
+        self._subscribe_known()
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.1, self._discover, clock=steady)
+        self.create_timer(float(self.get_parameter('flush_period_s').value), self.bag.flush, clock=steady)
+
+    def _subscribe_known(self) -> None:
+        for topic, type_name in list(self._pending.items()):
+            if type_name is not None:
+                self._subscribe(topic, type_name)
+
+    def _discover(self) -> None:
+        if not any(t is None for t in self._pending.values()):
+            return
+        graph = dict(self.get_topic_names_and_types())
+        for topic, type_name in list(self._pending.items()):
+            if type_name is None and graph.get(topic):
+                self._subscribe(topic, graph[topic][0])
+
+    def _subscribe(self, topic: str, type_name: str) -> None:
+        msg_type = get_message(type_name)
+        qos = _CLOCK_RECORD_QOS if topic == '/clock' else _RECORD_QOS
+        self._subs[topic] = self.create_subscription(
+            msg_type, topic, lambda data, topic=topic, type_name=type_name: self._on_message(topic, type_name, data),
+            qos, raw=True)
+        del self._pending[topic]
+
+    def _offered_qos(self, topic: str) -> list[dict[str, Any]]:
+        profiles = []
+        for info in self.get_publishers_info_by_topic(topic):
+            q = info.qos_profile
+            profiles.append(qos_profile_dict(
+                reliability=q.reliability.name.lower(), durability=q.durability.name.lower(),
+                history=q.history.name.lower(), depth=int(q.depth), liveliness=q.liveliness.name.lower()))
+        return profiles
+
+    def _on_message(self, topic: str, type_name: str, data: bytes) -> None:
+        log_ns = self.get_clock().now().nanoseconds
+        if not self.bag.has_topic(topic):
+            self.bag.add_topic(topic, type_name, offered_qos_profiles=self._offered_qos(topic))
+        self.bag.write(topic, data, log_time_ns=log_ns, publish_time_ns=log_ns)
+        self.received += 1
+
+    def close(self) -> None:
+        """Finish the bag (idempotent)."""
+        self.bag.close()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Record until Ctrl-C / SIGTERM / external shutdown, then close the bag (Jazzy idiom)."""
+    rclpy.init(args=args)  # rclpy's handlers turn SIGINT and SIGTERM into an external shutdown
+    node = None
+    code = 0
+    try:
+        node = Recorder()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except MicroPlatformError as exc:
+        print(f'recorder: {exc}', flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            started = time.monotonic()
+            node.close()
+            print(f'recorder: bag closed ({node.received} messages, {time.monotonic() - started:.3f} s)', flush=True)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,348 @@
+"""The project's own launcher: starts the node graph as separate processes, without ``ros2 launch``.
+
+Used by ``micro-platform run`` and by the multi-process tests. Each node is ``sys.executable -m <module>
+--ros-args -r __ns:=/platform -r __node:=<name> --params-file <config yaml> --params-file <overrides yaml>``,
+in its own session (so a terminal's Ctrl-C reaches only the launcher, which then stops the nodes in order).
+The environment of every child: ``ROS_DOMAIN_ID`` (a free id unless one is given),
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless set, ``PYTHONPATH`` as given, and the rest inherited.
+
+Stopping (:meth:`Graph.stop`): SIGINT to every node (the recorder last, so it records to the end), then
+SIGTERM after ``timeout_s`` and SIGKILL after another ``timeout_s``; every process is waited for, so none is
+left behind. Only the launcher's own children are signalled, by pid.
+
+The standard simulator graph (:func:`sim_graph`) uses the parameter files in ``config/`` that the launch files
+for a real Jazzy install use too (``sim_steps.launch.py``), plus per-run overrides.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator, Mapping, Sequence
+
+import yaml
+
+from micro_platform_control.errors import MicroPlatformError
+
+__all__ = [
+    'NAMESPACE',
+    'NodeSpec',
+    'Graph',
+    'GraphError',
+    'free_domain_id',
+    'config_file',
+    'sim_graph',
+]
+
+#: Namespace of every node of the graph (SPEC section 3).
+NAMESPACE = '/platform'
+
+
+class GraphError(MicroPlatformError, RuntimeError):
+    """A node of the graph failed to start, died, or the graph did not finish in time."""
+
+
+@dataclass
+class NodeSpec:
+    """One node process.
+
+    Attributes
+    ----------
+    name : str
+        Node name (= executable name).
+    module : str
+        Python module with ``main()`` run as ``python -m module``.
+    params : dict
+        Parameter overrides (written to a params file, so strings, lists and JSON text stay what they are).
+    param_files : list of path
+        Parameter YAML files applied before ``params`` (e.g. ``config/*.yaml``).
+    use_sim_time : bool
+        Run on ``/clock``.
+    """
+
+    name: str
+    module: str
+    params: dict[str, Any] = field(default_factory=dict)
+    param_files: list[Path] = field(default_factory=list)
+    use_sim_time: bool = False
+
+
+def _port_free(port: int) -> bool:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind(('0.0.0.0', port))
+        return True
+    except OSError as exc:
+        return exc.errno != errno.EADDRINUSE
+    finally:
+        sock.close()
+
+
+@contextlib.contextmanager
+def _nothing() -> Iterator[None]:
+    yield
+
+
+def free_domain_id(candidates: Sequence[int] = tuple(range(200, 233)), *, lock_dir: Path | None = None
+                   ) -> tuple[int, Any]:
+    """A ROS_DOMAIN_ID no DDS participant on this host uses, and a lock that reserves it.
+
+    A domain is taken if the first participant's unicast discovery port (RTPS: 7400 + 250 d + 10) is bound.
+    The returned lock (an open file with an exclusive ``flock``) keeps parallel launchers on this host from
+    picking the same id; keep it open for the run (it is released when closed or the process ends).
+
+    Raises
+    ------
+    GraphError
+        If every candidate is taken.
+    """
+    lock_root = lock_dir if lock_dir is not None else Path(tempfile.gettempdir())
+    for d in candidates:
+        if not 0 <= d <= 232:
+            continue
+        lock = open(lock_root / f'micro_platform_domain_{d}.lock', 'w')  # noqa: SIM115 (returned to caller)
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            lock.close()
+            continue
+        if _port_free(7400 + 250 * d + 10) and _port_free(7400 + 250 * d + 11):
+            return d, lock
+        lock.close()
+    raise GraphError(f'no free ROS_DOMAIN_ID among {list(candidates)[0]}..{list(candidates)[-1]}; '
+                     f'set ROS_DOMAIN_ID yourself')
+
+
+def config_file(package: str, name: str) -> Path:
+    """``config/<name>`` of ``package``: from the ament index / install prefix if there, else the source tree."""
+    candidates = []
+    for prefix in [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p] + [sys.prefix]:
+        candidates.append(Path(prefix) / 'share' / package / 'config' / name)
+    here = Path(__file__).resolve()
+    candidates.append(here.parents[2] / package / 'config' / name)  # src/<package>/config in the source tree
+    candidates.append(here.parents[1] / 'config' / name)
+    source = here.parents[2] / package / 'config' / name
+    if source.is_file():  # prefer the source tree when running from it (tests, development)
+        return source
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise GraphError(f'parameter file config/{name} of {package} not found (looked in '
+                     f'{", ".join(str(c) for c in candidates)})')
+
+
+class Graph:
+    """A set of node processes on one ROS domain (module docstring).
+
+    Parameters
+    ----------
+    specs : sequence of NodeSpec
+        Started in this order; stopped in reverse order except that ``recorder`` goes last.
+    domain_id : int, optional, keyword-only
+        ROS_DOMAIN_ID; default: ``$ROS_DOMAIN_ID`` if set, else :func:`free_domain_id`.
+    domain_candidates : sequence of int, keyword-only
+        Where to look for a free id.
+    log_dir : path, optional, keyword-only
+        Per-node stdout/stderr logs and params files (default: a temporary directory).
+    env : mapping, optional, keyword-only
+        Extra environment for the children.
+    """
+
+    def __init__(self, specs: Sequence[NodeSpec], *, domain_id: int | None = None,
+                 domain_candidates: Sequence[int] = tuple(range(200, 233)), log_dir: Path | None = None,
+                 env: Mapping[str, str] | None = None) -> None:
+        self.specs = list(specs)
+        self._lock = None
+        if domain_id is None and os.environ.get('ROS_DOMAIN_ID'):
+            domain_id = int(os.environ['ROS_DOMAIN_ID'])
+        if domain_id is None:
+            domain_id, self._lock = free_domain_id(domain_candidates)
+        self.domain_id = int(domain_id)
+        self._tmp = None
+        if log_dir is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix='micro_platform_graph_')
+            log_dir = Path(self._tmp.name)
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.env = dict(os.environ)
+        self.env['ROS_DOMAIN_ID'] = str(self.domain_id)
+        self.env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        self.env.pop('ROS_LOCALHOST_ONLY', None)
+        self.env['PYTHONUNBUFFERED'] = '1'
+        if env:
+            self.env.update(env)
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._logs: dict[str, Any] = {}
+
+    # -- life cycle -----------------------------------------------------------------------------------------
+    def command(self, spec: NodeSpec) -> list[str]:
+        """The command line of one node (params files written to the log directory)."""
+        params = dict(spec.params)
+        if spec.use_sim_time:
+            params['use_sim_time'] = True
+        overrides = self.log_dir / f'{spec.name}.params.yaml'
+        overrides.write_text(yaml.safe_dump({f'{NAMESPACE}/{spec.name}': {'ros__parameters': params}}),
+                             encoding='utf-8')
+        cmd = [sys.executable, '-m', spec.module, '--ros-args', '-r', f'__ns:={NAMESPACE}',
+               '-r', f'__node:={spec.name}']
+        for f in spec.param_files:
+            cmd += ['--params-file', str(f)]
+        cmd += ['--params-file', str(overrides)]
+        return cmd
+
+    def start(self) -> None:
+        """Start every node (in order)."""
+        for spec in self.specs:
+            self.start_node(spec)
+
+    def start_node(self, spec: NodeSpec) -> subprocess.Popen:
+        """Start one node; its output goes to ``<log_dir>/<name>.log``."""
+        if spec.name in self.procs and self.procs[spec.name].poll() is None:
+            raise GraphError(f'node {spec.name} is already running')
+        log = open(self.log_dir / f'{spec.name}.log', 'ab')  # noqa: SIM115 (closed in stop())
+        self._logs[spec.name] = log
+        proc = subprocess.Popen(self.command(spec), env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+        self.procs[spec.name] = proc
+        return proc
+
+    def log_text(self, name: str) -> str:
+        """What a node printed so far."""
+        path = self.log_dir / f'{name}.log'
+        return path.read_text(encoding='utf-8', errors='replace') if path.exists() else ''
+
+    def poll(self) -> dict[str, int | None]:
+        """Return code per node (None while running)."""
+        return {name: p.poll() for name, p in self.procs.items()}
+
+    def wait_for_exit(self, name: str, *, timeout_s: float, fail_on_death: bool = True) -> int:
+        """Wait until node ``name`` exits; returns its code.
+
+        Raises
+        ------
+        GraphError
+            On timeout, or (``fail_on_death``) when another node exits with an error first.
+        """
+        deadline = time.monotonic() + timeout_s
+        proc = self.procs[name]
+        while True:
+            try:
+                return proc.wait(timeout=0.1)
+            except subprocess.TimeoutExpired:
+                pass
+            if fail_on_death:
+                for other, code in self.poll().items():
+                    if other != name and code not in (None, 0):
+                        raise GraphError(f'node {other} exited with code {code} before {name} finished:\n'
+                                         f'{self.log_text(other)[-2000:]}')
+            if time.monotonic() > deadline:
+                raise GraphError(f'node {name} did not finish within {timeout_s:g} s')
+
+    def stop_node(self, name: str, *, timeout_s: float = 5.0) -> int:
+        """SIGINT, then SIGTERM, then SIGKILL (each after ``timeout_s``); returns the exit code."""
+        proc = self.procs[name]
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if proc.poll() is not None:
+                break
+            with contextlib.suppress(ProcessLookupError):
+                proc.send_signal(sig)
+            try:
+                proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                continue
+        code = proc.wait()
+        log = self._logs.pop(name, None)
+        if log is not None:
+            log.close()
+        return code
+
+    def stop(self, *, timeout_s: float = 5.0) -> dict[str, int]:
+        """Stop every node (all but the recorder at once, then the recorder); returns the exit codes."""
+        names = [n for n in reversed(list(self.procs)) if n != 'recorder']
+        for name in names:  # signal all first, so they shut down in parallel
+            proc = self.procs[name]
+            if proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    proc.send_signal(signal.SIGINT)
+        codes = {name: self.stop_node(name, timeout_s=timeout_s) for name in names}
+        if 'recorder' in self.procs:
+            codes['recorder'] = self.stop_node('recorder', timeout_s=timeout_s)
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
+        return codes
+
+    def __enter__(self) -> Graph:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> bool:
+        self.stop()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+        return False
+
+
+def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_mode: str = 'lockstep',
+              experiment: str = 'steps', experiment_file: str = '', duration_s: float | None = None,
+              rate_hz: float = 1000.0, seed: int = 0, extra_params: Mapping[str, Mapping[str, Any]] | None = None,
+              include: Sequence[str] = ('plant_simulator', 'kinematics', 'fine_controller', 'experiment', 'recorder'),
+              ) -> list[NodeSpec]:
+    """The simulator graph of ``micro-platform run`` (and ``sim_steps.launch.py``) as NodeSpecs.
+
+    In lockstep the simulator waits for: kinematics and the recorder on ``scales``, the controller and the
+    recorder on ``pose`` and ``fine/voltage_cmd`` (2 each, 1 without a recorder), the controller's command
+    publisher and kinematics' pose publisher, and the experiment's delivered schedule; it runs for the
+    schedule's duration (``duration_s`` overrides) and exits.
+    """
+    from micro_platform_sim.experiment import schedule_for
+
+    schedule = schedule_for(experiment, experiment_file)
+    duration = float(duration_s) if duration_s is not None else schedule.duration_s
+    lockstep = clock_mode == 'lockstep'
+    rec = 1 if 'recorder' in include else 0
+    has = {n: (n in include) for n in ('kinematics', 'fine_controller', 'experiment')}
+    extra = {k: dict(v) for k, v in (extra_params or {}).items()}
+    sim_params: dict[str, Any] = {
+        'clock_mode': clock_mode, 'rate_hz': float(rate_hz), 'duration_s': duration, 'seed': int(seed),
+        'wait_subscribers': [f'scales:{int(has["kinematics"]) + rec}', f'pose:{int(has["fine_controller"]) + rec}',
+                             f'fine/voltage_cmd:{1 + rec}'],
+        'wait_publishers': [f'fine/voltage_cmd:{int(has["fine_controller"])}', f'pose:{int(has["kinematics"])}'],
+        'wait_for_experiment': bool(has['experiment'] and lockstep),
+    }
+    specs = [
+        NodeSpec('plant_simulator', 'micro_platform_sim.plant_simulator',
+                 {**sim_params, **extra.get('plant_simulator', {})},
+                 [config_file('micro_platform_sim', 'plant_simulator.yaml')], use_sim_time=False),
+        NodeSpec('kinematics', 'micro_platform_control.nodes.kinematics', dict(extra.get('kinematics', {})),
+                 [], use_sim_time=lockstep),
+        NodeSpec('fine_controller', 'micro_platform_control.nodes.fine_controller',
+                 {'controller': controller, 'rate_hz': float(rate_hz), **extra.get('fine_controller', {})},
+                 [config_file('micro_platform_control', 'fine_controller.yaml')], use_sim_time=lockstep),
+        NodeSpec('experiment', 'micro_platform_sim.experiment',
+                 {'experiment': experiment, 'experiment_file': experiment_file,
+                  'min_subscribers': int(has['fine_controller']) + rec, **extra.get('experiment', {})},
+                 [config_file('micro_platform_sim', 'experiment.yaml')], use_sim_time=lockstep),
+    ]
+    if rec:
+        if out is None:
+            raise GraphError('the recorder needs an output directory (out=)')
+        run_meta = {'controller': controller, 'loop_rate_hz': float(rate_hz), 'clock_mode': clock_mode,
+                    'experiment': experiment_file or experiment, 'seed': int(seed),
+                    'params': json.dumps({k: v for k, v in extra.items()}, sort_keys=True),
+                    'gains': json.dumps(extra.get('fine_controller', {}).get('design_options', '{}'))}
+        specs.append(NodeSpec('recorder', 'micro_platform_control.nodes.recorder',
+                              {'out': str(out), 'run_metadata': json.dumps(run_meta), **extra.get('recorder', {})},
+                              [], use_sim_time=lockstep))
+    return [s for s in specs if s.name in include]

@@ -1,0 +1,354 @@
+"""plant_simulator node: the simulated fine stage, a drop-in for the hardware bridge (SPEC section 3).
+
+Subscribes ``fine/voltage_cmd`` (Float64MultiArray, absolute V) and publishes ``scales`` (JointState, m,
+stamp = sample time) exactly as the bridge does; the plant is :class:`micro_platform_control.simulation.
+PlantSimulator` (exact ZOH of eq. 8) read through :func:`micro_platform_control.kinematics.scales_from_pose`.
+
+Two clock modes (parameter ``clock_mode``):
+
+``realtime``
+    A steady-clock timer at ``rate_hz``: each tick publishes the sample ``y_k`` stamped with the wall clock,
+    then advances the plant one period holding the newest command received (as hardware: the command for
+    sample k reaches the plant at k + 1 or later). A command gap longer than ``command_timeout_s`` is reported
+    (WARN) while the last command is held; late/missed samples are counted.
+``lockstep``
+    The simulator owns time: it publishes ``/clock`` (t_k = k / rate_hz) and every other node runs with
+    ``use_sim_time``. It publishes sample k, waits for the controller's answer to it, advances with that
+    command (zero computation delay: scales_k -> pose_k -> volts_k, then the plant moves with volts_k held),
+    and only then publishes sample k + 1. Answers are paired with samples by count (the controller publishes
+    exactly one command per pose sample; Float64MultiArray has no header). If no answer comes within
+    ``command_timeout_s`` (steady time) the last command is held for that sample, the timeout is counted and
+    reported, and an answer arriving later is discarded as late. Before sample 0 it waits until the graph is
+    connected (``wait_subscribers`` / ``wait_publishers``: ``"topic:count"`` entries checked on the live
+    graph, and, with ``wait_for_experiment``, until the experiment reported its schedule as published and the
+    fine controller reported (``/diagnostics``) having received that many pose commands), so a lockstep run
+    is exactly reproducible.
+
+The run ends after ``duration_s`` of simulated time (0: never); the node then exits.
+Bad input: a command with a wrong size or a non-finite value is rejected (counted, the last command stays).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from micro_platform_control.errors import InvalidInputError, MicroPlatformError
+from micro_platform_control.kinematics import scales_from_pose
+from micro_platform_control.nodes import diagnostics as diag
+from micro_platform_control.nodes.conversions import (
+    CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, ns_to_stamp, scales_msg, volts_from_msg)
+from micro_platform_control.simulation import NonIdealities, PlantSimulator
+
+__all__ = ['PlantSimulatorNode', 'main', 'parse_count_spec']
+
+CLOCK_MODES = ('realtime', 'lockstep')
+
+
+def parse_count_spec(entries: list[str]) -> list[tuple[str, int]]:
+    """``['scales:2', 'pose']`` -> ``[('scales', 2), ('pose', 1)]``; raises InvalidInputError when malformed."""
+    out = []
+    for entry in entries:
+        if not entry:
+            continue
+        topic, _, count = entry.partition(':')
+        try:
+            n = int(count) if count else 1
+        except ValueError:
+            raise InvalidInputError(f'graph wait entry {entry!r} must be "topic:count" with an integer count') from None
+        if not topic or n < 0:
+            raise InvalidInputError(f'graph wait entry {entry!r} must be "topic:count" with count >= 0')
+        out.append((topic, n))
+    return out
+
+
+def _range(lo: float, hi: float) -> list[FloatingPointRange]:
+    return [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+
+
+class PlantSimulatorNode(Node):
+    """The plant simulator node (module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('plant_simulator', **kwargs)
+        d = self.declare_parameter
+        ro = dict(read_only=True)
+        d('clock_mode', 'realtime', ParameterDescriptor(description='realtime | lockstep',
+                                                        additional_constraints=str(list(CLOCK_MODES)), **ro))
+        d('rate_hz', 1000.0, ParameterDescriptor(description='sample rate (Hz)', floating_point_range=_range(1.0, 20000.0), **ro))
+        d('duration_s', 0.0, ParameterDescriptor(description='simulated time after which the node exits (s); 0 = never',
+                                                 floating_point_range=_range(0.0, 1e6), **ro))
+        d('voltage_bias', 5.0, ParameterDescriptor(description='operating-point voltage (V)', floating_point_range=_range(0.0, 10.0), **ro))
+        d('saturate', True, ParameterDescriptor(description='clamp inputs to 0..10 V like the amplifier', **ro))
+        d('input_delay_samples', 0, ParameterDescriptor(description='transport delay (samples)',
+                                                        integer_range=[IntegerRange(from_value=0, to_value=1000, step=1)], **ro))
+        d('hysteresis', False, ParameterDescriptor(description='Bouc-Wen piezo hysteresis on', **ro))
+        d('noise_std', [0.0, 0.0, 0.0], ParameterDescriptor(description='output noise std (m, m, rad)', **ro))
+        d('quantisation', [0.0, 0.0, 0.0], ParameterDescriptor(description='output quantisation (m, m, rad)', **ro))
+        d('seed', 0, ParameterDescriptor(description='noise seed', **ro))
+        d('command_timeout_s', 0.5, ParameterDescriptor(
+            description='steady time without a command before holding (lockstep: per sample) (s)',
+            floating_point_range=_range(1e-4, 60.0), **ro))
+        d('start_timeout_s', 60.0, ParameterDescriptor(description='lockstep: longest wait for the graph (s)',
+                                                       floating_point_range=_range(0.1, 3600.0), **ro))
+        d('wait_subscribers', ['scales:1'], ParameterDescriptor(description='lockstep: "topic:count" subscribers to wait for', **ro))
+        d('wait_publishers', ['fine/voltage_cmd:1'], ParameterDescriptor(description='lockstep: "topic:count" publishers to wait for', **ro))
+        d('wait_for_experiment', False, ParameterDescriptor(description='lockstep: wait for the experiment schedule', **ro))
+
+        gp = lambda name: self.get_parameter(name).value  # noqa: E731
+        self.mode = str(gp('clock_mode'))
+        if self.mode not in CLOCK_MODES:
+            raise InvalidInputError(f'clock_mode must be one of {list(CLOCK_MODES)}, got {self.mode!r}')
+        rate = float(gp('rate_hz'))
+        self.dt_ns = int(round(1e9 / rate))
+        self.dt_s = self.dt_ns * 1e-9
+        duration = float(gp('duration_s'))
+        self.n_samples = int(round(duration / self.dt_s)) if duration > 0 else None
+        noise = [float(v) for v in gp('noise_std')]
+        quant = [float(v) for v in gp('quantisation')]
+        if len(noise) != 3 or len(quant) != 3:
+            raise InvalidInputError('noise_std and quantisation need 3 values (m, m, rad)')
+        nonideal = NonIdealities(saturate=bool(gp('saturate')), input_delay_samples=int(gp('input_delay_samples')),
+                                 hysteresis=(_hysteresis() if gp('hysteresis') else None),
+                                 noise_std=tuple(noise), quantisation=tuple(quant), seed=int(gp('seed')))
+        self.sim = PlantSimulator(dt_s=self.dt_s, voltage_bias=float(gp('voltage_bias')), nonideal=nonideal)
+        self.command = np.full(3, float(gp('voltage_bias')))
+        self.command_timeout_s = float(gp('command_timeout_s'))
+        self.start_timeout_s = float(gp('start_timeout_s'))
+        self.wait_subscribers = parse_count_spec(list(gp('wait_subscribers')))
+        self.wait_publishers = parse_count_spec(list(gp('wait_publishers')))
+        self.wait_for_experiment = bool(gp('wait_for_experiment'))
+
+        self.done = False
+        self.started = False
+        self.k = 0                # index of the sample published last (lockstep: the one awaiting an answer)
+        self.answers = 0          # voltage messages received (lockstep pairing by count)
+        self.timeouts = 0
+        self.late = 0
+        self.invalid = 0
+        self.holding = False
+        self.experiment_ready = False
+        self.experiment_commands: int | None = None   # schedule length the experiment reported
+        self.controller_commands = 0                   # pose_cmd messages the controller reported receiving
+        self._sent_at = 0.0
+        self._last_cmd_at: float | None = None
+        self._t0 = time.monotonic()
+        self._tick_period = diag.WindowStats(5000)
+        self._last_tick: float | None = None
+        self._ticks_without_command = 0
+        self.missed = 0
+
+        self._scales_pub = self.create_publisher(JointState, 'scales', CONTROL_QOS)
+        self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS) if self.mode == 'lockstep' else None
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        self.create_subscription(Float64MultiArray, 'fine/voltage_cmd', self._on_command, CONTROL_QOS)
+        if self.wait_for_experiment:
+            self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, DIAGNOSTICS_QOS)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        if self.mode == 'realtime':
+            self.create_timer(self.dt_s, self._realtime_tick, clock=steady)
+            self.started = True
+        else:
+            self.create_timer(0.005, self._lockstep_watch, clock=steady)
+        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        self.get_logger().info(f'plant_simulator: {self.mode} at {rate:g} Hz'
+                               + (f' for {duration:g} s' if self.n_samples else ''))
+
+    # -- shared -------------------------------------------------------------------------------------------
+    def _publish_sample(self, t_ns: int) -> None:
+        readings = scales_from_pose(self.sim.output())
+        self._scales_pub.publish(scales_msg(readings, t_ns))
+
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        now = time.monotonic()
+        index = self.answers
+        self.answers += 1
+        try:
+            volts = volts_from_msg(msg)
+        except InvalidInputError as exc:
+            self.invalid += 1
+            self.get_logger().warning(f'command rejected, holding the last one: {exc}', throttle_duration_sec=1.0)
+            volts = None
+        if self.mode == 'realtime':
+            if volts is not None:
+                self.command = volts
+                self._last_cmd_at = now
+                self._ticks_without_command = 0
+                if self.holding:
+                    self.holding = False
+                    self.get_logger().info('commands resumed')
+            return
+        if not self.started or self.done:
+            return
+        if index < self.k:
+            self.late += 1
+            return
+        if volts is not None:
+            self.command = volts
+        self._last_cmd_at = now
+        self.holding = False
+        self._advance_lockstep()
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            if st.name.endswith('/experiment') and values.get('schedule_delivered') == 'true':
+                self.experiment_commands = int(values.get('commands', '0'))
+            elif st.name.endswith('/fine_controller'):
+                self.controller_commands = (int(values.get('pose_cmd_accepted', '0'))
+                                            + int(values.get('pose_cmd_rejected', '0')))
+        if self.experiment_commands is not None and self.controller_commands >= self.experiment_commands:
+            self.experiment_ready = True
+
+    # -- realtime -------------------------------------------------------------------------------------------
+    def _realtime_tick(self) -> None:
+        if self.done:
+            return
+        now = time.monotonic()
+        if self._last_tick is not None:
+            period = now - self._last_tick
+            self._tick_period.add(period)
+            if period > 1.5 * self.dt_s:
+                self.missed += int(round(period / self.dt_s)) - 1
+        self._last_tick = now
+        self._publish_sample(self.get_clock().now().nanoseconds)
+        ref = self._last_cmd_at if self._last_cmd_at is not None else self._t0
+        if now - ref > self.command_timeout_s and not self.holding:
+            self.holding = True
+            self.timeouts += 1
+            self.get_logger().warning(f'no command for {self.command_timeout_s:g} s: holding '
+                                      f'{np.round(self.command, 4).tolist()} V')
+        self.sim.advance(self.command)
+        self.k += 1
+        if self.n_samples is not None and self.k >= self.n_samples:
+            self._finish()
+
+    # -- lockstep -------------------------------------------------------------------------------------------
+    def graph_ready(self) -> tuple[bool, str]:
+        """Whether the lockstep run may start, and what it still waits for."""
+        for topic, n in self.wait_subscribers:
+            have = (self._scales_pub.get_subscription_count() if topic == 'scales' else self.count_subscribers(topic))
+            if have < n:
+                return False, f'{n} subscriber(s) on {topic} (have {have})'
+        for topic, n in self.wait_publishers:
+            have = self.count_publishers(topic)
+            if have < n:
+                return False, f'{n} publisher(s) on {topic} (have {have})'
+        if self.wait_for_experiment and not self.experiment_ready:
+            return False, 'the experiment schedule'
+        return True, ''
+
+    def _publish_lockstep_sample(self) -> None:
+        t_ns = self.k * self.dt_ns
+        self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(t_ns)))
+        self._sent_at = time.monotonic()
+        self._publish_sample(t_ns)
+
+    def _lockstep_watch(self) -> None:
+        if self.done:
+            return
+        now = time.monotonic()
+        if not self.started:
+            ready, waiting_for = self.graph_ready()
+            if ready:
+                self.started = True
+                self.get_logger().info('graph connected: lockstep run starts')
+                self._publish_lockstep_sample()
+            elif now - self._t0 > self.start_timeout_s:
+                self.get_logger().error(f'lockstep: graph not connected after {self.start_timeout_s:g} s '
+                                        f'(waiting for {waiting_for}); exiting')
+                self.exit_code = 3
+                self._finish()
+            return
+        if now - self._sent_at > self.command_timeout_s:
+            self.timeouts += 1
+            if not self.holding:
+                self.get_logger().warning(f'no command for sample {self.k} within {self.command_timeout_s:g} s: '
+                                          f'holding {np.round(self.command, 4).tolist()} V')
+            self.holding = True
+            self._advance_lockstep()
+
+    def _advance_lockstep(self) -> None:
+        self.sim.advance(self.command)
+        self.k += 1
+        if self.n_samples is not None and self.k >= self.n_samples:
+            self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(self.k * self.dt_ns)))
+            self._finish()
+            return
+        self._publish_lockstep_sample()
+
+    # -- end and diagnostics --------------------------------------------------------------------------------
+    def _finish(self) -> None:
+        self.done = True
+        self._publish_diagnostics()
+        self.get_logger().info(f'run finished after {self.k} samples ({self.timeouts} timeouts, '
+                               f'{self.late} late, {self.invalid} invalid commands)')
+
+    def _publish_diagnostics(self) -> None:
+        if self.holding:
+            level, text = diag.WARN, 'no command: holding the last one'
+        elif not self.started:
+            level, text = diag.STALE, 'waiting for the graph'
+        else:
+            level, text = diag.OK, f'{self.mode} running' if not self.done else 'finished'
+        period = self._tick_period.summary()
+        values = {
+            'clock_mode': self.mode,
+            'samples': self.k,
+            'sim_time_s': self.k * self.dt_s,
+            'commands_received': self.answers,
+            'command_timeouts': self.timeouts,
+            'late_commands': self.late,
+            'invalid_commands': self.invalid,
+            'missed_ticks': self.missed,
+            'holding': str(self.holding).lower(),
+            'tick_period_p50_s': period['p50'], 'tick_period_p99_s': period['p99'], 'tick_period_max_s': period['max'],
+            'command_v': '[' + ', '.join(f'{v:.6f}' for v in self.command) + ']',
+            'finished': str(self.done).lower(),
+        }
+        st = diag.status(self.get_fully_qualified_name(), level, text, values)
+        stamp = ns_to_stamp(self.k * self.dt_ns) if self.mode == 'lockstep' else self.get_clock().now().to_msg()
+        self._diag_pub.publish(diag.array(stamp, [st]))
+
+
+def _hysteresis() -> Any:
+    from micro_platform_control.simulation import BoucWenHysteresis
+
+    return BoucWenHysteresis()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node until the run ends, Ctrl-C or an external shutdown (Jazzy idiom)."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = PlantSimulatorNode()
+        while rclpy.ok() and not node.done:
+            rclpy.spin_once(node, timeout_sec=0.1)
+        code = getattr(node, 'exit_code', 0)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except MicroPlatformError as exc:
+        print(f'plant_simulator: {exc}', flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
