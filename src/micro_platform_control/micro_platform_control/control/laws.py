@@ -121,8 +121,12 @@ def _mixsyn_factory(norm: str, structure: str) -> Callable[[PlantParameters, Map
         d = synthesise(norm, params=params, structure=structure,  # type: ignore[arg-type]
                        gamma_factor=float(options['hinf_gamma_factor']))  # type: ignore[arg-type]
         name = norm if structure == 'per-axis' else f'{norm}_mimo'
-        details = {'axis_norms': list(d.axis_norms), 'rcond': list(d.rcond), 'structure': structure,
-                   'total_states': int(d.controller.nstates)}
+        details: dict[str, object] = {'axis_norms': list(d.axis_norms), 'rcond': list(d.rcond),
+                                      'structure': structure, 'total_states': int(d.controller.nstates)}
+        if d.gamma is not None:
+            factor = float(options['hinf_gamma_factor'])  # type: ignore[arg-type]
+            details['gamma_factor'] = factor
+            details['gamma_opt'] = d.gamma / factor
         return ContinuousDesign(name=name, controller=d.controller, order=d.order, variant=structure,
                                 gamma=d.gamma, h2_norm=d.h2_norm, closed_loop_poles=d.closed_loop_poles,
                                 details=details)

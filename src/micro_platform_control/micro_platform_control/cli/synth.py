@@ -1,0 +1,128 @@
+"""``micro-platform synth``: one synthesised law, its order, gamma / H2 norm, margins and closed-loop poles."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+
+from micro_platform_control.control.laws import DEFAULT_OPTIONS, LAW_REGISTRY, continuous_design, design_laws
+from micro_platform_control.control.robustness import discrete_closed_loop_matrix, loop_margins, spectral_radius
+from micro_platform_control.errors import InvalidInputError
+from micro_platform_control.plant import PlantParameters
+
+COMMAND = 'synth'
+HELP = 'synthesise a control law and print its order, gamma, margins and closed-loop poles'
+DESCRIPTION = """\
+Synthesise one law of the registry (default options reproduce the paper: PID with tau_c = 0.6 ms; H2 and
+H-infinity with the weights of eq. 13, per axis on G G(0)^-1) and print what it is.
+
+JSON (--json): {"controller", "order", "gamma", "h2_norm", "closed_loop_poles" (continuous design loop,
+rad/s, [[re, im], ...]), "margins" (sampled loop, loop-at-a-time at the plant input), "loop_rate_hz",
+plus "discrete_spectral_radius", "variant", "details", "assumptions"}.
+
+examples:
+  micro-platform synth --controller hinf
+  micro-platform synth --controller pid --loop-rate-hz 1000 --json
+"""
+
+
+def _positive(value: str) -> float:
+    number = float(value)
+    if not (math.isfinite(number) and number > 0):
+        raise argparse.ArgumentTypeError(f'must be a finite number > 0, got {value!r}')
+    return number
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``synth``."""
+    parser.add_argument('--controller', required=True, choices=sorted(LAW_REGISTRY), help='law to synthesise')
+    parser.add_argument('--json', action='store_true', help='print one JSON object (SPEC section 5)')
+    parser.add_argument('--loop-rate-hz', type=_positive, default=10000.0,
+                        help='loop rate for discretisation and margins (default 10000)')
+    parser.add_argument('--tau-c-s', type=_positive, default=DEFAULT_OPTIONS['tau_c_s'],
+                        help='PID: SIMC closed-loop time constant (default 6e-4 s)')
+    parser.add_argument('--derivative-filter-n', type=_positive, default=DEFAULT_OPTIONS['derivative_filter_n'],
+                        help='PID: derivative filter ratio N = tau_D / tau_F (default 10)')
+    parser.add_argument('--hinf-gamma-factor', type=_positive, default=DEFAULT_OPTIONS['hinf_gamma_factor'],
+                        help='H-infinity: controller at this multiple of the optimal gamma (default 1.05)')
+    parser.add_argument('--plots', metavar='DIR', help='write weights.png, controllers_bode.png into DIR')
+
+
+def _options(args: argparse.Namespace) -> dict[str, object]:
+    return {'tau_c_s': args.tau_c_s, 'derivative_filter_n': args.derivative_filter_n,
+            'hinf_gamma_factor': args.hinf_gamma_factor}
+
+
+def _clean(value: object) -> object:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, (np.floating, np.integer)):
+        return _clean(value.item())
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    return value
+
+
+def report(name: str, *, loop_rate_hz: float, **options: object) -> dict[str, object]:
+    """The ``synth --json`` object for one law."""
+    params = PlantParameters()
+    design = continuous_design(name, params=params, **options)
+    law = design_laws(loop_rate_hz=loop_rate_hz, params=params, names=(name,), **options)[name]
+    radius = spectral_radius(discrete_closed_loop_matrix(law, params))
+    margins = loop_margins(law, params).as_dict() if radius < 1.0 else {'note': 'sampled loop unstable'}
+    poles = sorted(design.closed_loop_poles, key=lambda p: (p.real, p.imag))
+    return _clean({
+        'controller': name, 'order': design.order, 'gamma': design.gamma, 'h2_norm': design.h2_norm,
+        'closed_loop_poles': [[float(p.real), float(p.imag)] for p in poles],
+        'margins': margins, 'loop_rate_hz': float(loop_rate_hz),
+        'discrete_spectral_radius': radius, 'discrete_stable': bool(radius < 1.0),
+        'variant': design.variant, 'law_states': int(law.n_states), 'details': dict(design.details),
+        'assumptions': {'discretisation': 'zoh', 'description': LAW_REGISTRY[name].description,
+                        **{k: options[k] for k in sorted(options)}},
+    })  # type: ignore[return-value]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Print the report (text or JSON); write plots if asked."""
+    options = _options(args)
+    rep = report(args.controller, loop_rate_hz=args.loop_rate_hz, **options)
+    if args.plots:
+        from micro_platform_control.control.plots import plot_controller_bode, plot_weights
+        plot_weights(args.plots)
+        plot_controller_bode(args.plots, **options)
+    if args.json:
+        print(json.dumps(rep))
+        return 0
+    print(f"controller {rep['controller']} ({rep['variant']}): {LAW_REGISTRY[args.controller].description}")
+    print(f"  order {rep['order']} per synthesised controller, {rep['law_states']} states in the 3x3 law")
+    if rep['gamma'] is not None:
+        print(f"  gamma (H-infinity norm of N) {rep['gamma']:.4f}")
+    if rep['h2_norm'] is not None:
+        print(f"  H2 norm of N - N(inf) {rep['h2_norm']:.4f}")
+    poles = rep['closed_loop_poles']
+    slow = sorted(poles, key=lambda p: abs(complex(p[0], p[1])))[:8]  # type: ignore[arg-type]
+    print('  slowest continuous closed-loop poles (rad/s): ' +
+          ', '.join(f'{p[0]:.4g}{p[1]:+.4g}j' for p in slow))
+    print(f"  sampled loop at {rep['loop_rate_hz']:g} Hz: spectral radius {rep['discrete_spectral_radius']:.6f} "
+          f"({'stable' if rep['discrete_stable'] else 'UNSTABLE'})")
+    margins = rep['margins']
+    if 'note' not in margins:  # type: ignore[operator]
+        m = margins  # type: ignore[assignment]
+        fmt = (lambda v, u: 'inf' if v is None else f'{v:.2f} {u}')
+        print(f"  margins (loop-at-a-time, plant input): GM {fmt(m['gain_margin_db'], 'dB')}, "
+              f"PM {fmt(m['phase_margin_deg'], 'deg')} at {fmt(m['crossover_rad_s'], 'rad/s')}, "
+              f"disk {m['disk_margin']:.3f} ({m['disk_gain_margin_db']:.2f} dB, {m['disk_phase_margin_deg']:.1f} deg)")
+    for key, value in rep['details'].items():  # type: ignore[union-attr]
+        print(f'  {key}: {value}')
+    if args.plots:
+        print(f'  plots written to {args.plots}')
+    return 0
+
+
+if __name__ == '__main__':  # pragma: no cover
+    raise SystemExit(InvalidInputError('run through micro-platform'))

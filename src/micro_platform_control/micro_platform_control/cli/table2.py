@@ -1,0 +1,98 @@
+"""``micro-platform table2``: the paper's Table II beside ours, with every assumption listed."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+from micro_platform_control.cli.synth import _clean, _positive
+from micro_platform_control.control.laws import DEFAULT_OPTIONS, LAW_REGISTRY
+from micro_platform_control.control.table2 import DEFAULT_TABLE_RATE_HZ, robustness_table, table2
+
+COMMAND = 'table2'
+HELP = "the paper's Table II (overshoot, settling time, Index) beside our simulated laws"
+DESCRIPTION = """\
+Simulate the paper's step experiment (1 um x, 1 um y, 0.002 deg alpha; one axis at a time unless
+--simultaneous) for every law through the runtime controller and the sampled plant, measure overshoot and
+settling time (SPEC section 5) and the Index, and print them beside Table II. Assumptions (loop rate,
+derivative filter, band, discretisation, ...) are printed with the table and are in the JSON.
+
+JSON (--json): {"assumptions": {...}, "rows": [{"controller", "source", "variant", "overshoot_pct",
+"settling_time_s", "index", "stable", "order"}]} (+ "robustness" with --robustness).
+
+examples:
+  micro-platform table2
+  micro-platform table2 --loop-rate-hz 1000 --json
+  micro-platform table2 --plots reports/ --robustness
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``table2``."""
+    parser.add_argument('--json', action='store_true', help='print one JSON object (SPEC section 5)')
+    parser.add_argument('--loop-rate-hz', type=_positive, default=DEFAULT_TABLE_RATE_HZ,
+                        help=f'loop rate of the simulation (default {DEFAULT_TABLE_RATE_HZ:g})')
+    parser.add_argument('--band', type=_positive, default=0.02, help='settling band, fraction of the step (0.02)')
+    parser.add_argument('--simultaneous', action='store_true', help='step all three axes at once')
+    parser.add_argument('--controllers', nargs='+', choices=sorted(LAW_REGISTRY), help='subset of laws')
+    parser.add_argument('--tau-c-s', type=_positive, default=DEFAULT_OPTIONS['tau_c_s'], help='PID tau_c (s)')
+    parser.add_argument('--derivative-filter-n', type=_positive, default=DEFAULT_OPTIONS['derivative_filter_n'],
+                        help='PID derivative filter ratio N')
+    parser.add_argument('--hinf-gamma-factor', type=_positive, default=DEFAULT_OPTIONS['hinf_gamma_factor'],
+                        help='H-infinity gamma relative to the optimum')
+    parser.add_argument('--robustness', action='store_true',
+                        help='also margins and +/-30 %% wn, zeta and +1 sample delay cases')
+    parser.add_argument('--plots', metavar='DIR', help='write weights.png, controllers_bode.png, step_responses.png')
+
+
+def _fmt(values: list, spec: str) -> str:
+    return ' '.join('   n/a' if v is None else format(v, spec) for v in values)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Compute and print the table."""
+    options = {'tau_c_s': args.tau_c_s, 'derivative_filter_n': args.derivative_filter_n,
+               'hinf_gamma_factor': args.hinf_gamma_factor}
+    table, runs = table2(loop_rate_hz=args.loop_rate_hz, simultaneous=args.simultaneous, band=args.band,
+                         names=args.controllers, **options)
+    if args.robustness:
+        table['robustness'] = robustness_table(loop_rate_hz=args.loop_rate_hz, names=args.controllers,
+                                               band=args.band, **options)
+    if args.plots:
+        from micro_platform_control.control.plots import write_all
+        write_all(args.plots, runs, title=f'Step responses at {args.loop_rate_hz:g} Hz', **options)
+    if args.json:
+        print(json.dumps(_clean(table)))
+        return 0
+    print('Table II: overshoot (%) and settling time (s) for x, y, alpha; Index (eq. 12 of Sec. V)')
+    print(f"{'controller':<10} {'source':<6} {'overshoot x y alpha':<26} {'settling x y alpha':<24} "
+          f"{'index':>7} {'stable':>6} {'order':>5}  variant")
+    for row in table['rows']:
+        index = row['index']
+        stable = '' if row['stable'] is None else ('yes' if row['stable'] else 'NO')
+        print(f"{row['controller']:<10} {row['source']:<6} {_fmt(row['overshoot_pct'], '8.3f'):<26} "
+              f"{_fmt(row['settling_time_s'], '7.4f'):<24} "
+              f"{'n/a' if index is None or not math.isfinite(index) else format(index, '.3f'):>7} "
+              f"{stable:>6} {str(row['order'] or ''):>5}  {row['variant']}")
+    print('assumptions:')
+    for key, value in table['assumptions'].items():
+        print(f'  {key}: {value}')
+    if args.robustness:
+        print('robustness (designed on the nominal plant; Index per case, * = unstable):')
+        cases = list(table['robustness'][0]['cases'])
+        print(f"  {'law':<10} {'PM deg':>7} {'GM dB':>7} {'disk':>6}  " + ' '.join(f'{c:>15}' for c in cases))
+        for entry in table['robustness']:
+            m = entry['margins']
+            pm = m['phase_margin_deg']
+            gm = m['gain_margin_db']
+            cells = []
+            for c in cases:
+                res = entry['cases'][c]
+                idx = res['index']
+                cells.append(f"{('*' if not res['stable'] else '') + ('inf' if idx is None else format(idx, '.3f')):>15}")
+            print(f"  {entry['controller']:<10} {'n/a' if pm is None else format(pm, '7.1f'):>7} "
+                  f"{'inf' if gm is None else format(gm, '7.1f'):>7} {m['disk_margin']:6.3f}  " + ' '.join(cells))
+    if args.plots:
+        print(f'plots written to {args.plots}')
+    return 0
