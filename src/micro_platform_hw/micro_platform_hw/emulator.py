@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Callable, Literal
 
 import numpy as np
 
@@ -43,7 +43,7 @@ from micro_platform_control.kinematics import scales_from_pose
 from micro_platform_control.simulation import PlantSimulator
 from micro_platform_hw import protocol as P
 
-__all__ = ['EmulatorConfig', 'FaultPlan', 'DeviceEmulator']
+__all__ = ['EmulatorConfig', 'FaultPlan', 'DeviceEmulator', 'LoopbackTransport']
 
 #: Ramp rate used for the watchdog ramp when no device slew limit is configured (codes per ms = 100 V/s).
 DEFAULT_TRIP_RAMP_CODES_PER_MS = 655
@@ -197,13 +197,11 @@ class DeviceEmulator:
 
     # ------------------------------------------------------------------ time
     def tick(self, now_s: float) -> None:
-        """Run the watchdog and (wall mode) advance the plant to ``now_s``."""
-        if (self._last_set_s is not None and self.watchdog_ms > 0
-                and (now_s - self._last_set_s) * 1e3 > self.watchdog_ms
-                and not (self.fault_latched & P.DeviceFault.WATCHDOG)):
-            self._trip(P.DeviceFault.WATCHDOG)
-        if self._encoder_bad(now_s):
-            self._trip(P.DeviceFault.ENCODER)
+        """(Wall mode) advance the plant to ``now_s`` with the output held, then run the watchdog.
+
+        The watchdog is checked after the plant catch-up, so a trip takes effect at the tick that sees it
+        (the emulator process ticks at least once per plant sample).
+        """
         if self.cfg.stepping == 'wall':
             target_k = int(math.floor((now_s - self._t0) / self.cfg.dt_s))
             n = target_k - self.k
@@ -214,6 +212,12 @@ class DeviceEmulator:
                 self._update_applied(self._t0 + (self.k + 1) * self.cfg.dt_s)
                 self._step_plant()
         self._update_applied(max(now_s, self._last_applied_s))
+        if (self._last_set_s is not None and self.watchdog_ms > 0
+                and (now_s - self._last_set_s) * 1e3 > self.watchdog_ms
+                and not (self.fault_latched & P.DeviceFault.WATCHDOG)):
+            self._trip(P.DeviceFault.WATCHDOG)
+        if self._encoder_bad(now_s):
+            self._trip(P.DeviceFault.ENCODER)
 
     # ------------------------------------------------------------------ frames
     def handle_frame(self, data: bytes, now_s: float) -> list[tuple[float, bytes]]:
@@ -338,3 +342,36 @@ class DeviceEmulator:
         d['fault_latched'] = int(self.fault_latched)
         d['plant_steps'] = self.k
         return d
+
+
+class LoopbackTransport:
+    """In-process transport for :class:`~micro_platform_hw.drivers.link.LinkDriver`: frames go straight to
+    a :class:`DeviceEmulator` (same bytes, same protocol, no sockets). ``clock`` is shared with the host
+    so that tests can drive time; a reply is delivered once ``clock() >= due``.
+    """
+
+    def __init__(self, emulator: DeviceEmulator, clock: Callable[[], float]) -> None:
+        self.emulator = emulator
+        self.clock = clock
+        self._queue: list[tuple[float, bytes]] = []
+
+    def open(self) -> None:
+        """Nothing to open."""
+
+    def send(self, frame: bytes) -> None:
+        """Hand the frame to the emulator and queue its replies."""
+        self._queue.extend(self.emulator.handle_frame(frame, self.clock()))
+
+    def recv_frames(self, timeout_s: float) -> list[bytes]:  # noqa: ARG002 (time is the caller's)
+        """Replies that are due now."""
+        now = self.clock()
+        due = [f for t, f in self._queue if t <= now]
+        self._queue = [(t, f) for t, f in self._queue if t > now]
+        return due
+
+    def close(self) -> None:
+        """Nothing to close."""
+
+    def describe(self) -> str:
+        """Name."""
+        return 'loopback://emulator'

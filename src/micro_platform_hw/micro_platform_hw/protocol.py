@@ -240,10 +240,16 @@ def decode(frame: bytes) -> Message:
 
 # ---------------------------------------------------------------------------------------------- framing
 def cobs_encode(data: bytes) -> bytes:
-    """Consistent Overhead Byte Stuffing: the result holds no 0x00 (the delimiter is not appended)."""
+    """Consistent Overhead Byte Stuffing: the result holds no 0x00 (the delimiter is not appended).
+
+    A block of 254 non-zero bytes is emitted with code 0xFF and carries no implied zero; a trailing empty
+    block after such a block at the very end of the data is not emitted (the canonical encoding).
+    """
     out = bytearray()
     block = bytearray()
+    full_at_end = False
     for byte in data:
+        full_at_end = False
         if byte == 0:
             out.append(len(block) + 1)
             out += block
@@ -254,8 +260,10 @@ def cobs_encode(data: bytes) -> bytes:
                 out.append(255)
                 out += block
                 block.clear()
-    out.append(len(block) + 1)
-    out += block
+                full_at_end = True
+    if not full_at_end:
+        out.append(len(block) + 1)
+        out += block
     return bytes(out)
 
 

@@ -18,6 +18,7 @@ import math
 import select
 import socket
 import time
+from typing import Callable
 from urllib.parse import parse_qs, urlparse
 
 from micro_platform_control.errors import HardwareError
@@ -177,13 +178,18 @@ class LinkDriver(Driver):
 
     name = 'link'
 
-    def __init__(self, address: str, *, reply_wait_s: float = 0.0005) -> None:
-        kind, opts = parse_address(address)
+    def __init__(self, address: str, *, reply_wait_s: float = 0.0005, transport: object | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.address = address
+        self.clock = clock
         self.transport: UdpTransport | SerialTransport
-        if kind == 'udp':
+        if transport is not None:            # any object with open/send/recv_frames/close/describe
+            self.transport = transport  # type: ignore[assignment]
+        elif (kind_opts := parse_address(address))[0] == 'udp':
+            opts = kind_opts[1]
             self.transport = UdpTransport(str(opts['host']), int(opts['port']))  # type: ignore[arg-type]
         else:
+            opts = kind_opts[1]
             self.transport = SerialTransport(str(opts['url']), baudrate=int(opts['baudrate']))  # type: ignore[arg-type]
         if not (math.isfinite(reply_wait_s) and 0 <= reply_wait_s <= 0.1):
             raise HardwareError(f'reply_wait_s must be in [0, 0.1] s, got {reply_wait_s!r}')
@@ -230,7 +236,7 @@ class LinkDriver(Driver):
                 self.n_bad += 1            # not an answer to anything we sent
                 continue
             self._newest_echo = rsp.echo_seq
-            now = time.monotonic()
+            now = self.clock()
             self.n_replies += 1
             newest = DeviceReading(rsp.echo_seq, rsp.dev_time_us, rsp.count, rsp.dac_applied, rsp.status,
                                    rsp.fault_latched, sent, now)
@@ -259,7 +265,7 @@ class LinkDriver(Driver):
         deadline = time.monotonic() + timeout_s
         for _ in range(1000):
             seq = self._send(P.CmdConfig(config.watchdog_ms, config.slew_codes_per_ms, config.safe_code),
-                             time.monotonic())
+                             self.clock())
             reading = self._await_answer(seq, min(0.05, max(0.0, deadline - time.monotonic())))
             if reading is not None:
                 return reading

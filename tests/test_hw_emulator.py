@@ -1,0 +1,164 @@
+"""Device emulator state machine, in process (time passed in), against closed-form references."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from micro_platform_control.kinematics import ScaleGeometry
+from micro_platform_control.plant import identified_dc_gain
+from micro_platform_hw import protocol as P
+from micro_platform_hw.emulator import DeviceEmulator, EmulatorConfig, FaultPlan
+
+
+class Host:
+    """Minimal host side: numbered frames, decoded replies."""
+
+    def __init__(self, emu: DeviceEmulator) -> None:
+        self.emu = emu
+        self.seq = 0
+
+    def send(self, payload: P.Payload, now_s: float, *, seq: int | None = None) -> list[P.Message]:
+        if seq is None:
+            self.seq += 1
+            seq = self.seq
+        out = self.emu.handle_frame(P.encode(payload, seq=seq, host_time_us=int(now_s * 1e6)), now_s)
+        return [P.decode(f) for _, f in out]
+
+    def set(self, volts: list[float], now_s: float, *, enable: bool = True) -> P.RspState:
+        codes = tuple(int(c) for c in P.volts_to_codes(volts))
+        flags = P.CmdFlags.REQUEST_STATUS | (P.CmdFlags.ENABLE if enable else P.CmdFlags.NONE)
+        (msg,) = self.send(P.CmdSet(codes, flags), now_s)  # type: ignore[arg-type]
+        return msg.payload  # type: ignore[return-value]
+
+
+def test_lockstep_steady_state_counts_match_dc_gain() -> None:
+    """Holding V = (5.08, 5.00, 5.20) V: counts -> G(0) (V - 5) / 5 nm of eq. (9), within 1 count.
+
+    The plant settles in ~4 / (zeta wn) = 20 ms; 1000 lockstep samples (1 s) leave a transient far below
+    one count. The reference is the closed-form DC gain (N / 49750), not the discretised simulator.
+    """
+    emu = DeviceEmulator(EmulatorConfig(stepping='lockstep', resolution_m=5e-9))
+    host = Host(emu)
+    volts = [5.08, 5.0, 5.2]
+    for k in range(1000):
+        rsp = host.set(volts, 0.001 * k)
+    applied = P.codes_to_volts(P.volts_to_codes(volts))
+    pose = identified_dc_gain() @ (applied - 5.0)
+    r = ScaleGeometry().radius_m
+    expected = np.array([pose[0], pose[1], pose[1] + r * np.sin(pose[2])]) / 5e-9
+    assert np.max(np.abs(np.asarray(rsp.count) - expected)) <= 1.0
+    assert rsp.dev_time_us == 999_000          # latched at sample k = 999, before the last hold
+    assert rsp.status & P.Status.ENABLED
+
+
+def test_scale_sign_flips_counts() -> None:
+    """scale_sign -1 negates that counter."""
+    a = Host(DeviceEmulator(EmulatorConfig(stepping='lockstep')))
+    b = Host(DeviceEmulator(EmulatorConfig(stepping='lockstep', scale_sign=(1, -1, 1))))
+    for k in range(50):
+        ra, rb = a.set([5.0, 6.0, 5.0], 0.001 * k), b.set([5.0, 6.0, 5.0], 0.001 * k)
+    assert rb.count == (ra.count[0], -ra.count[1], ra.count[2]) and ra.count[1] != 0
+
+
+def test_duplicate_and_stale_frames_dropped_without_reply() -> None:
+    """A frame whose seq is not newer than the last accepted one gets no reply and is counted."""
+    emu = DeviceEmulator()
+    host = Host(emu)
+    host.set([5.0] * 3, 0.0)
+    assert host.send(P.CmdSet((1, 2, 3)), 0.001, seq=host.seq) == []
+    assert host.send(P.CmdSet((1, 2, 3)), 0.001, seq=host.seq - 1) == []
+    assert emu.stats.stale_frames == 2
+    assert len(host.send(P.CmdSet((1, 2, 3)), 0.002, seq=host.seq + 10)) == 1
+
+
+def test_bad_frames_counted_and_flagged() -> None:
+    """A corrupted frame is dropped; the next reply carries the CRC_ERRORS bit once."""
+    emu = DeviceEmulator()
+    host = Host(emu)
+    frame = bytearray(P.encode(P.CmdSet((1, 1, 1)), seq=1, host_time_us=0))
+    frame[13] ^= 0x40
+    assert emu.handle_frame(bytes(frame), 0.0) == []
+    assert host.set([5.0] * 3, 0.001).status & P.Status.CRC_ERRORS
+    assert not host.set([5.0] * 3, 0.002).status & P.Status.CRC_ERRORS
+    assert emu.stats.bad_frames == 1
+
+
+def test_device_watchdog_trips_ramps_and_latches_until_clear_and_enable() -> None:
+    """No CMD_SET for > watchdog_ms: WATCHDOG latched, output ramps to the safe codes at the configured slew,
+    set-points ignored; CLEAR_FAULT (right token) then an ENABLE set-point re-enables."""
+    emu = DeviceEmulator(EmulatorConfig(watchdog_ms=20))
+    host = Host(emu)
+    host.send(P.CmdConfig(20, 1000, (0, 0, 0)), 0.0)       # 1000 codes per ms
+    for k in range(40):
+        host.set([5.0] * 3, 0.001 * k)
+    assert emu.applied.tolist() == [32768.0] * 3            # reached after 33 ms at 1000 codes/ms
+    emu.tick(0.060)                                         # 21 ms after the last set-point at 39 ms
+    assert emu.fault_latched == P.DeviceFault.WATCHDOG and not emu.enabled
+    emu.tick(0.070)                                         # 10 ms of ramp at 1000 codes/ms
+    assert emu.applied.tolist() == [32768.0 - 10000.0] * 3
+    emu.tick(0.110)
+    assert emu.applied.tolist() == [0.0] * 3
+    rsp = host.set([5.0] * 3, 0.111)
+    assert rsp.fault_latched == P.DeviceFault.WATCHDOG and rsp.dac_applied == (0, 0, 0)
+    assert not rsp.status & P.Status.ENABLED
+    (m,) = host.send(P.CmdClearFault(token=0x1234), 0.112)
+    assert m.payload.fault_latched == P.DeviceFault.WATCHDOG       # wrong token: still latched
+    (m,) = host.send(P.CmdClearFault(), 0.113)
+    assert m.payload.fault_latched == P.DeviceFault.NONE
+    rsp = host.set([1.0] * 3, 0.114)
+    assert rsp.status & P.Status.ENABLED and rsp.status & P.Status.SLEW_LIMITED and rsp.dac_applied == (0, 0, 0)
+    emu.tick(0.115)
+    assert emu.applied.tolist() == pytest.approx([1000.0] * 3, abs=1e-6)   # 1000 codes/ms; float time
+    assert emu.stats.watchdog_trips == 1
+
+
+def test_fault_injection_drop_corrupt_duplicate_delay() -> None:
+    """Probability 1 knobs do exactly what they say."""
+    host = Host(DeviceEmulator(faults=FaultPlan(drop_tx_prob=1.0)))
+    assert host.send(P.CmdSet((1, 1, 1)), 0.0) == []
+    emu = DeviceEmulator(faults=FaultPlan(corrupt_prob=1.0))
+    out = emu.handle_frame(P.encode(P.CmdSet((1, 1, 1)), seq=1, host_time_us=0), 0.0)
+    with pytest.raises(P.ProtocolError):
+        P.decode(out[0][1])
+    emu = DeviceEmulator(faults=FaultPlan(duplicate_prob=1.0, delay_s=0.004))
+    out = emu.handle_frame(P.encode(P.CmdSet((1, 1, 1)), seq=1, host_time_us=0), 0.5)
+    assert len(out) == 2 and out[0] == out[1] and out[0][0] == pytest.approx(0.504)
+    emu = DeviceEmulator(faults=FaultPlan(drop_rx_prob=1.0))
+    assert emu.handle_frame(P.encode(P.CmdSet((1, 1, 1)), seq=1, host_time_us=0), 0.0) == []
+    assert emu.stats.dropped_rx == 1
+
+
+def test_frozen_counters_and_disconnect_windows() -> None:
+    """Counters and latch time freeze inside the freeze window; nothing is answered while disconnected."""
+    emu = DeviceEmulator(faults=FaultPlan(freeze_at_s=0.010, freeze_for_s=0.010,
+                                          disconnect_at_s=0.030, disconnect_for_s=0.005))
+    host = Host(emu)
+    replies = {k: host.set([5.0 + 0.01 * k, 5.0, 5.0], 0.001 * k) for k in range(0, 30)}
+    frozen = [replies[k] for k in range(10, 20)]
+    assert len({(r.count, r.dev_time_us) for r in frozen}) == 1
+    assert replies[21].dev_time_us > frozen[0].dev_time_us and replies[21].count != frozen[0].count
+    assert emu.handle_frame(P.encode(P.CmdSet((1, 1, 1)), seq=1000, host_time_us=0), 0.032) == []
+    assert len(emu.handle_frame(P.encode(P.CmdSet((1, 1, 1)), seq=1001, host_time_us=0), 0.036)) == 1
+
+
+def test_encoder_error_sets_status_and_latches() -> None:
+    """An injected encoder error shows in the status bits and latches ENCODER until cleared when healthy."""
+    emu = DeviceEmulator(faults=FaultPlan(encoder_error_at_s=0.005, encoder_error_for_s=0.005))
+    host = Host(emu)
+    for k in range(7):
+        rsp = host.set([5.0] * 3, 0.001 * k)
+    assert rsp.status & P.Status.ENCODER_ERROR_1 and rsp.fault_latched & P.DeviceFault.ENCODER
+    (m,) = host.send(P.CmdClearFault(), 0.007)
+    assert m.payload.fault_latched & P.DeviceFault.ENCODER          # still bad: stays latched
+    (m,) = host.send(P.CmdClearFault(), 0.011)
+    assert m.payload.fault_latched == P.DeviceFault.NONE
+
+
+def test_wall_mode_advances_with_time() -> None:
+    """In wall mode the plant steps floor(t / dt) times regardless of the number of frames."""
+    emu = DeviceEmulator(EmulatorConfig(stepping='wall'), now_s=100.0)
+    host = Host(emu)
+    host.set([5.0] * 3, 100.0)
+    rsp = host.set([5.0] * 3, 100.2505)
+    assert emu.k == 250 and rsp.dev_time_us == 250_000
