@@ -3,10 +3,12 @@
 What it reads: a rosbag2 bag directory (``metadata.yaml`` + ``*.mcap``) or a bare ``.mcap`` file, written by
 ``ros2 bag record -s mcap``, by rosbags, by mcap-ros2-support or by our recorder (SPEC section 6).
 
-How: the file is walked once, in file order, with mcap's :class:`~mcap.stream_reader.StreamReader`
-(``emit_chunks=True``). Top-level Schema, Channel, Metadata and (unchunked) Message records come from mcap;
-each Chunk is decompressed (zstd / lz4 / none) and its records are walked by a tight offset loop, after
-which channel ids, log times and payload slices are gathered with numpy. The result keeps, per topic, one
+How: the file is memory-mapped and its top-level records are walked once, in file order, by their
+(opcode, length) prefixes; Schema, Channel, Metadata, Chunk and (unchunked) Message records are parsed with
+mcap's own record classes, index and statistics records are skipped unparsed (mcap's StreamReader would
+parse every MessageIndex entry into Python objects, which costs more than the messages themselves). Each
+Chunk is decompressed (zstd / lz4 / none) and its records are walked by a tight offset loop, after which
+channel ids, log times and payload slices are gathered with numpy. The result keeps, per topic, one
 concatenated ``uint8`` payload buffer with start offsets and lengths, ready for the vectorised CDR decoders
 of :mod:`micro_platform_control.bag.decode`.
 
@@ -21,6 +23,7 @@ close) has nothing readable once cut before the summary.
 from __future__ import annotations
 
 import io
+import mmap
 import struct
 import sys
 from dataclasses import dataclass, field
@@ -37,7 +40,8 @@ __all__ = ['MCAP_MAGIC', 'RawTopic', 'RawBag', 'resolve_mcap_path', 'read_raw_ba
 #: The 8 magic bytes that open (and close) every MCAP file.
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 
-_OP_MESSAGE = 0x05
+_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA, _OP_FOOTER = 0x03, 0x04, 0x05, 0x06, 0x0C, 0x02
+_RECORD_PREFIX = struct.Struct('<BQ')
 _MESSAGE_FIXED = 2 + 4 + 8 + 8  # channel_id u16, sequence u32, log_time u64, publish_time u64
 _PROGRESS_MIN_BYTES = 32 * 2**20  # show a progress bar only for reads of at least 32 MiB
 
@@ -283,33 +287,33 @@ def _read_definitions(buf: bytes, others: list[tuple[int, int, int]], schemas: d
             channels[ch.id] = (ch.topic, schemas.get(ch.schema_id, ''), ch.message_encoding)
 
 
-def _partial_last_chunk(path: Path) -> bytes | None:
-    """The records of an uncompressed Chunk cut short at the end of the file (None if there is none).
+def _partial_chunk_records(body: bytes) -> bytes | None:
+    """The available record bytes of a Chunk cut short by the end of the file, if it is uncompressed.
 
-    Walks the top-level records by their (opcode, length) prefixes to the one that runs past the end of the
-    file; if it is an uncompressed Chunk, returns its available record bytes (a compressed one cannot be
-    read partially). Chunk layout: start u64, end u64, uncompressed size u64, crc u32, compression string
-    (u32 length + bytes), records length u64, records.
+    Chunk layout: start u64, end u64, uncompressed size u64, crc u32, compression string (u32 length +
+    bytes), records length u64, records. A compressed chunk cannot be read partially (None).
     """
-    data = path.read_bytes()
-    pos = len(MCAP_MAGIC)
-    while pos + 9 <= len(data):
-        opcode, length = struct.unpack_from('<BQ', data, pos)
-        if pos + 9 + length > len(data):
-            break
-        pos += 9 + length
-    else:
+    if len(body) < 40:
         return None
-    if opcode != 0x06:  # Chunk
-        return None
-    body = pos + 9
-    if body + 32 > len(data):
-        return None
-    (name_len,) = struct.unpack_from('<I', data, body + 28)
+    (name_len,) = struct.unpack_from('<I', body, 28)
     if name_len != 0:
         return None
-    records = body + 32 + 8
-    return data[records:] if records < len(data) else None
+    return body[40:]
+
+
+def _stream(body: bytes):  # noqa: ANN202 - mcap.data_stream.ReadDataStream
+    """A ReadDataStream over one record body, for mcap's record parsers."""
+    from mcap.data_stream import ReadDataStream
+    return ReadDataStream(io.BytesIO(body))
+
+
+def _add_chunk(buf: bytes, schemas: dict[int, str], channels: dict[int, tuple[str, str, str]],
+               wanted: Callable[[int], bool], acc: dict[int, _TopicAccumulator]) -> None:
+    """Definitions and messages of one decompressed chunk."""
+    starts, lengths, others = _walk_chunk(buf)
+    if others:
+        _read_definitions(buf, others, schemas, channels)
+    _split_chunk(buf, starts, lengths, wanted, acc)
 
 
 def _progress(total_bytes: int, show: bool | None, label: str):  # noqa: ANN202 - tqdm or a no-op
@@ -348,7 +352,6 @@ def read_raw_bag(path: str | Path, *, topics: Iterable[str] | Callable[[str], bo
     """
     from mcap.exceptions import McapError
     from mcap.records import Channel, Chunk, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
 
     mcap_path, label = resolve_mcap_path(path)
     if topics is None:
@@ -373,46 +376,56 @@ def read_raw_bag(path: str | Path, *, topics: Iterable[str] | Callable[[str], bo
 
     loose: dict[int, list[Message]] = {}
     bar = _progress(size, progress, label)
-    with mcap_path.open('rb') as f:
-        reader = StreamReader(io.BufferedReader(f, buffer_size=1 << 20), emit_chunks=True)
+    footer_seen = False
+    with mcap_path.open('rb') as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        pos = len(MCAP_MAGIC)
         last = 0
         try:
-            for record in reader.records:
-                if isinstance(record, Chunk):
-                    buf = _decompress(record.compression, record.data, record.uncompressed_size)
-                    starts, lengths, others = _walk_chunk(buf)
-                    if others:
-                        _read_definitions(buf, others, schemas, channels)
-                    _split_chunk(buf, starts, lengths, wanted, acc)
-                elif isinstance(record, Message):
-                    if wanted(record.channel_id):
-                        loose.setdefault(record.channel_id, []).append(record)
-                elif isinstance(record, Schema):
-                    schemas[record.id] = record.name
-                elif isinstance(record, Channel):
-                    channels[record.id] = (record.topic, schemas.get(record.schema_id, ''),
-                                           record.message_encoding)
-                elif isinstance(record, Metadata):
-                    metadata[record.name] = dict(record.metadata)
-                if bar is not None:
-                    pos = f.tell()
+            while pos + 9 <= size:
+                opcode, length = _RECORD_PREFIX.unpack_from(mm, pos)
+                end = pos + 9 + length
+                if end > size:
+                    if opcode == _OP_CHUNK:  # a chunk cut by the end of the file
+                        tail = _partial_chunk_records(mm[pos + 9:size])
+                        if tail is not None:
+                            _add_chunk(tail, schemas, channels, wanted, acc)
+                    break
+                if opcode == _OP_CHUNK:
+                    chunk = Chunk.read(_stream(mm[pos + 9:end]))
+                    _add_chunk(_decompress(chunk.compression, chunk.data, chunk.uncompressed_size),
+                               schemas, channels, wanted, acc)
+                elif opcode == _OP_MESSAGE:
+                    message = Message.read(_stream(mm[pos + 9:end]), length)
+                    if wanted(message.channel_id):
+                        loose.setdefault(message.channel_id, []).append(message)
+                elif opcode == _OP_SCHEMA:
+                    schema = Schema.read(_stream(mm[pos + 9:end]))
+                    schemas[schema.id] = schema.name
+                elif opcode == _OP_CHANNEL:
+                    ch = Channel.read(_stream(mm[pos + 9:end]))
+                    channels[ch.id] = (ch.topic, schemas.get(ch.schema_id, ''), ch.message_encoding)
+                elif opcode == _OP_METADATA:
+                    meta = Metadata.read(_stream(mm[pos + 9:end]))
+                    metadata[meta.name] = dict(meta.metadata)
+                elif opcode == _OP_FOOTER:
+                    footer_seen = True
+                    break
+                # MessageIndex, ChunkIndex, Statistics, ... are not needed: skipped unparsed
+                pos = end
+                if bar is not None and pos - last > (1 << 22):
                     bar.update(pos - last)
                     last = pos
-        except (McapError, _CutShort, struct.error, EOFError, ValueError, OSError, MemoryError) as exc:
-            truncated = True
-            detail = str(exc) or type(exc).__name__
-            warnings.append(f'{mcap_path.name}: file ends early or is corrupt near byte {f.tell()} of {size} '
-                            f'({detail}); read every complete record before it (killed writer?)')
+            problem = None if footer_seen else 'no footer'
+        except (McapError, _CutShort, struct.error, EOFError, ValueError, UnicodeDecodeError) as exc:
+            problem = str(exc) or type(exc).__name__
         finally:
             if bar is not None:
+                bar.update(size - last)
                 bar.close()
-    if truncated:
-        tail = _partial_last_chunk(mcap_path)
-        if tail is not None:
-            starts, lengths, others = _walk_chunk(tail)
-            if others:
-                _read_definitions(tail, others, schemas, channels)
-            _split_chunk(tail, starts, lengths, wanted, acc)
+    if problem is not None:
+        truncated = True
+        warnings.append(f'{mcap_path.name}: file ends early or is corrupt near byte {pos} of {size} '
+                        f'({problem}); read every complete record before it (killed writer?)')
     for cid, msgs in loose.items():
         a = acc.setdefault(cid, _TopicAccumulator())
         payloads = [m.data for m in msgs]
