@@ -249,14 +249,18 @@ class Graph:
             if time.monotonic() > deadline:
                 raise GraphError(f'node {name} did not finish within {timeout_s:g} s')
 
-    def stop_node(self, name: str, *, timeout_s: float = 5.0) -> int:
-        """SIGINT, then SIGTERM, then SIGKILL (each after ``timeout_s``); returns the exit code."""
+    def stop_node(self, name: str, *, timeout_s: float = 5.0, interrupted: bool = False) -> int:
+        """SIGINT, then SIGTERM, then SIGKILL (each after ``timeout_s``); returns the exit code.
+
+        ``interrupted``: SIGINT was already sent (by :meth:`stop`), so wait before escalating.
+        """
         proc = self.procs[name]
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        for sig in (None if interrupted else signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
             if proc.poll() is not None:
                 break
-            with contextlib.suppress(ProcessLookupError):
-                proc.send_signal(sig)
+            if sig is not None:
+                with contextlib.suppress(ProcessLookupError):
+                    proc.send_signal(sig)
             try:
                 proc.wait(timeout=timeout_s)
             except subprocess.TimeoutExpired:
@@ -275,7 +279,7 @@ class Graph:
             if proc.poll() is None:
                 with contextlib.suppress(ProcessLookupError):
                     proc.send_signal(signal.SIGINT)
-        codes = {name: self.stop_node(name, timeout_s=timeout_s) for name in names}
+        codes = {name: self.stop_node(name, timeout_s=timeout_s, interrupted=True) for name in names}
         if 'recorder' in self.procs:
             codes['recorder'] = self.stop_node('recorder', timeout_s=timeout_s)
         if self._lock is not None:

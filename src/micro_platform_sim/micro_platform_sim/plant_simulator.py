@@ -295,6 +295,13 @@ class PlantSimulatorNode(Node):
         self.get_logger().info(f'run finished after {self.k} samples ({self.timeouts} timeouts, '
                                f'{self.late} late, {self.invalid} invalid commands)')
 
+    def flush_reports(self, *, timeout_s: float) -> None:
+        """Wait (bounded) until the reliable outputs were acknowledged by every subscriber."""
+        from rclpy.duration import Duration
+
+        for pub in (self._diag_pub, self._scales_pub):
+            pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
+
     def _publish_diagnostics(self) -> None:
         if self.holding:
             level, text = diag.WARN, 'no command: holding the last one'
@@ -338,6 +345,8 @@ def main(args: list[str] | None = None) -> int:
         while rclpy.ok() and not node.done:
             rclpy.spin_once(node, timeout_sec=0.1)
         code = getattr(node, 'exit_code', 0)
+        if node.done:  # let the final report (and the last /clock) reach the recorder before exiting
+            node.flush_reports(timeout_s=1.0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except MicroPlatformError as exc:

@@ -1,0 +1,178 @@
+"""``micro-platform run``: the whole simulated node graph as separate rclpy processes, recorded to a bag.
+
+Starts plant_simulator (lockstep by default), kinematics, fine_controller, experiment and recorder with
+:mod:`micro_platform_sim.graph` on a private ROS domain (a free ROS_DOMAIN_ID unless ``$ROS_DOMAIN_ID`` is set)
+with localhost discovery, shows the simulated time as it advances, stops every node cleanly (SIGINT, then
+SIGTERM/SIGKILL after a timeout) and leaves the bag directory ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from micro_platform_control.errors import InvalidInputError
+
+COMMAND = 'run'
+HELP = 'run the simulated node graph (simulator, kinematics, controller, experiment, recorder) into a bag'
+DESCRIPTION = """\
+Run the whole node graph as separate processes and record a rosbag2 bag directory (metadata.yaml + .mcap).
+
+In lockstep mode (default) the simulator owns the clock: the run is exactly reproducible and as fast as the
+processes allow. In realtime mode it runs on the wall clock at --rate-hz, like the hardware.
+
+examples:
+  micro-platform run --controller hinf --out bags/hinf
+  micro-platform run --controller pid --experiment simultaneous --out bags/pid_sim
+  micro-platform run --controller h2 --experiment-file my_steps.yaml --clock realtime --out bags/h2_rt
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``run``."""
+    parser.add_argument('--controller', choices=('pid', 'h2', 'hinf'), default='hinf', help='control law')
+    parser.add_argument('--experiment', choices=('steps', 'simultaneous'), default='steps',
+                        help="step experiment: the paper's single-axis steps (default) or all axes at once")
+    parser.add_argument('--experiment-file', default='', help='YAML step schedule (overrides --experiment)')
+    parser.add_argument('--out', required=True, type=Path, help='bag directory to create (must not exist)')
+    parser.add_argument('--clock', choices=('lockstep', 'realtime'), default='lockstep', help='simulator clock')
+    parser.add_argument('--rate-hz', type=float, default=1000.0, help='loop rate (Hz)')
+    parser.add_argument('--seed', type=int, default=0, help='noise seed of the simulator')
+    parser.add_argument('--timeout-s', type=float, default=600.0, help='give up after this much wall time (s)')
+    parser.add_argument('--no-progress', action='store_true', help='do not show progress')
+
+
+def _progress(enabled: bool, total_s: float):  # noqa: ANN202 (tqdm or a no-op)
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=round(total_s, 3), unit='sim s', desc='run', file=sys.stderr, leave=True, mininterval=0.5,
+                bar_format='{desc}: {percentage:3.0f}%|{bar}| {n:.3f}/{total:.3f} sim s [{elapsed}]')
+
+
+class _Monitor:
+    """A small rclpy node of the launcher that reads the simulator's /diagnostics (simulated time)."""
+
+    def __init__(self, domain_id: int) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self._rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node('run_monitor', namespace='/platform', context=self.context)
+        self.sim_time_s = 0.0
+        self.timeouts = 0
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def _on_diag(self, msg) -> None:  # noqa: ANN001
+        for st in msg.status:
+            if st.name.endswith('/plant_simulator'):
+                values = {kv.key: kv.value for kv in st.values}
+                self.sim_time_s = float(values.get('sim_time_s', self.sim_time_s))
+                self.timeouts = int(values.get('command_timeouts', self.timeouts))
+
+    def spin(self, timeout_s: float) -> None:
+        self.executor.spin_once(timeout_sec=timeout_s)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the graph; 0 when the simulator finished and the bag was written."""
+    import os
+
+    from micro_platform_sim.experiment import schedule_for
+    from micro_platform_sim.graph import Graph, GraphError, sim_graph
+
+    out: Path = args.out
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise InvalidInputError(f'--out {out} already exists and is not empty; choose a new directory')
+    if not (args.rate_hz > 0 and args.rate_hz <= 20000):
+        raise InvalidInputError(f'--rate-hz must be in (0, 20000], got {args.rate_hz}')
+    schedule = schedule_for(args.experiment, args.experiment_file)
+    specs = sim_graph(controller=args.controller, out=out.resolve(), clock_mode=args.clock,
+                      experiment=args.experiment, experiment_file=args.experiment_file, rate_hz=args.rate_hz,
+                      seed=args.seed, extra_params={'plant_simulator': {'duration_s': schedule.duration_s}})
+    graph = Graph(specs, log_dir=out.resolve().parent / f'.{out.name}.logs')
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    print(f'run: {args.controller}, {schedule.name} ({schedule.duration_s:g} s simulated, {args.clock}), '
+          f'ROS_DOMAIN_ID={graph.domain_id}, logs in {graph.log_dir}', file=sys.stderr)
+    monitor = None
+    bar = None
+    code = 1
+    graph.start()
+    try:
+        try:
+            monitor = _Monitor(graph.domain_id)
+        except Exception as exc:  # progress is optional; the run is not
+            print(f'run: no progress display ({exc})', file=sys.stderr)
+        bar = _progress(not args.no_progress and monitor is not None, schedule.duration_s)
+        deadline = time.monotonic() + args.timeout_s
+        sim = graph.procs['plant_simulator']
+        while sim.poll() is None:
+            for name, rc in graph.poll().items():
+                if rc not in (None, 0):
+                    raise GraphError(f'node {name} exited with code {rc}:\n{graph.log_text(name)[-1500:]}')
+            if time.monotonic() > deadline:
+                raise GraphError(f'the run did not finish within --timeout-s {args.timeout_s:g} s')
+            if monitor is not None:
+                monitor.spin(0.1)
+                if bar is not None:
+                    bar.update(round(min(monitor.sim_time_s, schedule.duration_s) - bar.n, 3))
+            else:
+                time.sleep(0.1)
+        if sim.returncode != 0:
+            raise GraphError(f'plant_simulator exited with code {sim.returncode}:\n'
+                             f'{graph.log_text("plant_simulator")[-1500:]}')
+        if bar is not None:
+            bar.update(round(schedule.duration_s - bar.n, 3))
+        # let the recorder take what is still in flight (the last samples) before it is stopped
+        experiment = graph.procs.get('experiment')
+        if experiment is not None:
+            try:
+                experiment.wait(timeout=5.0)
+            except Exception:  # noqa: BLE001 - it is stopped below either way
+                pass
+        time.sleep(0.5)
+        code = 0
+    except KeyboardInterrupt:
+        print('run: interrupted; stopping the graph', file=sys.stderr)
+        code = 130
+    except Exception as exc:
+        if type(exc).__name__ != 'ExternalShutdownException':  # rclpy's form of Ctrl-C
+            raise
+        print('run: interrupted; stopping the graph', file=sys.stderr)
+        code = 130
+    finally:
+        if bar is not None:
+            bar.close()
+        if monitor is not None:
+            monitor.close()
+        codes = graph.stop()
+    bad = {n: c for n, c in codes.items() if c not in (0, None)}
+    if bad:
+        print(f'run: nodes ended with {bad} (logs in {graph.log_dir})', file=sys.stderr)
+    counts = _bag_counts(out)
+    print(f'run: bag {out} ({", ".join(f"{t}: {n}" for t, n in counts.items())})')
+    return code if not bad.get('recorder') else 1
+
+
+def _bag_counts(out: Path) -> dict[str, int]:
+    import yaml
+
+    try:
+        info = yaml.safe_load((out / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+        return {t['topic_metadata']['name']: int(t['message_count']) for t in info['topics_with_message_count']}
+    except (OSError, KeyError, TypeError, yaml.YAMLError):
+        return {}

@@ -1,0 +1,160 @@
+"""Shared helpers for multi-process ROS tests: private domains, node processes, a probe node, awaiting events.
+
+General on purpose (the hardware tests reuse them):
+
+* :func:`test_domain_id` picks a ROS_DOMAIN_ID from a range that no participant on this host uses and
+  reserves it with a lock file, so parallel test runs do not collide (the graph tests use 120-169).
+* :func:`start_graph` starts :class:`micro_platform_sim.graph.Graph` processes on that domain.
+* :class:`Probe` is the test's own rclpy node (own context, same domain, localhost discovery): subscribe and
+  collect messages, look at the live graph, call services and set parameters through the real parameter
+  service, and :meth:`Probe.wait_for` spins until a condition holds (events, not sleeps).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
+
+from micro_platform_sim.graph import Graph, NodeSpec, free_domain_id
+
+__all__ = ['test_domain_id', 'start_graph', 'Probe', 'Collected', 'children_of', 'GRAPH_DOMAINS']
+
+#: The domain ids of the graph tests (per the assignment of ranges between test suites).
+GRAPH_DOMAINS = tuple(range(120, 170))
+
+
+def test_domain_id(candidates: Sequence[int] = GRAPH_DOMAINS) -> tuple[int, Any]:
+    """A free domain id from ``candidates`` (rotated by the pid so parallel runs start apart) and its lock."""
+    cands = list(candidates)
+    shift = os.getpid() % len(cands)
+    return free_domain_id(cands[shift:] + cands[:shift])
+
+
+test_domain_id.__test__ = False  # not a test, despite the name
+
+
+def start_graph(specs: Sequence[NodeSpec], *, domain_id: int, log_dir: Path) -> Graph:
+    """Start ``specs`` as processes on ``domain_id`` (logs in ``log_dir``); stop with ``graph.stop()``."""
+    graph = Graph(specs, domain_id=domain_id, log_dir=log_dir, env={'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'})
+    graph.start()
+    return graph
+
+
+def children_of(pid: int) -> list[int]:
+    """Pids of every live descendant of ``pid`` (from /proc), for stray-process checks."""
+    parents: dict[int, int] = {}
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / 'stat').read_text()
+        except OSError:
+            continue
+        # pid (comm) state ppid ...; comm may hold spaces/parentheses: split after the last ')'
+        fields = stat[stat.rfind(')') + 2:].split()
+        if fields and fields[0] != 'Z':
+            parents[int(entry.name)] = int(fields[1])
+    out, frontier = [], [pid]
+    while frontier:
+        p = frontier.pop()
+        kids = [c for c, pp in parents.items() if pp == p]
+        out.extend(kids)
+        frontier.extend(kids)
+    return out
+
+
+@dataclass
+class Collected:
+    """Messages received on one subscription, with the probe's steady receive times."""
+
+    messages: list[Any] = field(default_factory=list)
+    times: list[float] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.messages)
+
+
+class Probe:
+    """The test's own rclpy node on the graph's domain (module docstring)."""
+
+    def __init__(self, domain_id: int, *, name: str = 'test_probe', namespace: str = '/platform') -> None:
+        os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node(name, namespace=namespace, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def close(self) -> None:
+        """Destroy the node and shut the context down."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+    def __enter__(self) -> Probe:
+        return self
+
+    def __exit__(self, *exc: object) -> bool:
+        self.close()
+        return False
+
+    # -- events -----------------------------------------------------------------------------------------
+    def spin(self, duration_s: float) -> None:
+        """Process callbacks for ``duration_s`` (for collecting data over a window, not for waiting)."""
+        end = time.monotonic() + duration_s
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
+
+    def wait_for(self, condition: Callable[[], bool], *, timeout_s: float, what: str = 'condition') -> None:
+        """Spin until ``condition()`` is true; AssertionError naming ``what`` after ``timeout_s``."""
+        end = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() > end:
+                raise AssertionError(f'timed out after {timeout_s:g} s waiting for {what}')
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def collect(self, msg_type: Any, topic: str, qos: QoSProfile | int = 10) -> Collected:
+        """Subscribe and keep every message (with its steady receive time)."""
+        box = Collected()
+
+        def on_msg(msg: Any) -> None:
+            box.messages.append(msg)
+            box.times.append(time.monotonic())
+
+        self.node.create_subscription(msg_type, topic, on_msg, qos)
+        return box
+
+    # -- graph, parameters, services --------------------------------------------------------------------
+    def topic_types(self) -> dict[str, list[str]]:
+        """The live graph's topics and their types."""
+        return dict(self.node.get_topic_names_and_types())
+
+    def set_parameters(self, node_fqn: str, params: dict[str, Any], *, timeout_s: float = 10.0) -> list[Any]:
+        """Set parameters through ``<node>/set_parameters`` (the real service); returns the SetParametersResults."""
+        from rcl_interfaces.srv import SetParameters
+
+        client = self.node.create_client(SetParameters, f'{node_fqn}/set_parameters')
+        self.wait_for(client.service_is_ready, timeout_s=timeout_s, what=f'{node_fqn}/set_parameters')
+        request = SetParameters.Request()
+        request.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in params.items()]
+        future = client.call_async(request)
+        self.wait_for(future.done, timeout_s=timeout_s, what='the set_parameters response')
+        self.node.destroy_client(client)
+        return list(future.result().results)
+
+    def call(self, srv_type: Any, name: str, request: Any, *, timeout_s: float = 10.0) -> Any:
+        """Call a service and return its response."""
+        client = self.node.create_client(srv_type, name)
+        self.wait_for(client.service_is_ready, timeout_s=timeout_s, what=f'service {name}')
+        future = client.call_async(request)
+        self.wait_for(future.done, timeout_s=timeout_s, what=f'the response of {name}')
+        self.node.destroy_client(client)
+        return future.result()
