@@ -105,6 +105,7 @@ class EmulatorStats:
     max_code: list[int] = field(default_factory=lambda: [0] * 3)
     max_rate_v_per_s: float = 0.0           # max |dV| / d(host time) between consecutive CMD_SET frames
     max_step_excess_v: float = -math.inf    # max(|dV| - slew * dt_host) seen (needs slew_v_per_s)
+    last_code: list[int] = field(default_factory=lambda: [-1] * 3)   # codes of the last CMD_SET received
 
 
 class DeviceEmulator:
@@ -317,6 +318,7 @@ class DeviceEmulator:
         st = self.stats
         st.accepted_set += 1
         codes = np.asarray(pay.dac, dtype=np.int64)
+        st.last_code = [int(c) for c in pay.dac]
         for i in range(3):
             st.min_code[i] = min(st.min_code[i], int(codes[i]))
             st.max_code[i] = max(st.max_code[i], int(codes[i]))
@@ -341,6 +343,7 @@ class DeviceEmulator:
         d['max_volts'] = [float(v) for v in P.codes_to_volts(st.max_code, v_lo=self.cfg.v_lo, v_hi=self.cfg.v_hi)]
         d['fault_latched'] = int(self.fault_latched)
         d['plant_steps'] = self.k
+        d['applied_code'] = [int(c) for c in np.rint(self.applied)]
         return d
 
 

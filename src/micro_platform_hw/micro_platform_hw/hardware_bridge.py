@@ -212,7 +212,10 @@ class HardwareBridge(LifecycleNode):
             return response
         ok, message = self.core.reset_fault()
         response.success, response.message = ok, message
-        (self.get_logger().info if ok else self.get_logger().warning)(f'reset_fault: {message}')
+        if ok:
+            self.get_logger().info(f'reset_fault: {message}')
+        else:
+            self.get_logger().warning(f'reset_fault refused: {message}')
         self._publish_diagnostics()
         return response
 
