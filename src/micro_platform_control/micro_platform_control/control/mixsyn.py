@@ -63,6 +63,10 @@ Structure = Literal['per-axis', 'mimo']
 #: above the optimum (MATLAB's hinfsyn also stops at a relative tolerance) moves it to -1.3e3 rad/s.
 DEFAULT_GAMMA_FACTOR = 1.05
 
+#: Upper bound SB10AD's gamma bisection starts from, and its relative tolerance.
+GAMMA_START = 1e3
+GAMMA_TOL = 1e-8
+
 #: Smallest acceptable reciprocal condition number of the Riccati/LFT steps reported by SLICOT.
 RCOND_MIN = 0.0
 
@@ -196,22 +200,32 @@ class MixsynDesign:
 
 
 def _hinf(p: control.StateSpace, n: int, gamma_factor: float) -> tuple[control.StateSpace, float, tuple[float, ...]]:
-    """gamma_opt by SB10AD's bisection (via :func:`control.hinfsyn`), then the controller at gamma_factor gamma_opt."""
+    """gamma_opt by SB10AD's bisection, then the central controller at ``gamma_factor * gamma_opt`` (job 4).
+
+    The bisection starts from ``GAMMA_START`` (python-control's :func:`control.hinfsyn` starts from 1e100,
+    which costs ~100x more bisection steps for the same answer) and retries from 100x higher if SB10AD finds
+    no admissible controller there.
+    """
+    from slycot import sb10ad
+    a, b, c, d = (np.asarray(m, dtype=float) for m in (p.A, p.B, p.C, p.D))
+    dims = (a.shape[0], b.shape[1], c.shape[0], n, n)
+    gamma_start = GAMMA_START
+    while True:
+        try:
+            gamma_opt = float(sb10ad(*dims, gamma_start, a, b, c, d, job=1, gtol=GAMMA_TOL)[0])
+            break
+        except Exception as exc:  # slycot raises its own error types
+            gamma_start *= 100.0
+            if gamma_start > 1e12:
+                raise SynthesisError(f'H-infinity synthesis failed: {exc}') from exc
     try:
-        _k, _cl, gam_opt, _rc = control.hinfsyn(p, n, n)
-        if gamma_factor == 1.0:
-            k, gam, rcond = _k, gam_opt, _rc
-        else:
-            from slycot import sb10ad
-            a, b, c, d = (np.asarray(m) for m in (p.A, p.B, p.C, p.D))
-            out = sb10ad(a.shape[0], b.shape[1], c.shape[0], n, n, gamma_factor * gam_opt, a, b, c, d, job=4)
-            k = control.ss(out[1], out[2], out[3], out[4])
-            gam, rcond = gamma_factor * gam_opt, out[9]
-    except Exception as exc:  # slycot raises its own error types
-        raise SynthesisError(f'H-infinity synthesis failed: {exc}') from exc
+        out = sb10ad(*dims, gamma_factor * gamma_opt, a, b, c, d, job=4)
+    except Exception as exc:
+        raise SynthesisError(f'H-infinity controller at gamma = {gamma_factor * gamma_opt:.6g} failed: {exc}') from exc
+    k = control.ss(out[1], out[2], out[3], out[4])
     # rcond = (TU, TY, X, Y); the Riccati solutions X and Y are singular by construction here (the
     # weight states are not observable from the measurement), so only the transformations are checked.
-    return k, float(gam), tuple(float(r) for r in np.atleast_1d(rcond)[:2])
+    return k, gamma_factor * gamma_opt, tuple(float(r) for r in np.atleast_1d(out[9])[:2])
 
 
 def _h2(p: control.StateSpace, n: int, _gamma_factor: float = 1.0) -> tuple[control.StateSpace, float, tuple[float, ...]]:
@@ -292,10 +306,14 @@ def synthesise(
     if structure == 'per-axis':
         axis_plant = decoupled_axis_plant(p)
         ks, norms, rconds, poles = [], [], [], []
+        solved: dict[tuple, tuple] = {}
         for i in range(3):
-            gp = generalised_plant(axis_plant, (w.performance[i],), (w.complementary[i],),
-                                   (w.control_effort[i],), drop_performance_feedthrough=drop)
-            k, value, rc = solve(gp, 1, gamma_factor)
+            key = (w.performance[i], w.complementary[i], w.control_effort[i])
+            if key not in solved:  # x and y share their weights: one synthesis
+                gp = generalised_plant(axis_plant, (w.performance[i],), (w.complementary[i],),
+                                       (w.control_effort[i],), drop_performance_feedthrough=drop)
+                solved[key] = solve(gp, 1, gamma_factor)
+            k, value, rc = solved[key]
             ks.append(k)
             norms.append(value)
             rconds.extend(rc)
