@@ -18,9 +18,10 @@
     reply_timeout_s: 0.05                        # link watchdog: no valid reply for this long -> fault
     stale_s: 0.05                                # link watchdog: counter latch time not advancing for this long -> fault
     max_scale_speed_m_s: 0.2                     # encoder plausibility: faster jumps latch a fault (0 disables)
-    reply_wait_s: 0.0005                         # per cycle wait for the reply (late replies are used next cycle)
+    reply_wait_s: 0.0007                         # per cycle wait for the reply (late replies are used next cycle)
     scale_resolution_m: 5.0e-9                   # metres per count (ST 3088, 20 um period x 4096 interpolation)
     scale_sign: [1, 1, 1]                        # +1/-1 per scale (mounting direction)
     dac_range_v: [0.0, 10.0]                     # volts at DAC code 0 and 65535
     configure_timeout_s: 2.0                     # how long configure waits for the device to answer
     diagnostics_rate_hz: 10.0
+    autostart: false                             # configure + activate at start (like --autostart)

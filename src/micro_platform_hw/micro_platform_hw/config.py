@@ -33,7 +33,7 @@ DEFAULTS: dict[str, Any] = {
     'reply_timeout_s': 0.05,
     'stale_s': 0.05,
     'max_scale_speed_m_s': 0.2,
-    'reply_wait_s': 0.0005,
+    'reply_wait_s': 0.0007,
     'scale_resolution_m': 5e-9,
     'scale_sign': [1, 1, 1],
     'dac_range_v': [0.0, 10.0],

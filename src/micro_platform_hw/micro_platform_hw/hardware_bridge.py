@@ -46,6 +46,8 @@ class HardwareBridge(LifecycleNode):
         super().__init__('hardware_bridge', **kwargs)
         for name, default in DEFAULTS.items():
             self.declare_parameter(name, default)
+        # configure + activate at start (same as the --autostart flag; for launchers that only pass parameters)
+        self.declare_parameter('autostart', False)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.cfg: BridgeConfig | None = None
         self.core: BridgeCore | None = None
@@ -259,7 +261,8 @@ def main(args: list[str] | None = None) -> int:
     autostart = '--autostart' in argv
     argv = [a for a in argv if a != '--autostart']
     rclpy.init(args=argv)
-    node = HardwareBridge(namespace='platform') if not _has_namespace_remap(argv) else HardwareBridge()
+    node = HardwareBridge(namespace='platform')
+    autostart = autostart or bool(node.get_parameter('autostart').value)
     try:
         if autostart:
             node.trigger_configure()
@@ -275,10 +278,6 @@ def main(args: list[str] | None = None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
-
-
-def _has_namespace_remap(argv: list[str]) -> bool:
-    return any(a.startswith('__ns:=') for a in argv)
 
 
 if __name__ == '__main__':
