@@ -23,11 +23,11 @@ import control
 import numpy as np
 from numpy.typing import NDArray
 
-from micro_platform_control.control.mixsyn import DEFAULT_GAMMA_FACTOR, synthesise
+from micro_platform_control.control.mixsyn import DEFAULT_GAMMA_FACTOR, continuous_loop_poles, synthesise
 from micro_platform_control.control.pid import DEFAULT_DERIVATIVE_FILTER_N, DEFAULT_TAU_C_S, design_pid
 from micro_platform_control.control.runtime import DEFAULT_TRACKING_TIME_S, DiscreteLaw, discretise
 from micro_platform_control.errors import SynthesisError
-from micro_platform_control.plant import PlantParameters
+from micro_platform_control.plant import PlantParameters, state_space_model
 
 __all__ = [
     'ContinuousDesign',
@@ -106,9 +106,7 @@ def _pid(params: PlantParameters, options: Mapping[str, object]) -> ContinuousDe
     d = design_pid(params=params, tau_c_s=float(options['tau_c_s']),  # type: ignore[arg-type]
                    derivative_filter_n=float(options['derivative_filter_n']),  # type: ignore[arg-type]
                    integral_rule=options['integral_rule'])  # type: ignore[arg-type]
-    from micro_platform_control.control.mixsyn import _loop_poles
-    from micro_platform_control.plant import state_space_model
-    poles = _loop_poles(state_space_model(params), d.controller)
+    poles = continuous_loop_poles(state_space_model(params), d.controller)
     details = {'kc': d.gains.kc, 'tau_i_s': d.gains.tau_i_s, 'tau_d_s': d.gains.tau_d_s, 'tau_f_s': d.tau_f_s,
                'tau_c_s': d.tau_c_s, 'derivative_filter_n': d.derivative_filter_n,
                'integral_rule': options['integral_rule']}

@@ -50,6 +50,7 @@ __all__ = [
     'RCOND_MIN',
     'DEFAULT_GAMMA_FACTOR',
     'MixsynDesign',
+    'continuous_loop_poles',
     'decoupled_axis_plant',
     'generalised_plant',
     'synthesise',
@@ -247,7 +248,7 @@ def _h2_norm(sys: control.StateSpace) -> float:
     return float(np.sqrt(np.trace(c @ gram @ c.T)))
 
 
-def _loop_poles(plant: control.StateSpace, k: control.StateSpace) -> NDArray[np.complex128]:
+def continuous_loop_poles(plant: control.StateSpace, k: control.StateSpace) -> NDArray[np.complex128]:
     """Poles of the negative-feedback loop (plant, K) assembled by hand: u = K e, e = r - y."""
     ag, bg, cg = (np.asarray(m) for m in (plant.A, plant.B, plant.C))
     ak, bk, ck, dk = (np.asarray(m) for m in (k.A, k.B, k.C, k.D))
@@ -317,7 +318,7 @@ def synthesise(
             ks.append(k)
             norms.append(value)
             rconds.extend(rc)
-            poles.append(_loop_poles(axis_plant, k))
+            poles.append(continuous_loop_poles(axis_plant, k))
         diag_k = _block_diag_ss(ks)
         g0_inv = np.linalg.inv(p.dc_gain)
         controller = control.ss(diag_k.A, diag_k.B, g0_inv @ np.asarray(diag_k.C), g0_inv @ np.asarray(diag_k.D))
@@ -333,7 +334,7 @@ def synthesise(
         ks, norms, rconds = [k], [value], list(rc)
         controller = control.ss(k.A, np.asarray(k.B) @ to_paper, k.C, np.asarray(k.D) @ to_paper)
         order = int(k.nstates)
-        cl_poles = _loop_poles(plant_si, controller)
+        cl_poles = continuous_loop_poles(plant_si, controller)
     else:
         raise SynthesisError(f"structure must be 'per-axis' or 'mimo', got {structure!r}")
     if rconds and min(rconds) < RCOND_MIN:
