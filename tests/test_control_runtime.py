@@ -179,3 +179,32 @@ def test_step_allocates_no_arrays(laws):
         tracemalloc.stop()
     assert after - before < 100  # nothing retained per step (1000 steps)
     assert peak - before < 400
+
+
+def test_design_laws_registry_cache_and_options():
+    """At least pid/h2/hinf, cached by inputs, unknown options and bad rates rejected with SynthesisError."""
+    from micro_platform_control.errors import SynthesisError
+    first = design_laws(loop_rate_hz=2000.0)
+    assert {'pid', 'h2', 'hinf'} <= set(first)
+    assert design_laws(loop_rate_hz=2000.0)['hinf'] is first['hinf']
+    assert all(law.dt_s == 5e-4 for law in first.values())
+    assert first['hinf'].info['order'] == 4 and first['hinf'].info['discretisation'] == 'zoh'
+    other = design_laws(loop_rate_hz=2000.0, tau_c_s=2e-3, names=('pid',))
+    assert other['pid'].info['details']['kc'] == pytest.approx(first['pid'].info['details']['kc'] * 0.3)
+    with pytest.raises(SynthesisError, match='antiwindup_rho'):
+        design_laws(antiwindup_rho=1.0)
+    with pytest.raises(SynthesisError, match='loop_rate_hz'):
+        design_laws(loop_rate_hz=0.0)
+    with pytest.raises(SynthesisError, match='unknown control law'):
+        design_laws(names=('lqg',))
+
+
+def test_hold_does_not_integrate(laws):
+    """hold() while inputs are stale: same volts, same state, however often it is called."""
+    ctl = RuntimeController(laws, active='pid')
+    for _ in range(3):
+        ctl.step([1e-7, 0, 0], [0, 0, 0])
+    state, last = ctl.state, ctl.last_output
+    for _ in range(100):
+        assert ctl.hold().tolist() == last.tolist()
+    np.testing.assert_array_equal(ctl.state, state)
