@@ -10,7 +10,6 @@ import numpy as np
 
 from micro_platform_control.control.laws import DEFAULT_OPTIONS, LAW_REGISTRY, continuous_design, design_laws
 from micro_platform_control.control.robustness import discrete_closed_loop_matrix, loop_margins, spectral_radius
-from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.plant import PlantParameters
 
 COMMAND = 'synth'
@@ -122,7 +121,3 @@ def run(args: argparse.Namespace) -> int:
     if args.plots:
         print(f'  plots written to {args.plots}')
     return 0
-
-
-if __name__ == '__main__':  # pragma: no cover
-    raise SystemExit(InvalidInputError('run through micro-platform'))
