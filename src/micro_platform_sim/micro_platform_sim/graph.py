@@ -305,9 +305,10 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
               ) -> list[NodeSpec]:
     """The simulator graph of ``micro-platform run`` (and ``sim_steps.launch.py``) as NodeSpecs.
 
-    In lockstep the simulator waits for: kinematics and the recorder on ``scales``, the controller and the
-    recorder on ``pose`` and ``fine/voltage_cmd`` (2 each, 1 without a recorder), the controller's command
-    publisher and kinematics' pose publisher, and the experiment's delivered schedule; it runs for the
+    In lockstep the simulator waits until every link of the loop is matched: its ``scales`` writer to
+    kinematics and the recorder, kinematics' ``pose`` writer to the controller and the recorder, the
+    controller's ``fine/voltage_cmd`` writer to the simulator and the recorder (as the nodes report them on
+    ``/diagnostics``), and the experiment's schedule received by the controller; it runs for the
     schedule's duration (``duration_s`` overrides) and exits.
     """
     from micro_platform_sim.experiment import schedule_for
@@ -320,9 +321,11 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
     extra = {k: dict(v) for k, v in (extra_params or {}).items()}
     sim_params: dict[str, Any] = {
         'clock_mode': clock_mode, 'rate_hz': float(rate_hz), 'duration_s': duration, 'seed': int(seed),
-        'wait_subscribers': [f'scales:{int(has["kinematics"]) + rec}', f'pose:{int(has["fine_controller"]) + rec}',
-                             f'fine/voltage_cmd:{1 + rec}'],
-        'wait_publishers': [f'fine/voltage_cmd:{int(has["fine_controller"])}', f'pose:{int(has["kinematics"])}'],
+        'wait_subscribers': [f'scales:{int(has["kinematics"]) + rec}'],
+        'wait_publishers': [f'fine/voltage_cmd:{int(has["fine_controller"])}'],
+        'wait_reports': ([f'kinematics:pose_subscribers:{int(has["fine_controller"]) + rec}'] if has['kinematics'] else [])
+        + ([f'fine_controller:voltage_subscribers:{1 + rec}', 'fine_controller:pose_publishers:1']
+           if has['fine_controller'] else []) or [''],
         'wait_for_experiment': bool(has['experiment'] and lockstep),
     }
     specs = [

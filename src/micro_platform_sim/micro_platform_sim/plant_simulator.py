@@ -19,8 +19,11 @@ Two clock modes (parameter ``clock_mode``):
     exactly one command per pose sample; Float64MultiArray has no header). If no answer comes within
     ``command_timeout_s`` (steady time) the last command is held for that sample, the timeout is counted and
     reported, and an answer arriving later is discarded as late. Before sample 0 it waits until the graph is
-    connected (``wait_subscribers`` / ``wait_publishers``: ``"topic:count"`` entries checked on the live
-    graph, and, with ``wait_for_experiment``, until the experiment reported its schedule as published and the
+    connected: ``wait_subscribers`` / ``wait_publishers`` (``"topic:count"``; for its own ``scales`` writer and
+    ``fine/voltage_cmd`` reader the DDS-matched counts, else the live graph), ``wait_reports``
+    (``"node:key:min"``: values the other nodes report on ``/diagnostics``, e.g. kinematics' matched ``pose``
+    readers and the controller's matched ``fine/voltage_cmd`` readers, so that no sample of the chain can be
+    lost to a half-made match; a lost sample would shift the count pairing), and, with ``wait_for_experiment``, until the experiment reported its schedule as published and the
     fine controller reported (``/diagnostics``) having received that many pose commands), so a lockstep run
     is exactly reproducible.
 
@@ -73,6 +76,22 @@ def parse_count_spec(entries: list[str]) -> list[tuple[str, int]]:
     return out
 
 
+def parse_report_spec(entries: list[str]) -> list[tuple[str, str, int]]:
+    """``['kinematics:pose_subscribers:2']`` -> ``[('kinematics', 'pose_subscribers', 2)]``."""
+    out = []
+    for entry in entries:
+        if not entry:
+            continue
+        parts = entry.split(':')
+        try:
+            if len(parts) != 3 or not parts[0] or not parts[1]:
+                raise ValueError
+            out.append((parts[0], parts[1], int(parts[2])))
+        except ValueError:
+            raise InvalidInputError(f'wait_reports entry {entry!r} must be "node:key:min" with an integer min') from None
+    return out
+
+
 def _range(lo: float, hi: float) -> list[FloatingPointRange]:
     return [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
 
@@ -104,6 +123,8 @@ class PlantSimulatorNode(Node):
                                                        floating_point_range=_range(0.1, 3600.0), **ro))
         d('wait_subscribers', ['scales:1'], ParameterDescriptor(description='lockstep: "topic:count" subscribers to wait for', **ro))
         d('wait_publishers', ['fine/voltage_cmd:1'], ParameterDescriptor(description='lockstep: "topic:count" publishers to wait for', **ro))
+        d('wait_reports', [''], ParameterDescriptor(
+            description='lockstep: "node:key:min" values other nodes must report on /diagnostics first', **ro))
         d('wait_for_experiment', False, ParameterDescriptor(description='lockstep: wait for the experiment schedule', **ro))
 
         gp = lambda name: self.get_parameter(name).value  # noqa: E731
@@ -129,6 +150,8 @@ class PlantSimulatorNode(Node):
         self.wait_subscribers = parse_count_spec(list(gp('wait_subscribers')))
         self.wait_publishers = parse_count_spec(list(gp('wait_publishers')))
         self.wait_for_experiment = bool(gp('wait_for_experiment'))
+        self.wait_reports = parse_report_spec(list(gp('wait_reports')))
+        self.reports: dict[str, dict[str, str]] = {}  # node name -> last reported values
 
         self.done = False
         self.started = False
@@ -152,8 +175,8 @@ class PlantSimulatorNode(Node):
         self._scales_pub = self.create_publisher(JointState, 'scales', CONTROL_QOS)
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS) if self.mode == 'lockstep' else None
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
-        self.create_subscription(Float64MultiArray, 'fine/voltage_cmd', self._on_command, CONTROL_QOS)
-        if self.wait_for_experiment:
+        self._cmd_sub = self.create_subscription(Float64MultiArray, 'fine/voltage_cmd', self._on_command, CONTROL_QOS)
+        if self.wait_for_experiment or self.wait_reports:
             self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.mode == 'realtime':
@@ -203,6 +226,7 @@ class PlantSimulatorNode(Node):
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
             values = {kv.key: kv.value for kv in st.values}
+            self.reports[st.name.rsplit('/', 1)[-1]] = values
             if st.name.endswith('/experiment') and values.get('schedule_delivered') == 'true':
                 self.experiment_commands = int(values.get('commands', '0'))
             elif st.name.endswith('/fine_controller'):
@@ -242,9 +266,16 @@ class PlantSimulatorNode(Node):
             if have < n:
                 return False, f'{n} subscriber(s) on {topic} (have {have})'
         for topic, n in self.wait_publishers:
-            have = self.count_publishers(topic)
+            have = (self._cmd_sub.get_publisher_count() if topic == 'fine/voltage_cmd' else self.count_publishers(topic))
             if have < n:
                 return False, f'{n} publisher(s) on {topic} (have {have})'
+        for node, key, n in self.wait_reports:
+            try:
+                have = int(float(self.reports.get(node, {}).get(key, '-1')))
+            except ValueError:
+                have = -1
+            if have < n:
+                return False, f'{node} to report {key} >= {n} (reported {have})'
         if self.wait_for_experiment and not self.experiment_ready:
             return False, 'the experiment schedule'
         return True, ''

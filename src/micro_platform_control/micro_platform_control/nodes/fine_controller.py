@@ -103,13 +103,15 @@ class FineController(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
         # pose_cmd first: a command already in the reader is taken before a pose sample of the same wait
         self.create_subscription(PoseStamped, 'pose_cmd', self._on_pose_cmd, COMMAND_SUB_QOS)
-        self.create_subscription(PoseStamped, 'pose', self._on_pose, CONTROL_QOS)
+        self._pose_sub = self.create_subscription(PoseStamped, 'pose', self._on_pose, CONTROL_QOS)
         self._pub = self.create_publisher(Float64MultiArray, 'fine/voltage_cmd', CONTROL_QOS)
         self._diag_pub = self.create_publisher(diag.DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._stale_timer = self.create_timer(self._stale_timeout_s() / 4.0, self._check_stale, clock=steady)
         self._diag_timer = self.create_timer(float(gp('diagnostics_period_s').value), self._publish_diagnostics,
                                              clock=steady)
+        # until the first sample: report often (the lockstep simulator waits for the matched counts)
+        self.create_timer(0.1, lambda: self._samples or self._publish_diagnostics(), clock=steady)
         self.get_logger().info(f'fine_controller: law {active} at {self._rate_hz:g} Hz, '
                                f'{vmin:g}..{vmax:g} V around {vbias:g} V')
 
@@ -240,6 +242,8 @@ class FineController(Node):
             'pose_cmd_rejected': self._cmd_rejected,
             'pose_cmd_queued': len(self._queue),
             'law_switches': self._switches,
+            'pose_publishers': self._pose_sub.get_publisher_count(),
+            'voltage_subscribers': self._pub.get_subscription_count(),
             'stale': str(self._stale).lower(),
             'last_output_v': json.dumps([float(v) for v in self._ctl.last_output]),
         }

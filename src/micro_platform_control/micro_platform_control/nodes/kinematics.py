@@ -52,9 +52,12 @@ class KinematicsNode(Node):
         self._invalid = 0
         self._last_problem = ''
         self._pub = self.create_publisher(PoseStamped, 'pose', CONTROL_QOS)
-        self.create_subscription(JointState, 'scales', self._on_scales, CONTROL_QOS)
+        self._sub = self.create_subscription(JointState, 'scales', self._on_scales, CONTROL_QOS)
         self._diag_pub = self.create_publisher(diag.DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
-        self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        # until the first sample: report often (the lockstep simulator waits for the matched counts)
+        self.create_timer(0.1, lambda: self._samples or self._publish_diagnostics(), clock=steady)
         self.services_available = ForwardKinematics is not None
         if self.services_available:
             self.create_service(ForwardKinematics, 'forward_kinematics', self._forward)
@@ -122,6 +125,8 @@ class KinematicsNode(Node):
         level = diag.WARN if self._last_problem else (diag.OK if self._samples else diag.STALE)
         text = self._last_problem or ('running' if self._samples else 'waiting for scales')
         values = {'samples': self._samples, 'invalid_samples': self._invalid,
+                  'scales_publishers': self._sub.get_publisher_count(),
+                  'pose_subscribers': self._pub.get_subscription_count(),
                   'services': str(self.services_available).lower()}
         self._last_problem = ''
         st = diag.status(self.get_fully_qualified_name(), level, text, values)
