@@ -84,6 +84,11 @@ def discrete_plant(params: PlantParameters, dt_s: float) -> tuple[NDArray, NDArr
 def discrete_closed_loop_matrix(law: DiscreteLaw, params: PlantParameters, *, delay_samples: int = 0) -> NDArray:
     """State matrix of the sampled loop of the module docstring, states ``[x_p, x_c, q_1..q_m]``."""
     ad, bd, cp = discrete_plant(params, law.dt_s)
+    return closed_loop_matrix(law, ad, bd, cp, delay_samples=delay_samples)
+
+
+def closed_loop_matrix(law: DiscreteLaw, ad: NDArray, bd: NDArray, cp: NDArray, *, delay_samples: int = 0) -> NDArray:
+    """The same for any discrete plant ``(ad, bd, cp)`` (e.g. one with different legs)."""
     a, b, c, d = law.a, law.b, law.c, law.d
     n_p, n_c, m = ad.shape[0], a.shape[0], int(delay_samples)
     n = n_p + n_c + 3 * m

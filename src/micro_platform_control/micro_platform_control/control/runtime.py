@@ -1,10 +1,14 @@
 """The discrete runtime controller used by the fine_controller node and by every simulation.
 
-One law is a discrete state-space system on the error ``e = reference - measurement`` (m, m, rad)::
+One law is a discrete state-space system on the error ``e = reference - measurement`` (m, m, rad), and,
+for two-degree-of-freedom laws, on the reference ``r`` itself::
 
-    x[k+1] = a x[k] + b e[k] + L (v_sat[k] - v[k])        (L: anti-windup, zero effect when unsaturated)
-    u[k]   = c x[k] + d e[k]                               (volts about the bias)
+    x[k+1] = a x[k] + b e[k] + b_ref r[k] + L (v_sat[k] - v[k])   (L: anti-windup, no effect when unsaturated)
+    u[k]   = c x[k] + d e[k] + d_ref r[k]                         (volts about the bias)
     v[k]   = voltage_bias + u[k],   v_sat[k] = clip(v[k], voltage_min, voltage_max)
+
+The measurement enters only through ``e``, so ``(a, b, c, d)`` alone is the feedback law: margins and
+closed-loop stability do not depend on ``b_ref, d_ref`` (the reference path is outside the loop).
 
 Discretisation (:func:`discretise`): exact zero-order hold of the continuous law, ``a = e^{A T}``,
 ``b = int_0^T e^{A t} dt B``, ``c = C``, ``d = D`` at ``T = 1/loop_rate``. ZOH (step invariance) rather
@@ -25,6 +29,10 @@ Bumpless switching (:meth:`RuntimeController.switch`): the new law's state is se
 output equals the last applied voltage: ``x = S (c S)^+ (v_last - bias - d e)`` where the columns of S span the
 law's slowest invariant subspace (at least 3 modes; for the PID these are the integrators, the classical
 bumpless integrator initialisation). ``c S`` has full row rank for every law here, so the first output is exact.
+A law with a reference path first sets the states that remember the reference to their steady value for the
+present reference, ``x_r = ref_init r`` (a steady reference history: no feedforward kick), then solves the rest
+the same way: ``x = ref_init r + S (c S)^+ (v_last - bias - d e - d_ref r - c ref_init r)``. Such a law is
+initialised this way after :meth:`RuntimeController.reset` too (at the bias).
 
 Bad input: a non-finite reference or measurement makes :meth:`RuntimeController.step` return :meth:`hold`
 (the last applied voltage), leave the state untouched and count it in ``rejected_count``; an input of the
@@ -91,6 +99,11 @@ class DiscreteLaw:
         L, shape (n, 3); None: :func:`default_antiwindup_gain` is used.
     info : dict
         Free-form design data (order, gamma, variant...), not used at run time.
+    b_ref, d_ref : ndarray or None
+        Reference path of a two-degree-of-freedom law, shapes (n, 3) and (3, 3); both or neither.
+    ref_init : ndarray or None
+        (n, 3): the state for a steady reference r is ``ref_init r`` (plus whatever matches the output);
+        default zeros.
     """
 
     name: str
@@ -101,6 +114,9 @@ class DiscreteLaw:
     dt_s: float
     antiwindup_gain: NDArray[np.float64] | None = None
     info: Mapping[str, object] = field(default_factory=dict, compare=False)
+    b_ref: NDArray[np.float64] | None = None
+    d_ref: NDArray[np.float64] | None = None
+    ref_init: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         """Validate shapes, finiteness and the sample time; store read-only copies."""
@@ -116,6 +132,20 @@ class DiscreteLaw:
         object.__setattr__(self, 'd', _frozen(self.d, (3, 3), 'd'))
         if self.antiwindup_gain is not None:
             object.__setattr__(self, 'antiwindup_gain', _frozen(self.antiwindup_gain, (n, 3), 'antiwindup_gain'))
+        if (self.b_ref is None) != (self.d_ref is None):
+            raise ControllerError(f'law {self.name!r}: b_ref and d_ref come together (a reference path needs both)')
+        if self.b_ref is not None:
+            object.__setattr__(self, 'b_ref', _frozen(self.b_ref, (n, 3), 'b_ref'))
+            object.__setattr__(self, 'd_ref', _frozen(self.d_ref, (3, 3), 'd_ref'))
+            init = np.zeros((n, 3)) if self.ref_init is None else self.ref_init
+            object.__setattr__(self, 'ref_init', _frozen(init, (n, 3), 'ref_init'))
+        elif self.ref_init is not None:
+            raise ControllerError(f'law {self.name!r}: ref_init needs a reference path (b_ref, d_ref)')
+
+    @property
+    def has_reference_path(self) -> bool:
+        """True for a two-degree-of-freedom law (b_ref, d_ref set)."""
+        return self.b_ref is not None
 
     @property
     def n_states(self) -> int:
@@ -186,7 +216,8 @@ def slow_subspace_initialiser(a: NDArray[np.float64], c: NDArray[np.float64]) ->
 class _LawBuffers:
     """Per-law arrays the step works in (no allocation at run time)."""
 
-    __slots__ = ('law', 'a', 'b', 'c', 'd', 'gain', 'init', 'x', 'x_next', 'tmp_n')
+    __slots__ = ('law', 'a', 'b', 'c', 'd', 'gain', 'init', 'x', 'x_next', 'tmp_n', 'b_ref', 'd_ref', 'ref_init',
+                 'has_ref')
 
     def __init__(self, law: DiscreteLaw) -> None:
         self.law = law
@@ -200,6 +231,8 @@ class _LawBuffers:
         self.x = np.zeros(n)
         self.x_next = np.zeros(n)
         self.tmp_n = np.zeros(n)
+        self.has_ref = law.has_reference_path
+        self.b_ref, self.d_ref, self.ref_init = law.b_ref, law.d_ref, law.ref_init
 
 
 class RuntimeController:
@@ -244,6 +277,7 @@ class RuntimeController:
         self._active = active
         self._buf = self._laws[active]
         self._e = np.zeros(3)
+        self._r = np.zeros(3)
         self._u = np.zeros(3)
         self._tmp3 = np.zeros(3)
         self._excess = np.zeros(3)
@@ -275,12 +309,17 @@ class RuntimeController:
         return self._buf.x.copy()
 
     def reset(self) -> None:
-        """Zero every law's state, output back to the bias, counters kept, no pending switch."""
+        """Zero every law's state, output back to the bias, counters kept, no pending switch.
+
+        A law with a reference path is initialised at its next step instead (steady reference history,
+        output at the bias; module docstring).
+        """
         for buf in self._laws.values():
             buf.x.fill(0.0)
         self._last.fill(self.voltage_bias)
         self.out.fill(self.voltage_bias)
         self._pending_init = False
+        self._pending_ref_init = True
 
     def hold(self) -> NDArray[np.float64]:
         """The safe output while inputs are stale or invalid: the last applied volts; no integration."""
@@ -318,25 +357,40 @@ class RuntimeController:
         if len(reference) != 3 or len(measurement) != 3:
             raise InvalidInputError(f'reference and measurement need 3 entries (x, y, alpha), got '
                                     f'{len(reference)} and {len(measurement)}')
-        e = self._e
+        e, r = self._e, self._r
         for i in range(3):
-            value = float(reference[i]) - float(measurement[i])
+            ref_i = float(reference[i])
+            value = ref_i - float(measurement[i])
             if not math.isfinite(value):
                 self.rejected_count += 1
                 return self.hold()
             e[i] = value
+            r[i] = ref_i
         buf = self._buf
         u = self._u
-        if self._pending_init:
-            # bumpless: x = M (v_last - bias - d e), so that c x + d e = v_last - bias
+        if self._pending_init or (buf.has_ref and self._pending_ref_init):
+            # bumpless: x = x_r + M (v_last - bias - d e - d_ref r - c x_r), so that the output is v_last - bias
             np.dot(buf.d, e, out=self._tmp3)
             np.subtract(self._last, self.voltage_bias, out=u)
             np.subtract(u, self._tmp3, out=u)
-            np.dot(buf.init, u, out=buf.x)
+            if buf.has_ref:
+                np.dot(buf.ref_init, r, out=buf.tmp_n)
+                np.dot(buf.d_ref, r, out=self._tmp3)
+                np.subtract(u, self._tmp3, out=u)
+                np.dot(buf.c, buf.tmp_n, out=self._tmp3)
+                np.subtract(u, self._tmp3, out=u)
+                np.dot(buf.init, u, out=buf.x)
+                np.add(buf.x, buf.tmp_n, out=buf.x)
+            else:
+                np.dot(buf.init, u, out=buf.x)
             self._pending_init = False
+            self._pending_ref_init = False
         np.dot(buf.c, buf.x, out=u)
         np.dot(buf.d, e, out=self._tmp3)
         np.add(u, self._tmp3, out=u)
+        if buf.has_ref:
+            np.dot(buf.d_ref, r, out=self._tmp3)
+            np.add(u, self._tmp3, out=u)
         out, excess = self.out, self._excess
         saturated = False
         lo, hi, bias = self.voltage_min, self.voltage_max, self.voltage_bias
@@ -359,6 +413,9 @@ class RuntimeController:
         np.dot(buf.a, buf.x, out=buf.x_next)
         np.dot(buf.b, e, out=buf.tmp_n)
         np.add(buf.x_next, buf.tmp_n, out=buf.x_next)
+        if buf.has_ref:
+            np.dot(buf.b_ref, r, out=buf.tmp_n)
+            np.add(buf.x_next, buf.tmp_n, out=buf.x_next)
         if saturated:
             np.dot(buf.gain, excess, out=buf.tmp_n)
             np.add(buf.x_next, buf.tmp_n, out=buf.x_next)
