@@ -48,7 +48,7 @@ def test_lockstep_steady_state_counts_match_dc_gain() -> None:
     r = ScaleGeometry().radius_m
     expected = np.array([pose[0], pose[1], pose[1] + r * np.sin(pose[2])]) / 5e-9
     assert np.max(np.abs(np.asarray(rsp.count) - expected)) <= 1.0
-    assert rsp.dev_time_us == 999_000          # latched at sample k = 999, before the last hold
+    assert rsp.dev_time_us == 1_000_000        # frame n latches sample n (n = 1..1000)
     assert rsp.status & P.Status.ENABLED
 
 
@@ -162,3 +162,32 @@ def test_wall_mode_advances_with_time() -> None:
     host.set([5.0] * 3, 100.0)
     rsp = host.set([5.0] * 3, 100.2505)
     assert emu.k == 250 and rsp.dev_time_us == 250_000
+
+
+@pytest.mark.parametrize('delay', [0, 1])
+def test_lockstep_sequencing_matches_the_simulator(delay: int) -> None:
+    """Lockstep delay 0: the reply to u_k holds y_(k+1) of PlantSimulator.run_open_loop fed u_0..u_k (the
+    graph's lockstep semantics); delay 1: the reply to u_k holds y_k (the commands act one sample later)."""
+    from micro_platform_control.simulation import PlantSimulator
+
+    rng = np.random.default_rng(1)
+    volts = P.codes_to_volts(P.volts_to_codes(5.0 + rng.uniform(-1.0, 1.0, size=(40, 3))))
+    emu = DeviceEmulator(EmulatorConfig(stepping='lockstep', settle_steps=0, safe_code=(32768,) * 3,
+                                        lockstep_delay_samples=delay, resolution_m=1e-12))
+    emu.plant.reset()                      # at rest at the bias, like the reference
+    emu.applied = np.full(3, 32768.0)
+    host = Host(emu)
+    got = np.array([host.set(list(v), 0.001 * k).count for k, v in enumerate(volts)], dtype=float) * 1e-12
+    ref = PlantSimulator(dt_s=0.001)       # same start: state 0 (rest at the 5 V bias)
+    if delay == 1:                         # the emulator first holds its present output (code 32768) one period
+        ref.advance(P.codes_to_volts([32768] * 3))
+    ys = []
+    for v in volts:
+        ys.append(ref.output())
+        ref.advance(v)
+    ys.append(ref.output())
+    r = ScaleGeometry().radius_m
+    scal = np.array([[y[0], y[1], y[1] + r * np.sin(y[2])] for y in ys])
+    expected = scal[1:] if delay == 0 else scal[:-1]
+    # same arithmetic path up to the 1 pm count quantisation (0.5 pm each side)
+    assert np.max(np.abs(got - expected)) <= 1e-12

@@ -25,3 +25,6 @@
     configure_timeout_s: 2.0                     # how long configure waits for the device to answer
     diagnostics_rate_hz: 10.0
     autostart: false                             # configure + activate at start (like --autostart)
+    trigger: timer                               # timer (hardware) | command (one exchange per command: HIL with a lockstep emulator)
+    clock_source: host                           # host (stamp = host time of the sample) | device (device latch time, also on /clock)
+    keepalive_period_s: 0.02                     # command trigger: exchange at least this often (keeps the device watchdog fed)

@@ -16,7 +16,7 @@ from micro_platform_hw.core import ScaleConversion
 from micro_platform_hw.drivers import DRIVERS
 from micro_platform_hw.safety import LinkLimits, SafetyLimits
 
-__all__ = ['DEFAULTS', 'BridgeConfig', 'validate_params']
+__all__ = ['DEFAULTS', 'TRIGGERS', 'CLOCK_SOURCES', 'BridgeConfig', 'validate_params']
 
 #: Parameter name -> default (types follow the defaults; lists are 3 per-channel values).
 DEFAULTS: dict[str, Any] = {
@@ -39,7 +39,17 @@ DEFAULTS: dict[str, Any] = {
     'dac_range_v': [0.0, 10.0],
     'configure_timeout_s': 2.0,
     'diagnostics_rate_hz': 10.0,
+    'trigger': 'timer',
+    'clock_source': 'host',
+    'keepalive_period_s': 0.02,
 }
+
+#: ``trigger``: ``timer`` samples at sample_rate_hz (hardware); ``command`` runs one cycle per voltage command
+#: (hardware-in-the-loop with a lockstep emulator), with keep-alive cycles every keepalive_period_s.
+TRIGGERS = ('timer', 'command')
+#: ``clock_source``: ``host`` stamps scales with the host clock (midpoint of the round trip); ``device``
+#: stamps them with the device's latch time since the first applied command and publishes it on /clock.
+CLOCK_SOURCES = ('host', 'device')
 
 
 @dataclass(frozen=True)
@@ -58,6 +68,9 @@ class BridgeConfig:
     reply_wait_s: float
     configure_timeout_s: float
     diagnostics_rate_hz: float
+    trigger: str = 'timer'
+    clock_source: str = 'host'
+    keepalive_period_s: float = 0.02
 
 
 def _finite(name: str, value: Any, *, lo: float | None = None, hi: float | None = None) -> float:
@@ -134,9 +147,19 @@ def validate_params(params: Mapping[str, Any]) -> BridgeConfig:
         raise InvalidInputError(f'parameter voltage_min/voltage_max {limits.voltage_min}..{limits.voltage_max} '
                                 f'outside dac_range_v {dac}')
     wd_ms = int(_finite('device_watchdog_ms', p['device_watchdog_ms'], lo=1, hi=65535))
+    if str(p['trigger']) not in TRIGGERS:
+        raise InvalidInputError(f'parameter trigger = {p["trigger"]!r}; choose one of {", ".join(TRIGGERS)}')
+    if str(p['clock_source']) not in CLOCK_SOURCES:
+        raise InvalidInputError(f'parameter clock_source = {p["clock_source"]!r}; choose one of '
+                                f'{", ".join(CLOCK_SOURCES)}')
+    keepalive = _finite('keepalive_period_s', p['keepalive_period_s'], lo=1e-4, hi=10.0)
+    if keepalive * 1e3 >= wd_ms:
+        raise InvalidInputError(f'parameter keepalive_period_s = {keepalive} s must be shorter than '
+                                f'device_watchdog_ms = {wd_ms} ms')
     return BridgeConfig(driver=driver, device_address=str(p['device_address']), sample_rate_hz=rate,
                         limits=limits, link=link, scale=scale, v_lo=dac[0], v_hi=dac[1],
                         device_watchdog_ms=wd_ms,
                         reply_wait_s=_finite('reply_wait_s', p['reply_wait_s'], lo=0.0, hi=0.1),
                         configure_timeout_s=_finite('configure_timeout_s', p['configure_timeout_s'], lo=0.01, hi=60),
-                        diagnostics_rate_hz=_finite('diagnostics_rate_hz', p['diagnostics_rate_hz'], lo=0.1, hi=100))
+                        diagnostics_rate_hz=_finite('diagnostics_rate_hz', p['diagnostics_rate_hz'], lo=0.1, hi=100),
+                        trigger=str(p['trigger']), clock_source=str(p['clock_source']), keepalive_period_s=keepalive)

@@ -56,6 +56,7 @@ class Sample:
     sample_time_s: float | None
     reading: DeviceReading | None
     new_faults: Fault = Fault.NONE
+    device_time_s: float | None = None
 
 
 @dataclass
@@ -90,6 +91,7 @@ class BridgeCore:
         self._unwrapped: NDArray[np.int64] | None = None
         self._raw_prev: tuple[int, int, int] | None = None
         self._last_dev_time_us: int | None = None
+        self.device_time_s = 0.0     # device latch time, unwrapped, from the first reply (s)
         self.last_reading: DeviceReading | None = None
         self.is_open = False
 
@@ -141,6 +143,10 @@ class BridgeCore:
         pos = np.asarray(self.scale.sign, dtype=float) * self._unwrapped.astype(float) * self.scale.resolution_m
         dev_dt = 0.0 if self._last_dev_time_us is None else P.u32_delta(reading.dev_time_us,
                                                                          self._last_dev_time_us) * 1e-6
+        if self._last_dev_time_us is None:
+            self.device_time_s = reading.dev_time_us * 1e-6
+        else:
+            self.device_time_s += dev_dt
         self._last_dev_time_us = reading.dev_time_us
         fault, detail = self.monitor.on_reply(now_s, dev_time_us=reading.dev_time_us, dev_dt_s=dev_dt,
                                               positions_m=pos)
@@ -181,7 +187,8 @@ class BridgeCore:
         fault, detail = self.monitor.check(after)
         if fault:
             self.supervisor.latch(fault, after, detail)
-        return Sample(volts, codes, pos, t_sample, reading, Fault(self.supervisor.faults & ~before))
+        return Sample(volts, codes, pos, t_sample, reading, Fault(self.supervisor.faults & ~before),
+                      self.device_time_s if reading is not None else None)
 
     def causes_present(self) -> Fault:
         """Latched causes that are still there now (reset is refused while any is)."""

@@ -34,6 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--port', type=int, default=0, help='UDP port on 127.0.0.1 (0 = pick a free one)')
     p.add_argument('--rate-hz', type=float, default=1000.0, help='plant sample rate (Hz)')
     p.add_argument('--stepping', choices=('wall', 'lockstep'), default='wall')
+    p.add_argument('--lockstep-delay', type=int, choices=(0, 1), default=0,
+                   help='lockstep: 0 = reply with the counters after holding the new codes one period, '
+                        '1 = reply with the counters before they act (one sample of extra delay)')
     p.add_argument('--resolution-m', type=float, default=5e-9, help='scale resolution (m per count)')
     p.add_argument('--scale-sign', type=int, nargs=3, default=[1, 1, 1], metavar=('S1', 'S2', 'S3'))
     p.add_argument('--watchdog-ms', type=int, default=50, help='device watchdog before CMD_CONFIG (ms)')
@@ -81,7 +84,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f'device_emulator: {err}', file=sys.stderr)
         return 2
     cfg = EmulatorConfig(dt_s=1.0 / args.rate_hz, stepping=args.stepping, resolution_m=args.resolution_m,
-                         scale_sign=tuple(args.scale_sign), watchdog_ms=args.watchdog_ms)
+                         scale_sign=tuple(args.scale_sign), watchdog_ms=args.watchdog_ms,
+                         lockstep_delay_samples=args.lockstep_delay)
     plan = FaultPlan(drop_rx_prob=args.drop_rx, drop_tx_prob=args.drop_tx, corrupt_prob=args.corrupt,
                      duplicate_prob=args.duplicate, delay_s=args.delay_ms * 1e-3,
                      delay_jitter_s=args.delay_jitter_ms * 1e-3, freeze_at_s=args.freeze_at_s,

@@ -22,8 +22,14 @@ period, interpolated 4096-fold; counters zeroed at the nominal pose). Two steppi
   first steps it ``floor((now - t0)/dt) - k`` times with the DAC output held (zero-order hold), so host
   jitter shows up exactly as it would on hardware. Counters are latched at frame arrival: they are the
   plant output at the latest completed sample, stamped ``dev_time_us = k * dt``.
-- ``lockstep``: one plant step per accepted CMD_SET (latch counts at k, then hold the new codes over
-  [k, k+1)); deterministic, independent of wall time; the watchdog still runs on wall time.
+- ``lockstep``: every accepted CMD_SET is one sample period of ``dt_s``, independent of wall time
+  (hardware in the loop; the watchdog still runs on wall time). With ``lockstep_delay_samples = 0``
+  (default) the new codes are applied, held for one period, and the reply carries the counters at its end:
+  the answer to u_k is y_(k+1), the simulator's y_k -> u_k -> y_(k+1) exactly, when the host sends each
+  command as soon as it has it. With ``lockstep_delay_samples = 1`` the plant first steps with the codes
+  held since the previous frame, the counters are latched, then the new codes apply: the answer to u_k is
+  y_k, so every command acts one sample later - what a real-time loop sampled on a timer gets whenever its
+  pipeline latency is between 0 and one period.
 
 The plant starts settled at the safe voltage. Fault injection (:class:`FaultPlan`), all times relative to
 the first accepted CMD_SET: dropped commands/replies, delayed, duplicated and corrupted replies, frozen
@@ -83,6 +89,7 @@ class EmulatorConfig:
     slew_codes_per_ms: int = 0
     safe_code: tuple[int, int, int] = (0, 0, 0)
     settle_steps: int = 300
+    lockstep_delay_samples: int = 0
     trace_limit: int = 200_000
 
 
@@ -164,6 +171,9 @@ class DeviceEmulator:
         """Move the DAC output toward its goal (device slew limit, or the trip ramp while faulted)."""
         dt_ms = max(0.0, (now_s - self._last_applied_s) * 1e3)
         self._last_applied_s = now_s
+        self._slew_by(dt_ms)
+
+    def _slew_by(self, dt_ms: float) -> None:
         rate = self.slew_codes_per_ms
         if rate <= 0 and (self.fault_latched or not self.enabled):
             rate = DEFAULT_TRIP_RAMP_CODES_PER_MS
@@ -212,7 +222,11 @@ class DeviceEmulator:
             for _ in range(max(0, n)):
                 self._update_applied(self._t0 + (self.k + 1) * self.cfg.dt_s)
                 self._step_plant()
-        self._update_applied(max(now_s, self._last_applied_s))
+            self._update_applied(max(now_s, self._last_applied_s))
+        elif self.fault_latched or not self.enabled:      # lockstep: only the trip ramp runs on wall time
+            self._update_applied(max(now_s, self._last_applied_s))
+        else:
+            self._last_applied_s = max(now_s, self._last_applied_s)
         if (self._last_set_s is not None and self.watchdog_ms > 0
                 and (now_s - self._last_set_s) * 1e3 > self.watchdog_ms
                 and not (self.fault_latched & P.DeviceFault.WATCHDOG)):
@@ -245,7 +259,7 @@ class DeviceEmulator:
             return []
         self._last_seq = hdr.seq
         pay = msg.payload
-        lockstep_advance = False
+        latched: tuple[tuple[int, int, int], int] | None = None
         if isinstance(pay, P.CmdConfig):
             self.watchdog_ms = pay.watchdog_ms
             self.slew_codes_per_ms = pay.slew_codes_per_ms
@@ -259,6 +273,10 @@ class DeviceEmulator:
                 self.fault_latched = P.DeviceFault(self.fault_latched & ~pay.fault_mask | (self.fault_latched & keep))
                 self.stats.clears += 1
         elif isinstance(pay, P.CmdSet):
+            lockstep = self.cfg.stepping == 'lockstep'
+            if lockstep and self.cfg.lockstep_delay_samples == 1:
+                self._step_plant()                       # the previous output held over [k - 1, k)
+                latched = self._latch_counts(now_s)      # counters at sample k, before the new codes act
             self._record_set(hdr.host_time_us, pay)
             self._last_set_s = now_s
             if self._first_set_s is None:
@@ -269,13 +287,14 @@ class DeviceEmulator:
             else:
                 self.enabled = False
                 self.goal = self.safe_code.copy()
-            lockstep_advance = self.cfg.stepping == 'lockstep'
-            if not lockstep_advance:
+            if lockstep:
+                self._slew_by(self.cfg.dt_s * 1e3)       # new codes, held over [k, k + 1)
+                if self.cfg.lockstep_delay_samples == 0:
+                    self._step_plant()
+                    latched = self._latch_counts(now_s)  # counters at k + 1: the answer to these codes
+            else:
                 self._update_applied(now_s)
-        counts, dev_time = self._latch_counts(now_s)
-        if lockstep_advance:
-            self._update_applied(self._last_applied_s + self.cfg.dt_s)
-            self._step_plant()
+        counts, dev_time = latched if latched is not None else self._latch_counts(now_s)
         status = P.Status.NONE
         if self.enabled:
             status |= P.Status.ENABLED

@@ -4,6 +4,12 @@ Topics (namespace ``/platform``): subscribes ``fine/voltage_cmd`` (std_msgs/Floa
 absolute volts), publishes ``scales`` (sensor_msgs/JointState, scale_1..3 in m, stamp = sample time) at the
 sample rate and ``/diagnostics``. Service ``~/reset_fault`` (std_srvs/Trigger).
 
+Sampling (``trigger``): ``timer`` (default, hardware) runs one exchange per period of ``sample_rate_hz``
+and applies the newest command at the next tick; ``command`` runs one exchange per received command (plus
+keep-alive exchanges every ``keepalive_period_s`` when none arrive), for hardware-in-the-loop runs against the
+emulator in lockstep. ``clock_source: device`` stamps scales with the device's latch time (0 at the first
+applied command) and publishes it on ``/clock`` so the rest of the graph can run with ``use_sim_time``.
+
 Lifecycle: configure validates the parameters, opens the driver and configures the device; activate
 clears a device latch left from the inactive period (outputs were safe), arms the supervisor and starts the
 sample timer; deactivate / cleanup / shutdown / error ramp the outputs to the safe voltage (bounded), and
@@ -21,6 +27,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException
+from rosgraph_msgs.msg import Clock
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
@@ -28,9 +35,9 @@ from sensor_msgs.msg import JointState
 
 from micro_platform_control.errors import MicroPlatformError
 from micro_platform_control.nodes import diagnostics as diag
-from micro_platform_control.nodes.conversions import CONTROL_QOS, DIAGNOSTICS_QOS, scales_msg
+from micro_platform_control.nodes.conversions import CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, ns_to_stamp, scales_msg
 from micro_platform_hw.config import DEFAULTS, BridgeConfig, validate_params
-from micro_platform_hw.core import BridgeCore
+from micro_platform_hw.core import BridgeCore, Sample
 from micro_platform_hw.drivers import make_driver
 from micro_platform_hw.safety import BridgeState, Fault
 
@@ -63,6 +70,9 @@ class HardwareBridge(LifecycleNode):
         self._active = False
         self._inactive_cmds = 0
         self._last_reject_log = 0.0
+        self._clock_pub = None
+        self._last_cycle_s: float | None = None
+        self._clock_origin_s: float | None = None
 
     # ------------------------------------------------------------------ parameters
     def _params(self) -> dict[str, Any]:
@@ -97,6 +107,8 @@ class HardwareBridge(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         self.core = core
         self._sub = self.create_subscription(Float64MultiArray, 'fine/voltage_cmd', self._on_cmd, CONTROL_QOS)
+        if self.cfg.clock_source == 'device' and self._clock_pub is None:
+            self._clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS)
         self._diag_timer = self.create_timer(1.0 / self.cfg.diagnostics_rate_hz, self._publish_diagnostics)
         self.get_logger().info(f'configured: {driver.describe()}, {self.cfg.sample_rate_hz:g} Hz, '
                                f'safe {list(self.cfg.limits.safe_voltage)} V, state {core.supervisor.state.value}')
@@ -112,7 +124,10 @@ class HardwareBridge(LifecycleNode):
         self.core.monitor.start(time.monotonic())
         self.core.enable()
         self._last_tick = None
-        self._timer = self.create_timer(1.0 / self.cfg.sample_rate_hz, self._on_tick)
+        self._last_cycle_s = None
+        self._clock_origin_s = None
+        period = 1.0 / self.cfg.sample_rate_hz if self.cfg.trigger == 'timer' else self.cfg.keepalive_period_s
+        self._timer = self.create_timer(period, self._on_tick)
         self._active = True
         self.get_logger().info(f'active: state {self.core.supervisor.state.value}')
         return super().on_activate(state)
@@ -176,6 +191,8 @@ class HardwareBridge(LifecycleNode):
             self._inactive_cmds += 1
             return
         verdict = self.core.command(list(msg.data))
+        if self.cfg is not None and self.cfg.trigger == 'command':
+            self._cycle()
         if not verdict.accepted:
             now = time.monotonic()
             if now - self._last_reject_log > 1.0:
@@ -183,10 +200,29 @@ class HardwareBridge(LifecycleNode):
                 self.get_logger().warning(f'fine/voltage_cmd rejected: {verdict.reason} (holding last good output)')
 
     def _on_tick(self) -> None:
+        if (self.cfg is not None and self.cfg.trigger == 'command' and self._last_cycle_s is not None
+                and time.monotonic() - self._last_cycle_s < self.cfg.keepalive_period_s):
+            return                    # commands are driving the cycles; no keep-alive needed
+        self._cycle()
+
+    def _stamp_ns(self, sample: Sample) -> int:
+        """Sample time on the graph clock: host midpoint estimate, or device time (clock_source device)."""
+        assert self.cfg is not None and self.core is not None
+        if self.cfg.clock_source == 'device':
+            if self._clock_origin_s is None:
+                if self.core.supervisor.state is not BridgeState.RUNNING:
+                    return 0
+                self._clock_origin_s = float(sample.device_time_s)
+            return max(0, int(round((float(sample.device_time_s) - self._clock_origin_s) * 1e9)))
+        assert sample.sample_time_s is not None
+        return self.get_clock().now().nanoseconds - int((time.monotonic() - sample.sample_time_s) * 1e9)
+
+    def _cycle(self) -> None:
         core = self.core
         if core is None:
             return
         now = time.monotonic()
+        self._last_cycle_s = now
         if self._last_tick is not None:
             self._period.add(now - self._last_tick)
         self._last_tick = now
@@ -199,7 +235,11 @@ class HardwareBridge(LifecycleNode):
         if sample.reading is not None:
             self._rtt.add(sample.reading.rtt_s)
         if sample.positions_m is not None and sample.sample_time_s is not None:
-            t_ns = self.get_clock().now().nanoseconds - int((time.monotonic() - sample.sample_time_s) * 1e9)
+            t_ns = self._stamp_ns(sample)
+            if self._clock_pub is not None:
+                clock = Clock()
+                clock.clock = ns_to_stamp(t_ns)
+                self._clock_pub.publish(clock)
             self._scales_pub.publish(scales_msg(sample.positions_m, t_ns))
         if sample.new_faults:
             self.get_logger().error(f'FAULT {sample.new_faults.name}: {core.supervisor.fault_detail}; outputs '

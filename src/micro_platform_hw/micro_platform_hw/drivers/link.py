@@ -275,14 +275,19 @@ class LinkDriver(Driver):
                             '(is device_emulator or the board running and is the address right?)')
 
     def exchange(self, codes: tuple[int, int, int], *, enable: bool, now_s: float) -> DeviceReading | None:
-        """Send CMD_SET and collect replies for up to ``reply_wait_s``."""
+        """Send CMD_SET; wait up to ``reply_wait_s`` for the answer to this frame (earlier answers that
+        arrive meanwhile are taken too: the newest one is returned)."""
         flags = P.CmdFlags.REQUEST_STATUS | (P.CmdFlags.ENABLE if enable else P.CmdFlags.NONE)
         seq = self._send(P.CmdSet((int(codes[0]), int(codes[1]), int(codes[2])), flags), now_s)
-        reading = self._collect(self.reply_wait_s)
-        if reading is not None and reading.echo_seq != seq and self.reply_wait_s > 0:
-            more = self._collect(0.0)
-            reading = more or reading
-        return reading
+        deadline = time.monotonic() + self.reply_wait_s
+        newest: DeviceReading | None = None
+        for _ in range(1000):
+            reading = self._collect(max(0.0, deadline - time.monotonic()))
+            if reading is not None:
+                newest = reading
+            if (newest is not None and newest.echo_seq == seq) or time.monotonic() >= deadline:
+                break
+        return newest
 
     def clear_fault(self, *, now_s: float, timeout_s: float) -> DeviceReading | None:
         """Send CMD_CLEAR_FAULT and wait for the answer."""
