@@ -10,7 +10,9 @@ Two clock modes (parameter ``clock_mode``):
     A steady-clock timer at ``rate_hz``: each tick publishes the sample ``y_k`` stamped with the wall clock,
     then advances the plant one period holding the newest command received (as hardware: the command for
     sample k reaches the plant at k + 1 or later). A command gap longer than ``command_timeout_s`` is reported
-    (WARN) while the last command is held; late/missed samples are counted.
+    (WARN) while the last command is held. Measured and reported: the answer latency (steady time from
+    publishing sample j to receiving the j-th command, p50/p99/max over the last 60000) and ``missed_answers``
+    (samples advanced before the previous sample's answer had arrived), plus late timer ticks.
 ``lockstep``
     The simulator owns time: it publishes ``/clock`` (t_k = k / rate_hz) and every other node runs with
     ``use_sim_time``. It publishes sample k, waits for the controller's answer to it, advances with that
@@ -171,6 +173,11 @@ class PlantSimulatorNode(Node):
         self._last_tick: float | None = None
         self._ticks_without_command = 0
         self.missed = 0
+        self._sent_mono = np.zeros(1 << 16)  # realtime: steady send time of sample k at [k % 65536]
+        self._latency = diag.WindowStats(60000)
+        self.missed_answers = 0               # realtime: samples advanced before the previous sample was answered
+        self._run_start: float | None = None
+        self._run_end: float | None = None
 
         self._scales_pub = self.create_publisher(JointState, 'scales', CONTROL_QOS)
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS) if self.mode == 'lockstep' else None
@@ -204,6 +211,8 @@ class PlantSimulatorNode(Node):
             self.get_logger().warning(f'command rejected, holding the last one: {exc}', throttle_duration_sec=1.0)
             volts = None
         if self.mode == 'realtime':
+            if index < self.k:
+                self._latency.add(now - self._sent_mono[index % self._sent_mono.size])
             if volts is not None:
                 self.command = volts
                 self._last_cmd_at = now
@@ -246,6 +255,9 @@ class PlantSimulatorNode(Node):
             if period > 1.5 * self.dt_s:
                 self.missed += int(round(period / self.dt_s)) - 1
         self._last_tick = now
+        if self.k >= 1 and self.answers < self.k:
+            self.missed_answers += 1
+        self._sent_mono[self.k % self._sent_mono.size] = time.monotonic()
         self._publish_sample(self.get_clock().now().nanoseconds)
         ref = self._last_cmd_at if self._last_cmd_at is not None else self._t0
         if now - ref > self.command_timeout_s and not self.holding:
@@ -294,6 +306,7 @@ class PlantSimulatorNode(Node):
             ready, waiting_for = self.graph_ready()
             if ready:
                 self.started = True
+                self._run_start = time.monotonic()
                 self.get_logger().info('graph connected: lockstep run starts')
                 self._publish_lockstep_sample()
             elif now - self._t0 > self.start_timeout_s:
@@ -322,6 +335,7 @@ class PlantSimulatorNode(Node):
     # -- end and diagnostics --------------------------------------------------------------------------------
     def _finish(self) -> None:
         self.done = True
+        self._run_end = time.monotonic()
         self._publish_diagnostics()
         self.get_logger().info(f'run finished after {self.k} samples ({self.timeouts} timeouts, '
                                f'{self.late} late, {self.invalid} invalid commands)')
@@ -352,6 +366,12 @@ class PlantSimulatorNode(Node):
             'missed_ticks': self.missed,
             'holding': str(self.holding).lower(),
             'tick_period_p50_s': period['p50'], 'tick_period_p99_s': period['p99'], 'tick_period_max_s': period['max'],
+            'answer_latency_p50_s': self._latency.summary()['p50'],
+            'answer_latency_p99_s': self._latency.summary()['p99'],
+            'answer_latency_max_s': self._latency.summary()['max'],
+            'answers_timed': self._latency.count,
+            'missed_answers': self.missed_answers,
+            'wall_run_s': ((self._run_end or time.monotonic()) - self._run_start) if self._run_start else 0.0,
             'command_v': '[' + ', '.join(f'{v:.6f}' for v in self.command) + ']',
             'finished': str(self.done).lower(),
         }

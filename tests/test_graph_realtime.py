@@ -1,0 +1,54 @@
+"""The simulator in real-time mode (wall clock, like the hardware bridge): same topics, wall-clock stamps.
+
+Timing figures (latency, missed samples) are measured in bench/bench_graph_latency.py, never asserted here.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from graph_helpers import Probe, start_graph, test_domain_id
+from micro_platform_control.nodes.conversions import CONTROL_QOS, DIAGNOSTICS_QOS, stamp_to_ns
+from micro_platform_sim.graph import sim_graph
+
+pytestmark = pytest.mark.graph
+
+
+def test_realtime_simulator_stamps_with_the_wall_clock_and_the_loop_answers(tmp_path) -> None:  # noqa: ANN001
+    """Scales stamped with wall-clock time, increasing; commands answer them; no /clock; status says realtime."""
+    domain, lock = test_domain_id()
+    specs = sim_graph(controller='h2', clock_mode='realtime', include=('plant_simulator', 'kinematics',
+                                                                       'fine_controller'),
+                      extra_params={'plant_simulator': {'duration_s': 0.0}})
+    graph = start_graph(specs, domain_id=domain, log_dir=tmp_path)
+    try:
+        with Probe(domain) as probe:
+            scales = probe.collect(JointState, 'scales', CONTROL_QOS)
+            volts = probe.collect(Float64MultiArray, 'fine/voltage_cmd', CONTROL_QOS)
+            diag = probe.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+            probe.wait_for(lambda: len(volts) > 100 and len(scales) > 100, timeout_s=60.0,
+                           what='100 scales samples and 100 commands')
+            stamps = [stamp_to_ns(m.header.stamp) for m in scales.messages]
+            assert all(b > a for a, b in zip(stamps, stamps[1:]))
+            assert abs(stamps[-1] * 1e-9 - time.time()) < 30.0  # wall-clock epoch time, not simulated time
+            assert not probe.node.get_publishers_info_by_topic('/clock')
+
+            def sim_status() -> dict[str, str]:
+                for m in reversed(diag.messages):
+                    for st in m.status:
+                        if st.name == '/platform/plant_simulator':
+                            return {kv.key: kv.value for kv in st.values}
+                return {}
+
+            probe.wait_for(lambda: int(sim_status().get('commands_received', '0')) > 0, timeout_s=10.0,
+                           what='the simulator reporting received commands')
+            assert sim_status()['clock_mode'] == 'realtime'
+            assert int(sim_status()['answers_timed']) > 0
+    finally:
+        graph.stop()
+        lock.close()
