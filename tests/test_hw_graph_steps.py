@@ -1,0 +1,53 @@
+"""The paper's step experiment on the hardware bridge (item 4): emulator + bridge + the graph's nodes.
+
+One HIL run (``hw_run --mode hil``: emulator in lockstep over UDP 127.0.0.1, bridge triggered by commands,
+device clock on /clock, kinematics / fine_controller / experiment / recorder as real processes), analysed
+with ``micro-platform analyze --json``, against the latency model (the offline closed loop, which the
+lockstep simulator graph reproduces to 1e-9, tests/test_graph_lockstep.py) with zero extra delay.
+
+Tolerances: the scales quantise to 5 nm per count, i.e. 0.5 % of the 1 um steps (a measured peak can be
+off by half a count = 0.25 %); alpha comes from two quantised scales over the scale radius, so its overshoot
+can be off by up to 2 counts of (s3 - s2) over the step; the 2 % settling band is 4 counts wide, so the last
+band entry can move by a sample or two (2 ms). The Index is compared at 5 %.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from micro_platform_control.kinematics import ScaleGeometry
+
+pytestmark = pytest.mark.graph
+
+CLI = [sys.executable, '-c', 'import sys; from micro_platform_control.cli import main; sys.exit(main(sys.argv[1:]))']
+
+
+def test_hil_step_experiment_matches_the_simulator(tmp_path) -> None:  # noqa: ANN001
+    """HIL bag metrics == offline closed loop (the simulator's) within the quantisation of the scales."""
+    from micro_platform_hw.hw_run import run_hw_graph
+    from micro_platform_hw.latency_model import first_step_table
+    from micro_platform_sim.experiment import load_schedule
+
+    os.environ['ROS_DOMAIN_ID'] = str(190 + os.getpid() % 30)     # our range 170-219
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    res = run_hw_graph(controller='hinf', out=tmp_path / 'hil', mode='hil', timeout_s=150.0, log=lambda m: None)
+    assert res['emulator']['bad_frames'] == 0 and res['emulator']['watchdog_trips'] == 0
+    assert all(code == 0 for code in res['exit_codes'].values()), res['exit_codes']
+    out = subprocess.run([*CLI, 'analyze', str(tmp_path / 'hil'), '--json'], capture_output=True, text=True,
+                         timeout=300, check=True)
+    analysis = json.loads(out.stdout)
+    ref = first_step_table(load_schedule(res['schedule_file']), controller='hinf', delay_samples=0)
+    step = {ax: next(s for s in analysis['steps'] if s['axis'] == ax) for ax in ('x', 'y', 'alpha')}
+    alpha_step = abs(step['alpha']['step_size'])
+    alpha_tol_pct = 2 * 5e-9 / ScaleGeometry().radius_m / alpha_step * 100
+    for i, ax in enumerate(('x', 'y', 'alpha')):
+        tol = 0.6 if ax != 'alpha' else max(0.6, alpha_tol_pct)
+        assert step[ax]['overshoot_pct'] == pytest.approx(ref['overshoot_pct'][i], abs=tol), ax
+        assert step[ax]['settling_time_s'] == pytest.approx(ref['settling_time_s'][i], abs=0.0021), ax
+    index = next(iter(analysis['index'].values()))
+    assert index == pytest.approx(ref['index'], rel=0.05)
