@@ -1,0 +1,253 @@
+"""Benchmark: the node graph's loop latency (real time, 1 kHz) and lockstep throughput, against baselines.
+
+Latency: the graph plant_simulator (realtime) -> kinematics -> fine_controller -> plant_simulator at 1 kHz; the
+simulator times each sample from its ``scales`` publish to the arrival of the command that answers it (steady
+clock, same process) and counts ``missed_answers`` (samples the plant advanced before the previous sample's
+answer had arrived). Baseline, measured in the same run right after: a bare rclpy relay chain with the same
+3 hops, message types and QoS (source publishes JointState at 1 kHz -> relay 1 republishes as PoseStamped ->
+relay 2 republishes as Float64MultiArray -> source), no computation.
+
+Throughput: the lockstep graph (five processes, recorder included) over a long step schedule, in simulated
+seconds per wall second (wall time of the simulator's run, from "graph connected" to the last sample), against
+the simulation core alone (``closed_loop.simulate``, same law, schedule and plant) in the same run.
+
+usage: .venv/bin/python bench/bench_graph_latency.py [--seconds 60] [--lockstep-seconds 5] [--controller hinf]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+for sub in ('micro_platform_control', 'micro_platform_sim', 'micro_platform_hw'):
+    sys.path.insert(0, str(ROOT / 'src' / sub))
+sys.path.insert(0, str(ROOT / 'tests'))
+os.environ['PYTHONPATH'] = os.pathsep.join([str(ROOT / 'src' / s) for s in
+                                            ('micro_platform_control', 'micro_platform_sim', 'micro_platform_hw')]
+                                           + [os.environ.get('PYTHONPATH', '')])
+
+
+# -- baseline relay chain (roles run as separate processes) ------------------------------------------------------
+def _relay_role(role: str, seconds: float, out: str) -> None:
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.clock import Clock, ClockType
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from micro_platform_control.nodes.conversions import CONTROL_QOS
+
+    rclpy.init()
+    node = rclpy.create_node(f'relay_{role}', namespace='/bench')
+    if role == 'relay1':
+        pub = node.create_publisher(PoseStamped, 'b', CONTROL_QOS)
+
+        def on_a(msg: JointState) -> None:
+            p = PoseStamped()
+            p.header.stamp = msg.header.stamp
+            p.pose.position.x, p.pose.position.y = msg.position[0], msg.position[1]
+            pub.publish(p)
+        node.create_subscription(JointState, 'a', on_a, CONTROL_QOS)
+    elif role == 'relay2':
+        pub = node.create_publisher(Float64MultiArray, 'c', CONTROL_QOS)
+
+        def on_b(msg: PoseStamped) -> None:
+            v = Float64MultiArray()
+            stamp_ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            v.data = [msg.pose.position.x, msg.pose.position.y, float(stamp_ns)]  # stamp carried: content pairing
+            pub.publish(v)
+        node.create_subscription(PoseStamped, 'b', on_b, CONTROL_QOS)
+    else:  # source: 1 kHz timer, measures the round trip of each sample by count
+        pub = node.create_publisher(JointState, 'a', CONTROL_QOS)
+        sent: list[float] = []
+        lat: list[float] = []
+        lat_content: list[float] = []
+        state = {'answers': 0, 'missed': 0, 'started': None}
+
+        def on_c(msg: Float64MultiArray) -> None:
+            j = state['answers']
+            state['answers'] += 1
+            if j < len(sent):
+                lat.append(time.monotonic() - sent[j])
+            lat_content.append((node.get_clock().now().nanoseconds - msg.data[2]) * 1e-9)
+
+        def tick() -> None:
+            if state['started'] is None:
+                if pub.get_subscription_count() < 1 or node.count_publishers('c') < 1:
+                    return
+                state['started'] = time.monotonic()
+            k = len(sent)
+            if k >= 1 and state['answers'] < k:
+                state['missed'] += 1
+            m = JointState()
+            m.header.stamp = node.get_clock().now().to_msg()
+            m.name = ['scale_1', 'scale_2', 'scale_3']
+            m.position = [0.0, 0.0, 0.0]
+            sent.append(time.monotonic())
+            pub.publish(m)
+
+        node.create_subscription(Float64MultiArray, 'c', on_c, CONTROL_QOS)
+        node.create_timer(1e-3, tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        while rclpy.ok() and (state['started'] is None or time.monotonic() - state['started'] < seconds):
+            rclpy.spin_once(node, timeout_sec=0.1)
+        Path(out).write_text(json.dumps({'latency_s': lat, 'latency_content_s': lat_content, 'samples': len(sent), 'missed': state['missed']}))
+        node.destroy_node()
+        rclpy.try_shutdown()
+        return
+    try:
+        rclpy.spin(node)
+    except BaseException:  # noqa: BLE001 - SIGINT/SIGTERM end the relay
+        pass
+    finally:
+        rclpy.try_shutdown()
+
+
+def run_relay_baseline(seconds: float, domain: int) -> dict:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    out = tempfile.mktemp(suffix='.json')
+    relays = [subprocess.Popen([sys.executable, __file__, '--role', r, '--seconds', str(seconds)], env=env)
+              for r in ('relay1', 'relay2')]
+    try:
+        subprocess.run([sys.executable, __file__, '--role', 'source', '--seconds', str(seconds), '--out', out],
+                       env=env, check=True, timeout=seconds + 120)
+    finally:
+        for p in relays:
+            p.terminate()
+            p.wait(timeout=10)
+    data = json.loads(Path(out).read_text())
+    os.unlink(out)
+    return data
+
+
+# -- the graph ------------------------------------------------------------------------------------------------------
+def _sim_status(probe, box) -> dict:  # noqa: ANN001
+    for m in reversed(box.messages):
+        for st in m.status:
+            if st.name == '/platform/plant_simulator':
+                return {kv.key: kv.value for kv in st.values}
+    return {}
+
+
+def run_graph_latency(seconds: float, controller: str, domain: int) -> dict:
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from graph_helpers import Probe, start_graph
+    from micro_platform_control.nodes.conversions import DIAGNOSTICS_QOS
+    from micro_platform_sim.graph import sim_graph
+
+    specs = sim_graph(controller=controller, clock_mode='realtime',
+                      include=('plant_simulator', 'kinematics', 'fine_controller'),
+                      extra_params={'plant_simulator': {'duration_s': 0.0}})
+    with tempfile.TemporaryDirectory() as logs:
+        graph = start_graph(specs, domain_id=domain, log_dir=Path(logs))
+        try:
+            with Probe(domain, name='bench_probe') as probe:
+                box = probe.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+                probe.wait_for(lambda: int(_sim_status(probe, box).get('answers_timed', '0')) > 1000,
+                               timeout_s=120.0, what='the loop running')
+                first = _sim_status(probe, box)
+                probe.spin(seconds)
+                last = _sim_status(probe, box)
+        finally:
+            graph.stop()
+    samples = int(last['samples']) - int(first['samples'])
+    missed = int(last['missed_answers']) - int(first['missed_answers'])
+    return {'p50': float(last['answer_latency_p50_s']), 'p99': float(last['answer_latency_p99_s']),
+            'max': float(last['answer_latency_max_s']), 'samples': samples, 'missed': missed,
+            'late_ticks': int(last['missed_ticks']) - int(first['missed_ticks'])}
+
+
+def run_lockstep_throughput(sim_seconds: float, controller: str, domain: int) -> dict:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rosbags.highlevel import AnyReader
+
+    from graph_helpers import start_graph
+    from micro_platform_control.control.closed_loop import simulate
+    from micro_platform_control.control.laws import design_laws
+    from micro_platform_control.control.runtime import RuntimeController
+    from micro_platform_control.experiments import paper_steps
+    from micro_platform_control.simulation import NonIdealities, PlantSimulator
+    from micro_platform_sim.graph import sim_graph
+
+    hold = (sim_seconds - 0.01) / 3.0
+    with tempfile.TemporaryDirectory() as tmp:
+        sched_file = Path(tmp) / 'long.yaml'
+        sched = paper_steps(hold_s=hold)
+        rows = [{'t_s': c.t_s, 'pose': list(c.pose)} for c in sched.commands]
+        import yaml
+        sched_file.write_text(yaml.safe_dump({'name': 'long', 'duration_s': sched.duration_s, 'commands': rows}))
+        specs = sim_graph(controller=controller, out=Path(tmp) / 'bag', experiment_file=str(sched_file))
+        graph = start_graph(specs, domain_id=domain, log_dir=Path(tmp) / 'logs')
+        try:
+            graph.wait_for_exit('plant_simulator', timeout_s=600.0)
+        finally:
+            graph.stop()
+        with AnyReader([Path(tmp) / 'bag']) as reader:
+            conn = [c for c in reader.connections if c.topic == '/diagnostics']
+            status = {}
+            for c, _, raw in reader.messages(conn):
+                for st in reader.deserialize(raw, c.msgtype).status:
+                    if st.name == '/platform/plant_simulator':
+                        status = {kv.key: kv.value for kv in st.values}
+    wall = float(status['wall_run_s'])
+    dt = 1e-3
+    ctl = RuntimeController(design_laws(loop_rate_hz=1000.0), active=controller)
+    plant = PlantSimulator(dt_s=dt, nonideal=NonIdealities(saturate=True))
+    t0 = time.perf_counter()
+    simulate(sched, controller=ctl, simulator=plant, dt_s=dt)
+    core = time.perf_counter() - t0
+    return {'sim_s': sched.duration_s, 'graph_wall_s': wall, 'core_wall_s': core,
+            'graph_rate': sched.duration_s / wall, 'core_rate': sched.duration_s / core,
+            'timeouts': int(status['command_timeouts'])}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--seconds', type=float, default=60.0, help='latency measurement window (s)')
+    parser.add_argument('--lockstep-seconds', type=float, default=5.0, help='simulated seconds of the lockstep run')
+    parser.add_argument('--controller', default='hinf')
+    parser.add_argument('--role', default='', help=argparse.SUPPRESS)
+    parser.add_argument('--out', default='', help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.role:
+        _relay_role(args.role, args.seconds, args.out)
+        return 0
+    from graph_helpers import test_domain_id
+
+    domain, lock = test_domain_id(range(150, 170))
+    print(f'load average before: {os.getloadavg()}, cpus: {os.cpu_count()}')
+    try:
+        g = run_graph_latency(args.seconds, args.controller, domain)
+        b = run_relay_baseline(args.seconds, domain)
+        lat = np.asarray(b['latency_s'])
+        bp50, bp99, bmax = np.percentile(lat, 50), np.percentile(lat, 99), lat.max()
+        print(f'loop latency, realtime 1 kHz, {args.seconds:g} s, controller {args.controller}:')
+        print(f'  graph : p50 {g["p50"] * 1e3:.3f} ms  p99 {g["p99"] * 1e3:.3f} ms  max {g["max"] * 1e3:.3f} ms  '
+              f'missed {g["missed"]} of {g["samples"]} samples ({100 * g["missed"] / max(g["samples"], 1):.2f} %), '
+              f'late timer ticks {g["late_ticks"]}')
+        print(f'  relay : p50 {bp50 * 1e3:.3f} ms  p99 {bp99 * 1e3:.3f} ms  max {bmax * 1e3:.3f} ms  '
+              f'missed {b["missed"]} of {b["samples"]} samples ({100 * b["missed"] / max(b["samples"], 1):.2f} %)')
+        lc = np.asarray(b['latency_content_s'])
+        print(f'  relay, paired by content (stamp carried through): p50 {np.percentile(lc, 50) * 1e3:.3f} ms  '
+              f'p99 {np.percentile(lc, 99) * 1e3:.3f} ms (checks the count pairing the graph figure uses)')
+        print(f'  ratio graph/relay: p50 {g["p50"] / bp50:.2f}  p99 {g["p99"] / bp99:.2f}')
+        t = run_lockstep_throughput(args.lockstep_seconds, args.controller, domain)
+        print(f'lockstep throughput ({t["sim_s"]:g} simulated s, 5 processes, recorder on): '
+              f'graph {t["graph_rate"]:.3f} sim s / wall s ({t["graph_wall_s"]:.2f} s wall, {t["timeouts"]} timeouts); '
+              f'core alone {t["core_rate"]:.1f} sim s / wall s; core / graph = {t["core_rate"] / t["graph_rate"]:.0f}x')
+    finally:
+        lock.close()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
