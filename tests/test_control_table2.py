@@ -35,7 +35,8 @@ def test_table2_json_format(table_json):
         assert key in a
     for row in table_json['rows']:
         assert set(row) == ROW_KEYS
-        assert row['controller'] in ('pid', 'h2', 'hinf') and row['source'] in ('paper', 'ours')
+        # the paper's three laws, the two laws of issue 7 and the physical limit rows
+        assert row['controller'] in ('pid', 'h2', 'hinf', 'fast', 'robust', 'limit') and row['source'] in ('paper', 'ours')
         assert len(row['overshoot_pct']) == 3 and len(row['settling_time_s']) == 3
 
 
@@ -53,8 +54,9 @@ def test_table2_paper_rows_are_table_ii(table_json):
 
 def test_table2_ours_stable_with_orders(table_json):
     """Every law of ours is stable at the stated rate; h2/hinf rows of Table II are 4th order per axis."""
-    ours = {r['variant'].split(':')[0]: r for r in table_json['rows'] if r['source'] == 'ours'}
-    assert {'pid', 'h2', 'hinf'} <= set(ours)
+    ours = {r['variant'].split(':')[0]: r for r in table_json['rows']
+            if r['source'] == 'ours' and r['controller'] != 'limit'}
+    assert {'pid', 'h2', 'hinf', 'fast', 'robust'} <= set(ours)
     for row in ours.values():
         assert row['stable'] is True
         assert all(v is not None for v in row['settling_time_s'])

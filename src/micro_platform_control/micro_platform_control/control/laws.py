@@ -12,10 +12,21 @@ Laws (all act on ``e = r - y`` in SI and return volts about the bias):
 ``hinf``       per-axis mixed-sensitivity H-infinity, 4th order per axis (Table II's H-infinity row).
 ``h2_mimo``    full-order 3x3 H2 on the 6-state plant (12 states), kept beside the per-axis law.
 ``hinf_mimo``  full-order 3x3 H-infinity (12 states).
+``fast``       two-degree-of-freedom (issue 7): time-optimal step feedforward (:mod:`feedforward`) + the
+               per-axis H-infinity law on the model error (:mod:`two_dof`); designed for a computation
+               delay of ``ff_delay_samples``.
+``robust``     two-degree-of-freedom: smooth minimum-jerk feedforward (``robust_rise_time_s``) + a PIDF
+               feedback tuned for the worst case over the 18-plant grid and stable on the 128 per-leg
+               corners (:mod:`uncertainty`).
+
+Two-degree-of-freedom laws are registered with a ``wrap`` that turns the discretised feedback into the full
+law; their continuous design (for ``synth``: order, gamma, closed-loop poles) is that of the feedback, which
+is the whole loop (the reference path is outside it).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
@@ -23,8 +34,11 @@ import control
 import numpy as np
 from numpy.typing import NDArray
 
+from micro_platform_control.control.feedforward import design_step_feedforward, smooth_step_feedforward
 from micro_platform_control.control.mixsyn import DEFAULT_GAMMA_FACTOR, continuous_loop_poles, synthesise
-from micro_platform_control.control.pid import DEFAULT_DERIVATIVE_FILTER_N, DEFAULT_TAU_C_S, design_pid
+from micro_platform_control.control.pid import (DEFAULT_DERIVATIVE_FILTER_N, DEFAULT_TAU_C_S, ROBUST_PIDF,
+                                                ROBUST_RISE_TIME_S, design_pid, pidf_controller)
+from micro_platform_control.control.two_dof import two_dof_law
 from micro_platform_control.control.runtime import DEFAULT_TRACKING_TIME_S, DiscreteLaw, discretise
 from micro_platform_control.errors import SynthesisError
 from micro_platform_control.plant import PlantParameters, state_space_model
@@ -79,6 +93,12 @@ class LawSpec:
     description: str
     design: Callable[[PlantParameters, Mapping[str, object]], ContinuousDesign]
     paper_row: str | None = None
+    wrap: Callable[[DiscreteLaw, PlantParameters, Mapping[str, object]], DiscreteLaw] | None = None
+    delay_option: str | None = None
+
+    def design_delay_samples(self, options: Mapping[str, object]) -> int:
+        """Computation delay (samples) this law is designed for and evaluated with (0 for the paper's laws)."""
+        return int(options[self.delay_option]) if self.delay_option else 0  # type: ignore[call-overload]
 
 
 LAW_REGISTRY: dict[str, LawSpec] = {}
@@ -93,6 +113,11 @@ DEFAULT_OPTIONS: dict[str, object] = {
     'integral_rule': 'tau1',
     'tracking_time_s': DEFAULT_TRACKING_TIME_S,
     'hinf_gamma_factor': DEFAULT_GAMMA_FACTOR,
+    'ff_delay_samples': 1,
+    'ff_substeps': 4,
+    'ff_voltage_budget': 4.5,
+    'robust_rise_time_s': ROBUST_RISE_TIME_S,
+    'robust_pidf': ROBUST_PIDF,
 }
 
 
@@ -141,6 +166,44 @@ register_law(LawSpec('h2_mimo', 'mixed-sensitivity H2, full 3x3 design (12 state
                      _mixsyn_factory('h2', 'mimo'), paper_row='h2'))
 register_law(LawSpec('hinf_mimo', 'mixed-sensitivity H-infinity, full 3x3 design (12 states)',
                      _mixsyn_factory('hinf', 'mimo'), paper_row='hinf'))
+
+
+def _fast_wrap(feedback: DiscreteLaw, params: PlantParameters, options: Mapping[str, object]) -> DiscreteLaw:
+    ff = design_step_feedforward(dt_s=feedback.dt_s, delay_samples=int(options['ff_delay_samples']),  # type: ignore[call-overload]
+                                 params=params, substeps=int(options['ff_substeps']),  # type: ignore[call-overload]
+                                 voltage_budget=float(options['ff_voltage_budget']),  # type: ignore[arg-type]
+                                 max_settle_samples=max(8, int(np.ceil(4e-3 / feedback.dt_s))))
+    law = two_dof_law(feedback=feedback, feedforward=ff, name='fast')
+    return _with_info(law, feedback)
+
+
+def _robust_design(params: PlantParameters, options: Mapping[str, object]) -> ContinuousDesign:
+    kp, ki, kd, tf = (float(v) for v in options['robust_pidf'])  # type: ignore[union-attr]
+    controller = pidf_controller(params, kp=kp, ki=ki, kd=kd, tf_s=tf)
+    poles = continuous_loop_poles(state_space_model(params), controller)
+    return ContinuousDesign(name='robust', controller=controller, order=2, variant='pidf-decoupled',
+                            gamma=None, h2_norm=None, closed_loop_poles=poles,
+                            details={'kp': kp, 'ki': ki, 'kd': kd, 'tf_s': tf})
+
+
+def _robust_wrap(feedback: DiscreteLaw, params: PlantParameters, options: Mapping[str, object]) -> DiscreteLaw:
+    ff = smooth_step_feedforward(dt_s=feedback.dt_s, rise_time_s=float(options['robust_rise_time_s']),  # type: ignore[arg-type]
+                                 delay_samples=int(options['ff_delay_samples']), params=params)  # type: ignore[call-overload]
+    return _with_info(two_dof_law(feedback=feedback, feedforward=ff, name='robust'), feedback)
+
+
+def _with_info(law: DiscreteLaw, feedback: DiscreteLaw) -> DiscreteLaw:
+    """The two-DOF law with the feedback's design data merged into its info."""
+    info = dict(feedback.info)
+    info.update(law.info)
+    info['feedback_variant'] = feedback.info.get('variant')
+    return dataclasses.replace(law, info=info)
+
+
+register_law(LawSpec('fast', 'two-DOF: time-optimal step feedforward + per-axis H-infinity feedback on the model error',
+                     _mixsyn_factory('hinf', 'per-axis'), wrap=_fast_wrap, delay_option='ff_delay_samples'))
+register_law(LawSpec('robust', 'two-DOF: smooth feedforward + PIDF feedback tuned for the worst case of the 18-plant grid',
+                     _robust_design, wrap=_robust_wrap, delay_option='ff_delay_samples'))
 
 
 def _params_key(params: PlantParameters) -> tuple:
@@ -210,7 +273,11 @@ def design_laws(*, loop_rate_hz: float = 1000.0, params: PlantParameters | None 
             cd = continuous_design(name, params=p, **options)
             info = {'order': cd.order, 'variant': cd.variant, 'gamma': cd.gamma, 'h2_norm': cd.h2_norm,
                     'details': dict(cd.details), 'discretisation': 'zoh', 'loop_rate_hz': float(loop_rate_hz)}
-            _DISCRETE_CACHE[key] = discretise(cd.controller, name=name, dt_s=1.0 / float(loop_rate_hz), info=info,
-                                              tracking_time_s=float(merged['tracking_time_s']))  # type: ignore[arg-type]
+            law = discretise(cd.controller, name=name, dt_s=1.0 / float(loop_rate_hz), info=info,
+                             tracking_time_s=float(merged['tracking_time_s']))  # type: ignore[arg-type]
+            spec = LAW_REGISTRY[name]
+            if spec.wrap is not None:
+                law = spec.wrap(law, p, merged)
+            _DISCRETE_CACHE[key] = law
         laws[name] = _DISCRETE_CACHE[key]
     return laws

@@ -50,12 +50,24 @@ __all__ = [
     'PidDesign',
     'simc_series_pid',
     'design_pid',
+    'pidf_controller',
+    'ROBUST_PIDF',
+    'ROBUST_RISE_TIME_S',
 ]
 
 #: SIMC closed-loop time constant that reproduces the paper's gains (s).
 DEFAULT_TAU_C_S = 0.6e-3
 #: Derivative filter ratio N = tau_D / tau_F (the classic textbook value; the paper states none).
 DEFAULT_DERIVATIVE_FILTER_N = 10.0
+
+#: Feedback of the ``robust`` law (issue 7): parallel PIDF gains (kp [V/unit], ki [V/(unit s)], kd [V s/unit],
+#: tf [s]) per decoupled axis, from a worst-case search over the 18-plant grid at 10 kHz with one sample of
+#: computation delay, constrained to stability on the 128 per-leg corners with one and two samples of delay
+#: (``bench/tune_robust.py`` reproduces it; docs/beyond_the_paper.md).
+ROBUST_PIDF: tuple[float, float, float, float] = (20.13855047586312, 969.6411197613279, 0.050089451053291816,
+                                                  0.0001989416866452326)
+#: Duration of the robust law's minimum-jerk feedforward (s).
+ROBUST_RISE_TIME_S = 8e-3
 
 
 @dataclass(frozen=True)
@@ -152,3 +164,26 @@ def design_pid(*, params: PlantParameters | None = None, tau_c_s: float = DEFAUL
     d = decoupler * float(np.asarray(axis.D)[0, 0])
     return PidDesign(gains=gains, tau_c_s=tau_c_s, derivative_filter_n=derivative_filter_n, tau_f_s=tf_,
                      decoupler=decoupler, controller=control.ss(a, b, c, d), axis_controller=axis, order=2)
+
+
+def pidf_controller(params: PlantParameters, *, kp: float, ki: float, kd: float, tf_s: float) -> control.StateSpace:
+    """Decoupled parallel PIDF ``u = G(0)^-1 (kp + ki/s + kd s/(tf s + 1)) e`` (continuous, 2 states per axis).
+
+    Raises
+    ------
+    SynthesisError
+        If a gain is negative or not finite, or ``tf_s <= 0``.
+    """
+    for name, value in (('kp', kp), ('ki', ki), ('kd', kd)):
+        if not (np.isfinite(value) and value >= 0):
+            raise SynthesisError(f'PIDF gain {name} must be finite and >= 0, got {value!r}')
+    if not (np.isfinite(tf_s) and tf_s > 0):
+        raise SynthesisError(f'PIDF filter time tf_s must be > 0, got {tf_s!r}')
+    # kp + ki/s + kd s/(tf s + 1) = ((kd + kp tf) s^2 + (kp + ki tf) s + ki) / (tf s^2 + s)
+    axis = control.ss(control.tf([kd + kp * tf_s, kp + ki * tf_s, ki], [tf_s, 1.0, 0.0]))
+    decoupler = np.linalg.inv(params.dc_gain)
+    a = scipy.linalg.block_diag(*[np.asarray(axis.A)] * 3)
+    b = scipy.linalg.block_diag(*[np.asarray(axis.B)] * 3)
+    c = decoupler @ scipy.linalg.block_diag(*[np.asarray(axis.C)] * 3)
+    d = decoupler * float(np.asarray(axis.D)[0, 0])
+    return control.ss(a, b, c, d)

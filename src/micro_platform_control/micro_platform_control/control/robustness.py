@@ -125,12 +125,16 @@ def _freq_response(a: NDArray, b: NDArray, c: NDArray, d: NDArray, z: NDArray) -
     return out
 
 
-def loop_at_a_time(law: DiscreteLaw, params: PlantParameters, omega_rad_s: NDArray) -> NDArray:
-    """Return ratios ``l_i(e^{j omega T})`` at the plant input, shape (len(omega), 3) (module docstring)."""
+def loop_at_a_time(law: DiscreteLaw, params: PlantParameters, omega_rad_s: NDArray, *,
+                   delay_samples: int = 0) -> NDArray:
+    """Return ratios ``l_i(e^{j omega T})`` at the plant input, shape (len(omega), 3) (module docstring).
+
+    ``delay_samples`` whole samples of computation delay are part of the loop (``K z^-d``).
+    """
     ad, bd, cp = discrete_plant(params, law.dt_s)
     z = np.exp(1j * np.asarray(omega_rad_s) * law.dt_s)
     g = _freq_response(ad, bd, cp, np.zeros((3, 3)), z)
-    k = _freq_response(law.a, law.b, law.c, law.d, z)
+    k = _freq_response(law.a, law.b, law.c, law.d, z) * (z ** (-int(delay_samples)))[:, None, None]
     f = k @ g
     ratios = np.empty((z.size, 3), dtype=complex)
     for i in range(3):
@@ -179,11 +183,13 @@ def margins_from_return_ratio(ratio: NDArray, omega_rad_s: NDArray) -> Margins:
                    delay_margin_s=delay, disk_margin=alpha, disk_gain_margin_db=dgm, disk_phase_margin_deg=dpm)
 
 
-def loop_margins(law: DiscreteLaw, params: PlantParameters | None = None, *, n_points: int = 4000) -> Margins:
-    """Worst loop-at-a-time margins over the three plant-input channels (grid 0.1 rad/s .. 0.999 Nyquist)."""
+def loop_margins(law: DiscreteLaw, params: PlantParameters | None = None, *, n_points: int = 4000,
+                 delay_samples: int = 0) -> Margins:
+    """Worst loop-at-a-time margins over the three plant-input channels (grid 0.1 rad/s .. 0.999 Nyquist),
+    with ``delay_samples`` of computation delay in the loop."""
     p = params if params is not None else PlantParameters()
     omega = np.logspace(-1, np.log10(0.999 * np.pi / law.dt_s), n_points)
-    ratios = loop_at_a_time(law, p, omega)
+    ratios = loop_at_a_time(law, p, omega, delay_samples=delay_samples)
     per_channel = [margins_from_return_ratio(ratios[:, i], omega) for i in range(3)]
 
     def worst(values: list[float | None]) -> float | None:

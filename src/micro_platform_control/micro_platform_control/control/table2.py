@@ -104,8 +104,12 @@ def _finite_or_none(value: float | None) -> float | None:
 
 def table2(*, loop_rate_hz: float = DEFAULT_TABLE_RATE_HZ, simultaneous: bool = False, band: float = 0.02,
            names: Sequence[str] | None = None, params: PlantParameters | None = None,
-           hold_s: float = 0.15, **options: object) -> tuple[dict, dict[str, LawRun]]:
+           hold_s: float = 0.15, with_limit: bool = True, **options: object) -> tuple[dict, dict[str, LawRun]]:
     """Table II: the paper's rows and ours (SPEC section 5 ``table2 --json`` object) plus the runs.
+
+    Laws designed for a computation delay (``fast``, ``robust``: ``ff_delay_samples``) are run with that
+    delay; the paper's laws without. With ``with_limit`` two ``limit`` rows bound every law from below
+    (:func:`limit_rows`).
 
     Returns
     -------
@@ -122,9 +126,12 @@ def table2(*, loop_rate_hz: float = DEFAULT_TABLE_RATE_HZ, simultaneous: bool = 
         rows.append({'controller': name, 'source': 'paper', 'variant': 'Table II', 'overshoot_pct': ref['overshoot_pct'],
                      'settling_time_s': ref['settling_time_s'], 'index': ref['index'], 'stable': None, 'order': 4
                      if name != 'pid' else None})
+    merged = dict(DEFAULT_OPTIONS)
+    merged.update(options)
     runs: dict[str, LawRun] = {}
     for name in chosen:
-        run = run_law(name, laws, schedule=schedule, params=p, band=band)
+        delay = LAW_REGISTRY[name].design_delay_samples(merged)
+        run = run_law(name, laws, schedule=schedule, params=p, band=band, extra_delay_samples=delay)
         runs[name] = run
         info = laws[name].info
         row_controller = LAW_REGISTRY[name].paper_row or name
@@ -135,15 +142,17 @@ def table2(*, loop_rate_hz: float = DEFAULT_TABLE_RATE_HZ, simultaneous: bool = 
             'settling_time_s': [_finite_or_none(run.metrics[a].settling_time_s) for a in AXES],
             'index': _finite_or_none(run.index), 'stable': bool(run.stable), 'order': int(info['order']),
         })
-    merged = dict(DEFAULT_OPTIONS)
-    merged.update(options)
+    if with_limit:
+        rows.extend(limit_rows(loop_rate_hz=loop_rate_hz, params=p, band=band,
+                               delay_samples=int(merged['ff_delay_samples']),  # type: ignore[call-overload]
+                               substeps=int(merged['ff_substeps'])))  # type: ignore[call-overload]
     assumptions = {
         'loop_rate_hz': float(loop_rate_hz), 'band': float(band),
         'steps': 'simultaneous' if simultaneous else 'single-axis',
         'step_sizes': '1e-6 m (x), 1e-6 m (y), 0.002 deg = 3.49e-5 rad (alpha)', 'hold_s': float(hold_s),
         'plant': 'eq. (9) nominal (wn = %.2f rad/s, zeta = %.4f), exact ZOH, no non-idealities'
                  % (p.natural_frequency_rad_s, p.damping_ratio),
-        'computation_delay_samples': 0,
+        'computation_delay_samples': {name: LAW_REGISTRY[name].design_delay_samples(merged) for name in chosen},
         'discretisation': 'zoh (step invariant) of every continuous law',
         'voltage': 'bias 5 V, saturation 0..10 V, back-calculation anti-windup',
         'pid': 'SIMC series PID, tau1 = tau2 = 1/wn, theta = 0, tau_c = %g s, tau_I = tau1, derivative filter '
@@ -195,3 +204,29 @@ def robustness_table(*, loop_rate_hz: float = DEFAULT_TABLE_RATE_HZ, params: Pla
         entry['cases'] = results
         out.append(entry)
     return out
+
+
+def limit_rows(*, loop_rate_hz: float, params: PlantParameters, band: float, delay_samples: int,
+               substeps: int) -> list[dict[str, object]]:
+    """The physical limit as table rows (:mod:`.limit`): minimum settling under the 0..10 V bound.
+
+    * ``limit`` at the loop rate with the two-DOF laws' computation delay, the band also held between
+      samples (``substeps``): no causal law on this grid and delay settles sooner;
+    * ``limit`` of the continuous plant (0.05 ms grid, no delay, samples only): the physics alone.
+
+    Overshoot is reported as 0 (it is free in the bound), so ``index`` is a lower bound of eq. (12).
+    """
+    from micro_platform_control.control.limit import settling_limit
+
+    rows: list[dict[str, object]] = []
+    dt_s = 1.0 / loop_rate_hz
+    cases = [(f'minimum-time bound at {loop_rate_hz:g} Hz, delay {delay_samples}, band held between samples',
+              dict(dt_s=dt_s, delay_samples=delay_samples, substeps=substeps, max_settle_s=max(6e-3, 8 * dt_s))),
+             ('minimum-time bound of the continuous plant (0.05 ms grid, no delay)',
+              dict(dt_s=5e-5, delay_samples=0, substeps=1, max_settle_s=2e-3))]
+    for variant, kwargs in cases:
+        lim = settling_limit(band=band, params=params, **kwargs)  # type: ignore[arg-type]
+        rows.append({'controller': 'limit', 'source': 'ours', 'variant': variant, 'overshoot_pct': [0.0, 0.0, 0.0],
+                     'settling_time_s': [float(v) for v in lim.settling_time_s],
+                     'index': float(lim.index_lower_bound), 'stable': None, 'order': None})
+    return rows

@@ -94,8 +94,8 @@ def two_dof_law(*, feedback: DiscreteLaw, feedforward: StepFeedforward, name: st
     kwargs = {} if tracking_time_s is None else {'tracking_time_s': tracking_time_s}
     gain[nz:] = (feedback.antiwindup_gain if feedback.antiwindup_gain is not None
                  else default_antiwindup_gain(af, cf, dt_s=feedback.dt_s, **kwargs))
-    info = {'order': int(n), 'variant': f'2dof: time-optimal feedforward ({ff.settle_samples} samples, '
-                                        f'delay {delay}) + {feedback.name} feedback',
+    info = {'order': int(n), 'variant': f'2dof: {ff.kind} feedforward ({ff.settle_samples} samples, '
+                                        f'delay {delay}) + {feedback.info.get("variant", feedback.name)} feedback',
             'feedback': feedback.name, 'feedforward_settle_samples': int(ff.settle_samples),
             'feedforward_taps': int(h + 1), 'gamma': feedback.info.get('gamma'),
             'h2_norm': feedback.info.get('h2_norm'), 'design_delay_samples': int(delay),

@@ -1,0 +1,87 @@
+"""Reproduce the feedback gains of the ``robust`` law (issue 7): worst-case search over the 18-plant grid.
+
+Objective: the worst eq.-(12) Index over the 18 perturbed plants (``control.uncertainty.perturbation_grid``)
+of the two-DOF law "minimum-jerk feedforward of duration T_r + decoupled PIDF feedback", simulated at the
+loop rate with one sample of computation delay, plus a penalty unless the loop is stable with a margin
+(spectral radius < 0.995) on all 128 per-leg corner plants with one and two samples of delay. Nelder-Mead
+over log(kp, ki, kd, tf, T_r) from the given start.
+
+    .venv/bin/python bench/tune_robust.py --evaluations 150
+
+prints the best point; the defaults of ``control.pid.ROBUST_PIDF`` / ``ROBUST_RISE_TIME_S`` came from it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import minimize
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / 'src' / 'micro_platform_control'))
+
+from micro_platform_control.control.feedforward import smooth_step_feedforward  # noqa: E402
+from micro_platform_control.control.pid import ROBUST_PIDF, ROBUST_RISE_TIME_S, pidf_controller  # noqa: E402
+from micro_platform_control.control.runtime import discretise  # noqa: E402
+from micro_platform_control.control.table2 import run_law  # noqa: E402
+from micro_platform_control.control.two_dof import two_dof_law  # noqa: E402
+from micro_platform_control.control.uncertainty import closed_loop_radius, per_leg_corners, perturbation_grid  # noqa: E402
+from micro_platform_control.experiments import paper_steps  # noqa: E402
+from micro_platform_control.plant import PlantParameters  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--loop-rate-hz', type=float, default=10000.0)
+    parser.add_argument('--evaluations', type=int, default=150)
+    parser.add_argument('--start', type=float, nargs=5, default=[*ROBUST_PIDF, ROBUST_RISE_TIME_S],
+                        metavar=('KP', 'KI', 'KD', 'TF_S', 'RISE_S'))
+    args = parser.parse_args()
+    dt = 1.0 / args.loop_rate_hz
+    nominal = PlantParameters()
+    grid = perturbation_grid(nominal)
+    corners = per_leg_corners(nominal)
+    schedule = paper_steps(hold_s=0.06)
+    count = [0]
+
+    def evaluate(x: np.ndarray, verbose: bool = False) -> float:
+        kp, ki, kd, tf, rise = np.exp(x)
+        try:
+            fb = discretise(pidf_controller(nominal, kp=kp, ki=ki, kd=kd, tf_s=tf), name='fb', dt_s=dt)
+            ff = smooth_step_feedforward(dt_s=dt, rise_time_s=rise, delay_samples=1, params=nominal)
+        except Exception:  # noqa: BLE001 - an infeasible point of the search
+            return 1e3
+        radius = max(closed_loop_radius(fb, c, delay_samples=d) for c in corners for d in (1, 2))
+        penalty = 0.0 if radius < 0.995 else 10.0 + 100.0 * (radius - 0.995)
+        law = two_dof_law(feedback=fb, feedforward=ff, name='robust')
+        worst = 0.0
+        indices = []
+        for plant in grid:
+            run = run_law('robust', {'robust': law}, schedule=schedule, params=nominal, sim_params=plant.params,
+                          extra_delay_samples=1)
+            value = run.index if np.isfinite(run.index) else 50.0
+            indices.append(value)
+            worst = max(worst, value)
+        count[0] += 1
+        if verbose:
+            print('indices', [round(v, 3) for v in indices], 'radius', round(radius, 5))
+        return worst + penalty
+
+    x0 = np.log(np.array(args.start, dtype=float))
+    t0 = time.perf_counter()
+    print('start', evaluate(x0, verbose=True), flush=True)
+    res = minimize(evaluate, x0, method='Nelder-Mead',
+                   options={'maxfev': args.evaluations, 'xatol': 1e-3, 'fatol': 1e-4})
+    best = np.exp(res.x)
+    print(f'best worst-case Index {res.fun:.4f} after {count[0]} evaluations, {time.perf_counter() - t0:.0f} s')
+    print('ROBUST_PIDF =', tuple(float(v) for v in best[:4]))
+    print('ROBUST_RISE_TIME_S =', float(best[4]))
+    evaluate(res.x, verbose=True)
+
+
+if __name__ == '__main__':
+    main()
