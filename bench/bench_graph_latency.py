@@ -63,7 +63,8 @@ def _relay_role(role: str, seconds: float, out: str) -> None:
         def on_b(msg: PoseStamped) -> None:
             v = Float64MultiArray()
             stamp_ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-            v.data = [msg.pose.position.x, msg.pose.position.y, float(stamp_ns)]  # stamp carried: content pairing
+            # latency at this publish (2 hops), like the controller's: sample stamp -> command publish
+            v.data = [msg.pose.position.x, float(stamp_ns), (node.get_clock().now().nanoseconds - stamp_ns) * 1e-9]
             pub.publish(v)
         node.create_subscription(PoseStamped, 'b', on_b, CONTROL_QOS)
     else:  # source: 1 kHz timer, measures the round trip of each sample by count
@@ -71,14 +72,13 @@ def _relay_role(role: str, seconds: float, out: str) -> None:
         sent: list[float] = []
         lat: list[float] = []
         lat_content: list[float] = []
+        lat_publish: list[float] = []
         state = {'answers': 0, 'missed': 0, 'started': None}
 
         def on_c(msg: Float64MultiArray) -> None:
-            j = state['answers']
             state['answers'] += 1
-            if j < len(sent):
-                lat.append(time.monotonic() - sent[j])
-            lat_content.append((node.get_clock().now().nanoseconds - msg.data[2]) * 1e-9)
+            lat_content.append((node.get_clock().now().nanoseconds - msg.data[1]) * 1e-9)  # arrival (3 hops)
+            lat_publish.append(msg.data[2])
 
         def tick() -> None:
             if state['started'] is None:
@@ -86,8 +86,9 @@ def _relay_role(role: str, seconds: float, out: str) -> None:
                     return
                 state['started'] = time.monotonic()
             k = len(sent)
-            if k >= 1 and state['answers'] < k:
-                state['missed'] += 1
+            if k >= 1 and state['answers'] == state.get('answers_at_tick', -1):
+                state['missed'] += 1  # no new answer since the previous tick
+            state['answers_at_tick'] = state['answers']
             m = JointState()
             m.header.stamp = node.get_clock().now().to_msg()
             m.name = ['scale_1', 'scale_2', 'scale_3']
@@ -99,7 +100,7 @@ def _relay_role(role: str, seconds: float, out: str) -> None:
         node.create_timer(1e-3, tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         while rclpy.ok() and (state['started'] is None or time.monotonic() - state['started'] < seconds):
             rclpy.spin_once(node, timeout_sec=0.1)
-        Path(out).write_text(json.dumps({'latency_s': lat, 'latency_content_s': lat_content, 'samples': len(sent), 'missed': state['missed']}))
+        Path(out).write_text(json.dumps({'latency_arrival_s': lat_content, 'latency_publish_s': lat_publish, 'samples': len(sent), 'missed': state['missed']}))
         node.destroy_node()
         rclpy.try_shutdown()
         return
@@ -129,41 +130,55 @@ def run_relay_baseline(seconds: float, domain: int) -> dict:
 
 
 # -- the graph ------------------------------------------------------------------------------------------------------
-def _sim_status(probe, box) -> dict:  # noqa: ANN001
+
+
+def _status(box, node: str) -> dict:  # noqa: ANN001
     for m in reversed(box.messages):
         for st in m.status:
-            if st.name == '/platform/plant_simulator':
+            if st.name == f'/platform/{node}':
                 return {kv.key: kv.value for kv in st.values}
     return {}
 
 
 def run_graph_latency(seconds: float, controller: str, domain: int) -> dict:
+    """Controller statistics over two windows of seconds/2 each (its diagnostics period), simulator misses."""
     from diagnostic_msgs.msg import DiagnosticArray
 
     from graph_helpers import Probe, start_graph
     from micro_platform_control.nodes.conversions import DIAGNOSTICS_QOS
     from micro_platform_sim.graph import sim_graph
 
+    half = seconds / 2.0
     specs = sim_graph(controller=controller, clock_mode='realtime',
                       include=('plant_simulator', 'kinematics', 'fine_controller'),
-                      extra_params={'plant_simulator': {'duration_s': 0.0}})
+                      extra_params={'plant_simulator': {'duration_s': 0.0},
+                                    'fine_controller': {'diagnostics_period_s': half}})
+    windows = []
     with tempfile.TemporaryDirectory() as logs:
         graph = start_graph(specs, domain_id=domain, log_dir=Path(logs))
         try:
             with Probe(domain, name='bench_probe') as probe:
                 box = probe.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
-                probe.wait_for(lambda: int(_sim_status(probe, box).get('answers_timed', '0')) > 1000,
+                probe.wait_for(lambda: int(_status(box, 'plant_simulator').get('commands_received', '0')) > 1000,
                                timeout_s=120.0, what='the loop running')
-                first = _sim_status(probe, box)
-                probe.spin(seconds)
-                last = _sim_status(probe, box)
+                probe.wait_for(lambda: _status(box, 'fine_controller').get('latency_p50_s', 'nan') != 'nan',
+                               timeout_s=half + 30, what='a first controller window')
+                sim0 = _status(box, 'plant_simulator')
+                for _ in range(2):
+                    seen = len(box)
+                    probe.wait_for(lambda: any(st.name == '/platform/fine_controller'
+                                               for m in box.messages[seen:] for st in m.status),
+                                   timeout_s=half + 30, what='the next controller window')
+                    windows.append(_status(box, 'fine_controller'))
+                sim1 = _status(box, 'plant_simulator')
         finally:
             graph.stop()
-    samples = int(last['samples']) - int(first['samples'])
-    missed = int(last['missed_answers']) - int(first['missed_answers'])
-    return {'p50': float(last['answer_latency_p50_s']), 'p99': float(last['answer_latency_p99_s']),
-            'max': float(last['answer_latency_max_s']), 'samples': samples, 'missed': missed,
-            'late_ticks': int(last['missed_ticks']) - int(first['missed_ticks'])}
+    return {'windows': [{k: float(w[k]) for k in ('latency_p50_s', 'latency_p99_s', 'latency_max_s',
+                                                    'loop_period_p50_s', 'loop_period_p99_s', 'loop_period_max_s')}
+                        for w in windows],
+            'samples': int(sim1['samples']) - int(sim0['samples']),
+            'missed': int(sim1['missed_answers']) - int(sim0['missed_answers']),
+            'late_ticks': int(sim1['missed_ticks']) - int(sim0['missed_ticks'])}
 
 
 def run_lockstep_throughput(sim_seconds: float, controller: str, domain: int) -> dict:
@@ -228,18 +243,24 @@ def main() -> int:
     try:
         g = run_graph_latency(args.seconds, args.controller, domain)
         b = run_relay_baseline(args.seconds, domain)
-        lat = np.asarray(b['latency_s'])
-        bp50, bp99, bmax = np.percentile(lat, 50), np.percentile(lat, 99), lat.max()
-        print(f'loop latency, realtime 1 kHz, {args.seconds:g} s, controller {args.controller}:')
-        print(f'  graph : p50 {g["p50"] * 1e3:.3f} ms  p99 {g["p99"] * 1e3:.3f} ms  max {g["max"] * 1e3:.3f} ms  '
-              f'missed {g["missed"]} of {g["samples"]} samples ({100 * g["missed"] / max(g["samples"], 1):.2f} %), '
-              f'late timer ticks {g["late_ticks"]}')
-        print(f'  relay : p50 {bp50 * 1e3:.3f} ms  p99 {bp99 * 1e3:.3f} ms  max {bmax * 1e3:.3f} ms  '
-              f'missed {b["missed"]} of {b["samples"]} samples ({100 * b["missed"] / max(b["samples"], 1):.2f} %)')
-        lc = np.asarray(b['latency_content_s'])
-        print(f'  relay, paired by content (stamp carried through): p50 {np.percentile(lc, 50) * 1e3:.3f} ms  '
-              f'p99 {np.percentile(lc, 99) * 1e3:.3f} ms (checks the count pairing the graph figure uses)')
-        print(f'  ratio graph/relay: p50 {g["p50"] / bp50:.2f}  p99 {g["p99"] / bp99:.2f}')
+        pub = np.asarray(b['latency_publish_s'][1000:])  # the first second is discovery
+        arr = np.asarray(b['latency_arrival_s'][1000:])
+        ms = 1e3
+        print(f'loop latency, realtime 1 kHz, {args.seconds:g} s, controller {args.controller} '
+              f'(sample publish -> command publish, 2 hops + computation):')
+        for i, w in enumerate(g['windows']):
+            print(f'  graph window {i + 1}: p50 {w["latency_p50_s"] * ms:.3f} ms  p99 {w["latency_p99_s"] * ms:.3f} ms  '
+                  f'max {w["latency_max_s"] * ms:.3f} ms; pose period p50 {w["loop_period_p50_s"] * ms:.3f} '
+                  f'p99 {w["loop_period_p99_s"] * ms:.3f} max {w["loop_period_max_s"] * ms:.3f} ms')
+        print(f'  graph missed samples (no new command at the next tick): {g["missed"]} of {g["samples"]} '
+              f'({100 * g["missed"] / max(g["samples"], 1):.2f} %), late simulator ticks {g["late_ticks"]}')
+        print(f'  relay: p50 {np.percentile(pub, 50) * ms:.3f} ms  p99 {np.percentile(pub, 99) * ms:.3f} ms  '
+              f'max {pub.max() * ms:.3f} ms; at arrival (3 hops) p50 {np.percentile(arr, 50) * ms:.3f} '
+              f'p99 {np.percentile(arr, 99) * ms:.3f} max {arr.max() * ms:.3f} ms')
+        print(f'  relay missed samples: {b["missed"]} of {b["samples"]} ({100 * b["missed"] / max(b["samples"], 1):.2f} %)')
+        w = g['windows'][-1]
+        print(f'  ratio graph/relay (window 2): p50 {w["latency_p50_s"] / np.percentile(pub, 50):.2f}  '
+              f'p99 {w["latency_p99_s"] / np.percentile(pub, 99):.2f}')
         t = run_lockstep_throughput(args.lockstep_seconds, args.controller, domain)
         print(f'lockstep throughput ({t["sim_s"]:g} simulated s, 5 processes, recorder on): '
               f'graph {t["graph_rate"]:.3f} sim s / wall s ({t["graph_wall_s"]:.2f} s wall, {t["timeouts"]} timeouts); '

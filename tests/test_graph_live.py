@@ -188,3 +188,32 @@ def test_killed_controller_makes_the_simulator_hold_and_report(live) -> None:  #
     probe.wait_for(lambda: len(box['scales']) > start + 30, timeout_s=20.0, what='30 held samples')
     s = np.array([m.position for m in box['scales'].messages[start:]])
     assert np.max(np.ptp(s, axis=0)) < 1e-12, 'the stage drifts while the command is held'
+
+
+def test_kinematics_services_answer_like_the_core(live) -> None:  # noqa: ANN001
+    """forward/inverse kinematics and the Jacobian through the node's services equal the core functions;
+    an unreachable pose answers success=false with the reason."""
+    srv = pytest.importorskip('micro_platform_interfaces.srv', reason='interfaces not built (scripts/setup.sh)')
+    from micro_platform_control import kinematics as kin
+    from micro_platform_control.nodes.conversions import pose_from_msg, pose_to_msg
+
+    _, probe, _, _ = live
+    geo = kin.Geometry()
+    coarse = geo.nominal_coarse()
+    pose = np.array([2e-6, -1e-6, 1e-4])
+    req = srv.InverseKinematics.Request(pose=pose_to_msg(pose), use_nominal_coarse=True)
+    res = probe.call(srv.InverseKinematics, '/platform/inverse_kinematics', req)
+    assert res.success, res.message
+    np.testing.assert_allclose(res.fine, kin.inverse_fine(pose, coarse, geo), rtol=0, atol=1e-15)
+    fwd = probe.call(srv.ForwardKinematics, '/platform/forward_kinematics',
+                     srv.ForwardKinematics.Request(fine=list(res.fine), coarse=list(coarse)))
+    assert fwd.success and fwd.pose.header.frame_id == 'platform_base'
+    np.testing.assert_allclose(pose_from_msg(fwd.pose.pose), pose, rtol=0, atol=1e-12)  # Newton tol 1e-13 m
+    jac = probe.call(srv.Jacobian, '/platform/jacobian',
+                     srv.Jacobian.Request(pose=pose_to_msg(pose), fine=list(res.fine), use_nominal_coarse=True))
+    assert jac.success
+    np.testing.assert_allclose(np.reshape(jac.fine_jacobian, (3, 3)),
+                               kin.fine_jacobian(pose, res.fine, coarse, geo), rtol=1e-12)
+    far = probe.call(srv.InverseKinematics, '/platform/inverse_kinematics',
+                     srv.InverseKinematics.Request(pose=pose_to_msg((0.0, 0.05, 0.0)), use_nominal_coarse=True))
+    assert not far.success and 'unreachable' in far.message

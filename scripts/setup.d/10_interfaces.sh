@@ -23,7 +23,12 @@ for tool in cmake make g++; do
   command -v "$tool" >/dev/null 2>&1 || { echo "10_interfaces: $tool is missing (scripts/setup.sh installs it)" >&2; exit 1; }
 done
 for share in ament_cmake rosidl_default_generators python_cmake_module geometry_msgs; do
-  [ -d "$VENV/share/$share" ] || { echo "10_interfaces: $VENV/share/$share missing; install requirements.txt first" >&2; exit 1; }
+  if [ ! -d "$VENV/share/$share" ]; then
+    # the nodes run without the services; say so loudly rather than failing the whole setup
+    echo "10_interfaces: WARNING: $VENV/share/$share is missing (the ros-jazzy-ament-cmake / rosidl generator" \
+         "wheels of requirements.txt are not installed): kinematics services stay off" >&2
+    exit 0
+  fi
 done
 
 want="$( (cd "$PKG_SRC" && find . -type f -not -path './build/*' | LC_ALL=C sort | xargs sha256sum) | sha256sum | cut -d' ' -f1)"

@@ -10,9 +10,11 @@ Two clock modes (parameter ``clock_mode``):
     A steady-clock timer at ``rate_hz``: each tick publishes the sample ``y_k`` stamped with the wall clock,
     then advances the plant one period holding the newest command received (as hardware: the command for
     sample k reaches the plant at k + 1 or later). A command gap longer than ``command_timeout_s`` is reported
-    (WARN) while the last command is held. Measured and reported: the answer latency (steady time from
-    publishing sample j to receiving the j-th command, p50/p99/max over the last 60000) and ``missed_answers``
-    (samples advanced before the previous sample's answer had arrived), plus late timer ticks.
+    (WARN) while the last command is held. Reported: ``missed_answers`` (ticks at which no new command had
+    arrived since the previous tick, so the plant advanced on a stale command), late timer ticks, and an answer
+    latency paired by count (the j-th command with the j-th sample; only meaningful when no sample was lost,
+    e.g. not when the simulator started before the controller; the controller's own stamp-paired latency is
+    the reliable figure).
 ``lockstep``
     The simulator owns time: it publishes ``/clock`` (t_k = k / rate_hz) and every other node runs with
     ``use_sim_time``. It publishes sample k, waits for the controller's answer to it, advances with that
@@ -175,7 +177,8 @@ class PlantSimulatorNode(Node):
         self.missed = 0
         self._sent_mono = np.zeros(1 << 16)  # realtime: steady send time of sample k at [k % 65536]
         self._latency = diag.WindowStats(60000)
-        self.missed_answers = 0               # realtime: samples advanced before the previous sample was answered
+        self.missed_answers = 0               # realtime: ticks with no new command since the previous tick
+        self._answers_at_tick = 0
         self._run_start: float | None = None
         self._run_end: float | None = None
 
@@ -255,8 +258,9 @@ class PlantSimulatorNode(Node):
             if period > 1.5 * self.dt_s:
                 self.missed += int(round(period / self.dt_s)) - 1
         self._last_tick = now
-        if self.k >= 1 and self.answers < self.k:
+        if self.k >= 1 and self.answers == self._answers_at_tick:
             self.missed_answers += 1
+        self._answers_at_tick = self.answers
         self._sent_mono[self.k % self._sent_mono.size] = time.monotonic()
         self._publish_sample(self.get_clock().now().nanoseconds)
         ref = self._last_cmd_at if self._last_cmd_at is not None else self._t0

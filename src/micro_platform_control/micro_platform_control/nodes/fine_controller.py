@@ -88,8 +88,10 @@ class FineController(Node):
         self._reference = np.zeros(3)  # the nominal pose until the first command applies
         self._queue: list[tuple[int, int, np.ndarray]] = []  # (stamp ns, arrival no., pose)
         self._arrivals = 0
-        self._period = diag.WindowStats(2000)
-        self._latency = diag.WindowStats(2000)
+        # statistics over one diagnostics period (at least 2000 samples, at most 65536)
+        window = int(min(65536, max(2000, self._rate_hz * float(gp('diagnostics_period_s').value) * 1.05)))
+        self._period = diag.WindowStats(window)
+        self._latency = diag.WindowStats(window)
         self._last_arrival: float | None = None
         self._stale = False
         self._samples = 0
