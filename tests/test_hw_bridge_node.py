@@ -20,7 +20,6 @@ import numpy as np
 import pytest
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ.setdefault('ROS_DOMAIN_ID', str(170 + os.getpid() % 50))
 
 import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
@@ -94,11 +93,25 @@ class Probe:
 
 @pytest.fixture(scope='module')
 def probe() -> Iterator[Probe]:
-    rclpy.init()
+    from micro_platform_sim.graph import free_domain_id
+
+    ids = list(range(170, 220))                        # this suite's ROS_DOMAIN_ID range, reserved by a lock
+    shift = os.getpid() % len(ids)
+    domain, lock = free_domain_id(ids[shift:] + ids[:shift])
+    old = os.environ.get('ROS_DOMAIN_ID')
+    os.environ['ROS_DOMAIN_ID'] = str(domain)          # the bridge and emulator children inherit it
+    rclpy.init(domain_id=domain)
     p = Probe()
-    yield p
-    p.node.destroy_node()
-    rclpy.try_shutdown()
+    try:
+        yield p
+    finally:
+        p.node.destroy_node()
+        rclpy.try_shutdown()
+        lock.close()
+        if old is None:
+            os.environ.pop('ROS_DOMAIN_ID', None)
+        else:
+            os.environ['ROS_DOMAIN_ID'] = old
 
 
 class Bridge:
@@ -111,7 +124,9 @@ class Bridge:
         args = [sys.executable, '-m', 'micro_platform_hw.hardware_bridge']
         if autostart:
             args.append('--autostart')
-        args += ['--ros-args', '-p', f'device_address:={address}']
+        # wall-time thresholds sized for a loaded shared 2-core VM (stalls of 100+ ms seen)
+        args += ['--ros-args', '-p', f'device_address:={address}', '-p', 'reply_timeout_s:=0.5', '-p', 'stale_s:=0.5',
+                 '-p', 'device_watchdog_ms:=1000']
         for p in params:
             args += ['-p', p]
         self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT)
@@ -155,7 +170,7 @@ def test_lifecycle_transitions_through_services(probe: Probe) -> None:
             volts = [5.08, 5.0, 5.2]
             probe.spin_until(lambda: False, 0.8, publish=volts)
             probe.scales.clear()
-            assert probe.spin_until(lambda: len(probe.scales) >= 20, 5.0, publish=volts)
+            assert probe.spin_until(lambda: len(probe.scales) >= 20, 15.0, publish=volts)
             msg = probe.scales[-1]
             assert list(msg.name) == ['scale_1', 'scale_2', 'scale_3']
             assert np.max(np.abs(np.asarray(msg.position) - _expected(volts))) <= 5e-9
@@ -178,7 +193,7 @@ def test_safety_behaviour_over_ros(probe: Probe) -> None:
     """Autostart; clamp to voltage_max 8 V; NaN rejected and counted; silence -> HOST_WATCHDOG in diagnostics;
     reset_fault re-arms; SIGINT ramps to safe before exit."""
     with start_emulator(max_run_s=60) as emu:
-        bridge = Bridge(emu.address, 'voltage_max:=[8.0, 8.0, 8.0]', 'watchdog_s:=0.2', 'diagnostics_rate_hz:=20.0',
+        bridge = Bridge(emu.address, 'voltage_max:=[8.0, 8.0, 8.0]', 'watchdog_s:=0.5', 'diagnostics_rate_hz:=20.0',
                         autostart=True)
         try:
             probe.diags.clear()
@@ -189,17 +204,18 @@ def test_safety_behaviour_over_ros(probe: Probe) -> None:
             probe.pub.publish(nan)                 # one NaN: rejected, counted, output held (no fault)
             probe.diags.clear()
             assert probe.spin_until(lambda: any(int(d['rejected']) > 0 and int(d['clamped_ch1']) > 0
-                                                for d in probe.diags), 5.0, publish=[6.0, 6.0, 6.0])
-            # stop publishing: the host watchdog (0.2 s) latches and diagnostics say so at ERROR level
+                                                for d in probe.diags), 15.0, publish=[6.0, 6.0, 6.0]), probe.diags[-3:]
+            # stop publishing: the host watchdog (0.5 s) latches and diagnostics say so at ERROR level
             probe.diags.clear()
-            assert probe.spin_until(lambda: any('HOST_WATCHDOG' in d['faults'] for d in probe.diags), 5.0)
+            assert probe.spin_until(lambda: any('HOST_WATCHDOG' in d['faults'] for d in probe.diags), 15.0), \
+                probe.diags[-3:]
             fault = next(d for d in probe.diags if 'HOST_WATCHDOG' in d['faults'])
             assert fault['_level'] == '2' and 'no voltage command' in fault['_message']
             res = probe.call(probe.reset, Trigger.Request())
             assert res.success, res.message
             probe.diags.clear()
-            assert probe.spin_until(lambda: any(d['state'] == 'RUNNING' for d in probe.diags), 5.0,
-                                    publish=[6.0, 6.0, 6.0])
+            assert probe.spin_until(lambda: any(d['state'] == 'RUNNING' for d in probe.diags), 15.0,
+                                    publish=[6.0, 6.0, 6.0]), probe.diags[-3:]
             res = probe.call(probe.reset, Trigger.Request())
             assert not res.success and 'no fault latched' in res.message
             probe.spin_until(lambda: False, 0.3, publish=[6.0, 6.0, 6.0])

@@ -14,9 +14,9 @@
     slew_rate_v_per_s: 1000.0                    # largest output rate of change, ramps to safe included
     watchdog_s: 0.1                              # host watchdog: no fine/voltage_cmd for this long -> ramp to safe + latch
     max_consecutive_rejects: 10                  # non-finite/malformed commands in a row that latch a fault
-    device_watchdog_ms: 50                       # the board's own watchdog (sent in CMD_CONFIG)
-    reply_timeout_s: 0.05                        # link watchdog: no valid reply for this long -> fault
-    stale_s: 0.05                                # link watchdog: counter latch time not advancing for this long -> fault
+    device_watchdog_ms: 100                      # the board's own watchdog (sent in CMD_CONFIG)
+    reply_timeout_s: 0.1                         # link watchdog: no valid reply for this long -> fault
+    stale_s: 0.1                                 # link watchdog: counter latch time not advancing for this long -> fault
     max_scale_speed_m_s: 0.2                     # encoder plausibility: faster jumps latch a fault (0 disables)
     reply_wait_s: 0.0007                         # per cycle wait for the reply (late replies are used next cycle)
     scale_resolution_m: 5.0e-9                   # metres per count (ST 3088, 20 um period x 4096 interpolation)
@@ -27,4 +27,6 @@
     autostart: false                             # configure + activate at start (like --autostart)
     trigger: timer                               # timer (hardware) | command (one exchange per command: HIL with a lockstep emulator)
     clock_source: host                           # host (stamp = host time of the sample) | device (device latch time, also on /clock)
-    keepalive_period_s: 0.02                     # command trigger: exchange at least this often (keeps the device watchdog fed)
+    keepalive_period_s: 0.02                     # command trigger: KEEPALIVE frame when no command for this long
+    start_wait_subscribers: ""                   # command trigger: first sample once these match, e.g. "scales:2,pose:2"
+    start_wait_publishers: ""                    # command trigger: ... and these, e.g. "fine/voltage_cmd:1,pose:1"

@@ -29,9 +29,9 @@ DEFAULTS: dict[str, Any] = {
     'slew_rate_v_per_s': 1000.0,
     'watchdog_s': 0.1,
     'max_consecutive_rejects': 10,
-    'device_watchdog_ms': 50,
-    'reply_timeout_s': 0.05,
-    'stale_s': 0.05,
+    'device_watchdog_ms': 100,
+    'reply_timeout_s': 0.1,
+    'stale_s': 0.1,
     'max_scale_speed_m_s': 0.2,
     'reply_wait_s': 0.0007,
     'scale_resolution_m': 5e-9,
@@ -42,6 +42,8 @@ DEFAULTS: dict[str, Any] = {
     'trigger': 'timer',
     'clock_source': 'host',
     'keepalive_period_s': 0.02,
+    'start_wait_subscribers': '',
+    'start_wait_publishers': '',
 }
 
 #: ``trigger``: ``timer`` samples at sample_rate_hz (hardware); ``command`` runs one cycle per voltage command
@@ -71,6 +73,8 @@ class BridgeConfig:
     trigger: str = 'timer'
     clock_source: str = 'host'
     keepalive_period_s: float = 0.02
+    start_wait_subscribers: tuple[tuple[str, int], ...] = ()
+    start_wait_publishers: tuple[tuple[str, int], ...] = ()
 
 
 def _finite(name: str, value: Any, *, lo: float | None = None, hi: float | None = None) -> float:
@@ -96,6 +100,20 @@ def _list3(name: str, value: Any, n: int = 3) -> list[float]:
     if bad:
         raise InvalidInputError(f'parameter {name} must be finite, got {vals}')
     return vals
+
+
+def _topic_counts(name: str, value: Any) -> tuple[tuple[str, int], ...]:
+    """Parse 'topic:n,topic:n' (empty: nothing to wait for)."""
+    out = []
+    for item in str(value).split(','):
+        item = item.strip()
+        if not item:
+            continue
+        topic, sep, n = item.rpartition(':')
+        if not sep or not topic or not n.isdigit():
+            raise InvalidInputError(f'parameter {name}: {item!r} is not topic:count (e.g. scales:2)')
+        out.append((topic, int(n)))
+    return tuple(out)
 
 
 def validate_params(params: Mapping[str, Any]) -> BridgeConfig:
@@ -162,4 +180,6 @@ def validate_params(params: Mapping[str, Any]) -> BridgeConfig:
                         reply_wait_s=_finite('reply_wait_s', p['reply_wait_s'], lo=0.0, hi=0.1),
                         configure_timeout_s=_finite('configure_timeout_s', p['configure_timeout_s'], lo=0.01, hi=60),
                         diagnostics_rate_hz=_finite('diagnostics_rate_hz', p['diagnostics_rate_hz'], lo=0.1, hi=100),
-                        trigger=str(p['trigger']), clock_source=str(p['clock_source']), keepalive_period_s=keepalive)
+                        trigger=str(p['trigger']), clock_source=str(p['clock_source']), keepalive_period_s=keepalive,
+                        start_wait_subscribers=_topic_counts('start_wait_subscribers', p['start_wait_subscribers']),
+                        start_wait_publishers=_topic_counts('start_wait_publishers', p['start_wait_publishers']))

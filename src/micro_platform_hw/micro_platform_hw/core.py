@@ -57,6 +57,7 @@ class Sample:
     reading: DeviceReading | None
     new_faults: Fault = Fault.NONE
     device_time_s: float | None = None
+    answered: bool = False          # the reading answers this cycle's own frame
 
 
 @dataclass
@@ -132,7 +133,8 @@ class BridgeCore:
         return self.supervisor.command(volts, self.clock())
 
     # ------------------------------------------------------------------ cycle
-    def _absorb(self, reading: DeviceReading, now_s: float) -> tuple[NDArray[np.float64], Fault, str]:
+    def _absorb(self, reading: DeviceReading, now_s: float, *, sampled: bool = True
+                ) -> tuple[NDArray[np.float64], Fault, str]:
         raw = reading.counts
         if self._unwrapped is None or self._raw_prev is None:
             self._unwrapped = np.asarray(raw, dtype=np.int64)
@@ -149,7 +151,7 @@ class BridgeCore:
             self.device_time_s += dev_dt
         self._last_dev_time_us = reading.dev_time_us
         fault, detail = self.monitor.on_reply(now_s, dev_time_us=reading.dev_time_us, dev_dt_s=dev_dt,
-                                              positions_m=pos)
+                                              positions_m=pos, sampled=sampled)
         if reading.fault_latched:
             fault |= Fault.DEVICE_FAULT
             detail = (detail + '; ' if detail else '') + f'device latched {reading.fault_latched!r}'
@@ -159,17 +161,26 @@ class BridgeCore:
         self.last_reading = reading
         return pos, fault, detail
 
-    def cycle(self) -> Sample:
-        """One sample: step the supervisor, exchange with the device, supervise the link."""
+    def cycle(self, *, keepalive: bool = False) -> Sample:
+        """One sample: step the supervisor, exchange with the device, supervise the link.
+
+        ``keepalive``: a frame that only keeps the device and the link supervision alive (hardware-in-the-loop
+        with a lockstep device, where every ordinary frame is one plant sample); its set-point is the present
+        output and the supervisor is not stepped.
+        """
         if not self.is_open:
             raise HardwareError('bridge core: cycle() before open()')
         now = self.clock()
         before = self.supervisor.faults
-        volts = self.supervisor.step(now)
+        if keepalive:
+            self.supervisor.check_watchdog(now)
+            if self.supervisor.state is BridgeState.FAULT and not self.supervisor.at_safe():
+                keepalive = False          # ramping to safe takes real samples
+        volts = self.supervisor.output.copy() if keepalive else self.supervisor.step(now)
         codes_arr = P.volts_to_codes(volts, v_lo=self.v_lo, v_hi=self.v_hi)
         codes = (int(codes_arr[0]), int(codes_arr[1]), int(codes_arr[2]))
         enable = self.supervisor.state is BridgeState.RUNNING
-        reading = self.driver.exchange(codes, enable=enable, now_s=now)
+        reading = self.driver.exchange(codes, enable=enable, now_s=now, keepalive=keepalive)
         self.stats.cycles += 1
         pos = None
         t_sample = None
@@ -178,7 +189,7 @@ class BridgeCore:
             self.stats.replies += 1
             if len(self.stats.rtt_s) < 100_000:
                 self.stats.rtt_s.append(reading.rtt_s)
-            pos, fault, detail = self._absorb(reading, after)
+            pos, fault, detail = self._absorb(reading, after, sampled=not keepalive)
             t_sample = reading.sent_s + 0.5 * reading.rtt_s
             if fault:
                 self.supervisor.latch(fault, after, detail)
@@ -187,8 +198,9 @@ class BridgeCore:
         fault, detail = self.monitor.check(after)
         if fault:
             self.supervisor.latch(fault, after, detail)
+        answered = reading is not None and getattr(self.driver, 'last_sent_seq', reading.echo_seq) == reading.echo_seq
         return Sample(volts, codes, pos, t_sample, reading, Fault(self.supervisor.faults & ~before),
-                      self.device_time_s if reading is not None else None)
+                      self.device_time_s if reading is not None else None, answered)
 
     def causes_present(self) -> Fault:
         """Latched causes that are still there now (reset is refused while any is)."""

@@ -29,7 +29,8 @@ period, interpolated 4096-fold; counters zeroed at the nominal pose). Two steppi
   command as soon as it has it. With ``lockstep_delay_samples = 1`` the plant first steps with the codes
   held since the previous frame, the counters are latched, then the new codes apply: the answer to u_k is
   y_k, so every command acts one sample later - what a real-time loop sampled on a timer gets whenever its
-  pipeline latency is between 0 and one period.
+  pipeline latency is between 0 and one period. A CMD_SET flagged KEEPALIVE is not a sample: it feeds the
+  watchdog and is answered, but the lockstep plant does not advance and its codes are not applied.
 
 The plant starts settled at the safe voltage. Fault injection (:class:`FaultPlan`), all times relative to
 the first accepted CMD_SET: dropped commands/replies, delayed, duplicated and corrupted replies, frozen
@@ -273,7 +274,7 @@ class DeviceEmulator:
                 self.fault_latched = P.DeviceFault(self.fault_latched & ~pay.fault_mask | (self.fault_latched & keep))
                 self.stats.clears += 1
         elif isinstance(pay, P.CmdSet):
-            lockstep = self.cfg.stepping == 'lockstep'
+            lockstep = self.cfg.stepping == 'lockstep' and not (pay.flags & P.CmdFlags.KEEPALIVE)
             if lockstep and self.cfg.lockstep_delay_samples == 1:
                 self._step_plant()                       # the previous output held over [k - 1, k)
                 latched = self._latch_counts(now_s)      # counters at sample k, before the new codes act
@@ -292,7 +293,7 @@ class DeviceEmulator:
                 if self.cfg.lockstep_delay_samples == 0:
                     self._step_plant()
                     latched = self._latch_counts(now_s)  # counters at k + 1: the answer to these codes
-            else:
+            elif self.cfg.stepping != 'lockstep':
                 self._update_applied(now_s)
         counts, dev_time = latched if latched is not None else self._latch_counts(now_s)
         status = P.Status.NONE

@@ -5,9 +5,12 @@ absolute volts), publishes ``scales`` (sensor_msgs/JointState, scale_1..3 in m, 
 sample rate and ``/diagnostics``. Service ``~/reset_fault`` (std_srvs/Trigger).
 
 Sampling (``trigger``): ``timer`` (default, hardware) runs one exchange per period of ``sample_rate_hz``
-and applies the newest command at the next tick; ``command`` runs one exchange per received command (plus
-keep-alive exchanges every ``keepalive_period_s`` when none arrive), for hardware-in-the-loop runs against the
-emulator in lockstep. ``clock_source: device`` stamps scales with the device's latch time (0 at the first
+and applies the newest command at the next tick; ``command`` runs one exchange per received command, for
+hardware-in-the-loop runs against the emulator in lockstep: the first sample goes out once the graph is
+connected (``start_wait_subscribers`` / ``start_wait_publishers``, e.g. ``scales:2,pose:2``), then exactly
+one sample per command, so one sample circulates through the loop; when no command arrives for
+``keepalive_period_s`` a KEEPALIVE frame (not a sample) keeps the device watchdog and the link supervision
+alive. Nothing else publishes samples (a second circulating sample would add one sample of delay). ``clock_source: device`` stamps scales with the device's latch time (0 at the first
 applied command) and publishes it on ``/clock`` so the rest of the graph can run with ``use_sim_time``.
 
 Lifecycle: configure validates the parameters, opens the driver and configures the device; activate
@@ -44,6 +47,8 @@ from micro_platform_hw.safety import BridgeState, Fault
 __all__ = ['HardwareBridge', 'main']
 
 _OK, _WARN, _ERROR = 0, 1, 2
+#: trigger 'command': if the first sample gets no answer for this long, another one is sent (s)
+FIRST_SAMPLE_RETRY_S = 2.0
 
 
 class HardwareBridge(LifecycleNode):
@@ -73,6 +78,9 @@ class HardwareBridge(LifecycleNode):
         self._clock_pub = None
         self._last_cycle_s: float | None = None
         self._clock_origin_s: float | None = None
+        self._started = False
+        self._pending = False
+        self._first_sample_s: float | None = None
 
     # ------------------------------------------------------------------ parameters
     def _params(self) -> dict[str, Any]:
@@ -126,7 +134,10 @@ class HardwareBridge(LifecycleNode):
         self._last_tick = None
         self._last_cycle_s = None
         self._clock_origin_s = None
-        period = 1.0 / self.cfg.sample_rate_hz if self.cfg.trigger == 'timer' else self.cfg.keepalive_period_s
+        self._started = self.cfg.trigger == 'timer'
+        self._first_sample_s = None
+        self._pending = False
+        period = 1.0 / self.cfg.sample_rate_hz if self.cfg.trigger == 'timer' else min(0.01, self.cfg.keepalive_period_s)
         self._timer = self.create_timer(period, self._on_tick)
         self._active = True
         self.get_logger().info(f'active: state {self.core.supervisor.state.value}')
@@ -191,7 +202,7 @@ class HardwareBridge(LifecycleNode):
             self._inactive_cmds += 1
             return
         verdict = self.core.command(list(msg.data))
-        if self.cfg is not None and self.cfg.trigger == 'command':
+        if self.cfg is not None and self.cfg.trigger == 'command' and self._started:
             self._cycle()
         if not verdict.accepted:
             now = time.monotonic()
@@ -200,10 +211,41 @@ class HardwareBridge(LifecycleNode):
                 self.get_logger().warning(f'fine/voltage_cmd rejected: {verdict.reason} (holding last good output)')
 
     def _on_tick(self) -> None:
-        if (self.cfg is not None and self.cfg.trigger == 'command' and self._last_cycle_s is not None
-                and time.monotonic() - self._last_cycle_s < self.cfg.keepalive_period_s):
-            return                    # commands are driving the cycles; no keep-alive needed
-        self._cycle()
+        cfg = self.cfg
+        if cfg is None or self.core is None:
+            return
+        if cfg.trigger == 'timer':
+            self._cycle()
+            return
+        # trigger 'command': one sample per voltage command; this timer only starts, completes and keeps alive
+        now = time.monotonic()
+        if self._pending:
+            # the last sample's answer missed reply_wait_s: a KEEPALIVE frame does not advance a lockstep
+            # device, so its answer carries that same sample; publish it (the loop must not lose its sample)
+            self._cycle(keepalive=True, publish=True)
+            return
+        if not self._started:
+            if self._graph_ready():
+                self._started = True
+                self._first_sample_s = now
+                self._cycle()                       # the first sample: starts the loop
+            elif self._last_cycle_s is None or now - self._last_cycle_s >= cfg.keepalive_period_s:
+                self._cycle(keepalive=True)
+            return
+        if (self.core.supervisor.state is BridgeState.ARMED and self._first_sample_s is not None
+                and now - self._first_sample_s > FIRST_SAMPLE_RETRY_S):
+            self.get_logger().warning(f'no command {FIRST_SAMPLE_RETRY_S:g} s after the first sample; sending another')
+            self._first_sample_s = now
+            self._cycle()
+            return
+        if self._last_cycle_s is None or now - self._last_cycle_s >= cfg.keepalive_period_s:
+            self._cycle(keepalive=True)
+
+    def _graph_ready(self) -> bool:
+        """start_wait_subscribers / start_wait_publishers satisfied (trigger 'command')."""
+        assert self.cfg is not None
+        return (all(self.count_subscribers(t) >= n for t, n in self.cfg.start_wait_subscribers)
+                and all(self.count_publishers(t) >= n for t, n in self.cfg.start_wait_publishers))
 
     def _stamp_ns(self, sample: Sample) -> int:
         """Sample time on the graph clock: host midpoint estimate, or device time (clock_source device)."""
@@ -217,7 +259,10 @@ class HardwareBridge(LifecycleNode):
         assert sample.sample_time_s is not None
         return self.get_clock().now().nanoseconds - int((time.monotonic() - sample.sample_time_s) * 1e9)
 
-    def _cycle(self) -> None:
+    def _cycle(self, *, keepalive: bool = False, publish: bool | None = None) -> None:
+        """One exchange; publishes the sample unless it is a keep-alive (``publish`` overrides)."""
+        if publish is None:
+            publish = not keepalive
         core = self.core
         if core is None:
             return
@@ -227,24 +272,28 @@ class HardwareBridge(LifecycleNode):
             self._period.add(now - self._last_tick)
         self._last_tick = now
         try:
-            sample = core.cycle()
+            sample = core.cycle(keepalive=keepalive)
         except MicroPlatformError as exc:
             self.get_logger().error(f'driver failed: {exc}')
             core.supervisor.latch(Fault.LINK_TIMEOUT, time.monotonic(), str(exc))
             return
         if sample.reading is not None:
             self._rtt.add(sample.reading.rtt_s)
-        if sample.positions_m is not None and sample.sample_time_s is not None:
+        if sample.new_faults:
+            self.get_logger().error(f'FAULT {sample.new_faults.name}: {core.supervisor.fault_detail}; outputs '
+                                    'ramp to safe; call ~/reset_fault once the cause is gone')
+            self._publish_diagnostics()
+        if self.cfg is not None and self.cfg.trigger == 'command' and publish:
+            self._pending = not sample.answered
+            if self._pending:
+                return                                  # published when the answer comes (next tick)
+        if sample.positions_m is not None and sample.sample_time_s is not None and publish:
             t_ns = self._stamp_ns(sample)
             if self._clock_pub is not None:
                 clock = Clock()
                 clock.clock = ns_to_stamp(t_ns)
                 self._clock_pub.publish(clock)
             self._scales_pub.publish(scales_msg(sample.positions_m, t_ns))
-        if sample.new_faults:
-            self.get_logger().error(f'FAULT {sample.new_faults.name}: {core.supervisor.fault_detail}; outputs '
-                                    'ramp to safe; call ~/reset_fault once the cause is gone')
-            self._publish_diagnostics()
 
     # ------------------------------------------------------------------ services and diagnostics
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

@@ -38,7 +38,11 @@ __all__ = ['hw_specs', 'run_hw_graph', 'shifted_schedule_file', 'HIL_BRIDGE_PARA
 #: allow for a loaded shared VM (several Python processes at up to 1 kHz on 2 cores).
 HIL_BRIDGE_PARAMS: dict[str, Any] = {'trigger': 'command', 'clock_source': 'device', 'safe_voltage': [5.0, 5.0, 5.0],
                                      'watchdog_s': 0.5, 'reply_timeout_s': 0.5, 'stale_s': 0.5,
-                                     'device_watchdog_ms': 1000, 'keepalive_period_s': 0.2, 'reply_wait_s': 0.05}
+                                     'device_watchdog_ms': 1000, 'keepalive_period_s': 0.2, 'reply_wait_s': 0.1,
+                                     # kinematics + recorder on scales; fine_controller + recorder + this
+                                     # launcher's watch node on pose; the controller and kinematics publishing
+                                     'start_wait_subscribers': 'scales:2,pose:3',
+                                     'start_wait_publishers': 'fine/voltage_cmd:1,pose:1'}
 REALTIME_BRIDGE_PARAMS: dict[str, Any] = {'watchdog_s': 0.25, 'reply_timeout_s': 0.25, 'stale_s': 0.25,
                                           'device_watchdog_ms': 250}
 

@@ -63,6 +63,7 @@ class CmdFlags(IntFlag):
     NONE = 0
     ENABLE = 1 << 0
     REQUEST_STATUS = 1 << 1
+    KEEPALIVE = 1 << 2        # not a sample: feeds the watchdog; a lockstep device does not advance its plant
 
 
 class Status(IntFlag):
@@ -225,7 +226,7 @@ def decode(frame: bytes) -> Message:
     header = Header(mtype, seq, host_time_us)
     if mtype is MsgType.CMD_SET:
         c0, c1, c2, flags = _CMD_SET.unpack(payload_bytes)
-        payload: Payload = CmdSet((c0, c1, c2), CmdFlags(flags & 0x3))
+        payload: Payload = CmdSet((c0, c1, c2), CmdFlags(flags & 0x7))
     elif mtype is MsgType.CMD_CLEAR_FAULT:
         payload = CmdClearFault(*_CMD_CLEAR.unpack(payload_bytes))
     elif mtype is MsgType.CMD_CONFIG:

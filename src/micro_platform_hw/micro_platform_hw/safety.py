@@ -352,9 +352,16 @@ class LinkMonitor:
         self._last_pos = None
 
     def on_reply(self, now_s: float, *, dev_time_us: int, dev_dt_s: float,
-                 positions_m: NDArray[np.float64]) -> tuple[Fault, str]:
-        """Register a valid reply; returns a jump fault if the scales moved implausibly fast."""
+                 positions_m: NDArray[np.float64], sampled: bool = True) -> tuple[Fault, str]:
+        """Register a valid reply; returns a jump fault if the scales moved implausibly fast.
+
+        ``sampled = False`` (the answer to a keep-alive frame of a lockstep device, whose time does not
+        advance) counts as a reply but neither as evidence of stale counters nor for the jump check.
+        """
         self.last_reply_s = now_s
+        if not sampled:
+            self._dev_time_changed_s = now_s
+            return Fault.NONE, ''
         if self._last_dev_time_us is None or dev_time_us != self._last_dev_time_us:
             self._dev_time_changed_s = now_s
         self._last_dev_time_us = dev_time_us

@@ -65,8 +65,12 @@ class Driver(ABC):
         """Send the configuration and wait for the device's answer (HardwareError if none)."""
 
     @abstractmethod
-    def exchange(self, codes: tuple[int, int, int], *, enable: bool, now_s: float) -> DeviceReading | None:
-        """Send a set-point; return the newest reply received so far (None if none arrived)."""
+    def exchange(self, codes: tuple[int, int, int], *, enable: bool, now_s: float,
+                 keepalive: bool = False) -> DeviceReading | None:
+        """Send a set-point; return the newest reply received so far (None if none arrived).
+
+        ``keepalive``: not a sample (lockstep devices do not advance); drivers without the notion ignore it.
+        """
 
     @abstractmethod
     def clear_fault(self, *, now_s: float, timeout_s: float) -> DeviceReading | None:

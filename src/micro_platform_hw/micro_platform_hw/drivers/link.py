@@ -195,6 +195,7 @@ class LinkDriver(Driver):
             raise HardwareError(f'reply_wait_s must be in [0, 0.1] s, got {reply_wait_s!r}')
         self.reply_wait_s = reply_wait_s
         self._seq = 0
+        self.last_sent_seq = 0
         self._sent: dict[int, float] = {}          # seq -> host send time (bounded)
         self._newest_echo: int | None = None
         self._opened = False
@@ -214,6 +215,7 @@ class LinkDriver(Driver):
                 del self._sent[key]
         self.transport.send(frame)
         self.n_sent += 1
+        self.last_sent_seq = self._seq
         return self._seq
 
     def _collect(self, wait_s: float) -> DeviceReading | None:
@@ -274,10 +276,13 @@ class LinkDriver(Driver):
         raise HardwareError(f'link driver: no reply from the device at {self.describe()} within {timeout_s:.1f} s '
                             '(is device_emulator or the board running and is the address right?)')
 
-    def exchange(self, codes: tuple[int, int, int], *, enable: bool, now_s: float) -> DeviceReading | None:
+    def exchange(self, codes: tuple[int, int, int], *, enable: bool, now_s: float,
+                 keepalive: bool = False) -> DeviceReading | None:
         """Send CMD_SET; wait up to ``reply_wait_s`` for the answer to this frame (earlier answers that
         arrive meanwhile are taken too: the newest one is returned)."""
         flags = P.CmdFlags.REQUEST_STATUS | (P.CmdFlags.ENABLE if enable else P.CmdFlags.NONE)
+        if keepalive:
+            flags |= P.CmdFlags.KEEPALIVE
         seq = self._send(P.CmdSet((int(codes[0]), int(codes[1]), int(codes[2])), flags), now_s)
         deadline = time.monotonic() + self.reply_wait_s
         newest: DeviceReading | None = None

@@ -95,7 +95,8 @@ class NidaqmxDriver(Driver):
             raise HardwareError('nidaqmx driver: first read failed')
         return reading
 
-    def exchange(self, codes: tuple[int, int, int], *, enable: bool, now_s: float) -> DeviceReading | None:
+    def exchange(self, codes: tuple[int, int, int], *, enable: bool, now_s: float,
+                 keepalive: bool = False) -> DeviceReading | None:
         """Write volts (codes converted back), wait for the sample clock, read the three counters."""
         if self._ao_task is None:
             raise HardwareError('nidaqmx driver: not open')
