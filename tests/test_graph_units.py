@@ -101,3 +101,17 @@ def test_wait_spec_parsing() -> None:
             parse_count_spec(bad)
     with pytest.raises(InvalidInputError):
         parse_report_spec(['kinematics:2'])
+
+
+def test_sine_dwell_graph_replaces_the_controller() -> None:
+    """experiment sine_dwell: no fine_controller; the simulator waits for the experiment's voltage writer and
+    runs for the plan's duration (the run itself: micro-platform run --experiment sine_dwell)."""
+    from micro_platform_control.analysis.sine_dwell import SineDwellPlan
+    from micro_platform_sim.graph import sim_graph
+
+    specs = {s.name: s for s in sim_graph(experiment='sine_dwell', out='/tmp/unused')}
+    assert set(specs) == {'plant_simulator', 'kinematics', 'experiment', 'recorder'}
+    sim = specs['plant_simulator'].params
+    assert sim['duration_s'] == pytest.approx(SineDwellPlan().duration_s)
+    assert 'experiment:voltage_subscribers:2' in sim['wait_reports'] and not sim['wait_for_experiment']
+    assert 'kinematics:pose_subscribers:2' in sim['wait_reports']

@@ -180,7 +180,9 @@ def test_recorder_node_records_with_its_clock_and_survives_a_kill(tmp_path: Path
     SIGKILL it still opens (the project's reader; rosbags refuses files without a footer) with everything up to
     the last flush."""
     from graph_helpers import Probe, test_domain_id
-    from micro_platform_control.nodes.conversions import CONTROL_QOS
+    from rclpy.duration import Duration
+
+    from micro_platform_control.nodes.conversions import CONTROL_PUB_QOS
     from micro_platform_sim.graph import Graph, NodeSpec
 
     domain, lock = test_domain_id()
@@ -193,11 +195,11 @@ def test_recorder_node_records_with_its_clock_and_survives_a_kill(tmp_path: Path
             graph = Graph([spec], domain_id=domain, log_dir=tmp_path / f'logs_{how}')
             graph.start()
             with Probe(domain) as probe:
-                pub = probe.node.create_publisher(PoseStamped, 'pose', CONTROL_QOS)
+                pub = probe.node.create_publisher(PoseStamped, 'pose', CONTROL_PUB_QOS)  # as kinematics does
                 probe.wait_for(lambda: pub.get_subscription_count() >= 1, timeout_s=30.0, what='recorder matched')
                 for i in range(200):
                     pub.publish(_pose(i))
-                probe.wait_for(lambda: pub.wait_for_all_acked() or True, timeout_s=5.0)
+                assert pub.wait_for_all_acked(Duration(seconds=10.0)), 'recorder did not acknowledge'
                 probe.spin(0.3)  # > 4 flush periods of the recorder, so everything is on disk before a kill
             if how == 'sigint':
                 assert graph.stop_node('recorder') == 0

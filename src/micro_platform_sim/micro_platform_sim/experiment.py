@@ -11,6 +11,11 @@ subscribers matched; it then reports ``schedule_delivered: true`` and the number
 exits once the
 graph clock passes ``t0 + duration_s``.
 
+``experiment: sine_dwell`` is the identification run instead (paper Sec. III.C): no pose commands; the node
+answers every ``pose`` sample (in the controller's place) with the voltages of :class:`micro_platform_control.analysis.sine_dwell.
+SineDwellPlan` at the sample's time on ``fine/voltage_cmd`` (the fine controller must not run), one command per
+sample like the controller, so the lockstep simulator pairs them the same way.
+
 A step can also be sent by hand, e.g.
 ``ros2 topic pub --once /platform/pose_cmd geometry_msgs/msg/PoseStamped
 "{header: {frame_id: platform_base}, pose: {position: {x: 1.0e-6}}}"`` (stamp 0: applies at the next sample).
@@ -37,8 +42,8 @@ from micro_platform_control.nodes.conversions import COMMAND_QOS, DIAGNOSTICS_QO
 
 __all__ = ['ExperimentNode', 'load_schedule', 'schedule_for', 'main', 'EXPERIMENTS']
 
-#: Built-in experiments (parameter ``experiment``).
-EXPERIMENTS = ('steps', 'simultaneous')
+#: Built-in experiments (parameter ``experiment``); sine_dwell drives the voltages itself (no controller).
+EXPERIMENTS = ('steps', 'simultaneous', 'sine_dwell')
 
 
 def load_schedule(path: str | Path) -> StepSchedule:
@@ -81,6 +86,13 @@ def load_schedule(path: str | Path) -> StepSchedule:
                                   initial_pose=initial)
 
 
+def sine_dwell_plan() -> Any:
+    """The identification plan of ``experiment: sine_dwell`` (analysis.sine_dwell defaults)."""
+    from micro_platform_control.analysis.sine_dwell import SineDwellPlan
+
+    return SineDwellPlan()
+
+
 def schedule_for(experiment: str, experiment_file: str = '') -> StepSchedule:
     """The schedule a given ``experiment`` / ``experiment_file`` parameter pair selects."""
     if experiment_file:
@@ -89,6 +101,8 @@ def schedule_for(experiment: str, experiment_file: str = '') -> StepSchedule:
         return paper_steps()
     if experiment == 'simultaneous':
         return paper_steps(simultaneous=True)
+    if experiment == 'sine_dwell':  # no pose commands; the run lasts as long as the plan
+        return StepSchedule(commands=(), duration_s=float(sine_dwell_plan().duration_s), name='sine-dwell')
     raise InvalidInputError(f'unknown experiment {experiment!r}; use one of {list(EXPERIMENTS)} or experiment_file')
 
 
@@ -109,6 +123,9 @@ class ExperimentNode(Node):
         self.min_subscribers = int(self.get_parameter('min_subscribers').value)
         self.use_sim_time = bool(self.get_parameter('use_sim_time').value)
         self._pub = self.create_publisher(PoseStamped, 'pose_cmd', COMMAND_QOS)
+        self.plan = None
+        if self.get_parameter('experiment').value == 'sine_dwell' and not self.get_parameter('experiment_file').value:
+            self._setup_sine_dwell()
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         self.t0_ns: int | None = None
         self.delivered = False
@@ -119,8 +136,32 @@ class ExperimentNode(Node):
         self.get_logger().info(f'experiment {self.schedule.name}: {len(self.schedule.commands)} commands over '
                                f'{self.schedule.duration_s:g} s')
 
+    # -- sine dwell: answer every pose sample with the plan's volts (the controller is not running) ----------
+    def _setup_sine_dwell(self) -> None:
+        from std_msgs.msg import Float64MultiArray
+
+        from micro_platform_control.nodes.conversions import CONTROL_PUB_QOS, CONTROL_QOS
+
+        self.plan = sine_dwell_plan()
+        self._volt_pub = self.create_publisher(Float64MultiArray, 'fine/voltage_cmd', CONTROL_PUB_QOS)
+        # paced by pose (after kinematics), exactly where the controller sits: kinematics stays in the loop
+        self.create_subscription(PoseStamped, 'pose', self._on_sample, CONTROL_QOS)
+        self.delivered = True  # nothing to deliver on pose_cmd
+
+    def _on_sample(self, msg: Any) -> None:
+        from micro_platform_control.nodes.conversions import stamp_to_ns, voltage_msg
+
+        t_ns = stamp_to_ns(msg.header.stamp)
+        if self.t0_ns is None:
+            self.t0_ns = 0 if self.use_sim_time else t_ns
+        t_s = (t_ns - self.t0_ns) * 1e-9
+        self._volt_pub.publish(voltage_msg(self.plan.volts_at(t_s)))  # one answer per sample, also at the end
+        if t_s >= self.plan.duration_s and not self.done:
+            self.done = True
+            self.get_logger().info('sine dwell finished')
+
     def _step(self) -> None:
-        if self.done:
+        if self.done or self.plan is not None:
             return
         if self.t0_ns is None:
             if self._pub.get_subscription_count() < self.min_subscribers:
@@ -138,6 +179,7 @@ class ExperimentNode(Node):
 
     def _publish_diagnostics(self) -> None:
         values = {'experiment': self.schedule.name, 'commands': len(self.schedule.commands),
+                  'voltage_subscribers': (self._volt_pub.get_subscription_count() if self.plan is not None else 0),
                   'duration_s': self.schedule.duration_s,
                   'schedule_delivered': str(self.delivered).lower(), 'finished': str(self.done).lower()}
         st = diag.status(self.get_fully_qualified_name(), diag.OK, 'schedule delivered' if self.delivered

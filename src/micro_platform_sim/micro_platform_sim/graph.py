@@ -316,17 +316,22 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
     schedule = schedule_for(experiment, experiment_file)
     duration = float(duration_s) if duration_s is not None else schedule.duration_s
     lockstep = clock_mode == 'lockstep'
+    dwell = experiment == 'sine_dwell' and not experiment_file
+    if dwell:  # the experiment drives the voltages; the controller must not run
+        include = tuple(n for n in include if n != 'fine_controller')
     rec = 1 if 'recorder' in include else 0
     has = {n: (n in include) for n in ('kinematics', 'fine_controller', 'experiment')}
     extra = {k: dict(v) for k, v in (extra_params or {}).items()}
     sim_params: dict[str, Any] = {
         'clock_mode': clock_mode, 'rate_hz': float(rate_hz), 'duration_s': duration, 'seed': int(seed),
         'wait_subscribers': [f'scales:{int(has["kinematics"]) + rec}'],
-        'wait_publishers': [f'fine/voltage_cmd:{int(has["fine_controller"])}'],
-        'wait_reports': ([f'kinematics:pose_subscribers:{int(has["fine_controller"]) + rec}'] if has['kinematics'] else [])
+        'wait_publishers': [f'fine/voltage_cmd:{int(has["fine_controller"] or dwell)}'],
+        'wait_reports': ([f'kinematics:pose_subscribers:{int(has["fine_controller"] or dwell) + rec}']
+                         if has['kinematics'] and (has['fine_controller'] or dwell or rec) else [])
         + ([f'fine_controller:voltage_subscribers:{1 + rec}', 'fine_controller:pose_publishers:1']
-           if has['fine_controller'] else []) or [''],
-        'wait_for_experiment': bool(has['experiment'] and lockstep),
+           if has['fine_controller'] else [])
+        + ([f'experiment:voltage_subscribers:{1 + rec}'] if dwell else []) or [''],
+        'wait_for_experiment': bool(has['experiment'] and lockstep and not dwell),
     }
     specs = [
         NodeSpec('plant_simulator', 'micro_platform_sim.plant_simulator',

@@ -55,7 +55,7 @@ from micro_platform_control.errors import InvalidInputError, MicroPlatformError
 from micro_platform_control.kinematics import scales_from_pose
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
-    CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, ns_to_stamp, scales_msg, volts_from_msg)
+    CLOCK_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, ns_to_stamp, scales_msg, volts_from_msg)
 from micro_platform_control.simulation import NonIdealities, PlantSimulator
 
 __all__ = ['PlantSimulatorNode', 'main', 'parse_count_spec']
@@ -182,7 +182,7 @@ class PlantSimulatorNode(Node):
         self._run_start: float | None = None
         self._run_end: float | None = None
 
-        self._scales_pub = self.create_publisher(JointState, 'scales', CONTROL_QOS)
+        self._scales_pub = self.create_publisher(JointState, 'scales', CONTROL_PUB_QOS)
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS) if self.mode == 'lockstep' else None
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         self._cmd_sub = self.create_subscription(Float64MultiArray, 'fine/voltage_cmd', self._on_command, CONTROL_QOS)

@@ -27,14 +27,16 @@ examples:
   micro-platform run --controller hinf --out bags/hinf
   micro-platform run --controller pid --experiment simultaneous --out bags/pid_sim
   micro-platform run --controller h2 --experiment-file my_steps.yaml --clock realtime --out bags/h2_rt
+  micro-platform run --experiment sine_dwell --out bags/dwell && micro-platform sysid bags/dwell
 """
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``run``."""
     parser.add_argument('--controller', choices=('pid', 'h2', 'hinf'), default='hinf', help='control law')
-    parser.add_argument('--experiment', choices=('steps', 'simultaneous'), default='steps',
-                        help="step experiment: the paper's single-axis steps (default) or all axes at once")
+    parser.add_argument('--experiment', choices=('steps', 'simultaneous', 'sine_dwell'), default='steps',
+                        help="the paper's single-axis steps (default), all axes at once, or the sine-dwell "
+                             'identification run (voltages from the experiment node, no controller)')
     parser.add_argument('--experiment-file', default='', help='YAML step schedule (overrides --experiment)')
     parser.add_argument('--out', required=True, type=Path, help='bag directory to create (must not exist)')
     parser.add_argument('--clock', choices=('lockstep', 'realtime'), default='lockstep', help='simulator clock')

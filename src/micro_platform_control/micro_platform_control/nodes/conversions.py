@@ -26,6 +26,7 @@ __all__ = [
     'FRAME_BASE',
     'SCALE_NAMES',
     'CONTROL_QOS',
+    'CONTROL_PUB_QOS',
     'COMMAND_QOS',
     'COMMAND_SUB_QOS',
     'DIAGNOSTICS_QOS',
@@ -46,10 +47,16 @@ FRAME_BASE = 'platform_base'
 #: JointState names of the three linear scales.
 SCALE_NAMES: tuple[str, str, str] = ('scale_1', 'scale_2', 'scale_3')
 
-#: Control topics (scales, pose, fine/voltage_cmd): every sample matters (lockstep pairs them by count),
-#: reliable; a small keep-last depth bounds the queue so a slow reader sees fresh data, not a backlog.
+#: Control topics (scales, pose, fine/voltage_cmd), subscribers: every sample matters (lockstep pairs them by
+#: count), reliable; a small keep-last depth bounds the reader's queue so a slow loop sees fresh data, not a
+#: backlog.
 CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+#: Control topics, publishers: the same but a deep writer history (1 s at 1 kHz). Depth does not take part in
+#: QoS matching; the writer's history is what a reliable writer can still resend, so a reader that lags (the
+#: recorder during a burst) loses nothing unless it falls more than 1000 samples behind.
+CONTROL_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                             reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 #: pose_cmd publishers (the experiment): it publishes a whole schedule at start; reliable + transient_local so
 #: that a late subscriber that asks for it (transient_local) still gets it; depth >= any schedule we send.
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,

@@ -47,7 +47,7 @@ from micro_platform_control.control.runtime import RuntimeController
 from micro_platform_control.errors import InvalidInputError, MicroPlatformError
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
-    COMMAND_SUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, pose_from_msg, stamp_to_ns, voltage_msg)
+    COMMAND_SUB_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, pose_from_msg, stamp_to_ns, voltage_msg)
 from micro_platform_control.nodes.stroke import FineStroke
 
 __all__ = ['FineController', 'main', 'LAW_NAMES']
@@ -106,7 +106,7 @@ class FineController(Node):
         # pose_cmd first: a command already in the reader is taken before a pose sample of the same wait
         self.create_subscription(PoseStamped, 'pose_cmd', self._on_pose_cmd, COMMAND_SUB_QOS)
         self._pose_sub = self.create_subscription(PoseStamped, 'pose', self._on_pose, CONTROL_QOS)
-        self._pub = self.create_publisher(Float64MultiArray, 'fine/voltage_cmd', CONTROL_QOS)
+        self._pub = self.create_publisher(Float64MultiArray, 'fine/voltage_cmd', CONTROL_PUB_QOS)
         self._diag_pub = self.create_publisher(diag.DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._stale_timer = self.create_timer(self._stale_timeout_s() / 4.0, self._check_stale, clock=steady)

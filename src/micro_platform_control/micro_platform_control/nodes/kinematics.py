@@ -29,7 +29,7 @@ from micro_platform_control import kinematics as kin
 from micro_platform_control.errors import InvalidInputError, KinematicsError
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
-    CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, pose_from_msg, pose_to_msg, scales_from_msg)
+    CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, pose_from_msg, pose_to_msg, scales_from_msg)
 
 try:  # the rosidl package is optional at run time (module docstring)
     from micro_platform_interfaces.srv import ForwardKinematics, InverseKinematics, Jacobian
@@ -51,7 +51,7 @@ class KinematicsNode(Node):
         self._samples = 0
         self._invalid = 0
         self._last_problem = ''
-        self._pub = self.create_publisher(PoseStamped, 'pose', CONTROL_QOS)
+        self._pub = self.create_publisher(PoseStamped, 'pose', CONTROL_PUB_QOS)
         self._sub = self.create_subscription(JointState, 'scales', self._on_scales, CONTROL_QOS)
         self._diag_pub = self.create_publisher(diag.DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
