@@ -168,13 +168,59 @@ register_law(LawSpec('hinf_mimo', 'mixed-sensitivity H-infinity, full 3x3 design
                      _mixsyn_factory('hinf', 'mimo'), paper_row='hinf'))
 
 
+#: Disk margin the fast law's feedback must keep with its computation delay (issue 7 asks for 0.67).
+FAST_MIN_DISK_MARGIN = 0.8
+
+
+def _delayed_disk_margin(law: DiscreteLaw, params: PlantParameters, delay: int) -> float:
+    """Disk margin of the loop with ``delay`` samples of computation delay; 0 if that loop is unstable."""
+    from micro_platform_control.control.robustness import discrete_closed_loop_matrix, loop_margins, spectral_radius
+
+    if spectral_radius(discrete_closed_loop_matrix(law, params, delay_samples=delay)) >= 1.0:
+        return 0.0
+    return float(loop_margins(law, params, delay_samples=delay, n_points=800).disk_margin)
+
+
+def _fast_feedback(hinf: DiscreteLaw, params: PlantParameters, options: Mapping[str, object]) -> DiscreteLaw:
+    """The per-axis H-infinity law if it keeps FAST_MIN_DISK_MARGIN with the delay, else an integral law.
+
+    The integral law ``u = G(0)^-1 (k_i/s) e`` takes the largest k_i (within 1 %, 1 .. 2000 1/s) whose
+    delayed loop is stable with that disk margin: it only has to remove the plant/model mismatch, the
+    feedforward does the step.
+    """
+    delay = int(options['ff_delay_samples'])  # type: ignore[call-overload]
+    if _delayed_disk_margin(hinf, params, delay) >= FAST_MIN_DISK_MARGIN:
+        return hinf
+    decoupler = np.linalg.inv(params.dc_gain)
+
+    def integral_law(ki: float) -> DiscreteLaw:
+        return discretise(control.ss(np.zeros((3, 3)), np.eye(3), decoupler * ki, np.zeros((3, 3))), name='fast',
+                          dt_s=hinf.dt_s, tracking_time_s=float(options['tracking_time_s']),  # type: ignore[arg-type]
+                          info={'order': 3, 'variant': f'integral k_i = {ki:.4g} 1/s', 'gamma': None,
+                                'h2_norm': None, 'details': {'ki': float(ki)}})
+
+    # the margin falls as k_i grows: bisection in log k_i (to 1 %) between 1 and 2000 1/s
+    lo, hi = 1.0, 2000.0
+    if _delayed_disk_margin(integral_law(lo), params, delay) < FAST_MIN_DISK_MARGIN:
+        raise SynthesisError(f'no feedback keeps a disk margin of {FAST_MIN_DISK_MARGIN} with {delay} samples of '
+                             f'delay at {1.0 / hinf.dt_s:g} Hz')
+    while hi / lo > 1.01:
+        mid = float(np.sqrt(lo * hi))
+        if _delayed_disk_margin(integral_law(mid), params, delay) >= FAST_MIN_DISK_MARGIN:
+            lo = mid
+        else:
+            hi = mid
+    return integral_law(lo)
+
+
 def _fast_wrap(feedback: DiscreteLaw, params: PlantParameters, options: Mapping[str, object]) -> DiscreteLaw:
     ff = design_step_feedforward(dt_s=feedback.dt_s, delay_samples=int(options['ff_delay_samples']),  # type: ignore[call-overload]
                                  params=params, substeps=int(options['ff_substeps']),  # type: ignore[call-overload]
                                  voltage_budget=float(options['ff_voltage_budget']),  # type: ignore[arg-type]
                                  max_settle_samples=max(8, int(np.ceil(4e-3 / feedback.dt_s))))
-    law = two_dof_law(feedback=feedback, feedforward=ff, name='fast')
-    return _with_info(law, feedback)
+    chosen = _fast_feedback(feedback, params, options)
+    law = two_dof_law(feedback=chosen, feedforward=ff, name='fast')
+    return _with_info(law, chosen)
 
 
 def _robust_design(params: PlantParameters, options: Mapping[str, object]) -> ContinuousDesign:

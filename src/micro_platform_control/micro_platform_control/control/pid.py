@@ -64,10 +64,10 @@ DEFAULT_DERIVATIVE_FILTER_N = 10.0
 #: tf [s]) per decoupled axis, from a worst-case search over the 18-plant grid at 10 kHz with one sample of
 #: computation delay, constrained to stability on the 128 per-leg corners with one and two samples of delay
 #: (``bench/tune_robust.py`` reproduces it; docs/beyond_the_paper.md).
-ROBUST_PIDF: tuple[float, float, float, float] = (20.13855047586312, 969.6411197613279, 0.050089451053291816,
-                                                  0.0001989416866452326)
-#: Duration of the robust law's minimum-jerk feedforward (s).
-ROBUST_RISE_TIME_S = 8e-3
+ROBUST_PIDF: tuple[float, float, float, float] = (26.84691628678764, 1243.329743804532, 0.04605920669469877,
+                                                  0.000156609549104247)
+#: Duration of the robust law's minimum-jerk feedforward (s), from the same search.
+ROBUST_RISE_TIME_S = 0.013510403260942126
 
 
 @dataclass(frozen=True)

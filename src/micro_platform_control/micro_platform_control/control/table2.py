@@ -230,3 +230,39 @@ def limit_rows(*, loop_rate_hz: float, params: PlantParameters, band: float, del
                      'settling_time_s': [float(v) for v in lim.settling_time_s],
                      'index': float(lim.index_lower_bound), 'stable': None, 'order': None})
     return rows
+
+
+def grid_table(*, loop_rate_hz: float = DEFAULT_TABLE_RATE_HZ, names: Sequence[str] | None = None,
+               band: float = 0.02, hold_s: float = 0.06, **options: object) -> list[dict[str, object]]:
+    """Issue 7's robustness report: per law, the Index on each of the 18 grid plants and stability on the 128.
+
+    Every law is designed on the nominal plant and run on each perturbed plant with the computation delay
+    it is designed for (:meth:`LawSpec.design_delay_samples`; 1 for fast/robust, 0 for the paper's laws);
+    stability on the per-leg corners is checked with one and two samples of delay.
+    """
+    from micro_platform_control.control.uncertainty import closed_loop_radius, per_leg_corners, perturbation_grid
+
+    p = PlantParameters()
+    laws = design_laws(loop_rate_hz=loop_rate_hz, params=p, **options)
+    merged = dict(DEFAULT_OPTIONS)
+    merged.update(options)
+    chosen = list(names) if names is not None else list(LAW_REGISTRY)
+    grid = perturbation_grid(p)
+    corners = per_leg_corners(p)
+    schedule = paper_steps(hold_s=hold_s)
+    out = []
+    for name in chosen:
+        delay = LAW_REGISTRY[name].design_delay_samples(merged)
+        indices = {}
+        for plant in grid:
+            run = run_law(name, laws, schedule=schedule, params=p, sim_params=plant.params, band=band,
+                          extra_delay_samples=delay)
+            indices[plant.label] = _finite_or_none(run.index)
+        radii = {d: max(closed_loop_radius(laws[name], c, delay_samples=d) for c in corners) for d in (1, 2)}
+        finite = [v for v in indices.values() if v is not None]
+        out.append({'controller': name, 'loop_rate_hz': float(loop_rate_hz), 'evaluation_delay_samples': delay,
+                    'worst_index': max(finite) if len(finite) == len(indices) else None,
+                    'indices': indices,
+                    'stable_128_delay_1': bool(radii[1] < 1.0), 'stable_128_delay_2': bool(radii[2] < 1.0),
+                    'max_spectral_radius_128': {str(d): float(r) for d, r in radii.items()}})
+    return out
