@@ -81,6 +81,8 @@ def _core_modules() -> list[str]:
         for info in pkgutil.walk_packages([str(base / pkg)], prefix=f'{pkg}.'):
             if any(info.name == m or info.name.startswith(m + '.') for m in ROS_LAYER):
                 continue
+            if info.name.endswith('.__main__'):  # runs the command line when imported
+                continue
             names.append(info.name)
     return names
 
