@@ -191,3 +191,13 @@ def test_lockstep_sequencing_matches_the_simulator(delay: int) -> None:
     expected = scal[1:] if delay == 0 else scal[:-1]
     # same arithmetic path up to the 1 pm count quantisation (0.5 pm each side)
     assert np.max(np.abs(got - expected)) <= 1e-12
+
+
+@pytest.mark.parametrize('kw, match', [(dict(stepping='fast'), 'stepping'), (dict(lockstep_delay_samples=2), 'lockstep'),
+                                       (dict(dt_s=float('nan')), 'dt_s'), (dict(scale_sign=(1, 0, 1)), 'scale_sign')])
+def test_emulator_config_validation(kw: dict, match: str) -> None:
+    """Bad emulator settings are refused with the field named."""
+    from micro_platform_control.errors import InvalidInputError
+
+    with pytest.raises(InvalidInputError, match=match):
+        EmulatorConfig(**kw)

@@ -158,3 +158,15 @@ def test_non_loopback_address_refused() -> None:
     """Only 127.0.0.1 is accepted."""
     with pytest.raises(HardwareError, match='only loopback'):
         LinkDriver('udp://192.168.1.10:47000')
+
+
+@pytest.mark.parametrize('args, match', [(['--drop-tx', '2'], 'probability'), (['--rate-hz', 'nan'], 'rate-hz'),
+                                         (['--scale-sign', '1', '2', '1'], 'scale-sign')])
+def test_emulator_rejects_bad_options(args: list[str], match: str) -> None:
+    """device_emulator exits 2 with one clear line for bad options."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, '-m', 'micro_platform_hw.device_emulator', *args], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 2 and match in out.stderr and 'Traceback' not in out.stderr

@@ -46,6 +46,7 @@ from typing import Callable, Literal
 
 import numpy as np
 
+from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.kinematics import scales_from_pose
 from micro_platform_control.simulation import PlantSimulator
 from micro_platform_hw import protocol as P
@@ -92,6 +93,19 @@ class EmulatorConfig:
     settle_steps: int = 300
     lockstep_delay_samples: int = 0
     trace_limit: int = 200_000
+
+    def __post_init__(self) -> None:
+        """Check the choices and ranges (InvalidInputError naming the field)."""
+        if self.stepping not in ('wall', 'lockstep'):
+            raise InvalidInputError(f"stepping must be 'wall' or 'lockstep', got {self.stepping!r}")
+        if self.lockstep_delay_samples not in (0, 1):
+            raise InvalidInputError(f'lockstep_delay_samples must be 0 or 1, got {self.lockstep_delay_samples!r}')
+        if not (math.isfinite(self.dt_s) and self.dt_s > 0):
+            raise InvalidInputError(f'dt_s must be finite and > 0, got {self.dt_s!r}')
+        if not (math.isfinite(self.resolution_m) and self.resolution_m > 0):
+            raise InvalidInputError(f'resolution_m must be finite and > 0, got {self.resolution_m!r}')
+        if any(s not in (-1, 1) for s in self.scale_sign):
+            raise InvalidInputError(f'scale_sign entries must be +1 or -1, got {list(self.scale_sign)}')
 
 
 @dataclass
