@@ -24,7 +24,7 @@ setup(
     maintainer_email='maintainers@micro-platform.example.org',
     description='ROS-free model, kinematics, synthesis, discrete control, simulation, metrics and bag analysis for the dual-stage 3-DOF micro parallel positioning platform, plus the fine_controller, kinematics and recorder nodes and the micro-platform command line.',
     license='Apache-2.0',
-    tests_require=['pytest'],
+    extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
             'micro-platform = micro_platform_control.cli:main',

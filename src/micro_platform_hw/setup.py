@@ -24,7 +24,7 @@ setup(
     maintainer_email='maintainers@micro-platform.example.org',
     description='Hardware bridge node (piezo DAC volts out, linear scale counts in), its drivers and a device emulator for the micro positioning platform.',
     license='Apache-2.0',
-    tests_require=['pytest'],
+    extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
             'hardware_bridge = micro_platform_hw.hardware_bridge:main',

@@ -24,7 +24,7 @@ setup(
     maintainer_email='maintainers@micro-platform.example.org',
     description='Plant simulator node (drop-in for the hardware bridge), step experiment node and a graph launcher for the micro positioning platform.',
     license='Apache-2.0',
-    tests_require=['pytest'],
+    extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
             'plant_simulator = micro_platform_sim.plant_simulator:main',

@@ -8,7 +8,7 @@ import math
 
 from micro_platform_control.cli.synth import _clean, _positive
 from micro_platform_control.control.laws import DEFAULT_OPTIONS, LAW_REGISTRY
-from micro_platform_control.control.table2 import DEFAULT_TABLE_RATE_HZ, robustness_table, table2
+from micro_platform_control.control.table2 import DEFAULT_TABLE_RATE_HZ, grid_table, robustness_table, table2
 
 COMMAND = 'table2'
 HELP = "the paper's Table II (overshoot, settling time, Index) beside our simulated laws"
@@ -19,12 +19,18 @@ settling time (SPEC section 5) and the Index, and print them beside Table II. As
 derivative filter, band, discretisation, ...) are printed with the table and are in the JSON.
 
 JSON (--json): {"assumptions": {...}, "rows": [{"controller", "source", "variant", "overshoot_pct",
-"settling_time_s", "index", "stable", "order"}]} (+ "robustness" with --robustness).
+"settling_time_s", "index", "stable", "order"}]} (+ "robustness" with --robustness, "grid" with --grid).
+
+Rows: the paper's three laws as printed; ours for every registered law (pid, h2, hinf, their full-order MIMO
+variants, and the two-degree-of-freedom laws fast and robust, which are run with the one-sample computation
+delay they are designed for); and two "limit" rows, the minimum-time bound of the plant under the 0..10 V
+input range (no causal law can settle sooner; their Index is a lower bound).
 
 examples:
   micro-platform table2
   micro-platform table2 --loop-rate-hz 1000 --json
   micro-platform table2 --plots reports/ --robustness
+  micro-platform table2 --grid --controllers robust hinf       # worst case over the 18-plant grid
 """
 
 
@@ -43,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='H-infinity gamma relative to the optimum')
     parser.add_argument('--robustness', action='store_true',
                         help='also margins and +/-30 %% wn, zeta and +1 sample delay cases')
+    parser.add_argument('--grid', action='store_true',
+                        help='also the Index on the 18 perturbed plants (wn, zeta x0.7/1/1.3, numerator or DC gain '
+                             'fixed) and stability on the 128 per-leg corners with 1 and 2 samples of delay')
     parser.add_argument('--plots', metavar='DIR', help='write weights.png, controllers_bode.png, step_responses.png')
 
 
@@ -59,6 +68,9 @@ def run(args: argparse.Namespace) -> int:
     if args.robustness:
         table['robustness'] = robustness_table(loop_rate_hz=args.loop_rate_hz, names=args.controllers,
                                                band=args.band, **options)
+    if args.grid:
+        table['grid'] = grid_table(loop_rate_hz=args.loop_rate_hz, names=args.controllers, band=args.band,
+                                   **options)
     if args.plots:
         from micro_platform_control.control.plots import write_all
         write_all(args.plots, runs, title=f'Step responses at {args.loop_rate_hz:g} Hz', **options)
@@ -93,6 +105,16 @@ def run(args: argparse.Namespace) -> int:
                 cells.append(f"{('*' if not res['stable'] else '') + ('inf' if idx is None else format(idx, '.3f')):>15}")
             print(f"  {entry['controller']:<10} {'n/a' if pm is None else format(pm, '7.1f'):>7} "
                   f"{'inf' if gm is None else format(gm, '7.1f'):>7} {m['disk_margin']:6.3f}  " + ' '.join(cells))
+    if args.grid:
+        print('perturbed plants (designed on the nominal plant; worst Index over 18; stability over 128 per-leg corners):')
+        print(f"  {'law':<10} {'delay':>5} {'worst':>7} {'stable d=1':>10} {'stable d=2':>10}  max spectral radius")
+        for entry in table['grid']:
+            worst = entry['worst_index']
+            radii = entry['max_spectral_radius_128']
+            print(f"  {entry['controller']:<10} {entry['evaluation_delay_samples']:>5} "
+                  f"{'inf' if worst is None else format(worst, '.3f'):>7} "
+                  f"{'yes' if entry['stable_128_delay_1'] else 'NO':>10} {'yes' if entry['stable_128_delay_2'] else 'NO':>10}"
+                  f"  {radii['1']:.5f} / {radii['2']:.5f}")
     if args.plots:
         print(f'plots written to {args.plots}')
     return 0
