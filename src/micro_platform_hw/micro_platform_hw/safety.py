@@ -317,8 +317,8 @@ class LinkLimits:
     a shared VM); ``max_scale_speed_m_s = 0`` disables the jump check.
     """
 
-    reply_timeout_s: float = 0.05
-    stale_s: float = 0.05
+    reply_timeout_s: float = 0.1
+    stale_s: float = 0.1
     max_scale_speed_m_s: float = 0.2
 
     def __post_init__(self) -> None:
