@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# The main job: set up, run the paper's step experiment for pid, h2 and hinf through the simulated node graph,
-# analyse the three bags, and write the Table II comparison and the Fig. 11 plots.
+# The main job: set up, run the paper's step experiment for pid, h2 and hinf (and our fast and robust laws)
+# through the simulated node graph (lockstep, 10 kHz: the rate at which the paper's PID is stable; it is not at
+# 1 kHz), analyse the bags, and write the Table II comparison and the Fig. 11 plots.
 #   bags/paper_<law>/           rosbag2 directories (metadata.yaml + .mcap)
-#   reports/analysis.json       micro-platform analyze --json of the three bags
+#   reports/analysis.json       micro-platform analyze --json of the bags
 #   reports/table2.json         micro-platform table2 --json (offline simulation, paper beside ours)
 #   reports/plots/*.png         step responses per axis (Fig. 11 style), voltages underneath
 set -euo pipefail
@@ -11,12 +12,17 @@ cd "$ROOT"
 scripts/setup.sh
 MP=.venv/bin/micro-platform
 mkdir -p reports/plots
-for law in pid h2 hinf; do
-  rm -rf "bags/paper_${law}"
-  "$MP" run --controller "$law" --experiment steps --out "bags/paper_${law}"
+LAWS="pid h2 hinf fast robust"
+BAGS=""
+for law in $LAWS; do
+  rm -rf "bags/paper_${law}" "bags/.paper_${law}.logs"
+  "$MP" run --controller "$law" --experiment steps --rate-hz 10000 --out "bags/paper_${law}"
+  BAGS="$BAGS bags/paper_${law}"
 done
-"$MP" analyze bags/paper_pid bags/paper_h2 bags/paper_hinf --plots reports/plots --json > reports/analysis.json
-"$MP" analyze bags/paper_pid bags/paper_h2 bags/paper_hinf
+# shellcheck disable=SC2086
+"$MP" analyze $BAGS --plots reports/plots --json > reports/analysis.json
+# shellcheck disable=SC2086
+"$MP" analyze $BAGS
 "$MP" table2 --plots reports/plots --json > reports/table2.json
 "$MP" table2
 echo "main: bags in bags/, report in reports/ (analysis.json, table2.json, plots/)"

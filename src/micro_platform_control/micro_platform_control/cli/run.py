@@ -33,7 +33,14 @@ examples:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``run``."""
-    parser.add_argument('--controller', choices=('pid', 'h2', 'hinf'), default='hinf', help='control law')
+    from micro_platform_control.control.laws import LAW_REGISTRY
+
+    parser.add_argument('--controller', choices=sorted(LAW_REGISTRY), default='hinf',
+                        help='control law (pid, h2, hinf as in the paper; fast and robust of issue 7; *_mimo)')
+    parser.add_argument('--design-options', default='',
+                        help='JSON object passed to design_laws, e.g. \'{"tau_c_s": 0.002}\'; by default the '
+                             'two-DOF laws are designed for the clock mode\'s computation delay '
+                             '(lockstep 0 samples, realtime 1)')
     parser.add_argument('--experiment', choices=('steps', 'simultaneous', 'sine_dwell'), default='steps',
                         help="the paper's single-axis steps (default), all axes at once, or the sine-dwell "
                              'identification run (voltages from the experiment node, no controller)')
@@ -103,9 +110,11 @@ def run(args: argparse.Namespace) -> int:
     if not (args.rate_hz > 0 and args.rate_hz <= 20000):
         raise InvalidInputError(f'--rate-hz must be in (0, 20000], got {args.rate_hz}')
     schedule = schedule_for(args.experiment, args.experiment_file)
+    design_options = _design_options(args.design_options, args.clock)
     specs = sim_graph(controller=args.controller, out=out.resolve(), clock_mode=args.clock,
                       experiment=args.experiment, experiment_file=args.experiment_file, rate_hz=args.rate_hz,
-                      seed=args.seed, extra_params={'plant_simulator': {'duration_s': schedule.duration_s}})
+                      seed=args.seed, extra_params={'plant_simulator': {'duration_s': schedule.duration_s},
+                                                    'fine_controller': {'design_options': design_options}})
     graph = Graph(specs, log_dir=out.resolve().parent / f'.{out.name}.logs')
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     print(f'run: {args.controller}, {schedule.name} ({schedule.duration_s:g} s simulated, {args.clock}), '
@@ -168,6 +177,23 @@ def run(args: argparse.Namespace) -> int:
     counts = _bag_counts(out)
     print(f'run: bag {out} ({", ".join(f"{t}: {n}" for t, n in counts.items())})')
     return code if not bad.get('recorder') else 1
+
+
+def _design_options(text: str, clock: str) -> str:
+    """The fine controller's design_options JSON: the user's, plus the clock mode's computation delay.
+
+    In lockstep the controller's answer to sample k is applied at k (no delay); in real time at k + 1 or later.
+    """
+    import json
+
+    try:
+        options = json.loads(text) if text else {}
+    except json.JSONDecodeError as exc:
+        raise InvalidInputError(f'--design-options is not JSON ({exc.msg}); e.g. \'{{"tau_c_s": 0.002}}\'') from None
+    if not isinstance(options, dict):
+        raise InvalidInputError('--design-options must be a JSON object, e.g. \'{"tau_c_s": 0.002}\'')
+    options.setdefault('ff_delay_samples', 0 if clock == 'lockstep' else 1)
+    return json.dumps(options)
 
 
 def _bag_counts(out: Path) -> dict[str, int]:
