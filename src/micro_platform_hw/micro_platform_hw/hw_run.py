@@ -17,7 +17,7 @@ as for a simulator bag. Two modes:
   and stamps with the host clock, everything on the wall clock; the run starts the experiment once the loop
   has pulled the platform from the safe park (0 V) to the nominal pose (|x|, |y| < ``settle_tol_m`` for
   ``settle_samples`` pose samples). This is what a lab run looks like; on a loaded 2-core VM the multi-process
-  Python loop at 1 kHz does not keep up (see docs/benchmarks/hw.md).
+  Python loop at 1 kHz does not keep up (see docs/benchmarks.md).
 """
 
 from __future__ import annotations
