@@ -14,7 +14,8 @@ graph clock passes ``t0 + duration_s``.
 ``experiment: sine_dwell`` is the identification run instead (paper Sec. III.C): no pose commands; the node
 answers every ``pose`` sample (in the controller's place) with the voltages of :class:`micro_platform_control.analysis.sine_dwell.
 SineDwellPlan` at the sample's time on ``fine/voltage_cmd`` (the fine controller must not run), one command per
-sample like the controller, so the lockstep simulator pairs them the same way.
+sample like the controller, so the lockstep simulator pairs them the same way. The plan's defaults can be
+overridden with ``sine_dwell_plan`` (JSON object of its fields, e.g. a short plan for tests).
 
 A step can also be sent by hand, e.g.
 ``ros2 topic pub --once /platform/pose_cmd geometry_msgs/msg/PoseStamped
@@ -86,11 +87,35 @@ def load_schedule(path: str | Path) -> StepSchedule:
                                   initial_pose=initial)
 
 
-def sine_dwell_plan() -> Any:
-    """The identification plan of ``experiment: sine_dwell`` (analysis.sine_dwell defaults)."""
+def sine_dwell_plan(options_json: str = '') -> Any:
+    """The identification plan of ``experiment: sine_dwell``: analysis.sine_dwell defaults, overridden by
+    ``options_json`` (parameter ``sine_dwell_plan``, a JSON object of SineDwellPlan fields, e.g.
+    ``{"frequencies_hz": [10, 30, 60], "dwell_cycles": 3}``).
+
+    Raises
+    ------
+    InvalidInputError
+        Not a JSON object, an unknown field (named), or a field SineDwellPlan rejects.
+    """
+    import dataclasses
+    import json
+
     from micro_platform_control.analysis.sine_dwell import SineDwellPlan
 
-    return SineDwellPlan()
+    try:
+        options = json.loads(options_json) if options_json.strip() else {}
+    except json.JSONDecodeError as exc:
+        raise InvalidInputError(f'sine_dwell_plan is not valid JSON: {exc}') from None
+    if not isinstance(options, dict):
+        raise InvalidInputError(f'sine_dwell_plan must be a JSON object, got {options_json!r}')
+    known = {f.name for f in dataclasses.fields(SineDwellPlan)}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise InvalidInputError(f'sine_dwell_plan: unknown field(s) {unknown}; known: {sorted(known)}')
+    for key in ('frequencies_hz', 'channels'):
+        if key in options:
+            options[key] = tuple(options[key])
+    return SineDwellPlan(**options)
 
 
 def schedule_for(experiment: str, experiment_file: str = '') -> StepSchedule:
@@ -115,6 +140,8 @@ class ExperimentNode(Node):
             description=f'built-in experiment: one of {list(EXPERIMENTS)}', read_only=True))
         self.declare_parameter('experiment_file', '', ParameterDescriptor(
             description='YAML step schedule (overrides experiment)', read_only=True))
+        self.declare_parameter('sine_dwell_plan', '', ParameterDescriptor(
+            description='sine_dwell: JSON object of SineDwellPlan fields overriding its defaults', read_only=True))
         self.declare_parameter('min_subscribers', 1, ParameterDescriptor(
             description='pose_cmd subscribers to wait for before publishing', read_only=True,
             integer_range=[IntegerRange(from_value=0, to_value=100, step=1)]))
@@ -142,7 +169,8 @@ class ExperimentNode(Node):
 
         from micro_platform_control.nodes.conversions import CONTROL_PUB_QOS, CONTROL_QOS
 
-        self.plan = sine_dwell_plan()
+        self.plan = sine_dwell_plan(str(self.get_parameter('sine_dwell_plan').value))
+        self.schedule = StepSchedule(commands=(), duration_s=float(self.plan.duration_s), name='sine-dwell')
         self._volt_pub = self.create_publisher(Float64MultiArray, 'fine/voltage_cmd', CONTROL_PUB_QOS)
         # paced by pose (after kinematics), exactly where the controller sits: kinematics stays in the loop
         self.create_subscription(PoseStamped, 'pose', self._on_sample, CONTROL_QOS)

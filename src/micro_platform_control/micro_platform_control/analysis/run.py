@@ -6,7 +6,8 @@ Topics (SPEC section 3/6, full names under a namespace, default ``/platform``): 
 Timing:
 
 * pose sample time = ``header.stamp`` (the scale sample time); a message with a zero stamp falls back to
-  its MCAP log time;
+  its MCAP log time, except the first one when the next is stamped within 1 s of 0 (a clock that starts at
+  0, like the lockstep simulator's: its sample 0 is stamped 0);
 * command time of a pose_cmd: ``t_cmd = max(header.stamp, log time)`` (a command stamped ahead takes effect
   at its stamp; a hand-sent command with stamp 0 takes effect when it was logged);
 * voltage command time = MCAP log time (the message has no header).
@@ -206,7 +207,10 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
 
     pose_arr = decode_pose_stamped(raw.topics[topics['pose']])
     stamp, pose, log_ns = _pose_arrays(pose_arr, topics['pose'], warnings)
-    pose_ns = np.where(stamp > 0, stamp, log_ns)
+    keep_zero = np.zeros(stamp.size, bool)
+    if stamp.size >= 2 and stamp[0] == 0 and 0 < stamp[1] <= 1_000_000_000:
+        keep_zero[0] = True  # sample 0 of a clock starting at 0 (lockstep), not a missing stamp
+    pose_ns = np.where((stamp > 0) | keep_zero, stamp, log_ns)
     if pose_ns.size == 0:
         raise BagError(f'{raw.path}: topic {topics["pose"]} has no usable messages')
 

@@ -2,8 +2,18 @@
 
 Procedure, from the bag alone (no run metadata, no plan):
 
-1. **Inputs at the pose samples**: ``u_k`` = the voltage command in force at pose sample ``t_k`` (ZOH, as
-   in :func:`~micro_platform_control.analysis.replay.held_inputs`); the bias is the median voltage.
+1. **Inputs at the pose samples** (:func:`inputs_at_samples`): ``u_k`` = the voltage command that answered
+   pose sample ``k`` and was held over ``[t_k, t_{k+1})``. The graph answers every pose sample with exactly
+   one ``fine/voltage_cmd`` (controller and sine-dwell experiment alike; the lockstep simulator pairs them
+   by count), so when the bag holds as many commands as pose samples the j-th command belongs to the j-th
+   sample (*sequence* pairing). The command's log time is not used then: it is the recorder's receive time
+   on its own clock (Float64MultiArray has no header), which in lockstep runs ahead of the sample time by
+   up to ~0.1 s while the recorder works through a backlog (and may lag it by a sample when ``/clock`` is
+   late), so a log-time ZOH smears and reorders the excitation (measured: wn 283 rad/s, zeta 1.12 and
+   spurious segments on a graph-recorded run of the nominal 223.05 rad/s / 0.9103 plant). With unequal
+   counts (a recording that missed messages) the log-time ZOH of
+   :func:`~micro_platform_control.analysis.replay.held_inputs` is the fallback, with a warning.
+   The bias is the median voltage.
 2. **Segments**: samples where exactly one channel deviates from the bias by more than ``1e-6 V`` belong
    to an excitation of that channel; runs of such samples separated by at most 3 quiet samples (a sine
    sample that falls on a zero crossing) form one segment; the rest gaps of the plan separate segments.
@@ -39,13 +49,16 @@ from numpy.typing import NDArray
 
 from micro_platform_control.analysis.replay import held_inputs
 from micro_platform_control.analysis.run import RunData
-from micro_platform_control.errors import BagError
+from micro_platform_control.errors import BagError, InvalidInputError
 from micro_platform_control.experiments import AXES
 from micro_platform_control.plant import PlantParameters
 from micro_platform_control.simulation import zoh_discretise
 
-__all__ = ['FoundSegment', 'SysidResult', 'find_dwell_segments', 'frequency_points', 'identify',
-           'normalised_response', 'sysid_run']
+__all__ = ['FoundSegment', 'SysidResult', 'PAIRINGS', 'find_dwell_segments', 'frequency_points', 'identify',
+           'inputs_at_samples', 'normalised_response', 'sysid_run']
+
+#: How voltage commands are paired with pose samples (:func:`inputs_at_samples`).
+PAIRINGS = ('auto', 'sequence', 'log_time')
 
 _ACTIVE_TOL_V = 1e-6
 _MAX_QUIET_SAMPLES = 3
@@ -82,6 +95,8 @@ class SysidResult:
     measured: NDArray[np.complex128]
     segments: list[FoundSegment] = field(default_factory=list)
     rms_relative_residual: float = float('nan')
+    pairing: str = ''
+    warnings: list[str] = field(default_factory=list)
 
     def model_response(self, frequencies_hz: NDArray[np.float64]) -> NDArray[np.complex128]:
         """The fitted sampled model at ``frequencies_hz``: shape (F, 3, 3)."""
@@ -115,6 +130,7 @@ class SysidResult:
                             self.natural_frequency_rad_s ** 2],
             'delay_samples': self.delay_samples, 'dt_s': self.dt_s,
             'rms_relative_residual': self.rms_relative_residual,
+            'pairing': self.pairing,
             'segments': [{'channel': f'V{s.channel + 1}', 'frequency_hz': s.frequency_hz} for s in self.segments],
             'points': points,
         }
@@ -302,14 +318,59 @@ def identify(frequencies_hz: NDArray[np.float64], h: NDArray[np.complex128], *, 
                        rms_relative_residual=rel)
 
 
+def inputs_at_samples(run: RunData, *, pairing: str = 'auto', bias_v: float | None = None
+                      ) -> tuple[NDArray[np.float64], str, list[str]]:
+    """The voltages held over each pose sample (module docstring, step 1).
+
+    Parameters
+    ----------
+    run : RunData
+    pairing : {'auto', 'sequence', 'log_time'}, keyword-only
+        ``sequence``: command j answers pose sample j (needs equal counts); ``log_time``: the last command
+        logged at or before ``t_k``; ``auto``: sequence when the counts are equal, else log time.
+    bias_v : float, optional, keyword-only
+        Voltage before the first command (log-time pairing); default the median command.
+
+    Returns
+    -------
+    u : ndarray, shape (n, 3)
+    used : str
+        The pairing applied.
+    warnings : list of str
+
+    Raises
+    ------
+    InvalidInputError
+        Unknown ``pairing``, or ``sequence`` with unequal counts (both counts named).
+    """
+    if pairing not in PAIRINGS:
+        raise InvalidInputError(f'pairing must be one of {list(PAIRINGS)}, got {pairing!r}')
+    n_pose, n_volts = run.pose_t_s.size, run.volts_t_s.size
+    if pairing == 'sequence' and n_pose != n_volts:
+        raise InvalidInputError(f'{run.bag}: sequence pairing needs one voltage command per pose sample, the bag '
+                                f'has {n_volts} commands and {n_pose} pose samples; use pairing log_time')
+    if pairing in ('auto', 'sequence') and n_pose == n_volts:
+        return np.array(run.volts, dtype=float), 'sequence', []
+    warnings = []
+    if pairing == 'auto':
+        warnings.append(f'{run.bag}: {n_volts} voltage commands for {n_pose} pose samples (messages missing), '
+                        'so commands are placed by their log time (receive time of the recorder), which can '
+                        'misplace them by many samples in a lockstep run')
+    bias = float(np.median(run.volts)) if bias_v is None else float(bias_v)
+    return held_inputs(run.pose_t_s, run.volts_t_s, run.volts, voltage_bias=bias), 'log_time', warnings
+
+
 def sysid_run(run: RunData, *, discard_s: float = 0.04, max_delay_samples: int = 3,
-              bias_v: float | None = None) -> SysidResult:
-    """The whole procedure on a recorded run (needs ``pose`` and ``fine/voltage_cmd``)."""
+              bias_v: float | None = None, pairing: str = 'auto') -> SysidResult:
+    """The whole procedure on a recorded run (needs ``pose`` and ``fine/voltage_cmd``).
+
+    ``pairing`` of commands to samples: see :func:`inputs_at_samples`; the one used and any warning are in
+    ``result.pairing`` / ``result.warnings``.
+    """
     if run.volts_t_s.size == 0:
         raise BagError(f'{run.bag}: no voltage commands ({run.namespace}/fine/voltage_cmd): not a sine-dwell run')
     t = run.pose_t_s
-    u = held_inputs(t, run.volts_t_s, run.volts, voltage_bias=float(np.median(run.volts)) if bias_v is None
-                    else bias_v)
+    u, used, warnings = inputs_at_samples(run, pairing=pairing, bias_v=bias_v)
     segments = find_dwell_segments(t, u, bias_v=bias_v)
     if not segments:
         raise BagError(f'{run.bag}: no sine-dwell segment found in {run.namespace}/fine/voltage_cmd (one channel '
@@ -317,4 +378,6 @@ def sysid_run(run: RunData, *, discard_s: float = 0.04, max_delay_samples: int =
     freqs, h = frequency_points(t, u, run.pose, segments, discard_s=discard_s)
     result = identify(freqs, h, dt_s=run.sample_period_s, max_delay_samples=max_delay_samples, bag=run.bag)
     result.segments = segments
+    result.pairing = used
+    result.warnings = warnings
     return result
