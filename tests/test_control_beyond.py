@@ -92,3 +92,14 @@ def test_robust_law_worst_case_and_robust_stability() -> None:
     for name in ('pid', 'h2', 'hinf'):
         worst = rows[name]['worst_index']
         assert worst is None or worst > 2 * robust['worst_index']
+
+
+def test_robust_law_is_offered_only_at_its_tuning_rate() -> None:
+    """Its gains are unstable at 1 kHz (spectral radius 3.3 on the corners): not built there, and asking fails."""
+    from micro_platform_control.control.laws import available_laws
+    from micro_platform_control.errors import SynthesisError
+
+    assert 'robust' in available_laws(10000.0) and 'robust' not in available_laws(1000.0)
+    assert 'robust' not in design_laws(loop_rate_hz=1000.0, names=('pid', 'hinf', 'fast'))
+    with pytest.raises(SynthesisError, match="'robust' is tuned for 10000 Hz only"):
+        design_laws(loop_rate_hz=1000.0, names=('robust',))

@@ -61,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers.required = True
     for module in _subcommand_modules():
         sub = subparsers.add_parser(
-            module.COMMAND, help=module.HELP, description=getattr(module, 'DESCRIPTION', module.HELP),
+            module.COMMAND, help=module.HELP.replace('%', '%%'),  # argparse formats help with %
+            description=getattr(module, 'DESCRIPTION', module.HELP),
             formatter_class=argparse.RawDescriptionHelpFormatter)
         module.add_arguments(sub)
         sub.set_defaults(_run=module.run, _command=module.COMMAND)

@@ -36,8 +36,8 @@ from numpy.typing import NDArray
 
 from micro_platform_control.control.feedforward import design_step_feedforward, smooth_step_feedforward
 from micro_platform_control.control.mixsyn import DEFAULT_GAMMA_FACTOR, continuous_loop_poles, synthesise
-from micro_platform_control.control.pid import (DEFAULT_DERIVATIVE_FILTER_N, DEFAULT_TAU_C_S, ROBUST_PIDF,
-                                                ROBUST_RISE_TIME_S, design_pid, pidf_controller)
+from micro_platform_control.control.pid import (DEFAULT_DERIVATIVE_FILTER_N, DEFAULT_TAU_C_S, ROBUST_LOOP_RATE_HZ,
+                                                ROBUST_PIDF, ROBUST_RISE_TIME_S, design_pid, pidf_controller)
 from micro_platform_control.control.two_dof import two_dof_law
 from micro_platform_control.control.runtime import DEFAULT_TRACKING_TIME_S, DiscreteLaw, discretise
 from micro_platform_control.errors import SynthesisError
@@ -52,6 +52,7 @@ __all__ = [
     'register_law',
     'continuous_design',
     'design_laws',
+    'available_laws',
 ]
 
 
@@ -95,6 +96,11 @@ class LawSpec:
     paper_row: str | None = None
     wrap: Callable[[DiscreteLaw, PlantParameters, Mapping[str, object]], DiscreteLaw] | None = None
     delay_option: str | None = None
+    loop_rates_hz: tuple[float, ...] | None = None
+
+    def available_at(self, loop_rate_hz: float) -> bool:
+        """True unless the law is tuned for other loop rates only (``loop_rates_hz``)."""
+        return self.loop_rates_hz is None or any(abs(loop_rate_hz - r) <= 1e-9 * r for r in self.loop_rates_hz)
 
     def design_delay_samples(self, options: Mapping[str, object]) -> int:
         """Computation delay (samples) this law is designed for and evaluated with (0 for the paper's laws)."""
@@ -249,7 +255,13 @@ def _with_info(law: DiscreteLaw, feedback: DiscreteLaw) -> DiscreteLaw:
 register_law(LawSpec('fast', 'two-DOF: time-optimal step feedforward + per-axis H-infinity feedback on the model error',
                      _mixsyn_factory('hinf', 'per-axis'), wrap=_fast_wrap, delay_option='ff_delay_samples'))
 register_law(LawSpec('robust', 'two-DOF: smooth feedforward + PIDF feedback tuned for the worst case of the 18-plant grid',
-                     _robust_design, wrap=_robust_wrap, delay_option='ff_delay_samples'))
+                     _robust_design, wrap=_robust_wrap, delay_option='ff_delay_samples',
+                     loop_rates_hz=(ROBUST_LOOP_RATE_HZ,)))
+
+
+def available_laws(loop_rate_hz: float) -> tuple[str, ...]:
+    """Names of the registered laws that can be built at ``loop_rate_hz`` (registry order)."""
+    return tuple(name for name, spec in LAW_REGISTRY.items() if spec.available_at(loop_rate_hz))
 
 
 def _params_key(params: PlantParameters) -> tuple:
@@ -293,7 +305,7 @@ def design_laws(*, loop_rate_hz: float = 1000.0, params: PlantParameters | None 
     params : PlantParameters, optional, keyword-only
         Design plant (default nominal).
     names : tuple of str, optional, keyword-only
-        Subset of the registry to build.
+        Subset of the registry to build (default: every law available at the rate, :func:`available_laws`).
     **options
         ``tau_c_s``, ``derivative_filter_n``, ``integral_rule`` (PID), ``tracking_time_s`` (anti-windup, all laws).
 
@@ -311,9 +323,14 @@ def design_laws(*, loop_rate_hz: float = 1000.0, params: PlantParameters | None 
         raise SynthesisError(f'loop_rate_hz must be finite and > 0, got {loop_rate_hz!r}')
     p = params if params is not None else PlantParameters()
     merged = _merged_options(options)
-    chosen = tuple(LAW_REGISTRY) if names is None else names
+    chosen = available_laws(loop_rate_hz) if names is None else names
     laws: dict[str, DiscreteLaw] = {}
     for name in chosen:
+        spec = LAW_REGISTRY.get(name)
+        if spec is not None and not spec.available_at(loop_rate_hz):
+            raise SynthesisError(f'law {name!r} is tuned for {", ".join(f"{r:g}" for r in spec.loop_rates_hz or ())} Hz '
+                                 f'only, not {loop_rate_hz:g} Hz (re-tune it: bench/tune_robust.py --loop-rate-hz '
+                                 f'{loop_rate_hz:g})')
         key = (name, float(loop_rate_hz), _params_key(p), tuple(sorted(merged.items())))
         if key not in _DISCRETE_CACHE:
             cd = continuous_design(name, params=p, **options)

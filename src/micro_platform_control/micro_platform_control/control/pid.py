@@ -53,6 +53,7 @@ __all__ = [
     'pidf_controller',
     'ROBUST_PIDF',
     'ROBUST_RISE_TIME_S',
+    'ROBUST_LOOP_RATE_HZ',
 ]
 
 #: SIMC closed-loop time constant that reproduces the paper's gains (s).
@@ -66,6 +67,8 @@ DEFAULT_DERIVATIVE_FILTER_N = 10.0
 #: (``bench/tune_robust.py`` reproduces it; docs/beyond_the_paper.md).
 ROBUST_PIDF: tuple[float, float, float, float] = (26.84691628678764, 1243.329743804532, 0.04605920669469877,
                                                   0.000156609549104247)
+#: Loop rate the robust law is tuned for (Hz); at other rates it is not offered (at 1 kHz these gains are unstable).
+ROBUST_LOOP_RATE_HZ = 10000.0
 #: Duration of the robust law's minimum-jerk feedforward (s), from the same search.
 ROBUST_RISE_TIME_S = 0.013510403260942126
 

@@ -15,7 +15,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from micro_platform_control.control.closed_loop import ClosedLoopResult, simulate
-from micro_platform_control.control.laws import DEFAULT_OPTIONS, LAW_REGISTRY, PAPER_LAWS, design_laws
+from micro_platform_control.control.laws import DEFAULT_OPTIONS, LAW_REGISTRY, PAPER_LAWS, available_laws, design_laws
 from micro_platform_control.control.robustness import discrete_closed_loop_matrix, loop_margins, spectral_radius
 from micro_platform_control.control.runtime import RuntimeController
 from micro_platform_control.experiments import AXES, StepSchedule, paper_steps
@@ -117,8 +117,8 @@ def table2(*, loop_rate_hz: float = DEFAULT_TABLE_RATE_HZ, simultaneous: bool = 
         ``table`` is JSON-ready; a non-finite overshoot, settling time or index is ``null``.
     """
     p = params if params is not None else PlantParameters()
-    laws = design_laws(loop_rate_hz=loop_rate_hz, params=p, **options)
-    chosen = list(names) if names is not None else list(LAW_REGISTRY)
+    chosen = list(names) if names is not None else list(available_laws(loop_rate_hz))
+    laws = design_laws(loop_rate_hz=loop_rate_hz, params=p, names=tuple(chosen), **options)
     schedule = paper_steps(simultaneous=simultaneous, hold_s=hold_s)
     rows: list[dict[str, object]] = []
     for name in PAPER_LAWS:
@@ -176,8 +176,8 @@ def robustness_table(*, loop_rate_hz: float = DEFAULT_TABLE_RATE_HZ, params: Pla
     (``keep='numerator'``: eq. (9)'s numerators fixed, so the DC gain moves with 1/wn^2).
     """
     p = params if params is not None else PlantParameters()
-    laws = design_laws(loop_rate_hz=loop_rate_hz, params=p, **options)
-    chosen = list(names) if names is not None else list(LAW_REGISTRY)
+    chosen = list(names) if names is not None else list(available_laws(loop_rate_hz))
+    laws = design_laws(loop_rate_hz=loop_rate_hz, params=p, names=tuple(chosen), **options)
     schedule = paper_steps()
     cases: list[tuple[str, PlantParameters, int]] = [('nominal', p, 0)]
     for label, kw in ((f'wn x{1 + factor:g}', {'frequency_factor': 1 + factor}),
@@ -243,10 +243,10 @@ def grid_table(*, loop_rate_hz: float = DEFAULT_TABLE_RATE_HZ, names: Sequence[s
     from micro_platform_control.control.uncertainty import closed_loop_radius, per_leg_corners, perturbation_grid
 
     p = PlantParameters()
-    laws = design_laws(loop_rate_hz=loop_rate_hz, params=p, **options)
     merged = dict(DEFAULT_OPTIONS)
     merged.update(options)
-    chosen = list(names) if names is not None else list(LAW_REGISTRY)
+    chosen = list(names) if names is not None else list(available_laws(loop_rate_hz))
+    laws = design_laws(loop_rate_hz=loop_rate_hz, params=p, names=tuple(chosen), **options)
     grid = perturbation_grid(p)
     corners = per_leg_corners(p)
     schedule = paper_steps(hold_s=hold_s)
