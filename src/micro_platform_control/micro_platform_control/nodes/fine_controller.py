@@ -19,6 +19,11 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
   ``voltage_max``, ``voltage_bias`` and ``design_options`` (JSON passed to ``design_laws``: tau_c_s,
   derivative_filter_n, integral_rule, antiwindup_rho), all read-only after start except ``controller``,
   ``stale_timeout_s`` and ``diagnostics_period_s``.
+* ``gains_file`` (read-only, default ''): a gains file of ``micro-platform autotune``
+  (:mod:`~micro_platform_control.control.gains_file`); its laws are added beside the designed ones under
+  their file names suffixed ``_tuned`` (``robust`` -> ``robust_tuned``), so ``controller`` can switch to them
+  (bumpless, like any law). A file that cannot be loaded, or a law discretised for another loop rate than
+  ``rate_hz``, stops the node at start with a message naming the file and the problem (exit 2).
 * ``/diagnostics`` every ``diagnostics_period_s``: active law, loop period (between pose arrivals, steady
   clock) and latency (sample stamp -> command publish, graph clock) p50/p99/max, saturation count, rejected
   samples and commands, stale state.
@@ -27,6 +32,7 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import json
 import math
 import time
@@ -42,15 +48,16 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray
 
+from micro_platform_control.control.gains_file import load_laws
 from micro_platform_control.control.laws import design_laws
-from micro_platform_control.control.runtime import RuntimeController
-from micro_platform_control.errors import InvalidInputError, MicroPlatformError
+from micro_platform_control.control.runtime import DiscreteLaw, RuntimeController
+from micro_platform_control.errors import ControllerError, InvalidInputError, MicroPlatformError
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
     COMMAND_SUB_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, pose_from_msg, stamp_to_ns, voltage_msg)
 from micro_platform_control.nodes.stroke import FineStroke
 
-__all__ = ['FineController', 'main', 'LAW_NAMES']
+__all__ = ['FineController', 'main', 'LAW_NAMES', 'tuned_laws']
 
 #: The laws the ``controller`` parameter accepts (SPEC section 4).
 LAW_NAMES: tuple[str, ...] = ('pid', 'h2', 'hinf')
@@ -81,6 +88,7 @@ class FineController(Node):
             raise InvalidInputError('design_options must be a JSON object, e.g. {"tau_c_s": 0.002}')
         self._design_options = options
         laws = design_laws(loop_rate_hz=self._rate_hz, **options)
+        laws.update(tuned_laws(str(gp('gains_file').value), rate_hz=self._rate_hz))
         active = str(gp('controller').value)
         self._ctl = RuntimeController(laws, active=active, voltage_bias=vbias, voltage_min=vmin, voltage_max=vmax)
         self._laws_info = {name: dict(getattr(law, 'info', {}) or {}) for name, law in laws.items()}
@@ -133,6 +141,9 @@ class FineController(Node):
             'diagnostics_period_s': _float_param(1.0, 0.05, 60.0, 'period of /diagnostics (s)', read_only=True),
         }.items():
             self.declare_parameter(name, value, desc)
+        self.declare_parameter('gains_file', '', ParameterDescriptor(
+            description='gains file of micro-platform autotune; its laws are added as <name>_tuned; read-only',
+            read_only=True))
         self.declare_parameter('design_options', '{}', ParameterDescriptor(
             description='JSON object of design_laws options (tau_c_s, derivative_filter_n, integral_rule, '
                         'antiwindup_rho); read-only', read_only=True))
@@ -252,6 +263,28 @@ class FineController(Node):
         self._last_problem = ''
         status = diag.status(self.get_fully_qualified_name(), level, text, values)
         self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), [status]))
+
+
+def tuned_laws(path: str, *, rate_hz: float) -> dict[str, DiscreteLaw]:
+    """The laws of gains file ``path`` renamed ``<name>_tuned`` (empty for ``path == ''``).
+
+    Raises
+    ------
+    ControllerError
+        The file cannot be loaded (:func:`load_laws` names file and problem), or a law's sample time is not
+        ``1 / rate_hz`` (both rates named).
+    """
+    if not path:
+        return {}
+    out: dict[str, DiscreteLaw] = {}
+    for name, law in load_laws(path).items():
+        if not math.isclose(law.dt_s * rate_hz, 1.0, rel_tol=1e-9):
+            raise ControllerError(f'gains file {path}: law {name!r} is discretised for {1.0 / law.dt_s:g} Hz but '
+                                  f'the node runs at rate_hz {rate_hz:g} Hz; re-run micro-platform autotune with '
+                                  f'--loop-rate-hz {rate_hz:g}')
+        tuned = f'{name}_tuned'
+        out[tuned] = dataclasses.replace(law, name=tuned)
+    return out
 
 
 def _limits_problem(vmin: float, vmax: float, vbias: float) -> str:
