@@ -103,3 +103,11 @@ def test_robust_law_is_offered_only_at_its_tuning_rate() -> None:
     assert 'robust' not in design_laws(loop_rate_hz=1000.0, names=('pid', 'hinf', 'fast'))
     with pytest.raises(SynthesisError, match="'robust' is tuned for 10000 Hz only"):
         design_laws(loop_rate_hz=1000.0, names=('robust',))
+
+
+
+def test_sampled_only_design_still_needs_three_samples_at_1khz() -> None:
+    """Even constraining only the loop samples (ff_substeps=1), the shared voltage budget that keeps the paper's
+    steps in any combination inside 0..10 V leaves 3 samples: the issue's 0.07 is out of reach at 1 kHz."""
+    laws = design_laws(loop_rate_hz=1000.0, names=('fast',), ff_substeps=1)
+    assert laws['fast'].info['feedforward_settle_samples'] == 3
