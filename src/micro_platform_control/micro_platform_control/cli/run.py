@@ -64,6 +64,14 @@ def _progress(enabled: bool, total_s: float):  # noqa: ANN202 (tqdm or a no-op)
                 bar_format='{desc}: {percentage:3.0f}%|{bar}| {n:.3f}/{total:.3f} sim s [{elapsed}]')
 
 
+def _advance(bar, sim_time_s: float, total_s: float) -> None:  # noqa: ANN001 (a tqdm bar)
+    """Move the bar to ``sim_time_s`` (never past the total, never backwards)."""
+    target = min(round(float(sim_time_s), 3), round(total_s, 3))
+    if target > bar.n:
+        bar.n = target
+        bar.refresh()
+
+
 class _Monitor:
     """A small rclpy node of the launcher that reads the simulator's /diagnostics (simulated time)."""
 
@@ -140,14 +148,14 @@ def run(args: argparse.Namespace) -> int:
             if monitor is not None:
                 monitor.spin(0.1)
                 if bar is not None:
-                    bar.update(round(min(monitor.sim_time_s, schedule.duration_s) - bar.n, 3))
+                    _advance(bar, monitor.sim_time_s, schedule.duration_s)
             else:
                 time.sleep(0.1)
         if sim.returncode != 0:
             raise GraphError(f'plant_simulator exited with code {sim.returncode}:\n'
                              f'{graph.log_text("plant_simulator")[-1500:]}')
         if bar is not None:
-            bar.update(round(schedule.duration_s - bar.n, 3))
+            _advance(bar, schedule.duration_s, schedule.duration_s)
         # let the recorder take what is still in flight (the last samples) before it is stopped
         experiment = graph.procs.get('experiment')
         if experiment is not None:
