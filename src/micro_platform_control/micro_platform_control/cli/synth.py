@@ -72,15 +72,32 @@ def report(name: str, *, loop_rate_hz: float, **options: object) -> dict[str, ob
     params = PlantParameters()
     design = continuous_design(name, params=params, **options)
     law = design_laws(loop_rate_hz=loop_rate_hz, params=params, names=(name,), **options)[name]
-    radius = spectral_radius(discrete_closed_loop_matrix(law, params))
-    margins = loop_margins(law, params).as_dict() if radius < 1.0 else {'note': 'sampled loop unstable'}
-    poles = sorted(design.closed_loop_poles, key=lambda p: (p.real, p.imag))
+    merged = dict(DEFAULT_OPTIONS)
+    merged.update(options)
+    delay = LAW_REGISTRY[name].design_delay_samples(merged)
+    loop = discrete_closed_loop_matrix(law, params, delay_samples=delay)
+    radius = spectral_radius(loop)
+    margins = (loop_margins(law, params, delay_samples=delay).as_dict() if radius < 1.0
+               else {'note': 'sampled loop unstable'})
+    replaced = law.info.get('feedback_variant') not in (None, design.variant)
+    if replaced:
+        # the two-DOF law chose another feedback than the registered design (fast at low rates): report the law
+        z = np.linalg.eigvals(loop)
+        z = z[np.abs(z) > 1e-9]  # the reference register and the delay line sit at z = 0
+        poles = sorted(np.log(z.astype(complex)) / law.dt_s, key=lambda p: (p.real, p.imag))
+        order, gamma, h2_norm, variant = law.info.get('order'), law.info.get('gamma'), None, str(law.info['variant'])
+        details = dict(law.info.get('details', {}))
+    else:
+        poles = sorted(design.closed_loop_poles, key=lambda p: (p.real, p.imag))
+        order, gamma, h2_norm, variant = design.order, design.gamma, design.h2_norm, design.variant
+        details = dict(design.details)
     return _clean({
-        'controller': name, 'order': design.order, 'gamma': design.gamma, 'h2_norm': design.h2_norm,
+        'controller': name, 'order': order, 'gamma': gamma, 'h2_norm': h2_norm,
         'closed_loop_poles': [[float(p.real), float(p.imag)] for p in poles],
         'margins': margins, 'loop_rate_hz': float(loop_rate_hz),
         'discrete_spectral_radius': radius, 'discrete_stable': bool(radius < 1.0),
-        'variant': design.variant, 'law_states': int(law.n_states), 'details': dict(design.details),
+        'computation_delay_samples': delay,
+        'variant': variant, 'law_states': int(law.n_states), 'details': details,
         'assumptions': {'discretisation': 'zoh', 'description': LAW_REGISTRY[name].description,
                         **{k: options[k] for k in sorted(options)}},
     })  # type: ignore[return-value]

@@ -252,7 +252,8 @@ def _with_info(law: DiscreteLaw, feedback: DiscreteLaw) -> DiscreteLaw:
     return dataclasses.replace(law, info=info)
 
 
-register_law(LawSpec('fast', 'two-DOF: time-optimal step feedforward + per-axis H-infinity feedback on the model error',
+register_law(LawSpec('fast', 'two-DOF: time-optimal step feedforward + feedback on the model error (per-axis H-infinity, or '
+                     'an integral law where H-infinity loses its disk margin with the computation delay)',
                      _mixsyn_factory('hinf', 'per-axis'), wrap=_fast_wrap, delay_option='ff_delay_samples'))
 register_law(LawSpec('robust', 'two-DOF: smooth feedforward + PIDF feedback tuned for the worst case of the 18-plant grid',
                      _robust_design, wrap=_robust_wrap, delay_option='ff_delay_samples',
