@@ -41,6 +41,7 @@ synthesis can use it.
 
 from __future__ import annotations
 
+import cmath
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,7 +53,6 @@ from micro_platform_control.analysis.run import RunData
 from micro_platform_control.errors import BagError, InvalidInputError
 from micro_platform_control.experiments import AXES
 from micro_platform_control.plant import PlantParameters
-from micro_platform_control.simulation import zoh_discretise
 
 __all__ = ['FoundSegment', 'SysidResult', 'PAIRINGS', 'find_dwell_segments', 'frequency_points', 'identify',
            'inputs_at_samples', 'normalised_response', 'sysid_run']
@@ -138,10 +138,27 @@ class SysidResult:
 
 def normalised_response(frequencies_hz: NDArray[np.float64], *, wn: float, zeta: float, dt_s: float,
                         delay_samples: int = 0) -> NDArray[np.complex128]:
-    """``g(e^{iwT}) z^{-d}``: ZOH discretisation of ``wn^2 / (s^2 + 2 zeta wn s + wn^2)`` (unit DC gain)."""
+    """``g(e^{iwT}) z^{-d}``: ZOH discretisation of ``wn^2 / (s^2 + 2 zeta wn s + wn^2)`` (unit DC gain).
+
+    The ZOH of ``A = [[0, 1], [-wn^2, -2 zeta wn]]``, ``B = [0, wn^2]^T`` in closed form (the fit evaluates
+    this thousands of times; a general ``expm`` there is slow when BLAS threads compete): with
+    ``s = -zeta wn`` and ``q = wn sqrt(zeta^2 - 1)`` (imaginary for zeta < 1),
+
+    .. math:: A_d = e^{sT} \\left(\\cosh(qT) I + \\frac{\\sinh(qT)}{q} (A - sI)\\right), \\quad
+              B_d = A^{-1} (A_d - I) B
+
+    (Cayley-Hamilton for a 2x2 matrix; ``sinh(qT)/q -> T`` as ``q -> 0``).
+    """
     a = np.array([[0.0, 1.0], [-wn * wn, -2.0 * zeta * wn]])
-    b = np.array([[0.0], [wn * wn]])
-    ad, bd = zoh_discretise(a, b, dt_s)
+    sigma = -zeta * wn
+    q = wn * cmath.sqrt(zeta * zeta - 1.0)
+    qt = q * dt_s
+    e1, e2 = cmath.exp((sigma + q) * dt_s), cmath.exp((sigma - q) * dt_s)  # e^{sT} cosh, sinh without overflow
+    cosh_e = 0.5 * (e1 + e2)
+    sinhc_e = (dt_s * cmath.exp(sigma * dt_s) * (1.0 + qt * qt / 6.0) if abs(qt) < 1e-6
+               else 0.5 * (e1 - e2) / q)
+    ad = (cosh_e * np.eye(2) + sinhc_e * (a - sigma * np.eye(2))).real
+    bd = np.array([[-2.0 * zeta * wn * ad[0, 1] - (ad[1, 1] - 1.0)], [wn * wn * ad[0, 1]]])
     z = np.exp(1j * 2 * np.pi * np.asarray(frequencies_hz, float) * dt_s)
     # C (zI - Ad)^-1 Bd with C = [1, 0], 2x2 inverse written out
     m00, m01, m10, m11 = z - ad[0, 0], -ad[0, 1], -ad[1, 0], z - ad[1, 1]
