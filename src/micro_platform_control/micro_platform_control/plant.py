@@ -38,6 +38,7 @@ __all__ = [
     'identified_transfer_matrix',
     'identified_dc_gain',
     'state_space_model',
+    'legs_state_space',
     'nominal_plant',
 ]
 
@@ -263,16 +264,29 @@ def state_space_model(params: PlantParameters | None = None) -> control.StateSpa
     control.StateSpace
     """
     p = params if params is not None else PlantParameters()
+    return legs_state_space(stiffness_n_per_m=np.full(3, p.stiffness_n_per_m),
+                            damping_n_s_per_m=np.full(3, p.damping_n_s_per_m),
+                            force_per_volt_n_per_v=np.full(3, p.force_per_volt_n_per_v),
+                            mass_kg=p.mass_kg, output_matrix=p.output_matrix)
+
+
+def legs_state_space(*, stiffness_n_per_m: NDArray[np.float64], damping_n_s_per_m: NDArray[np.float64],
+                     force_per_volt_n_per_v: NDArray[np.float64], mass_kg: float,
+                     output_matrix: NDArray[np.float64]) -> control.StateSpace:
+    """Eq. (8) with per-leg k_i, c_i, kappa_i (the paper assumes them equal; perturbation studies do not).
+
+    Same states, inputs and outputs as :func:`state_space_model`.
+    """
     a = np.zeros((6, 6))
     b = np.zeros((6, 3))
     c = np.zeros((3, 6))
     for leg in range(3):
         i = 2 * leg
         a[i, i + 1] = 1.0
-        a[i + 1, i] = -p.stiffness_n_per_m / p.mass_kg
-        a[i + 1, i + 1] = -p.damping_n_s_per_m / p.mass_kg
-        b[i + 1, leg] = p.force_per_volt_n_per_v / p.mass_kg
-        c[:, i] = p.output_matrix[:, leg]
+        a[i + 1, i] = -stiffness_n_per_m[leg] / mass_kg
+        a[i + 1, i + 1] = -damping_n_s_per_m[leg] / mass_kg
+        b[i + 1, leg] = force_per_volt_n_per_v[leg] / mass_kg
+        c[:, i] = output_matrix[:, leg]
     return control.ss(
         a, b, c, np.zeros((3, 3)),
         inputs=['V1', 'V2', 'V3'], outputs=['x', 'y', 'alpha'],

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from micro_platform_control.control.robustness import closed_loop_matrix, spectral_radius
 from micro_platform_control.control.runtime import DiscreteLaw
-from micro_platform_control.plant import PlantParameters
+from micro_platform_control.plant import PlantParameters, legs_state_space
 from micro_platform_control.simulation import zoh_discretise
 
 __all__ = ['GridPlant', 'perturbation_grid', 'per_leg_corners', 'closed_loop_radius', 'FACTORS']
@@ -48,18 +48,10 @@ class GridPlant:
 
 def _legs_model(stiffness: NDArray[np.float64], damping: NDArray[np.float64], force: NDArray[np.float64],
                 mass: float, output: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray]:
-    """Eq. (8) with per-leg k_i, c_i, kappa_i."""
-    a = np.zeros((6, 6))
-    b = np.zeros((6, 3))
-    c = np.zeros((3, 6))
-    for leg in range(3):
-        i = 2 * leg
-        a[i, i + 1] = 1.0
-        a[i + 1, i] = -stiffness[leg] / mass
-        a[i + 1, i + 1] = -damping[leg] / mass
-        b[i + 1, leg] = force[leg] / mass
-        c[:, i] = output[:, leg]
-    return a, b, c
+    """Eq. (8) with per-leg k_i, c_i, kappa_i as plain (A, B, C)."""
+    sys = legs_state_space(stiffness_n_per_m=stiffness, damping_n_s_per_m=damping, force_per_volt_n_per_v=force,
+                           mass_kg=mass, output_matrix=output)
+    return np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C)
 
 
 def perturbation_grid(params: PlantParameters | None = None) -> list[GridPlant]:
