@@ -35,6 +35,8 @@ __all__ = [
     'Margins',
     'discrete_plant',
     'discrete_closed_loop_matrix',
+    'closed_loop_matrix',
+    'nominal_loop_radius',
     'spectral_radius',
     'loop_at_a_time',
     'margins_from_return_ratio',
@@ -108,6 +110,12 @@ def closed_loop_matrix(law: DiscreteLaw, ad: NDArray, bd: NDArray, cp: NDArray, 
         for j in range(m - 1):
             acl[q[j + 1], q[j]] = np.eye(3)
     return acl
+
+
+def nominal_loop_radius(law: DiscreteLaw, params: PlantParameters | None = None, *, delay_samples: int = 0) -> float:
+    """Spectral radius of the sampled loop of ``law`` on ``params`` (nominal by default); < 1 means stable."""
+    p = params if params is not None else PlantParameters()
+    return spectral_radius(discrete_closed_loop_matrix(law, p, delay_samples=delay_samples))
 
 
 def spectral_radius(matrix: NDArray) -> float:

@@ -50,6 +50,7 @@ from std_msgs.msg import Float64MultiArray
 
 from micro_platform_control.control.gains_file import load_laws
 from micro_platform_control.control.laws import design_laws
+from micro_platform_control.control.robustness import nominal_loop_radius
 from micro_platform_control.control.runtime import DiscreteLaw, RuntimeController
 from micro_platform_control.errors import ControllerError, InvalidInputError, MicroPlatformError
 from micro_platform_control.nodes import diagnostics as diag
@@ -57,10 +58,21 @@ from micro_platform_control.nodes.conversions import (
     COMMAND_SUB_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, pose_from_msg, stamp_to_ns, voltage_msg)
 from micro_platform_control.nodes.stroke import FineStroke
 
-__all__ = ['FineController', 'main', 'LAW_NAMES', 'tuned_laws']
+__all__ = ['FineController', 'main', 'LAW_NAMES', 'tuned_laws', 'unstable_laws']
 
 #: The laws the ``controller`` parameter accepts (SPEC section 4).
 LAW_NAMES: tuple[str, ...] = ('pid', 'h2', 'hinf')
+
+
+def unstable_laws(laws: dict) -> dict[str, str]:
+    """Laws whose sampled loop on the nominal plant is unstable, with the reason to report."""
+    out = {}
+    for name, law in laws.items():
+        radius = nominal_loop_radius(law)
+        if radius >= 1.0:
+            out[name] = (f'controller {name!r} is unstable at {1.0 / law.dt_s:g} Hz on the nominal plant (sampled '
+                         f'loop spectral radius {radius:.3f}); choose another law or a higher rate_hz')
+    return out
 
 
 def _float_param(value: float, lo: float, hi: float, text: str, *, read_only: bool) -> tuple[float, ParameterDescriptor]:
@@ -88,8 +100,13 @@ class FineController(Node):
             raise InvalidInputError('design_options must be a JSON object, e.g. {"tau_c_s": 0.002}')
         self._design_options = options
         laws = design_laws(loop_rate_hz=self._rate_hz, **options)
+        # a law whose sampled loop is unstable on the nominal plant at this rate (the paper's PID below 2 kHz)
+        # is never made active: refused at start and as a switch target, with the reason
+        self._unstable = unstable_laws(laws)
         laws.update(tuned_laws(str(gp('gains_file').value), rate_hz=self._rate_hz))
         active = str(gp('controller').value)
+        if active in self._unstable:
+            raise InvalidInputError(self._unstable[active])
         self._ctl = RuntimeController(laws, active=active, voltage_bias=vbias, voltage_min=vmin, voltage_max=vmax)
         self._laws_info = {name: dict(getattr(law, 'info', {}) or {}) for name, law in laws.items()}
         self._stroke = FineStroke.nominal(voltage_bias=vbias, voltage_min=vmin, voltage_max=vmax)
@@ -159,6 +176,9 @@ class FineController(Node):
                     return SetParametersResult(successful=False, reason=(
                         f'controller must be one of {sorted(self._ctl.laws)}, got {p.value!r}; '
                         f'the active law stays {self._ctl.active}'))
+                if p.value in self._unstable:
+                    return SetParametersResult(successful=False, reason=(
+                        f'{self._unstable[p.value]}; the active law stays {self._ctl.active}'))
             elif p.type_ == Parameter.Type.DOUBLE and not math.isfinite(p.value):
                 return SetParametersResult(successful=False, reason=f'{p.name} must be finite, got {p.value!r}')
         return SetParametersResult(successful=True)
