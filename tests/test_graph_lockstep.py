@@ -118,3 +118,13 @@ def test_run_leaves_no_stray_processes(lockstep_run: dict) -> None:
         if tag in environ and b'micro_platform' in cmdline:
             strays.append((entry.name, cmdline.replace(b'\0', b' ')[:200]))
     assert strays == []
+
+
+def test_replay_of_a_lockstep_bag_fits_the_model_exactly(lockstep_run: dict) -> None:
+    """The simulator is the model, so replay must fit it: > 99.99 % per axis, no delay (voltages paired by count)."""
+    from micro_platform_control.analysis.replay import replay_run
+    from micro_platform_control.analysis.run import load_run
+
+    result = replay_run(load_run(lockstep_run['out']))
+    assert result.delay_samples == 0
+    assert np.all(result.fit_pct > 99.99), result.fit_pct

@@ -1,7 +1,10 @@
 """Model validation: the recorded voltages through the plant model, compared with the recorded pose.
 
-Input: the voltage command in force at each pose sample, ``u_k = last fine/voltage_cmd with log time <=
-t_k`` (zero-order hold; ``voltage_bias`` on every leg before the first command). The plant model is
+Input: the voltage command in force at each pose sample, paired as identification does
+(:func:`~micro_platform_control.analysis.sysid.inputs_at_samples`): command j answers pose sample j when the
+bag has one command per sample (the graph's contract; log times of the header-less commands are receive times
+and scatter), else ``u_k = last fine/voltage_cmd with log time <= t_k`` (zero-order hold; ``voltage_bias`` on
+every leg before the first command). The plant model is
 :class:`~micro_platform_control.simulation.PlantSimulator` (exact ZOH of eq. 8, non-idealities off) at the
 median pose sample period, started at rest.
 
@@ -88,14 +91,17 @@ def replay_run(run: RunData, *, params: PlantParameters | None = None, voltage_b
         raise BagError(f'{run.bag}: only {run.pose_t_s.size} pose samples, need at least 10 to replay')
     dt = run.sample_period_s
     t = run.pose_t_s
-    u = held_inputs(t, run.volts_t_s, run.volts, voltage_bias=voltage_bias)
+    from micro_platform_control.analysis.sysid import inputs_at_samples
+
+    u, _, _ = inputs_at_samples(run, pairing='auto', bias_v=voltage_bias)
     sim = PlantSimulator(dt_s=dt, params=params if params is not None else PlantParameters(),
                          voltage_bias=voltage_bias)
     # one simulation on a uniform grid; the recording may have gaps, so index by the nearest grid sample
     k = np.rint((t - t[0]) / dt).astype(np.int64)
     n = int(k[-1]) + 1 + max_delay_samples
-    grid_t = t[0] + np.arange(n) * dt
-    grid_u = held_inputs(grid_t, run.volts_t_s, run.volts, voltage_bias=voltage_bias)
+    # the input held over each grid sample: the paired input of the pose sample at or before it
+    owner = np.searchsorted(k, np.arange(n), side='right') - 1
+    grid_u = np.where((owner >= 0)[:, None], u[np.maximum(owner, 0)], float(voltage_bias))
     y_grid = sim.run_open_loop(grid_u)
     best = None
     for d in range(max_delay_samples + 1):
