@@ -25,9 +25,11 @@ processes allow. In realtime mode it runs on the wall clock at --rate-hz, like t
 
 examples:
   micro-platform run --controller hinf --out bags/hinf
-  micro-platform run --controller pid --experiment simultaneous --out bags/pid_sim
+  micro-platform run --controller pid --rate-hz 10000 --experiment simultaneous --out bags/pid_sim
   micro-platform run --controller h2 --experiment-file my_steps.yaml --clock realtime --out bags/h2_rt
   micro-platform run --experiment sine_dwell --out bags/dwell && micro-platform sysid bags/dwell
+  micro-platform autotune bags/dwell --controller fast --loop-rate-hz 1000 --out fast.yaml
+  micro-platform run --controller fast_tuned --gains-file fast.yaml --out bags/fast_tuned
 """
 
 
@@ -35,8 +37,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``run``."""
     from micro_platform_control.control.laws import LAW_REGISTRY
 
-    parser.add_argument('--controller', choices=sorted(LAW_REGISTRY), default='hinf',
-                        help='control law (pid, h2, hinf as in the paper; fast and robust of issue 7; *_mimo)')
+    names = sorted(LAW_REGISTRY)
+    parser.add_argument('--controller', choices=names + [f'{n}_tuned' for n in names], default='hinf',
+                        metavar='LAW', help='control law: pid, h2, hinf (the paper), fast, robust (issue 7), h2_mimo, '
+                                            'hinf_mimo, or <law>_tuned from --gains-file (default hinf)')
+    parser.add_argument('--gains-file', default='', metavar='YAML',
+                        help='gains file of micro-platform autotune; its laws are offered as <law>_tuned')
     parser.add_argument('--design-options', default='',
                         help='JSON object passed to design_laws, e.g. \'{"tau_c_s": 0.002}\'; by default the '
                              'two-DOF laws are designed for the clock mode\'s computation delay '
@@ -122,7 +128,8 @@ def run(args: argparse.Namespace) -> int:
     specs = sim_graph(controller=args.controller, out=out.resolve(), clock_mode=args.clock,
                       experiment=args.experiment, experiment_file=args.experiment_file, rate_hz=args.rate_hz,
                       seed=args.seed, extra_params={'plant_simulator': {'duration_s': schedule.duration_s},
-                                                    'fine_controller': {'design_options': design_options}})
+                                                    'fine_controller': {'design_options': design_options,
+                                                                        'gains_file': _gains_path(args.gains_file)}})
     graph = Graph(specs, log_dir=out.resolve().parent / f'.{out.name}.logs')
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     print(f'run: {args.controller}, {schedule.name} ({schedule.duration_s:g} s simulated, {args.clock}), '
@@ -185,6 +192,16 @@ def run(args: argparse.Namespace) -> int:
     counts = _bag_counts(out)
     print(f'run: bag {out} ({", ".join(f"{t}: {n}" for t, n in counts.items())})')
     return code if not bad.get('recorder') else 1
+
+
+def _gains_path(text: str) -> str:
+    """Absolute path of the gains file ('' for none); a missing file is an error here, not in a node log."""
+    if not text:
+        return ''
+    path = Path(text).expanduser().resolve()
+    if not path.is_file():
+        raise InvalidInputError(f'--gains-file {text}: no such file (write one with micro-platform autotune)')
+    return str(path)
 
 
 def _design_options(text: str, clock: str) -> str:
