@@ -1,0 +1,24 @@
+"""``micro-platform run`` rejects bad arguments before it starts any process."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from micro_platform_control.cli import main
+
+
+@pytest.mark.parametrize('argv, message', [
+    (['--gains-file', '/nonexistent/gains.yaml'], '--gains-file /nonexistent/gains.yaml: no such file'),
+    (['--design-options', '{not json'], '--design-options is not JSON'),
+    (['--design-options', '[1, 2]'], '--design-options must be a JSON object'),
+    (['--rate-hz', '0'], '--rate-hz must be in (0, 20000]'),
+])
+def test_bad_run_arguments_fail_with_one_line(argv: list[str], message: str, tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    status = main(['run', '--out', str(tmp_path / 'bag'), *argv])
+    err = capsys.readouterr().err
+    assert status == 2
+    assert message in err and err.count('\n') == 1, err
+    assert not (tmp_path / 'bag').exists()
