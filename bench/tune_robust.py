@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import minimize
+from scipy.optimize import differential_evolution, minimize
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'src' / 'micro_platform_control'))
@@ -40,6 +40,8 @@ def main() -> None:
     parser.add_argument('--evaluations', type=int, default=150)
     parser.add_argument('--start', type=float, nargs=5, default=[*ROBUST_PIDF, ROBUST_RISE_TIME_S],
                         metavar=('KP', 'KI', 'KD', 'TF_S', 'RISE_S'))
+    parser.add_argument('--method', choices=('nelder-mead', 'differential-evolution'), default='nelder-mead',
+                        help='local search from --start, or a global search within 1/30..30x of --start (seeded)')
     args = parser.parse_args()
     dt = 1.0 / args.loop_rate_hz
     nominal = PlantParameters()
@@ -74,8 +76,13 @@ def main() -> None:
     x0 = np.log(np.array(args.start, dtype=float))
     t0 = time.perf_counter()
     print('start', evaluate(x0, verbose=True), flush=True)
-    res = minimize(evaluate, x0, method='Nelder-Mead',
-                   options={'maxfev': args.evaluations, 'xatol': 1e-3, 'fatol': 1e-4})
+    if args.method == 'nelder-mead':
+        res = minimize(evaluate, x0, method='Nelder-Mead',
+                       options={'maxfev': args.evaluations, 'xatol': 1e-3, 'fatol': 1e-4})
+    else:
+        width = np.log(30.0)
+        res = differential_evolution(evaluate, [(v - width, v + width) for v in x0], seed=0, polish=False,
+                                     maxiter=max(1, args.evaluations // 75), popsize=15, x0=x0, tol=1e-4)
     best = np.exp(res.x)
     print(f'best worst-case Index {res.fun:.4f} after {count[0]} evaluations, {time.perf_counter() - t0:.0f} s')
     print('ROBUST_PIDF =', tuple(float(v) for v in best[:4]))

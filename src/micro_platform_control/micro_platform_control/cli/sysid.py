@@ -45,6 +45,8 @@ def run(args: argparse.Namespace) -> int:
     for w in run_data.warnings:
         print(f'micro-platform sysid: warning: {w}', file=sys.stderr)
     result = sysid_run(run_data, discard_s=args.discard)
+    for w in result.warnings:  # e.g. the log-time pairing fallback when the counts differ
+        print(f'micro-platform sysid: warning: {w}', file=sys.stderr)
     if args.plot:
         from micro_platform_control.analysis.plots import plot_bode
         print(f'micro-platform sysid: wrote {plot_bode(result, out_path=args.plot)}', file=sys.stderr)
@@ -53,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     r = result
     print(f'{r.bag}: {len(r.segments)} segments, {r.frequencies_hz.size} frequencies '
-          f'({r.frequencies_hz.min():.3g}..{r.frequencies_hz.max():.3g} Hz), input delay {r.delay_samples} sample(s)')
+          f'({r.frequencies_hz.min():.3g}..{r.frequencies_hz.max():.3g} Hz), input delay {r.delay_samples} sample(s), '
+          f'voltages paired by {r.pairing or "log time"}')
     print(f'  natural frequency {r.natural_frequency_rad_s:.3f} +- {r.natural_frequency_std:.3f} rad/s '
           f'({r.natural_frequency_rad_s / (2 * math.pi):.3f} Hz)')
     print(f'  damping ratio     {r.damping_ratio:.5f} +- {r.damping_ratio_std:.5f}')
