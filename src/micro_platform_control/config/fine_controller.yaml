@@ -2,7 +2,7 @@
 # SI units. Read-only after start except controller (switchable at run time, bumpless) and stale_timeout_s.
 /platform/fine_controller:
   ros__parameters:
-    controller: hinf            # pid | h2 | hinf
+    controller: hinf            # pid | h2 | hinf (paper), fast | robust (issue 7), h2_mimo | hinf_mimo
     rate_hz: 1000.0             # loop rate the laws are discretised for (Hz), 1..20000
     voltage_min: 0.0            # amplifier range (V), 0..10
     voltage_max: 10.0

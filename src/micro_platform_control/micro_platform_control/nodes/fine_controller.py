@@ -15,7 +15,8 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
   held (nothing is published or integrated; the actuator keeps the last command) and ``/diagnostics``
   reports it (WARN) until samples resume. Before the first sample the status is STALE ("waiting").
 * Parameters (ranges enforced by rclpy, cross-checks by the on-set callback with a reason on rejection):
-  ``controller`` (pid | h2 | hinf, switchable at run time, bumpless), ``rate_hz``, ``voltage_min``,
+  ``controller`` (pid | h2 | hinf of the paper, fast | robust | *_mimo, <law>_tuned from ``gains_file``;
+  switchable at run time, bumpless; a law unstable at ``rate_hz`` is refused), ``rate_hz``, ``voltage_min``,
   ``voltage_max``, ``voltage_bias`` and ``design_options`` (JSON passed to ``design_laws``: tau_c_s,
   derivative_filter_n, integral_rule, antiwindup_rho), all read-only after start except ``controller``,
   ``stale_timeout_s`` and ``diagnostics_period_s``.
@@ -60,7 +61,7 @@ from micro_platform_control.nodes.stroke import FineStroke
 
 __all__ = ['FineController', 'main', 'LAW_NAMES', 'tuned_laws', 'unstable_laws']
 
-#: The laws the ``controller`` parameter accepts (SPEC section 4).
+#: The paper's laws (SPEC section 4); the ``controller`` parameter accepts every law the node has built.
 LAW_NAMES: tuple[str, ...] = ('pid', 'h2', 'hinf')
 
 
@@ -145,8 +146,9 @@ class FineController(Node):
     # -- parameters -----------------------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
         self.declare_parameter('controller', 'hinf', ParameterDescriptor(
-            description=f'active control law, one of {", ".join(LAW_NAMES)}; switchable at run time (bumpless)',
-            additional_constraints=f'one of {list(LAW_NAMES)}'))
+            description=f'active control law: {", ".join(LAW_NAMES)} (the paper), fast, robust (10 kHz only), '
+                        f'h2_mimo, hinf_mimo, or <law>_tuned from gains_file; switchable at run time (bumpless)',
+            additional_constraints='a law the node has built and that is stable at rate_hz'))
         for name, (value, desc) in {
             'rate_hz': _float_param(1000.0, 1.0, 20000.0, 'loop rate the laws are discretised for (Hz)',
                                     read_only=True),
