@@ -27,19 +27,18 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from micro_platform_control.errors import InvalidInputError, MicroPlatformError
+from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.experiments import StepSchedule, paper_steps
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import COMMAND_QOS, DIAGNOSTICS_QOS, pose_stamped
+from micro_platform_control.nodes.runner import run_node
 
 __all__ = ['ExperimentNode', 'load_schedule', 'schedule_for', 'main', 'EXPERIMENTS']
 
@@ -217,24 +216,7 @@ class ExperimentNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run until the schedule is over (exit 0), Ctrl-C, or a bad schedule (exit 2, one line)."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = ExperimentNode()
-        while rclpy.ok() and not node.done:
-            rclpy.spin_once(node, timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except MicroPlatformError as exc:
-        print(f'experiment: {exc}', flush=True)
-        code = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
-
+    return run_node(ExperimentNode, name='experiment', args=args, until_done=True)
 
 if __name__ == '__main__':
     raise SystemExit(main())

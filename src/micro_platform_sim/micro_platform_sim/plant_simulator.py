@@ -41,21 +41,20 @@ import time
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from micro_platform_control.errors import InvalidInputError, MicroPlatformError
+from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.kinematics import scales_from_pose
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
     CLOCK_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, ns_to_stamp, scales_msg, volts_from_msg)
+from micro_platform_control.nodes.runner import run_node
 from micro_platform_control.simulation import NonIdealities, PlantSimulator
 
 __all__ = ['PlantSimulatorNode', 'main', 'parse_count_spec']
@@ -390,29 +389,15 @@ def _hysteresis() -> Any:
     return BoucWenHysteresis()
 
 
-def main(args: list[str] | None = None) -> int:
-    """Run the node until the run ends, Ctrl-C or an external shutdown (Jazzy idiom)."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = PlantSimulatorNode()
-        while rclpy.ok() and not node.done:
-            rclpy.spin_once(node, timeout_sec=0.1)
-        code = getattr(node, 'exit_code', 0)
-        if node.done:  # let the final report (and the last /clock) reach the recorder before exiting
-            node.flush_reports(timeout_s=1.0)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except MicroPlatformError as exc:
-        print(f'plant_simulator: {exc}', flush=True)
-        code = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+def _finish(node: PlantSimulatorNode) -> int:
+    if node.done:  # let the final report (and the last /clock) reach the recorder before exiting
+        node.flush_reports(timeout_s=1.0)
+    return int(getattr(node, 'exit_code', 0))
 
+
+def main(args: list[str] | None = None) -> int:
+    """Run until the simulated duration is over (lockstep) or Ctrl-C; exit 2 with one line on a bad parameter."""
+    return run_node(PlantSimulatorNode, name='plant_simulator', args=args, until_done=True, after_spin=_finish)
 
 if __name__ == '__main__':
     raise SystemExit(main())

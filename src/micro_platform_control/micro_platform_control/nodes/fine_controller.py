@@ -40,11 +40,9 @@ import time
 from typing import Any
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray
@@ -53,10 +51,11 @@ from micro_platform_control.control.gains_file import load_laws
 from micro_platform_control.control.laws import design_laws
 from micro_platform_control.control.robustness import nominal_loop_radius
 from micro_platform_control.control.runtime import DiscreteLaw, RuntimeController
-from micro_platform_control.errors import ControllerError, InvalidInputError, MicroPlatformError
+from micro_platform_control.errors import ControllerError, InvalidInputError
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
     COMMAND_SUB_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, pose_from_msg, stamp_to_ns, voltage_msg)
+from micro_platform_control.nodes.runner import run_node
 from micro_platform_control.nodes.stroke import FineStroke
 
 __all__ = ['FineController', 'main', 'LAW_NAMES', 'tuned_laws', 'unstable_laws']
@@ -318,22 +317,7 @@ def _limits_problem(vmin: float, vmax: float, vbias: float) -> str:
 
 def main(args: list[str] | None = None) -> int:
     """Run the node (Jazzy idiom: spin until Ctrl-C or external shutdown)."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = FineController()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except MicroPlatformError as exc:
-        print(f'fine_controller: {exc}', flush=True)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
-
+    return run_node(FineController, name='fine_controller', args=args)
 
 if __name__ == '__main__':
     raise SystemExit(main())

@@ -18,10 +18,8 @@ import math
 from typing import Any
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -30,6 +28,7 @@ from micro_platform_control.errors import InvalidInputError, KinematicsError
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
     CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, pose_from_msg, pose_to_msg, scales_from_msg)
+from micro_platform_control.nodes.runner import run_node
 
 try:  # the rosidl package is optional at run time (module docstring)
     from micro_platform_interfaces.srv import ForwardKinematics, InverseKinematics, Jacobian
@@ -135,19 +134,7 @@ class KinematicsNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node (Jazzy idiom)."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = KinematicsNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
-
+    return run_node(KinematicsNode, name='kinematics', args=args)
 
 if __name__ == '__main__':
     raise SystemExit(main())

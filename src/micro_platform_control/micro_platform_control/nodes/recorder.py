@@ -23,16 +23,15 @@ import json
 import time
 from typing import Any
 
-import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 import micro_platform_control
 from micro_platform_control.bag.writer import BagWriter, qos_profile_dict
-from micro_platform_control.errors import InvalidInputError, MicroPlatformError
+from micro_platform_control.errors import InvalidInputError
+from micro_platform_control.nodes.runner import run_node
 
 __all__ = ['Recorder', 'main', 'DEFAULT_TOPICS', 'CONTRACT_TYPES']
 
@@ -159,28 +158,16 @@ class Recorder(Node):
         self.bag.close()
 
 
+def _close(node: Recorder) -> None:
+    started = time.monotonic()
+    node.close()
+    print(f'recorder: bag closed ({node.received} messages, {time.monotonic() - started:.3f} s)', flush=True)
+
+
 def main(args: list[str] | None = None) -> int:
     """Record until Ctrl-C / SIGTERM / external shutdown, then close the bag (Jazzy idiom)."""
-    rclpy.init(args=args)  # rclpy's handlers turn SIGINT and SIGTERM into an external shutdown
-    node = None
-    code = 0
-    try:
-        node = Recorder()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except MicroPlatformError as exc:
-        print(f'recorder: {exc}', flush=True)
-        code = 2
-    finally:
-        if node is not None:
-            started = time.monotonic()
-            node.close()
-            print(f'recorder: bag closed ({node.received} messages, {time.monotonic() - started:.3f} s)', flush=True)
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
-
+    # rclpy's handlers turn SIGINT and SIGTERM into an external shutdown
+    return run_node(Recorder, name='recorder', args=args, before_destroy=_close)
 
 if __name__ == '__main__':
     raise SystemExit(main())

@@ -1,0 +1,66 @@
+"""The one entry-point lifecycle of every node process (Jazzy idiom), so each node's ``main`` is one call.
+
+``rclpy.init``; build the node; spin (forever, or until ``node.done`` for nodes that end by themselves);
+Ctrl-C and external shutdown end quietly; a :class:`MicroPlatformError` (a bad parameter, schedule or file)
+is printed as one line ``<name>: <message>`` and gives exit status 2; the node is always destroyed and rclpy
+shut down.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence, TypeVar
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from micro_platform_control.errors import MicroPlatformError
+
+__all__ = ['run_node']
+
+N = TypeVar('N', bound=Node)
+
+
+def run_node(factory: Callable[[], N], *, name: str, args: Sequence[str] | None = None, until_done: bool = False,
+             after_spin: Callable[[N], int] | None = None, before_destroy: Callable[[N], None] | None = None) -> int:
+    """Run one node process; returns its exit status.
+
+    Parameters
+    ----------
+    factory : callable
+        Builds the node (after ``rclpy.init``).
+    name : str, keyword-only
+        Prefix of the one-line error message.
+    args : sequence of str, optional, keyword-only
+        Command-line arguments for ``rclpy.init``.
+    until_done : bool, keyword-only
+        Spin in 0.1 s slices until ``node.done`` instead of forever.
+    after_spin : callable, optional, keyword-only
+        Called with the node when spinning ends normally; its return value is the exit status.
+    before_destroy : callable, optional, keyword-only
+        Called with the node before it is destroyed, whatever happened (e.g. close a bag).
+    """
+    rclpy.init(args=list(args) if args is not None else None)
+    node: N | None = None
+    code = 0
+    try:
+        node = factory()
+        if until_done:
+            while rclpy.ok() and not getattr(node, 'done'):
+                rclpy.spin_once(node, timeout_sec=0.1)
+        else:
+            rclpy.spin(node)
+        if after_spin is not None:
+            code = after_spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except MicroPlatformError as exc:
+        print(f'{name}: {exc}', flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            if before_destroy is not None:
+                before_destroy(node)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
