@@ -81,6 +81,12 @@ def test_topic_names_and_types_on_the_live_graph(live) -> None:  # noqa: ANN001
     """Names, types and publishers as SPEC section 3 says, read from the live graph (not the code)."""
     _, probe, _, _ = live
     probe.wait_for(lambda: all(t in probe.topic_types() for t in CONTRACT), timeout_s=20.0, what='contract topics')
+
+    def publishers_discovered() -> bool:  # discovery of each endpoint is separate from that of its topic
+        return all(len(probe.node.get_publishers_info_by_topic(t)) >= 1
+                   for t, (_, pub) in CONTRACT.items() if pub is not None)
+
+    probe.wait_for(publishers_discovered, timeout_s=20.0, what='the contract publishers')
     types = probe.topic_types()
     for topic, (type_name, publisher) in CONTRACT.items():
         assert types[topic] == [type_name], topic
