@@ -84,10 +84,19 @@ def test_stale_pose_holds_and_reports_and_a_nan_sample_is_answered_with_the_hold
             graph.procs['plant_simulator'].kill()
             graph.procs['plant_simulator'].wait(timeout=10)
             probe.wait_for(lambda: ctl()[1].get('stale') == 'true', timeout_s=10.0, what='stale reported')
+            # samples already in flight when the simulator died (kinematics' backlog on a loaded machine) are
+            # still answered; wait until that stream has drained, then nothing more may come while stale
+            deadline = time.monotonic() + 10.0
+            while True:
+                n = len(volts)
+                probe.spin(0.3)
+                if len(volts) == n or time.monotonic() > deadline:
+                    break
             level, values = ctl()
             assert level == b'\x01'  # WARN
+            assert values.get('stale') == 'true'
             n = len(volts)
-            probe.spin(0.3)  # 3 stale periods: nothing is published while stale
+            probe.spin(0.5)  # 5 stale periods: nothing is published while stale
             assert len(volts) == n
             held = json.loads(values['last_output_v'])
             rejected = int(values['rejected_samples'])
