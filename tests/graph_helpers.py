@@ -25,6 +25,9 @@ from rclpy.qos import QoSProfile
 
 from micro_platform_sim.graph import Graph, NodeSpec, free_domain_id
 
+#: What rmw reports for an endpoint whose participant (node) has not been discovered yet.
+UNKNOWN_NODE = '_UNKNOWN_'
+
 __all__ = ['test_domain_id', 'start_graph', 'Probe', 'Collected', 'children_of', 'GRAPH_DOMAINS']
 
 #: The domain ids of the graph tests (per the assignment of ranges between test suites).
@@ -136,6 +139,27 @@ class Probe:
     def topic_types(self) -> dict[str, list[str]]:
         """The live graph's topics and their types."""
         return dict(self.node.get_topic_names_and_types())
+
+    def endpoint_nodes(self, topic: str, *, kind: str = 'publishers', minimum: int = 1,
+                       timeout_s: float = 20.0) -> list[tuple[str, str]]:
+        """``(namespace, name)`` of the nodes owning ``topic``'s publishers (or ``kind='subscriptions'``).
+
+        DDS announces an endpoint and the participant that owns it separately: an endpoint can be listed
+        while its node is still ``_NODE_NAME_UNKNOWN_``. This waits (bounded by ``timeout_s``) until at least
+        ``minimum`` endpoints are listed and every one of them has its node name and namespace known, then
+        returns them sorted, so callers assert on what the graph really says and not on a discovery race.
+        """
+        info_of = {'publishers': self.node.get_publishers_info_by_topic,
+                   'subscriptions': self.node.get_subscriptions_info_by_topic}[kind]
+
+        last: list[tuple[str, str]] = []
+
+        def all_known() -> bool:
+            last[:] = sorted((i.node_namespace, i.node_name) for i in info_of(topic))
+            return len(last) >= minimum and not any(UNKNOWN_NODE in ns or UNKNOWN_NODE in name for ns, name in last)
+
+        self.wait_for(all_known, timeout_s=timeout_s, what=f'{minimum}+ {kind} of {topic} with their nodes known')
+        return list(last)
 
     def set_parameters(self, node_fqn: str, params: dict[str, Any], *, timeout_s: float = 10.0) -> list[Any]:
         """Set parameters through ``<node>/set_parameters`` (the real service); returns the SetParametersResults."""

@@ -82,20 +82,14 @@ def test_topic_names_and_types_on_the_live_graph(live) -> None:  # noqa: ANN001
     _, probe, _, _ = live
     probe.wait_for(lambda: all(t in probe.topic_types() for t in CONTRACT), timeout_s=20.0, what='contract topics')
 
-    def publishers_discovered() -> bool:  # discovery of each endpoint is separate from that of its topic
-        return all(len(probe.node.get_publishers_info_by_topic(t)) >= 1
-                   for t, (_, pub) in CONTRACT.items() if pub is not None)
-
-    probe.wait_for(publishers_discovered, timeout_s=20.0, what='the contract publishers')
     types = probe.topic_types()
     for topic, (type_name, publisher) in CONTRACT.items():
         assert types[topic] == [type_name], topic
         if publisher is not None:
-            infos = probe.node.get_publishers_info_by_topic(topic)
-            assert [(i.node_namespace, i.node_name) for i in infos] == [('/platform', publisher)], topic
-    subs = {(i.node_name) for i in probe.node.get_subscriptions_info_by_topic('/platform/pose_cmd')}
+            assert probe.endpoint_nodes(topic) == [('/platform', publisher)], topic
+    subs = {name for _, name in probe.endpoint_nodes('/platform/pose_cmd', kind='subscriptions')}
     assert 'fine_controller' in subs
-    assert [i.node_name for i in probe.node.get_publishers_info_by_topic('/clock')] == ['plant_simulator']
+    assert probe.endpoint_nodes('/clock') == [('/platform', 'plant_simulator')]
     assert types['/clock'] == ['rosgraph_msgs/msg/Clock']
     scales = live[2]['scales'].messages[-1]
     assert list(scales.name) == ['scale_1', 'scale_2', 'scale_3']

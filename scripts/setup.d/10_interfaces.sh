@@ -41,7 +41,8 @@ fi
 py_inc="$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')"
 np_inc="$("$PY" -c 'import numpy; print(numpy.get_include())')"
 [ -f "$py_inc/Python.h" ] || { echo "10_interfaces: Python headers not found at $py_inc" >&2; exit 1; }
-grep -rlE '/opt/python/cp[0-9]+-cp[0-9]+' "$VENV"/share/*/cmake/ 2>/dev/null | while read -r f; do
+# (grep finds nothing once done; '|| true' keeps that from ending the script under pipefail)
+{ grep -rlE '/opt/python/cp[0-9]+-cp[0-9]+' "$VENV"/share/*/cmake/ 2>/dev/null || true; } | while read -r f; do
   sed -i -E \
     -e "s#/opt/python/cp[0-9]+-cp[0-9]+/lib/python[0-9.]+/site-packages/numpy/_core/include#${np_inc}#g" \
     -e "s#/opt/python/cp[0-9]+-cp[0-9]+/include/python[0-9.]+#${py_inc}#g" "$f"

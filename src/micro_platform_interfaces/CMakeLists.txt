@@ -4,12 +4,16 @@ project(micro_platform_interfaces)
 find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
 find_package(geometry_msgs REQUIRED)
+find_package(std_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/VoltageCommand.msg"
+  "msg/CoarseCommand.msg"
   "srv/ForwardKinematics.srv"
   "srv/InverseKinematics.srv"
   "srv/Jacobian.srv"
-  DEPENDENCIES geometry_msgs
+  "action/MoveTo.action"
+  DEPENDENCIES geometry_msgs std_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

@@ -3,7 +3,7 @@
 <package format="3">
   <name>micro_platform_interfaces</name>
   <version>0.1.0</version>
-  <description>Service types of the micro positioning platform: forward kinematics, inverse kinematics and the Jacobian at a pose (SI units).</description>
+  <description>Message, service and action types of the micro positioning platform (SI units): stamped voltage and coarse commands, the move_to action, and the kinematics services (forward, inverse, Jacobian at a pose).</description>
   <maintainer email="maintainers@micro-platform.example.org">micro platform control maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -11,6 +11,8 @@
   <buildtool_depend>rosidl_default_generators</buildtool_depend>
 
   <depend>geometry_msgs</depend>
+  <depend>std_msgs</depend>
+  <depend>action_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
 
