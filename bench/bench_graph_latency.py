@@ -146,7 +146,7 @@ def run_graph_latency(seconds: float, controller: str, domain: int) -> dict:
 
     from graph_helpers import Probe, start_graph
     from micro_platform_control.nodes.conversions import DIAGNOSTICS_QOS
-    from micro_platform_sim.graph import sim_graph
+    from micro_platform_bringup.graph import sim_graph
 
     half = seconds / 2.0
     specs = sim_graph(controller=controller, clock_mode='realtime',
@@ -191,7 +191,7 @@ def run_lockstep_throughput(sim_seconds: float, controller: str, domain: int) ->
     from micro_platform_control.control.runtime import RuntimeController
     from micro_platform_control.experiments import paper_steps
     from micro_platform_control.simulation import NonIdealities, PlantSimulator
-    from micro_platform_sim.graph import sim_graph
+    from micro_platform_bringup.graph import sim_graph
 
     hold = (sim_seconds - 0.01) / 3.0
     with tempfile.TemporaryDirectory() as tmp:

@@ -3,7 +3,7 @@
 Runs (all in one invocation, same machine, same shifted schedule):
 
 1. ``sim``: ``micro-platform run`` (lockstep simulator graph) with the shifted schedule;
-2. ``hil0``: ``micro_platform_hw.hw_run --mode hil`` (emulator + bridge over UDP 127.0.0.1, each command
+2. ``hil0``: ``micro_platform_bringup.hw_run --mode hil`` (emulator + bridge over UDP 127.0.0.1, each command
    acting at once, the simulator's sequencing);
 3. ``hil1``: the same with ``--lockstep-delay 1`` (each command acts one sample later: what a 1 kHz
    timer-sampled loop gets when its pipeline latency is between 0 and 1 ms);
@@ -55,7 +55,7 @@ def table_row(result: dict) -> dict[str, list[float | None]]:
 def offline(schedule_file: Path, controller: str, delay: int) -> dict:
     """The latency model: offline closed loop with ``delay`` extra samples."""
     from micro_platform_hw.latency_model import first_step_table
-    from micro_platform_sim.experiment import load_schedule
+    from micro_platform_control.experiments import load_schedule
 
     return first_step_table(load_schedule(schedule_file), controller=controller, delay_samples=delay)
 
@@ -67,7 +67,7 @@ def main() -> int:
     ap.add_argument('--realtime', action='store_true', help='also try the wall-clock realtime hw run')
     ap.add_argument('--json', action='store_true')
     args = ap.parse_args()
-    from micro_platform_hw.hw_run import run_hw_graph, shifted_schedule_file
+    from micro_platform_bringup.hw_run import run_hw_graph, shifted_schedule_file
 
     results: dict[str, object] = {}
     with tempfile.TemporaryDirectory(prefix='bench_hw_steps_') as tmp:

@@ -50,5 +50,6 @@ done
 
 # 5. The project's ROS packages, installed (not editable) so share/ (launch, config, ament index) exists.
 .venv/bin/python -m pip install -q --no-deps --no-build-isolation --force-reinstall \
-  ./src/micro_platform_control ./src/micro_platform_sim ./src/micro_platform_hw >/dev/null
+  ./src/micro_platform_control ./src/micro_platform_sim ./src/micro_platform_hw \
+  ./src/micro_platform_bringup >/dev/null
 echo "setup: ready (.venv/bin/micro-platform)"

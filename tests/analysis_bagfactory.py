@@ -1,7 +1,10 @@
 """Test bags written by independent writers (rosbags and mcap-ros2-support), for the bag/analysis tests.
 
-Nothing here uses the code under test: messages are built and serialised by rosbags' typestore (Jazzy),
+Nothing here uses the code under test: messages are built and serialised by rosbags' typestore (Jazzy, plus
+the project's message definitions read from src/micro_platform_interfaces/msg with rosbags' own parser),
 bags are written by ``rosbags.rosbag2.Writer`` (directory bags) or ``mcap_ros2.writer.Writer`` (bare .mcap).
+Voltage commands: ``VOLTS_T`` (VoltageCommand, stamped with the sample it answers) is the current contract,
+``ARRAY_T`` (header-less Float64MultiArray) the format of older bags.
 """
 
 from __future__ import annotations
@@ -11,11 +14,15 @@ from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 TS = get_typestore(Stores.ROS2_JAZZY)
+_MSG_DIR = Path(__file__).resolve().parents[1] / 'src' / 'micro_platform_interfaces' / 'msg'
+TS.register({k: v for f in sorted(_MSG_DIR.glob('*.msg'))
+             for k, v in get_types_from_msg(f.read_text(), f'micro_platform_interfaces/msg/{f.stem}').items()})
 POSE_T = 'geometry_msgs/msg/PoseStamped'
 ARRAY_T = 'std_msgs/msg/Float64MultiArray'
+VOLTS_T = 'micro_platform_interfaces/msg/VoltageCommand'
 _T = TS.types
 Message = tuple[int, object]  # (log time ns, message)
 
@@ -44,6 +51,15 @@ def array_msg(values: Iterable[float], *, dims: Sequence[tuple[str, int, int]] =
     dim = [_T['std_msgs/msg/MultiArrayDimension'](label=lab, size=sz, stride=st) for lab, sz, st in dims]
     return _T[ARRAY_T](layout=_T['std_msgs/msg/MultiArrayLayout'](dim=dim, data_offset=0),
                        data=np.asarray(list(values), dtype=np.float64))
+
+
+def volts_msg(stamp_ns: int, values: Iterable[float]) -> object:
+    """A micro_platform_interfaces/msg/VoltageCommand answering the sample stamped ``stamp_ns``."""
+    return _T[VOLTS_T](
+        header=_T['std_msgs/msg/Header'](
+            stamp=_T['builtin_interfaces/msg/Time'](sec=int(stamp_ns // 10**9), nanosec=int(stamp_ns % 10**9)),
+            frame_id=''),
+        volts=np.asarray(list(values), dtype=np.float64))
 
 
 def string_msg(text: str) -> object:
@@ -119,8 +135,11 @@ def step_run_series(*, dt_s: float = 1e-3, wn: float = 300.0, zeta: float = 0.5,
                                                                  (0.31, 2, 3.49e-5)),
                     duration_s: float = 0.46, t0_ns: int = 1_700_000_000 * 10**9, ns: str = '/platform',
                     quat_sign: float = 1.0, quat_scale: float = 1.0,
-                    frame_id: str = 'platform_base') -> dict[str, tuple[str, list[Message]]]:
+                    frame_id: str = 'platform_base', old_volts: bool = False) -> dict[str, tuple[str, list[Message]]]:
     """Pose commands (absolute, cumulative) and a pose that follows each axis as a closed-form 2nd order.
+
+    Voltage commands every 10th sample: VoltageCommand stamped with that sample, or (``old_volts``) the
+    header-less Float64MultiArray of older bags.
 
     ``steps`` = (time s, axis, size); each axis responds to its own command changes by superposition of
     exact second-order step responses, so overshoot and settling of each step are known in closed form.
@@ -140,6 +159,7 @@ def step_run_series(*, dt_s: float = 1e-3, wn: float = 300.0, zeta: float = 0.5,
               pose_msg(t0_ns + int(round(tk * 1e9)), *pose[k],
                        quat=quaternion_x(pose[k, 2], sign=quat_sign, scale=quat_scale), frame_id=frame_id))
              for k, tk in enumerate(t)]
-    volts = [(t0_ns + int(round(tk * 1e9)), array_msg([5.0, 5.0, 5.0])) for tk in t[::10]]
+    stamps = [t0_ns + int(round(tk * 1e9)) for tk in t[::10]]
+    volts = [(s, array_msg([5.0, 5.0, 5.0]) if old_volts else volts_msg(s, [5.0, 5.0, 5.0])) for s in stamps]
     return {f'{ns}/pose_cmd': (POSE_T, cmds), f'{ns}/pose': (POSE_T, poses),
-            f'{ns}/fine/voltage_cmd': (ARRAY_T, volts)}
+            f'{ns}/fine/voltage_cmd': (ARRAY_T if old_volts else VOLTS_T, volts)}

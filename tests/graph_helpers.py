@@ -4,7 +4,7 @@ General on purpose (the hardware tests reuse them):
 
 * :func:`test_domain_id` picks a ROS_DOMAIN_ID from a range that no participant on this host uses and
   reserves it with a lock file, so parallel test runs do not collide (the graph tests use 120-169).
-* :func:`start_graph` starts :class:`micro_platform_sim.graph.Graph` processes on that domain.
+* :func:`start_graph` starts :class:`micro_platform_bringup.graph.Graph` processes on that domain.
 * :class:`Probe` is the test's own rclpy node (own context, same domain, localhost discovery): subscribe and
   collect messages, look at the live graph, call services and set parameters through the real parameter
   service, and :meth:`Probe.wait_for` spins until a condition holds (events, not sleeps).
@@ -23,7 +23,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 
-from micro_platform_sim.graph import Graph, NodeSpec, free_domain_id
+from micro_platform_bringup.graph import Graph, NodeSpec, free_domain_id
 
 #: What rmw reports for an endpoint whose participant (node) has not been discovered yet.
 UNKNOWN_NODE = '_UNKNOWN_'

@@ -66,6 +66,20 @@ def test_metrics_match_closed_form_both_writers(step_bags: dict[str, Path], writ
     assert a.run.controller == ('hinf' if writer == 'mcap' else None)
 
 
+def test_old_format_bag_analyses_like_a_stamped_one(tmp_path: Path) -> None:
+    """A bag of the earlier contract (header-less Float64MultiArray voltage commands) gives the same steps and
+    Index as the same run with stamped VoltageCommands; the stamped one times its commands by their stamp."""
+    new = load_run(fac.write_rosbags(tmp_path / 'new', fac.step_run_series(dt_s=DT, wn=WN, zeta=ZETA)))
+    old = load_run(fac.write_rosbags(tmp_path / 'old', fac.step_run_series(dt_s=DT, wn=WN, zeta=ZETA,
+                                                                           old_volts=True)))
+    assert new.volts_stamped and not old.volts_stamped
+    np.testing.assert_array_equal(old.volts, new.volts)
+    a_new, a_old = analyse_run(new), analyse_run(old)
+    assert [(r.step.axis, r.metrics.overshoot_pct, r.metrics.settling_time_s) for r in a_old.results] == \
+        [(r.step.axis, r.metrics.overshoot_pct, r.metrics.settling_time_s) for r in a_new.results]
+    assert a_old.index == a_new.index
+
+
 def test_index_uses_first_step_per_axis(step_bags: dict[str, Path]) -> None:
     """Index = (1/6)(sum OS/10 + sum Ts/0.02) over the first x, y and alpha steps, from the closed form."""
     overshoot, settling, _ = _closed_form_references()

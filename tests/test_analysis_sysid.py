@@ -31,9 +31,13 @@ DT = 1e-3
 TRUE = PlantParameters().scaled(frequency_factor=1.15, damping_factor=0.7)
 
 
-@pytest.fixture(scope='module')
-def dwell_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """rosbags directory bag of a sine-dwell run of the TRUE plant (pose stamped, voltages logged at t_k)."""
+def _dwell_bag(path: Path, *, old_volts: bool) -> Path:
+    """rosbags directory bag of a sine-dwell run of the TRUE plant (pose stamped t_k).
+
+    Voltages: VoltageCommand stamped t_k (the sample each answers) but logged up to 0.1 s late in scrambled
+    order, as a busy recorder receives them, so only stamp pairing recovers the input; or (``old_volts``) the
+    earlier header-less Float64MultiArray, one per sample, logged at t_k.
+    """
     plan = SineDwellPlan()
     sim = PlantSimulator(dt_s=DT, params=TRUE, pose_offset=np.array([1e-4, -2e-4, 0.01]),
                          nonideal=NonIdealities(noise_std=(2e-9, 2e-9, 5e-8), seed=3))
@@ -42,9 +46,20 @@ def dwell_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
     y = sim.run_open_loop(u)
     t0 = 1_700_000_000 * 10**9
     stamps = [t0 + int(round(tk * 1e9)) for tk in t]
-    series = {'/platform/pose': (fac.POSE_T, [(s, fac.pose_msg(s, *y[k])) for k, s in enumerate(stamps)]),
-              '/platform/fine/voltage_cmd': (fac.ARRAY_T, [(s, fac.array_msg(u[k])) for k, s in enumerate(stamps)])}
-    return fac.write_rosbags(tmp_path_factory.mktemp('sysid') / 'dwell', series)
+    series = {'/platform/pose': (fac.POSE_T, [(s, fac.pose_msg(s, *y[k])) for k, s in enumerate(stamps)])}
+    if old_volts:
+        series['/platform/fine/voltage_cmd'] = (fac.ARRAY_T, [(s, fac.array_msg(u[k])) for k, s in enumerate(stamps)])
+    else:
+        late = np.random.default_rng(7).integers(0, 100_000_000, len(stamps))
+        series['/platform/fine/voltage_cmd'] = (fac.VOLTS_T, [(s + int(late[k]), fac.volts_msg(s, u[k]))
+                                                              for k, s in enumerate(stamps)])
+    return fac.write_rosbags(path, series)
+
+
+@pytest.fixture(scope='module')
+def dwell_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The sine-dwell bag with stamped voltage commands (the current contract)."""
+    return _dwell_bag(tmp_path_factory.mktemp('sysid') / 'dwell', old_volts=False)
 
 
 def test_plan_volts_segments_and_validation() -> None:
@@ -76,8 +91,10 @@ def test_normalised_response_matches_python_control() -> None:
 
 
 def test_sysid_round_trip_recovers_parameters(dwell_bag: Path) -> None:
-    """wn, zeta within 0.5 %, significant DC gains within 1 %, x/V3 ~ 0; segments found from voltages alone."""
+    """wn, zeta within 0.5 %, significant DC gains within 1 %, x/V3 ~ 0; segments found from voltages alone;
+    the voltages are paired with the samples by stamp although their log times are late and out of order."""
     r = sysid_run(load_run(dwell_bag, need_volts=True))
+    assert r.pairing == 'stamp' and not r.warnings
     assert len(r.segments) == 27 and r.delay_samples == 0
     assert r.natural_frequency_rad_s == pytest.approx(TRUE.natural_frequency_rad_s, rel=5e-3)
     assert r.damping_ratio == pytest.approx(TRUE.damping_ratio, rel=5e-3)
@@ -91,6 +108,19 @@ def test_sysid_round_trip_recovers_parameters(dwell_bag: Path) -> None:
     params = r.plant_parameters()
     np.testing.assert_allclose(np.asarray(state_space_model(params).poles()),
                                np.asarray(state_space_model(TRUE).poles()), rtol=5e-3)
+
+
+def test_old_format_bag_with_headerless_voltages_still_identifies(tmp_path: Path) -> None:
+    """A bag of the earlier contract (Float64MultiArray commands, no stamp) still loads and identifies: one
+    command per sample, so they pair by sequence; wn and zeta as for the stamped bag."""
+    run = load_run(_dwell_bag(tmp_path / 'old', old_volts=True), need_volts=True)
+    assert not run.volts_stamped and run.volts.shape == run.pose.shape
+    r = sysid_run(run)
+    assert r.pairing == 'sequence' and not r.warnings and len(r.segments) == 27
+    assert r.natural_frequency_rad_s == pytest.approx(TRUE.natural_frequency_rad_s, rel=5e-3)
+    assert r.damping_ratio == pytest.approx(TRUE.damping_ratio, rel=5e-3)
+    with pytest.raises(InvalidInputError, match='have no stamp'):
+        sysid_run(run, pairing='stamp')
 
 
 def test_replay_fits_true_model_and_not_nominal(dwell_bag: Path) -> None:

@@ -22,14 +22,14 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
-from std_msgs.msg import Float64MultiArray
+from micro_platform_interfaces.msg import VoltageCommand
 
 from graph_helpers import Probe, start_graph, test_domain_id
 from micro_platform_control.control.gains_file import save_laws
 from micro_platform_control.control.laws import design_laws
 from micro_platform_control.nodes.conversions import CONTROL_QOS, DIAGNOSTICS_QOS, pose_stamped
 from micro_platform_control.plant import PlantParameters
-from micro_platform_sim.graph import sim_graph
+from micro_platform_bringup.graph import sim_graph
 
 pytestmark = pytest.mark.graph
 
@@ -64,7 +64,7 @@ def test_tuned_law_from_gains_file_switches_bumplessly(tmp_path: Path) -> None:
     graph = start_graph(specs, domain_id=domain, log_dir=tmp_path / 'logs')
     probe = Probe(domain)
     try:
-        box = {'volts': probe.collect(Float64MultiArray, 'fine/voltage_cmd', CONTROL_QOS),
+        box = {'volts': probe.collect(VoltageCommand, 'fine/voltage_cmd', CONTROL_QOS),
                'pose': probe.collect(PoseStamped, 'pose', CONTROL_QOS),
                'diag': probe.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)}
         cmd_pub = probe.node.create_publisher(PoseStamped, 'pose_cmd', 10)
@@ -90,7 +90,7 @@ def test_tuned_law_from_gains_file_switches_bumplessly(tmp_path: Path) -> None:
                        what='diagnostics reporting hinf_tuned')
         after = len(box['volts'])
         probe.wait_for(lambda: len(box['volts']) > after + 300, timeout_s=20.0, what='300 commands after the switch')
-        v = np.array([m.data for m in box['volts'].messages[before - 50:]])
+        v = np.array([m.volts for m in box['volts'].messages[before - 50:]])
         assert abs(np.mean(v[:50, 0]) - 5.0) > 0.02  # at rest off the bias: a bump would show
         steps = np.max(np.abs(np.diff(v, axis=0)), axis=1)
         assert steps.max() < 5e-3, f'largest command step around the switch: {steps.max():.4g} V'

@@ -41,6 +41,27 @@ def test_pose_decoder_matches_rosbags_deserialiser(tmp_path: Path) -> None:
     assert dec.log_time_ns.tolist() == [t for t, _ in msgs]
 
 
+def test_voltage_command_decoder_matches_rosbags_deserialiser(tmp_path: Path) -> None:
+    """Stamp and volts of every VoltageCommand (any frame_id length, so every float alignment) equal rosbags'
+    per-message deserialisation, bit for bit."""
+    from micro_platform_control.bag.decode import decode_voltage_command
+
+    rng = np.random.default_rng(5)
+    msgs = []
+    for k in range(40):
+        m = fac.volts_msg(int(rng.integers(0, 2**31 - 1)) * 10**9 + int(rng.integers(0, 10**9)), rng.normal(5.0, 2.0, 3))
+        m.header.frame_id = 'f' * (k % 9)
+        msgs.append((10**9 + k, m))
+    fac.write_rosbags(tmp_path / 'b', {'/v': (fac.VOLTS_T, msgs)})
+    raw = read_raw_bag(tmp_path / 'b').topics['/v']
+    dec = decode_voltage_command(raw)
+    for k in range(raw.count):
+        ref = fac.TS.deserialize_cdr(raw.payload(k), fac.VOLTS_T)
+        assert dec.stamp_ns[k] == ref.header.stamp.sec * 10**9 + ref.header.stamp.nanosec
+        assert dec.volts[k].tolist() == ref.volts.tolist()
+    assert dec.log_time_ns.tolist() == [t for t, _ in msgs]
+
+
 def test_multiarray_decoder_matches_rosbags_with_and_without_layout(tmp_path: Path) -> None:
     """Plain arrays (bulk path) and arrays with layout dimensions (per-message path) both decode; wrong widths drop."""
     msgs = [(k, fac.array_msg([k + 0.5, -k, 1e-3 * k])) for k in range(50)]

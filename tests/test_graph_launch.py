@@ -15,12 +15,12 @@ from pathlib import Path
 import pytest
 import yaml
 
-from micro_platform_sim.graph import NAMESPACE, sim_graph
+from micro_platform_bringup.graph import NAMESPACE, sim_graph
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / 'src'
-LAUNCH_FILES = [SRC / 'micro_platform_sim' / 'launch' / 'sim_steps.launch.py',
-                SRC / 'micro_platform_hw' / 'launch' / 'hw.launch.py']
+LAUNCH_FILES = [SRC / 'micro_platform_bringup' / 'launch' / 'sim.launch.py',
+                SRC / 'micro_platform_bringup' / 'launch' / 'hw.launch.py']
 
 
 def _console_scripts(package: str) -> set[str]:
@@ -42,7 +42,7 @@ def test_launch_file_parses_and_defines_the_entry_point(path: Path) -> None:
     tree = ast.parse(path.read_text(), filename=str(path))
     names = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
     assert 'generate_launch_description' in names
-    assert path.name.endswith('launch.py')  # setup.py installs launch/*launch.py; ros2 launch needs the suffix
+    assert path.name.endswith('.launch.py')  # setup.py installs launch/*.launch.py; ros2 launch needs the suffix
     compile(path.read_text(), str(path), 'exec')
 
 
@@ -59,11 +59,11 @@ def test_hw_launch_starts_existing_executables_with_existing_configs() -> None:
         assert exe in _console_scripts(package), (package, exe)
     for n in nodes:
         assert n['name'] == n['executable'] and n.get('namespace', NAMESPACE) == NAMESPACE
-    configs = [(c.args[0].value, c.args[1].value) for c in ast.walk(tree)
+    configs = [c.args[0].value for c in ast.walk(tree)
                if isinstance(c, ast.Call) and getattr(c.func, 'id', None) == '_config']
     assert configs
-    for package, name in configs:
-        f = SRC / package / 'config' / name
+    for name in configs:
+        f = SRC / 'micro_platform_bringup' / 'config' / name
         assert f.is_file(), f
         data = yaml.safe_load(f.read_text())
         node = name.removesuffix('.yaml')
@@ -71,7 +71,7 @@ def test_hw_launch_starts_existing_executables_with_existing_configs() -> None:
 
 
 def test_sim_launch_uses_the_run_graph_and_existing_executables() -> None:
-    """sim_steps.launch.py maps every node of sim_graph() to a console script of the right package."""
+    """sim.launch.py maps every node of sim_graph() to a console script of the right package."""
     tree = ast.parse(LAUNCH_FILES[0].read_text())
     package_of = next(ast.literal_eval(n.value) for n in tree.body
                       if isinstance(n, ast.Assign) and getattr(n.targets[0], 'id', '') == 'PACKAGE_OF')
@@ -84,3 +84,25 @@ def test_sim_launch_uses_the_run_graph_and_existing_executables() -> None:
             data = yaml.safe_load(Path(f).read_text())
             assert list(data) == [f'{NAMESPACE}/{spec.name}'], f
     assert 'sim_graph' in LAUNCH_FILES[0].read_text()
+
+
+@pytest.mark.parametrize('path', LAUNCH_FILES, ids=lambda p: p.name)
+def test_launch_file_arguments_are_documented_and_every_node_ends_the_launch(path: Path) -> None:
+    """Every launch argument has a description (``--show-args``); every node started gets an OnProcessExit
+    handler that emits Shutdown (shared helper), so the launch ends with the run or when a node dies."""
+    tree = ast.parse(path.read_text())
+    arguments = next(ast.literal_eval(n.value) for n in tree.body
+                     if isinstance(n, ast.Assign) and getattr(n.targets[0], 'id', '') == 'ARGUMENTS')
+    assert arguments
+    for name, (default, text) in arguments.items():
+        assert isinstance(default, str) and len(text) > 15, name
+    text = path.read_text()
+    assert 'shutdown_on_exit(' in text and 'DeclareLaunchArgument(name, default_value=default, description=text)' in text
+    helper = (SRC / 'micro_platform_bringup' / 'micro_platform_bringup' / 'launch_actions.py').read_text()
+    assert 'OnProcessExit' in helper and 'Shutdown(' in helper
+
+
+def test_hw_launch_has_a_device_argument() -> None:
+    """hw.launch.py device:= sets the bridge's device_address."""
+    text = LAUNCH_FILES[1].read_text()
+    assert "'device':" in text and "'device_address': value['device']" in text

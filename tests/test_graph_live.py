@@ -17,18 +17,18 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from micro_platform_interfaces.msg import VoltageCommand
 
 from graph_helpers import Probe, start_graph, test_domain_id
 from micro_platform_control.nodes.conversions import CONTROL_QOS, DIAGNOSTICS_QOS, pose_stamped
-from micro_platform_sim.graph import sim_graph
+from micro_platform_bringup.graph import sim_graph
 
 pytestmark = pytest.mark.graph
 
 CONTRACT = {  # SPEC section 3: topic -> (type, publishing node)
     '/platform/scales': ('sensor_msgs/msg/JointState', 'plant_simulator'),
     '/platform/pose': ('geometry_msgs/msg/PoseStamped', 'kinematics'),
-    '/platform/fine/voltage_cmd': ('std_msgs/msg/Float64MultiArray', 'fine_controller'),
+    '/platform/fine/voltage_cmd': ('micro_platform_interfaces/msg/VoltageCommand', 'fine_controller'),
     '/diagnostics': ('diagnostic_msgs/msg/DiagnosticArray', None),
 }
 
@@ -45,7 +45,7 @@ def live(tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN201
     probe = Probe(domain)
     box = {
         'pose': probe.collect(PoseStamped, 'pose', CONTROL_QOS),
-        'volts': probe.collect(Float64MultiArray, 'fine/voltage_cmd', CONTROL_QOS),
+        'volts': probe.collect(VoltageCommand, 'fine/voltage_cmd', CONTROL_QOS),
         'scales': probe.collect(JointState, 'scales', CONTROL_QOS),
         'diag': probe.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS),
     }
@@ -126,7 +126,7 @@ def test_law_switch_mid_run_is_bumpless(live) -> None:  # noqa: ANN001
                    what='diagnostics reporting the h2 law')
     start = len(box['volts'])
     probe.wait_for(lambda: len(box['volts']) > start + 300, timeout_s=20.0, what='300 commands after the switch')
-    v = np.array([m.data for m in box['volts'].messages[max(0, before - 50):]])  # at rest before the switch
+    v = np.array([m.volts for m in box['volts'].messages[max(0, before - 50):]])  # at rest before the switch
     steps = np.max(np.abs(np.diff(v, axis=0)), axis=1)
     worst = int(np.argmax(steps))
     assert steps.max() < 5e-3, (f'largest command step around the switch: {steps.max():.4g} V at sample '
@@ -177,7 +177,7 @@ def test_killed_controller_makes_the_simulator_hold_and_report(live) -> None:  #
     graph, probe, box, _ = live
     graph.procs['fine_controller'].kill()
     graph.procs['fine_controller'].wait(timeout=10)
-    last_cmd = list(box['volts'].messages[-1].data)
+    last_cmd = list(box['volts'].messages[-1].volts)
     probe.wait_for(lambda: _status(box, 'plant_simulator').get('holding') == 'true', timeout_s=10.0,
                    what='the simulator reporting that it holds')
     st = _status(box, 'plant_simulator')

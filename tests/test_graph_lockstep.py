@@ -80,8 +80,12 @@ def test_lockstep_recording_equals_offline_closed_loop(lockstep_run: dict) -> No
     rel = np.max(np.abs(y - ref.outputs), axis=0) / scale
     assert np.all(rel <= 1e-9), f'pose deviates from the offline loop by {rel} (relative per axis)'
 
-    volts = np.array([list(m.data) for _, m in lockstep_run['/platform/fine/voltage_cmd']])
+    commands = lockstep_run['/platform/fine/voltage_cmd']
+    volts = np.array([list(m.volts) for _, m in commands])
     assert volts.shape == (n, 3)
+    # every command names the sample it answers: command k carries pose sample k's stamp
+    np.testing.assert_array_equal([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in commands],
+                                  stamps)
     assert np.max(np.abs(volts - ref.volts)) <= 1e-9 * np.max(np.abs(ref.volts))
 
 
@@ -121,7 +125,7 @@ def test_run_leaves_no_stray_processes(lockstep_run: dict) -> None:
 
 
 def test_replay_of_a_lockstep_bag_fits_the_model_exactly(lockstep_run: dict) -> None:
-    """The simulator is the model, so replay must fit it: > 99.99 % per axis, no delay (voltages paired by count)."""
+    """The simulator is the model, so replay must fit it: > 99.99 % per axis, no delay (voltages paired by stamp)."""
     from micro_platform_control.analysis.replay import replay_run
     from micro_platform_control.analysis.run import load_run
 

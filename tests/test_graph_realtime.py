@@ -14,11 +14,11 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from micro_platform_interfaces.msg import VoltageCommand
 
 from graph_helpers import Probe, start_graph, test_domain_id
 from micro_platform_control.nodes.conversions import CONTROL_QOS, DIAGNOSTICS_QOS, pose_stamped, stamp_to_ns
-from micro_platform_sim.graph import sim_graph
+from micro_platform_bringup.graph import sim_graph
 
 pytestmark = pytest.mark.graph
 
@@ -33,7 +33,7 @@ def test_realtime_simulator_stamps_with_the_wall_clock_and_the_loop_answers(tmp_
     try:
         with Probe(domain) as probe:
             scales = probe.collect(JointState, 'scales', CONTROL_QOS)
-            volts = probe.collect(Float64MultiArray, 'fine/voltage_cmd', CONTROL_QOS)
+            volts = probe.collect(VoltageCommand, 'fine/voltage_cmd', CONTROL_QOS)
             diag = probe.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
             probe.wait_for(lambda: len(volts) > 100 and len(scales) > 100, timeout_s=60.0,
                            what='100 scales samples and 100 commands')
@@ -69,7 +69,7 @@ def test_stale_pose_holds_and_reports_and_a_nan_sample_is_answered_with_the_hold
     graph = start_graph(specs, domain_id=domain, log_dir=tmp_path)
     try:
         with Probe(domain) as probe:
-            volts = probe.collect(Float64MultiArray, 'fine/voltage_cmd', CONTROL_QOS)
+            volts = probe.collect(VoltageCommand, 'fine/voltage_cmd', CONTROL_QOS)
             diag = probe.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
             pose_pub = probe.node.create_publisher(PoseStamped, 'pose', CONTROL_QOS)
 
@@ -103,7 +103,7 @@ def test_stale_pose_holds_and_reports_and_a_nan_sample_is_answered_with_the_hold
             probe.wait_for(lambda: pose_pub.get_subscription_count() >= 1, timeout_s=10.0, what='pose matched')
             pose_pub.publish(pose_stamped((math.nan, 0.0, 0.0), 0))
             probe.wait_for(lambda: len(volts) == n + 1, timeout_s=10.0, what='one answer to the NaN sample')
-            np.testing.assert_array_equal(list(volts.messages[-1].data), held)
+            np.testing.assert_array_equal(list(volts.messages[-1].volts), held)
             probe.wait_for(lambda: int(ctl()[1].get('rejected_samples', '0')) == rejected + 1, timeout_s=10.0,
                            what='the NaN sample counted')
     finally:

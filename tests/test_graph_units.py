@@ -14,8 +14,8 @@ from micro_platform_control.nodes.conversions import (
 from micro_platform_control.nodes.diagnostics import WindowStats
 from micro_platform_control.nodes.stroke import FineStroke
 from micro_platform_control.plant import identified_dc_gain
-from micro_platform_sim.experiment import load_schedule, schedule_for
-from micro_platform_sim.plant_simulator import parse_count_spec, parse_report_spec
+from micro_platform_control.experiments import load_schedule, schedule_for
+from micro_platform_sim.plant_simulator import parse_count_spec
 
 
 def test_fine_stroke_x_limit_is_the_closed_form() -> None:
@@ -47,17 +47,18 @@ def test_pose_quaternion_round_trip_and_rejections() -> None:
 
 
 def test_scales_voltage_and_stamp_conversions() -> None:
-    """Exact integer-ns stamps; scales matched by name; voltage arrays checked for size and finiteness."""
+    """Exact integer-ns stamps; scales matched by name; voltage commands keep their stamp, checked for finiteness."""
     for t in (0, 1, 999_999_999, 1_000_000_000, 1_797_000_000_123_456_789):
         assert stamp_to_ns(ns_to_stamp(t)) == t
     msg = scales_msg([1e-6, 2e-6, 3e-6], 5)
     msg.name, msg.position = ['scale_3', 'scale_1', 'scale_2'], [3e-6, 1e-6, 2e-6]
     np.testing.assert_array_equal(scales_from_msg(msg), [1e-6, 2e-6, 3e-6])
-    np.testing.assert_array_equal(volts_from_msg(voltage_msg([1.0, 2.0, 3.0])), [1.0, 2.0, 3.0])
-    with pytest.raises(InvalidInputError, match='3 values'):
-        volts_from_msg(voltage_msg([1.0, 2.0]))
+    t_ns = 1_797_000_000_123_456_789  # the answered sample's stamp travels exactly
+    stamp, volts = volts_from_msg(voltage_msg([1.0, 2.0, 3.0], t_ns))
+    assert stamp == t_ns
+    np.testing.assert_array_equal(volts, [1.0, 2.0, 3.0])
     with pytest.raises(InvalidInputError, match='V2 is not finite'):
-        volts_from_msg(voltage_msg([1.0, math.inf, 2.0]))
+        volts_from_msg(voltage_msg([1.0, math.inf, 2.0], 0))
 
 
 def test_window_stats_match_numpy_percentiles() -> None:
@@ -93,25 +94,36 @@ def test_schedule_files_and_bad_ones(tmp_path: Path) -> None:
 
 
 def test_wait_spec_parsing() -> None:
-    """'topic:count' and 'node:key:min' entries; malformed ones are rejected."""
+    """'topic:count' entries; malformed ones are rejected."""
     assert parse_count_spec(['scales:2', 'pose', '']) == [('scales', 2), ('pose', 1)]
-    assert parse_report_spec(['kinematics:pose_subscribers:2', '']) == [('kinematics', 'pose_subscribers', 2)]
     for bad in (['scales:x'], [':2']):
         with pytest.raises(InvalidInputError):
             parse_count_spec(bad)
-    with pytest.raises(InvalidInputError):
-        parse_report_spec(['kinematics:2'])
 
 
 def test_sine_dwell_graph_replaces_the_controller() -> None:
-    """experiment sine_dwell: no fine_controller; the simulator waits for the experiment's voltage writer and
-    runs for the plan's duration (the run itself: micro-platform run --experiment sine_dwell)."""
+    """experiment sine_dwell: no fine_controller; the simulator waits for the experiment's voltage writer (its
+    own matched reader) and runs for the plan's duration (the run itself: micro-platform run --experiment
+    sine_dwell)."""
     from micro_platform_control.analysis.sine_dwell import SineDwellPlan
-    from micro_platform_sim.graph import sim_graph
+    from micro_platform_bringup.graph import sim_graph
 
     specs = {s.name: s for s in sim_graph(experiment='sine_dwell', out='/tmp/unused')}
     assert set(specs) == {'plant_simulator', 'kinematics', 'experiment', 'recorder'}
     sim = specs['plant_simulator'].params
     assert sim['duration_s'] == pytest.approx(SineDwellPlan().duration_s)
-    assert 'experiment:voltage_subscribers:2' in sim['wait_reports'] and not sim['wait_for_experiment']
-    assert 'kinematics:pose_subscribers:2' in sim['wait_reports']
+    assert sim['wait_publishers'] == ['fine/voltage_cmd:1'] and sim['wait_subscribers'] == ['scales:2']
+    assert not any(k.startswith('wait_report') for k in sim)  # no handshake over /diagnostics
+
+
+def test_lockstep_graph_gates_the_controller_on_its_schedule() -> None:
+    """In lockstep the controller answers only once it holds the whole schedule; the experiment waits for the
+    controller's and the recorder's pose_cmd readers by name (an early listener does not count)."""
+    from micro_platform_bringup.graph import sim_graph
+    from micro_platform_control.experiments import paper_steps
+
+    specs = {s.name: s for s in sim_graph(out='/tmp/unused')}
+    assert specs['fine_controller'].params['start_after_commands'] == len(paper_steps().commands) == 3
+    assert specs['experiment'].params['wait_for_nodes'] == ['fine_controller', 'recorder']
+    realtime = {s.name: s for s in sim_graph(out='/tmp/unused', clock_mode='realtime')}
+    assert realtime['fine_controller'].params['start_after_commands'] == 0

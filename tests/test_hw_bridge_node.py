@@ -27,7 +27,7 @@ from lifecycle_msgs.msg import Transition  # noqa: E402
 from lifecycle_msgs.srv import ChangeState, GetState  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
+from micro_platform_interfaces.msg import VoltageCommand  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from micro_platform_control.kinematics import ScaleGeometry  # noqa: E402
@@ -48,7 +48,7 @@ class Probe:
         self.diags: list[dict[str, str]] = []
         self.node.create_subscription(JointState, 'scales', self.scales.append, 50)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
-        self.pub = self.node.create_publisher(Float64MultiArray, 'fine/voltage_cmd', 10)
+        self.pub = self.node.create_publisher(VoltageCommand, 'fine/voltage_cmd', 10)
         self.change = self.node.create_client(ChangeState, f'{NS}/change_state')
         self.get = self.node.create_client(GetState, f'{NS}/get_state')
         self.reset = self.node.create_client(Trigger, f'{NS}/reset_fault')
@@ -65,8 +65,8 @@ class Probe:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             if publish is not None:
-                m = Float64MultiArray()
-                m.data = [float(v) for v in publish]
+                m = VoltageCommand()
+                m.volts = [float(v) for v in publish]
                 self.pub.publish(m)
             rclpy.spin_once(self.node, timeout_sec=0.002)
             if cond():
@@ -93,7 +93,7 @@ class Probe:
 
 @pytest.fixture(scope='module')
 def probe() -> Iterator[Probe]:
-    from micro_platform_sim.graph import free_domain_id
+    from micro_platform_bringup.graph import free_domain_id
 
     ids = list(range(170, 220))                        # this suite's ROS_DOMAIN_ID range, reserved by a lock
     shift = os.getpid() % len(ids)
@@ -199,8 +199,8 @@ def test_safety_behaviour_over_ros(probe: Probe) -> None:
             probe.diags.clear()
             assert probe.spin_until(lambda: any(d['state'] == 'ARMED' for d in probe.diags), 15.0), bridge.log()
             probe.spin_until(lambda: False, 0.5, publish=[12.0, 12.0, 12.0])
-            nan = Float64MultiArray()
-            nan.data = [float('nan'), 1.0, 1.0]
+            nan = VoltageCommand()
+            nan.volts = [float('nan'), 1.0, 1.0]
             probe.pub.publish(nan)                 # one NaN: rejected, counted, output held (no fault)
             probe.diags.clear()
             assert probe.spin_until(lambda: any(int(d['rejected']) > 0 and int(d['clamped_ch1']) > 0

@@ -29,11 +29,11 @@ CLI = [sys.executable, '-c', 'import sys; from micro_platform_control.cli import
 
 def test_hil_step_experiment_matches_the_simulator(tmp_path) -> None:  # noqa: ANN001
     """HIL bag metrics == offline closed loop (the simulator's) within the quantisation of the scales."""
-    from micro_platform_hw.hw_run import run_hw_graph
+    from micro_platform_bringup.hw_run import run_hw_graph
     from micro_platform_hw.latency_model import first_step_table
-    from micro_platform_sim.experiment import load_schedule
+    from micro_platform_control.experiments import load_schedule
 
-    from micro_platform_sim.graph import free_domain_id
+    from micro_platform_bringup.graph import free_domain_id
 
     ids = list(range(170, 220))                                   # this suite's ROS_DOMAIN_ID range
     shift = os.getpid() % len(ids)

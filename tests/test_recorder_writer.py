@@ -183,7 +183,7 @@ def test_recorder_node_records_with_its_clock_and_survives_a_kill(tmp_path: Path
     from rclpy.duration import Duration
 
     from micro_platform_control.nodes.conversions import CONTROL_PUB_QOS
-    from micro_platform_sim.graph import Graph, NodeSpec
+    from micro_platform_bringup.graph import Graph, NodeSpec
 
     domain, lock = test_domain_id()
     try:

@@ -4,9 +4,10 @@ A short plan (3 frequencies around the nominal 35.5 Hz resonance, 2 + 3 cycles e
 run by the experiment node against the lockstep plant_simulator and kinematics, recorded by the recorder;
 ``sysid_run`` on that bag must recover the simulator's plant (the nominal PlantParameters, no noise).
 
-Root cause of the old failure (wn 283 rad/s, zeta 1.12, extra segments on such a bag): voltage commands have no
-header, their log time is the recorder's receive time, which in lockstep runs up to ~0.1 s ahead of the sample
-they answer; sysid now pairs command j with pose sample j when the counts are equal (analysis/sysid.py, step 1).
+Root cause of an old failure (wn 283 rad/s, zeta 1.12, extra segments on such a bag): header-less voltage
+commands were placed by their log time, the recorder's receive time, which in lockstep runs up to ~0.1 s ahead
+of the sample they answer. Commands now carry the stamp of the sample they answer and sysid pairs by stamp
+(analysis/pairing.py).
 
 Tolerances (the brief's): wn and zeta within 1 %, each DC gain within 2 % of the largest entry of its output
 row (rows have different units, m/V and rad/V). The data are noise-free and the model is exact (ZOH at the
@@ -29,7 +30,7 @@ from micro_platform_control.analysis.sine_dwell import SineDwellPlan
 from micro_platform_control.analysis.sysid import sysid_run
 from micro_platform_control.errors import BagError
 from micro_platform_control.plant import PlantParameters
-from micro_platform_sim.graph import sim_graph
+from micro_platform_bringup.graph import sim_graph
 
 pytestmark = pytest.mark.graph
 
@@ -72,8 +73,10 @@ def dwell_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_graph_recorded_voltages_are_the_plan_sample_for_sample(dwell_bag: Path) -> None:
-    """One command per pose sample, and command k is the plan at pose stamp t_k (the pairing sysid relies on)."""
+    """One command per pose sample, stamped with that sample, and command k is the plan at pose stamp t_k."""
     run = load_run(dwell_bag, need_volts=True)
+    assert run.volts_stamped
+    np.testing.assert_array_equal(run.volts_t_s, run.pose_t_s)
     plan = SineDwellPlan(**{k: tuple(v) if isinstance(v, list) else v for k, v in PLAN_FIELDS.items()})
     assert run.volts.shape == run.pose.shape
     np.testing.assert_array_equal(run.volts, plan.volts_at(run.pose_t_s))
@@ -83,7 +86,7 @@ def test_sysid_recovers_the_simulated_plant_from_the_graph_bag(dwell_bag: Path) 
     """wn, zeta within 1 %; gains within 2 % of the row's largest entry; 9 segments at the 3 plan frequencies."""
     true = PlantParameters()
     r = sysid_run(load_run(dwell_bag, need_volts=True))
-    assert r.pairing == 'sequence' and not r.warnings
+    assert r.pairing == 'stamp' and not r.warnings
     assert len(r.segments) == 9
     np.testing.assert_allclose(r.frequencies_hz, PLAN_FIELDS['frequencies_hz'], rtol=1e-3)
     assert r.delay_samples == 0

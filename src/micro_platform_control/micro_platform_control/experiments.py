@@ -8,14 +8,17 @@ agree sample for sample: **a command with time t_s is in force for every sample 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Iterable, Sequence
+from pathlib import Path
+from typing import Any, Iterable, Sequence
 
 import numpy as np
+import yaml
 from numpy.typing import NDArray
 
 from micro_platform_control.errors import InvalidInputError
 
-__all__ = ['PoseCommand', 'StepSchedule', 'paper_steps', 'PAPER_STEP_SIZES', 'AXES']
+__all__ = ['PoseCommand', 'StepSchedule', 'paper_steps', 'PAPER_STEP_SIZES', 'AXES', 'EXPERIMENTS', 'load_schedule',
+           'schedule_for', 'sine_dwell_plan']
 
 #: Axis names in pose order.
 AXES: tuple[str, str, str] = ('x', 'y', 'alpha')
@@ -96,3 +99,91 @@ def paper_steps(*, simultaneous: bool = False, hold_s: float = 0.15, lead_s: flo
         pose[axis] = sizes[axis]
         rows.append((lead_s + axis * hold_s, *pose))
     return StepSchedule.from_rows(rows, duration_s=lead_s + 3 * hold_s, name='paper-single-axis')
+
+
+#: Built-in experiments (parameter ``experiment``); sine_dwell drives the voltages itself (no controller).
+EXPERIMENTS = ('steps', 'simultaneous', 'sine_dwell')
+
+
+def load_schedule(path: str | Path) -> StepSchedule:
+    """Read a step schedule from YAML.
+
+    Format (SI: s, m, rad)::
+
+        name: my-steps            # optional
+        duration_s: 0.5
+        initial_pose: [0, 0, 0]   # optional
+        commands:
+          - {t_s: 0.01, pose: [1.0e-6, 0.0, 0.0]}
+          - {t_s: 0.2,  pose: [1.0e-6, 1.0e-6, 0.0]}
+
+    Raises
+    ------
+    InvalidInputError
+        Unreadable file, malformed YAML or a field missing or of the wrong kind (the message names it).
+    """
+    p = Path(path)
+    try:
+        data = yaml.safe_load(p.read_text(encoding='utf-8'))
+    except OSError as exc:
+        raise InvalidInputError(f'cannot read experiment file {p}: {exc.strerror}') from None
+    except yaml.YAMLError as exc:
+        raise InvalidInputError(f'experiment file {p} is not valid YAML: {exc}') from None
+    if not isinstance(data, dict):
+        raise InvalidInputError(f'experiment file {p}: expected a mapping with duration_s and commands')
+    try:
+        rows = [(float(c['t_s']), *[float(v) for v in c['pose']]) for c in data['commands']]
+        duration = float(data['duration_s'])
+        initial = [float(v) for v in data.get('initial_pose', (0.0, 0.0, 0.0))]
+    except KeyError as exc:
+        raise InvalidInputError(f'experiment file {p}: missing field {exc.args[0]!r}') from None
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f'experiment file {p}: malformed command or number ({exc})') from None
+    if any(len(r) != 4 for r in rows) or len(initial) != 3:
+        raise InvalidInputError(f'experiment file {p}: every pose needs 3 values (x m, y m, alpha rad)')
+    return StepSchedule.from_rows(rows, duration_s=duration, name=str(data.get('name', p.stem)),
+                                  initial_pose=initial)
+
+
+def sine_dwell_plan(options_json: str = '') -> Any:
+    """The identification plan of ``experiment: sine_dwell``: analysis.sine_dwell defaults, overridden by
+    ``options_json`` (parameter ``sine_dwell_plan``, a JSON object of SineDwellPlan fields, e.g.
+    ``{"frequencies_hz": [10, 30, 60], "dwell_cycles": 3}``).
+
+    Raises
+    ------
+    InvalidInputError
+        Not a JSON object, an unknown field (named), or a field SineDwellPlan rejects.
+    """
+    import dataclasses
+    import json
+
+    from micro_platform_control.analysis.sine_dwell import SineDwellPlan
+
+    try:
+        options = json.loads(options_json) if options_json.strip() else {}
+    except json.JSONDecodeError as exc:
+        raise InvalidInputError(f'sine_dwell_plan is not valid JSON: {exc}') from None
+    if not isinstance(options, dict):
+        raise InvalidInputError(f'sine_dwell_plan must be a JSON object, got {options_json!r}')
+    known = {f.name for f in dataclasses.fields(SineDwellPlan)}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise InvalidInputError(f'sine_dwell_plan: unknown field(s) {unknown}; known: {sorted(known)}')
+    for key in ('frequencies_hz', 'channels'):
+        if key in options:
+            options[key] = tuple(options[key])
+    return SineDwellPlan(**options)
+
+
+def schedule_for(experiment: str, experiment_file: str = '') -> StepSchedule:
+    """The schedule a given ``experiment`` / ``experiment_file`` parameter pair selects."""
+    if experiment_file:
+        return load_schedule(experiment_file)
+    if experiment == 'steps':
+        return paper_steps()
+    if experiment == 'simultaneous':
+        return paper_steps(simultaneous=True)
+    if experiment == 'sine_dwell':  # no pose commands; the run lasts as long as the plan
+        return StepSchedule(commands=(), duration_s=float(sine_dwell_plan().duration_s), name='sine-dwell')
+    raise InvalidInputError(f'unknown experiment {experiment!r}; use one of {list(EXPERIMENTS)} or experiment_file')

@@ -1,7 +1,7 @@
 """``hardware_bridge``: lifecycle node between the graph and the platform (drop-in for plant_simulator).
 
-Topics (namespace ``/platform``): subscribes ``fine/voltage_cmd`` (std_msgs/Float64MultiArray, [V1, V2, V3]
-absolute volts), publishes ``scales`` (sensor_msgs/JointState, scale_1..3 in m, stamp = sample time) at the
+Topics (default namespace ``/platform``): subscribes ``fine/voltage_cmd`` (micro_platform_interfaces/VoltageCommand,
+[V1, V2, V3] absolute volts, stamped with the sample it answers), publishes ``scales`` (sensor_msgs/JointState, scale_1..3 in m, stamp = sample time) at the
 sample rate and ``/diagnostics``. Service ``~/reset_fault`` (std_srvs/Trigger).
 
 Sampling (``trigger``): ``timer`` (default, hardware) runs one exchange per period of ``sample_rate_hz``
@@ -32,13 +32,15 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rosgraph_msgs.msg import Clock
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from sensor_msgs.msg import JointState
 
+from micro_platform_interfaces.msg import VoltageCommand
+
 from micro_platform_control.errors import MicroPlatformError
 from micro_platform_control.nodes import diagnostics as diag
-from micro_platform_control.nodes.conversions import CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, ns_to_stamp, scales_msg
+from micro_platform_control.nodes.conversions import (
+    CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, NAMESPACE, ns_to_stamp, scales_msg)
 from micro_platform_hw.config import DEFAULTS, BridgeConfig, validate_params
 from micro_platform_hw.core import BridgeCore, Sample
 from micro_platform_hw.drivers import make_driver
@@ -55,6 +57,7 @@ class HardwareBridge(LifecycleNode):
     """See the module docstring."""
 
     def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('hardware_bridge', **kwargs)
         for name, default in DEFAULTS.items():
             self.declare_parameter(name, default)
@@ -114,7 +117,7 @@ class HardwareBridge(LifecycleNode):
             self.cfg = None
             return TransitionCallbackReturn.FAILURE
         self.core = core
-        self._sub = self.create_subscription(Float64MultiArray, 'fine/voltage_cmd', self._on_cmd, CONTROL_QOS)
+        self._sub = self.create_subscription(VoltageCommand, 'fine/voltage_cmd', self._on_cmd, CONTROL_QOS)
         if self.cfg.clock_source == 'device' and self._clock_pub is None:
             self._clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS)
         self._diag_timer = self.create_timer(1.0 / self.cfg.diagnostics_rate_hz, self._publish_diagnostics)
@@ -197,11 +200,11 @@ class HardwareBridge(LifecycleNode):
         self.core = None
 
     # ------------------------------------------------------------------ loop
-    def _on_cmd(self, msg: Float64MultiArray) -> None:
+    def _on_cmd(self, msg: VoltageCommand) -> None:
         if self.core is None or not self._active:
             self._inactive_cmds += 1
             return
-        verdict = self.core.command(list(msg.data))
+        verdict = self.core.command(list(msg.volts))
         if self.cfg is not None and self.cfg.trigger == 'command' and self._started:
             self._cycle()
         if not verdict.accepted:
@@ -350,7 +353,7 @@ def main(args: list[str] | None = None) -> int:
     autostart = '--autostart' in argv
     argv = [a for a in argv if a != '--autostart']
     rclpy.init(args=argv)
-    node = HardwareBridge(namespace='platform')
+    node = HardwareBridge()
     autostart = autostart or bool(node.get_parameter('autostart').value)
     try:
         if autostart:

@@ -1,8 +1,9 @@
 """plant_simulator node: the simulated fine stage, a drop-in for the hardware bridge (SPEC section 3).
 
-Subscribes ``fine/voltage_cmd`` (Float64MultiArray, absolute V) and publishes ``scales`` (JointState, m,
-stamp = sample time) exactly as the bridge does; the plant is :class:`micro_platform_control.simulation.
-PlantSimulator` (exact ZOH of eq. 8) read through :func:`micro_platform_control.kinematics.scales_from_pose`.
+Subscribes ``fine/voltage_cmd`` (micro_platform_interfaces/VoltageCommand, absolute V, ``header.stamp`` = the
+stamp of the sample it answers) and publishes ``scales`` (JointState, m, stamp = sample time) exactly as the
+bridge does; the plant is :class:`micro_platform_control.simulation.PlantSimulator` (exact ZOH of eq. 8) read
+through :func:`micro_platform_control.kinematics.scales_from_pose`.
 
 Two clock modes (parameter ``clock_mode``):
 
@@ -11,28 +12,25 @@ Two clock modes (parameter ``clock_mode``):
     then advances the plant one period holding the newest command received (as hardware: the command for
     sample k reaches the plant at k + 1 or later). A command gap longer than ``command_timeout_s`` is reported
     (WARN) while the last command is held. Reported: ``missed_answers`` (ticks at which no new command had
-    arrived since the previous tick, so the plant advanced on a stale command), late timer ticks, and an answer
-    latency paired by count (the j-th command with the j-th sample; only meaningful when no sample was lost,
-    e.g. not when the simulator started before the controller; the controller's own stamp-paired latency is
-    the reliable figure).
+    arrived since the previous tick, so the plant advanced on a stale command), late timer ticks, and the
+    answer latency (receive time minus the stamp of the sample the command answers, graph clock).
 ``lockstep``
     The simulator owns time: it publishes ``/clock`` (t_k = k / rate_hz) and every other node runs with
-    ``use_sim_time``. It publishes sample k, waits for the controller's answer to it, advances with that
-    command (zero computation delay: scales_k -> pose_k -> volts_k, then the plant moves with volts_k held),
-    and only then publishes sample k + 1. Answers are paired with samples by count (the controller publishes
-    exactly one command per pose sample; Float64MultiArray has no header). If no answer comes within
-    ``command_timeout_s`` (steady time) the last command is held for that sample, the timeout is counted and
-    reported, and an answer arriving later is discarded as late. Before sample 0 it waits until the graph is
-    connected: ``wait_subscribers`` / ``wait_publishers`` (``"topic:count"``; for its own ``scales`` writer and
-    ``fine/voltage_cmd`` reader the DDS-matched counts, else the live graph), ``wait_reports``
-    (``"node:key:min"``: values the other nodes report on ``/diagnostics``, e.g. kinematics' matched ``pose``
-    readers and the controller's matched ``fine/voltage_cmd`` readers, so that no sample of the chain can be
-    lost to a half-made match; a lost sample would shift the count pairing), and, with ``wait_for_experiment``, until the experiment reported its schedule as published and the
-    fine controller reported (``/diagnostics``) having received that many pose commands), so a lockstep run
-    is exactly reproducible.
+    ``use_sim_time``. It publishes sample k, waits for the command stamped t_k (the answer to sample k),
+    advances with it (zero computation delay: scales_k -> pose_k -> volts_k, then the plant moves with volts_k
+    held), and only then publishes sample k + 1. A command with another stamp is not the answer: an older one
+    is counted as late and dropped, a newer one (no such sample yet) is rejected as invalid. If no answer comes
+    within ``command_timeout_s`` (steady time) the last command is held for that sample and the timeout is
+    counted and reported. Start-up is ordered by events, not by reports: sample 0 goes out once the
+    simulator's own endpoints are matched (``wait_subscribers`` on its ``scales`` writer, ``wait_publishers``
+    on its ``fine/voltage_cmd`` reader; other topics in those lists are counted on the live graph). The fine
+    controller creates its voltage publisher only when it holds its schedule (its ``start_after_commands``),
+    so that match is the "controller ready" event. Until sample 0 is answered it is re-sent every
+    ``start_resend_s`` (a sample lost to a half-made DDS match; the controller answers a repeated stamp
+    without stepping), up to ``start_timeout_s``.
 
 The run ends after ``duration_s`` of simulated time (0: never); the node then exits.
-Bad input: a command with a wrong size or a non-finite value is rejected (counted, the last command stays).
+Bad input: a command with a non-finite value is rejected (counted, the last command stays).
 """
 
 from __future__ import annotations
@@ -47,13 +45,14 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+
+from micro_platform_interfaces.msg import VoltageCommand
 
 from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.kinematics import scales_from_pose
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
-    CLOCK_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, ns_to_stamp, scales_msg, volts_from_msg)
+    CLOCK_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, NAMESPACE, ns_to_stamp, scales_msg, volts_from_msg)
 from micro_platform_control.nodes.runner import run_node
 from micro_platform_control.simulation import NonIdealities, PlantSimulator
 
@@ -79,22 +78,6 @@ def parse_count_spec(entries: list[str]) -> list[tuple[str, int]]:
     return out
 
 
-def parse_report_spec(entries: list[str]) -> list[tuple[str, str, int]]:
-    """``['kinematics:pose_subscribers:2']`` -> ``[('kinematics', 'pose_subscribers', 2)]``."""
-    out = []
-    for entry in entries:
-        if not entry:
-            continue
-        parts = entry.split(':')
-        try:
-            if len(parts) != 3 or not parts[0] or not parts[1]:
-                raise ValueError
-            out.append((parts[0], parts[1], int(parts[2])))
-        except ValueError:
-            raise InvalidInputError(f'wait_reports entry {entry!r} must be "node:key:min" with an integer min') from None
-    return out
-
-
 def _range(lo: float, hi: float) -> list[FloatingPointRange]:
     return [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
 
@@ -103,6 +86,7 @@ class PlantSimulatorNode(Node):
     """The plant simulator node (module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('plant_simulator', **kwargs)
         d = self.declare_parameter
         ro = dict(read_only=True)
@@ -126,9 +110,9 @@ class PlantSimulatorNode(Node):
                                                        floating_point_range=_range(0.1, 3600.0), **ro))
         d('wait_subscribers', ['scales:1'], ParameterDescriptor(description='lockstep: "topic:count" subscribers to wait for', **ro))
         d('wait_publishers', ['fine/voltage_cmd:1'], ParameterDescriptor(description='lockstep: "topic:count" publishers to wait for', **ro))
-        d('wait_reports', [''], ParameterDescriptor(
-            description='lockstep: "node:key:min" values other nodes must report on /diagnostics first', **ro))
-        d('wait_for_experiment', False, ParameterDescriptor(description='lockstep: wait for the experiment schedule', **ro))
+        d('start_resend_s', 0.5, ParameterDescriptor(
+            description='lockstep: re-send sample 0 after this long without its answer (s)',
+            floating_point_range=_range(0.01, 60.0), **ro))
 
         gp = lambda name: self.get_parameter(name).value  # noqa: E731
         self.mode = str(gp('clock_mode'))
@@ -152,21 +136,18 @@ class PlantSimulatorNode(Node):
         self.start_timeout_s = float(gp('start_timeout_s'))
         self.wait_subscribers = parse_count_spec(list(gp('wait_subscribers')))
         self.wait_publishers = parse_count_spec(list(gp('wait_publishers')))
-        self.wait_for_experiment = bool(gp('wait_for_experiment'))
-        self.wait_reports = parse_report_spec(list(gp('wait_reports')))
-        self.reports: dict[str, dict[str, str]] = {}  # node name -> last reported values
+        self.start_resend_s = float(gp('start_resend_s'))
 
         self.done = False
         self.started = False
         self.k = 0                # index of the sample published last (lockstep: the one awaiting an answer)
-        self.answers = 0          # voltage messages received (lockstep pairing by count)
+        self.answers = 0          # voltage messages received
+        self.answered = False     # lockstep: the answer to sample k arrived (k advanced since)
+        self.resends = 0          # lockstep: sample 0 re-sent before its answer
         self.timeouts = 0
         self.late = 0
         self.invalid = 0
         self.holding = False
-        self.experiment_ready = False
-        self.experiment_commands: int | None = None   # schedule length the experiment reported
-        self.controller_commands = 0                   # pose_cmd messages the controller reported receiving
         self._sent_at = 0.0
         self._last_cmd_at: float | None = None
         self._t0 = time.monotonic()
@@ -174,7 +155,6 @@ class PlantSimulatorNode(Node):
         self._last_tick: float | None = None
         self._ticks_without_command = 0
         self.missed = 0
-        self._sent_mono = np.zeros(1 << 16)  # realtime: steady send time of sample k at [k % 65536]
         self._latency = diag.WindowStats(60000)
         self.missed_answers = 0               # realtime: ticks with no new command since the previous tick
         self._answers_at_tick = 0
@@ -184,9 +164,7 @@ class PlantSimulatorNode(Node):
         self._scales_pub = self.create_publisher(JointState, 'scales', CONTROL_PUB_QOS)
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS) if self.mode == 'lockstep' else None
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
-        self._cmd_sub = self.create_subscription(Float64MultiArray, 'fine/voltage_cmd', self._on_command, CONTROL_QOS)
-        if self.wait_for_experiment or self.wait_reports:
-            self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, DIAGNOSTICS_QOS)
+        self._cmd_sub = self.create_subscription(VoltageCommand, 'fine/voltage_cmd', self._on_command, CONTROL_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.mode == 'realtime':
             self.create_timer(self.dt_s, self._realtime_tick, clock=steady)
@@ -202,49 +180,40 @@ class PlantSimulatorNode(Node):
         readings = scales_from_pose(self.sim.output())
         self._scales_pub.publish(scales_msg(readings, t_ns))
 
-    def _on_command(self, msg: Float64MultiArray) -> None:
+    def _on_command(self, msg: VoltageCommand) -> None:
         now = time.monotonic()
-        index = self.answers
         self.answers += 1
         try:
-            volts = volts_from_msg(msg)
+            stamp_ns, volts = volts_from_msg(msg)
         except InvalidInputError as exc:
             self.invalid += 1
             self.get_logger().warning(f'command rejected, holding the last one: {exc}', throttle_duration_sec=1.0)
-            volts = None
+            return
         if self.mode == 'realtime':
-            if index < self.k:
-                self._latency.add(now - self._sent_mono[index % self._sent_mono.size])
-            if volts is not None:
-                self.command = volts
-                self._last_cmd_at = now
-                self._ticks_without_command = 0
-                if self.holding:
-                    self.holding = False
-                    self.get_logger().info('commands resumed')
+            self._latency.add((self.get_clock().now().nanoseconds - stamp_ns) * 1e-9)
+            self.command = volts
+            self._last_cmd_at = now
+            self._ticks_without_command = 0
+            if self.holding:
+                self.holding = False
+                self.get_logger().info('commands resumed')
             return
         if not self.started or self.done:
             return
-        if index < self.k:
-            self.late += 1
+        expected = self.k * self.dt_ns
+        if stamp_ns < expected:
+            self.late += 1      # the answer to an earlier sample (held already, or a repeat): not this one
             return
-        if volts is not None:
-            self.command = volts
+        if stamp_ns > expected:
+            self.invalid += 1
+            self.get_logger().warning(f'command stamped {stamp_ns} ns answers no sample yet (sample {self.k} is '
+                                      f'at {expected} ns); dropped', throttle_duration_sec=1.0)
+            return
+        self.command = volts
         self._last_cmd_at = now
         self.holding = False
+        self.answered = True
         self._advance_lockstep()
-
-    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
-        for st in msg.status:
-            values = {kv.key: kv.value for kv in st.values}
-            self.reports[st.name.rsplit('/', 1)[-1]] = values
-            if st.name.endswith('/experiment') and values.get('schedule_delivered') == 'true':
-                self.experiment_commands = int(values.get('commands', '0'))
-            elif st.name.endswith('/fine_controller'):
-                self.controller_commands = (int(values.get('pose_cmd_accepted', '0'))
-                                            + int(values.get('pose_cmd_rejected', '0')))
-        if self.experiment_commands is not None and self.controller_commands >= self.experiment_commands:
-            self.experiment_ready = True
 
     # -- realtime -------------------------------------------------------------------------------------------
     def _realtime_tick(self) -> None:
@@ -260,7 +229,6 @@ class PlantSimulatorNode(Node):
         if self.k >= 1 and self.answers == self._answers_at_tick:
             self.missed_answers += 1
         self._answers_at_tick = self.answers
-        self._sent_mono[self.k % self._sent_mono.size] = time.monotonic()
         self._publish_sample(self.get_clock().now().nanoseconds)
         ref = self._last_cmd_at if self._last_cmd_at is not None else self._t0
         if now - ref > self.command_timeout_s and not self.holding:
@@ -284,15 +252,6 @@ class PlantSimulatorNode(Node):
             have = (self._cmd_sub.get_publisher_count() if topic == 'fine/voltage_cmd' else self.count_publishers(topic))
             if have < n:
                 return False, f'{n} publisher(s) on {topic} (have {have})'
-        for node, key, n in self.wait_reports:
-            try:
-                have = int(float(self.reports.get(node, {}).get(key, '-1')))
-            except ValueError:
-                have = -1
-            if have < n:
-                return False, f'{node} to report {key} >= {n} (reported {have})'
-        if self.wait_for_experiment and not self.experiment_ready:
-            return False, 'the experiment schedule'
         return True, ''
 
     def _publish_lockstep_sample(self) -> None:
@@ -317,6 +276,18 @@ class PlantSimulatorNode(Node):
                                         f'(waiting for {waiting_for}); exiting')
                 self.exit_code = 3
                 self._finish()
+            return
+        if not self.answered:  # sample 0 not answered yet: the loop is not closed; re-send it, do not time out
+            if now - self._sent_at > self.start_resend_s:
+                if now - self._run_start > self.start_timeout_s:
+                    self.get_logger().error(f'lockstep: no answer to sample 0 within {self.start_timeout_s:g} s; '
+                                            'exiting')
+                    self.exit_code = 3
+                    self._finish()
+                    return
+                self.resends += 1
+                self.get_logger().info('no answer to sample 0 yet: sending it again')
+                self._publish_lockstep_sample()
             return
         if now - self._sent_at > self.command_timeout_s:
             self.timeouts += 1
@@ -365,6 +336,7 @@ class PlantSimulatorNode(Node):
             'commands_received': self.answers,
             'command_timeouts': self.timeouts,
             'late_commands': self.late,
+            'start_resends': self.resends,
             'invalid_commands': self.invalid,
             'missed_ticks': self.missed,
             'holding': str(self.holding).lower(),

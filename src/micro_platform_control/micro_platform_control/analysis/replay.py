@@ -1,10 +1,9 @@
 """Model validation: the recorded voltages through the plant model, compared with the recorded pose.
 
 Input: the voltage command in force at each pose sample, paired as identification does
-(:func:`~micro_platform_control.analysis.sysid.inputs_at_samples`): command j answers pose sample j when the
-bag has one command per sample (the graph's contract; log times of the header-less commands are receive times
-and scatter), else ``u_k = last fine/voltage_cmd with log time <= t_k`` (zero-order hold; ``voltage_bias`` on
-every leg before the first command). The plant model is
+(:func:`~micro_platform_control.analysis.pairing.inputs_at_samples`): the command stamped with the sample's
+time (older header-less bags: by sequence, else by log time; ``voltage_bias`` on every leg before the first
+command). The plant model is
 :class:`~micro_platform_control.simulation.PlantSimulator` (exact ZOH of eq. 8, non-idealities off) at the
 median pose sample period, started at rest.
 
@@ -27,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from micro_platform_control.analysis.pairing import held_inputs, inputs_at_samples
 from micro_platform_control.analysis.run import RunData
 from micro_platform_control.errors import BagError
 from micro_platform_control.plant import PlantParameters
@@ -56,16 +56,6 @@ class ReplayResult:
                 'pose_offset': [float(v) for v in self.offset]}
 
 
-def held_inputs(t_s: NDArray[np.float64], volts_t_s: NDArray[np.float64], volts: NDArray[np.float64], *,
-                voltage_bias: float) -> NDArray[np.float64]:
-    """Voltage in force at each time: the last command at or before it (ZOH), ``voltage_bias`` before any."""
-    idx = np.searchsorted(volts_t_s, t_s + 1e-9, side='right') - 1
-    u = np.full((t_s.size, 3), float(voltage_bias))
-    ok = idx >= 0
-    u[ok] = volts[idx[ok]]
-    return u
-
-
 def nrmse_fit_pct(y: NDArray[np.float64], y_hat: NDArray[np.float64]) -> NDArray[np.float64]:
     """Per-column fit % (module docstring); NaN for a column with no variation."""
     y = np.asarray(y, float).reshape(len(y), -1)
@@ -91,8 +81,6 @@ def replay_run(run: RunData, *, params: PlantParameters | None = None, voltage_b
         raise BagError(f'{run.bag}: only {run.pose_t_s.size} pose samples, need at least 10 to replay')
     dt = run.sample_period_s
     t = run.pose_t_s
-    from micro_platform_control.analysis.sysid import inputs_at_samples
-
     u, _, _ = inputs_at_samples(run, pairing='auto', bias_v=voltage_bias)
     sim = PlantSimulator(dt_s=dt, params=params if params is not None else PlantParameters(),
                          voltage_bias=voltage_bias)

@@ -1,7 +1,9 @@
 """One recorded run as plain arrays: pose, pose commands and voltages from a bag, in SI and seconds.
 
 Topics (SPEC section 3/6, full names under a namespace, default ``/platform``): ``pose_cmd`` and ``pose``
-(geometry_msgs/msg/PoseStamped), ``fine/voltage_cmd`` (std_msgs/msg/Float64MultiArray, [V1, V2, V3]).
+(geometry_msgs/msg/PoseStamped), ``fine/voltage_cmd`` (micro_platform_interfaces/msg/VoltageCommand, [V1, V2, V3]
+with the stamp of the sample it answers; bags of the earlier contract hold std_msgs/msg/Float64MultiArray
+there, without a header, and still load).
 
 Timing:
 
@@ -10,7 +12,11 @@ Timing:
   0, like the lockstep simulator's: its sample 0 is stamped 0);
 * command time of a pose_cmd: ``t_cmd = max(header.stamp, log time)`` (a command stamped ahead takes effect
   at its stamp; a hand-sent command with stamp 0 takes effect when it was logged);
-* voltage command time = MCAP log time (the message has no header).
+* pose samples that repeat a stamp already seen (a sample the lockstep simulator re-sent at start-up) are
+  the same sample: the first is kept;
+* voltage command time = ``header.stamp``, the stamp of the sample it answers (``volts_stamped`` is True),
+  repeats of a stamp dropped like the pose's; an old-format Float64MultiArray command has no header, so its
+  time is the MCAP log time (``volts_stamped`` False; sysid then pairs by sequence or log time).
 
 Times are returned in seconds relative to ``t0_ns``, the earliest pose or command time, so that a
 wall-clock epoch does not eat the float resolution.
@@ -29,8 +35,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from micro_platform_control.bag.decode import (decode_float64_multiarray, decode_pose_stamped,
-                                               PoseStampedArrays)
+from micro_platform_control.bag.decode import (VOLTAGE_COMMAND_TYPE, PoseStampedArrays, decode_float64_multiarray,
+                                               decode_pose_stamped, decode_voltage_command, normalise_type_name)
 from micro_platform_control.bag.reader import read_raw_bag
 from micro_platform_control.errors import BagError
 
@@ -68,9 +74,13 @@ class RunData:
     cmd : ndarray, shape (m, 3)
         Commanded (x, y, alpha).
     volts_t_s : ndarray, shape (k,)
-        Voltage command log times (s); empty when the topic is absent.
+        Voltage command times (s): the answered sample's stamp (``volts_stamped``), else the log time; empty
+        when the topic is absent.
     volts : ndarray, shape (k, 3)
         V1..V3 (V).
+    volts_stamped : bool
+        The commands carry the stamp of the sample they answer (VoltageCommand), so ``volts_t_s`` equals
+        the ``pose_t_s`` of that sample exactly.
     truncated : bool
         The bag was cut short (everything before the cut was read).
     warnings : list of str
@@ -89,6 +99,7 @@ class RunData:
     volts: NDArray[np.float64]
     truncated: bool = False
     warnings: list[str] = field(default_factory=list)
+    volts_stamped: bool = False
 
     @property
     def sample_period_s(self) -> float:
@@ -225,23 +236,32 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
 
     volts_ns = np.zeros(0, np.int64)
     volts = np.zeros((0, 3))
+    stamped = False
     if topics['volts'] in raw.topics:
         raw_v = raw.topics[topics['volts']]
-        varr = decode_float64_multiarray(raw_v, width=3)
-        dropped = raw_v.count - varr.values.shape[0]
-        if dropped:
-            warnings.append(f'{topics["volts"]}: skipped {dropped} message(s) that do not hold 3 values')
-        finite = np.all(np.isfinite(varr.values), axis=1)
+        if normalise_type_name(raw_v.msgtype) == VOLTAGE_COMMAND_TYPE:
+            stamped = True
+            carr = decode_voltage_command(raw_v)
+            v_ns, v_vals = carr.stamp_ns, carr.volts
+        else:  # a bag of the earlier contract: header-less Float64MultiArray, timed by log time
+            varr = decode_float64_multiarray(raw_v, width=3)
+            dropped = raw_v.count - varr.values.shape[0]
+            if dropped:
+                warnings.append(f'{topics["volts"]}: skipped {dropped} message(s) that do not hold 3 values')
+            v_ns, v_vals = varr.log_time_ns, varr.values
+        finite = np.all(np.isfinite(v_vals), axis=1)
         if not np.all(finite):
             warnings.append(f'{topics["volts"]}: skipped {int(np.sum(~finite))} non-finite message(s)')
-        order = np.argsort(varr.log_time_ns[finite], kind='stable')
-        volts_ns = varr.log_time_ns[finite][order]
-        volts = varr.values[finite][order]
+        order = np.argsort(v_ns[finite], kind='stable')
+        volts_ns = v_ns[finite][order]
+        volts = v_vals[finite][order]
+        if stamped:
+            volts_ns, volts = _first_of_each_stamp(volts_ns, volts)
     elif need_volts:  # pragma: no cover - handled by `missing` above
         raise BagError(f'{raw.path}: missing topic {topics["volts"]}')
 
     order = np.argsort(pose_ns, kind='stable')
-    pose_ns, pose = pose_ns[order], pose[order]
+    pose_ns, pose = _first_of_each_stamp(pose_ns[order], pose[order])
     t0 = int(min(pose_ns[0], cmd_ns[0] if cmd_ns.size else pose_ns[0]))
     if volts_ns.size and need_volts:
         t0 = min(t0, int(volts_ns[0]))
@@ -251,5 +271,15 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
 
     return RunData(bag=raw.label, path=raw.path, controller=controller, namespace=ns, t0_ns=t0,
                    pose_t_s=rel(pose_ns), pose=pose, cmd_t_s=rel(cmd_ns), cmd=cmd,
-                   volts_t_s=rel(volts_ns), volts=volts, truncated=raw.truncated, warnings=warnings)
+                   volts_t_s=rel(volts_ns), volts=volts, truncated=raw.truncated, warnings=warnings,
+                   volts_stamped=stamped)
+
+
+def _first_of_each_stamp(t_ns: NDArray[np.int64], values: NDArray[np.float64]) -> tuple[
+        NDArray[np.int64], NDArray[np.float64]]:
+    """Keep the first of the messages that share a time (sorted input): a re-sent sample is the same sample."""
+    if t_ns.size < 2:
+        return t_ns, values
+    keep = np.concatenate([[True], np.diff(t_ns) != 0])
+    return t_ns[keep], values[keep]
 

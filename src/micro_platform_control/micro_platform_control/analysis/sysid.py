@@ -2,18 +2,10 @@
 
 Procedure, from the bag alone (no run metadata, no plan):
 
-1. **Inputs at the pose samples** (:func:`inputs_at_samples`): ``u_k`` = the voltage command that answered
-   pose sample ``k`` and was held over ``[t_k, t_{k+1})``. The graph answers every pose sample with exactly
-   one ``fine/voltage_cmd`` (controller and sine-dwell experiment alike; the lockstep simulator pairs them
-   by count), so when the bag holds as many commands as pose samples the j-th command belongs to the j-th
-   sample (*sequence* pairing). The command's log time is not used then: it is the recorder's receive time
-   on its own clock (Float64MultiArray has no header), which in lockstep runs ahead of the sample time by
-   up to ~0.1 s while the recorder works through a backlog (and may lag it by a sample when ``/clock`` is
-   late), so a log-time ZOH smears and reorders the excitation (measured: wn 283 rad/s, zeta 1.12 and
-   spurious segments on a graph-recorded run of the nominal 223.05 rad/s / 0.9103 plant). With unequal
-   counts (a recording that missed messages) the log-time ZOH of
-   :func:`~micro_platform_control.analysis.replay.held_inputs` is the fallback, with a warning.
-   The bias is the median voltage.
+1. **Inputs at the pose samples** (:func:`~micro_platform_control.analysis.pairing.inputs_at_samples`):
+   ``u_k`` = the voltage command that answered pose sample ``k`` (the one stamped ``t_k``), held over
+   ``[t_k, t_{k+1})``; bags of the earlier header-less contract pair by sequence or log time (see that
+   module). The bias is the median voltage.
 2. **Segments**: samples where exactly one channel deviates from the bias by more than ``1e-6 V`` belong
    to an excitation of that channel; runs of such samples separated by at most 3 quiet samples (a sine
    sample that falls on a zero crossing) form one segment; the rest gaps of the plan separate segments.
@@ -48,7 +40,7 @@ import numpy as np
 import scipy.optimize
 from numpy.typing import NDArray
 
-from micro_platform_control.analysis.replay import held_inputs
+from micro_platform_control.analysis.pairing import PAIRINGS, inputs_at_samples
 from micro_platform_control.analysis.run import RunData
 from micro_platform_control.errors import BagError, InvalidInputError
 from micro_platform_control.experiments import AXES
@@ -56,9 +48,6 @@ from micro_platform_control.plant import PlantParameters
 
 __all__ = ['FoundSegment', 'SysidResult', 'PAIRINGS', 'find_dwell_segments', 'frequency_points', 'identify',
            'inputs_at_samples', 'normalised_response', 'sysid_run']
-
-#: How voltage commands are paired with pose samples (:func:`inputs_at_samples`).
-PAIRINGS = ('auto', 'sequence', 'log_time')
 
 _ACTIVE_TOL_V = 1e-6
 _MAX_QUIET_SAMPLES = 3
@@ -335,53 +324,11 @@ def identify(frequencies_hz: NDArray[np.float64], h: NDArray[np.complex128], *, 
                        rms_relative_residual=rel)
 
 
-def inputs_at_samples(run: RunData, *, pairing: str = 'auto', bias_v: float | None = None
-                      ) -> tuple[NDArray[np.float64], str, list[str]]:
-    """The voltages held over each pose sample (module docstring, step 1).
-
-    Parameters
-    ----------
-    run : RunData
-    pairing : {'auto', 'sequence', 'log_time'}, keyword-only
-        ``sequence``: command j answers pose sample j (needs equal counts); ``log_time``: the last command
-        logged at or before ``t_k``; ``auto``: sequence when the counts are equal, else log time.
-    bias_v : float, optional, keyword-only
-        Voltage before the first command (log-time pairing); default the median command.
-
-    Returns
-    -------
-    u : ndarray, shape (n, 3)
-    used : str
-        The pairing applied.
-    warnings : list of str
-
-    Raises
-    ------
-    InvalidInputError
-        Unknown ``pairing``, or ``sequence`` with unequal counts (both counts named).
-    """
-    if pairing not in PAIRINGS:
-        raise InvalidInputError(f'pairing must be one of {list(PAIRINGS)}, got {pairing!r}')
-    n_pose, n_volts = run.pose_t_s.size, run.volts_t_s.size
-    if pairing == 'sequence' and n_pose != n_volts:
-        raise InvalidInputError(f'{run.bag}: sequence pairing needs one voltage command per pose sample, the bag '
-                                f'has {n_volts} commands and {n_pose} pose samples; use pairing log_time')
-    if pairing in ('auto', 'sequence') and n_pose == n_volts:
-        return np.array(run.volts, dtype=float), 'sequence', []
-    warnings = []
-    if pairing == 'auto':
-        warnings.append(f'{run.bag}: {n_volts} voltage commands for {n_pose} pose samples (messages missing), '
-                        'so commands are placed by their log time (receive time of the recorder), which can '
-                        'misplace them by many samples in a lockstep run')
-    bias = float(np.median(run.volts)) if bias_v is None else float(bias_v)
-    return held_inputs(run.pose_t_s, run.volts_t_s, run.volts, voltage_bias=bias), 'log_time', warnings
-
-
 def sysid_run(run: RunData, *, discard_s: float = 0.04, max_delay_samples: int = 3,
               bias_v: float | None = None, pairing: str = 'auto') -> SysidResult:
     """The whole procedure on a recorded run (needs ``pose`` and ``fine/voltage_cmd``).
 
-    ``pairing`` of commands to samples: see :func:`inputs_at_samples`; the one used and any warning are in
+    ``pairing`` of commands to samples: see :func:`~micro_platform_control.analysis.pairing.inputs_at_samples`; the one used and any warning are in
     ``result.pairing`` / ``result.warnings``.
     """
     if run.volts_t_s.size == 0:

@@ -8,6 +8,8 @@ the byte after the header**. Strings are a uint32 length (including the terminat
 
     int32 stamp.sec | uint32 stamp.nanosec | uint32 n | frame_id[n] | pad to 8 | float64 x 7
 
+``micro_platform_interfaces/msg/VoltageCommand`` has the same header and then ``float64 x 3`` (the volts).
+
 The frame_id length varies, so the float block starts at ``align8(12 + n)``: it is computed per message
 from the length field, with numpy. Messages are grouped by (payload length, endianness) so that each
 group is one rectangular ``(count, length)`` byte matrix.
@@ -32,8 +34,13 @@ from numpy.typing import NDArray
 from micro_platform_control.bag.reader import RawTopic
 from micro_platform_control.errors import BagError
 
-__all__ = ['PoseStampedArrays', 'Float64MultiArrayArrays', 'decode_pose_stamped', 'decode_float64_multiarray',
-           'normalise_type_name']
+__all__ = ['PoseStampedArrays', 'Float64MultiArrayArrays', 'VoltageCommandArrays', 'decode_pose_stamped',
+           'decode_float64_multiarray', 'decode_voltage_command', 'normalise_type_name', 'VOLTAGE_COMMAND_TYPE',
+           'FLOAT64_MULTIARRAY_TYPE']
+
+#: The stamped voltage command of the current contract, and the header-less array of older bags.
+VOLTAGE_COMMAND_TYPE = 'micro_platform_interfaces/msg/VoltageCommand'
+FLOAT64_MULTIARRAY_TYPE = 'std_msgs/msg/Float64MultiArray'
 
 _HEADER = 4  # encapsulation header bytes
 
@@ -82,6 +89,23 @@ class Float64MultiArrayArrays:
     values: NDArray[np.float64]
 
 
+@dataclass(frozen=True)
+class VoltageCommandArrays:
+    """Decoded VoltageCommand messages (in the order of the topic's messages).
+
+    Attributes
+    ----------
+    stamp_ns : ndarray of int64
+        header.stamp as ns: the stamp of the sample each command answers.
+    log_time_ns : ndarray of int64
+    volts : ndarray, shape (n, 3)
+    """
+
+    stamp_ns: NDArray[np.int64]
+    log_time_ns: NDArray[np.int64]
+    volts: NDArray[np.float64]
+
+
 def _check_type(raw: RawTopic, expected: str) -> None:
     if normalise_type_name(raw.msgtype) != expected:
         raise BagError(f'topic {raw.topic} has type {raw.msgtype or "(no schema)"}, expected {expected}')
@@ -122,18 +146,12 @@ def _field(matrix: NDArray[np.uint8], offsets: NDArray[np.int64], dtype: str, co
     return np.ascontiguousarray(matrix[rows, cols]).view(dtype).reshape(matrix.shape[0], count)
 
 
-def decode_pose_stamped(raw: RawTopic) -> PoseStampedArrays:
-    """Decode every ``geometry_msgs/msg/PoseStamped`` of a topic, vectorised (layout: module docstring).
-
-    Raises
-    ------
-    BagError
-        Wrong type or encoding on the topic, or a payload that does not fit the layout.
-    """
-    _check_type(raw, 'geometry_msgs/msg/PoseStamped')
+def _decode_header_floats(raw: RawTopic, type_name: str, count: int) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Stamps (ns) and the ``count`` float64 after a std_msgs/Header of every message (module docstring)."""
+    _check_type(raw, type_name)
     n = raw.count
     stamp = np.zeros(n, np.int64)
-    values = np.zeros((n, 7))
+    values = np.zeros((n, count))
     for idx, matrix, end in _groups(raw):
         rows = matrix.shape[0]
         zero = np.zeros(rows, np.int64)
@@ -142,14 +160,38 @@ def decode_pose_stamped(raw: RawTopic) -> PoseStampedArrays:
         name_len = _field(matrix, zero + _HEADER + 8, f'{end}u4')[:, 0].astype(np.int64)
         body = 12 + name_len
         float_at = _HEADER + (body + 7) // 8 * 8
-        if np.any(float_at + 56 > matrix.shape[1]):
-            k = int(idx[np.flatnonzero(float_at + 56 > matrix.shape[1])[0]])
-            raise BagError(f'topic {raw.topic}: message {k} is too short for a PoseStamped '
+        if np.any(float_at + 8 * count > matrix.shape[1]):
+            k = int(idx[np.flatnonzero(float_at + 8 * count > matrix.shape[1])[0]])
+            raise BagError(f'topic {raw.topic}: message {k} is too short for a {type_name.rsplit("/", 1)[-1]} '
                            f'({int(raw.lengths[k])} bytes)')
         stamp[idx] = sec * 1_000_000_000 + nsec
-        values[idx] = _field(matrix, float_at, f'{end}f8', 7).astype(float)
+        values[idx] = _field(matrix, float_at, f'{end}f8', count).astype(float)
+    return stamp, values
+
+
+def decode_pose_stamped(raw: RawTopic) -> PoseStampedArrays:
+    """Decode every ``geometry_msgs/msg/PoseStamped`` of a topic, vectorised (layout: module docstring).
+
+    Raises
+    ------
+    BagError
+        Wrong type or encoding on the topic, or a payload that does not fit the layout.
+    """
+    stamp, values = _decode_header_floats(raw, 'geometry_msgs/msg/PoseStamped', 7)
     return PoseStampedArrays(stamp_ns=stamp, log_time_ns=raw.log_time_ns.copy(), position=values[:, :3],
                              orientation=values[:, 3:])
+
+
+def decode_voltage_command(raw: RawTopic) -> VoltageCommandArrays:
+    """Decode every ``micro_platform_interfaces/msg/VoltageCommand`` of a topic (layout: module docstring).
+
+    Raises
+    ------
+    BagError
+        Wrong type or encoding on the topic, or a payload that does not fit the layout.
+    """
+    stamp, values = _decode_header_floats(raw, VOLTAGE_COMMAND_TYPE, 3)
+    return VoltageCommandArrays(stamp_ns=stamp, log_time_ns=raw.log_time_ns.copy(), volts=values)
 
 
 def _decode_multiarray_one(payload: bytes, topic: str, index: int) -> NDArray[np.float64]:
@@ -193,7 +235,7 @@ def decode_float64_multiarray(raw: RawTopic, *, width: int) -> Float64MultiArray
     BagError
         Wrong type or encoding, or a payload that does not fit the layout.
     """
-    _check_type(raw, 'std_msgs/msg/Float64MultiArray')
+    _check_type(raw, FLOAT64_MULTIARRAY_TYPE)
     n = raw.count
     values = np.full((n, width), np.nan)
     ok = np.zeros(n, bool)

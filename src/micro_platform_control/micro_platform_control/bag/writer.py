@@ -75,9 +75,14 @@ class _TypeInfo:
 
 
 def _typestore() -> Any:
+    """The Jazzy type store plus the project's own messages (:mod:`.project_types`)."""
     from rosbags.typesys import Stores, get_typestore  # deferred: only the writer needs it
 
-    return get_typestore(Stores.ROS2_JAZZY)
+    from micro_platform_control.bag.project_types import register_project_types
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    register_project_types(store)
+    return store
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """``micro-platform run``: the whole simulated node graph as separate rclpy processes, recorded to a bag.
 
 Starts plant_simulator (lockstep by default), kinematics, fine_controller, experiment and recorder with
-:mod:`micro_platform_sim.graph` on a private ROS domain (a free ROS_DOMAIN_ID unless ``$ROS_DOMAIN_ID`` is set)
+:mod:`micro_platform_bringup.graph` on a private ROS domain (a free ROS_DOMAIN_ID unless ``$ROS_DOMAIN_ID`` is set)
 with localhost discovery, shows the simulated time as it advances, stops every node cleanly (SIGINT, then
 SIGTERM/SIGKILL after a timeout) and leaves the bag directory ``--out``.
 """
@@ -39,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     names = sorted(LAW_REGISTRY)
     parser.add_argument('--controller', choices=names + [f'{n}_tuned' for n in names], default='hinf',
-                        metavar='LAW', help='control law: pid, h2, hinf (the paper), fast, robust (issue 7), h2_mimo, '
+                        metavar='LAW', help='control law: pid, h2, hinf (the paper), fast, robust (10 kHz), h2_mimo, '
                                             'hinf_mimo, or <law>_tuned from --gains-file (default hinf)')
     parser.add_argument('--gains-file', default='', metavar='YAML',
                         help='gains file of micro-platform autotune; its laws are offered as <law>_tuned')
@@ -115,8 +115,8 @@ def run(args: argparse.Namespace) -> int:
     """Run the graph; 0 when the simulator finished and the bag was written."""
     import os
 
-    from micro_platform_sim.experiment import schedule_for
-    from micro_platform_sim.graph import Graph, GraphError, sim_graph
+    from micro_platform_bringup.graph import Graph, GraphError, design_options_for, sim_graph
+    from micro_platform_control.experiments import schedule_for
 
     out: Path = args.out
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
@@ -124,12 +124,13 @@ def run(args: argparse.Namespace) -> int:
     if not (args.rate_hz > 0 and args.rate_hz <= 20000):
         raise InvalidInputError(f'--rate-hz must be in (0, 20000], got {args.rate_hz}')
     schedule = schedule_for(args.experiment, args.experiment_file)
-    design_options = _design_options(args.design_options, args.clock)
     specs = sim_graph(controller=args.controller, out=out.resolve(), clock_mode=args.clock,
                       experiment=args.experiment, experiment_file=args.experiment_file, rate_hz=args.rate_hz,
-                      seed=args.seed, extra_params={'plant_simulator': {'duration_s': schedule.duration_s},
-                                                    'fine_controller': {'design_options': design_options,
-                                                                        'gains_file': _gains_path(args.gains_file)}})
+                      seed=args.seed,
+                      design_options=design_options_for(args.design_options, clock_mode=args.clock,
+                                                        what='--design-options'),
+                      extra_params={'plant_simulator': {'duration_s': schedule.duration_s},
+                                    'fine_controller': {'gains_file': _gains_path(args.gains_file)}})
     graph = Graph(specs, log_dir=out.resolve().parent / f'.{out.name}.logs')
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     print(f'run: {args.controller}, {schedule.name} ({schedule.duration_s:g} s simulated, {args.clock}), '
@@ -202,23 +203,6 @@ def _gains_path(text: str) -> str:
     if not path.is_file():
         raise InvalidInputError(f'--gains-file {text}: no such file (write one with micro-platform autotune)')
     return str(path)
-
-
-def _design_options(text: str, clock: str) -> str:
-    """The fine controller's design_options JSON: the user's, plus the clock mode's computation delay.
-
-    In lockstep the controller's answer to sample k is applied at k (no delay); in real time at k + 1 or later.
-    """
-    import json
-
-    try:
-        options = json.loads(text) if text else {}
-    except json.JSONDecodeError as exc:
-        raise InvalidInputError(f'--design-options is not JSON ({exc.msg}); e.g. \'{{"tau_c_s": 0.002}}\'') from None
-    if not isinstance(options, dict):
-        raise InvalidInputError('--design-options must be a JSON object, e.g. \'{"tau_c_s": 0.002}\'')
-    options.setdefault('ff_delay_samples', 0 if clock == 'lockstep' else 1)
-    return json.dumps(options)
 
 
 def _bag_counts(out: Path) -> dict[str, int]:

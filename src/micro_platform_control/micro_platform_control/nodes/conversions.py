@@ -3,8 +3,9 @@
 Conventions (SI): a 3-DOF pose ``(x, y, alpha)`` (m, m, rad) maps to ``geometry_msgs/Pose`` as position
 ``(x, y, 0)`` and the rotation alpha about the x axis, quaternion ``(sin(alpha/2), 0, 0, cos(alpha/2))``.
 Scale readings travel in ``sensor_msgs/JointState`` (names ``scale_1..3``, position in m), voltage commands in
-``std_msgs/Float64MultiArray`` (``data = [V1, V2, V3]``, absolute volts). Times are ``builtin_interfaces/Time``
-on the graph clock; :func:`stamp_to_ns` / :func:`ns_to_stamp` convert exactly (integer nanoseconds).
+``micro_platform_interfaces/VoltageCommand`` (``volts = [V1, V2, V3]``, absolute volts; ``header.stamp`` = the
+stamp of the scales sample the command answers). Times are ``builtin_interfaces/Time`` on the graph clock;
+:func:`stamp_to_ns` / :func:`ns_to_stamp` convert exactly (integer nanoseconds).
 """
 
 from __future__ import annotations
@@ -17,12 +18,13 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose, PoseStamped
 from numpy.typing import NDArray
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from micro_platform_interfaces.msg import VoltageCommand
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 
 from micro_platform_control.errors import InvalidInputError
 
 __all__ = [
+    'NAMESPACE',
     'FRAME_BASE',
     'SCALE_NAMES',
     'CONTROL_QOS',
@@ -42,13 +44,15 @@ __all__ = [
     'volts_from_msg',
 ]
 
+#: Default namespace of every node (SPEC section 3); ``-r __ns:=...`` overrides it.
+NAMESPACE = '/platform'
 #: Fixed frame of every pose (SPEC section 2).
 FRAME_BASE = 'platform_base'
 #: JointState names of the three linear scales.
 SCALE_NAMES: tuple[str, str, str] = ('scale_1', 'scale_2', 'scale_3')
 
-#: Control topics (scales, pose, fine/voltage_cmd), subscribers: every sample matters (lockstep pairs them by
-#: count), reliable; a small keep-last depth bounds the reader's queue so a slow loop sees fresh data, not a
+#: Control topics (scales, pose, fine/voltage_cmd), subscribers: every sample matters (a lockstep run waits for
+#: the answer to each sample, named by its stamp), reliable; a small keep-last depth bounds the reader's queue so a slow loop sees fresh data, not a
 #: backlog.
 CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
@@ -62,8 +66,8 @@ CONTROL_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: pose_cmd subscribers (fine_controller, recorder): reliable + volatile, which matches transient_local *and*
-#: volatile publishers (a hand-sent ``ros2 topic pub`` of any durability). The experiment waits until they are
-#: matched and have acknowledged the schedule, so they need no history.
+#: volatile publishers (a hand-sent ``ros2 topic pub`` of any durability). The experiment publishes its schedule
+#: once the nodes it needs are matched (by name, whatever else listens), so they need no history.
 COMMAND_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                              reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 #: /diagnostics: reliable, volatile, like diagnostic_updater (depth 10 so bursts from several nodes survive).
@@ -161,13 +165,20 @@ def scales_from_msg(msg: JointState) -> NDArray[np.float64]:
     return _finite3([msg.position[i] for i in idx], 'scales.position', SCALE_NAMES)
 
 
-def voltage_msg(volts: Sequence[float]) -> Float64MultiArray:
-    """[V1, V2, V3] (absolute volts) -> ``Float64MultiArray``."""
-    msg = Float64MultiArray()
-    msg.data = [float(v) for v in volts]
+def voltage_msg(volts: Sequence[float], stamp_ns: int) -> VoltageCommand:
+    """[V1, V2, V3] (absolute volts) answering the sample stamped ``stamp_ns`` -> ``VoltageCommand``."""
+    msg = VoltageCommand()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.volts = [float(v) for v in volts]
     return msg
 
 
-def volts_from_msg(msg: Float64MultiArray) -> NDArray[np.float64]:
-    """``Float64MultiArray`` -> [V1, V2, V3]; raises InvalidInputError on a wrong size or a non-finite value."""
-    return _finite3(list(msg.data), 'fine/voltage_cmd.data', ('V1', 'V2', 'V3'))
+def volts_from_msg(msg: VoltageCommand) -> tuple[int, NDArray[np.float64]]:
+    """``VoltageCommand`` -> (stamp of the answered sample in ns, [V1, V2, V3]).
+
+    Raises
+    ------
+    InvalidInputError
+        A non-finite value (the field is named).
+    """
+    return stamp_to_ns(msg.header.stamp), _finite3(list(msg.volts), 'fine/voltage_cmd.volts', ('V1', 'V2', 'V3'))

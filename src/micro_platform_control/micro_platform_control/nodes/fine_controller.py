@@ -4,9 +4,15 @@ Wiring only; the control law is :class:`~micro_platform_control.control.runtime.
 laws of :func:`~micro_platform_control.control.laws.design_laws`.
 
 * ``pose`` (PoseStamped, the measurement) triggers one step: the reference in force at the sample's stamp,
-  then ``ctl.step(reference, measurement)``, published at once on ``fine/voltage_cmd``. Exactly one command
-  answers each pose sample (the lockstep simulator pairs them by count), also when the sample is invalid:
-  a non-finite pose is answered with ``ctl.hold()`` (last applied volts, no integration) and counted.
+  then ``ctl.step(reference, measurement)``, published at once on ``fine/voltage_cmd`` (VoltageCommand whose
+  ``header.stamp`` is the sample's stamp, so the receiver knows which sample it answers). Exactly one command
+  answers each pose sample, also when the sample is invalid: a non-finite pose is answered with ``ctl.hold()``
+  (last applied volts, no integration) and counted. A sample whose stamp is not newer than the last one
+  answered (a re-sent sample) is answered again with the same volts and the law does not step (counted).
+* Start gate ``start_after_commands`` (default 0): the node creates its ``fine/voltage_cmd`` publisher, and so
+  answers samples, only once it holds that many pose commands (accepted or rejected). The launcher sets it to
+  the schedule's length in lockstep: the simulator starts when it sees that publisher, so the run starts with
+  the schedule in place whoever else listens on ``pose_cmd``.
 * ``pose_cmd`` (PoseStamped, absolute target) goes into a queue ordered by stamp; a command applies from the
   first pose sample whose stamp is >= its ``header.stamp`` (one stamped in the past, e.g. 0, applies at the
   next sample). Non-finite fields, a foreign frame and targets outside the fine stroke
@@ -41,11 +47,11 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from std_msgs.msg import Float64MultiArray
+from micro_platform_interfaces.msg import VoltageCommand
 
 from micro_platform_control.control.gains_file import load_laws
 from micro_platform_control.control.laws import design_laws
@@ -54,7 +60,8 @@ from micro_platform_control.control.runtime import DiscreteLaw, RuntimeControlle
 from micro_platform_control.errors import ControllerError, InvalidInputError
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
-    COMMAND_SUB_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, pose_from_msg, stamp_to_ns, voltage_msg)
+    COMMAND_SUB_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, NAMESPACE, pose_from_msg,
+    stamp_to_ns, voltage_msg)
 from micro_platform_control.nodes.runner import run_node
 from micro_platform_control.nodes.stroke import FineStroke
 
@@ -84,6 +91,7 @@ class FineController(Node):
     """The fine-stage controller node (module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('fine_controller', **kwargs)
         self._declare_parameters()
         gp = self.get_parameter
@@ -125,20 +133,23 @@ class FineController(Node):
         self._cmd_accepted = 0
         self._cmd_rejected = 0
         self._switches = 0
+        self._repeated = 0
+        self._last_stamp_ns: int | None = None
+        self._last_volts: np.ndarray | None = None
+        self._start_after = int(gp('start_after_commands').value)
         self._last_problem = ''
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         # pose_cmd first: a command already in the reader is taken before a pose sample of the same wait
         self.create_subscription(PoseStamped, 'pose_cmd', self._on_pose_cmd, COMMAND_SUB_QOS)
         self._pose_sub = self.create_subscription(PoseStamped, 'pose', self._on_pose, CONTROL_QOS)
-        self._pub = self.create_publisher(Float64MultiArray, 'fine/voltage_cmd', CONTROL_PUB_QOS)
+        self._pub: Any = None  # created by _open_gate once the start gate is open
+        self._open_gate()
         self._diag_pub = self.create_publisher(diag.DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._stale_timer = self.create_timer(self._stale_timeout_s() / 4.0, self._check_stale, clock=steady)
         self._diag_timer = self.create_timer(float(gp('diagnostics_period_s').value), self._publish_diagnostics,
                                              clock=steady)
-        # until the first sample: report often (the lockstep simulator waits for the matched counts)
-        self.create_timer(0.1, lambda: self._samples or self._publish_diagnostics(), clock=steady)
         self.get_logger().info(f'fine_controller: law {active} at {self._rate_hz:g} Hz, '
                                f'{vmin:g}..{vmax:g} V around {vbias:g} V')
 
@@ -159,6 +170,10 @@ class FineController(Node):
             'diagnostics_period_s': _float_param(1.0, 0.05, 60.0, 'period of /diagnostics (s)', read_only=True),
         }.items():
             self.declare_parameter(name, value, desc)
+        self.declare_parameter('start_after_commands', 0, ParameterDescriptor(
+            description='start gate: answer pose samples only once this many pose_cmd arrived (the launcher '
+                        'sets the schedule length in lockstep); 0 = at once', read_only=True,
+            integer_range=[IntegerRange(from_value=0, to_value=100000, step=1)]))
         self.declare_parameter('gains_file', '', ParameterDescriptor(
             description='gains file of micro-platform autotune; its laws are added as <name>_tuned; read-only',
             read_only=True))
@@ -207,16 +222,32 @@ class FineController(Node):
             self._cmd_rejected += 1
             self._last_problem = f'pose_cmd rejected: {exc}'
             self.get_logger().warning(f'pose_cmd rejected: {exc}')
+            self._open_gate()
             self._publish_diagnostics()
             return
         key = (stamp_to_ns(msg.header.stamp), self._arrivals)
         self._arrivals += 1
         bisect.insort(self._queue, (key[0], key[1], pose), key=lambda item: (item[0], item[1]))
         self._cmd_accepted += 1
-        self._publish_diagnostics()  # reported at once: the lockstep simulator waits for the schedule
+        self._open_gate()
+        self._publish_diagnostics()
+
+    def _open_gate(self) -> None:
+        """Create the voltage publisher once ``start_after_commands`` pose commands arrived (module docstring)."""
+        if self._pub is None and self._cmd_accepted + self._cmd_rejected >= self._start_after:
+            self._pub = self.create_publisher(VoltageCommand, 'fine/voltage_cmd', CONTROL_PUB_QOS)
+            if self._start_after:
+                self.get_logger().info(f'start gate open: {self._start_after} pose commands held')
 
     # -- the loop -------------------------------------------------------------------------------------------
     def _on_pose(self, msg: PoseStamped) -> None:
+        if self._pub is None:  # start gate closed: the simulator has not started (it waits for the publisher)
+            return
+        t_ns = stamp_to_ns(msg.header.stamp)
+        if self._last_stamp_ns is not None and t_ns <= self._last_stamp_ns and self._last_volts is not None:
+            self._repeated += 1  # a re-sent (or out-of-order) sample: the same answer, the law does not step
+            self._pub.publish(voltage_msg(self._last_volts, t_ns))
+            return
         arrival = time.monotonic()
         if self._last_arrival is not None:
             self._period.add(arrival - self._last_arrival)
@@ -225,7 +256,6 @@ class FineController(Node):
             self._stale = False
             self.get_logger().info('pose samples resumed')
         self._samples += 1
-        t_ns = stamp_to_ns(msg.header.stamp)
         while self._queue and self._queue[0][0] <= t_ns:
             self._reference = self._queue.pop(0)[2]
         try:
@@ -239,7 +269,8 @@ class FineController(Node):
             volts = self._ctl.hold()
         else:
             volts = self._ctl.step(self._reference, measurement)
-        self._pub.publish(voltage_msg(volts))
+        self._pub.publish(voltage_msg(volts, t_ns))
+        self._last_stamp_ns, self._last_volts = t_ns, np.array(volts, dtype=float)
         self._published += 1
         now_ns = self.get_clock().now().nanoseconds
         self._latency.add((now_ns - t_ns) * 1e-9)
@@ -277,7 +308,9 @@ class FineController(Node):
             'pose_cmd_queued': len(self._queue),
             'law_switches': self._switches,
             'pose_publishers': self._pose_sub.get_publisher_count(),
-            'voltage_subscribers': self._pub.get_subscription_count(),
+            'voltage_subscribers': self._pub.get_subscription_count() if self._pub is not None else 0,
+            'repeated_samples': self._repeated,
+            'start_gate_open': str(self._pub is not None).lower(),
             'stale': str(self._stale).lower(),
             'last_output_v': json.dumps([float(v) for v in self._ctl.last_output]),
         }

@@ -27,7 +27,8 @@ from micro_platform_control import kinematics as kin
 from micro_platform_control.errors import InvalidInputError, KinematicsError
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
-    CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, pose_from_msg, pose_to_msg, scales_from_msg)
+    CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, NAMESPACE, pose_from_msg, pose_to_msg,
+    scales_from_msg)
 from micro_platform_control.nodes.runner import run_node
 
 try:  # the rosidl package is optional at run time (module docstring)
@@ -44,6 +45,7 @@ class KinematicsNode(Node):
     """The kinematics node (module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('kinematics', **kwargs)
         self._geometry = kin.Geometry()
         self._scales = kin.ScaleGeometry()

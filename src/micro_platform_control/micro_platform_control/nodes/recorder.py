@@ -31,6 +31,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 import micro_platform_control
 from micro_platform_control.bag.writer import BagWriter, qos_profile_dict
 from micro_platform_control.errors import InvalidInputError
+from micro_platform_control.nodes.conversions import NAMESPACE
 from micro_platform_control.nodes.runner import run_node
 
 __all__ = ['Recorder', 'main', 'DEFAULT_TOPICS', 'CONTRACT_TYPES']
@@ -42,7 +43,7 @@ CONTRACT_TYPES = {
     'pose_cmd': 'geometry_msgs/msg/PoseStamped',
     'pose': 'geometry_msgs/msg/PoseStamped',
     'scales': 'sensor_msgs/msg/JointState',
-    'fine/voltage_cmd': 'std_msgs/msg/Float64MultiArray',
+    'fine/voltage_cmd': 'micro_platform_interfaces/msg/VoltageCommand',
     '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
     '/clock': 'rosgraph_msgs/msg/Clock',
 }
@@ -81,6 +82,7 @@ class Recorder(Node):
     """The recorder node (module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('recorder', **kwargs)
         self.declare_parameter('out', '', ParameterDescriptor(description='bag directory to create', read_only=True))
         self.declare_parameter('topics', DEFAULT_TOPICS, ParameterDescriptor(

@@ -1,8 +1,8 @@
-# fine_controller parameters (SPEC section 4). Used by micro-platform run, sim_steps.launch.py and hw.launch.py.
+# fine_controller parameters. Used by micro-platform run, sim.launch.py and hw.launch.py.
 # SI units. Read-only after start except controller (switchable at run time, bumpless) and stale_timeout_s.
 /platform/fine_controller:
   ros__parameters:
-    controller: hinf            # pid | h2 | hinf (paper), fast | robust (issue 7), h2_mimo | hinf_mimo
+    controller: hinf            # pid | h2 | hinf (paper), fast | robust (10 kHz), h2_mimo | hinf_mimo
     rate_hz: 1000.0             # loop rate the laws are discretised for (Hz), 1..20000
     voltage_min: 0.0            # amplifier range (V), 0..10
     voltage_max: 10.0

@@ -10,8 +10,8 @@ Stopping (:meth:`Graph.stop`): SIGINT to every node (the recorder last, so it re
 SIGTERM after ``timeout_s`` and SIGKILL after another ``timeout_s``; every process is waited for, so none is
 left behind. Only the launcher's own children are signalled, by pid.
 
-The standard simulator graph (:func:`sim_graph`) uses the parameter files in ``config/`` that the launch files
-for a real Jazzy install use too (``sim_steps.launch.py``), plus per-run overrides.
+The standard simulator graph (:func:`sim_graph`) uses the parameter files in this package's ``config/`` that
+the launch files for a real Jazzy install use too (``sim.launch.py``), plus per-run overrides.
 """
 
 from __future__ import annotations
@@ -33,7 +33,8 @@ from typing import Any, Iterator, Mapping, Sequence
 
 import yaml
 
-from micro_platform_control.errors import MicroPlatformError
+from micro_platform_control.errors import InvalidInputError, MicroPlatformError
+from micro_platform_control.nodes.conversions import NAMESPACE
 
 __all__ = [
     'NAMESPACE',
@@ -43,11 +44,8 @@ __all__ = [
     'free_domain_id',
     'config_file',
     'sim_graph',
+    'design_options_for',
 ]
-
-#: Namespace of every node of the graph (SPEC section 3).
-NAMESPACE = '/platform'
-
 
 class GraphError(MicroPlatformError, RuntimeError):
     """A node of the graph failed to start, died, or the graph did not finish in time."""
@@ -124,14 +122,13 @@ def free_domain_id(candidates: Sequence[int] = tuple(range(200, 233)), *, lock_d
                      f'set ROS_DOMAIN_ID yourself')
 
 
-def config_file(package: str, name: str) -> Path:
-    """``config/<name>`` of ``package``: from the ament index / install prefix if there, else the source tree."""
+def config_file(name: str, *, package: str = 'micro_platform_bringup') -> Path:
+    """``config/<name>`` of ``package``: from the source tree when running from it, else the install prefix."""
     candidates = []
     for prefix in [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p] + [sys.prefix]:
         candidates.append(Path(prefix) / 'share' / package / 'config' / name)
     here = Path(__file__).resolve()
     candidates.append(here.parents[2] / package / 'config' / name)  # src/<package>/config in the source tree
-    candidates.append(here.parents[1] / 'config' / name)
     source = here.parents[2] / package / 'config' / name
     if source.is_file():  # prefer the source tree when running from it (tests, development)
         return source
@@ -298,20 +295,45 @@ class Graph:
         return False
 
 
+def design_options_for(text: str, *, clock_mode: str, what: str = 'design_options') -> str:
+    """The fine controller's ``design_options`` JSON: the user's, plus the clock mode's computation delay.
+
+    In lockstep the controller's answer to sample k is applied at k (no delay); in real time at k + 1 or later,
+    so ``ff_delay_samples`` defaults to 0 or 1. ``micro-platform run`` and ``sim.launch.py`` both use this, so
+    they design the same laws.
+
+    Raises
+    ------
+    InvalidInputError
+        ``text`` is not a JSON object (the message names ``what`` and shows an example).
+    """
+    try:
+        options = json.loads(text) if text.strip() else {}
+    except json.JSONDecodeError as exc:
+        raise InvalidInputError(f'{what} is not JSON ({exc.msg}); e.g. \'{{"tau_c_s": 0.002}}\'') from None
+    if not isinstance(options, dict):
+        raise InvalidInputError(f'{what} must be a JSON object, e.g. \'{{"tau_c_s": 0.002}}\'')
+    options.setdefault('ff_delay_samples', 0 if clock_mode == 'lockstep' else 1)
+    return json.dumps(options)
+
+
 def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_mode: str = 'lockstep',
               experiment: str = 'steps', experiment_file: str = '', duration_s: float | None = None,
-              rate_hz: float = 1000.0, seed: int = 0, extra_params: Mapping[str, Mapping[str, Any]] | None = None,
+              rate_hz: float = 1000.0, seed: int = 0, design_options: str = '',
+              extra_params: Mapping[str, Mapping[str, Any]] | None = None,
               include: Sequence[str] = ('plant_simulator', 'kinematics', 'fine_controller', 'experiment', 'recorder'),
               ) -> list[NodeSpec]:
-    """The simulator graph of ``micro-platform run`` (and ``sim_steps.launch.py``) as NodeSpecs.
+    """The simulator graph of ``micro-platform run`` (and ``sim.launch.py``) as NodeSpecs.
 
-    In lockstep the simulator waits until every link of the loop is matched: its ``scales`` writer to
-    kinematics and the recorder, kinematics' ``pose`` writer to the controller and the recorder, the
-    controller's ``fine/voltage_cmd`` writer to the simulator and the recorder (as the nodes report them on
-    ``/diagnostics``), and the experiment's schedule received by the controller; it runs for the
-    schedule's duration (``duration_s`` overrides) and exits.
+    Start-up is ordered by events (docs/architecture.md): the experiment publishes its schedule once the
+    controller's and the recorder's ``pose_cmd`` readers are matched; in lockstep the controller opens its
+    voltage publisher once it holds the whole schedule (``start_after_commands``), and the simulator sends
+    sample 0 once its ``scales`` writer is matched by kinematics and the recorder and its ``fine/voltage_cmd``
+    reader by the controller (or the sine-dwell experiment). It runs for the schedule's duration
+    (``duration_s`` overrides) and exits. ``design_options`` (JSON object text) goes to the controller with
+    the clock mode's computation delay added (:func:`design_options_for`).
     """
-    from micro_platform_sim.experiment import schedule_for
+    from micro_platform_control.experiments import schedule_for
 
     schedule = schedule_for(experiment, experiment_file)
     duration = float(duration_s) if duration_s is not None else schedule.duration_s
@@ -322,30 +344,29 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
     rec = 1 if 'recorder' in include else 0
     has = {n: (n in include) for n in ('kinematics', 'fine_controller', 'experiment')}
     extra = {k: dict(v) for k, v in (extra_params or {}).items()}
+    options = design_options_for(design_options, clock_mode=clock_mode)
     sim_params: dict[str, Any] = {
         'clock_mode': clock_mode, 'rate_hz': float(rate_hz), 'duration_s': duration, 'seed': int(seed),
         'wait_subscribers': [f'scales:{int(has["kinematics"]) + rec}'],
         'wait_publishers': [f'fine/voltage_cmd:{int(has["fine_controller"] or dwell)}'],
-        'wait_reports': ([f'kinematics:pose_subscribers:{int(has["fine_controller"] or dwell) + rec}']
-                         if has['kinematics'] and (has['fine_controller'] or dwell or rec) else [])
-        + ([f'fine_controller:voltage_subscribers:{1 + rec}', 'fine_controller:pose_publishers:1']
-           if has['fine_controller'] else [])
-        + ([f'experiment:voltage_subscribers:{1 + rec}'] if dwell else []) or [''],
-        'wait_for_experiment': bool(has['experiment'] and lockstep and not dwell),
     }
+    readers = [n for n in ('fine_controller', 'recorder') if n in include]
+    # lockstep with the simulator: the controller answers only once it holds the whole schedule (start gate)
+    gate = len(schedule.commands) if lockstep and has['experiment'] and 'plant_simulator' in include and not dwell else 0
     specs = [
         NodeSpec('plant_simulator', 'micro_platform_sim.plant_simulator',
                  {**sim_params, **extra.get('plant_simulator', {})},
-                 [config_file('micro_platform_sim', 'plant_simulator.yaml')], use_sim_time=False),
+                 [config_file('plant_simulator.yaml')], use_sim_time=False),
         NodeSpec('kinematics', 'micro_platform_control.nodes.kinematics', dict(extra.get('kinematics', {})),
                  [], use_sim_time=lockstep),
         NodeSpec('fine_controller', 'micro_platform_control.nodes.fine_controller',
-                 {'controller': controller, 'rate_hz': float(rate_hz), **extra.get('fine_controller', {})},
-                 [config_file('micro_platform_control', 'fine_controller.yaml')], use_sim_time=lockstep),
+                 {'controller': controller, 'rate_hz': float(rate_hz), 'start_after_commands': gate,
+                  'design_options': options, **extra.get('fine_controller', {})},
+                 [config_file('fine_controller.yaml')], use_sim_time=lockstep),
         NodeSpec('experiment', 'micro_platform_sim.experiment',
                  {'experiment': experiment, 'experiment_file': experiment_file,
-                  'min_subscribers': int(has['fine_controller']) + rec, **extra.get('experiment', {})},
-                 [config_file('micro_platform_sim', 'experiment.yaml')], use_sim_time=lockstep),
+                  'wait_for_nodes': readers or [''], **extra.get('experiment', {})},
+                 [config_file('experiment.yaml')], use_sim_time=lockstep),
     ]
     if rec:
         if out is None:
@@ -353,7 +374,7 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
         run_meta = {'controller': controller, 'loop_rate_hz': float(rate_hz), 'clock_mode': clock_mode,
                     'experiment': experiment_file or experiment, 'seed': int(seed),
                     'params': json.dumps({k: v for k, v in extra.items()}, sort_keys=True),
-                    'gains': json.dumps(extra.get('fine_controller', {}).get('design_options', '{}'))}
+                    'gains': json.dumps(extra.get('fine_controller', {}).get('design_options', options))}
         specs.append(NodeSpec('recorder', 'micro_platform_control.nodes.recorder',
                               {'out': str(out), 'run_metadata': json.dumps(run_meta), **extra.get('recorder', {})},
                               [], use_sim_time=lockstep))

@@ -1,6 +1,6 @@
 """Run the node graph on the hardware bridge + device emulator (UDP loopback) and record a bag.
 
-``python -m micro_platform_hw.hw_run --mode hil --controller hinf --out bags/hw_hinf`` starts, as separate
+``python -m micro_platform_bringup.hw_run --mode hil --controller hinf --out bags/hw_hinf`` starts, as separate
 processes, ``device_emulator``, ``hardware_bridge`` (autostart, UDP 127.0.0.1 to the emulator), kinematics,
 fine_controller, experiment and the recorder. ``micro-platform analyze OUT`` then measures the steps exactly
 as for a simulator bag. Two modes:
@@ -52,7 +52,7 @@ def shifted_schedule_file(path: Path, *, experiment: str = 'steps', experiment_f
     """Write the schedule with every command ``shift_s`` later (format of experiment.load_schedule)."""
     import yaml
 
-    from micro_platform_sim.experiment import schedule_for
+    from micro_platform_control.experiments import schedule_for
 
     sch = schedule_for(experiment, experiment_file)
     doc = {'name': f'{sch.name}+{shift_s:g}s', 'duration_s': float(sch.duration_s + shift_s),
@@ -66,13 +66,13 @@ def hw_specs(*, address: str, controller: str, out: Path, mode: str = 'hil', exp
              experiment_file: str = '', rate_hz: float = 1000.0, bridge_params: Mapping[str, Any] | None = None
              ) -> list:
     """NodeSpecs of the hardware graph: bridge + the simulator graph's nodes without plant_simulator."""
-    from micro_platform_sim.graph import NodeSpec, config_file, sim_graph
+    from micro_platform_bringup.graph import NodeSpec, config_file, sim_graph
 
     base = HIL_BRIDGE_PARAMS if mode == 'hil' else REALTIME_BRIDGE_PARAMS
     bridge = NodeSpec('hardware_bridge', 'micro_platform_hw.hardware_bridge',
                       {'device_address': address, 'autostart': True, 'sample_rate_hz': float(rate_hz),
                        **base, **dict(bridge_params or {})},
-                      [config_file('micro_platform_hw', 'hardware_bridge.yaml')])
+                      [config_file('hardware_bridge.yaml')])
     rest = sim_graph(controller=controller, out=out, clock_mode='lockstep' if mode == 'hil' else 'realtime',
                      experiment=experiment, experiment_file=experiment_file, rate_hz=rate_hz,
                      include=('kinematics', 'fine_controller', 'experiment', 'recorder'),
@@ -153,8 +153,8 @@ def run_hw_graph(*, controller: str, out: Path, mode: str = 'hil', experiment: s
         If a node dies, the loop does not settle, the schedule arrives after its first step, or the run does
         not finish in time.
     """
-    from micro_platform_sim.experiment import schedule_for
-    from micro_platform_sim.graph import Graph, GraphError
+    from micro_platform_control.experiments import schedule_for
+    from micro_platform_bringup.graph import Graph, GraphError
 
     if mode not in ('hil', 'realtime'):
         raise InvalidInputError(f"mode must be 'hil' or 'realtime', got {mode!r}")
@@ -239,7 +239,7 @@ def run_hw_graph(*, controller: str, out: Path, mode: str = 'hil', experiment: s
 
 def main(argv: list[str] | None = None) -> int:
     """Command line."""
-    p = argparse.ArgumentParser(prog='python -m micro_platform_hw.hw_run', description=__doc__.split('\n\n')[0])
+    p = argparse.ArgumentParser(prog='python -m micro_platform_bringup.hw_run', description=__doc__.split('\n\n')[0])
     p.add_argument('--mode', choices=('hil', 'realtime'), default='hil')
     p.add_argument('--shift-s', type=float, default=1.0, help='hil: schedule shift (plant time, s)')
     p.add_argument('--lockstep-delay', type=int, choices=(0, 1), default=0,

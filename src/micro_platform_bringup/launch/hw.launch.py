@@ -1,0 +1,83 @@
+"""The graph on the hardware: hardware_bridge in the simulator's place (ROS 2 Jazzy install).
+
+    ros2 launch micro_platform_bringup hw.launch.py device:=udp://192.168.1.50:47000
+    ros2 launch micro_platform_bringup hw.launch.py device:=serial:///dev/ttyACM0?baudrate=2000000 \\
+        controller:=h2 experiment:=steps out:=bags/hw_h2
+    ros2 launch micro_platform_bringup hw.launch.py --show-args
+
+Nodes (namespace /platform, node name = executable name): hardware_bridge (config/hardware_bridge.yaml,
+``device_address`` from ``device:=``), kinematics, fine_controller (config/fine_controller.yaml, the file
+``micro-platform run`` and sim.launch.py use), and optionally experiment (``experiment:=steps|simultaneous``;
+default none: send steps by hand on /platform/pose_cmd) and recorder (``out:=DIR``). Everything runs on the
+wall clock. The launch ends when the experiment has finished, and shuts everything down (the bridge ramps
+to its safe voltage) when any node exits. Without ``ros2``: ``micro-platform run --hardware udp://HOST:PORT``.
+"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+NAMESPACE = '/platform'
+
+#: Launch arguments: name -> (default, description shown by ``--show-args``).
+ARGUMENTS = {
+    'device': ('udp://127.0.0.1:47000', 'device address: udp://HOST:PORT or serial:///dev/ttyACM0?baudrate=2000000 '
+                                        '(link driver), or a DAQ name such as Dev1 with driver:=nidaqmx'),
+    'driver': ('link', 'device driver: link (the project protocol over UDP or serial) or nidaqmx'),
+    'controller': ('hinf', 'control law of fine_controller: pid, h2, hinf (the paper), fast, robust, h2_mimo, '
+                           'hinf_mimo'),
+    'experiment': ('none', 'none (send pose_cmd by hand), steps or simultaneous'),
+    'out': ('', 'bag directory the recorder creates (must not exist); empty: no recorder'),
+    'autostart': ('true', 'configure and activate the bridge at start (false: use ros2 lifecycle set)'),
+}
+
+
+def _config(name):
+    return os.path.join(get_package_share_directory('micro_platform_bringup'), 'config', name)
+
+
+def _nodes(context, *args, **kwargs):
+    from micro_platform_bringup.launch_actions import shutdown_on_exit
+
+    value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    nodes = {
+        'hardware_bridge': Node(
+            package='micro_platform_hw', executable='hardware_bridge', name='hardware_bridge', namespace=NAMESPACE,
+            parameters=[_config('hardware_bridge.yaml'),
+                        {'device_address': value['device'], 'driver': value['driver'],
+                         'autostart': value['autostart'].lower() == 'true'}], output='screen'),
+        'kinematics': Node(
+            package='micro_platform_control', executable='kinematics', name='kinematics', namespace=NAMESPACE,
+            parameters=[_config('kinematics.yaml')], output='screen'),
+        'fine_controller': Node(
+            package='micro_platform_control', executable='fine_controller', name='fine_controller',
+            namespace=NAMESPACE, parameters=[_config('fine_controller.yaml'),
+                                             {'controller': value['controller'],
+                                              'design_options': '{"ff_delay_samples": 1}'}], output='screen'),
+    }
+    readers = ['fine_controller']
+    if value['out']:
+        nodes['recorder'] = Node(
+            package='micro_platform_control', executable='recorder', name='recorder', namespace=NAMESPACE,
+            parameters=[_config('recorder.yaml'), {'out': value['out']}], output='screen')
+        readers.append('recorder')
+    if value['experiment'] != 'none':
+        nodes['experiment'] = Node(
+            package='micro_platform_sim', executable='experiment', name='experiment', namespace=NAMESPACE,
+            parameters=[_config('experiment.yaml'), {'experiment': value['experiment'], 'wait_for_nodes': readers}],
+            output='screen')
+    actions = list(nodes.values())
+    actions += [shutdown_on_exit(node, name) for name, node in nodes.items()]
+    return actions
+
+
+def generate_launch_description():
+    """The launch arguments and the graph (module docstring)."""
+    return LaunchDescription(
+        [DeclareLaunchArgument(name, default_value=default, description=text)
+         for name, (default, text) in ARGUMENTS.items()]
+        + [OpaqueFunction(function=_nodes)])

@@ -1,0 +1,74 @@
+"""The simulator graph on a ROS 2 Jazzy install (without ``ros2``: ``micro-platform run``, the same graph).
+
+    ros2 launch micro_platform_bringup sim.launch.py controller:=hinf out:=bags/hinf
+    ros2 launch micro_platform_bringup sim.launch.py controller:=h2 clock_mode:=realtime out:=bags/h2_rt
+    ros2 launch micro_platform_bringup sim.launch.py --show-args
+
+The nodes and their parameters come from ``micro_platform_bringup.graph.sim_graph``, the function
+``micro-platform run`` uses, so both start the same graph with the same ``config/*.yaml`` files and the same
+laws. The launch ends by itself: when the experiment has finished its schedule, or when any node exits
+(a refused control law, a crash), the whole launch shuts down. ``out:=`` empty runs without a recorder.
+"""
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+#: Package of each node's executable (node name = executable name).
+PACKAGE_OF = {
+    'plant_simulator': 'micro_platform_sim',
+    'experiment': 'micro_platform_sim',
+    'kinematics': 'micro_platform_control',
+    'fine_controller': 'micro_platform_control',
+    'recorder': 'micro_platform_control',
+}
+
+#: Launch arguments: name -> (default, description shown by ``--show-args``).
+ARGUMENTS = {
+    'controller': ('hinf', 'control law of fine_controller: pid, h2, hinf (the paper), fast, robust, h2_mimo, '
+                           'hinf_mimo'),
+    'clock_mode': ('lockstep', 'simulator clock: lockstep (the simulator owns time and publishes /clock; '
+                               'reproducible) or realtime (wall clock at rate_hz, like the hardware)'),
+    'experiment': ('steps', "step schedule: steps (the paper's single-axis steps) or simultaneous (all axes)"),
+    'experiment_file': ('', 'YAML step schedule (overrides experiment); format in docs/interfaces.md'),
+    'rate_hz': ('1000.0', 'loop rate of simulator and controller (Hz)'),
+    'design_options': ('', 'JSON object of design options of the laws, e.g. {"tau_c_s": 0.002}; empty: the '
+                           "clock mode's computation delay only"),
+    'seed': ('0', 'noise seed of the simulator'),
+    'out': ('', 'bag directory the recorder creates (must not exist); empty: no recorder'),
+}
+
+
+def _nodes(context, *args, **kwargs):
+    from micro_platform_bringup.graph import NAMESPACE, sim_graph
+    from micro_platform_bringup.launch_actions import shutdown_on_exit
+
+    value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    include = ['plant_simulator', 'kinematics', 'fine_controller', 'experiment']
+    if value['out']:
+        include.append('recorder')
+    specs = sim_graph(controller=value['controller'], out=value['out'] or None, clock_mode=value['clock_mode'],
+                      experiment=value['experiment'], experiment_file=value['experiment_file'],
+                      rate_hz=float(value['rate_hz']), seed=int(value['seed']),
+                      design_options=value['design_options'], include=tuple(include))
+    actions = []
+    for spec in specs:
+        params = dict(spec.params)
+        if spec.use_sim_time:
+            params['use_sim_time'] = True
+        node = Node(package=PACKAGE_OF[spec.name], executable=spec.name, name=spec.name, namespace=NAMESPACE,
+                    parameters=[str(f) for f in spec.param_files] + [params], output='screen')
+        actions.append(node)
+        # the simulator ends by itself after the schedule's duration (exit 0) and the experiment a moment later,
+        # once the last samples are through: the experiment's exit ends the run
+        actions.append(shutdown_on_exit(node, spec.name, quiet_if_ok=spec.name == 'plant_simulator'))
+    return actions
+
+
+def generate_launch_description():
+    """The launch arguments and the graph (module docstring)."""
+    return LaunchDescription(
+        [DeclareLaunchArgument(name, default_value=default, description=text)
+         for name, (default, text) in ARGUMENTS.items()]
+        + [OpaqueFunction(function=_nodes)])
