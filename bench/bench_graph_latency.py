@@ -28,11 +28,12 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-for sub in ('micro_platform_control', 'micro_platform_sim', 'micro_platform_hw'):
+for sub in ('micro_platform_control', 'micro_platform_sim', 'micro_platform_hw', 'micro_platform_bringup'):
     sys.path.insert(0, str(ROOT / 'src' / sub))
 sys.path.insert(0, str(ROOT / 'tests'))
 os.environ['PYTHONPATH'] = os.pathsep.join([str(ROOT / 'src' / s) for s in
-                                            ('micro_platform_control', 'micro_platform_sim', 'micro_platform_hw')]
+                                            ('micro_platform_control', 'micro_platform_sim', 'micro_platform_hw',
+                                             'micro_platform_bringup')]
                                            + [os.environ.get('PYTHONPATH', '')])
 
 

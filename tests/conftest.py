@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SRC_PACKAGES = [ROOT / 'src' / name for name in ('micro_platform_control', 'micro_platform_sim', 'micro_platform_hw')]
+SRC_PACKAGES = [ROOT / 'src' / name for name in ('micro_platform_control', 'micro_platform_sim', 'micro_platform_hw',
+                                                   'micro_platform_bringup')]
 for path in reversed(SRC_PACKAGES):
     if str(path) not in sys.path:
         sys.path.insert(0, str(path))

@@ -18,7 +18,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV = Path(sys.prefix)
-PYTHON_PACKAGES = ('micro_platform_control', 'micro_platform_sim', 'micro_platform_hw')
+PYTHON_PACKAGES = ('micro_platform_control', 'micro_platform_sim', 'micro_platform_hw', 'micro_platform_bringup')
 
 
 def _env() -> dict[str, str]:
@@ -65,12 +65,12 @@ def test_colcon_build_installs_executables_share_and_interfaces(tmp_path: Path) 
         for exe in _console_scripts(pkg):
             assert (install / pkg / 'lib' / pkg / exe).is_file(), f'{pkg}/{exe} not where ros2 run looks'
         assert (install / pkg / 'share' / 'ament_index' / 'resource_index' / 'packages' / pkg).is_file()
-    share = install / 'micro_platform_sim' / 'share' / 'micro_platform_sim'
-    assert (share / 'launch' / 'sim_steps.launch.py').is_file()
-    assert (share / 'config' / 'plant_simulator.yaml').is_file()
-    assert (install / 'micro_platform_hw' / 'share' / 'micro_platform_hw' / 'launch' / 'hw.launch.py').is_file()
-    assert (install / 'micro_platform_control' / 'share' / 'micro_platform_control' / 'config' /
-            'fine_controller.yaml').is_file()
+    share = install / 'micro_platform_bringup' / 'share' / 'micro_platform_bringup'
+    for launch in ('sim.launch.py', 'hw.launch.py'):
+        assert (share / 'launch' / launch).is_file()
+    for config in ('plant_simulator.yaml', 'fine_controller.yaml', 'experiment.yaml', 'hardware_bridge.yaml',
+                   'kinematics.yaml', 'recorder.yaml'):
+        assert (share / 'config' / config).is_file()
     iface = install / 'micro_platform_interfaces'
     site = next(iface.glob('lib/python3*/site-packages'))
     env = _env()

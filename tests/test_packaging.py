@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ['micro_platform_control', 'micro_platform_sim', 'micro_platform_hw']
+PACKAGES = ['micro_platform_control', 'micro_platform_sim', 'micro_platform_hw', 'micro_platform_bringup']
 #: subpackages/modules that are allowed to import rclpy (the thin ROS layer)
 ROS_LAYER = {
     'micro_platform_control.nodes',
@@ -20,6 +20,7 @@ ROS_LAYER = {
     'micro_platform_sim.nodes',
     'micro_platform_hw.hardware_bridge',
     'micro_platform_hw.nodes',
+    'micro_platform_bringup',  # the launcher and launch helpers (launch_actions needs the launch package)
 }
 
 
@@ -53,6 +54,7 @@ def test_spec_executables_are_declared() -> None:
     assert {'fine_controller', 'kinematics', 'recorder', 'micro-platform'} <= declared['micro_platform_control']
     assert {'plant_simulator', 'experiment'} <= declared['micro_platform_sim']
     assert {'hardware_bridge', 'device_emulator'} <= declared['micro_platform_hw']
+    assert {'hw_run'} <= declared['micro_platform_bringup']
 
 
 @pytest.mark.parametrize('pkg', PACKAGES)

@@ -23,14 +23,14 @@ from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
-from std_msgs.msg import Float64MultiArray
+from micro_platform_interfaces.msg import VoltageCommand
 
 from micro_platform_control.bag.reader import read_raw_bag
 from micro_platform_control.bag.writer import BagWriter, qos_profile_dict
 from micro_platform_control.errors import BagError
 
 POSE_T = 'geometry_msgs/msg/PoseStamped'
-VOLT_T = 'std_msgs/msg/Float64MultiArray'
+VOLT_T = 'micro_platform_interfaces/msg/VoltageCommand'
 
 
 def _pose(i: int) -> PoseStamped:
@@ -50,8 +50,9 @@ def _write_bag(path: Path, n: int = 500) -> None:
                                               'params': {'a': 1}, 'software_version': '0.1.0'})
         for i in range(n):
             w.write('/platform/pose', serialize_message(_pose(i)), log_time_ns=i * 1_000_000)
-            v = Float64MultiArray()
-            v.data = [5.0 + i * 1e-3, 5.0, 4.0]
+            v = VoltageCommand()
+            v.header.stamp = _pose(i).header.stamp
+            v.volts = [5.0 + i * 1e-3, 5.0, 4.0]
             w.write('/platform/fine/voltage_cmd', serialize_message(v), log_time_ns=i * 1_000_000 + 1)
 
 
@@ -100,7 +101,8 @@ def test_mcap_reader_validates_crcs_and_the_ros2_profile(tmp_path: Path) -> None
         assert run['controller'] == 'hinf' and run['loop_rate_hz'] == '1000.0' and run['params'] == '{"a": 1}'
         info = yaml.safe_load(records['rosbag2']['serialized_metadata'])
         assert info['message_count'] == 1000
-        volts = [list(msg.data) for _, _, _, msg in reader.iter_decoded_messages(topics=['/platform/fine/voltage_cmd'])]
+        assert 'MSG: std_msgs/Header' in schemas[VOLT_T].data.decode()  # our type, with its dependencies
+        volts = [list(msg.volts) for _, _, _, msg in reader.iter_decoded_messages(topics=['/platform/fine/voltage_cmd'])]
     assert volts[10] == [5.0 + 10 * 1e-3, 5.0, 4.0] and len(volts) == 500
 
 

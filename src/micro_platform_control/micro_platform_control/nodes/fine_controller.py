@@ -7,8 +7,9 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
   then ``ctl.step(reference, measurement)``, published at once on ``fine/voltage_cmd`` (VoltageCommand whose
   ``header.stamp`` is the sample's stamp, so the receiver knows which sample it answers). Exactly one command
   answers each pose sample, also when the sample is invalid: a non-finite pose is answered with ``ctl.hold()``
-  (last applied volts, no integration) and counted. A sample whose stamp is not newer than the last one
-  answered (a re-sent sample) is answered again with the same volts and the law does not step (counted).
+  (last applied volts, no integration) and counted, and so is a sample older than the last one answered. A
+  sample with the stamp of the last one answered (a re-sent sample) is answered again with the same volts
+  and the law does not step (counted as ``repeated_samples``).
 * Start gate ``start_after_commands`` (default 0): the node creates its ``fine/voltage_cmd`` publisher, and so
   answers samples, only once it holds that many pose commands (accepted or rejected). The launcher sets it to
   the schedule's length in lockstep: the simulator starts when it sees that publisher, so the run starts with
@@ -244,8 +245,8 @@ class FineController(Node):
         if self._pub is None:  # start gate closed: the simulator has not started (it waits for the publisher)
             return
         t_ns = stamp_to_ns(msg.header.stamp)
-        if self._last_stamp_ns is not None and t_ns <= self._last_stamp_ns and self._last_volts is not None:
-            self._repeated += 1  # a re-sent (or out-of-order) sample: the same answer, the law does not step
+        if t_ns == self._last_stamp_ns and self._last_volts is not None:
+            self._repeated += 1  # a re-sent sample: the same answer, the law does not step
             self._pub.publish(voltage_msg(self._last_volts, t_ns))
             return
         arrival = time.monotonic()
@@ -259,6 +260,9 @@ class FineController(Node):
         while self._queue and self._queue[0][0] <= t_ns:
             self._reference = self._queue.pop(0)[2]
         try:
+            if self._last_stamp_ns is not None and t_ns < self._last_stamp_ns:
+                raise InvalidInputError(f'stamp {t_ns} ns is older than the last sample answered '
+                                        f'({self._last_stamp_ns} ns)')
             measurement = pose_from_msg(msg.pose)
         except InvalidInputError as exc:
             measurement = None
@@ -270,7 +274,8 @@ class FineController(Node):
         else:
             volts = self._ctl.step(self._reference, measurement)
         self._pub.publish(voltage_msg(volts, t_ns))
-        self._last_stamp_ns, self._last_volts = t_ns, np.array(volts, dtype=float)
+        self._last_stamp_ns = max(t_ns, self._last_stamp_ns if self._last_stamp_ns is not None else t_ns)
+        self._last_volts = np.array(volts, dtype=float)
         self._published += 1
         now_ns = self.get_clock().now().nanoseconds
         self._latency.add((now_ns - t_ns) * 1e-9)
