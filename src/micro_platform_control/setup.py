@@ -1,7 +1,5 @@
 """Packaging for micro_platform_control (ament_python; also installs with plain pip)."""
 
-from glob import glob
-import os
 
 from setuptools import find_packages, setup
 

@@ -3,16 +3,18 @@
 <package format="3">
   <name>micro_platform_sim</name>
   <version>0.1.0</version>
-  <description>Plant simulator node (drop-in for the hardware bridge), step experiment node and a graph launcher for the micro positioning platform.</description>
+  <description>Plant simulator node (drop-in for the hardware bridge) and step experiment node for the micro positioning platform.</description>
   <maintainer email="maintainers@micro-platform.example.org">micro platform control maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>micro_platform_interfaces</exec_depend>
   <exec_depend>micro_platform_control</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>

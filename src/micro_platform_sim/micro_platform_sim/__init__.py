@@ -1,1 +1,1 @@
-"""Plant simulator node (drop-in for the hardware bridge), step experiment node and a graph launcher for the micro positioning platform."""
+"""Plant simulator node (drop-in for the hardware bridge) and step experiment node for the micro positioning platform."""
