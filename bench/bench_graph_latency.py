@@ -71,7 +71,6 @@ def _relay_role(role: str, seconds: float, out: str) -> None:
     else:  # source: 1 kHz timer, measures the round trip of each sample by count
         pub = node.create_publisher(JointState, 'a', CONTROL_QOS)
         sent: list[float] = []
-        lat: list[float] = []
         lat_content: list[float] = []
         lat_publish: list[float] = []
         state = {'answers': 0, 'missed': 0, 'started': None}
@@ -101,7 +100,8 @@ def _relay_role(role: str, seconds: float, out: str) -> None:
         node.create_timer(1e-3, tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         while rclpy.ok() and (state['started'] is None or time.monotonic() - state['started'] < seconds):
             rclpy.spin_once(node, timeout_sec=0.1)
-        Path(out).write_text(json.dumps({'latency_arrival_s': lat_content, 'latency_publish_s': lat_publish, 'samples': len(sent), 'missed': state['missed']}))
+        Path(out).write_text(json.dumps({'latency_arrival_s': lat_content, 'latency_publish_s': lat_publish,
+                                         'samples': len(sent), 'missed': state['missed']}))
         node.destroy_node()
         rclpy.try_shutdown()
         return
@@ -183,7 +183,6 @@ def run_graph_latency(seconds: float, controller: str, domain: int) -> dict:
 
 
 def run_lockstep_throughput(sim_seconds: float, controller: str, domain: int) -> dict:
-    from diagnostic_msgs.msg import DiagnosticArray
     from rosbags.highlevel import AnyReader
 
     from graph_helpers import start_graph
@@ -250,7 +249,8 @@ def main() -> int:
         print(f'loop latency, realtime 1 kHz, {args.seconds:g} s, controller {args.controller} '
               f'(sample publish -> command publish, 2 hops + computation):')
         for i, w in enumerate(g['windows']):
-            print(f'  graph window {i + 1}: p50 {w["latency_p50_s"] * ms:.3f} ms  p99 {w["latency_p99_s"] * ms:.3f} ms  '
+            print(f'  graph window {i + 1}: p50 {w["latency_p50_s"] * ms:.3f} ms  '
+                  f'p99 {w["latency_p99_s"] * ms:.3f} ms  '
                   f'max {w["latency_max_s"] * ms:.3f} ms; pose period p50 {w["loop_period_p50_s"] * ms:.3f} '
                   f'p99 {w["loop_period_p99_s"] * ms:.3f} max {w["loop_period_max_s"] * ms:.3f} ms')
         print(f'  graph missed samples (no new command at the next tick): {g["missed"]} of {g["samples"]} '
@@ -258,7 +258,8 @@ def main() -> int:
         print(f'  relay: p50 {np.percentile(pub, 50) * ms:.3f} ms  p99 {np.percentile(pub, 99) * ms:.3f} ms  '
               f'max {pub.max() * ms:.3f} ms; at arrival (3 hops) p50 {np.percentile(arr, 50) * ms:.3f} '
               f'p99 {np.percentile(arr, 99) * ms:.3f} max {arr.max() * ms:.3f} ms')
-        print(f'  relay missed samples: {b["missed"]} of {b["samples"]} ({100 * b["missed"] / max(b["samples"], 1):.2f} %)')
+        share = 100 * b['missed'] / max(b['samples'], 1)
+        print(f'  relay missed samples: {b["missed"]} of {b["samples"]} ({share:.2f} %)')
         w = g['windows'][-1]
         print(f'  ratio graph/relay (window 2): p50 {w["latency_p50_s"] / np.percentile(pub, 50):.2f}  '
               f'p99 {w["latency_p99_s"] / np.percentile(pub, 99):.2f}')

@@ -1,7 +1,11 @@
 #!/usr/bin/env bash
-# Runs the whole test suite (setup included). Extra arguments go to pytest.
+# Runs the quality gates and the whole test suite (setup included). Extra arguments go to pytest, e.g.
+#   scripts/test.sh -m "not graph and not slow"     # the fast tier (under a minute)
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 scripts/setup.sh
-exec .venv/bin/python -m pytest tests "$@"
+.venv/bin/ruff check src tests bench          # ruff.toml: pycodestyle + pyflakes, line length 120
+.venv/bin/mypy                                 # mypy.ini: core, nodes, CLI, simulator, bring-up
+exec .venv/bin/python -m pytest tests src/micro_platform_control/test src/micro_platform_sim/test \
+  src/micro_platform_hw/test src/micro_platform_bringup/test "$@"

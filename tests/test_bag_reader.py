@@ -49,7 +49,8 @@ def test_voltage_command_decoder_matches_rosbags_deserialiser(tmp_path: Path) ->
     rng = np.random.default_rng(5)
     msgs = []
     for k in range(40):
-        m = fac.volts_msg(int(rng.integers(0, 2**31 - 1)) * 10**9 + int(rng.integers(0, 10**9)), rng.normal(5.0, 2.0, 3))
+        stamp_ns = int(rng.integers(0, 2**31 - 1)) * 10**9 + int(rng.integers(0, 10**9))
+        m = fac.volts_msg(stamp_ns, rng.normal(5.0, 2.0, 3))
         m.header.frame_id = 'f' * (k % 9)
         msgs.append((10**9 + k, m))
     fac.write_rosbags(tmp_path / 'b', {'/v': (fac.VOLTS_T, msgs)})

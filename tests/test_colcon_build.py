@@ -82,5 +82,22 @@ def test_colcon_build_installs_executables_share_and_interfaces(tmp_path: Path) 
              'print(s.ForwardKinematics.__module__)')
     out = subprocess.run([sys.executable, '-c', check], env=env, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert str(site) in subprocess.run([sys.executable, '-c', 'import micro_platform_interfaces as m; print(m.__file__)'],
+    where = 'import micro_platform_interfaces as m; print(m.__file__)'
+    assert str(site) in subprocess.run([sys.executable, '-c', where],
                                        env=env, capture_output=True, text=True).stdout
+    # micro-platform on PATH: colcon's setup puts install/<pkg>/bin on PATH, and the command is there
+    exe = install / 'micro_platform_control' / 'bin' / 'micro-platform'
+    assert exe.is_file() and os.access(exe, os.X_OK)
+    # colcon test: each package's own tests, with the package's pytest.ini (never the repository's)
+    test = _colcon() + ['--log-base', str(log), 'test', '--base-paths', 'ros_ws/src', '--build-base', str(build),
+                        '--install-base', str(install), '--packages-skip', 'micro_platform_interfaces',
+                        '--event-handlers', 'console_direct+']
+    proc = subprocess.run(test, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=400)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    result = subprocess.run(_colcon() + ['test-result', '--test-result-base', str(build), '--all'], cwd=ROOT,
+                            env=_env(), capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stdout + result.stderr
+    summary = result.stdout.strip().splitlines()[-1]
+    assert re.match(r'Summary: [1-9]\d* tests, 0 errors, 0 failures', summary), result.stdout
+    for pkg in PYTHON_PACKAGES:
+        assert pkg in result.stdout, f'no test results for {pkg}'

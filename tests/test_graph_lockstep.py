@@ -51,7 +51,8 @@ def lockstep_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
         conns = {c.topic: c for c in reader.connections}
         for topic in ('/platform/pose', '/platform/fine/voltage_cmd', '/platform/scales', '/platform/pose_cmd',
                       '/diagnostics'):
-            msgs = [(t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages(connections=[conns[topic]])]
+            msgs = [(t, reader.deserialize(raw, c.msgtype))
+                    for c, t, raw in reader.messages(connections=[conns[topic]])]
             data[topic] = msgs
     return data
 

@@ -34,7 +34,8 @@ def test_pose_quaternion_round_trip_and_rejections() -> None:
     """alpha about x <-> (sin(a/2), 0, 0, cos(a/2)); NaN fields and other rotation axes are rejected by name."""
     for alpha in (0.0, 1e-5, -0.7, 0.87):
         msg = pose_to_msg((1e-6, -2e-6, alpha))
-        assert msg.orientation.x == pytest.approx(math.sin(alpha / 2)) and msg.orientation.w == pytest.approx(math.cos(alpha / 2))
+        assert msg.orientation.x == pytest.approx(math.sin(alpha / 2))
+        assert msg.orientation.w == pytest.approx(math.cos(alpha / 2))
         np.testing.assert_allclose(pose_from_msg(msg), [1e-6, -2e-6, alpha], rtol=0, atol=1e-15)
     bad = pose_to_msg((0.0, 0.0, 0.0))
     bad.position.y = math.nan

@@ -106,7 +106,8 @@ def test_no_module_imports_upward() -> None:
     ('micro_platform_control', 'simulation.py', 'import rclpy', 'the core is ROS-free'),
     ('micro_platform_sim', 'plant_simulator.py', 'from micro_platform_bringup import graph',
      'sim must not import bringup'),
-    ('micro_platform_control', 'analysis/run.py', 'from ..nodes import recorder', 'control.core must not import control.nodes'),
+    ('micro_platform_control', 'analysis/run.py', 'from ..nodes import recorder',
+     'control.core must not import control.nodes'),
 ])
 def test_an_upward_import_is_caught(tmp_path: Path, package: str, relative: str, line: str,
                                     expected: str) -> None:

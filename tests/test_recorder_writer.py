@@ -102,7 +102,8 @@ def test_mcap_reader_validates_crcs_and_the_ros2_profile(tmp_path: Path) -> None
         info = yaml.safe_load(records['rosbag2']['serialized_metadata'])
         assert info['message_count'] == 1000
         assert 'MSG: std_msgs/Header' in schemas[VOLT_T].data.decode()  # our type, with its dependencies
-        volts = [list(msg.volts) for _, _, _, msg in reader.iter_decoded_messages(topics=['/platform/fine/voltage_cmd'])]
+        decoded = reader.iter_decoded_messages(topics=['/platform/fine/voltage_cmd'])
+        volts = [list(msg.volts) for _, _, _, msg in decoded]
     assert volts[10] == [5.0 + 10 * 1e-3, 5.0, 4.0] and len(volts) == 500
 
 

@@ -29,7 +29,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any, Iterator, Literal, Mapping, Sequence
 
 import yaml
 
@@ -288,7 +288,7 @@ class Graph:
         self.start()
         return self
 
-    def __exit__(self, *exc: object) -> bool:
+    def __exit__(self, *exc: object) -> Literal[False]:
         self.stop()
         if self._tmp is not None:
             self._tmp.cleanup()
@@ -352,7 +352,8 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
     }
     readers = [n for n in ('fine_controller', 'recorder') if n in include]
     # lockstep with the simulator: the controller answers only once it holds the whole schedule (start gate)
-    gate = len(schedule.commands) if lockstep and has['experiment'] and 'plant_simulator' in include and not dwell else 0
+    gated = lockstep and has['experiment'] and 'plant_simulator' in include and not dwell
+    gate = len(schedule.commands) if gated else 0
     specs = [
         NodeSpec('plant_simulator', 'micro_platform_sim.plant_simulator',
                  {**sim_params, **extra.get('plant_simulator', {})},

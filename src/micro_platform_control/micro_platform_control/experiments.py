@@ -7,14 +7,15 @@ agree sample for sample: **a command with time t_s is in force for every sample 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 import yaml
 from numpy.typing import NDArray
 
+from micro_platform_control.analysis.sine_dwell import SineDwellPlan
 from micro_platform_control.errors import InvalidInputError
 
 __all__ = ['PoseCommand', 'StepSchedule', 'paper_steps', 'PAPER_STEP_SIZES', 'AXES', 'EXPERIMENTS', 'load_schedule',
@@ -145,7 +146,7 @@ def load_schedule(path: str | Path) -> StepSchedule:
                                   initial_pose=initial)
 
 
-def sine_dwell_plan(options_json: str = '') -> Any:
+def sine_dwell_plan(options_json: str = '') -> SineDwellPlan:
     """The identification plan of ``experiment: sine_dwell``: analysis.sine_dwell defaults, overridden by
     ``options_json`` (parameter ``sine_dwell_plan``, a JSON object of SineDwellPlan fields, e.g.
     ``{"frequencies_hz": [10, 30, 60], "dwell_cycles": 3}``).
@@ -157,8 +158,6 @@ def sine_dwell_plan(options_json: str = '') -> Any:
     """
     import dataclasses
     import json
-
-    from micro_platform_control.analysis.sine_dwell import SineDwellPlan
 
     try:
         options = json.loads(options_json) if options_json.strip() else {}

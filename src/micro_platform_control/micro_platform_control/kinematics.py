@@ -104,7 +104,8 @@ class Geometry:
     @property
     def r3(self) -> float:
         """R3 as a float (always set after construction)."""
-        return float(self.r3_m)  # type: ignore[arg-type]
+        assert self.r3_m is not None  # __post_init__ sets it
+        return float(self.r3_m)
 
     def nominal_coarse(self) -> NDArray[np.float64]:
         """Coarse positions that put the platform at pose (0, 0, 0) with X_f = 0: Y_ci = sqrt(L^2 - (R3-R1)^2)."""
@@ -233,7 +234,7 @@ def fine_jacobian(pose: ArrayLike, fine: ArrayLike, coarse: ArrayLike, geo: Geom
     jp, jq = jacobians(pose, fine, coarse, geo)
     if abs(np.linalg.det(jp)) < 1e-18 * max(1.0, np.max(np.abs(jp))) ** 3:
         raise KinematicsError(f'singular configuration at pose {_pose_text(_as3(pose, "pose"))}')
-    return np.linalg.solve(jp, jq)
+    return np.asarray(np.linalg.solve(jp, jq), dtype=np.float64)
 
 
 def _newton(pose0: NDArray[np.float64], fine: NDArray[np.float64], coarse: NDArray[np.float64], geo: Geometry,

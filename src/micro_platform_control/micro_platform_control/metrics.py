@@ -165,8 +165,9 @@ def paper_index(
     if len(os_values) != 3 or len(st_values) != 3:
         raise InvalidInputError(
             f'the Index needs one step per axis (3 values each), got {len(os_values)} and {len(st_values)}')
-    if any(s is None for s in st_values):
+    settled = [float(s) for s in st_values if s is not None]
+    if len(settled) != 3:
         return float('inf')
-    total = sum(o / INDEX_OVERSHOOT_SCALE_PCT for o in os_values)
-    total += sum(float(s) / INDEX_SETTLING_SCALE_S for s in st_values)  # type: ignore[arg-type]
+    total = sum(float(o) / INDEX_OVERSHOOT_SCALE_PCT for o in os_values)
+    total += sum(s / INDEX_SETTLING_SCALE_S for s in settled)
     return total / 6.0

@@ -1,7 +1,8 @@
 """``hardware_bridge``: lifecycle node between the graph and the platform (drop-in for plant_simulator).
 
 Topics (default namespace ``/platform``): subscribes ``fine/voltage_cmd`` (micro_platform_interfaces/VoltageCommand,
-[V1, V2, V3] absolute volts, stamped with the sample it answers), publishes ``scales`` (sensor_msgs/JointState, scale_1..3 in m, stamp = sample time) at the
+[V1, V2, V3] absolute volts, stamped with the sample it answers), publishes ``scales`` (sensor_msgs/JointState,
+scale_1..3 in m, stamp = sample time) at the
 sample rate and ``/diagnostics``. Service ``~/reset_fault`` (std_srvs/Trigger).
 
 Sampling (``trigger``): ``timer`` (default, hardware) runs one exchange per period of ``sample_rate_hz``

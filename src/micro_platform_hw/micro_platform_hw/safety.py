@@ -36,7 +36,7 @@ from enum import Enum, IntFlag
 from typing import Sequence
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from micro_platform_control.errors import InvalidInputError
 

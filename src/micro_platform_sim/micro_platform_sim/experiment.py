@@ -2,7 +2,8 @@
 
 The schedule is :func:`micro_platform_control.experiments.paper_steps` by default (parameter
 ``experiment: steps``, ``simultaneous`` for the three-axis variant) or read from a YAML file
-(``experiment_file``, format in :func:`micro_platform_control.experiments.load_schedule`). Each command is a ``PoseStamped`` (frame
+(``experiment_file``, format in :func:`micro_platform_control.experiments.load_schedule`). Each command is a
+``PoseStamped`` (frame
 ``platform_base``) stamped with the time at which it takes effect, on the graph clock: ``t0 + t_s`` with
 ``t0 = 0`` under ``use_sim_time`` (the lockstep simulator starts at 0) and ``t0 = now`` otherwise. The whole
 schedule is published at once, reliable + transient_local (depth >= its length, so a late transient-local
@@ -12,7 +13,8 @@ reader still gets it), as soon as the nodes named in ``wait_for_nodes`` (default
 mistaken for the controller. It exits once the graph clock passes ``t0 + duration_s``.
 
 ``experiment: sine_dwell`` is the identification run instead (paper Sec. III.C): no pose commands; the node
-answers every ``pose`` sample (in the controller's place) with the voltages of :class:`micro_platform_control.analysis.sine_dwell.
+answers every ``pose`` sample (in the controller's place) with the voltages of
+:class:`micro_platform_control.analysis.sine_dwell.
 SineDwellPlan` at the sample's time on ``fine/voltage_cmd`` (the fine controller must not run), one command per
 sample stamped with the sample's stamp, like the controller. The plan's defaults can be
 overridden with ``sine_dwell_plan`` (JSON object of its fields, e.g. a short plan for tests).
@@ -32,6 +34,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
+from micro_platform_control.analysis.sine_dwell import SineDwellPlan
 from micro_platform_control.experiments import EXPERIMENTS, StepSchedule, load_schedule, schedule_for, sine_dwell_plan
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import COMMAND_QOS, DIAGNOSTICS_QOS, NAMESPACE, pose_stamped
@@ -59,7 +62,7 @@ class ExperimentNode(Node):
         self.wait_for_nodes = sorted({str(n) for n in self.get_parameter('wait_for_nodes').value if n})
         self.use_sim_time = bool(self.get_parameter('use_sim_time').value)
         self._pub = self.create_publisher(PoseStamped, 'pose_cmd', COMMAND_QOS)
-        self.plan = None
+        self.plan: SineDwellPlan | None = None
         if self.get_parameter('experiment').value == 'sine_dwell' and not self.get_parameter('experiment_file').value:
             self._setup_sine_dwell()
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
@@ -78,8 +81,9 @@ class ExperimentNode(Node):
 
         from micro_platform_control.nodes.conversions import CONTROL_PUB_QOS, CONTROL_QOS
 
-        self.plan = sine_dwell_plan(str(self.get_parameter('sine_dwell_plan').value))
-        self.schedule = StepSchedule(commands=(), duration_s=float(self.plan.duration_s), name='sine-dwell')
+        plan = sine_dwell_plan(str(self.get_parameter('sine_dwell_plan').value))
+        self.plan = plan
+        self.schedule = StepSchedule(commands=(), duration_s=float(plan.duration_s), name='sine-dwell')
         self._volt_pub = self.create_publisher(VoltageCommand, 'fine/voltage_cmd', CONTROL_PUB_QOS)
         # paced by pose (after kinematics), exactly where the controller sits: kinematics stays in the loop
         self.create_subscription(PoseStamped, 'pose', self._on_sample, CONTROL_QOS)
@@ -92,8 +96,10 @@ class ExperimentNode(Node):
         if self.t0_ns is None:
             self.t0_ns = 0 if self.use_sim_time else t_ns
         t_s = (t_ns - self.t0_ns) * 1e-9
-        self._volt_pub.publish(voltage_msg(self.plan.volts_at(t_s), t_ns))  # one answer per sample, also at the end
-        if t_s >= self.plan.duration_s and not self.done:
+        plan = self.plan
+        assert plan is not None  # this subscription exists only with a plan
+        self._volt_pub.publish(voltage_msg(plan.volts_at(t_s), t_ns))  # one answer per sample, also at the end
+        if t_s >= plan.duration_s and not self.done:
             self.done = True
             self.get_logger().info('sine dwell finished')
 

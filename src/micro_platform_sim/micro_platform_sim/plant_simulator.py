@@ -92,13 +92,16 @@ class PlantSimulatorNode(Node):
         ro = dict(read_only=True)
         d('clock_mode', 'realtime', ParameterDescriptor(description='realtime | lockstep',
                                                         additional_constraints=str(list(CLOCK_MODES)), **ro))
-        d('rate_hz', 1000.0, ParameterDescriptor(description='sample rate (Hz)', floating_point_range=_range(1.0, 20000.0), **ro))
+        d('rate_hz', 1000.0, ParameterDescriptor(description='sample rate (Hz)',
+                                                 floating_point_range=_range(1.0, 20000.0), **ro))
         d('duration_s', 0.0, ParameterDescriptor(description='simulated time after which the node exits (s); 0 = never',
                                                  floating_point_range=_range(0.0, 1e6), **ro))
-        d('voltage_bias', 5.0, ParameterDescriptor(description='operating-point voltage (V)', floating_point_range=_range(0.0, 10.0), **ro))
+        d('voltage_bias', 5.0, ParameterDescriptor(description='operating-point voltage (V)',
+                                                   floating_point_range=_range(0.0, 10.0), **ro))
         d('saturate', True, ParameterDescriptor(description='clamp inputs to 0..10 V like the amplifier', **ro))
         d('input_delay_samples', 0, ParameterDescriptor(description='transport delay (samples)',
-                                                        integer_range=[IntegerRange(from_value=0, to_value=1000, step=1)], **ro))
+                                                        integer_range=[IntegerRange(from_value=0, to_value=1000,
+                                                                                    step=1)], **ro))
         d('hysteresis', False, ParameterDescriptor(description='Bouc-Wen piezo hysteresis on', **ro))
         d('noise_std', [0.0, 0.0, 0.0], ParameterDescriptor(description='output noise std (m, m, rad)', **ro))
         d('quantisation', [0.0, 0.0, 0.0], ParameterDescriptor(description='output quantisation (m, m, rad)', **ro))
@@ -108,8 +111,10 @@ class PlantSimulatorNode(Node):
             floating_point_range=_range(1e-4, 60.0), **ro))
         d('start_timeout_s', 60.0, ParameterDescriptor(description='lockstep: longest wait for the graph (s)',
                                                        floating_point_range=_range(0.1, 3600.0), **ro))
-        d('wait_subscribers', ['scales:1'], ParameterDescriptor(description='lockstep: "topic:count" subscribers to wait for', **ro))
-        d('wait_publishers', ['fine/voltage_cmd:1'], ParameterDescriptor(description='lockstep: "topic:count" publishers to wait for', **ro))
+        d('wait_subscribers', ['scales:1'], ParameterDescriptor(
+            description='lockstep: "topic:count" subscribers to wait for', **ro))
+        d('wait_publishers', ['fine/voltage_cmd:1'], ParameterDescriptor(
+            description='lockstep: "topic:count" publishers to wait for', **ro))
         d('start_resend_s', 0.5, ParameterDescriptor(
             description='lockstep: re-send sample 0 after this long without its answer (s)',
             floating_point_range=_range(0.01, 60.0), **ro))
@@ -129,7 +134,8 @@ class PlantSimulatorNode(Node):
             raise InvalidInputError('noise_std and quantisation need 3 values (m, m, rad)')
         nonideal = NonIdealities(saturate=bool(gp('saturate')), input_delay_samples=int(gp('input_delay_samples')),
                                  hysteresis=(_hysteresis() if gp('hysteresis') else None),
-                                 noise_std=tuple(noise), quantisation=tuple(quant), seed=int(gp('seed')))
+                                 noise_std=(noise[0], noise[1], noise[2]), quantisation=(quant[0], quant[1], quant[2]),
+                                 seed=int(gp('seed')))
         self.sim = PlantSimulator(dt_s=self.dt_s, voltage_bias=float(gp('voltage_bias')), nonideal=nonideal)
         self.command = np.full(3, float(gp('voltage_bias')))
         self.command_timeout_s = float(gp('command_timeout_s'))
@@ -249,13 +255,15 @@ class PlantSimulatorNode(Node):
             if have < n:
                 return False, f'{n} subscriber(s) on {topic} (have {have})'
         for topic, n in self.wait_publishers:
-            have = (self._cmd_sub.get_publisher_count() if topic == 'fine/voltage_cmd' else self.count_publishers(topic))
+            have = (self._cmd_sub.get_publisher_count() if topic == 'fine/voltage_cmd'
+                    else self.count_publishers(topic))
             if have < n:
                 return False, f'{n} publisher(s) on {topic} (have {have})'
         return True, ''
 
     def _publish_lockstep_sample(self) -> None:
         t_ns = self.k * self.dt_ns
+        assert self._clock_pub is not None  # lockstep has a /clock publisher
         self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(t_ns)))
         self._sent_at = time.monotonic()
         self._publish_sample(t_ns)
@@ -279,7 +287,7 @@ class PlantSimulatorNode(Node):
             return
         if not self.answered:  # sample 0 not answered yet: the loop is not closed; re-send it, do not time out
             if now - self._sent_at > self.start_resend_s:
-                if now - self._run_start > self.start_timeout_s:
+                if now - (self._run_start or now) > self.start_timeout_s:
                     self.get_logger().error(f'lockstep: no answer to sample 0 within {self.start_timeout_s:g} s; '
                                             'exiting')
                     self.exit_code = 3
@@ -301,6 +309,7 @@ class PlantSimulatorNode(Node):
         self.sim.advance(self.command)
         self.k += 1
         if self.n_samples is not None and self.k >= self.n_samples:
+            assert self._clock_pub is not None  # lockstep has a /clock publisher
             self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(self.k * self.dt_ns)))
             self._finish()
             return

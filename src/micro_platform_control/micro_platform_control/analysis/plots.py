@@ -57,6 +57,7 @@ def plot_step_responses(analyses: list[BagAnalysis], *, out_dir: str | Path, ban
                 continue
             r = firsts[axis]
             s, m = r.step, r.metrics
+            assert m is not None  # only steps with metrics are kept above
             t = a.run.pose_t_s
             inside = (t >= s.t_cmd_s - 0.1 * (s.t_end_s - s.t_cmd_s)) & (t <= s.t_end_s)
             scale = AXIS_SCALE[axis]

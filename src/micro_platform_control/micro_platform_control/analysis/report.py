@@ -15,6 +15,7 @@ from typing import Any
 from micro_platform_control.analysis.run import RunData
 from micro_platform_control.analysis.steps import StepResult, measure_steps, run_index
 from micro_platform_control.experiments import AXES
+from micro_platform_control.metrics import StepMetrics
 
 __all__ = ['BagAnalysis', 'analyse_run', 'analysis_json', 'format_text', 'index_keys']
 
@@ -109,12 +110,12 @@ def format_text(analyses: list[BagAnalysis], *, band: float) -> str:
     lines.append(f'{"run":<20} ' + ' '.join(f'{ax:>8}' for ax in AXES) + '  '
                  + ' '.join(f'{ax:>8}' for ax in AXES) + f' {"":>7}')
     for key, a in zip(index_keys(analyses), analyses):
-        first: dict[int, StepResult] = {}
+        first: dict[int, StepMetrics] = {}
         for r in a.results:
             if r.metrics is not None and r.step.axis not in first:
-                first[r.step.axis] = r
-        os_cells = [_fmt(first[i].metrics.overshoot_pct if i in first else None, '8.3f') for i in range(3)]
-        st_cells = [_fmt(first[i].metrics.settling_time_s if i in first else None, '8.4f') for i in range(3)]
+                first[r.step.axis] = r.metrics
+        os_cells = [_fmt(first[i].overshoot_pct if i in first else None, '8.3f') for i in range(3)]
+        st_cells = [_fmt(first[i].settling_time_s if i in first else None, '8.4f') for i in range(3)]
         lines.append(f'{key[:20]:<20} ' + ' '.join(f'{c:>8}' for c in os_cells) + '  '
                      + ' '.join(f'{c:>8}' for c in st_cells) + f' {_fmt(a.index, "7.3f"):>7}')
     return '\n'.join(lines)

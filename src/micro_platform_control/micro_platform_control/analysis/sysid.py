@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 
 from micro_platform_control.analysis.pairing import PAIRINGS, inputs_at_samples
 from micro_platform_control.analysis.run import RunData
-from micro_platform_control.errors import BagError, InvalidInputError
+from micro_platform_control.errors import BagError
 from micro_platform_control.experiments import AXES
 from micro_platform_control.plant import PlantParameters
 
@@ -183,7 +183,8 @@ def find_dwell_segments(t_s: NDArray[np.float64], u: NDArray[np.float64], *,
             continue
         ch, start, last = int(channel[k]), k, k
         j = k + 1
-        while j < n and (channel[j] == ch or (channel[j] < 0 and not active[j].any() and j - last <= _MAX_QUIET_SAMPLES)):
+        while j < n and (channel[j] == ch
+                         or (channel[j] < 0 and not active[j].any() and j - last <= _MAX_QUIET_SAMPLES)):
             if channel[j] == ch:
                 last = j
             j += 1
@@ -328,7 +329,8 @@ def sysid_run(run: RunData, *, discard_s: float = 0.04, max_delay_samples: int =
               bias_v: float | None = None, pairing: str = 'auto') -> SysidResult:
     """The whole procedure on a recorded run (needs ``pose`` and ``fine/voltage_cmd``).
 
-    ``pairing`` of commands to samples: see :func:`~micro_platform_control.analysis.pairing.inputs_at_samples`; the one used and any warning are in
+    ``pairing`` of commands to samples: see
+    :func:`~micro_platform_control.analysis.pairing.inputs_at_samples`; the one used and any warning are in
     ``result.pairing`` / ``result.warnings``.
     """
     if run.volts_t_s.size == 0:

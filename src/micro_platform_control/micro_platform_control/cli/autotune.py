@@ -98,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
     nominal = report['nominal']
     print(f'  natural frequency {s.natural_frequency_rad_s:.3f} +- {s.natural_frequency_std:.3f} rad/s '
           f'(nominal {nominal["natural_frequency_rad_s"]:.3f})')
-    print(f'  damping ratio     {s.damping_ratio:.5f} +- {s.damping_ratio_std:.5f} (nominal {nominal["damping_ratio"]:.5f})')
+    print(f'  damping ratio     {s.damping_ratio:.5f} +- {s.damping_ratio_std:.5f} '
+          f'(nominal {nominal["damping_ratio"]:.5f})')
     print('  DC gain (rows x [m/V], y [m/V], alpha [rad/V]; columns V1 V2 V3):')
     for name, row, srow in zip(('x', 'y', 'alpha'), s.dc_gain, s.dc_gain_std):
         print(f'    {name:<5} ' + '  '.join(f'{v: .4e} +- {e:.1e}' for v, e in zip(row, srow)))

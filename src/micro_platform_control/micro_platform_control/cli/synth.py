@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from typing import Any, Mapping, cast
 
 import numpy as np
 
@@ -55,7 +56,7 @@ def _options(args: argparse.Namespace) -> dict[str, object]:
             'hinf_gamma_factor': args.hinf_gamma_factor}
 
 
-def _clean(value: object) -> object:
+def _clean(value: object) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, (np.floating, np.integer)):
@@ -67,8 +68,8 @@ def _clean(value: object) -> object:
     return value
 
 
-def report(name: str, *, loop_rate_hz: float, **options: object) -> dict[str, object]:
-    """The ``synth --json`` object for one law."""
+def report(name: str, *, loop_rate_hz: float, **options: object) -> dict[str, Any]:
+    """The ``synth --json`` object for one law (a JSON object: its values are JSON values)."""
     params = PlantParameters()
     design = continuous_design(name, params=params, **options)
     law = design_laws(loop_rate_hz=loop_rate_hz, params=params, names=(name,), **options)[name]
@@ -86,12 +87,12 @@ def report(name: str, *, loop_rate_hz: float, **options: object) -> dict[str, ob
         z = z[np.abs(z) > 1e-9]  # the reference register and the delay line sit at z = 0
         poles = sorted(np.log(z.astype(complex)) / law.dt_s, key=lambda p: (p.real, p.imag))
         order, gamma, h2_norm, variant = law.info.get('order'), law.info.get('gamma'), None, str(law.info['variant'])
-        details = dict(law.info.get('details', {}))
+        details = dict(cast('Mapping[str, object]', law.info.get('details', {})))
     else:
         poles = sorted(design.closed_loop_poles, key=lambda p: (p.real, p.imag))
         order, gamma, h2_norm, variant = design.order, design.gamma, design.h2_norm, design.variant
         details = dict(design.details)
-    return _clean({
+    result: dict[str, Any] = _clean({
         'controller': name, 'order': order, 'gamma': gamma, 'h2_norm': h2_norm,
         'closed_loop_poles': [[float(p.real), float(p.imag)] for p in poles],
         'margins': margins, 'loop_rate_hz': float(loop_rate_hz),
@@ -100,7 +101,13 @@ def report(name: str, *, loop_rate_hz: float, **options: object) -> dict[str, ob
         'variant': variant, 'law_states': int(law.n_states), 'details': details,
         'assumptions': {'discretisation': 'zoh', 'description': LAW_REGISTRY[name].description,
                         **{k: options[k] for k in sorted(options)}},
-    })  # type: ignore[return-value]
+    })
+    return result
+
+
+def _fmt(value: float | None, unit: str) -> str:
+    """A margin with its unit, 'inf' for an infinite one (None)."""
+    return 'inf' if value is None else f'{value:.2f} {unit}'
 
 
 def run(args: argparse.Namespace) -> int:
@@ -121,19 +128,18 @@ def run(args: argparse.Namespace) -> int:
     if rep['h2_norm'] is not None:
         print(f"  H2 norm of N - N(inf) {rep['h2_norm']:.4f}")
     poles = rep['closed_loop_poles']
-    slow = sorted(poles, key=lambda p: abs(complex(p[0], p[1])))[:8]  # type: ignore[arg-type]
+    slow = sorted(poles, key=lambda p: abs(complex(p[0], p[1])))[:8]
     print('  slowest continuous closed-loop poles (rad/s): ' +
           ', '.join(f'{p[0]:.4g}{p[1]:+.4g}j' for p in slow))
     print(f"  sampled loop at {rep['loop_rate_hz']:g} Hz: spectral radius {rep['discrete_spectral_radius']:.6f} "
           f"({'stable' if rep['discrete_stable'] else 'UNSTABLE'})")
     margins = rep['margins']
-    if 'note' not in margins:  # type: ignore[operator]
-        m = margins  # type: ignore[assignment]
-        fmt = (lambda v, u: 'inf' if v is None else f'{v:.2f} {u}')
-        print(f"  margins (loop-at-a-time, plant input): GM {fmt(m['gain_margin_db'], 'dB')}, "
-              f"PM {fmt(m['phase_margin_deg'], 'deg')} at {fmt(m['crossover_rad_s'], 'rad/s')}, "
+    if 'note' not in margins:
+        m = margins
+        print(f"  margins (loop-at-a-time, plant input): GM {_fmt(m['gain_margin_db'], 'dB')}, "
+              f"PM {_fmt(m['phase_margin_deg'], 'deg')} at {_fmt(m['crossover_rad_s'], 'rad/s')}, "
               f"disk {m['disk_margin']:.3f} ({m['disk_gain_margin_db']:.2f} dB, {m['disk_phase_margin_deg']:.1f} deg)")
-    for key, value in rep['details'].items():  # type: ignore[union-attr]
+    for key, value in rep['details'].items():
         print(f'  {key}: {value}')
     if args.plots:
         print(f'  plots written to {args.plots}')

@@ -102,18 +102,21 @@ def run(args: argparse.Namespace) -> int:
             for c in cases:
                 res = entry['cases'][c]
                 idx = res['index']
-                cells.append(f"{('*' if not res['stable'] else '') + ('inf' if idx is None else format(idx, '.3f')):>15}")
+                text = ('*' if not res['stable'] else '') + ('inf' if idx is None else format(idx, '.3f'))
+                cells.append(f'{text:>15}')
             print(f"  {entry['controller']:<10} {'n/a' if pm is None else format(pm, '7.1f'):>7} "
                   f"{'inf' if gm is None else format(gm, '7.1f'):>7} {m['disk_margin']:6.3f}  " + ' '.join(cells))
     if args.grid:
-        print('perturbed plants (designed on the nominal plant; worst Index over 18; stability over 128 per-leg corners):')
+        print('perturbed plants (designed on the nominal plant; worst Index over 18; '
+              'stability over 128 per-leg corners):')
         print(f"  {'law':<10} {'delay':>5} {'worst':>7} {'stable d=1':>10} {'stable d=2':>10}  max spectral radius")
         for entry in table['grid']:
             worst = entry['worst_index']
             radii = entry['max_spectral_radius_128']
             print(f"  {entry['controller']:<10} {entry['evaluation_delay_samples']:>5} "
                   f"{'inf' if worst is None else format(worst, '.3f'):>7} "
-                  f"{'yes' if entry['stable_128_delay_1'] else 'NO':>10} {'yes' if entry['stable_128_delay_2'] else 'NO':>10}"
+                  f"{'yes' if entry['stable_128_delay_1'] else 'NO':>10} "
+                  f"{'yes' if entry['stable_128_delay_2'] else 'NO':>10}"
                   f"  {radii['1']:.5f} / {radii['2']:.5f}")
     if args.plots:
         print(f'plots written to {args.plots}')

@@ -16,7 +16,7 @@ from typing import Sequence
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose, PoseStamped
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from micro_platform_interfaces.msg import VoltageCommand
 from sensor_msgs.msg import JointState
@@ -52,7 +52,8 @@ FRAME_BASE = 'platform_base'
 SCALE_NAMES: tuple[str, str, str] = ('scale_1', 'scale_2', 'scale_3')
 
 #: Control topics (scales, pose, fine/voltage_cmd), subscribers: every sample matters (a lockstep run waits for
-#: the answer to each sample, named by its stamp), reliable; a small keep-last depth bounds the reader's queue so a slow loop sees fresh data, not a
+#: the answer to each sample, named by its stamp), reliable; a small keep-last depth bounds the reader's queue so
+#: a slow loop sees fresh data, not a
 #: backlog.
 CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
@@ -99,9 +100,9 @@ def _finite3(values: Sequence[float], what: str, names: Sequence[str]) -> NDArra
     return arr
 
 
-def pose_to_msg(pose: Sequence[float]) -> Pose:
+def pose_to_msg(pose: ArrayLike) -> Pose:
     """(x, y, alpha) -> ``geometry_msgs/Pose`` (position (x, y, 0), rotation alpha about x)."""
-    x, y, alpha = (float(v) for v in pose)
+    x, y, alpha = (float(v) for v in np.asarray(pose, dtype=float).reshape(3))
     msg = Pose()
     msg.position.x, msg.position.y, msg.position.z = x, y, 0.0
     msg.orientation.x = math.sin(alpha / 2.0)
@@ -135,7 +136,7 @@ def pose_from_msg(msg: Pose, *, what: str = 'pose') -> NDArray[np.float64]:
     return np.array([p.x, p.y, 2.0 * math.atan2(q.x, q.w)])
 
 
-def pose_stamped(pose: Sequence[float], t_ns: int, *, frame_id: str = FRAME_BASE) -> PoseStamped:
+def pose_stamped(pose: ArrayLike, t_ns: int, *, frame_id: str = FRAME_BASE) -> PoseStamped:
     """A ``PoseStamped`` at time ``t_ns`` in ``frame_id``."""
     msg = PoseStamped()
     msg.header.stamp = ns_to_stamp(t_ns)
@@ -144,12 +145,12 @@ def pose_stamped(pose: Sequence[float], t_ns: int, *, frame_id: str = FRAME_BASE
     return msg
 
 
-def scales_msg(readings: Sequence[float], t_ns: int) -> JointState:
+def scales_msg(readings: ArrayLike, t_ns: int) -> JointState:
     """Scale readings (m) -> ``JointState`` (names scale_1..3, position, stamp = sample time)."""
     msg = JointState()
     msg.header.stamp = ns_to_stamp(t_ns)
     msg.name = list(SCALE_NAMES)
-    msg.position = [float(v) for v in readings]
+    msg.position = [float(v) for v in np.asarray(readings, dtype=float).reshape(-1)]
     return msg
 
 
@@ -165,11 +166,11 @@ def scales_from_msg(msg: JointState) -> NDArray[np.float64]:
     return _finite3([msg.position[i] for i in idx], 'scales.position', SCALE_NAMES)
 
 
-def voltage_msg(volts: Sequence[float], stamp_ns: int) -> VoltageCommand:
+def voltage_msg(volts: ArrayLike, stamp_ns: int) -> VoltageCommand:
     """[V1, V2, V3] (absolute volts) answering the sample stamped ``stamp_ns`` -> ``VoltageCommand``."""
     msg = VoltageCommand()
     msg.header.stamp = ns_to_stamp(stamp_ns)
-    msg.volts = [float(v) for v in volts]
+    msg.volts = [float(v) for v in np.asarray(volts, dtype=float).reshape(3)]
     return msg
 
 

@@ -25,7 +25,8 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
   ``controller`` (pid | h2 | hinf of the paper, fast | robust | *_mimo, <law>_tuned from ``gains_file``;
   switchable at run time, bumpless; a law unstable at ``rate_hz`` is refused), ``rate_hz``, ``voltage_min``,
   ``voltage_max``, ``voltage_bias`` and ``design_options`` (JSON passed to ``design_laws``: tau_c_s,
-  derivative_filter_n, integral_rule, tracking_time_s, ff_delay_samples, ...), all read-only after start except ``controller``,
+  derivative_filter_n, integral_rule, tracking_time_s, ff_delay_samples, ...), all read-only after start except
+  ``controller``,
   ``stale_timeout_s`` and ``diagnostics_period_s``.
 * ``gains_file`` (read-only, default ''): a gains file of ``micro-platform autotune``
   (:mod:`~micro_platform_control.control.gains_file`); its laws are added beside the designed ones under
@@ -83,7 +84,8 @@ def unstable_laws(laws: dict) -> dict[str, str]:
     return out
 
 
-def _float_param(value: float, lo: float, hi: float, text: str, *, read_only: bool) -> tuple[float, ParameterDescriptor]:
+def _float_param(value: float, lo: float, hi: float, text: str, *,
+                 read_only: bool) -> tuple[float, ParameterDescriptor]:
     return value, ParameterDescriptor(description=text, read_only=read_only,
                                       floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi, step=0.0)])
 

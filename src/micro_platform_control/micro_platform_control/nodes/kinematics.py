@@ -38,7 +38,7 @@ except ImportError:  # pragma: no cover - depends on the environment
 
 __all__ = ['KinematicsNode', 'main']
 
-_NAN_POSE = (math.nan, math.nan, math.nan)
+_NAN_POSE = np.full(3, math.nan)
 
 
 class KinematicsNode(Node):
@@ -57,8 +57,6 @@ class KinematicsNode(Node):
         self._diag_pub = self.create_publisher(diag.DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
-        # until the first sample: report often (the lockstep simulator waits for the matched counts)
-        self.create_timer(0.1, lambda: self._samples or self._publish_diagnostics(), clock=steady)
         self.services_available = ForwardKinematics is not None
         if self.services_available:
             self.create_service(ForwardKinematics, 'forward_kinematics', self._forward)

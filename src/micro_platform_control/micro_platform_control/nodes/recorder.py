@@ -18,9 +18,11 @@ type shows up on the graph. The bag is closed (summary, rosbag2 record, final me
 
 from __future__ import annotations
 
+import functools
 import importlib
 import json
 import time
+from pathlib import Path
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
@@ -101,7 +103,7 @@ class Recorder(Node):
             raise InvalidInputError(f'run_metadata is not valid JSON: {exc}') from None
         if not isinstance(run_meta, dict):
             raise InvalidInputError('run_metadata must be a JSON object')
-        self.bag = BagWriter(out)
+        self.bag = BagWriter(Path(out))
         run_meta.setdefault('software_version', _software_version())
         run_meta['recorder_started_ns'] = str(self.get_clock().now().nanoseconds)
         self.bag.add_metadata('micro_platform_run', run_meta)
@@ -135,8 +137,7 @@ class Recorder(Node):
         msg_type = get_message(type_name)
         qos = _CLOCK_RECORD_QOS if topic == '/clock' else _RECORD_QOS
         self._subs[topic] = self.create_subscription(
-            msg_type, topic, lambda data, topic=topic, type_name=type_name: self._on_message(topic, type_name, data),
-            qos, raw=True)
+            msg_type, topic, functools.partial(self._on_message, topic, type_name), qos, raw=True)
         del self._pending[topic]
 
     def _offered_qos(self, topic: str) -> list[dict[str, Any]]:

@@ -9,7 +9,8 @@ nominal pose), with ``G(0) = N / 49750`` the DC gain of eq. (9) (SI: m/V, m/V, r
     V_{min} \\le V_{bias} + G(0)^{-1} p \\le V_{max} \\quad \\text{(component-wise)}.
 
 That is a parallelepiped in pose space; for 0..10 V around 5 V one axis alone reaches x: +/-125 um
-(x = 12.5 um/V (V1 - V2)), y: +/-113 um, alpha: +/-5.56 mrad (0.318 deg). Targets outside it are rejected by the fine controller with a warning.
+(x = 12.5 um/V (V1 - V2)), y: +/-113 um, alpha: +/-5.56 mrad (0.318 deg). Targets outside it are rejected by the
+fine controller with a warning.
 There is no margin for transients: a step inside the stroke may still saturate briefly (counted in
 diagnostics).
 """
