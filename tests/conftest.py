@@ -14,3 +14,31 @@ for path in reversed(SRC_PACKAGES):
         sys.path.insert(0, str(path))
 # child processes started by tests see the same source tree
 os.environ['PYTHONPATH'] = os.pathsep.join([str(p) for p in SRC_PACKAGES] + [os.environ.get('PYTHONPATH', '')])
+
+#: Tests in the slow tier (``-m slow``; the fast tier is ``-m "not graph and not slow"``, README). Measured with
+#: ``pytest tests -m "not graph and not slow" --durations=40``: everything that took more than ~1.5 s on an idle
+#: 2-core machine (syntheses over plant grids, link runs with the emulator, CLI subprocesses that synthesise).
+#: Listed here rather than as decorators so the files other work is changing stay untouched; a test id or a
+#: module path (all of its tests) per entry.
+SLOW_TESTS = (
+    'tests/test_control_beyond.py',
+    'tests/test_control_table2.py',
+    'tests/test_autotune.py::test_autotune_recovers_nominal_performance_on_a_grid_plant',
+    'tests/test_analysis_sysid.py',
+    'tests/test_hw_link.py',
+    'tests/test_hw_property.py::test_device_never_sees_unsafe_voltage',
+    'tests/test_control_mixsyn.py::test_per_axis_controllers_are_fourth_order_and_mimo_twelfth',
+    'tests/test_packaging.py::test_core_modules_do_not_import_rclpy',
+    'tests/test_packaging.py::test_installed_command_line_runs',
+    'tests/test_simulation.py::test_hysteresis_opens_a_loop_and_is_absent_when_off',
+    'tests/test_analysis_steps.py::test_cli_analyze_text_plots_and_truncated',
+)
+
+
+def pytest_collection_modifyitems(config, items):  # noqa: ANN001, ARG001 (pytest hook signature)
+    """Mark the tests of :data:`SLOW_TESTS` ``slow``."""
+    import pytest
+
+    for item in items:
+        if any(item.nodeid == entry or item.nodeid.startswith((entry + '::', entry + '[')) for entry in SLOW_TESTS):
+            item.add_marker(pytest.mark.slow)
