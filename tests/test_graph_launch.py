@@ -97,7 +97,7 @@ def test_launch_file_arguments_are_documented_and_every_node_ends_the_launch(pat
     for name, (default, text) in arguments.items():
         assert isinstance(default, str) and len(text) > 15, name
     text = path.read_text()
-    assert 'shutdown_on_exit(' in text
+    assert 'run_end.on_exit_of(node,' in text
     assert 'DeclareLaunchArgument(name, default_value=default, description=text)' in text
     helper = (SRC / 'micro_platform_bringup' / 'micro_platform_bringup' / 'launch_actions.py').read_text()
     assert 'OnProcessExit' in helper and 'Shutdown(' in helper

@@ -41,7 +41,7 @@ def _config(name):
 
 
 def _nodes(context, *args, **kwargs):
-    from micro_platform_bringup.launch_actions import shutdown_on_exit
+    from micro_platform_bringup.launch_actions import RunEnd
 
     value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     nodes = {
@@ -70,8 +70,9 @@ def _nodes(context, *args, **kwargs):
             package='micro_platform_sim', executable='experiment', name='experiment', namespace=NAMESPACE,
             parameters=[_config('experiment.yaml'), {'experiment': value['experiment'], 'wait_for_nodes': readers}],
             output='screen')
+    run_end = RunEnd(['experiment'] if 'experiment' in nodes else [])  # without one, it runs until stopped
     actions = list(nodes.values())
-    actions += [shutdown_on_exit(node, name) for name, node in nodes.items()]
+    actions += [run_end.on_exit_of(node, name) for name, node in nodes.items()]
     return actions
 
 

@@ -6,8 +6,8 @@
 
 The nodes and their parameters come from ``micro_platform_bringup.graph.sim_graph``, the function
 ``micro-platform run`` uses, so both start the same graph with the same ``config/*.yaml`` files and the same
-laws. The launch ends by itself: when the experiment has finished its schedule, or when any node exits
-(a refused control law, a crash), the whole launch shuts down. ``out:=`` empty runs without a recorder.
+laws. The launch ends by itself: when the experiment and the simulator have finished the schedule, or when
+any other node exits or one of them fails (a refused control law, a crash), the whole launch shuts down. ``out:=`` empty runs without a recorder.
 """
 
 from launch import LaunchDescription
@@ -42,7 +42,7 @@ ARGUMENTS = {
 
 def _nodes(context, *args, **kwargs):
     from micro_platform_bringup.graph import NAMESPACE, sim_graph
-    from micro_platform_bringup.launch_actions import shutdown_on_exit
+    from micro_platform_bringup.launch_actions import RunEnd
 
     value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     include = ['plant_simulator', 'kinematics', 'fine_controller', 'experiment']
@@ -52,6 +52,9 @@ def _nodes(context, *args, **kwargs):
                       experiment=value['experiment'], experiment_file=value['experiment_file'],
                       rate_hz=float(value['rate_hz']), seed=int(value['seed']),
                       design_options=value['design_options'], include=tuple(include))
+    # the simulator ends by itself after the schedule's duration (once its last reports are through), the
+    # experiment when its clock passes the end: the run is over when both have exited
+    run_end = RunEnd(n for n in ('plant_simulator', 'experiment') if n in include)
     actions = []
     for spec in specs:
         params = dict(spec.params)
@@ -60,9 +63,7 @@ def _nodes(context, *args, **kwargs):
         node = Node(package=PACKAGE_OF[spec.name], executable=spec.name, name=spec.name, namespace=NAMESPACE,
                     parameters=[str(f) for f in spec.param_files] + [params], output='screen')
         actions.append(node)
-        # the simulator ends by itself after the schedule's duration (exit 0) and the experiment a moment later,
-        # once the last samples are through: the experiment's exit ends the run
-        actions.append(shutdown_on_exit(node, spec.name, quiet_if_ok=spec.name == 'plant_simulator'))
+        actions.append(run_end.on_exit_of(node, spec.name))
     return actions
 
 

@@ -2,28 +2,51 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Iterable
 
 from launch.actions import EmitEvent, LogInfo, RegisterEventHandler
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 
-__all__ = ['shutdown_on_exit']
+__all__ = ['RunEnd', 'NodeDied']
 
 
-def shutdown_on_exit(action: Any, name: str, *, quiet_if_ok: bool = False) -> RegisterEventHandler:
-    """End the launch when the process ``action`` (node ``name``) exits.
+class NodeDied(RuntimeError):
+    """A node of the launch exited when it should not have: the launch shuts down and exits 1."""
 
-    The experiment exiting with 0 ends the run ("experiment finished"); any other exit is a node dying
-    ("<name> exited with code N"). Both emit ``Shutdown`` with that reason, so every other node is stopped
-    and ``ros2 launch`` returns. ``quiet_if_ok``: a clean exit of this node is expected and ends nothing (the
-    lockstep simulator ends after its duration; the experiment follows once the last samples are through).
+
+class RunEnd:
+    """When the launch ends: once every node that ends by itself has exited cleanly, or when any node dies.
+
+    Parameters
+    ----------
+    finishing : iterable of str
+        Names of the nodes that end by themselves when the run is over (the experiment; in lockstep also the
+        simulator, which flushes its last reports first). Empty: only a node exiting ends the launch.
+
+    Every node gets :meth:`on_exit_of`. A clean exit (0) of a finishing node is expected; when the last one
+    has gone, ``Shutdown("run finished")`` stops the rest (the recorder closes its bag) and ``ros2 launch``
+    exits 0. Any other exit, or any exit of another node, is a node dying: the handler raises
+    :class:`NodeDied` ("<name> exited with code N"), which launch reports, turns into a shutdown of every
+    other node and an exit status of 1, so a script can tell a failed run. Exits during the shutdown itself
+    are ignored.
     """
-    def on_exit(event: Any, context: Any) -> list[Any]:
-        code = event.returncode
-        if code == 0 and quiet_if_ok:
-            return []
-        reason = f'{name} finished' if code == 0 and name == 'experiment' else f'{name} exited with code {code}'
-        return [LogInfo(msg=f'{reason}: shutting down the launch'), EmitEvent(event=Shutdown(reason=reason))]
 
-    return RegisterEventHandler(OnProcessExit(target_action=action, on_exit=on_exit))
+    def __init__(self, finishing: Iterable[str]) -> None:
+        self.waiting = set(finishing)
+
+    def on_exit_of(self, action: Any, name: str) -> RegisterEventHandler:
+        """The OnProcessExit handler of node ``name`` started by ``action``."""
+        def on_exit(event: Any, context: Any) -> list[Any]:
+            if context.is_shutdown:
+                return []
+            code = event.returncode
+            if code != 0 or name not in self.waiting:
+                raise NodeDied(f'{name} exited with code {code}; shutting down the launch')
+            self.waiting.discard(name)
+            if self.waiting:
+                return []
+            return [LogInfo(msg='run finished: shutting down the launch'),
+                    EmitEvent(event=Shutdown(reason='run finished'))]
+
+        return RegisterEventHandler(OnProcessExit(target_action=action, on_exit=on_exit))

@@ -58,9 +58,20 @@ def run_node(factory: Callable[[], N], *, name: str, args: Sequence[str] | None 
         print(f'{name}: {exc}', flush=True)
         code = 2
     finally:
+        # a SIGINT (launch's shutdown, Ctrl-C) may arrive while the node finishes or is being destroyed: the
+        # cleanup still completes and the process exits with its own status, not killed by the signal
         if node is not None:
             if before_destroy is not None:
-                before_destroy(node)
-            node.destroy_node()
-        rclpy.try_shutdown()
+                _uninterrupted(before_destroy, node)
+            _uninterrupted(node.destroy_node)
+        _uninterrupted(rclpy.try_shutdown)
     return code
+
+
+def _uninterrupted(step: Callable[..., object], *args: object) -> None:
+    """Run one cleanup step; a KeyboardInterrupt during it is the shutdown already under way, not an error
+    (the process is exiting, so a step cut short leaks nothing that outlives it)."""
+    try:
+        step(*args)
+    except KeyboardInterrupt:
+        pass
