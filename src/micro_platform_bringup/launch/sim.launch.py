@@ -6,8 +6,9 @@
 
 The nodes and their parameters come from ``micro_platform_bringup.graph.sim_graph``, the function
 ``micro-platform run`` uses, so both start the same graph with the same ``config/*.yaml`` files and the same
-laws. The launch ends by itself: when the experiment and the simulator have finished the schedule, or when
-any other node exits or one of them fails (a refused control law, a crash), the whole launch shuts down. ``out:=`` empty runs without a recorder.
+laws. The launch ends by itself: when the experiment and the simulator have finished the schedule (exit 0),
+or when any other node exits or one of them fails (a refused control law, a crash: every node is stopped,
+exit 1). ``out:=`` empty runs without a recorder.
 """
 
 from launch import LaunchDescription
