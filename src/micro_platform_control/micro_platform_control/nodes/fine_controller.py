@@ -7,9 +7,10 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
   then ``ctl.step(reference, measurement)``, published at once on ``fine/voltage_cmd`` (VoltageCommand whose
   ``header.stamp`` is the sample's stamp, so the receiver knows which sample it answers). Exactly one command
   answers each pose sample, also when the sample is invalid: a non-finite pose is answered with ``ctl.hold()``
-  (last applied volts, no integration) and counted, and so is a sample older than the last one answered. A
-  sample with the stamp of the last one answered (a re-sent sample) is answered again with the same volts
-  and the law does not step (counted as ``repeated_samples``).
+  (last applied volts, no integration) and counted. A sample with the stamp of the last one answered (a
+  re-sent sample) is answered again with the same volts and the law does not step (counted as
+  ``repeated_samples``). An older stamp is stepped like any sample: the hardware bridge's host-side stamp
+  estimate may go back by a fraction of a period while the data are new.
 * Start gate ``start_after_commands`` (default 0): the node creates its ``fine/voltage_cmd`` publisher, and so
   answers samples, only once it holds that many pose commands (accepted or rejected). The launcher sets it to
   the schedule's length in lockstep: the simulator starts when it sees that publisher, so the run starts with
@@ -262,9 +263,6 @@ class FineController(Node):
         while self._queue and self._queue[0][0] <= t_ns:
             self._reference = self._queue.pop(0)[2]
         try:
-            if self._last_stamp_ns is not None and t_ns < self._last_stamp_ns:
-                raise InvalidInputError(f'stamp {t_ns} ns is older than the last sample answered '
-                                        f'({self._last_stamp_ns} ns)')
             measurement = pose_from_msg(msg.pose)
         except InvalidInputError as exc:
             measurement = None
@@ -276,7 +274,7 @@ class FineController(Node):
         else:
             volts = self._ctl.step(self._reference, measurement)
         self._pub.publish(voltage_msg(volts, t_ns))
-        self._last_stamp_ns = max(t_ns, self._last_stamp_ns if self._last_stamp_ns is not None else t_ns)
+        self._last_stamp_ns = t_ns
         self._last_volts = np.array(volts, dtype=float)
         self._published += 1
         now_ns = self.get_clock().now().nanoseconds
