@@ -24,14 +24,16 @@ or of zero norm, is skipped with a warning.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from micro_platform_control.bag.decode import (decode_float64_multiarray, decode_pose_stamped,
-                                               PoseStampedArrays)
-from micro_platform_control.bag.reader import read_raw_bag
+from micro_platform_control.bag.decode import (FLOAT64_MULTIARRAY_TYPE, POSE_STAMPED_TYPE, VOLTAGE_COMMAND_TYPE,
+                                               PoseStampedArrays, decode_float64_multiarray, decode_pose_stamped,
+                                               decode_voltage_command, normalise_type_name)
+from micro_platform_control.bag.reader import Decoder, read_raw_bag
 from micro_platform_control.errors import BagError
 
 __all__ = ['RunData', 'load_run', 'alpha_from_quaternion', 'detect_namespace', 'RUN_METADATA_NAME',
@@ -160,6 +162,32 @@ def _is_run_topic(topic: str) -> bool:
     return topic.endswith(('/pose_cmd', '/pose', '/fine/voltage_cmd'))
 
 
+def _run_decoder(topic: str, schema_name: str) -> Decoder | None:
+    """The streaming decoder of a run topic of the expected type; None keeps it raw (a wrong type is then
+    reported by :func:`load_run` only if that topic is the one analysed)."""
+    name = normalise_type_name(schema_name)
+    if topic.endswith('/fine/voltage_cmd'):
+        if name == VOLTAGE_COMMAND_TYPE:
+            return decode_voltage_command
+        if name == FLOAT64_MULTIARRAY_TYPE:
+            return partial(decode_float64_multiarray, width=3)
+        return None
+    return decode_pose_stamped if name == POSE_STAMPED_TYPE else None
+
+
+def _decoded(raw: object, topic: str, decoder: Decoder) -> object:
+    """The decoded arrays of ``topic``: streamed by the reader, or decoded now (raises on a wrong type)."""
+    if topic in raw.decoded:  # type: ignore[attr-defined]
+        return raw.decoded[topic]  # type: ignore[attr-defined]
+    return decoder(raw.topics[topic])  # type: ignore[attr-defined]
+
+
+def _skipped(arr: object, topic: str, warnings: list[str]) -> None:
+    skipped = int(getattr(arr, 'skipped', 0))
+    if skipped:
+        warnings.append(f'{topic}: skipped {skipped} malformed message(s) (payload does not fit the type)')
+
+
 def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool = False,
              progress: bool | None = None) -> RunData:
     """Read a bag into :class:`RunData`.
@@ -181,7 +209,7 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
         Missing topics (named), wrong message types, empty topics, unreadable file.
     """
     ns_given = namespace
-    raw = read_raw_bag(path, progress=progress, topics=_is_run_topic)
+    raw = read_raw_bag(path, progress=progress, topics=_is_run_topic, decoders=_run_decoder)
     warnings = list(raw.warnings)
     if not raw.channel_types:
         raise BagError(f'{raw.path}: the bag holds no topics (empty bag)')
@@ -199,13 +227,14 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
         ns = detect_namespace(raw.channel_types, namespace=ns_given)
     topics = {'pose_cmd': f'{ns}/pose_cmd', 'pose': f'{ns}/pose', 'volts': f'{ns}/fine/voltage_cmd'}
     required = ['pose'] + (['volts'] if need_volts else ['pose_cmd'])
-    missing = [topics[k] for k in required if topics[k] not in raw.topics]
+    missing = [topics[k] for k in required if not raw.has_topic(topics[k])]
     if missing:
         listing = ', '.join(sorted(raw.channel_types)) or '(none)'
         raise BagError(f'{raw.path}: missing topic(s) {", ".join(missing)} (the bag has: {listing})')
     controller = raw.metadata.get(RUN_METADATA_NAME, {}).get('controller') or None
 
-    pose_arr = decode_pose_stamped(raw.topics[topics['pose']])
+    pose_arr = _decoded(raw, topics['pose'], decode_pose_stamped)
+    _skipped(pose_arr, topics['pose'], warnings)
     stamp, pose, log_ns = _pose_arrays(pose_arr, topics['pose'], warnings)
     keep_zero = np.zeros(stamp.size, bool)
     if stamp.size >= 2 and stamp[0] == 0 and 0 < stamp[1] <= 1_000_000_000:
@@ -216,8 +245,9 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
 
     cmd_ns = np.zeros(0, np.int64)
     cmd = np.zeros((0, 3))
-    if topics['pose_cmd'] in raw.topics:
-        cmd_arr = decode_pose_stamped(raw.topics[topics['pose_cmd']])
+    if raw.has_topic(topics['pose_cmd']):
+        cmd_arr = _decoded(raw, topics['pose_cmd'], decode_pose_stamped)
+        _skipped(cmd_arr, topics['pose_cmd'], warnings)
         cstamp, cmd, clog = _pose_arrays(cmd_arr, topics['pose_cmd'], warnings)
         cmd_ns = np.maximum(cstamp, clog)
         order = np.argsort(cmd_ns, kind='stable')
@@ -225,18 +255,23 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
 
     volts_ns = np.zeros(0, np.int64)
     volts = np.zeros((0, 3))
-    if topics['volts'] in raw.topics:
-        raw_v = raw.topics[topics['volts']]
-        varr = decode_float64_multiarray(raw_v, width=3)
-        dropped = raw_v.count - varr.values.shape[0]
-        if dropped:
-            warnings.append(f'{topics["volts"]}: skipped {dropped} message(s) that do not hold 3 values')
-        finite = np.all(np.isfinite(varr.values), axis=1)
+    if raw.has_topic(topics['volts']):
+        if normalise_type_name(raw.channel_types.get(topics['volts'], '')) == VOLTAGE_COMMAND_TYPE:
+            carr = _decoded(raw, topics['volts'], decode_voltage_command)
+            v_ns, v_vals = carr.log_time_ns, carr.volts
+        else:  # a bag of the earlier contract: header-less Float64MultiArray, timed by log time
+            varr = _decoded(raw, topics['volts'], partial(decode_float64_multiarray, width=3))
+            if varr.dropped:
+                warnings.append(f'{topics["volts"]}: skipped {varr.dropped} message(s) that do not hold 3 values')
+            v_ns, v_vals = varr.log_time_ns, varr.values
+            carr = varr
+        _skipped(carr, topics['volts'], warnings)
+        finite = np.all(np.isfinite(v_vals), axis=1)
         if not np.all(finite):
             warnings.append(f'{topics["volts"]}: skipped {int(np.sum(~finite))} non-finite message(s)')
-        order = np.argsort(varr.log_time_ns[finite], kind='stable')
-        volts_ns = varr.log_time_ns[finite][order]
-        volts = varr.values[finite][order]
+        order = np.argsort(v_ns[finite], kind='stable')
+        volts_ns = v_ns[finite][order]
+        volts = v_vals[finite][order]
     elif need_volts:  # pragma: no cover - handled by `missing` above
         raise BagError(f'{raw.path}: missing topic {topics["volts"]}')
 

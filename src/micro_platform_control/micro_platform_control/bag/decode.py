@@ -19,12 +19,31 @@ group is one rectangular ``(count, length)`` byte matrix.
 
 Messages without layout dimensions (the usual case) are decoded in bulk; a message with dimensions has
 a variable layout and is decoded on its own (rare: the standard publishers leave the layout empty).
+
+``micro_platform_interfaces/msg/VoltageCommand`` (std_msgs/Header header, float64[3] volts)::
+
+    int32 stamp.sec | uint32 stamp.nanosec | uint32 n | frame_id[n] | pad to 8 | float64 x 3
+
+``sensor_msgs/msg/JointState``::
+
+    header | uint32 n_names | {uint32 len | bytes | pad to 4} x n_names | uint32 n_pos | pad to 8 |
+    float64 x n_pos | uint32 n_vel | pad to 8 | float64 x n_vel | uint32 n_eff | ...
+
+When every message of a group has the same layout (the usual case: one frame_id, fixed names), each
+field is one column slice of the group's byte matrix viewed as numbers (a fixed-layout CDR view);
+otherwise the per-row offsets are gathered.
+
+Bad messages are behaviour: a payload that is too short, not plain CDR, or does not fit its own layout
+is skipped and counted in the result's ``skipped``; a message with the wrong number of values is counted
+in ``dropped``. Nothing raises except a wrong type or encoding on the topic (a wrong bag, not damage).
+Every result has ``concatenate(parts)``, so the reader can decode chunk by chunk.
 """
 
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Sequence, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,10 +51,20 @@ from numpy.typing import NDArray
 from micro_platform_control.bag.reader import RawTopic
 from micro_platform_control.errors import BagError
 
-__all__ = ['PoseStampedArrays', 'Float64MultiArrayArrays', 'decode_pose_stamped', 'decode_float64_multiarray',
-           'normalise_type_name']
+__all__ = ['PoseStampedArrays', 'Float64MultiArrayArrays', 'VoltageCommandArrays', 'JointStateArrays',
+           'decode_pose_stamped', 'decode_float64_multiarray', 'decode_voltage_command', 'decode_joint_state',
+           'normalise_type_name', 'POSE_STAMPED_TYPE', 'FLOAT64_MULTIARRAY_TYPE', 'VOLTAGE_COMMAND_TYPE',
+           'JOINT_STATE_TYPE']
+
+POSE_STAMPED_TYPE = 'geometry_msgs/msg/PoseStamped'
+#: The header-less voltage array of bags recorded before the stamped VoltageCommand.
+FLOAT64_MULTIARRAY_TYPE = 'std_msgs/msg/Float64MultiArray'
+#: The stamped voltage command of the current contract.
+VOLTAGE_COMMAND_TYPE = 'micro_platform_interfaces/msg/VoltageCommand'
+JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
 
 _HEADER = 4  # encapsulation header bytes
+_T = TypeVar('_T')
 
 
 def normalise_type_name(name: str) -> str:
@@ -46,9 +75,18 @@ def normalise_type_name(name: str) -> str:
     return name
 
 
+def _concatenate(cls: type[_T], parts: Sequence[_T]) -> _T:
+    """Join decoded parts: arrays along axis 0, counters summed."""
+    values = {}
+    for f in fields(cls):  # type: ignore[arg-type]
+        items = [getattr(p, f.name) for p in parts]
+        values[f.name] = sum(items) if isinstance(items[0], int) else np.concatenate(items)
+    return cls(**values)
+
+
 @dataclass(frozen=True)
 class PoseStampedArrays:
-    """Decoded PoseStamped messages (in the order of the topic's messages).
+    """Decoded PoseStamped messages (the good ones, in the order of the topic's messages).
 
     Attributes
     ----------
@@ -60,12 +98,16 @@ class PoseStampedArrays:
         x, y, z (m).
     orientation : ndarray, shape (n, 4)
         Quaternion (x, y, z, w).
+    skipped : int
+        Malformed messages left out.
     """
 
     stamp_ns: NDArray[np.int64]
     log_time_ns: NDArray[np.int64]
     position: NDArray[np.float64]
     orientation: NDArray[np.float64]
+    skipped: int = 0
+    concatenate = classmethod(_concatenate)
 
 
 @dataclass(frozen=True)
@@ -76,10 +118,41 @@ class Float64MultiArrayArrays:
     ----------
     log_time_ns : ndarray of int64
     values : ndarray, shape (n, width)
+    dropped : int
+        Well-formed messages with another number of values, left out.
+    skipped : int
+        Malformed messages left out.
     """
 
     log_time_ns: NDArray[np.int64]
     values: NDArray[np.float64]
+    dropped: int = 0
+    skipped: int = 0
+    concatenate = classmethod(_concatenate)
+
+
+@dataclass(frozen=True)
+class VoltageCommandArrays:
+    """Decoded VoltageCommand messages: ``stamp_ns`` (the answered sample), ``log_time_ns``, ``volts`` (n, 3)."""
+
+    stamp_ns: NDArray[np.int64]
+    log_time_ns: NDArray[np.int64]
+    volts: NDArray[np.float64]
+    skipped: int = 0
+    concatenate = classmethod(_concatenate)
+
+
+@dataclass(frozen=True)
+class JointStateArrays:
+    """Decoded JointState messages with ``width`` positions: ``velocity`` is NaN where a message has none."""
+
+    stamp_ns: NDArray[np.int64]
+    log_time_ns: NDArray[np.int64]
+    position: NDArray[np.float64]
+    velocity: NDArray[np.float64]
+    dropped: int = 0
+    skipped: int = 0
+    concatenate = classmethod(_concatenate)
 
 
 def _check_type(raw: RawTopic, expected: str) -> None:
@@ -89,37 +162,79 @@ def _check_type(raw: RawTopic, expected: str) -> None:
         raise BagError(f'topic {raw.topic} uses message encoding {raw.encoding!r}, expected cdr')
 
 
-def _groups(raw: RawTopic) -> list[tuple[NDArray[np.intp], NDArray[np.uint8], str]]:
-    """Split the messages into groups of equal (length, endianness): (indices, byte matrix, '<' or '>')."""
-    out: list[tuple[NDArray[np.intp], NDArray[np.uint8], str]] = []
+class _Group:
+    """Messages of equal (length, endianness): their indices, byte matrix and endianness, plus a ``good`` mask."""
+
+    def __init__(self, idx: NDArray[np.intp], matrix: NDArray[np.uint8], end: str) -> None:
+        self.idx, self.matrix, self.end = idx, matrix, end
+        self.good = np.ones(idx.size, bool)
+
+    @property
+    def width(self) -> int:
+        return int(self.matrix.shape[1])
+
+    def read(self, offsets: NDArray[np.int64] | int, kind: str, count: int = 1) -> NDArray:
+        """``count`` values of ``kind`` (e.g. 'u4', 'f8') at a per-row byte offset; rows whose field does not
+        fit are marked bad (and read as zeros)."""
+        dtype = np.dtype(f'{self.end}{kind}')
+        size = dtype.itemsize * count
+        rows = self.matrix.shape[0]
+        off = np.broadcast_to(np.asarray(offsets, np.int64), (rows,))
+        fits = (off >= 0) & (off + size <= self.width)
+        self.good &= fits
+        if rows and np.all(off == off[0]) and fits[0]:
+            o = int(off[0])  # one layout for the whole group: a column slice
+            block = np.ascontiguousarray(self.matrix[:, o:o + size])
+        else:
+            cols = np.where(fits, off, 0)[:, None] + np.arange(size)
+            cols = np.minimum(cols, max(self.width - 1, 0))
+            block = np.ascontiguousarray(self.matrix[np.arange(rows)[:, None], cols]) if self.width else \
+                np.zeros((rows, size), np.uint8)
+        return block.view(dtype).reshape(rows, count)
+
+
+def _groups(raw: RawTopic) -> tuple[list[_Group], NDArray[np.bool_]]:
+    """Split the messages into groups of equal (length, endianness); also the mask of messages that are too
+    short or not plain CDR (bad before any field is read)."""
+    groups: list[_Group] = []
+    bad = np.zeros(raw.count, bool)
     if raw.count == 0:
-        return out
-    too_short = np.flatnonzero(raw.lengths < _HEADER + 4)
-    if too_short.size:
-        k = int(too_short[0])
-        raise BagError(f'topic {raw.topic}: message {k} is only {int(raw.lengths[k])} bytes long (corrupt)')
-    kind = raw.data[raw.starts + 1]
-    if np.any(raw.data[raw.starts] != 0) or np.any(kind > 1):
-        k = int(np.flatnonzero((raw.data[raw.starts] != 0) | (kind > 1))[0])
-        raise BagError(f'topic {raw.topic}: message {k} is not plain CDR (encapsulation '
-                       f'{raw.payload(k)[:2].hex()}, expected 0000 or 0001)')
-    key = raw.lengths * 2 + kind
-    for value in np.unique(key):
-        idx = np.flatnonzero(key == value)
+        return groups, bad
+    bad |= raw.lengths < _HEADER + 4
+    at = np.where(bad, 0, raw.starts)
+    if raw.data.size < 2:
+        return groups, np.ones(raw.count, bool)
+    first, kind = raw.data[at], raw.data[at + 1]
+    bad |= (first != 0) | (kind > 1)
+    key = raw.lengths * 2 + np.where(bad, 0, kind)
+    ok = ~bad
+    for value in np.unique(key[ok]):
+        idx = np.flatnonzero(ok & (key == value))
         length = int(value // 2)
         matrix = raw.data[raw.starts[idx, None] + np.arange(length)]
-        out.append((idx, matrix, '<' if value % 2 else '>'))
-    return out
+        groups.append(_Group(idx, matrix, '<' if value % 2 else '>'))
+    return groups, bad
 
 
-def _field(matrix: NDArray[np.uint8], offsets: NDArray[np.int64], dtype: str, count: int = 1) -> NDArray:
-    """Read ``count`` values of ``dtype`` at a per-row byte offset (offsets relative to the matrix row)."""
-    size = np.dtype(dtype).itemsize
-    cols = offsets[:, None] + np.arange(size * count)
-    if cols.size and int(cols.max()) >= matrix.shape[1]:
-        raise BagError('message shorter than its own layout says (corrupt payload)')
-    rows = np.arange(matrix.shape[0])[:, None]
-    return np.ascontiguousarray(matrix[rows, cols]).view(dtype).reshape(matrix.shape[0], count)
+def _stamp_and_string(g: _Group) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """header.stamp (ns) and the offset just past header.frame_id (relative to the row start)."""
+    sec = g.read(_HEADER, 'i4')[:, 0].astype(np.int64)
+    nsec = g.read(_HEADER + 4, 'u4')[:, 0].astype(np.int64)
+    name_len = g.read(_HEADER + 8, 'u4')[:, 0].astype(np.int64)
+    return sec * 1_000_000_000 + nsec, _HEADER + 12 + name_len
+
+
+def _align(offset: NDArray[np.int64], n: int) -> NDArray[np.int64]:
+    """Align an offset (relative to the row start) to ``n`` bytes relative to the byte after the header."""
+    return _HEADER + (offset - _HEADER + n - 1) // n * n
+
+
+def _collect(raw: RawTopic, bad: NDArray[np.bool_], groups: list[_Group]) -> NDArray[np.bool_]:
+    """The mask of good messages after every group's field reads."""
+    good = ~bad
+    for g in groups:
+        good[g.idx[~g.good]] = False
+    return good
 
 
 def decode_pose_stamped(raw: RawTopic) -> PoseStampedArrays:
@@ -128,38 +243,90 @@ def decode_pose_stamped(raw: RawTopic) -> PoseStampedArrays:
     Raises
     ------
     BagError
-        Wrong type or encoding on the topic, or a payload that does not fit the layout.
+        Wrong type or encoding on the topic (malformed messages are skipped and counted).
     """
-    _check_type(raw, 'geometry_msgs/msg/PoseStamped')
+    _check_type(raw, POSE_STAMPED_TYPE)
     n = raw.count
     stamp = np.zeros(n, np.int64)
     values = np.zeros((n, 7))
-    for idx, matrix, end in _groups(raw):
-        rows = matrix.shape[0]
-        zero = np.zeros(rows, np.int64)
-        sec = _field(matrix, zero + _HEADER, f'{end}i4')[:, 0].astype(np.int64)
-        nsec = _field(matrix, zero + _HEADER + 4, f'{end}u4')[:, 0].astype(np.int64)
-        name_len = _field(matrix, zero + _HEADER + 8, f'{end}u4')[:, 0].astype(np.int64)
-        body = 12 + name_len
-        float_at = _HEADER + (body + 7) // 8 * 8
-        if np.any(float_at + 56 > matrix.shape[1]):
-            k = int(idx[np.flatnonzero(float_at + 56 > matrix.shape[1])[0]])
-            raise BagError(f'topic {raw.topic}: message {k} is too short for a PoseStamped '
-                           f'({int(raw.lengths[k])} bytes)')
-        stamp[idx] = sec * 1_000_000_000 + nsec
-        values[idx] = _field(matrix, float_at, f'{end}f8', 7).astype(float)
-    return PoseStampedArrays(stamp_ns=stamp, log_time_ns=raw.log_time_ns.copy(), position=values[:, :3],
-                             orientation=values[:, 3:])
+    groups, bad = _groups(raw)
+    for g in groups:
+        s, after = _stamp_and_string(g)
+        floats = g.read(_align(after, 8), 'f8', 7)
+        stamp[g.idx] = s
+        values[g.idx] = floats
+    good = _collect(raw, bad, groups)
+    return PoseStampedArrays(stamp_ns=stamp[good], log_time_ns=raw.log_time_ns[good].astype(np.int64),
+                             position=values[good, :3], orientation=values[good, 3:], skipped=int(n - good.sum()))
 
 
-def _decode_multiarray_one(payload: bytes, topic: str, index: int) -> NDArray[np.float64]:
-    """Decode one Float64MultiArray with layout dimensions (variable layout), plain struct."""
+def decode_voltage_command(raw: RawTopic) -> VoltageCommandArrays:
+    """Decode every ``micro_platform_interfaces/msg/VoltageCommand`` (header + float64[3] volts), vectorised."""
+    _check_type(raw, VOLTAGE_COMMAND_TYPE)
+    n = raw.count
+    stamp = np.zeros(n, np.int64)
+    volts = np.zeros((n, 3))
+    groups, bad = _groups(raw)
+    for g in groups:
+        s, after = _stamp_and_string(g)
+        stamp[g.idx] = s
+        volts[g.idx] = g.read(_align(after, 8), 'f8', 3)
+    good = _collect(raw, bad, groups)
+    return VoltageCommandArrays(stamp_ns=stamp[good], log_time_ns=raw.log_time_ns[good].astype(np.int64),
+                                volts=volts[good], skipped=int(n - good.sum()))
+
+
+def decode_joint_state(raw: RawTopic, *, width: int = 3) -> JointStateArrays:
+    """Decode every ``sensor_msgs/msg/JointState`` with ``width`` positions (velocity: ``width`` or none)."""
+    _check_type(raw, JOINT_STATE_TYPE)
+    n = raw.count
+    stamp = np.zeros(n, np.int64)
+    position = np.full((n, width), np.nan)
+    velocity = np.full((n, width), np.nan)
+    fitting = np.zeros(n, bool)
+    groups, bad = _groups(raw)
+    for g in groups:
+        s, pos = _stamp_and_string(g)
+        stamp[g.idx] = s
+        pos = _align(pos, 4)
+        n_names = g.read(pos, 'u4')[:, 0].astype(np.int64)
+        pos = pos + 4
+        longest = int(n_names.max()) if n_names.size else 0
+        if longest > g.width // 4:
+            g.good &= n_names <= g.width // 4
+            longest = int(n_names[g.good].max()) if g.good.any() else 0
+        for k in range(longest):
+            has = n_names > k
+            length = g.read(pos, 'u4')[:, 0].astype(np.int64)
+            pos = np.where(has, _align(pos + 4 + np.where(has, length, 0), 4), pos)
+        n_pos = g.read(pos, 'u4')[:, 0].astype(np.int64)
+        pos = _align(pos + 4, 8)
+        pos_ok = n_pos == width
+        p = g.read(np.where(pos_ok, pos, _HEADER), 'f8', width)
+        pos = pos + 8 * np.where(pos_ok, n_pos, 0)
+        n_vel = g.read(pos, 'u4')[:, 0].astype(np.int64)
+        vel_ok = pos_ok & (n_vel == width)
+        v = g.read(np.where(vel_ok, _align(pos + 4, 8), _HEADER), 'f8', width)
+        position[g.idx] = p
+        velocity[g.idx] = np.where(vel_ok[:, None], v, np.nan)
+        fitting[g.idx] = pos_ok & ((n_vel == 0) | (n_vel == width))
+    good = _collect(raw, bad, groups)
+    keep = good & fitting
+    return JointStateArrays(stamp_ns=stamp[keep], log_time_ns=raw.log_time_ns[keep].astype(np.int64),
+                            position=position[keep], velocity=velocity[keep], dropped=int(np.sum(good & ~fitting)),
+                            skipped=int(n - good.sum()))
+
+
+def _decode_multiarray_one(payload: bytes) -> NDArray[np.float64] | None:
+    """Decode one Float64MultiArray with layout dimensions (variable layout), plain struct; None if malformed."""
     end = '<' if payload[1] == 1 else '>'
     body = payload[_HEADER:]
     try:
         pos = 0
         (n_dim,) = struct.unpack_from(f'{end}I', body, pos)
         pos += 4
+        if n_dim > len(body) // 12:
+            return None
         for _ in range(n_dim):
             (n,) = struct.unpack_from(f'{end}I', body, pos)
             pos += 4 + n
@@ -169,9 +336,11 @@ def _decode_multiarray_one(payload: bytes, topic: str, index: int) -> NDArray[np
         (count,) = struct.unpack_from(f'{end}I', body, pos)
         pos += 4
         pos = (pos + 7) // 8 * 8
+        if count > len(body) // 8:
+            return None
         return np.asarray(struct.unpack_from(f'{end}{count}d', body, pos), dtype=float)
     except struct.error:
-        raise BagError(f'topic {topic}: message {index} is too short for a Float64MultiArray') from None
+        return None
 
 
 def decode_float64_multiarray(raw: RawTopic, *, width: int) -> Float64MultiArrayArrays:
@@ -186,35 +355,41 @@ def decode_float64_multiarray(raw: RawTopic, *, width: int) -> Float64MultiArray
     Returns
     -------
     Float64MultiArrayArrays
-        Messages with a different number of values are dropped (the caller may warn: see ``dropped``).
+        Messages with a different number of values are counted in ``dropped``, malformed ones in ``skipped``.
 
     Raises
     ------
     BagError
-        Wrong type or encoding, or a payload that does not fit the layout.
+        Wrong type or encoding on the topic.
     """
-    _check_type(raw, 'std_msgs/msg/Float64MultiArray')
+    _check_type(raw, FLOAT64_MULTIARRAY_TYPE)
     n = raw.count
     values = np.full((n, width), np.nan)
     ok = np.zeros(n, bool)
-    for idx, matrix, end in _groups(raw):
-        rows = matrix.shape[0]
-        zero = np.zeros(rows, np.int64)
-        n_dim = _field(matrix, zero + _HEADER, f'{end}u4')[:, 0]
+    groups, bad = _groups(raw)
+    wrong_width = np.zeros(n, bool)
+    for g in groups:
+        n_dim = g.read(_HEADER, 'u4')[:, 0]
         plain = n_dim == 0
-        if np.any(plain) and matrix.shape[1] >= _HEADER + 12:
-            sub = matrix[plain]
-            zsub = np.zeros(sub.shape[0], np.int64)
-            count = _field(sub, zsub + _HEADER + 8, f'{end}u4')[:, 0]
-            good = (count == width) & (sub.shape[1] >= _HEADER + 16 + 8 * width)
-            if np.any(good):
-                vals = _field(sub[good], zsub[good] + _HEADER + 16, f'{end}f8', width).astype(float)
-                target = idx[plain][good]
-                values[target] = vals
-                ok[target] = True
-        for k in idx[~plain] if np.any(~plain) else []:
-            v = _decode_multiarray_one(raw.payload(int(k)), raw.topic, int(k))
-            if v.size == width:
+        if np.any(plain):
+            count = g.read(_HEADER + 8, 'u4')[:, 0]
+            fits = plain & (count == width)
+            wrong_width[g.idx[plain & (count != width) & g.good]] = True
+            vals = g.read(np.where(fits, _HEADER + 16, _HEADER), 'f8', width)
+            sel = fits & g.good
+            values[g.idx[sel]] = vals[sel]
+            ok[g.idx[sel]] = True
+        for row in np.flatnonzero(~plain & g.good):
+            k = int(g.idx[row])
+            v = _decode_multiarray_one(raw.payload(k))
+            if v is None:
+                g.good[row] = False
+            elif v.size == width:
                 values[k] = v
                 ok[k] = True
-    return Float64MultiArrayArrays(log_time_ns=raw.log_time_ns[ok].copy(), values=values[ok])
+            else:
+                wrong_width[k] = True
+    good = _collect(raw, bad, groups)
+    ok &= good
+    return Float64MultiArrayArrays(log_time_ns=raw.log_time_ns[ok].astype(np.int64), values=values[ok],
+                                   dropped=int(np.sum(wrong_width & good)), skipped=int(n - good.sum()))
