@@ -55,14 +55,30 @@ class ChunkMessages:
     others: list[tuple[int, int, int]]
 
 
+#: Zero bytes after the records in the buffer :func:`locate_messages` works on (room for the views of _at).
+PADDING = 16
+
+
+def _at(padded: NDArray[np.uint8], offsets: NDArray[np.int64], kind: str) -> NDArray:
+    """The number of type ``kind`` at each byte offset, without an index matrix: a zero-copy view whose element
+    [r, q] is the number at byte ``size q + r``, indexed once. ``padded`` ends in :data:`PADDING` spare bytes
+    and every offset leaves room for the number before them."""
+    size = np.dtype(kind).itemsize
+    rows = padded.size // size - 1
+    if offsets.size == 0 or rows <= 0:
+        return np.zeros(offsets.size, kind)
+    view = np.ndarray((size, rows), dtype=kind, buffer=padded, offset=0, strides=(1, size))
+    return view[offsets % size, offsets // size]
+
+
 def u64_at(arr: NDArray[np.uint8], offsets: NDArray[np.int64]) -> NDArray[np.uint64]:
     """Little-endian u64 at each byte offset (vectorised gather)."""
-    return np.ascontiguousarray(arr[offsets[:, None] + np.arange(8)]).view('<u8').ravel()
+    return _at(arr, offsets, '<u8')
 
 
 def u16_at(arr: NDArray[np.uint8], offsets: NDArray[np.int64]) -> NDArray[np.uint16]:
     """Little-endian u16 at each byte offset."""
-    return np.ascontiguousarray(arr[offsets[:, None] + np.arange(2)]).view('<u2').ravel()
+    return _at(arr, offsets, '<u2')
 
 
 def walk_records(buf: bytes | memoryview, start: int = 0, end: int | None = None
@@ -103,19 +119,20 @@ def _from_walk(records: bytes | memoryview, arr: NDArray[np.uint8]) -> tuple[Chu
 
 
 def _messages(arr: NDArray[np.uint8], off: NDArray[np.int64], body: NDArray[np.int64],
-              others: list[tuple[int, int, int]]) -> ChunkMessages:
+              others: list[tuple[int, int, int]], channel: NDArray[np.int64] | None = None,
+              log_time: NDArray[np.int64] | None = None) -> ChunkMessages:
     if off.size == 0:
         z = np.zeros(0, np.int64)
         return ChunkMessages(arr, z, z, z, z, others)
-    channel = u16_at(arr, off + 9).astype(np.int64)
-    log_time = u64_at(arr, off + 15).astype(np.int64)
+    channel = u16_at(arr, off + 9).astype(np.int64) if channel is None else channel
+    log_time = u64_at(arr, off + 15).astype(np.int64) if log_time is None else log_time
     return ChunkMessages(arr, channel, log_time, off + 9 + MESSAGE_FIXED, body - MESSAGE_FIXED, others)
 
 
 def _check_index(records: bytes | memoryview, arr: NDArray[np.uint8], indexes: dict[int, NDArray]
                  ) -> tuple[ChunkMessages | None, str]:
     """The messages per the index if it describes the records exactly (module docstring), else (None, why)."""
-    n = arr.size
+    n = len(records)
     parts = [(cid, e) for cid, e in indexes.items() if e.size]
     if not parts:
         off = np.zeros(0, np.int64)
@@ -155,7 +172,7 @@ def _check_index(records: bytes | memoryview, arr: NDArray[np.uint8], indexes: d
         if msgs or stop != b:
             return None, 'the records hold messages the index does not list'
         others.extend(gap_others)
-    return _messages(arr, off, body, others), ''
+    return _messages(arr, off, body, others, cid_arr, idx_time.astype(np.int64)), ''
 
 
 def locate_messages(records: bytes | memoryview, indexes: dict[int, NDArray] | None
@@ -175,7 +192,8 @@ def locate_messages(records: bytes | memoryview, indexes: dict[int, NDArray] | N
     (messages, problem)
         ``problem`` is None, or why the index was not used (the chunk was walked) or why the walk stopped.
     """
-    arr = np.frombuffer(records, np.uint8)
+    arr = np.zeros(len(records) + PADDING, np.uint8)
+    arr[:len(records)] = np.frombuffer(records, np.uint8)
     if indexes:
         found, why = _check_index(records, arr, indexes)
         if found is not None:

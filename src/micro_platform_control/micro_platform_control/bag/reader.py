@@ -193,7 +193,7 @@ def resolve_mcap_paths(path: str | Path) -> tuple[list[Path], str]:
     if meta.is_file():
         try:
             import yaml
-            info = yaml.safe_load(meta.read_text()) or {}
+            info = yaml.load(meta.read_text(), Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader)) or {}
             rel = info.get('rosbag2_bagfile_information', {}).get('relative_file_paths', []) or []
             candidates = [p / r for r in rel if str(r).endswith('.mcap') and (p / r).is_file()]
         except Exception:  # noqa: BLE001 - a broken metadata.yaml falls back to globbing
@@ -610,7 +610,7 @@ class _FileReader:
         if self.truncated:
             self._warn(f'file ends early or is corrupt near byte {src.pos} of {src.size} (no footer); read '
                        'every complete record before it (killed writer?)')
-        elif not data_end_seen and data_crc:
+        elif not data_end_seen:
             self._warn('no DataEnd record where the footer says the data ends (damaged end of the data section)')
 
     def _partial_chunk(self, at: int, body: bytes) -> None:

@@ -1,8 +1,9 @@
-"""rosbag2-compatible MCAP bag writer, ROS-free (SPEC section 6).
+"""rosbag2-compatible MCAP bag writer, ROS-free (SPEC section 6), with splitting like ``ros2 bag record``.
 
 Input: topic name, type name, serialized CDR bytes and times (ns); no rclpy. Output: a bag directory
-``<dir>/metadata.yaml`` + ``<dir>/<dir name>_0.mcap`` that ``ros2 bag info/play``, rosbags and the mcap
-readers open, with what ``ros2 bag record -s mcap`` (rosbag2 Jazzy, metadata version 9) writes:
+``<dir>/metadata.yaml`` + ``<dir>/<dir name>_0.mcap`` (and ``_1.mcap``, ... when split) that ``ros2 bag
+info/play``, rosbags and the mcap readers open, with what ``ros2 bag record -s mcap`` (rosbag2 Jazzy, metadata
+version 9) writes:
 
 * MCAP header profile ``ros2``;
 * one Schema per type: name ``pkg/msg/Type``, encoding ``ros2msg``, data = the message definition with every
@@ -12,13 +13,22 @@ readers open, with what ``ros2 bag record -s mcap`` (rosbag2 Jazzy, metadata ver
   text, version-9 spelling: ``keep_last``, ``reliable``...) and ``topic_type_hash`` (RIHS01);
 * Message records with ``log_time`` (the recorder's clock) and ``publish_time``, sequence 0;
 * a Metadata record ``rosbag2`` with key ``serialized_metadata`` (the YAML of metadata.yaml's body), written
-  at close, plus any records of our own (e.g. ``micro_platform_run``), written immediately.
+  at close, plus any records of our own (e.g. ``micro_platform_run``), written immediately;
+* CRCs: every chunk's CRC, the summary CRC and the data-section CRC (DataEnd), so that a reader can detect
+  a damaged byte anywhere in the file.
+
+Splitting (``max_bag_size_bytes`` / ``max_bag_duration_s``, as ``ros2 bag record --max-bag-size`` /
+``--max-bag-duration``; 0 = no limit): before a message is written, if the current file has reached the size,
+or the message's log time is at least the duration after the file's first message, the file is finished
+(summary, footer) and the next ``<dir name>_<k>.mcap`` begins. Each file is complete on its own (its own
+schemas, channels, our metadata records); ``metadata.yaml`` lists every file in order. The writer's memory
+(the chunk index kept for each file's summary) is then bounded by one file, so a long recording stays flat.
 
 Crash safety: chunks are small (``chunk_size``, default 64 KiB) and every finished chunk is flushed to the
 file at once, so a killed process loses at most the chunk in progress (call :meth:`BagWriter.flush` for a time
-bound as well). ``metadata.yaml`` is written when the bag opens and whenever a topic is added (counts zero),
-and rewritten with the counts at :meth:`BagWriter.close`; readers that scan the MCAP (rosbags, mcap's
-non-seeking reader) then read everything written before a kill.
+bound as well). ``metadata.yaml`` is written when the bag opens, whenever a topic or a file is added (counts
+so far), and at :meth:`BagWriter.close`; readers that scan the MCAP (ours, rosbags, mcap's non-seeking
+reader) then read everything written before a kill.
 """
 
 from __future__ import annotations
@@ -34,10 +44,13 @@ from mcap.writer import CompressionType, Writer
 
 from micro_platform_control.errors import BagError
 
-__all__ = ['BagWriter', 'qos_profile_dict', 'DEFAULT_CHUNK_SIZE']
+__all__ = ['BagWriter', 'qos_profile_dict', 'DEFAULT_CHUNK_SIZE', 'COMPRESSIONS']
 
 #: Default MCAP chunk size (bytes): ~0.1 s of the graph's 1 kHz topics, the most a kill can lose.
 DEFAULT_CHUNK_SIZE = 64 * 1024
+
+#: Chunk compressions: name -> mcap CompressionType.
+COMPRESSIONS = {'none': CompressionType.NONE, 'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4}
 
 _INFINITE_DURATION = {'sec': 9223372036, 'nsec': 854775807}  # rmw's "infinite" in rosbag2's YAML
 
@@ -62,16 +75,25 @@ def qos_profile_dict(*, reliability: str = 'reliable', durability: str = 'volati
 class _Topic:
     name: str
     type_name: str
-    channel_id: int
     qos: list[dict[str, Any]]
     type_hash: str
+    msgdef: str
     count: int = 0
 
 
 @dataclass
-class _TypeInfo:
-    schema_id: int
-    type_hash: str
+class _File:
+    """One .mcap file of the bag, open or finished."""
+
+    path: Path
+    stream: Any = None
+    writer: Any = None
+    schema_ids: dict[str, int] = field(default_factory=dict)
+    channel_ids: dict[str, int] = field(default_factory=dict)
+    count: int = 0
+    topic_counts: dict[str, int] = field(default_factory=dict)
+    start_ns: int | None = None
+    end_ns: int | None = None
 
 
 def _typestore() -> Any:
@@ -82,7 +104,7 @@ def _typestore() -> Any:
 
 @dataclass
 class BagWriter:
-    """Write one rosbag2 bag directory (see module docstring).
+    """Write one rosbag2 bag directory, split into several files if asked (see module docstring).
 
     Parameters
     ----------
@@ -94,6 +116,12 @@ class BagWriter:
         Writer identification stored in the MCAP header.
     ros_distro : str, keyword-only
         Stored in metadata.yaml.
+    compression : {'none', 'zstd', 'lz4'}, keyword-only
+        Chunk compression (default none: the cheapest for the recorder's CPU).
+    max_bag_size_bytes : int, keyword-only
+        Start a new file once the current one has this many bytes (0: no limit).
+    max_bag_duration_s : float, keyword-only
+        Start a new file for a message logged this long after the current file's first message (0: no limit).
 
     Examples
     --------
@@ -107,30 +135,92 @@ class BagWriter:
     chunk_size: int = DEFAULT_CHUNK_SIZE
     library: str = 'micro_platform_control.bag.writer'
     ros_distro: str = 'jazzy'
+    compression: str = 'none'
+    max_bag_size_bytes: int = 0
+    max_bag_duration_s: float = 0.0
     _topics: dict[str, _Topic] = field(default_factory=dict, init=False, repr=False)
-    _types: dict[str, _TypeInfo] = field(default_factory=dict, init=False, repr=False)
+    _files: list[_File] = field(default_factory=list, init=False, repr=False)
+    _metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list, init=False, repr=False)
     _closed: bool = field(default=False, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        """Create the directory, the MCAP file (header written) and a first metadata.yaml."""
+        """Validate, create the directory, the first MCAP file (header written) and a first metadata.yaml."""
+        import math
+
         self.path = Path(self.path)
         if self.chunk_size <= 0:
             raise BagError(f'chunk_size must be > 0, got {self.chunk_size}')
+        if self.compression not in COMPRESSIONS:
+            raise BagError(f'compression must be one of {sorted(COMPRESSIONS)}, got {self.compression!r}')
+        if not (isinstance(self.max_bag_size_bytes, int) and self.max_bag_size_bytes >= 0):
+            raise BagError(f'max_bag_size_bytes must be an integer >= 0 (0: no limit), got {self.max_bag_size_bytes!r}')
+        if not (math.isfinite(self.max_bag_duration_s) and self.max_bag_duration_s >= 0):
+            raise BagError(f'max_bag_duration_s must be finite and >= 0 (0: no limit), got {self.max_bag_duration_s!r}')
         if self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir())):
             raise BagError(f'bag directory {self.path} already exists and is not empty; choose a new --out')
         try:
             self.path.mkdir(parents=True, exist_ok=True)
-            self.mcap_path = self.path / f'{self.path.name}_0.mcap'
-            self._file = open(self.mcap_path, 'wb')  # noqa: SIM115 (closed in close())
         except OSError as exc:
             raise BagError(f'cannot create bag {self.path}: {exc.strerror}') from None
-        self._writer = Writer(self._file, chunk_size=self.chunk_size, compression=CompressionType.NONE)
-        self._writer.start(profile='ros2', library=self.library)
         self._store = _typestore()
-        self._start_ns: int | None = None
-        self._end_ns: int | None = None
-        self._file.flush()
+        self._open_file()
         self._write_metadata_yaml()
+
+    # -- files ----------------------------------------------------------------------------------------------
+    @property
+    def mcap_path(self) -> Path:
+        """The file being written (the last one after close)."""
+        return self._files[-1].path
+
+    @property
+    def file_paths(self) -> list[Path]:
+        """Every .mcap file of the bag so far, in order."""
+        return [f.path for f in self._files]
+
+    def _open_file(self) -> None:
+        path = self.path / f'{self.path.name}_{len(self._files)}.mcap'
+        try:
+            stream = open(path, 'wb')  # noqa: SIM115 (closed in _finish_file())
+        except OSError as exc:
+            raise BagError(f'cannot create bag file {path}: {exc.strerror}') from None
+        writer = Writer(stream, chunk_size=self.chunk_size, compression=COMPRESSIONS[self.compression],
+                        enable_crcs=True, enable_data_crcs=True)
+        writer.start(profile='ros2', library=self.library)
+        stream.flush()
+        self._files.append(_File(path, stream, writer))
+        for name, values in self._metadata:  # every file carries our run metadata
+            writer.add_metadata(name, values)
+
+    def _finish_file(self) -> None:
+        f = self._files[-1]
+        f.writer.add_metadata('rosbag2', {'serialized_metadata': _yaml_text(self._bag_information(file=f))})
+        f.writer.finish()
+        f.stream.flush()
+        os.fsync(f.stream.fileno())
+        f.stream.close()
+        f.writer = f.stream = None
+
+    def _channel(self, f: _File, t: _Topic) -> int:
+        """The channel id of topic ``t`` in file ``f``, registering schema and channel there first."""
+        cid = f.channel_ids.get(t.name)
+        if cid is None:
+            sid = f.schema_ids.get(t.type_name)
+            if sid is None:
+                sid = f.writer.register_schema(name=t.type_name, encoding='ros2msg', data=t.msgdef.encode())
+                f.schema_ids[t.type_name] = sid
+            cid = f.writer.register_channel(
+                topic=t.name, message_encoding='cdr', schema_id=sid,
+                metadata={'offered_qos_profiles': _yaml_text(t.qos), 'topic_type_hash': t.type_hash})
+            f.channel_ids[t.name] = cid
+        return cid
+
+    def _split_due(self, f: _File, log_ns: int) -> bool:
+        if f.count == 0:
+            return False
+        if self.max_bag_size_bytes and f.stream.tell() >= self.max_bag_size_bytes:
+            return True
+        return bool(self.max_bag_duration_s) and f.start_ns is not None and \
+            log_ns - f.start_ns >= int(round(self.max_bag_duration_s * 1e9))
 
     # -- topics and messages ------------------------------------------------------------------------------
     def add_topic(self, topic: str, type_name: str, *, offered_qos_profiles: Sequence[Mapping[str, Any]] = (),
@@ -151,21 +241,18 @@ class BagWriter:
             return
         if not topic.startswith('/'):
             raise BagError(f'topic names in a bag are fully qualified, got {topic!r}')
-        info = self._types.get(type_name)
-        if info is None:
+        known = next((t for t in self._topics.values() if t.type_name == type_name), None)
+        if known is not None:
+            text, type_hash = known.msgdef, known.type_hash
+        else:
             try:
                 text = msgdef if msgdef is not None else self._store.generate_msgdef(type_name, ros_version=2)[0]
                 type_hash = self._store.hash_rihs01(type_name)
             except Exception as exc:  # rosbags raises its own TypesysError family
                 raise BagError(f'unknown message type {type_name!r} ({exc}); pass msgdef=') from None
-            schema_id = self._writer.register_schema(name=type_name, encoding='ros2msg', data=text.encode())
-            info = _TypeInfo(schema_id, type_hash)
-            self._types[type_name] = info
-        qos = [dict(q) for q in offered_qos_profiles]
-        channel_id = self._writer.register_channel(
-            topic=topic, message_encoding='cdr', schema_id=info.schema_id,
-            metadata={'offered_qos_profiles': _yaml_text(qos), 'topic_type_hash': info.type_hash})
-        self._topics[topic] = _Topic(topic, type_name, channel_id, qos, info.type_hash)
+        t = _Topic(topic, type_name, [dict(q) for q in offered_qos_profiles], type_hash, text)
+        self._topics[topic] = t
+        self._channel(self._files[-1], t)
         self._write_metadata_yaml()
 
     def has_topic(self, topic: str) -> bool:
@@ -173,7 +260,7 @@ class BagWriter:
         return topic in self._topics
 
     def write(self, topic: str, data: bytes, *, log_time_ns: int, publish_time_ns: int | None = None) -> None:
-        """Append one serialized (CDR) message of a registered topic.
+        """Append one serialized (CDR) message of a registered topic (starting a new file if one is due).
 
         ``log_time_ns`` is the receive time on the recorder's clock, ``publish_time_ns`` the sender's time
         (defaults to the log time); both integer ns.
@@ -186,41 +273,48 @@ class BagWriter:
         pub_ns = log_ns if publish_time_ns is None else int(publish_time_ns)
         if log_ns < 0 or pub_ns < 0:
             raise BagError(f'message times must be >= 0 ns, got log {log_ns}, publish {pub_ns}')
-        before = self._file.tell()
-        self._writer.add_message(channel_id=t.channel_id, log_time=log_ns, data=bytes(data),
-                                 publish_time=pub_ns, sequence=0)
-        if self._file.tell() != before:  # a chunk was finished: push it to the OS now
-            self._file.flush()
+        f = self._files[-1]
+        if self._split_due(f, log_ns):
+            self._finish_file()
+            self._open_file()
+            f = self._files[-1]
+            self._write_metadata_yaml()
+        cid = self._channel(f, t)
+        before = f.stream.tell()
+        f.writer.add_message(channel_id=cid, log_time=log_ns, data=bytes(data), publish_time=pub_ns, sequence=0)
+        if f.stream.tell() != before:  # a chunk was finished: push it to the OS now
+            f.stream.flush()
         t.count += 1
-        self._start_ns = log_ns if self._start_ns is None else min(self._start_ns, log_ns)
-        self._end_ns = log_ns if self._end_ns is None else max(self._end_ns, log_ns)
+        f.count += 1
+        f.topic_counts[topic] = f.topic_counts.get(topic, 0) + 1
+        f.start_ns = log_ns if f.start_ns is None else min(f.start_ns, log_ns)
+        f.end_ns = log_ns if f.end_ns is None else max(f.end_ns, log_ns)
 
     def add_metadata(self, name: str, values: Mapping[str, Any]) -> None:
-        """Write an MCAP Metadata record now (values: str, or anything else stored as its JSON text)."""
+        """Write an MCAP Metadata record now, and into every later file of a split bag (values: str, or
+        anything else stored as its JSON text)."""
         import json
 
         self._check_open()
         if name == 'rosbag2':
             raise BagError('the rosbag2 metadata record is written by close()')
         data = {str(k): (v if isinstance(v, str) else json.dumps(v, sort_keys=True)) for k, v in values.items()}
-        self._writer.add_metadata(name, data)
-        self._file.flush()
+        self._metadata.append((name, data))
+        f = self._files[-1]
+        f.writer.add_metadata(name, data)
+        f.stream.flush()
 
     def flush(self) -> None:
         """Finish the chunk in progress and flush it to the OS (bounds the loss on a kill in time)."""
         self._check_open()
-        self._writer.flush()
+        f = self._files[-1]
+        f.writer.flush()  # mcap's flush finishes the chunk and flushes the stream
 
     def close(self) -> None:
-        """Write the rosbag2 metadata record, the MCAP summary and footer, and the final metadata.yaml."""
+        """Finish the last file (rosbag2 record, summary, footer) and write the final metadata.yaml."""
         if self._closed:
             return
-        info = self._bag_information()
-        self._writer.add_metadata('rosbag2', {'serialized_metadata': _yaml_text(info)})
-        self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
+        self._finish_file()
         self._closed = True
         self._write_metadata_yaml()
 
@@ -241,11 +335,14 @@ class BagWriter:
         if self._closed:
             raise BagError(f'bag {self.path} is closed')
 
-    def _bag_information(self) -> dict[str, Any]:
-        start = self._start_ns or 0
-        duration = (self._end_ns - start) if self._end_ns is not None else 0
-        count = sum(t.count for t in self._topics.values())
-        name = self.mcap_path.name
+    def _bag_information(self, *, file: _File | None = None) -> dict[str, Any]:
+        """metadata.yaml's body for the whole bag, or (``file``) the rosbag2 record of one file."""
+        files = self._files if file is None else [file]
+        starts = [f.start_ns for f in files if f.start_ns is not None]
+        ends = [f.end_ns for f in files if f.end_ns is not None]
+        start = min(starts) if starts else 0
+        duration = (max(ends) - start) if ends else 0
+        count = sum(f.count for f in files)
         return {
             'version': 9,
             'storage_identifier': 'mcap',
@@ -255,14 +352,15 @@ class BagWriter:
             'topics_with_message_count': [
                 {'topic_metadata': {'name': t.name, 'type': t.type_name, 'serialization_format': 'cdr',
                                     'offered_qos_profiles': t.qos, 'type_description_hash': t.type_hash},
-                 'message_count': t.count}
+                 'message_count': t.count if file is None else file.topic_counts.get(t.name, 0)}
                 for t in self._topics.values()
             ],
             'compression_format': '',
             'compression_mode': '',
-            'relative_file_paths': [name],
-            'files': [{'path': name, 'starting_time': {'nanoseconds_since_epoch': start},
-                       'duration': {'nanoseconds': duration}, 'message_count': count}],
+            'relative_file_paths': [f.path.name for f in files],
+            'files': [{'path': f.path.name, 'starting_time': {'nanoseconds_since_epoch': f.start_ns or 0},
+                       'duration': {'nanoseconds': (f.end_ns - f.start_ns) if f.start_ns is not None else 0},
+                       'message_count': f.count} for f in files],
             'custom_data': None,
             'ros_distro': self.ros_distro,
         }

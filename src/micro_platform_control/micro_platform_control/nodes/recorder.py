@@ -8,7 +8,10 @@ Parameters: ``out`` (bag directory, required, must not exist or be empty), ``top
 namespace or absolute; default the contract's five), ``run_metadata`` (JSON object stored as the MCAP metadata
 record ``micro_platform_run``: controller, loop_rate_hz, gains/params as JSON text, software version; the
 recorder adds ``software_version`` and ``recorder_started_ns`` itself), ``flush_period_s`` (steady time; every
-period the chunk in progress is flushed, so a kill loses at most that much or one chunk).
+period the chunk in progress is flushed, so a kill loses at most that much or one chunk),
+``max_bag_size_bytes`` and ``max_bag_duration_s`` (split the bag into files of at most that size or
+recorded duration, as ``ros2 bag record --max-bag-size/--max-bag-duration`` do; 0 = no limit; splitting also
+keeps the writer's memory flat over a long recording).
 
 QoS: reliable subscriptions (volatile, so they match every publisher of the topic) with deep queues; each
 channel's ``offered_qos_profiles`` is the publishers' QoS as seen on the live graph when the topic is added.
@@ -23,7 +26,7 @@ import json
 import time
 from typing import Any
 
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -90,6 +93,12 @@ class Recorder(Node):
         self.declare_parameter('flush_period_s', 0.5, ParameterDescriptor(
             description='steady-time period of flushing the chunk in progress (s)', read_only=True,
             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0, step=0.0)]))
+        self.declare_parameter('max_bag_size_bytes', 0, ParameterDescriptor(
+            description='split into a new .mcap file at this size (bytes, 0 = no limit)', read_only=True,
+            integer_range=[IntegerRange(from_value=0, to_value=2**62, step=1)]))
+        self.declare_parameter('max_bag_duration_s', 0.0, ParameterDescriptor(
+            description='split into a new .mcap file after this recorded duration (s, 0 = no limit)',
+            read_only=True, floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e9, step=0.0)]))
         out = str(self.get_parameter('out').value)
         if not out:
             raise InvalidInputError('recorder needs the parameter out (bag directory), e.g. -p out:=bags/run1')
@@ -99,7 +108,8 @@ class Recorder(Node):
             raise InvalidInputError(f'run_metadata is not valid JSON: {exc}') from None
         if not isinstance(run_meta, dict):
             raise InvalidInputError('run_metadata must be a JSON object')
-        self.bag = BagWriter(out)
+        self.bag = BagWriter(out, max_bag_size_bytes=int(self.get_parameter('max_bag_size_bytes').value),
+                             max_bag_duration_s=float(self.get_parameter('max_bag_duration_s').value))
         run_meta.setdefault('software_version', _software_version())
         run_meta['recorder_started_ns'] = str(self.get_clock().now().nanoseconds)
         self.bag.add_metadata('micro_platform_run', run_meta)
