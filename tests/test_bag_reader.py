@@ -177,3 +177,142 @@ def test_unchunked_file_is_read(tmp_path: Path) -> None:
     dec = decode_pose_stamped(read_raw_bag(p).topics['/platform/pose'])
     assert dec.position[:, :2].tolist() == [[1.0, 2.0]] * 3
     assert dec.log_time_ns.tolist() == [0, 1, 2]
+
+
+def _voltage_command_store() -> object:
+    """rosbags' Jazzy store plus micro_platform_interfaces/msg/VoltageCommand from its .msg file."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    text = (Path(__file__).resolve().parents[1] / 'src' / 'micro_platform_interfaces' / 'msg'
+            / 'VoltageCommand.msg').read_text()
+    store.register(get_types_from_msg(text, 'micro_platform_interfaces/msg/VoltageCommand'))
+    return store
+
+
+def test_voltage_command_decoder_matches_rosbags(tmp_path: Path) -> None:
+    """VoltageCommand (header + float64[3]) decoded in bulk equals rosbags' deserialiser, with varying frame_ids."""
+    from micro_platform_control.bag.decode import decode_voltage_command
+    from micro_platform_control.bag.reader import RawTopic
+
+    store = _voltage_command_store()
+    t = store.types
+    rng = np.random.default_rng(3)
+    payloads = []
+    for k in range(200):
+        msg = t['micro_platform_interfaces/msg/VoltageCommand'](
+            header=t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](sec=k, nanosec=k * 7),
+                                            frame_id='f' * int(rng.integers(0, 11))),
+            volts=rng.uniform(0, 10, 3))
+        payloads.append(bytes(store.serialize_cdr(msg, 'micro_platform_interfaces/msg/VoltageCommand')))
+    lengths = np.array([len(p) for p in payloads])
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    raw = RawTopic('/v', 'micro_platform_interfaces/msg/VoltageCommand', 'cdr', np.arange(200, dtype=np.int64),
+                   np.frombuffer(b''.join(payloads), np.uint8), starts, lengths)
+    dec = decode_voltage_command(raw)
+    for k, p in enumerate(payloads):
+        ref = store.deserialize_cdr(p, 'micro_platform_interfaces/msg/VoltageCommand')
+        assert dec.stamp_ns[k] == ref.header.stamp.sec * 10**9 + ref.header.stamp.nanosec
+        assert dec.volts[k].tolist() == ref.volts.tolist()
+    assert dec.skipped == 0
+
+
+def test_joint_state_decoder_matches_rosbags(tmp_path: Path) -> None:
+    """JointState with 3 names/positions (and 3 or no velocities) equals rosbags; other widths are dropped."""
+    from micro_platform_control.bag.decode import decode_joint_state
+
+    js, hdr, tm = fac._T['sensor_msgs/msg/JointState'], fac._T['std_msgs/msg/Header'], fac._T['builtin_interfaces/msg/Time']
+    rng = np.random.default_rng(5)
+    msgs = []
+    for k in range(120):
+        vel = rng.normal(size=3) if k % 2 else np.zeros(0)
+        names = ['scale_1', 'scale_2', 'scale_3'] if k % 3 else ['coarse_a', 'b', 'coarse_ccc']
+        msgs.append((k, js(header=hdr(stamp=tm(sec=k, nanosec=3 * k), frame_id='x' * (k % 5)), name=names,
+                           position=rng.normal(size=3), velocity=vel, effort=np.zeros(0))))
+    msgs.append((500, js(header=hdr(stamp=tm(sec=1, nanosec=0), frame_id=''), name=['a', 'b'],
+                         position=np.zeros(2), velocity=np.zeros(0), effort=np.zeros(0))))
+    fac.write_rosbags(tmp_path / 'b', {'/s': ('sensor_msgs/msg/JointState', msgs)})
+    raw = read_raw_bag(tmp_path / 'b').topics['/s']
+    dec = decode_joint_state(raw, width=3)
+    assert dec.dropped == 1 and dec.skipped == 0
+    for k in range(120):
+        ref = fac.TS.deserialize_cdr(raw.payload(k), 'sensor_msgs/msg/JointState')
+        assert dec.stamp_ns[k] == ref.header.stamp.sec * 10**9 + ref.header.stamp.nanosec
+        assert dec.position[k].tolist() == ref.position.tolist()
+        if ref.velocity.size:
+            assert dec.velocity[k].tolist() == ref.velocity.tolist()
+        else:
+            assert np.isnan(dec.velocity[k]).all()
+
+
+def test_malformed_message_is_skipped_not_fatal(tmp_path: Path) -> None:
+    """A PoseStamped payload that is too short or not CDR is skipped and counted; the others decode."""
+    from micro_platform_control.bag.decode import decode_pose_stamped
+    from micro_platform_control.bag.reader import RawTopic
+
+    good = bytes(fac.TS.serialize_cdr(fac.pose_msg(5, 1.0, 2.0, 0.1), fac.POSE_T))
+    payloads = [good, good[:30], b'\x07\x07' + good[2:], good, good[:3]]
+    lengths = np.array([len(p) for p in payloads])
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    raw = RawTopic('/p', fac.POSE_T, 'cdr', np.arange(5, dtype=np.int64),
+                   np.frombuffer(b''.join(payloads), np.uint8), starts, lengths)
+    dec = decode_pose_stamped(raw)
+    assert dec.skipped == 3
+    assert dec.log_time_ns.tolist() == [0, 3]
+    assert dec.position[:, :2].tolist() == [[1.0, 2.0], [1.0, 2.0]]
+
+
+@pytest.mark.parametrize('compression', ['zstd', 'lz4', 'none'])
+def test_compressed_chunks_read_like_mcap(tmp_path: Path, compression: str) -> None:
+    """Our writer's zstd, lz4 and uncompressed bags read back exactly as mcap's own reader sees them."""
+    from mcap.reader import make_reader
+
+    from micro_platform_control.bag.writer import BagWriter
+
+    series = fac.step_run_series(duration_s=0.2)
+    with BagWriter(tmp_path / 'b', chunk_size=2048, compression=compression) as w:
+        for topic, (msgtype, _) in series.items():
+            w.add_topic(topic, msgtype)
+        allmsgs = sorted(((t, topic, m) for topic, (_, ms) in series.items() for t, m in ms), key=lambda x: x[0])
+        for t, topic, m in allmsgs:
+            w.write(topic, bytes(fac.TS.serialize_cdr(m, series[topic][0])), log_time_ns=t)
+    raw = read_raw_bag(tmp_path / 'b')
+    assert not raw.warnings
+    with next((tmp_path / 'b').glob('*.mcap')).open('rb') as f:
+        ref: dict[str, list[tuple[int, bytes]]] = {}
+        for _, channel, message in make_reader(f, validate_crcs=True).iter_messages(log_time_order=False):
+            ref.setdefault(channel.topic, []).append((message.log_time, message.data))
+    for topic, items in ref.items():
+        got = raw.topics[topic]
+        assert got.log_time_ns.tolist() == [t for t, _ in items]
+        assert [got.payload(k) for k in range(got.count)] == [d for _, d in items]
+
+
+def test_split_bag_is_written_listed_and_read_whole(tmp_path: Path) -> None:
+    """Split by duration and by size: several complete files, metadata.yaml lists them in order, rosbags reads
+    the same messages as our reader, and our reader reads every message of every file in order."""
+    import yaml
+    from rosbags.highlevel import AnyReader
+
+    from micro_platform_control.bag.writer import BagWriter
+
+    payload = bytes(fac.TS.serialize_cdr(fac.pose_msg(5, 1.0, 2.0, 0.1), fac.POSE_T))
+    for name, kwargs in (('by_duration', {'max_bag_duration_s': 0.1}), ('by_size', {'max_bag_size_bytes': 20000})):
+        bag = tmp_path / name
+        with BagWriter(bag, chunk_size=2048, **kwargs) as w:
+            w.add_topic('/platform/pose', fac.POSE_T)
+            w.add_metadata('micro_platform_run', {'controller': 'pid'})
+            for k in range(1000):
+                w.write('/platform/pose', payload, log_time_ns=k * 1_000_000)
+        files = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+        listed = files['relative_file_paths']
+        assert len(listed) > 2 and listed == [f'{name}_{i}.mcap' for i in range(len(listed))]
+        assert sum(f['message_count'] for f in files['files']) == 1000 == files['message_count']
+        if name == 'by_duration':
+            assert len(listed) == 10
+        raw = read_raw_bag(bag)
+        assert not raw.warnings and len(raw.paths) == len(listed)
+        assert raw.topics['/platform/pose'].log_time_ns.tolist() == [k * 1_000_000 for k in range(1000)]
+        assert raw.metadata['micro_platform_run']['controller'] == 'pid'
+        with AnyReader([bag]) as reader:
+            assert [t for _, t, _ in reader.messages()] == [k * 1_000_000 for k in range(1000)]
