@@ -128,3 +128,78 @@ def test_cli_sysid_and_replay_json(dwell_bag: Path, tmp_path: Path) -> None:
                          timeout=120)
     assert out.returncode == 2 and 'Traceback' not in out.stderr
     assert 'missing topic(s) /platform/fine/voltage_cmd' in out.stderr and len(out.stderr.splitlines()) == 1
+
+
+def _strict_loads(text: str) -> object:
+    """json.loads that rejects NaN and Infinity (which JSON does not have)."""
+    def reject(token: str) -> None:
+        raise ValueError(f'non-standard JSON constant {token}')
+    return json.loads(text, parse_constant=reject)
+
+
+def _cut_bag(dwell_bag: Path, tmp_path: Path, fraction: float) -> Path:
+    """A copy of the dwell bag's .mcap cut at ``fraction`` of its bytes (a killed recorder)."""
+    data = next(dwell_bag.glob('*.mcap')).read_bytes()
+    out = tmp_path / f'cut{int(fraction * 100)}'
+    out.mkdir()
+    (out / 'cut.mcap').write_bytes(data[:int(len(data) * fraction)])
+    return out
+
+
+def test_truncated_dwell_is_refused_in_one_line(dwell_bag: Path, tmp_path: Path) -> None:
+    """Cut during the second channel's dwell: sysid and autotune exit 2 with one line naming the channels
+    found (V3 never excited) and the cut; no traceback, no 0 +/- nan."""
+    cut = _cut_bag(dwell_bag, tmp_path, 0.5)
+    code = 'import sys; from micro_platform_control.cli import main; sys.exit(main())'
+    for argv in (['sysid', str(cut)], ['sysid', str(cut), '--json'],
+                 ['autotune', str(cut), '--controller', 'hinf', '--out', str(tmp_path / 'g.yaml')]):
+        out = subprocess.run([sys.executable, '-c', code, *argv], capture_output=True, text=True, timeout=300)
+        errors = [line for line in out.stderr.splitlines() if 'error' in line]
+        assert out.returncode == 2 and 'Traceback' not in out.stderr, out.stderr
+        assert len(errors) == 1 and 'V3 at 0 frequencies' in errors[0] and 'cut short' in errors[0], errors
+        assert out.stdout == ''
+    assert not (tmp_path / 'g.yaml').exists()
+
+
+def test_cut_short_run_pairs_the_common_prefix(dwell_bag: Path) -> None:
+    """A cut-short run with 3 more voltage commands than pose samples (nothing lost in between) is paired by
+    sequence over the common prefix, with a warning, and identifies the same plant; with a message lost in the
+    middle it is not (log-time fallback)."""
+    from dataclasses import replace
+
+    run = load_run(dwell_bag, need_volts=True)
+    n = run.pose_t_s.size - 3
+    cut = replace(run, pose_t_s=run.pose_t_s[:n], pose=run.pose[:n], truncated=True)
+    r = sysid_run(cut)
+    assert r.pairing == 'sequence' and any('common prefix' in w for w in r.warnings)
+    assert r.natural_frequency_rad_s == pytest.approx(TRUE.natural_frequency_rad_s, rel=5e-3)
+    assert r.damping_ratio == pytest.approx(TRUE.damping_ratio, rel=5e-3)
+    lossy = replace(cut, dropped_messages=1)
+    assert sysid_run(lossy).pairing == 'log_time'
+
+
+def test_sysid_json_is_strict(dwell_bag: Path) -> None:
+    """as_dict turns a standard error that could not be computed into null; the CLI helper refuses NaN."""
+    from micro_platform_control.cli._json import strict_json
+
+    r = sysid_run(load_run(dwell_bag, need_volts=True))
+    r.damping_ratio_std = float('nan')
+    r.dc_gain_std[0, 2] = float('inf')
+    obj = _strict_loads(strict_json(r.as_dict()))
+    assert obj['damping_ratio_std'] is None and obj['dc_gain_std'][0][2] is None
+    assert _strict_loads(strict_json({'a': np.float64('nan'), 'b': [np.inf, 1.5], 'c': np.arange(2)})) == \
+        {'a': None, 'b': [None, 1.5], 'c': [0, 1]}
+
+
+def test_replay_max_delay_is_validated(dwell_bag: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--max-delay beyond 0..1000 is an argument error (exit 2, no MemoryError); the function refuses a
+    delay as long as the recording."""
+    from micro_platform_control.cli import main
+
+    for value in ('1000000000000', '-1', '2.5'):
+        with pytest.raises(SystemExit) as exc:
+            main(['replay', str(dwell_bag), '--max-delay', value])
+        assert exc.value.code == 2 and '--max-delay' in capsys.readouterr().err
+    run = load_run(dwell_bag, need_volts=True)
+    with pytest.raises(InvalidInputError, match='max_delay_samples must be in 0..'):
+        replay_run(run, max_delay_samples=run.pose_t_s.size)

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from micro_platform_control.analysis.run import RunData
-from micro_platform_control.errors import BagError
+from micro_platform_control.errors import BagError, InvalidInputError
 from micro_platform_control.plant import PlantParameters
 from micro_platform_control.simulation import PlantSimulator
 
@@ -89,10 +89,17 @@ def replay_run(run: RunData, *, params: PlantParameters | None = None, voltage_b
         raise BagError(f'{run.bag}: no voltage commands ({run.namespace}/fine/voltage_cmd) to replay')
     if run.pose_t_s.size < 10:
         raise BagError(f'{run.bag}: only {run.pose_t_s.size} pose samples, need at least 10 to replay')
+    if not 0 <= int(max_delay_samples) < run.pose_t_s.size:
+        raise InvalidInputError(f'max_delay_samples must be in 0..{run.pose_t_s.size - 1} (the bag has '
+                                f'{run.pose_t_s.size} pose samples), got {max_delay_samples}')
     dt = run.sample_period_s
     t = run.pose_t_s
     from micro_platform_control.analysis.sysid import inputs_at_samples
 
+    from micro_platform_control.analysis.sysid import common_prefix
+
+    run, _ = common_prefix(run)
+    t = run.pose_t_s
     u, _, _ = inputs_at_samples(run, pairing='auto', bias_v=voltage_bias)
     sim = PlantSimulator(dt_s=dt, params=params if params is not None else PlantParameters(),
                          voltage_bias=voltage_bias)

@@ -76,6 +76,10 @@ class RunData:
     truncated : bool
         The bag was cut short (everything before the cut was read).
     warnings : list of str
+    dropped_messages : int
+        Pose and voltage messages that were recorded but are not in the arrays (damaged chunks, malformed,
+        non-finite or invalid messages): if 0, the arrays hold every recorded message of those topics, so a
+        cut-short bag lost only its end.
     """
 
     bag: str
@@ -91,6 +95,7 @@ class RunData:
     volts: NDArray[np.float64]
     truncated: bool = False
     warnings: list[str] = field(default_factory=list)
+    dropped_messages: int = 0
 
     @property
     def sample_period_s(self) -> float:
@@ -236,6 +241,8 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
     pose_arr = _decoded(raw, topics['pose'], decode_pose_stamped)
     _skipped(pose_arr, topics['pose'], warnings)
     stamp, pose, log_ns = _pose_arrays(pose_arr, topics['pose'], warnings)
+    dropped = (raw.lost_messages.get(topics['pose'], 0) + raw.lost_messages.get(topics['volts'], 0)
+               + int(pose_arr.skipped) + int(pose_arr.stamp_ns.size - stamp.size))
     keep_zero = np.zeros(stamp.size, bool)
     if stamp.size >= 2 and stamp[0] == 0 and 0 < stamp[1] <= 1_000_000_000:
         keep_zero[0] = True  # sample 0 of a clock starting at 0 (lockstep), not a missing stamp
@@ -267,6 +274,7 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
             carr = varr
         _skipped(carr, topics['volts'], warnings)
         finite = np.all(np.isfinite(v_vals), axis=1)
+        dropped += int(carr.skipped) + int(getattr(carr, 'dropped', 0)) + int(np.sum(~finite))
         if not np.all(finite):
             warnings.append(f'{topics["volts"]}: skipped {int(np.sum(~finite))} non-finite message(s)')
         order = np.argsort(v_ns[finite], kind='stable')
@@ -286,5 +294,6 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
 
     return RunData(bag=raw.label, path=raw.path, controller=controller, namespace=ns, t0_ns=t0,
                    pose_t_s=rel(pose_ns), pose=pose, cmd_t_s=rel(cmd_ns), cmd=cmd,
-                   volts_t_s=rel(volts_ns), volts=volts, truncated=raw.truncated, warnings=warnings)
+                   volts_t_s=rel(volts_ns), volts=volts, truncated=raw.truncated, warnings=warnings,
+                   dropped_messages=dropped)
 

@@ -10,7 +10,9 @@ Procedure, from the bag alone (no run metadata, no plan):
    on its own clock (Float64MultiArray has no header), which in lockstep runs ahead of the sample time by
    up to ~0.1 s while the recorder works through a backlog (and may lag it by a sample when ``/clock`` is
    late), so a log-time ZOH smears and reorders the excitation (measured: wn 283 rad/s, zeta 1.12 and
-   spurious segments on a graph-recorded run of the nominal 223.05 rad/s / 0.9103 plant). With unequal
+   spurious segments on a graph-recorded run of the nominal 223.05 rad/s / 0.9103 plant).
+   A bag cut short (a killed recorder) that lost nothing but its end pairs the *common prefix*: the
+   first ``min(n_pose, n_commands)`` of each (:func:`common_prefix`). With unequal
    counts (a recording that missed messages) the log-time ZOH of
    :func:`~micro_platform_control.analysis.replay.held_inputs` is the fallback, with a warning.
    The bias is the median voltage.
@@ -32,6 +34,10 @@ Procedure, from the bag alone (no run metadata, no plan):
    whole samples: ``H_ij(e^{i w T}) = K_ij g(e^{i w T}; wn, zeta) z^{-d}``. For given (wn, zeta, d) the gains
    are linear least squares, ``K_ij = Re(sum conj(g) H_ij) / sum |g|^2``, so only (wn, zeta) are searched
    (grid, then ``scipy.optimize.least_squares``), for each d in 0..3, residuals scaled per output row.
+   **Refused** (one clear line, :class:`BagError`): a recording in which a voltage channel was excited at
+   fewer than 2 frequencies, or fewer than 3 frequencies in all (an unexcited channel has no gain to fit;
+   a dwell cut short by the end of the bag says so). A segment with less than one whole cycle after its
+   transient is left out with a warning.
 5. **Uncertainty**: linearised standard errors from the Jacobian at the optimum, ``cov = s^2 (J^T J)^-1``
    with ``s^2`` the residual variance (conditional on the gains); per gain ``s_ij^2 / sum |g|^2``.
 
@@ -42,7 +48,7 @@ synthesis can use it.
 from __future__ import annotations
 
 import cmath
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.optimize
@@ -54,8 +60,12 @@ from micro_platform_control.errors import BagError, InvalidInputError
 from micro_platform_control.experiments import AXES
 from micro_platform_control.plant import PlantParameters
 
-__all__ = ['FoundSegment', 'SysidResult', 'PAIRINGS', 'find_dwell_segments', 'frequency_points', 'identify',
-           'inputs_at_samples', 'normalised_response', 'sysid_run']
+__all__ = ['FoundSegment', 'SysidResult', 'PAIRINGS', 'MIN_FREQUENCIES_PER_CHANNEL', 'common_prefix',
+           'find_dwell_segments', 'frequency_points', 'identify', 'inputs_at_samples', 'normalised_response',
+           'sysid_run']
+
+#: Fewest distinct frequencies at which every voltage channel must be excited (a gain and its error).
+MIN_FREQUENCIES_PER_CHANNEL = 2
 
 #: How voltage commands are paired with pose samples (:func:`inputs_at_samples`).
 PAIRINGS = ('auto', 'sequence', 'log_time')
@@ -120,7 +130,7 @@ class SysidResult:
                     if np.isfinite(h):
                         points.append({'frequency_hz': float(f), 'output': AXES[i], 'input': f'V{j + 1}',
                                        'magnitude': float(abs(h)), 'phase_deg': float(np.rad2deg(np.angle(h)))})
-        return {
+        return _finite_or_null({
             'bag': self.bag,
             'natural_frequency_rad_s': self.natural_frequency_rad_s,
             'natural_frequency_std': self.natural_frequency_std,
@@ -133,7 +143,19 @@ class SysidResult:
             'pairing': self.pairing,
             'segments': [{'channel': f'V{s.channel + 1}', 'frequency_hz': s.frequency_hz} for s in self.segments],
             'points': points,
-        }
+            'warnings': list(self.warnings),
+        })
+
+
+def _finite_or_null(value: object) -> object:
+    """Strict JSON: every non-finite float (a standard error that could not be computed) becomes None."""
+    if isinstance(value, dict):
+        return {k: _finite_or_null(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_null(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if np.isfinite(value) else None
+    return value
 
 
 def normalised_response(frequencies_hz: NDArray[np.float64], *, wn: float, zeta: float, dt_s: float,
@@ -223,12 +245,13 @@ def _phasor(t: NDArray[np.float64], y: NDArray[np.float64], w: float) -> NDArray
 
 
 def frequency_points(t_s: NDArray[np.float64], u: NDArray[np.float64], pose: NDArray[np.float64],
-                     segments: list[FoundSegment], *, discard_s: float = 0.04) -> tuple[
-                         NDArray[np.float64], NDArray[np.complex128]]:
+                     segments: list[FoundSegment], *, discard_s: float = 0.04,
+                     warnings: list[str] | None = None) -> tuple[NDArray[np.float64], NDArray[np.complex128]]:
     """Measured frequency-response points (module docstring, step 3): frequencies (F,), H (F, 3, 3).
 
     Segments of the same channel at frequencies within 0.5 % are one frequency; points of different
-    channels at such frequencies share a row.
+    channels at such frequencies share a row. A segment too short to measure (less than one whole cycle,
+    or 8 samples, after its transient) is left out, with a line in ``warnings`` if given.
     """
     rows: list[tuple[float, int, NDArray[np.complex128]]] = []
     for seg in segments:
@@ -236,10 +259,11 @@ def frequency_points(t_s: NDArray[np.float64], u: NDArray[np.float64], pose: NDA
         t = t_s[seg.start:seg.stop]
         t_begin = t[0] + max(2.0 / f, discard_s)
         n_cycles = int(np.floor((t[-1] - t_begin) * f + 1e-9))
-        if n_cycles < 1:
-            continue
-        keep = (t >= t_begin) & (t < t_begin + n_cycles / f)
-        if keep.sum() < 8:
+        keep = (t >= t_begin) & (t < t_begin + max(n_cycles, 0) / f)
+        if n_cycles < 1 or keep.sum() < 8:
+            if warnings is not None:
+                warnings.append(f'segment V{seg.channel + 1} at {f:.4g} Hz has less than one whole cycle after '
+                                'its transient (cut short?); not used')
             continue
         tk = t[keep] - t[keep][0]
         w = 2 * np.pi * f
@@ -377,22 +401,62 @@ def inputs_at_samples(run: RunData, *, pairing: str = 'auto', bias_v: float | No
     return held_inputs(run.pose_t_s, run.volts_t_s, run.volts, voltage_bias=bias), 'log_time', warnings
 
 
+def common_prefix(run: RunData) -> tuple[RunData, list[str]]:
+    """The samples a cut-short bag holds on both topics (module docstring, step 1).
+
+    A killed recorder stops every topic at a slightly different message, so the counts differ by the last
+    few. When the bag was cut short and nothing else was lost (``run.dropped_messages == 0``: no damaged
+    chunk, no skipped message, so each topic holds an unbroken prefix of what was sent), the first
+    ``min(n_pose, n_commands)`` pose samples and commands are the same samples in order. Otherwise the run
+    is returned unchanged.
+    """
+    n_pose, n_volts = run.pose_t_s.size, run.volts_t_s.size
+    if not run.truncated or run.dropped_messages or n_pose == n_volts or min(n_pose, n_volts) == 0:
+        return run, []
+    n = min(n_pose, n_volts)
+    cut = replace(run, pose_t_s=run.pose_t_s[:n], pose=run.pose[:n], volts_t_s=run.volts_t_s[:n],
+                  volts=run.volts[:n])
+    return cut, [f'{run.bag}: the bag was cut short with {n_pose} pose samples and {n_volts} voltage commands; '
+                 f'the first {n} of each (the common prefix) are paired']
+
+
+def _check_excitation(run: RunData, h: NDArray[np.complex128]) -> None:
+    """Refuse a recording that does not excite every channel at enough frequencies (module docstring)."""
+    per_channel = [int(np.count_nonzero(np.isfinite(h[:, :, j]).any(axis=1))) for j in range(3)]
+    if min(per_channel) >= MIN_FREQUENCIES_PER_CHANNEL and h.shape[0] >= 3:
+        return
+    found = ', '.join(f'V{j + 1} at {n}' for j, n in enumerate(per_channel))
+    why = '; the bag was cut short during the dwell, record the whole dwell' if run.truncated else ''
+    raise BagError(f'{run.bag}: the sine dwell excites {found} frequencies; identification needs every voltage '
+                   f'at {MIN_FREQUENCIES_PER_CHANNEL} or more frequencies and 3 in all{why}')
+
+
 def sysid_run(run: RunData, *, discard_s: float = 0.04, max_delay_samples: int = 3,
               bias_v: float | None = None, pairing: str = 'auto') -> SysidResult:
     """The whole procedure on a recorded run (needs ``pose`` and ``fine/voltage_cmd``).
 
-    ``pairing`` of commands to samples: see :func:`inputs_at_samples`; the one used and any warning are in
-    ``result.pairing`` / ``result.warnings``.
+    ``pairing`` of commands to samples: see :func:`inputs_at_samples` (a bag cut short pairs the common
+    prefix, :func:`common_prefix`); the one used and any warning are in ``result.pairing`` /
+    ``result.warnings``.
+
+    Raises
+    ------
+    BagError
+        No voltage commands, no dwell segment, or a dwell that does not excite every channel at enough
+        frequencies (module docstring, step 4).
     """
     if run.volts_t_s.size == 0:
         raise BagError(f'{run.bag}: no voltage commands ({run.namespace}/fine/voltage_cmd): not a sine-dwell run')
+    run, warnings = common_prefix(run)
     t = run.pose_t_s
-    u, used, warnings = inputs_at_samples(run, pairing=pairing, bias_v=bias_v)
+    u, used, pairing_warnings = inputs_at_samples(run, pairing=pairing, bias_v=bias_v)
+    warnings += pairing_warnings
     segments = find_dwell_segments(t, u, bias_v=bias_v)
     if not segments:
         raise BagError(f'{run.bag}: no sine-dwell segment found in {run.namespace}/fine/voltage_cmd (one channel '
                        'at a time oscillating about the bias, with quiet gaps between frequencies)')
-    freqs, h = frequency_points(t, u, run.pose, segments, discard_s=discard_s)
+    freqs, h = frequency_points(t, u, run.pose, segments, discard_s=discard_s, warnings=warnings)
+    _check_excitation(run, h)
     result = identify(freqs, h, dt_s=run.sample_period_s, max_delay_samples=max_delay_samples, bag=run.bag)
     result.segments = segments
     result.pairing = used

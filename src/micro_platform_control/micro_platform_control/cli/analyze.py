@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 
+from micro_platform_control.cli._json import strict_json
 from micro_platform_control.errors import MicroPlatformError
 
 COMMAND = 'analyze'
@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
         for path in plot_step_responses(analyses, out_dir=args.plots, band=args.band):
             print(f'micro-platform analyze: wrote {path}', file=sys.stderr)
     if args.json:
-        print(json.dumps(analysis_json(analyses), indent=2))
+        print(strict_json(analysis_json(analyses)))
     elif analyses:
         print(format_text(analyses, band=args.band))
     if failed:

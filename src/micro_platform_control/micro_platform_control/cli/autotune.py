@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
 from pathlib import Path
+
+from micro_platform_control.cli._json import strict_json
 
 COMMAND = 'autotune'
 HELP = 'identify the plant from a sine-dwell bag, re-synthesise a law for it and write a gains file'
@@ -89,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         print(f'micro-platform autotune: warning: {w}', file=sys.stderr)
     report = result.as_dict()
     if args.json:
-        print(json.dumps({**report, 'out': str(out)}, indent=2))
+        print(strict_json({**report, 'out': str(out)}))
         return 0
     s = result.sysid
     print(f'{s.bag}: identified from {len(s.segments)} sine-dwell segments at {s.frequencies_hz.size} frequencies '

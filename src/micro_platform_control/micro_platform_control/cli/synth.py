@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 
 import numpy as np
 
+from micro_platform_control.cli._json import strict_json
 from micro_platform_control.control.laws import DEFAULT_OPTIONS, LAW_REGISTRY, continuous_design, design_laws
 from micro_platform_control.control.robustness import discrete_closed_loop_matrix, loop_margins, spectral_radius
 from micro_platform_control.plant import PlantParameters
@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
         plot_weights(args.plots)
         plot_controller_bode(args.plots, **options)
     if args.json:
-        print(json.dumps(rep))
+        print(strict_json(rep, indent=None))
         return 0
     print(f"controller {rep['controller']} ({rep['variant']}): {LAW_REGISTRY[args.controller].description}")
     print(f"  order {rep['order']} per synthesised controller, {rep['law_states']} states in the 3x3 law")

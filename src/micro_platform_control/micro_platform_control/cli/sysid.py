@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+
+from micro_platform_control.cli._json import strict_json
 
 COMMAND = 'sysid'
 HELP = 'identify natural frequency, damping and gain matrix from a sine-dwell run (paper Sec. III.C)'
@@ -51,19 +52,23 @@ def run(args: argparse.Namespace) -> int:
         from micro_platform_control.analysis.plots import plot_bode
         print(f'micro-platform sysid: wrote {plot_bode(result, out_path=args.plot)}', file=sys.stderr)
     if args.json:
-        print(json.dumps(result.as_dict(), indent=2))
+        print(strict_json(result.as_dict()))
         return 0
     r = result
+
+    def pm(value: float, fmt: str) -> str:  # a standard error that could not be computed is n/a, not nan
+        return format(value, fmt) if math.isfinite(value) else 'n/a'
+
     print(f'{r.bag}: {len(r.segments)} segments, {r.frequencies_hz.size} frequencies '
           f'({r.frequencies_hz.min():.3g}..{r.frequencies_hz.max():.3g} Hz), input delay {r.delay_samples} sample(s), '
           f'voltages paired by {r.pairing or "log time"}')
-    print(f'  natural frequency {r.natural_frequency_rad_s:.3f} +- {r.natural_frequency_std:.3f} rad/s '
+    print(f'  natural frequency {r.natural_frequency_rad_s:.3f} +- {pm(r.natural_frequency_std, ".3f")} rad/s '
           f'({r.natural_frequency_rad_s / (2 * math.pi):.3f} Hz)')
-    print(f'  damping ratio     {r.damping_ratio:.5f} +- {r.damping_ratio_std:.5f}')
+    print(f'  damping ratio     {r.damping_ratio:.5f} +- {pm(r.damping_ratio_std, ".5f")}')
     print(f'  denominator       s^2 + {2 * r.damping_ratio * r.natural_frequency_rad_s:.2f} s + '
           f'{r.natural_frequency_rad_s ** 2:.1f}')
     print('  DC gain (rows x [m/V], y [m/V], alpha [rad/V]; columns V1 V2 V3):')
     for name, row, srow in zip(('x', 'y', 'alpha'), r.dc_gain, r.dc_gain_std):
-        print(f'    {name:<5} ' + '  '.join(f'{v: .4e} +- {s:.1e}' for v, s in zip(row, srow)))
+        print(f'    {name:<5} ' + '  '.join(f'{v: .4e} +- {pm(s, ".1e")}' for v, s in zip(row, srow)))
     print(f'  rms relative residual {r.rms_relative_residual:.3g}')
     return 0

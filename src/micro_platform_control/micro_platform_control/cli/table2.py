@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 
+from micro_platform_control.cli._json import strict_json
 from micro_platform_control.cli.synth import _clean, _positive
 from micro_platform_control.control.laws import DEFAULT_OPTIONS, LAW_REGISTRY
 from micro_platform_control.control.table2 import DEFAULT_TABLE_RATE_HZ, grid_table, robustness_table, table2
@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         from micro_platform_control.control.plots import write_all
         write_all(args.plots, runs, title=f'Step responses at {args.loop_rate_hz:g} Hz', **options)
     if args.json:
-        print(json.dumps(_clean(table)))
+        print(strict_json(_clean(table), indent=None))
         return 0
     print('Table II: overshoot (%) and settling time (s) for x, y, alpha; Index (eq. 12 of Sec. V)')
     print(f"{'controller':<10} {'source':<6} {'overshoot x y alpha':<26} {'settling x y alpha':<24} "

@@ -35,7 +35,7 @@ from micro_platform_control.control.gains_file import save_laws
 from micro_platform_control.control.laws import DEFAULT_OPTIONS, LAW_REGISTRY, design_laws
 from micro_platform_control.control.runtime import DiscreteLaw
 from micro_platform_control.control.table2 import run_law
-from micro_platform_control.errors import InvalidInputError
+from micro_platform_control.errors import BagError, InvalidInputError
 from micro_platform_control.experiments import paper_steps
 from micro_platform_control.plant import PlantParameters
 
@@ -179,7 +179,11 @@ def autotune_bag(bag: str | Path, *, law: str, loop_rate_hz: float | None = None
     run = load_run(bag, namespace=namespace, need_volts=True)
     sysid = sysid_run(run, discard_s=discard_s)
     sysid.warnings = list(run.warnings) + list(sysid.warnings)
-    return retune(sysid, law=law, loop_rate_hz=loop_rate_hz, **options)
+    try:
+        return retune(sysid, law=law, loop_rate_hz=loop_rate_hz, **options)
+    except np.linalg.LinAlgError:
+        raise BagError(f'{sysid.bag}: the identified gain matrix is singular (a voltage with no measurable effect '
+                       'on the pose); check the dwell and the sensors, the plant cannot be re-tuned from it') from None
 
 
 def write_gains(path: str | Path, result: AutotuneResult, *, created_by: str = 'micro-platform autotune') -> Path:
