@@ -11,6 +11,9 @@ Two sets, both about the nominal eq.-(9) plant:
   unchanged) and with the leg's DC gain fixed (force constant scaled with k_i): 128 plants. Legs then differ, so
   the decoupler no longer diagonalises the plant; only stability is asked of them.
 
+Beyond the grid, :func:`sampled_plants` draws any number of plants from the same box (for a worst case
+over many plants, evaluated at once by :func:`.batch.batch_index`).
+
 Stability of a sampled loop with ``delay`` whole samples between controller output and plant input is the
 spectral radius of the closed-loop state matrix (:func:`closed_loop_radius`), states
 ``[x_plant, x_law, q_1..q_delay]``.
@@ -29,7 +32,7 @@ from micro_platform_control.control.runtime import DiscreteLaw
 from micro_platform_control.plant import PlantParameters, legs_state_space
 from micro_platform_control.simulation import zoh_discretise
 
-__all__ = ['GridPlant', 'perturbation_grid', 'per_leg_corners', 'closed_loop_radius', 'FACTORS']
+__all__ = ['GridPlant', 'perturbation_grid', 'per_leg_corners', 'sampled_plants', 'closed_loop_radius', 'FACTORS']
 
 #: The perturbation factors of issue 7 (+/- 30 %).
 FACTORS: tuple[float, float, float] = (0.7, 1.0, 1.3)
@@ -82,6 +85,30 @@ def per_leg_corners(params: PlantParameters | None = None, *, factor: float = 0.
             label = f'k x{tuple(float(v) for v in fk)}, c x{tuple(float(v) for v in fc)}, {keep}'
             plants.append(GridPlant(label, a, b, c))
     return plants
+
+
+def sampled_plants(count: int, *, seed: int = 0, factor: float = 0.3,
+                   params: PlantParameters | None = None) -> list[PlantParameters]:
+    """``count`` plants drawn uniformly from the box of the 18-plant grid: wn and zeta each scaled by a factor
+    uniform in [1 - factor, 1 + factor], and the numerator or the DC gain kept, with equal probability
+    (seeded: the same seed gives the same plants).
+
+    Raises
+    ------
+    InvalidInputError
+        ``count`` < 1 or ``factor`` outside [0, 1).
+    """
+    from micro_platform_control.errors import InvalidInputError
+
+    if count < 1 or not 0.0 <= factor < 1.0:
+        raise InvalidInputError(f'count must be >= 1 and factor in [0, 1), got {count}, {factor}')
+    p = params if params is not None else PlantParameters()
+    rng = np.random.default_rng(seed)
+    fw = rng.uniform(1.0 - factor, 1.0 + factor, count)
+    fz = rng.uniform(1.0 - factor, 1.0 + factor, count)
+    keep = rng.integers(0, 2, count)
+    return [p.scaled(frequency_factor=float(a), damping_factor=float(b), keep=('numerator', 'dc_gain')[int(k)])
+            for a, b, k in zip(fw, fz, keep)]
 
 
 def closed_loop_radius(law: DiscreteLaw, plant: GridPlant, *, delay_samples: int = 0) -> float:
