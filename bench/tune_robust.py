@@ -1,12 +1,13 @@
 """Reproduce the feedback gains of the ``robust`` law (issue 7): worst-case search over the 18-plant grid.
 
-Objective: the worst eq.-(12) Index over the 18 perturbed plants (``control.uncertainty.perturbation_grid``)
-of the two-DOF law "minimum-jerk feedforward of duration T_r + decoupled PIDF feedback", simulated at the
+Objective: the worst eq.-(12) Index over the 18 perturbed plants (``control.uncertainty.perturbation_grid``),
+plus ``--sampled N`` plants drawn from the same box (``control.uncertainty.sampled_plants``), of the two-DOF law "minimum-jerk feedforward of duration T_r + decoupled PIDF feedback", simulated at the
 loop rate with one sample of computation delay, plus a penalty unless the loop is stable with a margin
 (spectral radius < 0.995) on all 128 per-leg corner plants with one and two samples of delay. Nelder-Mead
-over log(kp, ki, kd, tf, T_r) from the given start.
+over log(kp, ki, kd, tf, T_r) from the given start. Every evaluation simulates all plants at once
+(``control.batch.batch_index``: the same closed loop as ``table2.run_law``, vectorised across plants).
 
-    .venv/bin/python bench/tune_robust.py --evaluations 150
+    .venv/bin/python bench/tune_robust.py --evaluations 150 [--sampled 2000]
 
 prints the best point; the defaults of ``control.pid.ROBUST_PIDF`` / ``ROBUST_RISE_TIME_S`` came from it.
 """
@@ -14,12 +15,17 @@ prints the best point; the defaults of ``control.pid.ROBUST_PIDF`` / ``ROBUST_RI
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-from scipy.optimize import differential_evolution, minimize
+# one BLAS thread: the small matrix products here run hundreds of times slower when BLAS threads compete
+# for the 2 shared cores (measured: a 9x9 expm 13.6 ms instead of 0.06 ms at load average 9)
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+
+import numpy as np  # noqa: E402
+from scipy.optimize import differential_evolution, minimize  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'src' / 'micro_platform_control'))
@@ -27,9 +33,10 @@ sys.path.insert(0, str(ROOT / 'src' / 'micro_platform_control'))
 from micro_platform_control.control.feedforward import smooth_step_feedforward  # noqa: E402
 from micro_platform_control.control.pid import ROBUST_PIDF, ROBUST_RISE_TIME_S, pidf_controller  # noqa: E402
 from micro_platform_control.control.runtime import discretise  # noqa: E402
-from micro_platform_control.control.table2 import run_law  # noqa: E402
+from micro_platform_control.control.batch import PlantBatch, batch_index  # noqa: E402
 from micro_platform_control.control.two_dof import two_dof_law  # noqa: E402
-from micro_platform_control.control.uncertainty import closed_loop_radius, per_leg_corners, perturbation_grid  # noqa: E402
+from micro_platform_control.control.uncertainty import (closed_loop_radius, per_leg_corners,  # noqa: E402
+                                                         perturbation_grid, sampled_plants)
 from micro_platform_control.experiments import paper_steps  # noqa: E402
 from micro_platform_control.plant import PlantParameters  # noqa: E402
 
@@ -42,10 +49,14 @@ def main() -> None:
                         metavar=('KP', 'KI', 'KD', 'TF_S', 'RISE_S'))
     parser.add_argument('--method', choices=('nelder-mead', 'differential-evolution'), default='nelder-mead',
                         help='local search from --start, or a global search within 1/30..30x of --start (seeded)')
+    parser.add_argument('--sampled', type=int, default=0, metavar='N',
+                        help='also take the worst case over N plants sampled from the grid box (seed 0)')
     args = parser.parse_args()
     dt = 1.0 / args.loop_rate_hz
     nominal = PlantParameters()
     grid = perturbation_grid(nominal)
+    plant_params = [g.params for g in grid] + (sampled_plants(args.sampled, seed=0) if args.sampled > 0 else [])
+    plants = PlantBatch.from_params(plant_params, dt_s=dt)
     corners = per_leg_corners(nominal)
     schedule = paper_steps(hold_s=0.06)
     count = [0]
@@ -60,17 +71,13 @@ def main() -> None:
         radius = max(closed_loop_radius(fb, c, delay_samples=d) for c in corners for d in (1, 2))
         penalty = 0.0 if radius < 0.995 else 10.0 + 100.0 * (radius - 0.995)
         law = two_dof_law(feedback=fb, feedforward=ff, name='robust')
-        worst = 0.0
-        indices = []
-        for plant in grid:
-            run = run_law('robust', {'robust': law}, schedule=schedule, params=nominal, sim_params=plant.params,
-                          extra_delay_samples=1)
-            value = run.index if np.isfinite(run.index) else 50.0
-            indices.append(value)
-            worst = max(worst, value)
+        result = batch_index(law, plants, schedule, extra_delay_samples=1)
+        indices = np.where(np.isfinite(result.index), result.index, 50.0)
+        worst = float(indices.max())
         count[0] += 1
         if verbose:
-            print('indices', [round(v, 3) for v in indices], 'radius', round(radius, 5))
+            print('grid indices', [round(float(v), 3) for v in indices[:len(grid)]],
+                  f'worst of {indices.size} plants', round(worst, 4), 'radius', round(radius, 5))
         return worst + penalty
 
     x0 = np.log(np.array(args.start, dtype=float))
