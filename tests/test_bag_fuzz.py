@@ -25,10 +25,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from geometry_msgs.msg import PoseStamped
-from rclpy.serialization import serialize_message
-from std_msgs.msg import Float64MultiArray
 
+import analysis_bagfactory as fac
 from micro_platform_control.bag.reader import read_raw_bag
 from micro_platform_control.bag.writer import BagWriter
 from micro_platform_control.errors import BagError
@@ -37,21 +35,19 @@ FLIPS = 1000
 
 
 def _small_bag(path: Path, *, compression: str) -> Path:
-    """Two topics, 120 samples each, 1 KiB chunks (about 25 chunks), one metadata record."""
+    """Two topics, 120 samples each, 1 KiB chunks (about 25 chunks), one metadata record. Messages are
+    serialised by rosbags, which zeroes the CDR padding (rclpy leaves whatever was in memory there, which
+    would make the bag, and so the seeded flips, differ from run to run)."""
     with BagWriter(path, chunk_size=1024, compression=compression) as w:
-        w.add_topic('/platform/pose', 'geometry_msgs/msg/PoseStamped')
-        w.add_topic('/platform/fine/voltage_cmd', 'std_msgs/msg/Float64MultiArray')
+        w.add_topic('/platform/pose', fac.POSE_T)
+        w.add_topic('/platform/fine/voltage_cmd', fac.ARRAY_T)
         w.add_metadata('micro_platform_run', {'controller': 'hinf'})
         for i in range(120):
-            m = PoseStamped()
-            m.header.stamp.sec, m.header.stamp.nanosec = divmod(i * 1_000_000, 1_000_000_000)
-            m.header.frame_id = 'platform_base'
-            m.pose.position.x = i * 1e-9
-            m.pose.orientation.w = 1.0
-            w.write('/platform/pose', serialize_message(m), log_time_ns=i * 1_000_000)
-            v = Float64MultiArray()
-            v.data = [5.0 + i * 1e-3, 5.0, 4.0]
-            w.write('/platform/fine/voltage_cmd', serialize_message(v), log_time_ns=i * 1_000_000 + 1)
+            pose = fac.pose_msg(i * 1_000_000, i * 1e-9, 0.0, 0.0)
+            w.write('/platform/pose', bytes(fac.TS.serialize_cdr(pose, fac.POSE_T)), log_time_ns=i * 1_000_000)
+            volts = fac.array_msg([5.0 + i * 1e-3, 5.0, 4.0])
+            w.write('/platform/fine/voltage_cmd', bytes(fac.TS.serialize_cdr(volts, fac.ARRAY_T)),
+                    log_time_ns=i * 1_000_000 + 1)
     return next(path.glob('*.mcap'))
 
 

@@ -31,13 +31,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from micro_platform_control.bag.decode import (FLOAT64_MULTIARRAY_TYPE, POSE_STAMPED_TYPE, VOLTAGE_COMMAND_TYPE,
-                                               PoseStampedArrays, decode_float64_multiarray, decode_pose_stamped,
+                                               concatenate_fields, decode_float64_multiarray, decode_pose_stamped,
                                                decode_voltage_command, normalise_type_name)
-from micro_platform_control.bag.reader import Decoder, read_raw_bag
+from micro_platform_control.bag.reader import Decoder, RawTopic, read_raw_bag
 from micro_platform_control.errors import BagError
 
-__all__ = ['RunData', 'load_run', 'alpha_from_quaternion', 'detect_namespace', 'RUN_METADATA_NAME',
-           'QUATERNION_OFF_AXIS_TOL']
+__all__ = ['RunData', 'PoseRows', 'pose_rows', 'load_run', 'alpha_from_quaternion', 'detect_namespace',
+           'RUN_METADATA_NAME', 'QUATERNION_OFF_AXIS_TOL']
 
 #: Name of our recorder's MCAP metadata record (holds ``controller`` and other run facts).
 RUN_METADATA_NAME = 'micro_platform_run'
@@ -145,21 +145,53 @@ def detect_namespace(channel_types: dict[str, str], *, namespace: str | None = N
                    '--namespace')
 
 
-def _pose_arrays(arr: PoseStampedArrays, what: str, warnings: list[str]) -> tuple[
-        NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:
-    """(stamp_ns, pose (n,3), log_ns) of the valid messages, warning about the skipped ones."""
+@dataclass(frozen=True)
+class PoseRows:
+    """Valid pose messages reduced to what analysis keeps (40 bytes per message, built chunk by chunk).
+
+    Attributes
+    ----------
+    stamp_ns, log_time_ns : ndarray of int64
+    pose : ndarray, shape (n, 3)
+        (x m, y m, alpha rad), alpha from the quaternion (:func:`alpha_from_quaternion`).
+    skipped, bad_rotation, non_finite : int
+        Messages left out: malformed, orientation not a rotation about x, non-finite values.
+    """
+
+    stamp_ns: NDArray[np.int64]
+    log_time_ns: NDArray[np.int64]
+    pose: NDArray[np.float64]
+    skipped: int = 0
+    bad_rotation: int = 0
+    non_finite: int = 0
+    concatenate = classmethod(concatenate_fields)
+
+    @property
+    def dropped(self) -> int:
+        """Every message left out."""
+        return self.skipped + self.bad_rotation + self.non_finite
+
+    def warn(self, what: str, warnings: list[str]) -> None:
+        """One warning line per kind of message left out."""
+        if self.skipped:
+            warnings.append(f'{what}: skipped {self.skipped} malformed message(s) (payload does not fit the type)')
+        if self.bad_rotation:
+            warnings.append(f'{what}: skipped {self.bad_rotation} message(s) whose orientation is not a rotation '
+                            'about x (zero quaternion or significant y/z component)')
+        if self.non_finite:
+            warnings.append(f'{what}: skipped {self.non_finite} message(s) with non-finite values')
+
+
+def pose_rows(raw: RawTopic) -> PoseRows:
+    """Decode PoseStamped messages (:func:`~micro_platform_control.bag.decode.decode_pose_stamped`) and keep
+    the valid ones as (x, y, alpha) (module docstring, rotation)."""
+    arr = decode_pose_stamped(raw)
     alpha, valid = alpha_from_quaternion(arr.orientation)
     finite = np.all(np.isfinite(arr.position[:, :2]), axis=1) & np.isfinite(alpha)
-    bad_q = int(np.sum(~valid))
-    if bad_q:
-        warnings.append(f'{what}: skipped {bad_q} message(s) whose orientation is not a rotation about x '
-                        '(zero quaternion or significant y/z component)')
-    bad_f = int(np.sum(valid & ~finite))
-    if bad_f:
-        warnings.append(f'{what}: skipped {bad_f} message(s) with non-finite values')
     keep = valid & finite
     pose = np.column_stack([arr.position[keep, 0], arr.position[keep, 1], alpha[keep]])
-    return arr.stamp_ns[keep], pose, arr.log_time_ns[keep]
+    return PoseRows(arr.stamp_ns[keep], arr.log_time_ns[keep], pose, skipped=arr.skipped,
+                    bad_rotation=int(np.sum(~valid)), non_finite=int(np.sum(valid & ~finite)))
 
 
 def _is_run_topic(topic: str) -> bool:
@@ -177,7 +209,7 @@ def _run_decoder(topic: str, schema_name: str) -> Decoder | None:
         if name == FLOAT64_MULTIARRAY_TYPE:
             return partial(decode_float64_multiarray, width=3)
         return None
-    return decode_pose_stamped if name == POSE_STAMPED_TYPE else None
+    return pose_rows if name == POSE_STAMPED_TYPE else None
 
 
 def _decoded(raw: object, topic: str, decoder: Decoder) -> object:
@@ -238,11 +270,10 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
         raise BagError(f'{raw.path}: missing topic(s) {", ".join(missing)} (the bag has: {listing})')
     controller = raw.metadata.get(RUN_METADATA_NAME, {}).get('controller') or None
 
-    pose_arr = _decoded(raw, topics['pose'], decode_pose_stamped)
-    _skipped(pose_arr, topics['pose'], warnings)
-    stamp, pose, log_ns = _pose_arrays(pose_arr, topics['pose'], warnings)
-    dropped = (raw.lost_messages.get(topics['pose'], 0) + raw.lost_messages.get(topics['volts'], 0)
-               + int(pose_arr.skipped) + int(pose_arr.stamp_ns.size - stamp.size))
+    rows = _decoded(raw, topics['pose'], pose_rows)
+    rows.warn(topics['pose'], warnings)
+    stamp, pose, log_ns = rows.stamp_ns, rows.pose, rows.log_time_ns
+    dropped = raw.lost_messages.get(topics['pose'], 0) + raw.lost_messages.get(topics['volts'], 0) + rows.dropped
     keep_zero = np.zeros(stamp.size, bool)
     if stamp.size >= 2 and stamp[0] == 0 and 0 < stamp[1] <= 1_000_000_000:
         keep_zero[0] = True  # sample 0 of a clock starting at 0 (lockstep), not a missing stamp
@@ -253,9 +284,9 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
     cmd_ns = np.zeros(0, np.int64)
     cmd = np.zeros((0, 3))
     if raw.has_topic(topics['pose_cmd']):
-        cmd_arr = _decoded(raw, topics['pose_cmd'], decode_pose_stamped)
-        _skipped(cmd_arr, topics['pose_cmd'], warnings)
-        cstamp, cmd, clog = _pose_arrays(cmd_arr, topics['pose_cmd'], warnings)
+        cmd_rows = _decoded(raw, topics['pose_cmd'], pose_rows)
+        cmd_rows.warn(topics['pose_cmd'], warnings)
+        cstamp, cmd, clog = cmd_rows.stamp_ns, cmd_rows.pose, cmd_rows.log_time_ns
         cmd_ns = np.maximum(cstamp, clog)
         order = np.argsort(cmd_ns, kind='stable')
         cmd_ns, cmd = cmd_ns[order], cmd[order]

@@ -53,7 +53,7 @@ from micro_platform_control.errors import BagError
 
 __all__ = ['PoseStampedArrays', 'Float64MultiArrayArrays', 'VoltageCommandArrays', 'JointStateArrays',
            'decode_pose_stamped', 'decode_float64_multiarray', 'decode_voltage_command', 'decode_joint_state',
-           'normalise_type_name', 'POSE_STAMPED_TYPE', 'FLOAT64_MULTIARRAY_TYPE', 'VOLTAGE_COMMAND_TYPE',
+           'normalise_type_name', 'concatenate_fields', 'POSE_STAMPED_TYPE', 'FLOAT64_MULTIARRAY_TYPE', 'VOLTAGE_COMMAND_TYPE',
            'JOINT_STATE_TYPE']
 
 POSE_STAMPED_TYPE = 'geometry_msgs/msg/PoseStamped'
@@ -75,8 +75,9 @@ def normalise_type_name(name: str) -> str:
     return name
 
 
-def _concatenate(cls: type[_T], parts: Sequence[_T]) -> _T:
-    """Join decoded parts: arrays along axis 0, counters summed."""
+def concatenate_fields(cls: type[_T], parts: Sequence[_T]) -> _T:
+    """Join decoded parts of a dataclass (the ``concatenate`` of every result here): arrays along axis 0,
+    integer counters summed."""
     values = {}
     for f in fields(cls):  # type: ignore[arg-type]
         items = [getattr(p, f.name) for p in parts]
@@ -107,7 +108,7 @@ class PoseStampedArrays:
     position: NDArray[np.float64]
     orientation: NDArray[np.float64]
     skipped: int = 0
-    concatenate = classmethod(_concatenate)
+    concatenate = classmethod(concatenate_fields)
 
 
 @dataclass(frozen=True)
@@ -128,7 +129,7 @@ class Float64MultiArrayArrays:
     values: NDArray[np.float64]
     dropped: int = 0
     skipped: int = 0
-    concatenate = classmethod(_concatenate)
+    concatenate = classmethod(concatenate_fields)
 
 
 @dataclass(frozen=True)
@@ -139,7 +140,7 @@ class VoltageCommandArrays:
     log_time_ns: NDArray[np.int64]
     volts: NDArray[np.float64]
     skipped: int = 0
-    concatenate = classmethod(_concatenate)
+    concatenate = classmethod(concatenate_fields)
 
 
 @dataclass(frozen=True)
@@ -152,7 +153,7 @@ class JointStateArrays:
     velocity: NDArray[np.float64]
     dropped: int = 0
     skipped: int = 0
-    concatenate = classmethod(_concatenate)
+    concatenate = classmethod(concatenate_fields)
 
 
 def _check_type(raw: RawTopic, expected: str) -> None:

@@ -292,8 +292,8 @@ class _Source:
 
     def skip_to(self, offset: int) -> None:
         """Advance to ``offset``: read through the CRC if it is running, else seek."""
-        if offset < self.pos:
-            raise RecordDamaged(f'cannot go back from byte {self.pos} to {offset}')
+        if offset < self.pos:  # back over damaged bytes: the running CRC cannot follow (the damage is reported)
+            self.crc = None
         if self.crc is None:
             self.f.seek(offset)
             self.pos = offset
@@ -574,6 +574,10 @@ class _FileReader:
                     pending[2].append(src.read(loc.index_length))
                     flush_pending()
                 continue
+            if opcode not in _KNOWN_OPCODES:
+                if resync(at, f'unknown record opcode {opcode:#04x}'):
+                    continue
+                break
             body = src.read(length)
             if opcode == OP.MESSAGE:
                 if length >= MESSAGE_FIXED:
@@ -598,10 +602,6 @@ class _FileReader:
                     self._definition(opcode, body)
                 except RecordDamaged as exc:
                     self._warn(f'record at byte {at} (opcode {opcode:#04x}) does not parse ({exc}); skipped it')
-            elif opcode not in _KNOWN_OPCODES:
-                if resync(at, f'unknown record opcode {opcode:#04x}'):
-                    continue
-                break
         flush_pending()
         self._flush_loose()
         self.stop = src.pos

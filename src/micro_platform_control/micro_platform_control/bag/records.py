@@ -61,6 +61,8 @@ class OP:
 PREFIX = struct.Struct('<BQ')
 #: Bytes of a Footer record including its prefix, plus the closing magic.
 FOOTER_SIZE = 9 + 20
+#: Largest uncompressed chunk accepted (4 GiB; writers use 64 KiB .. a few MiB): a larger size is damage.
+MAX_CHUNK_BYTES = 1 << 32
 #: Fixed part of a Message body: channel_id u16, sequence u32, log_time u64, publish_time u64.
 MESSAGE_FIXED = 2 + 4 + 8 + 8
 #: The Chunk body before its records: 3 x u64, u32, compression string (>= 4), u64 records length.
@@ -309,20 +311,22 @@ def parse_message_indexes(buf: bytes | memoryview) -> dict[int, NDArray]:
 
 def decompress(compression: str, data: bytes | memoryview, uncompressed_size: int) -> bytes | memoryview:
     """Chunk records decompressed (``''``, ``zstd``, ``lz4``); RecordDamaged if they do not decompress to
-    exactly ``uncompressed_size`` bytes."""
+    exactly ``uncompressed_size`` bytes (at most :data:`MAX_CHUNK_BYTES`)."""
+    if not 0 <= uncompressed_size <= MAX_CHUNK_BYTES:
+        raise RecordDamaged(f'chunk header gives an impossible uncompressed size ({uncompressed_size} bytes)')
     if compression == '':
         out = data
     elif compression == 'zstd':
         import zstandard
         try:
             out = zstandard.ZstdDecompressor().decompress(data, max_output_size=uncompressed_size)
-        except zstandard.ZstdError as exc:
+        except (zstandard.ZstdError, ValueError, MemoryError) as exc:
             raise RecordDamaged(f'zstd chunk does not decompress ({exc})') from None
     elif compression == 'lz4':
         import lz4.frame
         try:
             out = lz4.frame.decompress(data)
-        except RuntimeError as exc:
+        except (RuntimeError, ValueError, MemoryError) as exc:
             raise RecordDamaged(f'lz4 chunk does not decompress ({exc})') from None
     else:
         raise RecordDamaged(f'unsupported chunk compression {compression!r} (expected zstd, lz4 or none)')
