@@ -175,8 +175,8 @@ def _check_index(records: bytes | memoryview, arr: NDArray[np.uint8], indexes: d
     return _messages(arr, off, body, others, cid_arr, idx_time.astype(np.int64)), ''
 
 
-def locate_messages(records: bytes | memoryview, indexes: dict[int, NDArray] | None
-                    ) -> tuple[ChunkMessages, str | None]:
+def locate_messages(records: bytes | memoryview, indexes: dict[int, NDArray] | None, *,
+                    padded: NDArray[np.uint8] | None = None) -> tuple[ChunkMessages, str | None]:
     """The messages of one chunk's records (module docstring).
 
     Parameters
@@ -187,13 +187,19 @@ def locate_messages(records: bytes | memoryview, indexes: dict[int, NDArray] | N
         The chunk's MessageIndex entries per channel (:func:`records.parse_message_indexes`); None or empty
         if the chunk has none (then it is walked).
 
+    padded : ndarray of uint8, optional, keyword-only
+        The records already copied into an array with :data:`PADDING` zero bytes after them (saves a copy).
+
     Returns
     -------
     (messages, problem)
         ``problem`` is None, or why the index was not used (the chunk was walked) or why the walk stopped.
     """
-    arr = np.zeros(len(records) + PADDING, np.uint8)
-    arr[:len(records)] = np.frombuffer(records, np.uint8)
+    if padded is None:
+        arr = np.zeros(len(records) + PADDING, np.uint8)
+        arr[:len(records)] = np.frombuffer(records, np.uint8)
+    else:
+        arr = padded
     if indexes:
         found, why = _check_index(records, arr, indexes)
         if found is not None:

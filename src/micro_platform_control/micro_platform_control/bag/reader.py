@@ -50,7 +50,7 @@ from typing import Any, BinaryIO, Callable, Iterable, Mapping
 import numpy as np
 from numpy.typing import NDArray
 
-from micro_platform_control.bag.chunks import ChunkMessages, locate_messages, walk_records
+from micro_platform_control.bag.chunks import PADDING, ChunkMessages, locate_messages
 from micro_platform_control.bag.records import (FOOTER_SIZE, MCAP_MAGIC, MESSAGE_FIXED, OP, PREFIX, ChannelInfo,
                                                 Cursor,
                                                 ChunkLocation, RecordDamaged, Statistics, decompress,
@@ -64,6 +64,7 @@ __all__ = ['MCAP_MAGIC', 'RawTopic', 'RawBag', 'Decoder', 'resolve_mcap_path', '
 
 _PROGRESS_MIN_BYTES = 32 * 2**20  # show a progress bar only for reads of at least 32 MiB
 _LOOSE_BATCH_BYTES = 1 << 20  # unchunked messages are gathered into batches of about this size
+_CHUNK_BATCH_BYTES = 4 << 20  # checked chunks are located and delivered together, about this many bytes
 _DATA_END_SIZE = 9 + 4
 
 
@@ -321,6 +322,8 @@ class _FileReader:
         self.truncated = False
         self.loose: list[bytes] = []  # unchunked Message records (prefix included), batched
         self.loose_bytes = 0
+        self.batch: list[tuple[int, bytes | memoryview, dict[int, NDArray] | None]] = []  # checked chunks
+        self.batch_bytes = 0
 
     # -- definitions ----------------------------------------------------------------------------------------
     def _add_channel(self, cid: int, info: ChannelInfo) -> None:
@@ -456,10 +459,40 @@ class _FileReader:
             except RecordDamaged as exc:
                 self._warn(f'message index after the chunk at byte {at} is damaged ({exc}); read the chunk '
                            'record by record')
-        msgs, problem = locate_messages(records, indexes)
-        if problem:
-            self._warn(f'chunk at byte {at}: {problem}')
-        self._deliver(msgs, records)
+        self.batch.append((at, records, indexes))
+        self.batch_bytes += len(records)
+        if self.batch_bytes >= _CHUNK_BATCH_BYTES:
+            self._flush_batch()
+
+    def _flush_batch(self) -> None:
+        """Locate and deliver the batched chunks: their records side by side in one buffer, their indexes
+        shifted to match, checked at once (:func:`.chunks.locate_messages`); if that check fails, chunk by
+        chunk, so that the mismatch is reported for the chunk it is in."""
+        batch, self.batch, self.batch_bytes = self.batch, [], 0
+        if not batch:
+            return
+        if len(batch) > 1 and all(idx for _, _, idx in batch):
+            total = sum(len(r) for _, r, _ in batch)
+            buf = np.zeros(total + PADDING, np.uint8)
+            merged: dict[int, list[NDArray]] = {}
+            base = 0
+            for _, records, indexes in batch:
+                buf[base:base + len(records)] = np.frombuffer(records, np.uint8)
+                for cid, entries in indexes.items():  # type: ignore[union-attr]
+                    shifted = entries.copy()
+                    shifted['offset'] += base
+                    merged.setdefault(cid, []).append(shifted)
+                base += len(records)
+            joined = {cid: np.concatenate(parts) for cid, parts in merged.items()}
+            msgs, problem = locate_messages(memoryview(buf)[:total], joined, padded=buf)
+            if problem is None:
+                self._deliver(msgs, memoryview(buf)[:total])
+                return
+        for at, records, indexes in batch:
+            msgs, problem = locate_messages(records, indexes)
+            if problem:
+                self._warn(f'chunk at byte {at}: {problem}')
+            self._deliver(msgs, records)
 
     def _deliver(self, msgs: ChunkMessages, records: bytes | memoryview) -> None:
         for opcode, pos, length in msgs.others:
@@ -481,6 +514,7 @@ class _FileReader:
     def _flush_loose(self) -> None:
         if not self.loose:
             return
+        self._flush_batch()  # the chunks before them first: file order
         records = b''.join(self.loose)
         self.loose, self.loose_bytes = [], 0
         msgs, _ = locate_messages(records, None)
@@ -604,6 +638,7 @@ class _FileReader:
                     self._warn(f'record at byte {at} (opcode {opcode:#04x}) does not parse ({exc}); skipped it')
         flush_pending()
         self._flush_loose()
+        self._flush_batch()
         self.stop = src.pos
         if self.bar is not None:
             self.bar.update(max(src.pos - last_bar, 0))
@@ -615,6 +650,8 @@ class _FileReader:
 
     def _partial_chunk(self, at: int, body: bytes) -> None:
         """The complete records of an uncompressed chunk cut by the end of the file (not CRC-checked)."""
+        self._flush_loose()
+        self._flush_batch()
         try:
             c = Cursor(body)
             for _ in range(3):
