@@ -2,20 +2,13 @@
 
 Procedure, from the bag alone (no run metadata, no plan):
 
-1. **Inputs at the pose samples** (:func:`inputs_at_samples`): ``u_k`` = the voltage command that answered
-   pose sample ``k`` and was held over ``[t_k, t_{k+1})``. The graph answers every pose sample with exactly
-   one ``fine/voltage_cmd`` (controller and sine-dwell experiment alike; the lockstep simulator pairs them
-   by count), so when the bag holds as many commands as pose samples the j-th command belongs to the j-th
-   sample (*sequence* pairing). The command's log time is not used then: it is the recorder's receive time
-   on its own clock (Float64MultiArray has no header), which in lockstep runs ahead of the sample time by
-   up to ~0.1 s while the recorder works through a backlog (and may lag it by a sample when ``/clock`` is
-   late), so a log-time ZOH smears and reorders the excitation (measured: wn 283 rad/s, zeta 1.12 and
-   spurious segments on a graph-recorded run of the nominal 223.05 rad/s / 0.9103 plant).
-   A bag cut short (a killed recorder) that lost nothing but its end pairs the *common prefix*: the
-   first ``min(n_pose, n_commands)`` of each (:func:`common_prefix`). With unequal
-   counts (a recording that missed messages) the log-time ZOH of
-   :func:`~micro_platform_control.analysis.replay.held_inputs` is the fallback, with a warning.
-   The bias is the median voltage.
+1. **Inputs at the pose samples** (:func:`~micro_platform_control.analysis.pairing.inputs_at_samples`):
+   ``u_k`` = the voltage command that answered pose sample ``k`` (the one stamped ``t_k``), held over
+   ``[t_k, t_{k+1})``; bags of the earlier header-less contract pair by sequence or log time (see that
+   module). The bias is the median voltage.
+   A bag cut short (a killed recorder) that lost nothing but its end keeps the *common prefix* of the two
+   topics, ``min(n_pose, n_commands)`` of each, for the header-less commands of older bags, which are
+   paired by sequence (:func:`common_prefix`).
 2. **Segments**: samples where exactly one channel deviates from the bias by more than ``1e-6 V`` belong
    to an excitation of that channel; runs of such samples separated by at most 3 quiet samples (a sine
    sample that falls on a zero crossing) form one segment; the rest gaps of the plan separate segments.
@@ -54,9 +47,9 @@ import numpy as np
 import scipy.optimize
 from numpy.typing import NDArray
 
-from micro_platform_control.analysis.replay import held_inputs
+from micro_platform_control.analysis.pairing import PAIRINGS, inputs_at_samples
 from micro_platform_control.analysis.run import RunData
-from micro_platform_control.errors import BagError, InvalidInputError
+from micro_platform_control.errors import BagError
 from micro_platform_control.experiments import AXES
 from micro_platform_control.plant import PlantParameters
 
@@ -66,9 +59,6 @@ __all__ = ['FoundSegment', 'SysidResult', 'PAIRINGS', 'MIN_FREQUENCIES_PER_CHANN
 
 #: Fewest distinct frequencies at which every voltage channel must be excited (a gain and its error).
 MIN_FREQUENCIES_PER_CHANNEL = 2
-
-#: How voltage commands are paired with pose samples (:func:`inputs_at_samples`).
-PAIRINGS = ('auto', 'sequence', 'log_time')
 
 _ACTIVE_TOL_V = 1e-6
 _MAX_QUIET_SAMPLES = 3
@@ -359,59 +349,18 @@ def identify(frequencies_hz: NDArray[np.float64], h: NDArray[np.complex128], *, 
                        rms_relative_residual=rel)
 
 
-def inputs_at_samples(run: RunData, *, pairing: str = 'auto', bias_v: float | None = None
-                      ) -> tuple[NDArray[np.float64], str, list[str]]:
-    """The voltages held over each pose sample (module docstring, step 1).
-
-    Parameters
-    ----------
-    run : RunData
-    pairing : {'auto', 'sequence', 'log_time'}, keyword-only
-        ``sequence``: command j answers pose sample j (needs equal counts); ``log_time``: the last command
-        logged at or before ``t_k``; ``auto``: sequence when the counts are equal, else log time.
-    bias_v : float, optional, keyword-only
-        Voltage before the first command (log-time pairing); default the median command.
-
-    Returns
-    -------
-    u : ndarray, shape (n, 3)
-    used : str
-        The pairing applied.
-    warnings : list of str
-
-    Raises
-    ------
-    InvalidInputError
-        Unknown ``pairing``, or ``sequence`` with unequal counts (both counts named).
-    """
-    if pairing not in PAIRINGS:
-        raise InvalidInputError(f'pairing must be one of {list(PAIRINGS)}, got {pairing!r}')
-    n_pose, n_volts = run.pose_t_s.size, run.volts_t_s.size
-    if pairing == 'sequence' and n_pose != n_volts:
-        raise InvalidInputError(f'{run.bag}: sequence pairing needs one voltage command per pose sample, the bag '
-                                f'has {n_volts} commands and {n_pose} pose samples; use pairing log_time')
-    if pairing in ('auto', 'sequence') and n_pose == n_volts:
-        return np.array(run.volts, dtype=float), 'sequence', []
-    warnings = []
-    if pairing == 'auto':
-        warnings.append(f'{run.bag}: {n_volts} voltage commands for {n_pose} pose samples (messages missing), '
-                        'so commands are placed by their log time (receive time of the recorder), which can '
-                        'misplace them by many samples in a lockstep run')
-    bias = float(np.median(run.volts)) if bias_v is None else float(bias_v)
-    return held_inputs(run.pose_t_s, run.volts_t_s, run.volts, voltage_bias=bias), 'log_time', warnings
-
-
 def common_prefix(run: RunData) -> tuple[RunData, list[str]]:
     """The samples a cut-short bag holds on both topics (module docstring, step 1).
 
     A killed recorder stops every topic at a slightly different message, so the counts differ by the last
-    few. When the bag was cut short and nothing else was lost (``run.dropped_messages == 0``: no damaged
+    few. For header-less commands (older bags, paired by sequence), when the bag was cut short and nothing else was lost (``run.dropped_messages == 0``: no damaged
     chunk, no skipped message, so each topic holds an unbroken prefix of what was sent), the first
-    ``min(n_pose, n_commands)`` pose samples and commands are the same samples in order. Otherwise the run
-    is returned unchanged.
+    ``min(n_pose, n_commands)`` pose samples and commands are the same samples in order. Otherwise (and for
+    stamped commands, which name their sample) the run is returned unchanged.
     """
     n_pose, n_volts = run.pose_t_s.size, run.volts_t_s.size
-    if not run.truncated or run.dropped_messages or n_pose == n_volts or min(n_pose, n_volts) == 0:
+    if (run.volts_stamped or not run.truncated or run.dropped_messages or n_pose == n_volts
+            or min(n_pose, n_volts) == 0):
         return run, []
     n = min(n_pose, n_volts)
     cut = replace(run, pose_t_s=run.pose_t_s[:n], pose=run.pose[:n], volts_t_s=run.volts_t_s[:n],
@@ -435,9 +384,9 @@ def sysid_run(run: RunData, *, discard_s: float = 0.04, max_delay_samples: int =
               bias_v: float | None = None, pairing: str = 'auto') -> SysidResult:
     """The whole procedure on a recorded run (needs ``pose`` and ``fine/voltage_cmd``).
 
-    ``pairing`` of commands to samples: see :func:`inputs_at_samples` (a bag cut short pairs the common
-    prefix, :func:`common_prefix`); the one used and any warning are in ``result.pairing`` /
-    ``result.warnings``.
+    ``pairing`` of commands to samples: see :func:`~micro_platform_control.analysis.pairing.inputs_at_samples`
+    (a bag cut short keeps the common prefix, :func:`common_prefix`); the one used and any warning are in
+    ``result.pairing`` / ``result.warnings``.
 
     Raises
     ------
