@@ -233,6 +233,12 @@ class _RawSink:
         self.datas.append(_gather_slices(records, starts, lengths))
         self.lengths.append(lengths)
 
+    def mark(self) -> int:
+        return len(self.log_times)
+
+    def rollback(self, mark: int) -> None:
+        del self.log_times[mark:], self.datas[mark:], self.lengths[mark:]
+
     def finish(self) -> RawTopic:
         if self.log_times:
             log_time = np.concatenate(self.log_times).astype(np.int64)
@@ -257,6 +263,12 @@ class _DecodedSink:
             lengths: NDArray[np.int64]) -> None:
         view = RawTopic(self.topic, self.info.schema_name, self.info.encoding, log_time, records, starts, lengths)
         self.parts.append(self.decoder(view))
+
+    def mark(self) -> int:
+        return len(self.parts)
+
+    def rollback(self, mark: int) -> None:
+        del self.parts[mark:]
 
     def finish(self) -> Any:
         empty = RawTopic(self.topic, self.info.schema_name, self.info.encoding, np.zeros(0, np.int64),
@@ -304,15 +316,25 @@ class _Source:
                 break
 
 
+class _Unverified(Exception):
+    """Internal: the data-section CRC did not confirm a read made without chunk CRCs; read again with them."""
+
+
 class _FileReader:
-    """Reads one .mcap file into the shared sinks (module docstring)."""
+    """Reads one .mcap file into the shared sinks (module docstring).
+
+    With a data-section CRC in the file, the first pass checks only that CRC (one CRC over the bytes, not two:
+    it covers every chunk as written); if it does not confirm the read, :class:`_Unverified` is raised and
+    the caller reads the file again with ``chunk_crcs=True``, which checks and reports chunk by chunk.
+    """
 
     def __init__(self, path: Path, keep: Callable[[str, ChannelInfo], Any], warnings: list[str],
                  metadata: dict[str, dict[str, str]], channel_types: dict[str, str], lost: dict[str, int],
-                 bar: Any) -> None:
+                 bar: Any, *, chunk_crcs: bool = False) -> None:
         self.path, self.keep, self.warnings = path, keep, warnings
         self.metadata, self.channel_types, self.lost, self.bar = metadata, channel_types, lost, bar
         self.name = path.name
+        self.chunk_crcs = chunk_crcs  # check every chunk's CRC (else only the data-section CRC, if written)
         self.schemas: dict[int, str] = {}
         self.channels: dict[int, ChannelInfo] = {}
         self.sinks: dict[int, Any] = {}  # channel id -> sink or None (not kept)
@@ -447,7 +469,7 @@ class _FileReader:
         try:
             head = parse_chunk_header(body)
             records = decompress(head.compression, memoryview(body)[head.records_at:], head.uncompressed_size)
-            if head.uncompressed_crc and zlib.crc32(records) != head.uncompressed_crc:
+            if self.check_chunks and head.uncompressed_crc and zlib.crc32(records) != head.uncompressed_crc:
                 raise RecordDamaged('CRC mismatch')
         except RecordDamaged as exc:
             self._lose(at, str(exc), index_bytes)
@@ -533,6 +555,7 @@ class _FileReader:
                 if opcode == OP.DATA_END and length == 4:
                     data_crc = struct.unpack_from('<I', tail, 9)[0]
             f.seek(0)
+            self.check_chunks = self.chunk_crcs or data_crc == 0
             src = _Source(f, size, crc=data_crc != 0)
             src.read(len(MCAP_MAGIC))
             self._scan(src, data_end, chunks, data_crc)
@@ -625,6 +648,9 @@ class _FileReader:
             if opcode == OP.DATA_END:
                 data_end_seen = True
                 expected = struct.unpack_from('<I', body, 0)[0] if length >= 4 else 0
+                verified = bool(data_crc) and crc_before is not None and crc_before == expected
+                if not self.check_chunks and not verified:
+                    raise _Unverified
                 if data_crc and crc_before is not None and crc_before != expected:
                     self._warn('data-section CRC mismatch: bytes outside the message chunks are damaged '
                                '(metadata, definitions or indexes); every chunk read passed its own CRC')
@@ -639,6 +665,8 @@ class _FileReader:
         flush_pending()
         self._flush_loose()
         self._flush_batch()
+        if not self.check_chunks and not data_end_seen:
+            raise _Unverified
         self.stop = src.pos
         if self.bar is not None:
             self.bar.update(max(src.pos - last_bar, 0))
@@ -759,8 +787,22 @@ def read_raw_bag(path: str | Path, *, topics: Iterable[str] | Callable[[str], bo
     bar = _progress(sum(f.stat().st_size for f in files), progress, label)
     try:
         for file in files:
+            marks = {t: sink.mark() for t, sink in sinks.items()}
+            before = (len(warnings), dict(lost), dict(metadata), dict(channel_types))
             reader = _FileReader(file, keep, warnings, metadata, channel_types, lost, bar)
-            reader.read()
+            try:
+                reader.read()
+            except _Unverified:  # damage somewhere: forget this file's first pass, check chunk by chunk
+                for t in [t for t in sinks if t not in marks]:
+                    del sinks[t]
+                for t, m in marks.items():
+                    sinks[t].rollback(m)
+                del warnings[before[0]:]
+                for target, saved in zip((lost, metadata, channel_types), before[1:]):
+                    target.clear()
+                    target.update(saved)  # type: ignore[arg-type]
+                reader = _FileReader(file, keep, warnings, metadata, channel_types, lost, bar, chunk_crcs=True)
+                reader.read()
             truncated |= reader.truncated
             if reader.truncated and not reader.channels:
                 if len(files) == 1:

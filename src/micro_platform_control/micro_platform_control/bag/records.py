@@ -309,6 +309,17 @@ def parse_message_indexes(buf: bytes | memoryview) -> dict[int, NDArray]:
     return out
 
 
+_ZSTD: list[object] = []
+
+
+def _zstd():  # noqa: ANN202 - zstandard.ZstdDecompressor
+    """One reusable zstd decompressor (creating one per chunk costs more than a small chunk's data)."""
+    if not _ZSTD:
+        import zstandard
+        _ZSTD.append(zstandard.ZstdDecompressor())
+    return _ZSTD[0]
+
+
 def decompress(compression: str, data: bytes | memoryview, uncompressed_size: int) -> bytes | memoryview:
     """Chunk records decompressed (``''``, ``zstd``, ``lz4``); RecordDamaged if they do not decompress to
     exactly ``uncompressed_size`` bytes (at most :data:`MAX_CHUNK_BYTES`)."""
@@ -319,7 +330,7 @@ def decompress(compression: str, data: bytes | memoryview, uncompressed_size: in
     elif compression == 'zstd':
         import zstandard
         try:
-            out = zstandard.ZstdDecompressor().decompress(data, max_output_size=uncompressed_size)
+            out = _zstd().decompress(data, max_output_size=uncompressed_size)
         except (zstandard.ZstdError, ValueError, MemoryError) as exc:
             raise RecordDamaged(f'zstd chunk does not decompress ({exc})') from None
     elif compression == 'lz4':
