@@ -24,39 +24,40 @@ from numpy.typing import NDArray
 
 from micro_platform_control.bag.records import MESSAGE_FIXED, OP
 
-__all__ = ['ChunkMessages', 'locate_messages', 'walk_records', 'u64_at', 'u16_at']
+__all__ = ['ChunkMessages', 'PADDING', 'locate_messages', 'walk_records', 'byte_matrix', 'u64_at', 'u16_at']
 
 _PREFIX = struct.Struct('<BQ')
 
 
 @dataclass
 class ChunkMessages:
-    """The Message records of one chunk, in record order.
+    """The Message records of one chunk (or of a batch of chunks side by side), per channel, in record order.
 
     Attributes
     ----------
     records : ndarray of uint8
-        The decompressed records (a view, not a copy).
-    channel : ndarray of int64
-        Channel id of each message.
-    log_time : ndarray of int64
-        Log time (ns) of each message, read from the record itself.
-    data_start, data_length : ndarray of int64
-        Payload offset in ``records`` and length.
+        The decompressed records (with zero padding after them).
+    channels : dict of int to (log_time, data_start, data_length)
+        Per channel id: log times (ns, from the records themselves), payload offsets in ``records`` and
+        payload lengths, int64 arrays in record order.
     others : list of (opcode, body offset, body length)
         The non-Message records (Schema and Channel records may live inside chunks).
     """
 
     records: NDArray[np.uint8]
-    channel: NDArray[np.int64]
-    log_time: NDArray[np.int64]
-    data_start: NDArray[np.int64]
-    data_length: NDArray[np.int64]
+    channels: dict[int, tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]]
     others: list[tuple[int, int, int]]
+
+    @property
+    def count(self) -> int:
+        """Number of messages."""
+        return sum(int(t.size) for t, _, _ in self.channels.values())
 
 
 #: Zero bytes after the records in the buffer :func:`locate_messages` works on (room for the views of _at).
 PADDING = 16
+#: Bytes of a Message record read to check it: opcode, length, channel id, sequence, log time.
+_HEAD = 9 + 2 + 4 + 8
 
 
 def _at(padded: NDArray[np.uint8], offsets: NDArray[np.int64], kind: str) -> NDArray:
@@ -79,6 +80,30 @@ def u64_at(arr: NDArray[np.uint8], offsets: NDArray[np.int64]) -> NDArray[np.uin
 def u16_at(arr: NDArray[np.uint8], offsets: NDArray[np.int64]) -> NDArray[np.uint16]:
     """Little-endian u16 at each byte offset."""
     return _at(arr, offsets, '<u2')
+
+
+def byte_matrix(data: NDArray[np.uint8], starts: NDArray[np.int64], length: int) -> NDArray[np.uint8]:
+    """``data[s:s+length]`` for each start as rows of a matrix (every row in bounds). Runs of equally spaced
+    starts (the messages of a fixed-rate topic interleaved with others of fixed size) are copied from strided
+    views; irregular starts are gathered."""
+    n = starts.size
+    if n == 0 or length == 0:
+        return np.zeros((n, length), np.uint8)
+    if n > 2 and data.flags.c_contiguous:
+        step = np.diff(starts)
+        breaks = np.flatnonzero(step[1:] != step[:-1]) + 1
+        if breaks.size * 8 < n:
+            out = np.empty((n, length), np.uint8)
+            edges = np.concatenate([[0], breaks, [n]])
+            for a, b in zip(edges[:-1].tolist(), edges[1:].tolist()):
+                stride = int(step[a]) if a < n - 1 else 1
+                if b - a == 1 or stride <= 0 or int(starts[a]) + (b - a - 1) * stride + length > data.size:
+                    out[a:b] = data[starts[a:b, None] + np.arange(length)]
+                    continue
+                out[a:b] = np.ndarray((b - a, length), np.uint8, buffer=data, offset=int(starts[a]),
+                                      strides=(stride, 1))
+            return out
+    return data[starts[:, None] + np.arange(length)]
 
 
 def walk_records(buf: bytes | memoryview, start: int = 0, end: int | None = None
@@ -115,55 +140,67 @@ def _from_walk(records: bytes | memoryview, arr: NDArray[np.uint8]) -> tuple[Chu
     if short.any():
         problem = problem or f'{int(short.sum())} message record(s) shorter than their fixed fields'
         off, body = off[~short], body[~short]
-    return _messages(arr, off, body, others), problem
-
-
-def _messages(arr: NDArray[np.uint8], off: NDArray[np.int64], body: NDArray[np.int64],
-              others: list[tuple[int, int, int]], channel: NDArray[np.int64] | None = None,
-              log_time: NDArray[np.int64] | None = None) -> ChunkMessages:
-    if off.size == 0:
-        z = np.zeros(0, np.int64)
-        return ChunkMessages(arr, z, z, z, z, others)
-    channel = u16_at(arr, off + 9).astype(np.int64) if channel is None else channel
-    log_time = u64_at(arr, off + 15).astype(np.int64) if log_time is None else log_time
-    return ChunkMessages(arr, channel, log_time, off + 9 + MESSAGE_FIXED, body - MESSAGE_FIXED, others)
+    channels: dict[int, tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]] = {}
+    if off.size:
+        channel = u16_at(arr, off + 9).astype(np.int64)
+        log_time = u64_at(arr, off + 15).astype(np.int64)
+        for cid in np.unique(channel).tolist():
+            sel = channel == cid
+            channels[cid] = (log_time[sel], off[sel] + 9 + MESSAGE_FIXED, body[sel] - MESSAGE_FIXED)
+    return ChunkMessages(arr, channels, others), problem
 
 
 def _check_index(records: bytes | memoryview, arr: NDArray[np.uint8], indexes: dict[int, NDArray]
                  ) -> tuple[ChunkMessages | None, str]:
-    """The messages per the index if it describes the records exactly (module docstring), else (None, why)."""
+    """The messages per the index if it describes the records exactly (module docstring), else (None, why).
+
+    Per channel, the first bytes of every indexed record (opcode, length, channel, log time) are copied as
+    one byte matrix (strided runs, :func:`byte_matrix`) and compared with the index; then all records are
+    put in offset order once to check that they do not overlap and that only whole non-Message records lie
+    between them.
+    """
     n = len(records)
-    parts = [(cid, e) for cid, e in indexes.items() if e.size]
-    if not parts:
-        off = np.zeros(0, np.int64)
-        cid_arr = off
-        idx_time = np.zeros(0, np.uint64)
-    else:
-        off = np.concatenate([e['offset'] for _, e in parts]).astype(np.int64)
-        cid_arr = np.concatenate([np.full(e.size, cid, np.int64) for cid, e in parts])
-        idx_time = np.concatenate([e['log_time'] for _, e in parts])
-    if off.size:
-        if int(off.min()) < 0 or int(off.max()) > n - 9 - MESSAGE_FIXED:
+    channels: dict[int, tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]] = {}
+    starts, ends = [], []
+    for cid, entries in indexes.items():
+        if entries.size == 0:
+            continue
+        off = entries['offset'].astype(np.int64)
+        times = entries['log_time']
+        if off.size > 1 and np.any(off[1:] <= off[:-1]):
+            order = np.argsort(off, kind='stable')  # an index in log-time order: record order instead
+            off, times = off[order], times[order]
+            if np.any(off[1:] == off[:-1]):
+                return None, 'an offset is listed twice'
+        if int(off[0]) < 0 or int(off[-1]) > n - _HEAD:
             return None, 'an offset points outside the records'
-        order = np.argsort(off, kind='stable')
-        off, cid_arr, idx_time = off[order], cid_arr[order], idx_time[order]
-        if np.any(arr[off] != OP.MESSAGE):
+        head = byte_matrix(arr, off, _HEAD)
+        if np.any(head[:, 0] != OP.MESSAGE):
             return None, 'an offset does not point at a message record'
-        body = u64_at(arr, off + 1)
+        body = np.ascontiguousarray(head[:, 1:9]).view('<u8').ravel()
         if np.any(body < MESSAGE_FIXED) or np.any(body > n):
             return None, 'a message record has an impossible length'
-        body = body.astype(np.int64)
-        ends = off + 9 + body
-        if int(ends[-1]) > n or np.any(ends[:-1] > off[1:]):
-            return None, 'message records overlap or run past the records'
-        if np.any(u16_at(arr, off + 9).astype(np.int64) != cid_arr):
+        if np.any(np.ascontiguousarray(head[:, 9:11]).view('<u2').ravel() != cid):
             return None, 'an indexed message belongs to another channel'
-        if np.any(u64_at(arr, off + 15) != idx_time):
+        if np.any(np.ascontiguousarray(head[:, 15:23]).view('<u8').ravel() != times):
             return None, 'an indexed log time differs from the message record'
-        gap_start = np.concatenate([[0], ends])
+        body = body.astype(np.int64)
+        end = off + 9 + body
+        if int(end.max()) > n:
+            return None, 'a message record runs past the records'
+        channels[cid] = (times.astype(np.int64), off + 9 + MESSAGE_FIXED, body - MESSAGE_FIXED)
+        starts.append(off)
+        ends.append(end)
+    if starts:
+        off = np.concatenate(starts)
+        end = np.concatenate(ends)
+        order = np.argsort(off, kind='stable')
+        off, end = off[order], end[order]
+        if np.any(end[:-1] > off[1:]):
+            return None, 'message records overlap'
+        gap_start = np.concatenate([[0], end])
         gap_end = np.concatenate([off, [n]])
     else:
-        body = off
         gap_start, gap_end = np.array([0]), np.array([n])
     others: list[tuple[int, int, int]] = []
     for g in np.flatnonzero(gap_end > gap_start):
@@ -172,7 +209,7 @@ def _check_index(records: bytes | memoryview, arr: NDArray[np.uint8], indexes: d
         if msgs or stop != b:
             return None, 'the records hold messages the index does not list'
         others.extend(gap_others)
-    return _messages(arr, off, body, others, cid_arr, idx_time.astype(np.int64)), ''
+    return ChunkMessages(arr, channels, others), ''
 
 
 def locate_messages(records: bytes | memoryview, indexes: dict[int, NDArray] | None, *,

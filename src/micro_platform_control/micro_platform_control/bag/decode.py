@@ -48,6 +48,7 @@ from typing import Sequence, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from micro_platform_control.bag.chunks import byte_matrix
 from micro_platform_control.bag.reader import RawTopic
 from micro_platform_control.errors import BagError
 
@@ -212,33 +213,9 @@ def _groups(raw: RawTopic) -> tuple[list[_Group], NDArray[np.bool_]]:
     values = np.unique(key[ok])
     for value in values:
         idx = np.flatnonzero(ok & (key == value)) if values.size > 1 or not ok.all() else np.arange(raw.count)
-        groups.append(_Group(idx, _byte_matrix(raw.data, raw.starts[idx], int(value // 2)),
+        groups.append(_Group(idx, byte_matrix(raw.data, raw.starts[idx], int(value // 2)),
                              '<' if value % 2 else '>'))
     return groups, bad
-
-
-def _byte_matrix(data: NDArray[np.uint8], starts: NDArray[np.int64], length: int) -> NDArray[np.uint8]:
-    """``data[s:s+length]`` for each start as rows of a matrix. Runs of equally spaced starts (messages of
-    a fixed-rate topic interleaved with others of fixed size) are zero-copy strided views, copied once;
-    irregular starts are gathered."""
-    n = starts.size
-    if n == 0 or length == 0:
-        return np.zeros((n, length), np.uint8)
-    if n > 2 and data.flags.c_contiguous:
-        step = np.diff(starts)
-        breaks = np.flatnonzero(step[1:] != step[:-1]) + 1
-        if breaks.size * 8 < n:
-            out = np.empty((n, length), np.uint8)
-            edges = np.concatenate([[0], breaks, [n]])
-            for a, b in zip(edges[:-1].tolist(), edges[1:].tolist()):
-                stride = int(step[a]) if a < n - 1 else 1
-                if b - a == 1 or stride <= 0 or int(starts[a]) + (b - a - 1) * stride + length > data.size:
-                    out[a:b] = data[starts[a:b, None] + np.arange(length)]
-                    continue
-                out[a:b] = np.ndarray((b - a, length), np.uint8, buffer=data, offset=int(starts[a]),
-                                      strides=(stride, 1))
-            return out
-    return data[starts[:, None] + np.arange(length)]
 
 
 def _stamp_and_string(g: _Group) -> tuple[NDArray[np.int64], NDArray[np.int64]]:

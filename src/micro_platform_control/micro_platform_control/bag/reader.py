@@ -522,16 +522,11 @@ class _FileReader:
                 self._definition(opcode, memoryview(records)[pos:pos + length])
             except RecordDamaged as exc:
                 self._warn(f'a definition record inside a chunk does not parse ({exc}); skipped it')
-        if msgs.channel.size == 0:
-            return
-        uniq = np.unique(msgs.channel)
-        for cid in uniq.tolist():
-            sel = msgs.channel == cid if uniq.size > 1 else slice(None)
-            count = int(np.count_nonzero(sel)) if uniq.size > 1 else int(msgs.channel.size)
-            self.read_counts[cid] = self.read_counts.get(cid, 0) + count
+        for cid, (log_time, starts, lengths) in msgs.channels.items():
+            self.read_counts[cid] = self.read_counts.get(cid, 0) + int(log_time.size)
             sink = self._sink(cid)
             if sink is not None:
-                sink.add(msgs.records, msgs.log_time[sel], msgs.data_start[sel], msgs.data_length[sel])
+                sink.add(msgs.records, log_time, starts, lengths)
 
     def _flush_loose(self) -> None:
         if not self.loose:
@@ -694,8 +689,8 @@ class _FileReader:
             return
         records = memoryview(body)[c.pos:]
         msgs, _ = locate_messages(records, None)
-        if msgs.channel.size:
-            self._warn(f'chunk at byte {at} is cut by the end of the file: kept its {msgs.channel.size} complete '
+        if msgs.count:
+            self._warn(f'chunk at byte {at} is cut by the end of the file: kept its {msgs.count} complete '
                        'message(s), which no CRC can check')
         self._deliver(msgs, records)
 
