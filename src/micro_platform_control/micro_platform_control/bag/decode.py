@@ -210,7 +210,10 @@ def _groups(raw: RawTopic) -> tuple[list[_Group], NDArray[np.bool_]]:
     bad |= (first != 0) | (kind > 1)
     key = raw.lengths * 2 + np.where(bad, 0, kind)
     ok = ~bad
-    values = np.unique(key[ok])
+    if ok.all() and key.min() == key.max():  # the usual case: one layout, one group, no sort
+        values = key[:1]
+    else:
+        values = np.unique(key[ok])
     for value in values:
         idx = np.flatnonzero(ok & (key == value)) if values.size > 1 or not ok.all() else np.arange(raw.count)
         groups.append(_Group(idx, byte_matrix(raw.data, raw.starts[idx], int(value // 2)),
