@@ -226,3 +226,44 @@ def test_recorder_node_records_with_its_clock_and_survives_a_kill(tmp_path: Path
             assert ('micro_platform_run', 'pid') in names
     finally:
         lock.close()
+
+
+@pytest.mark.graph
+def test_recorder_node_splits_by_size(tmp_path: Path) -> None:
+    """The recorder process with max_bag_size_bytes: several complete files, all listed in metadata.yaml in
+    order, and every message read back in order by our reader and by rosbags."""
+    from graph_helpers import Probe, test_domain_id
+    from rclpy.duration import Duration
+
+    from micro_platform_control.nodes.conversions import CONTROL_PUB_QOS
+    from micro_platform_bringup.graph import Graph, NodeSpec
+
+    domain, lock = test_domain_id()
+    try:
+        out = tmp_path / 'split'
+        spec = NodeSpec('recorder', 'micro_platform_control.nodes.recorder',
+                        {'out': str(out), 'topics': ['pose'], 'flush_period_s': 0.05, 'max_bag_size_bytes': 40000})
+        graph = Graph([spec], domain_id=domain, log_dir=tmp_path / 'logs')
+        graph.start()
+        with Probe(domain) as probe:
+            pub = probe.node.create_publisher(PoseStamped, 'pose', CONTROL_PUB_QOS)
+            probe.wait_for(lambda: pub.get_subscription_count() >= 1, timeout_s=30.0, what='recorder matched')
+            for i in range(2000):
+                pub.publish(_pose(i))
+                if i % 500 == 499:
+                    assert pub.wait_for_all_acked(Duration(seconds=10.0)), 'recorder did not acknowledge'
+        assert graph.stop_node('recorder') == 0
+        info = yaml.safe_load((out / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+        files = info['relative_file_paths']
+        assert len(files) >= 3 and files == [f'split_{k}.mcap' for k in range(len(files))]
+        assert info['message_count'] == 2000 == sum(f['message_count'] for f in info['files'])
+        raw = read_raw_bag(out)
+        assert not raw.warnings
+        store = get_typestore(Stores.ROS2_JAZZY)
+        topic = raw.topics['/platform/pose']
+        xs = [store.deserialize_cdr(topic.payload(i), POSE_T).pose.position.x for i in range(topic.count)]
+        assert xs == [i * 1e-9 for i in range(2000)]
+        with AnyReader([out]) as reader:
+            assert sum(1 for _ in reader.messages()) == 2000
+    finally:
+        lock.close()
