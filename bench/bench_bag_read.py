@@ -159,8 +159,8 @@ def read_raw(path: Path) -> int:
     return total
 
 
-def peak_rss_of_analyze(path: Path) -> tuple[float, float, int]:
-    """(peak RSS MiB, wall s, steps found) of ``micro-platform analyze BAG --json`` as a child process."""
+def peak_rss_of_analyze(path: Path) -> tuple[float, float, float, int]:
+    """(peak RSS MiB, wall s, CPU s, steps found) of ``micro-platform analyze BAG --json`` as a child process."""
     import json
 
     code = 'import sys; from micro_platform_control.cli import main; sys.exit(main())'
@@ -175,7 +175,7 @@ def peak_rss_of_analyze(path: Path) -> tuple[float, float, int]:
     if os.waitstatus_to_exitcode(status) != 0:
         raise RuntimeError(f'analyze failed: {err.decode()[-2000:]}')
     steps = len(json.loads(out)['steps'])
-    return usage.ru_maxrss / 1024, wall, steps
+    return usage.ru_maxrss / 1024, wall, usage.ru_utime + usage.ru_stime, steps
 
 
 def main() -> int:
@@ -201,9 +201,9 @@ def main() -> int:
               f'{args.compression} chunks, CRCs written, ready in {time.perf_counter() - t:.1f} s')
         if args.rss:
             read_raw(bag)  # warm the page cache
-            rss, wall, steps = peak_rss_of_analyze(bag)
-            print(f'micro-platform analyze --json: {wall:.1f} s, peak RSS {rss:.0f} MiB, {steps} steps, '
-                  f'{size / 2**20 / wall:.0f} MiB/s')
+            rss, wall, cpu, steps = peak_rss_of_analyze(bag)
+            print(f'micro-platform analyze --json: {wall:.1f} s wall, {cpu:.1f} s cpu, peak RSS {rss:.0f} MiB, '
+                  f'{steps} steps, {size / 2**20 / wall:.0f} MiB/s (wall)')
             return 0
         results: dict[str, tuple[float, float]] = {}
         for name, fn in (('read()', read_raw), ('ours', read_ours), ('rosbags', read_rosbags)):
