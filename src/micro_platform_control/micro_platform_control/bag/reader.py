@@ -662,7 +662,6 @@ class _FileReader:
         self._flush_batch()
         if not self.check_chunks and not data_end_seen:
             raise _Unverified
-        self.stop = src.pos
         if self.bar is not None:
             self.bar.update(max(src.pos - last_bar, 0))
         if self.truncated:
