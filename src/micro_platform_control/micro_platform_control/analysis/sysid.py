@@ -357,8 +357,9 @@ def common_prefix(run: RunData) -> tuple[RunData, list[str]]:
     A killed recorder stops every topic at a slightly different message, so the counts differ by the last
     few. For header-less commands (older bags, paired by sequence), when the bag was cut short and nothing
     else was lost (``run.dropped_messages == 0``: no damaged chunk, no skipped message, so each topic holds an
-    unbroken prefix of what was sent), the first ``min(n_pose, n_commands)`` pose samples and commands are the same samples in order. Otherwise (and for
-    stamped commands, which name their sample) the run is returned unchanged.
+    unbroken prefix of what was sent), the first ``min(n_pose, n_commands)`` pose samples and commands are the
+    same samples in order. Otherwise (and for stamped commands, which name their sample) the run is returned
+    unchanged.
     """
     n_pose, n_volts = run.pose_t_s.size, run.volts_t_s.size
     if (run.volts_stamped or not run.truncated or run.dropped_messages or n_pose == n_volts
