@@ -362,6 +362,7 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
                  [], use_sim_time=lockstep),
         NodeSpec('fine_controller', 'micro_platform_control.nodes.fine_controller',
                  {'controller': controller, 'rate_hz': float(rate_hz), 'start_after_commands': gate,
+                  'start_voltage_readers': (int('plant_simulator' in include) + rec) if gate else 0,
                   'design_options': options, **extra.get('fine_controller', {})},
                  [config_file('fine_controller.yaml')], use_sim_time=lockstep),
         NodeSpec('experiment', 'micro_platform_sim.experiment',

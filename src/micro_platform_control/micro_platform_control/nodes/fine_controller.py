@@ -14,7 +14,9 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
 * Start gate ``start_after_commands`` (default 0): the node creates its ``fine/voltage_cmd`` publisher, and so
   answers samples, only once it holds that many pose commands (accepted or rejected). The launcher sets it to
   the schedule's length in lockstep: the simulator starts when it sees that publisher, so the run starts with
-  the schedule in place whoever else listens on ``pose_cmd``.
+  the schedule in place whoever else listens on ``pose_cmd``. ``start_voltage_readers`` (default 0): the first
+  answer waits until that many readers matched the new publisher (simulator and recorder), so the recorder
+  misses no command; a sample that arrives earlier is answered then.
 * ``pose_cmd`` (PoseStamped, absolute target) goes into a queue ordered by stamp; a command applies from the
   first pose sample whose stamp is >= its ``header.stamp`` (one stamped in the past, e.g. 0, applies at the
   next sample). Non-finite fields, a foreign frame and targets outside the fine stroke
@@ -141,6 +143,8 @@ class FineController(Node):
         self._last_stamp_ns: int | None = None
         self._last_volts: np.ndarray | None = None
         self._start_after = int(gp('start_after_commands').value)
+        self._start_readers = int(gp('start_voltage_readers').value)
+        self._deferred: PoseStamped | None = None  # a sample that came before every voltage reader matched
         self._last_problem = ''
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -151,6 +155,7 @@ class FineController(Node):
         self._open_gate()
         self._diag_pub = self.create_publisher(diag.DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.005, self._answer_deferred, clock=steady)
         self._stale_timer = self.create_timer(self._stale_timeout_s() / 4.0, self._check_stale, clock=steady)
         self._diag_timer = self.create_timer(float(gp('diagnostics_period_s').value), self._publish_diagnostics,
                                              clock=steady)
@@ -178,6 +183,10 @@ class FineController(Node):
             description='start gate: answer pose samples only once this many pose_cmd arrived (the launcher '
                         'sets the schedule length in lockstep); 0 = at once', read_only=True,
             integer_range=[IntegerRange(from_value=0, to_value=100000, step=1)]))
+        self.declare_parameter('start_voltage_readers', 0, ParameterDescriptor(
+            description='start gate: before the first answer, wait until this many readers (simulator, recorder) '
+                        'matched the voltage publisher; a sample that arrives earlier is answered then', read_only=True,
+            integer_range=[IntegerRange(from_value=0, to_value=100, step=1)]))
         self.declare_parameter('gains_file', '', ParameterDescriptor(
             description='gains file of micro-platform autotune; its laws are added as <name>_tuned; read-only',
             read_only=True))
@@ -236,6 +245,12 @@ class FineController(Node):
         self._open_gate()
         self._publish_diagnostics()
 
+    def _answer_deferred(self) -> None:
+        if self._deferred is not None and self._pub is not None and \
+                self._pub.get_subscription_count() >= self._start_readers:
+            msg, self._deferred = self._deferred, None
+            self._on_pose(msg)
+
     def _open_gate(self) -> None:
         """Create the voltage publisher once ``start_after_commands`` pose commands arrived (module docstring)."""
         if self._pub is None and self._cmd_accepted + self._cmd_rejected >= self._start_after:
@@ -246,6 +261,9 @@ class FineController(Node):
     # -- the loop -------------------------------------------------------------------------------------------
     def _on_pose(self, msg: PoseStamped) -> None:
         if self._pub is None:  # start gate closed: the simulator has not started (it waits for the publisher)
+            return
+        if self._published == 0 and self._pub.get_subscription_count() < self._start_readers:
+            self._deferred = msg  # answered once every reader (the recorder too) can take the answer
             return
         t_ns = stamp_to_ns(msg.header.stamp)
         if t_ns == self._last_stamp_ns and self._last_volts is not None:
