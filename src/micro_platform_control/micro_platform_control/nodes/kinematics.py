@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -50,6 +51,12 @@ class KinematicsNode(Node):
         self._geometry = kin.Geometry()
         self._scales = kin.ScaleGeometry()
         self._samples = 0
+        self.declare_parameter('start_pose_readers', 0, ParameterDescriptor(
+            description='before the first pose, wait until this many readers (controller, recorder) matched the '
+                        'pose publisher; a sample that arrives earlier is published then', read_only=True,
+            integer_range=[IntegerRange(from_value=0, to_value=100, step=1)]))
+        self._start_readers = int(self.get_parameter('start_pose_readers').value)
+        self._deferred: JointState | None = None
         self._invalid = 0
         self._last_problem = ''
         self._pub = self.create_publisher(PoseStamped, 'pose', CONTROL_PUB_QOS)
@@ -57,6 +64,7 @@ class KinematicsNode(Node):
         self._diag_pub = self.create_publisher(diag.DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        self.create_timer(0.005, self._publish_deferred, clock=steady)
         self.services_available = ForwardKinematics is not None
         if self.services_available:
             self.create_service(ForwardKinematics, 'forward_kinematics', self._forward)
@@ -66,7 +74,15 @@ class KinematicsNode(Node):
             self.get_logger().warning('micro_platform_interfaces is not built: kinematics services are off '
                                       '(run scripts/setup.sh, or colcon build on a Jazzy install)')
 
+    def _publish_deferred(self) -> None:
+        if self._deferred is not None and self._pub.get_subscription_count() >= self._start_readers:
+            msg, self._deferred = self._deferred, None
+            self._on_scales(msg)
+
     def _on_scales(self, msg: JointState) -> None:
+        if self._samples == 0 and self._pub.get_subscription_count() < self._start_readers:
+            self._deferred = msg  # published once every reader (the recorder too) can take it
+            return
         self._samples += 1
         out = PoseStamped()
         out.header.stamp = msg.header.stamp
