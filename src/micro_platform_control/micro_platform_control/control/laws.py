@@ -34,12 +34,14 @@ import control
 import numpy as np
 from numpy.typing import NDArray
 
+from micro_platform_control.control.delay_design import (H2_GAMMA_FACTOR, PID_TAU_C_PER_THETA, delay_pid_theta_s,
+                                                         discrete_mixsyn)
 from micro_platform_control.control.feedforward import design_step_feedforward, smooth_step_feedforward
 from micro_platform_control.control.mixsyn import DEFAULT_GAMMA_FACTOR, continuous_loop_poles, synthesise
 from micro_platform_control.control.pid import (DEFAULT_DERIVATIVE_FILTER_N, DEFAULT_TAU_C_S, ROBUST_LOOP_RATE_HZ,
                                                 ROBUST_PIDF, ROBUST_RISE_TIME_S, design_pid, pidf_controller)
 from micro_platform_control.control.two_dof import two_dof_law
-from micro_platform_control.control.runtime import DEFAULT_TRACKING_TIME_S, DiscreteLaw, discretise
+from micro_platform_control.control.runtime import DEFAULT_TRACKING_TIME_S, DiscreteLaw, discrete_law, discretise
 from micro_platform_control.errors import SynthesisError
 from micro_platform_control.plant import PlantParameters, state_space_model
 
@@ -64,14 +66,16 @@ class ContinuousDesign:
     ----------
     name : str
     controller : control.StateSpace
-        Error (SI) -> volts about the bias, 3x3.
+        Error (SI) -> volts about the bias, 3x3; continuous, or discrete at the loop rate for a law designed
+        in discrete time (``controller.dt > 0``, used as is instead of being ZOH-discretised).
     order : int
         Order of one synthesised controller (per axis for the decoupled laws).
     variant : str
         How it was built (e.g. 'per-axis', 'mimo', 'simc').
     gamma, h2_norm : float or None
     closed_loop_poles : ndarray
-        Continuous loop with the design plant (rad/s).
+        Continuous loop with the design plant (rad/s); for a discrete design ``log(z)/T`` of the sampled
+        loop's poles (delay included, poles at z = 0 left out).
     details : dict
         Law-specific numbers (gains, weights, rcond...).
     """
@@ -88,7 +92,12 @@ class ContinuousDesign:
 
 @dataclass(frozen=True)
 class LawSpec:
-    """One registered law: a name, a one-line description and its design function."""
+    """One registered law: a name, a one-line description and its design function.
+
+    ``delay_samples``: the computation delay the law is designed for (unless ``delay_option`` names the option
+    that sets it). ``rate_dependent``: the design needs the loop rate (it receives ``options['loop_rate_hz']``)
+    and may return a discrete controller at that rate (``ContinuousDesign.controller.dt = 1/rate``).
+    """
 
     name: str
     description: str
@@ -97,6 +106,8 @@ class LawSpec:
     wrap: Callable[[DiscreteLaw, PlantParameters, Mapping[str, object]], DiscreteLaw] | None = None
     delay_option: str | None = None
     loop_rates_hz: tuple[float, ...] | None = None
+    delay_samples: int = 0
+    rate_dependent: bool = False
 
     def available_at(self, loop_rate_hz: float) -> bool:
         """True unless the law is tuned for other loop rates only (``loop_rates_hz``)."""
@@ -104,7 +115,7 @@ class LawSpec:
 
     def design_delay_samples(self, options: Mapping[str, object]) -> int:
         """Computation delay (samples) this law is designed for and evaluated with (0 for the paper's laws)."""
-        return int(options[self.delay_option]) if self.delay_option else 0  # type: ignore[call-overload]
+        return int(options[self.delay_option]) if self.delay_option else self.delay_samples  # type: ignore[call-overload]
 
 
 LAW_REGISTRY: dict[str, LawSpec] = {}
@@ -173,6 +184,60 @@ register_law(LawSpec('h2_mimo', 'mixed-sensitivity H2, full 3x3 design (12 state
 register_law(LawSpec('hinf_mimo', 'mixed-sensitivity H-infinity, full 3x3 design (12 states)',
                      _mixsyn_factory('hinf', 'mimo'), paper_row='hinf'))
 
+
+
+def _discrete_poles_as_continuous(z: NDArray[np.complex128], dt_s: float) -> NDArray[np.complex128]:
+    """``log(z)/T`` of the poles off the origin (the delay line's poles sit at z = 0)."""
+    z = z[np.abs(z) > 1e-9].astype(complex)
+    return np.log(z) / dt_s
+
+
+def _delay_mixsyn_factory(norm: str, delay: int) -> Callable[[PlantParameters, Mapping[str, object]], ContinuousDesign]:
+    def design(params: PlantParameters, options: Mapping[str, object]) -> ContinuousDesign:
+        dt_s = 1.0 / float(options['loop_rate_hz'])  # type: ignore[arg-type]
+        d = discrete_mixsyn(norm, params=params, dt_s=dt_s, delay_samples=delay,
+                            gamma_factor=float(options['hinf_gamma_factor']))  # type: ignore[arg-type]
+        details: dict[str, object] = {'gamma_opt': list(d.gamma_opt), 'delay_samples': delay,
+                                      'total_states': int(d.controller.nstates), 'weights': 'eq. (13), Tustin'}
+        if norm == 'hinf':
+            details['gamma_factor'] = float(options['hinf_gamma_factor'])  # type: ignore[arg-type]
+        else:
+            details['gamma_factor_h2_limit'] = H2_GAMMA_FACTOR
+        return ContinuousDesign(name=f'{norm}_d{delay}', controller=d.controller, order=d.order,
+                                variant=f'per-axis discrete, {delay} sample delay',
+                                gamma=d.gamma if norm == 'hinf' else None, h2_norm=d.h2_norm,
+                                closed_loop_poles=_discrete_poles_as_continuous(d.closed_loop_poles_z, dt_s),
+                                details=details)
+    return design
+
+
+def _delay_pid_factory(delay: int) -> Callable[[PlantParameters, Mapping[str, object]], ContinuousDesign]:
+    def design(params: PlantParameters, options: Mapping[str, object]) -> ContinuousDesign:
+        dt_s = 1.0 / float(options['loop_rate_hz'])  # type: ignore[arg-type]
+        n_filter = float(options['derivative_filter_n'])  # type: ignore[arg-type]
+        theta = delay_pid_theta_s(dt_s=dt_s, delay_samples=delay,
+                                  filter_time_s=1.0 / (params.natural_frequency_rad_s * n_filter))
+        d = design_pid(params=params, tau_c_s=PID_TAU_C_PER_THETA * theta, theta_s=theta, integral_rule='simc',
+                       derivative_filter_n=n_filter)
+        poles = continuous_loop_poles(state_space_model(params), d.controller)
+        details = {'kc': d.gains.kc, 'tau_i_s': d.gains.tau_i_s, 'tau_d_s': d.gains.tau_d_s, 'tau_f_s': d.tau_f_s,
+                   'tau_c_s': d.tau_c_s, 'theta_s': theta, 'derivative_filter_n': d.derivative_filter_n,
+                   'integral_rule': 'simc', 'delay_samples': delay}
+        return ContinuousDesign(name=f'pid_d{delay}', controller=d.controller, order=d.order,
+                                variant=f'simc-decoupled, theta = {theta * 1e3:.3g} ms ({delay} sample delay + ZOH + filter)',
+                                gamma=None, h2_norm=None, closed_loop_poles=poles, details=details)
+    return design
+
+
+register_law(LawSpec('pid_d1', 'PID-based with SIMC dead time = one sample of computation delay + half a sample '
+                     '(ZOH) + the derivative filter, tau_c = 1.5 theta', _delay_pid_factory(1), paper_row='pid', delay_samples=1,
+                     rate_dependent=True))
+register_law(LawSpec('h2_d1', 'H2 per axis, designed in discrete time for one sample of computation delay '
+                     '(eq. 13 weights, Tustin)', _delay_mixsyn_factory('h2', 1), paper_row='h2', delay_samples=1,
+                     rate_dependent=True))
+register_law(LawSpec('hinf_d1', 'H-infinity per axis, designed in discrete time for one sample of computation delay '
+                     '(eq. 13 weights, Tustin)', _delay_mixsyn_factory('hinf', 1), paper_row='hinf', delay_samples=1,
+                     rate_dependent=True))
 
 #: Disk margin the fast law's feedback must keep with its computation delay (issue 7 asks for 0.67).
 FAST_MIN_DISK_MARGIN = 0.8
@@ -283,12 +348,24 @@ _CONTINUOUS_CACHE: dict[tuple, ContinuousDesign] = {}
 _DISCRETE_CACHE: dict[tuple, DiscreteLaw] = {}
 
 
-def continuous_design(name: str, *, params: PlantParameters | None = None, **options: object) -> ContinuousDesign:
-    """The continuous design of one registered law (cached in memory by name, plant and options)."""
+def continuous_design(name: str, *, params: PlantParameters | None = None, loop_rate_hz: float | None = None,
+                      **options: object) -> ContinuousDesign:
+    """The design of one registered law (cached in memory by name, plant, options and, for a law whose design
+    depends on it, the loop rate).
+
+    Raises
+    ------
+    SynthesisError
+        On an unknown law or option, or a rate-dependent law without ``loop_rate_hz``.
+    """
     if name not in LAW_REGISTRY:
         raise SynthesisError(f'unknown control law {name!r}; known: {sorted(LAW_REGISTRY)}')
     p = params if params is not None else PlantParameters()
     merged = _merged_options(options)
+    if LAW_REGISTRY[name].rate_dependent:
+        if loop_rate_hz is None:
+            raise SynthesisError(f'law {name!r} is designed for its loop rate: give loop_rate_hz')
+        merged['loop_rate_hz'] = float(loop_rate_hz)
     key = (name, _params_key(p), tuple(sorted(merged.items())))
     if key not in _CONTINUOUS_CACHE:
         _CONTINUOUS_CACHE[key] = LAW_REGISTRY[name].design(p, merged)
@@ -334,12 +411,18 @@ def design_laws(*, loop_rate_hz: float = 1000.0, params: PlantParameters | None 
                                  f'{loop_rate_hz:g})')
         key = (name, float(loop_rate_hz), _params_key(p), tuple(sorted(merged.items())))
         if key not in _DISCRETE_CACHE:
-            cd = continuous_design(name, params=p, **options)
-            info = {'order': cd.order, 'variant': cd.variant, 'gamma': cd.gamma, 'h2_norm': cd.h2_norm,
-                    'details': dict(cd.details), 'discretisation': 'zoh', 'loop_rate_hz': float(loop_rate_hz)}
-            law = discretise(cd.controller, name=name, dt_s=1.0 / float(loop_rate_hz), info=info,
-                             tracking_time_s=float(merged['tracking_time_s']))  # type: ignore[arg-type]
+            cd = continuous_design(name, params=p, loop_rate_hz=loop_rate_hz, **options)
             spec = LAW_REGISTRY[name]
+            discrete = bool(cd.controller.dt)
+            info = {'order': cd.order, 'variant': cd.variant, 'gamma': cd.gamma, 'h2_norm': cd.h2_norm,
+                    'details': dict(cd.details), 'discretisation': 'discrete design' if discrete else 'zoh',
+                    'loop_rate_hz': float(loop_rate_hz), 'design_delay_samples': spec.design_delay_samples(merged)}
+            tracking = float(merged['tracking_time_s'])  # type: ignore[arg-type]
+            if discrete:
+                law = discrete_law(cd.controller, name=name, info=info, tracking_time_s=tracking)
+            else:
+                law = discretise(cd.controller, name=name, dt_s=1.0 / float(loop_rate_hz), info=info,
+                                 tracking_time_s=tracking)
             if spec.wrap is not None:
                 law = spec.wrap(law, p, merged)
             _DISCRETE_CACHE[key] = law

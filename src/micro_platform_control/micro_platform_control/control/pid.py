@@ -145,16 +145,18 @@ class PidDesign:
 
 def design_pid(*, params: PlantParameters | None = None, tau_c_s: float = DEFAULT_TAU_C_S,
                derivative_filter_n: float = DEFAULT_DERIVATIVE_FILTER_N,
-               integral_rule: Literal['tau1', 'simc'] = 'tau1') -> PidDesign:
+               integral_rule: Literal['tau1', 'simc'] = 'tau1', theta_s: float = 0.0) -> PidDesign:
     """Design the PID-based law from the plant's own numbers (module docstring).
 
-    ``tau0 = 1/wn`` of the decoupled plant gives ``tau1 = tau2 = tau0`` and ``k = 1``.
+    ``tau0 = 1/wn`` of the decoupled plant gives ``tau1 = tau2 = tau0`` and ``k = 1``; ``theta_s`` is SIMC's
+    dead time (0 in the paper; the delay-designed ``pid_d1`` sets it to the loop's delay).
     """
     p = params if params is not None else PlantParameters()
     if not (np.isfinite(derivative_filter_n) and derivative_filter_n > 1.0):
         raise SynthesisError(f'derivative_filter_n must be finite and > 1, got {derivative_filter_n!r}')
     tau0 = 1.0 / p.natural_frequency_rad_s
-    gains = simc_series_pid(gain=1.0, tau1_s=tau0, tau2_s=tau0, tau_c_s=tau_c_s, integral_rule=integral_rule)
+    gains = simc_series_pid(gain=1.0, tau1_s=tau0, tau2_s=tau0, tau_c_s=tau_c_s, theta_s=theta_s,
+                            integral_rule=integral_rule)
     kc, ti, td = gains.kc, gains.tau_i_s, gains.tau_d_s
     tf_ = td / derivative_filter_n
     r_f = -kc * tf_ * (1.0 - ti / tf_) * (1.0 - td / tf_) / ti

@@ -60,6 +60,7 @@ __all__ = [
     'DEFAULT_TRACKING_TIME_S',
     'DiscreteLaw',
     'discretise',
+    'discrete_law',
     'default_antiwindup_gain',
     'slow_subspace_initialiser',
     'RuntimeController',
@@ -165,6 +166,16 @@ def discretise(sys: control.StateSpace, *, name: str, dt_s: float, info: Mapping
     gain = default_antiwindup_gain(a, c, dt_s=dt_s, tracking_time_s=tracking_time_s)
     return DiscreteLaw(name=name, a=a, b=b, c=c, d=d, dt_s=float(dt_s), antiwindup_gain=gain,
                        info=dict(info or {}))
+
+
+def discrete_law(sys: control.StateSpace, *, name: str, info: Mapping[str, object] | None = None,
+                 tracking_time_s: float = DEFAULT_TRACKING_TIME_S) -> DiscreteLaw:
+    """A law designed in discrete time (``sys.dt > 0``) as it is, with its anti-windup gain."""
+    if not sys.dt or sys.dt is True:
+        raise ControllerError(f'law {name!r}: discrete_law needs a discrete system with a numeric dt, got dt={sys.dt!r}')
+    a, b, c, d = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
+    gain = default_antiwindup_gain(a, c, dt_s=float(sys.dt), tracking_time_s=tracking_time_s)
+    return DiscreteLaw(name=name, a=a, b=b, c=c, d=d, dt_s=float(sys.dt), antiwindup_gain=gain, info=dict(info or {}))
 
 
 def default_antiwindup_gain(a: NDArray[np.float64], c: NDArray[np.float64], *, dt_s: float,
