@@ -9,6 +9,12 @@ over log(kp, ki, kd, tf, T_r) from the given start.
     .venv/bin/python bench/tune_robust.py --evaluations 150
 
 prints the best point; the defaults of ``control.pid.ROBUST_PIDF`` / ``ROBUST_RISE_TIME_S`` came from it.
+
+    .venv/bin/python bench/tune_robust.py --structure smith --loop-rate-hz 1000 --start 3 1000 0.005 5e-4 0.015
+
+tunes the 1 kHz law ``robust_1k``: the same search with the PIDF inside a discrete Smith predictor for the one
+sample of delay (``control.predictor``); ``control.pid.ROBUST_1K_SMITH_PIDF`` / ``ROBUST_1K_RISE_TIME_S`` came
+from it.
 """
 
 from __future__ import annotations
@@ -26,7 +32,8 @@ sys.path.insert(0, str(ROOT / 'src' / 'micro_platform_control'))
 
 from micro_platform_control.control.feedforward import smooth_step_feedforward  # noqa: E402
 from micro_platform_control.control.pid import ROBUST_PIDF, ROBUST_RISE_TIME_S, pidf_controller  # noqa: E402
-from micro_platform_control.control.runtime import discretise  # noqa: E402
+from micro_platform_control.control.predictor import smith_predictor_pidf  # noqa: E402
+from micro_platform_control.control.runtime import discrete_law, discretise  # noqa: E402
 from micro_platform_control.control.table2 import run_law  # noqa: E402
 from micro_platform_control.control.two_dof import two_dof_law  # noqa: E402
 from micro_platform_control.control.uncertainty import closed_loop_radius, per_leg_corners, perturbation_grid  # noqa: E402
@@ -42,6 +49,8 @@ def main() -> None:
                         metavar=('KP', 'KI', 'KD', 'TF_S', 'RISE_S'))
     parser.add_argument('--method', choices=('nelder-mead', 'differential-evolution'), default='nelder-mead',
                         help='local search from --start, or a global search within 1/30..30x of --start (seeded)')
+    parser.add_argument('--structure', choices=('pidf', 'smith'), default='pidf',
+                        help='feedback: decoupled PIDF (the 10 kHz robust law) or PIDF in a Smith predictor (robust_1k)')
     args = parser.parse_args()
     dt = 1.0 / args.loop_rate_hz
     nominal = PlantParameters()
@@ -53,7 +62,11 @@ def main() -> None:
     def evaluate(x: np.ndarray, verbose: bool = False) -> float:
         kp, ki, kd, tf, rise = np.exp(x)
         try:
-            fb = discretise(pidf_controller(nominal, kp=kp, ki=ki, kd=kd, tf_s=tf), name='fb', dt_s=dt)
+            if args.structure == 'smith':
+                fb = discrete_law(smith_predictor_pidf(nominal, dt_s=dt, delay_samples=1, kp=kp, ki=ki, kd=kd, tf_s=tf),
+                                  name='fb')
+            else:
+                fb = discretise(pidf_controller(nominal, kp=kp, ki=ki, kd=kd, tf_s=tf), name='fb', dt_s=dt)
             ff = smooth_step_feedforward(dt_s=dt, rise_time_s=rise, delay_samples=1, params=nominal)
         except Exception:  # noqa: BLE001 - an infeasible point of the search
             return 1e3
@@ -85,8 +98,9 @@ def main() -> None:
                                      maxiter=max(1, args.evaluations // 75), popsize=15, x0=x0, tol=1e-4)
     best = np.exp(res.x)
     print(f'best worst-case Index {res.fun:.4f} after {count[0]} evaluations, {time.perf_counter() - t0:.0f} s')
-    print('ROBUST_PIDF =', tuple(float(v) for v in best[:4]))
-    print('ROBUST_RISE_TIME_S =', float(best[4]))
+    prefix = 'ROBUST_1K_SMITH_' if args.structure == 'smith' else 'ROBUST_'
+    print(f'{prefix}PIDF =', tuple(float(v) for v in best[:4]))
+    print(f'{prefix}RISE_TIME_S =', float(best[4]))
     evaluate(res.x, verbose=True)
 
 
