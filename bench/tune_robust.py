@@ -59,6 +59,17 @@ def main() -> None:
     schedule = paper_steps(hold_s=0.06)
     count = [0]
 
+    def soft_index(run) -> float:
+        """A continuous stand-in for an unsettled step: settling = the window plus how far outside the band the
+        step ends (in windows per band), so the search sees a slope instead of a plateau."""
+        total = 0.0
+        for m in run.metrics.values():
+            ts = m.settling_time_s
+            if ts is None:
+                ts = 0.06 * (1.0 + min(10.0, abs(m.steady_state_error) / (0.02 * abs(m.step_size))))
+            total += (m.overshoot_pct if np.isfinite(m.overshoot_pct) else 1e3) / 10.0 + ts / 0.02
+        return 10.0 + total / 6.0
+
     def evaluate(x: np.ndarray, verbose: bool = False) -> float:
         kp, ki, kd, tf, rise = np.exp(x)
         try:
@@ -78,7 +89,7 @@ def main() -> None:
         for plant in grid:
             run = run_law('robust', {'robust': law}, schedule=schedule, params=nominal, sim_params=plant.params,
                           extra_delay_samples=1)
-            value = run.index if np.isfinite(run.index) else 50.0
+            value = run.index if np.isfinite(run.index) else (soft_index(run) if args.structure == 'smith' else 50.0)
             indices.append(value)
             worst = max(worst, value)
         count[0] += 1

@@ -8,6 +8,7 @@ import math
 
 from micro_platform_control.cli.synth import _clean, _positive
 from micro_platform_control.control.laws import DEFAULT_OPTIONS, LAW_REGISTRY
+from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.control.table2 import DEFAULT_TABLE_RATE_HZ, grid_table, robustness_table, table2
 
 COMMAND = 'table2'
@@ -22,13 +23,15 @@ JSON (--json): {"assumptions": {...}, "rows": [{"controller", "source", "variant
 "settling_time_s", "index", "stable", "order"}]} (+ "robustness" with --robustness, "grid" with --grid).
 
 Rows: the paper's three laws as printed; ours for every registered law (pid, h2, hinf, their full-order MIMO
-variants, and the two-degree-of-freedom laws fast and robust, which are run with the one-sample computation
-delay they are designed for); and two "limit" rows, the minimum-time bound of the plant under the 0..10 V
+variants; pid_d1, h2_d1, hinf_d1, the paper's laws re-designed for one sample of computation delay, as in
+real time; the two-degree-of-freedom laws fast and robust), each run with the computation delay it is
+designed for (or --delay-samples N for all), with its disk margin at that delay; and two "limit" rows, the minimum-time bound of the plant under the 0..10 V
 input range (no causal law can settle sooner; their Index is a lower bound).
 
 examples:
   micro-platform table2
   micro-platform table2 --loop-rate-hz 1000 --json
+  micro-platform table2 --loop-rate-hz 1000 --delay-samples 1     # every law with real time's one sample
   micro-platform table2 --plots reports/ --robustness
   micro-platform table2 --grid --controllers robust hinf       # worst case over the 18-plant grid
 """
@@ -47,6 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='PID derivative filter ratio N')
     parser.add_argument('--hinf-gamma-factor', type=_positive, default=DEFAULT_OPTIONS['hinf_gamma_factor'],
                         help='H-infinity gamma relative to the optimum')
+    parser.add_argument('--delay-samples', type=int, default=None, metavar='N',
+                        help='run every law with N samples of computation delay (default: the delay each law is '
+                             'designed for: 0 for pid, h2, hinf and the MIMO laws, 1 for the *_d1 laws, fast, robust); '
+                             'disk margins are computed with the same delay')
     parser.add_argument('--robustness', action='store_true',
                         help='also margins and +/-30 %% wn, zeta and +1 sample delay cases')
     parser.add_argument('--grid', action='store_true',
@@ -63,8 +70,10 @@ def run(args: argparse.Namespace) -> int:
     """Compute and print the table."""
     options = {'tau_c_s': args.tau_c_s, 'derivative_filter_n': args.derivative_filter_n,
                'hinf_gamma_factor': args.hinf_gamma_factor}
+    if args.delay_samples is not None and not 0 <= args.delay_samples <= 10:
+        raise InvalidInputError(f'--delay-samples must be in 0..10, got {args.delay_samples}')
     table, runs = table2(loop_rate_hz=args.loop_rate_hz, simultaneous=args.simultaneous, band=args.band,
-                         names=args.controllers, **options)
+                         names=args.controllers, delay_samples=args.delay_samples, **options)
     if args.robustness:
         table['robustness'] = robustness_table(loop_rate_hz=args.loop_rate_hz, names=args.controllers,
                                                band=args.band, **options)
@@ -79,14 +88,15 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print('Table II: overshoot (%) and settling time (s) for x, y, alpha; Index (eq. 12 of Sec. V)')
     print(f"{'controller':<10} {'source':<6} {'overshoot x y alpha':<26} {'settling x y alpha':<24} "
-          f"{'index':>7} {'stable':>6} {'order':>5}  variant")
+          f"{'index':>7} {'stable':>6} {'order':>5} {'delay':>5} {'disk':>6}  variant")
     for row in table['rows']:
         index = row['index']
         stable = '' if row['stable'] is None else ('yes' if row['stable'] else 'NO')
         print(f"{row['controller']:<10} {row['source']:<6} {_fmt(row['overshoot_pct'], '8.3f'):<26} "
               f"{_fmt(row['settling_time_s'], '7.4f'):<24} "
               f"{'n/a' if index is None or not math.isfinite(index) else format(index, '.3f'):>7} "
-              f"{stable:>6} {str(row['order'] or ''):>5}  {row['variant']}")
+              f"{stable:>6} {str(row['order'] or ''):>5} {str(row.get('delay_samples', '')):>5} "
+              f"{'' if row.get('disk_margin') is None else format(row['disk_margin'], '.3f'):>6}  {row['variant']}")
     print('assumptions:')
     for key, value in table['assumptions'].items():
         print(f'  {key}: {value}')

@@ -104,12 +104,16 @@ def _finite_or_none(value: float | None) -> float | None:
 
 def table2(*, loop_rate_hz: float = DEFAULT_TABLE_RATE_HZ, simultaneous: bool = False, band: float = 0.02,
            names: Sequence[str] | None = None, params: PlantParameters | None = None,
-           hold_s: float = 0.15, with_limit: bool = True, **options: object) -> tuple[dict, dict[str, LawRun]]:
+           hold_s: float = 0.15, with_limit: bool = True, delay_samples: int | None = None,
+           **options: object) -> tuple[dict, dict[str, LawRun]]:
     """Table II: the paper's rows and ours (SPEC section 5 ``table2 --json`` object) plus the runs.
 
-    Laws designed for a computation delay (``fast``, ``robust``: ``ff_delay_samples``) are run with that
-    delay; the paper's laws without. With ``with_limit`` two ``limit`` rows bound every law from below
-    (:func:`limit_rows`).
+    Every law is run with the computation delay it is designed for (:meth:`LawSpec.design_delay_samples`:
+    0 for the paper's laws, 1 for ``pid_d1``, ``h2_d1``, ``hinf_d1``, ``fast``, ``robust``), or with
+    ``delay_samples`` for all of them when given (``table2 --delay-samples 1``: the paper's laws as they
+    behave in real time). Each row also has ``delay_samples`` and the loop's balanced ``disk_margin`` with
+    that delay (:func:`robustness.loop_margins`; null if that loop is unstable). With ``with_limit`` two
+    ``limit`` rows bound every law from below (:func:`limit_rows`).
 
     Returns
     -------
@@ -129,18 +133,23 @@ def table2(*, loop_rate_hz: float = DEFAULT_TABLE_RATE_HZ, simultaneous: bool = 
     merged = dict(DEFAULT_OPTIONS)
     merged.update(options)
     runs: dict[str, LawRun] = {}
+    delays = {name: (LAW_REGISTRY[name].design_delay_samples(merged) if delay_samples is None else int(delay_samples))
+              for name in chosen}
     for name in chosen:
-        delay = LAW_REGISTRY[name].design_delay_samples(merged)
+        delay = delays[name]
         run = run_law(name, laws, schedule=schedule, params=p, band=band, extra_delay_samples=delay)
         runs[name] = run
         info = laws[name].info
         row_controller = LAW_REGISTRY[name].paper_row or name
+        disk = (float(loop_margins(laws[name], p, delay_samples=delay, n_points=800).disk_margin)
+                if run.stable else None)
         rows.append({
             'controller': row_controller, 'source': 'ours',
             'variant': f"{name}: {info['variant']}, {loop_rate_hz:g} Hz",
             'overshoot_pct': [_finite_or_none(run.metrics[a].overshoot_pct) for a in AXES],
             'settling_time_s': [_finite_or_none(run.metrics[a].settling_time_s) for a in AXES],
             'index': _finite_or_none(run.index), 'stable': bool(run.stable), 'order': int(info['order']),
+            'delay_samples': int(delay), 'disk_margin': disk,
         })
     if with_limit:
         rows.extend(limit_rows(loop_rate_hz=loop_rate_hz, params=p, band=band,
@@ -152,7 +161,8 @@ def table2(*, loop_rate_hz: float = DEFAULT_TABLE_RATE_HZ, simultaneous: bool = 
         'step_sizes': '1e-6 m (x), 1e-6 m (y), 0.002 deg = 3.49e-5 rad (alpha)', 'hold_s': float(hold_s),
         'plant': 'eq. (9) nominal (wn = %.2f rad/s, zeta = %.4f), exact ZOH, no non-idealities'
                  % (p.natural_frequency_rad_s, p.damping_ratio),
-        'computation_delay_samples': {name: LAW_REGISTRY[name].design_delay_samples(merged) for name in chosen},
+        'computation_delay_samples': delays,
+        'delay_samples_override': None if delay_samples is None else int(delay_samples),
         'discretisation': 'zoh (step invariant) of every continuous law',
         'voltage': 'bias 5 V, saturation 0..10 V, back-calculation anti-windup',
         'pid': 'SIMC series PID, tau1 = tau2 = 1/wn, theta = 0, tau_c = %g s, tau_I = tau1, derivative filter '
