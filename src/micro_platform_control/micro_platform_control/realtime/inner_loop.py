@@ -136,6 +136,7 @@ class InnerLoop:
         self.scale_geometry = scale_geometry if scale_geometry is not None else ScaleGeometry()
         self._reference = self._checked_reference(reference)
         self._pending_switch: str | None = None
+        self._scheduled: deque[tuple[int, tuple[float, float, float]]] = deque()
         self._lock = threading.Lock()
         self.out = np.array(controller.last_output)
         self.pose = np.full(3, np.nan)
@@ -158,6 +159,15 @@ class InnerLoop:
         checked = self._checked_reference(reference)
         with self._lock:
             self._reference = checked
+
+    def schedule_references(self, commands: Sequence[tuple[int, Sequence[float]]]) -> None:
+        """Targets to take effect at given sample numbers (``steps`` count, increasing): a step experiment
+        timed by the loop itself, with no other thread waking per command."""
+        checked = [(int(k), self._checked_reference(pose)) for k, pose in commands]
+        if any(b[0] < a[0] for a, b in zip(checked, checked[1:])):
+            raise InvalidInputError('scheduled references must be in increasing sample order')
+        with self._lock:
+            self._scheduled.extend(checked)
 
     @property
     def reference(self) -> tuple[float, float, float]:
@@ -190,6 +200,8 @@ class InnerLoop:
         self.steps += 1
         ctl = self.controller
         with self._lock:
+            while self._scheduled and self._scheduled[0][0] <= self.steps:
+                self._reference = self._scheduled.popleft()[1]
             reference = self._reference
             switch, self._pending_switch = self._pending_switch, None
         if self.supervisor.fault is not None:
@@ -235,10 +247,11 @@ class InnerLoop:
 def run_periodic(loop: InnerLoop, *, period_s: float, read: Callable[[], Sequence[float] | None],
                  write: Callable[[NDArray[np.float64]], None], should_stop: Callable[[], bool],
                  clock: Clock | None = None, stats: TimingStats | None = None,
-                 on_sample: Callable[[int, NDArray[np.float64]], None] | None = None) -> TimingStats:
+                 on_sample: Callable[[int, NDArray[np.float64]], None] | None = None,
+                 start_ns: int | None = None) -> TimingStats:
     """Run ``read -> loop.step -> write`` every ``period_s`` on absolute deadlines until ``should_stop()``.
 
-    Sample k is due at ``t_0 + k T`` (``t_0`` = first call + one period). After the write, the sample is late
+    Sample k is due at ``t_0 + k T`` (``t_0 = start_ns``, default: the first call + one period). After the write, the sample is late
     by ``t_done - (t_k + T)``; a positive value is a deadline miss; later samples whose own deadlines passed
     meanwhile (``late // T`` of them) are skipped (counted as misses) and the loop waits for the next grid point, never running a burst. Every miss
     is fed to the loop's :class:`OverrunSupervisor`. A sample that starts late but can still finish before its own
@@ -256,7 +269,7 @@ deadline runs at once (counted in the jitter, not as a miss). ``read`` returning
         raise InvalidInputError(f'period_s must be > 0, got {period_s!r}')
     st = stats if stats is not None else TimingStats(period_ns)
     k = 0
-    t0 = clk.now_ns() + period_ns
+    t0 = clk.now_ns() + period_ns if start_ns is None else int(start_ns)
     while not should_stop():
         due = t0 + k * period_ns
         clk.sleep_until_ns(due)
