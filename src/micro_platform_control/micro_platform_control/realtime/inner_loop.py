@@ -248,7 +248,8 @@ def run_periodic(loop: InnerLoop, *, period_s: float, read: Callable[[], Sequenc
                  write: Callable[[NDArray[np.float64]], None], should_stop: Callable[[], bool],
                  clock: Clock | None = None, stats: TimingStats | None = None,
                  on_sample: Callable[[int, NDArray[np.float64]], None] | None = None,
-                 start_ns: int | None = None) -> TimingStats:
+                 start_ns: int | None = None,
+                 on_timing: Callable[[int, int], None] | None = None) -> TimingStats:
     """Run ``read -> loop.step -> write`` every ``period_s`` on absolute deadlines until ``should_stop()``.
 
     Sample k is due at ``t_0 + k T`` (``t_0 = start_ns``, default: the first call + one period). After the write, the sample is late
@@ -256,7 +257,8 @@ def run_periodic(loop: InnerLoop, *, period_s: float, read: Callable[[], Sequenc
     meanwhile (``late // T`` of them) are skipped (counted as misses) and the loop waits for the next grid point, never running a burst. Every miss
     is fed to the loop's :class:`OverrunSupervisor`. A sample that starts late but can still finish before its own
 deadline runs at once (counted in the jitter, not as a miss). ``read`` returning None (no reading this period: a link
-    timeout) makes the loop hold the last output, counted as a bad sample.
+    timeout) makes the loop hold the last output, counted as a bad sample. ``on_timing(late_ns, skipped)`` is
+    called after each sample.
 
     Returns
     -------
@@ -283,6 +285,8 @@ deadline runs at once (counted in the jitter, not as a miss). ``read`` returning
         late = done - (due + period_ns)
         skipped = late // period_ns if late > 0 else 0  # later samples whose own deadline has passed too
         st.on_done(late_ns=late, skipped=int(skipped))
+        if on_timing is not None:
+            on_timing(int(late), int(skipped))
         for _ in range(1 + int(skipped)):
             loop.record_timing(late > 0)
         k += 1 + int(skipped)
