@@ -275,6 +275,7 @@ class LoopProcess:
         self.final: dict[str, Any] | None = None
         self.active = active
         self.start_ns: int | None = None
+        self._closed_timing: dict[str, float | int] = {}
         self._proc: subprocess.Popen | None = None
         self._conn: Connection | None = None
 
@@ -344,7 +345,8 @@ class LoopProcess:
     def close(self) -> None:
         """Stop (if running) and free the shared memory."""
         self.stop()
-        if self.ring.shm is not None:
+        if self.ring.header is not None:
+            self._closed_timing = self.timing()
             self.ring.close()
 
     # -- commands --------------------------------------------------------------------------------------
@@ -412,6 +414,8 @@ class LoopProcess:
     def timing(self) -> dict[str, float | int]:
         """The SPEC ``realtime`` block: rate, samples, deadline misses, period jitter p99 (+ skipped, max late)."""
         header = self.ring.header
+        if header is None:
+            return dict(self._closed_timing)
         return {'rate_hz': self.rate_hz, 'samples': int(header[0]), 'deadline_misses': int(header[1]),
                 'skipped_samples': int(header[2]), 'period_jitter_p99_s': self.stats.jitter_p99_s(),
                 'max_late_s': int(header[3]) * 1e-9}
