@@ -219,7 +219,8 @@ def _child(conn, ring_name: str, capacity: int, spec: dict[str, Any]) -> None:  
                      on_timing=ring.timing)
         parked = device.park() if hasattr(device, 'park') else None
         conn.send(('stopped', {'stats': stats.as_dict(), 'parked': parked, 'fault': loop.fault,
-                               'active': controller.active, 'bad_scales': loop.bad_scales}))
+                               'active': controller.active, 'bad_scales': loop.bad_scales,
+                               'device': device.status() if hasattr(device, 'status') else None}))
     except BaseException as exc:  # noqa: BLE001 - reported to the parent, which decides
         try:
             conn.send(('error', f'{exc!r}\n{traceback.format_exc()}'))
