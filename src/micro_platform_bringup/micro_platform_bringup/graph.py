@@ -322,7 +322,7 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
               rate_hz: float = 1000.0, seed: int = 0, design_options: str = '',
               extra_params: Mapping[str, Mapping[str, Any]] | None = None,
               include: Sequence[str] = ('plant_simulator', 'kinematics', 'fine_controller', 'experiment', 'recorder'),
-              ) -> list[NodeSpec]:
+              inner_loop: bool = False, fifo_priority: int = 0) -> list[NodeSpec]:
     """The simulator graph of ``micro-platform run`` (and ``sim.launch.py``) as NodeSpecs.
 
     Start-up is ordered by events (docs/architecture.md): the experiment publishes its schedule once the
@@ -332,6 +332,11 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
     reader by the controller (or the sine-dwell experiment). It runs for the schedule's duration
     (``duration_s`` overrides) and exits. ``design_options`` (JSON object text) goes to the controller with
     the clock mode's computation delay added (:func:`design_options_for`).
+
+    ``inner_loop`` (real time only): the fine loop runs in the simulator's inner loop (SPEC section 8): the
+    fine_controller is built inside the plant_simulator process (its parameters in ``inner_loop_controller``)
+    and no kinematics node runs (the loop computes the pose and publishes it as telemetry);
+    ``fifo_priority`` > 0 asks SCHED_FIFO for the loop process.
     """
     from micro_platform_control.experiments import schedule_for
 
@@ -353,15 +358,21 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
     readers = [n for n in ('fine_controller', 'recorder') if n in include]
     # lockstep with the simulator: the controller answers only once it holds the whole schedule (start gate)
     gate = len(schedule.commands) if lockstep and has['experiment'] and 'plant_simulator' in include and not dwell else 0
+    controller_params = {'controller': controller, 'rate_hz': float(rate_hz), 'start_after_commands': gate,
+                         'design_options': options, **extra.get('fine_controller', {})}
+    if inner_loop:
+        if lockstep:
+            raise GraphError('inner_loop needs clock_mode realtime (lockstep runs the graph of separate processes)')
+        sim_params.update({'inner_loop': True, 'inner_loop_controller': json.dumps(controller_params),
+                           'inner_loop_fifo_priority': int(fifo_priority)})
+        include = tuple(n for n in include if n not in ('kinematics', 'fine_controller'))
     specs = [
         NodeSpec('plant_simulator', 'micro_platform_sim.plant_simulator',
                  {**sim_params, **extra.get('plant_simulator', {})},
                  [config_file('plant_simulator.yaml')], use_sim_time=False),
         NodeSpec('kinematics', 'micro_platform_control.nodes.kinematics', dict(extra.get('kinematics', {})),
                  [], use_sim_time=lockstep),
-        NodeSpec('fine_controller', 'micro_platform_control.nodes.fine_controller',
-                 {'controller': controller, 'rate_hz': float(rate_hz), 'start_after_commands': gate,
-                  'design_options': options, **extra.get('fine_controller', {})},
+        NodeSpec('fine_controller', 'micro_platform_control.nodes.fine_controller', controller_params,
                  [config_file('fine_controller.yaml')], use_sim_time=lockstep),
         NodeSpec('experiment', 'micro_platform_sim.experiment',
                  {'experiment': experiment, 'experiment_file': experiment_file,

@@ -29,6 +29,16 @@ Two clock modes (parameter ``clock_mode``):
     ``start_resend_s`` (a sample lost to a half-made DDS match; the controller answers a repeated stamp
     without stepping), up to ``start_timeout_s``.
 
+``realtime`` with ``inner_loop: true`` (what ``micro-platform run --clock realtime`` starts)
+    The fine loop does not cross DDS (SPEC section 8): the node hosts the inner loop
+    (:class:`~micro_platform_control.nodes.inner_loop_host.InnerLoopHost`) on a simulated device (the plant on
+    its own wall-clock tick grid, :mod:`micro_platform_control.realtime.sim_io`), and builds the
+    ``fine_controller`` node in the same process (parameters from ``inner_loop_controller``, JSON), which
+    hands its laws to the loop. ``scales``, ``pose`` and ``fine/voltage_cmd`` are published as telemetry of
+    every loop sample; ``realtime/timing`` and ``/diagnostics`` carry the deadline misses and the period
+    jitter. No kinematics node is needed. Non-idealities apply as in the other modes except the input delay,
+    which must stay 0 (the loop's one sample of computation delay is the device's own).
+
 The run ends after ``duration_s`` of simulated time (0: never); the node then exits.
 Bad input: a command with a non-finite value is rejected (counted, the last command stays).
 """
@@ -53,6 +63,8 @@ from micro_platform_control.kinematics import scales_from_pose
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
     CLOCK_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, NAMESPACE, ns_to_stamp, scales_msg, volts_from_msg)
+from micro_platform_control.nodes.inner_loop_host import (InnerLoopHost, controller_overrides,
+                                                          declare_inner_loop_parameters, inner_loop_settings)
 from micro_platform_control.nodes.runner import run_node
 from micro_platform_control.simulation import NonIdealities, PlantSimulator
 
@@ -114,6 +126,7 @@ class PlantSimulatorNode(Node):
             description='lockstep: re-send sample 0 after this long without its answer (s)',
             floating_point_range=_range(0.01, 60.0), **ro))
 
+        declare_inner_loop_parameters(self)
         gp = lambda name: self.get_parameter(name).value  # noqa: E731
         self.mode = str(gp('clock_mode'))
         if self.mode not in CLOCK_MODES:
@@ -166,7 +179,21 @@ class PlantSimulatorNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         self._cmd_sub = self.create_subscription(VoltageCommand, 'fine/voltage_cmd', self._on_command, CONTROL_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        if self.mode == 'realtime':
+        self.host: InnerLoopHost | None = None
+        self.inner = self.mode == 'realtime' and bool(gp('inner_loop'))
+        if self.inner:
+            if nonideal.input_delay_samples:
+                raise InvalidInputError('inner_loop: input_delay_samples must be 0 (the loop adds its own sample)')
+            settings, limits = inner_loop_settings(self)
+            self.host = InnerLoopHost(self, rate_hz=rate, device_factory='micro_platform_control.realtime.process:simulated_device',
+                                      device_kwargs={'rate_hz': rate, 'voltage_bias': float(gp('voltage_bias')),
+                                                     'nonideal': nonideal},
+                                      safe_voltage=float(gp('voltage_bias')), settings=settings, limits=limits)
+            self.destroy_subscription(self._cmd_sub)
+            self.destroy_publisher(self._scales_pub)
+            self.create_timer(0.05, self._inner_loop_watch, clock=steady)
+            self.started = True
+        elif self.mode == 'realtime':
             self.create_timer(self.dt_s, self._realtime_tick, clock=steady)
             self.started = True
         else:
@@ -214,6 +241,34 @@ class PlantSimulatorNode(Node):
         self.holding = False
         self.answered = True
         self._advance_lockstep()
+
+    # -- realtime, inner loop ----------------------------------------------------------------------------
+    def companions(self) -> list[Node]:
+        """Inner-loop mode: the fine_controller node of this process (it starts the loop); else none."""
+        if self.host is None:
+            return []
+        from micro_platform_control.nodes.fine_controller import FineController
+
+        return [FineController(inner_loop=self.host, namespace=NAMESPACE, use_global_arguments=False,
+                               parameter_overrides=controller_overrides(self))]
+
+    def _inner_loop_watch(self) -> None:
+        host = self.host
+        if host is None or host.loop is None or self.done:
+            return
+        self.k = int(host.timing()['samples'])
+        if host.loop.error or not host.loop.alive:
+            self.get_logger().error(f'inner loop ended: {host.loop.error or "process exited"}')
+            self.exit_code = 3
+            self._finish()
+        elif self.n_samples is not None and self.k >= self.n_samples:
+            self._finish()
+
+    def stop_inner_loop(self) -> None:
+        """Stop the loop process (the node is ending)."""
+        if self.host is not None:
+            self.host.stop()
+            self.host = None
 
     # -- realtime -------------------------------------------------------------------------------------------
     def _realtime_tick(self) -> None:
@@ -318,7 +373,8 @@ class PlantSimulatorNode(Node):
         """Wait (bounded) until the reliable outputs were acknowledged by every subscriber."""
         from rclpy.duration import Duration
 
-        for pub in (self._diag_pub, self._scales_pub):
+        pubs = (self._diag_pub,) if self.inner else (self._diag_pub, self._scales_pub)
+        for pub in pubs:
             pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
 
     def _publish_diagnostics(self) -> None:
@@ -362,6 +418,7 @@ def _hysteresis() -> Any:
 
 
 def _finish(node: PlantSimulatorNode) -> int:
+    node.stop_inner_loop()
     if node.done:  # let the final report (and the last /clock) reach the recorder before exiting
         node.flush_reports(timeout_s=1.0)
     return int(getattr(node, 'exit_code', 0))
@@ -369,7 +426,8 @@ def _finish(node: PlantSimulatorNode) -> int:
 
 def main(args: list[str] | None = None) -> int:
     """Run until the simulated duration is over (lockstep) or Ctrl-C; exit 2 with one line on a bad parameter."""
-    return run_node(PlantSimulatorNode, name='plant_simulator', args=args, until_done=True, after_spin=_finish)
+    return run_node(PlantSimulatorNode, name='plant_simulator', args=args, until_done=True, after_spin=_finish,
+                    companions=PlantSimulatorNode.companions, before_destroy=PlantSimulatorNode.stop_inner_loop)
 
 if __name__ == '__main__':
     raise SystemExit(main())

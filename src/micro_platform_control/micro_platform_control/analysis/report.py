@@ -82,7 +82,11 @@ def analysis_json(analyses: list[BagAnalysis]) -> dict[str, Any]:
     for key, a in zip(index_keys(analyses), analyses):
         if a.index is not None:
             index[key] = a.index
-    return {'steps': steps, 'index': index}
+    # the real-time inner loop's timing (SPEC section 5): of the first bag that recorded it, else null
+    realtime = next((dict(a.run.realtime) for a in analyses if a.run.realtime is not None), None)
+    if realtime is not None:
+        realtime = {k: realtime[k] for k in ('rate_hz', 'samples', 'deadline_misses', 'period_jitter_p99_s')}
+    return {'steps': steps, 'index': index, 'realtime': realtime}
 
 
 def _fmt(v: float | None, spec: str) -> str:

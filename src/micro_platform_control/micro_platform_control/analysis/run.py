@@ -43,6 +43,11 @@ from micro_platform_control.errors import BagError
 __all__ = ['RunData', 'load_run', 'alpha_from_quaternion', 'detect_namespace', 'RUN_METADATA_NAME',
            'QUATERNION_OFF_AXIS_TOL']
 
+#: The real-time inner loop's timing topic (relative to the namespace; std_msgs/Float64MultiArray) and its values,
+#: as published by ``nodes/inner_loop_host.py``.
+TIMING_TOPIC = 'realtime/timing'
+TIMING_FIELDS = ('rate_hz', 'samples', 'deadline_misses', 'skipped_samples', 'period_jitter_p99_s', 'max_late_s')
+
 #: Name of our recorder's MCAP metadata record (holds ``controller`` and other run facts).
 RUN_METADATA_NAME = 'micro_platform_run'
 #: Largest accepted |(qy, qz)| / |q| for a rotation about x.
@@ -84,6 +89,9 @@ class RunData:
     truncated : bool
         The bag was cut short (everything before the cut was read).
     warnings : list of str
+    realtime : dict or None
+        The real-time inner loop's timing from the last ``realtime/timing`` message (rate_hz, samples,
+        deadline_misses, skipped_samples, period_jitter_p99_s, max_late_s); None if the bag has none.
     """
 
     bag: str
@@ -99,6 +107,7 @@ class RunData:
     volts: NDArray[np.float64]
     truncated: bool = False
     warnings: list[str] = field(default_factory=list)
+    realtime: dict[str, float | int] | None = None
     volts_stamped: bool = False
 
     @property
@@ -168,7 +177,7 @@ def _pose_arrays(arr: PoseStampedArrays, what: str, warnings: list[str]) -> tupl
 
 def _is_run_topic(topic: str) -> bool:
     """The topics analysis decodes (in any namespace); the rest (scales, diagnostics) is not copied."""
-    return topic.endswith(('/pose_cmd', '/pose', '/fine/voltage_cmd'))
+    return topic.endswith(('/pose_cmd', '/pose', '/fine/voltage_cmd', '/' + TIMING_TOPIC))
 
 
 def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool = False,
@@ -269,10 +278,18 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
     def rel(ns: NDArray[np.int64]) -> NDArray[np.float64]:
         return (ns - t0).astype(float) * 1e-9
 
+    realtime = None
+    timing_topic = f'{ns}/{TIMING_TOPIC}'
+    if timing_topic in raw.topics:
+        tarr = decode_float64_multiarray(raw.topics[timing_topic], width=len(TIMING_FIELDS))
+        if tarr.values.shape[0]:
+            last = tarr.values[-1]  # the loop's totals at the last report
+            realtime = {k: (int(v) if k in ('samples', 'deadline_misses', 'skipped_samples') else float(v))
+                        for k, v in zip(TIMING_FIELDS, last)}
     return RunData(bag=raw.label, path=raw.path, controller=controller, namespace=ns, t0_ns=t0,
                    pose_t_s=rel(pose_ns), pose=pose, cmd_t_s=rel(cmd_ns), cmd=cmd,
                    volts_t_s=rel(volts_ns), volts=volts, truncated=raw.truncated, warnings=warnings,
-                   volts_stamped=stamped)
+                   volts_stamped=stamped, realtime=realtime)
 
 
 def _first_of_each_stamp(t_ns: NDArray[np.int64], values: NDArray[np.float64]) -> tuple[

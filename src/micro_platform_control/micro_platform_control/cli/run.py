@@ -15,18 +15,27 @@ from pathlib import Path
 
 from micro_platform_control.errors import InvalidInputError
 
+#: Real time with the inner loop: the schedule starts this much later (s), so that every command reaches the loop
+#: before it is due (the experiment publishes the schedule at once, each command stamped when in force).
+REALTIME_SHIFT_S = 1.0
+
 COMMAND = 'run'
 HELP = 'run the simulated node graph (simulator, kinematics, controller, experiment, recorder) into a bag'
 DESCRIPTION = """\
 Run the whole node graph as separate processes and record a rosbag2 bag directory (metadata.yaml + .mcap).
 
 In lockstep mode (default) the simulator owns the clock: the run is exactly reproducible and as fast as the
-processes allow. In realtime mode it runs on the wall clock at --rate-hz, like the hardware.
+processes allow. In realtime mode it runs on the wall clock at --rate-hz, like the hardware, and the fine loop
+runs in the simulator's inner loop (its own process beside the plant: scales -> pose -> law -> volts without
+DDS; the fine_controller node lives in the simulator's process and hands its laws over); --graph-loop runs the
+old graph of separate processes in real time instead (3 to 6 samples of DDS delay: most laws limit-cycle).
+In real time use a law designed for the loop's one sample of computation delay: hinf_d1, h2_d1, pid_d1, fast.
 
 examples:
   micro-platform run --controller hinf --out bags/hinf
   micro-platform run --controller pid --rate-hz 10000 --experiment simultaneous --out bags/pid_sim
-  micro-platform run --controller h2 --experiment-file my_steps.yaml --clock realtime --out bags/h2_rt
+  micro-platform run --controller hinf_d1 --clock realtime --out bags/hinf_rt
+  micro-platform run --controller h2_d1 --experiment-file my_steps.yaml --clock realtime --out bags/h2_rt
   micro-platform run --experiment sine_dwell --out bags/dwell && micro-platform sysid bags/dwell
   micro-platform autotune bags/dwell --controller fast --loop-rate-hz 1000 --out fast.yaml
   micro-platform run --controller fast_tuned --gains-file fast.yaml --out bags/fast_tuned
@@ -54,6 +63,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', required=True, type=Path, help='bag directory to create (must not exist)')
     parser.add_argument('--clock', choices=('lockstep', 'realtime'), default='lockstep', help='simulator clock')
     parser.add_argument('--rate-hz', type=float, default=1000.0, help='loop rate (Hz)')
+    parser.add_argument('--graph-loop', action='store_true',
+                        help='realtime: run kinematics and fine_controller as separate processes (the loop crosses '
+                             'DDS twice) instead of the inner loop')
+    parser.add_argument('--fifo-priority', type=int, default=50, metavar='P',
+                        help='realtime inner loop: SCHED_FIFO priority 1..99 of the loop process where the OS '
+                             'permits (else normal scheduling, with a message in the log); 0 = do not ask (default 50)')
     parser.add_argument('--seed', type=int, default=0, help='noise seed of the simulator')
     parser.add_argument('--timeout-s', type=float, default=600.0, help='give up after this much wall time (s)')
     parser.add_argument('--no-progress', action='store_true', help='do not show progress')
@@ -123,17 +138,32 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidInputError(f'--out {out} already exists and is not empty; choose a new directory')
     if not (args.rate_hz > 0 and args.rate_hz <= 20000):
         raise InvalidInputError(f'--rate-hz must be in (0, 20000], got {args.rate_hz}')
-    schedule = schedule_for(args.experiment, args.experiment_file)
+    if not 0 <= args.fifo_priority <= 99:
+        raise InvalidInputError(f'--fifo-priority must be in 0..99, got {args.fifo_priority}')
+    inner_loop = args.clock == 'realtime' and not args.graph_loop and args.experiment != 'sine_dwell'
+    experiment_file = args.experiment_file
+    log_dir = out.resolve().parent / f'.{out.name}.logs'
+    if inner_loop:
+        # the commands are stamped when in force; shifted by REALTIME_SHIFT_S so that they reach the loop
+        # before they are due on a loaded machine (the same file is kept in the logs)
+        from micro_platform_bringup.hw_run import shifted_schedule_file
+
+        log_dir.mkdir(parents=True, exist_ok=True)
+        experiment_file = str(shifted_schedule_file(log_dir / 'schedule.yaml', experiment=args.experiment,
+                                                    experiment_file=args.experiment_file, shift_s=REALTIME_SHIFT_S))
+    schedule = schedule_for(args.experiment, experiment_file)
     specs = sim_graph(controller=args.controller, out=out.resolve(), clock_mode=args.clock,
-                      experiment=args.experiment, experiment_file=args.experiment_file, rate_hz=args.rate_hz,
+                      inner_loop=inner_loop, fifo_priority=args.fifo_priority,
+                      experiment=args.experiment, experiment_file=experiment_file, rate_hz=args.rate_hz,
                       seed=args.seed,
                       design_options=design_options_for(args.design_options, clock_mode=args.clock,
                                                         what='--design-options'),
-                      extra_params={'plant_simulator': {'duration_s': schedule.duration_s},
+                      extra_params={'plant_simulator': {'duration_s': schedule.duration_s + (1.0 if inner_loop else 0.0)},
                                     'fine_controller': {'gains_file': _gains_path(args.gains_file)}})
-    graph = Graph(specs, log_dir=out.resolve().parent / f'.{out.name}.logs')
+    graph = Graph(specs, log_dir=log_dir)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    print(f'run: {args.controller}, {schedule.name} ({schedule.duration_s:g} s simulated, {args.clock}), '
+    mode = args.clock + (' inner loop' if inner_loop else '')
+    print(f'run: {args.controller}, {schedule.name} ({schedule.duration_s:g} s simulated, {mode}), '
           f'ROS_DOMAIN_ID={graph.domain_id}, logs in {graph.log_dir}', file=sys.stderr)
     monitor = None
     bar = None

@@ -32,6 +32,13 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
   their file names suffixed ``_tuned`` (``robust`` -> ``robust_tuned``), so ``controller`` can switch to them
   (bumpless, like any law). A file that cannot be loaded, or a law discretised for another loop rate than
   ``rate_hz``, stops the node at start with a message naming the file and the problem (exit 2).
+* Inner-loop mode (real time, SPEC section 8): built with ``inner_loop=`` an
+  :class:`~micro_platform_control.nodes.inner_loop_host.InnerLoopHost` (the I/O node of the same process), the
+  node keeps everything it owns (the law set, ``controller`` with its checks and bumpless switching, gains
+  files, pose_cmd validation) but does not run the loop: it hands its laws to the host, which runs them in
+  the inner loop beside the I/O; accepted pose commands go to the host with their stamps, a switch of
+  ``controller`` is forwarded to it. It neither subscribes ``pose`` nor publishes ``fine/voltage_cmd`` (the
+  host publishes the loop's volts as telemetry).
 * ``/diagnostics`` every ``diagnostics_period_s``: active law, loop period (between pose arrivals, steady
   clock) and latency (sample stamp -> command publish, graph clock) p50/p99/max, saturation count, rejected
   samples and commands, stale state.
@@ -91,9 +98,10 @@ def _float_param(value: float, lo: float, hi: float, text: str, *, read_only: bo
 class FineController(Node):
     """The fine-stage controller node (module docstring)."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, *, inner_loop: Any = None, **kwargs: Any) -> None:
         kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('fine_controller', **kwargs)
+        self._inner = inner_loop
         self._declare_parameters()
         gp = self.get_parameter
         self._rate_hz = float(gp('rate_hz').value)
@@ -142,10 +150,17 @@ class FineController(Node):
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         # pose_cmd first: a command already in the reader is taken before a pose sample of the same wait
+        if self._inner is not None:
+            # the loop runs before the pose_cmd reader exists: an experiment that waits for this reader
+            # stamps its schedule on a running loop
+            self._inner.attach(laws=laws, active=active, voltage_bias=vbias, voltage_min=vmin, voltage_max=vmax)
         self.create_subscription(PoseStamped, 'pose_cmd', self._on_pose_cmd, COMMAND_SUB_QOS)
-        self._pose_sub = self.create_subscription(PoseStamped, 'pose', self._on_pose, CONTROL_QOS)
         self._pub: Any = None  # created by _open_gate once the start gate is open
-        self._open_gate()
+        if self._inner is None:
+            self._pose_sub = self.create_subscription(PoseStamped, 'pose', self._on_pose, CONTROL_QOS)
+            self._open_gate()
+        else:
+            self._pose_sub = None
         self._diag_pub = self.create_publisher(diag.DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._stale_timer = self.create_timer(self._stale_timeout_s() / 4.0, self._check_stale, clock=steady)
@@ -205,6 +220,8 @@ class FineController(Node):
             if p.name == 'controller' and p.value != self._ctl.active:
                 old = self._ctl.active
                 self._ctl.switch(p.value)
+                if self._inner is not None:
+                    self._inner.switch(p.value)
                 self._switches += 1
                 self.get_logger().info(f'control law switched {old} -> {p.value} (bumpless)')
             elif p.name == 'stale_timeout_s' and hasattr(self, '_stale_timer'):
@@ -228,6 +245,11 @@ class FineController(Node):
             return
         key = (stamp_to_ns(msg.header.stamp), self._arrivals)
         self._arrivals += 1
+        if self._inner is not None:
+            self._inner.set_reference_at(key[0], pose)
+            self._cmd_accepted += 1
+            self._publish_diagnostics()
+            return
         bisect.insort(self._queue, (key[0], key[1], pose), key=lambda item: (item[0], item[1]))
         self._cmd_accepted += 1
         self._open_gate()
@@ -235,6 +257,8 @@ class FineController(Node):
 
     def _open_gate(self) -> None:
         """Create the voltage publisher once ``start_after_commands`` pose commands arrived (module docstring)."""
+        if self._inner is not None:
+            return
         if self._pub is None and self._cmd_accepted + self._cmd_rejected >= self._start_after:
             self._pub = self.create_publisher(VoltageCommand, 'fine/voltage_cmd', CONTROL_PUB_QOS)
             if self._start_after:
@@ -290,7 +314,9 @@ class FineController(Node):
 
     def _publish_diagnostics(self) -> None:
         period, latency = self._period.summary(), self._latency.summary()
-        if self._last_arrival is None:
+        if self._inner is not None:
+            level, text = diag.OK, f'{self._ctl.active} runs in the inner loop of this process'
+        elif self._last_arrival is None:
             level, text = diag.STALE, 'waiting for the first pose sample'
         elif self._stale:
             level, text = diag.WARN, 'pose stale: output held'
@@ -312,7 +338,8 @@ class FineController(Node):
             'pose_cmd_rejected': self._cmd_rejected,
             'pose_cmd_queued': len(self._queue),
             'law_switches': self._switches,
-            'pose_publishers': self._pose_sub.get_publisher_count(),
+            'pose_publishers': self._pose_sub.get_publisher_count() if self._pose_sub is not None else 0,
+            'inner_loop': str(self._inner is not None).lower(),
             'voltage_subscribers': self._pub.get_subscription_count() if self._pub is not None else 0,
             'repeated_samples': self._repeated,
             'start_gate_open': str(self._pub is not None).lower(),

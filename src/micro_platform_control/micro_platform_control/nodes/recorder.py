@@ -37,7 +37,7 @@ from micro_platform_control.nodes.runner import run_node
 __all__ = ['Recorder', 'main', 'DEFAULT_TOPICS', 'CONTRACT_TYPES']
 
 #: What ``micro-platform run`` records (SPEC section 3).
-DEFAULT_TOPICS = ['pose_cmd', 'pose', 'scales', 'fine/voltage_cmd', '/diagnostics']
+DEFAULT_TOPICS = ['pose_cmd', 'pose', 'scales', 'fine/voltage_cmd', '/diagnostics', 'realtime/timing']
 #: Known types of the contract's topics (by their name relative to the namespace, or absolute).
 CONTRACT_TYPES = {
     'pose_cmd': 'geometry_msgs/msg/PoseStamped',
@@ -46,6 +46,7 @@ CONTRACT_TYPES = {
     'fine/voltage_cmd': 'micro_platform_interfaces/msg/VoltageCommand',
     '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
     '/clock': 'rosgraph_msgs/msg/Clock',
+    'realtime/timing': 'std_msgs/msg/Float64MultiArray',  # the inner loop's timing (nodes/inner_loop_host.py)
 }
 
 _RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,

@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import Callable, Sequence, TypeVar
 
 import rclpy
+import rclpy.executors
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
@@ -22,7 +23,8 @@ N = TypeVar('N', bound=Node)
 
 
 def run_node(factory: Callable[[], N], *, name: str, args: Sequence[str] | None = None, until_done: bool = False,
-             after_spin: Callable[[N], int] | None = None, before_destroy: Callable[[N], None] | None = None) -> int:
+             after_spin: Callable[[N], int] | None = None, before_destroy: Callable[[N], None] | None = None,
+             companions: Callable[[N], list[Node]] | None = None) -> int:
     """Run one node process; returns its exit status.
 
     Parameters
@@ -39,17 +41,25 @@ def run_node(factory: Callable[[], N], *, name: str, args: Sequence[str] | None 
         Called with the node when spinning ends normally; its return value is the exit status.
     before_destroy : callable, optional, keyword-only
         Called with the node before it is destroyed, whatever happened (e.g. close a bag).
+    companions : callable, optional, keyword-only
+        Called with the node once built; the nodes it returns run in the same process and executor (two nodes,
+        one process: the real-time inner loop's host and its fine_controller) and are destroyed after it.
     """
     rclpy.init(args=list(args) if args is not None else None)
     node: N | None = None
+    others: list[Node] = []
     code = 0
     try:
         node = factory()
+        others = companions(node) if companions is not None else []
+        executor = rclpy.executors.SingleThreadedExecutor()
+        for n in [node, *others]:
+            executor.add_node(n)
         if until_done:
             while rclpy.ok() and not getattr(node, 'done'):
-                rclpy.spin_once(node, timeout_sec=0.1)
+                executor.spin_once(timeout_sec=0.1)
         else:
-            rclpy.spin(node)
+            executor.spin()
         if after_spin is not None:
             code = after_spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -62,5 +72,7 @@ def run_node(factory: Callable[[], N], *, name: str, args: Sequence[str] | None 
             if before_destroy is not None:
                 before_destroy(node)
             node.destroy_node()
+        for n in others:
+            n.destroy_node()
         rclpy.try_shutdown()
     return code

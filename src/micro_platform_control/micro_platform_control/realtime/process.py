@@ -36,6 +36,7 @@ import os
 import socket
 import subprocess
 import sys
+import time
 import traceback
 from multiprocessing import shared_memory
 from multiprocessing.connection import Connection
@@ -128,7 +129,8 @@ def _load(factory: str):
     return getattr(importlib.import_module(module), func)
 
 
-def simulated_device(*, rate_hz: float, loop_start_ns: int, params: Any = None, voltage_bias: float = 5.0):
+def simulated_device(*, rate_hz: float, loop_start_ns: int, params: Any = None, voltage_bias: float = 5.0,
+                     nonideal: Any = None):
     """Factory for :class:`~.sim_io.SimulatedDevice` on the monotonic clock, its ticks half a period before the
     loop's samples (``loop_start_ns - T/2 + j T``)."""
     from micro_platform_control.plant import PlantParameters
@@ -136,8 +138,10 @@ def simulated_device(*, rate_hz: float, loop_start_ns: int, params: Any = None, 
     from micro_platform_control.realtime.timing import MonotonicClock
     from micro_platform_control.simulation import PlantSimulator
 
+    from micro_platform_control.simulation import NonIdealities
+
     sim = PlantSimulator(dt_s=1.0 / rate_hz, params=params if params is not None else PlantParameters(),
-                         voltage_bias=voltage_bias)
+                         voltage_bias=voltage_bias, nonideal=nonideal if nonideal is not None else NonIdealities())
     period_ns = int(round(1e9 / rate_hz))
     device = SimulatedDevice(sim, MonotonicClock(), start_ns=loop_start_ns - period_ns // 2)
     device.close = lambda: None  # type: ignore[attr-defined]
@@ -282,7 +286,7 @@ class LoopProcess:
 
     # -- life ------------------------------------------------------------------------------------------
     def start(self, *, timeout_s: float = 30.0) -> list[str]:
-        """Start the child and wait until its device is open and the loop is about to run.
+        """Start the child and wait until its device is open and the loop runs (its first samples are done).
 
         Raises
         ------
@@ -309,6 +313,10 @@ class LoopProcess:
             raise ControllerError(f'inner-loop process failed: {arg}')
         self.notes = list(arg['notes'])
         self.start_ns = int(arg['start_ns'])
+        # return once the loop runs: whatever the caller does next happens to a running loop
+        wait_ns = self.start_ns + int(round(2e9 / self.rate_hz)) - time.monotonic_ns()
+        if wait_ns > 0:
+            time.sleep(wait_ns * 1e-9)
         return self.notes
 
     @property
