@@ -13,6 +13,13 @@ one sample per command, so one sample circulates through the loop; when no comma
 alive. Nothing else publishes samples (a second circulating sample would add one sample of delay). ``clock_source: device`` stamps scales with the device's latch time (0 at the first
 applied command) and publishes it on ``/clock`` so the rest of the graph can run with ``use_sim_time``.
 
+Inner-loop mode (``inner_loop: true``, with ``--autostart``; SPEC section 8): the sample loop runs the fine
+loop in its own process beside the I/O (:mod:`micro_platform_hw.inner_loop_device`: BridgeCore per sample, every
+safety rule unchanged), with the fine_controller node built in this process handing it its laws
+(``inner_loop_controller``); ``scales``, ``pose``, ``fine/voltage_cmd`` and ``realtime/timing`` are published as
+telemetry (:mod:`micro_platform_control.nodes.inner_loop_host`). Deactivate/shutdown stop the loop, which ramps
+the outputs to the safe voltage and closes the device.
+
 Lifecycle: configure validates the parameters, opens the driver and configures the device; activate
 clears a device latch left from the inactive period (outputs were safe), arms the supervisor and starts the
 sample timer; deactivate / cleanup / shutdown / error ramp the outputs to the safe voltage (bounded), and
@@ -27,6 +34,7 @@ import time
 from typing import Any
 
 import rclpy
+import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException
@@ -39,6 +47,8 @@ from micro_platform_interfaces.msg import VoltageCommand
 
 from micro_platform_control.errors import MicroPlatformError
 from micro_platform_control.nodes import diagnostics as diag
+from micro_platform_control.nodes.inner_loop_host import (InnerLoopHost, controller_overrides,
+                                                          declare_inner_loop_parameters, inner_loop_settings)
 from micro_platform_control.nodes.conversions import (
     CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, NAMESPACE, ns_to_stamp, scales_msg)
 from micro_platform_hw.config import DEFAULTS, BridgeConfig, validate_params
@@ -63,6 +73,8 @@ class HardwareBridge(LifecycleNode):
             self.declare_parameter(name, default)
         # configure + activate at start (same as the --autostart flag; for launchers that only pass parameters)
         self.declare_parameter('autostart', False)
+        declare_inner_loop_parameters(self)
+        self.host: InnerLoopHost | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.cfg: BridgeConfig | None = None
         self.core: BridgeCore | None = None
@@ -105,6 +117,8 @@ class HardwareBridge(LifecycleNode):
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Validate parameters, open and configure the device. FAILURE keeps the node unconfigured."""
+        if bool(self.get_parameter('inner_loop').value):
+            return self._configure_inner_loop()
         try:
             self.cfg = validate_params(self._params())
             driver = make_driver(self.cfg.driver, self.cfg.device_address, sample_rate_hz=self.cfg.sample_rate_hz,
@@ -125,8 +139,40 @@ class HardwareBridge(LifecycleNode):
                                f'safe {list(self.cfg.limits.safe_voltage)} V, state {core.supervisor.state.value}')
         return TransitionCallbackReturn.SUCCESS
 
+    def _configure_inner_loop(self) -> TransitionCallbackReturn:
+        """Inner-loop mode (SPEC section 8): the device is opened by the loop process, which runs
+        BridgeCore per sample (:mod:`micro_platform_hw.inner_loop_device`); the fine_controller built in this
+        process starts it (docs/architecture.md, "Real time")."""
+        try:
+            params = self._params()
+            self.cfg = validate_params(params)
+            settings, limits = inner_loop_settings(self)
+            self.host = InnerLoopHost(self, rate_hz=self.cfg.sample_rate_hz,
+                                      device_factory='micro_platform_hw.inner_loop_device:bridge_device',
+                                      device_kwargs=params, safe_voltage=list(self.cfg.limits.safe_voltage),
+                                      settings=settings, limits=limits, slew_v_per_s=self.cfg.limits.slew_rate_v_per_s)
+        except MicroPlatformError as exc:
+            self.get_logger().error(f'configure failed: {exc}')
+            self.cfg = None
+            return TransitionCallbackReturn.FAILURE
+        self.get_logger().info(f'configured for the inner loop: {self.cfg.device_address}, '
+                               f'{self.cfg.sample_rate_hz:g} Hz (the loop process opens the device)')
+        return TransitionCallbackReturn.SUCCESS
+
+    def companions(self) -> list:
+        """Inner-loop mode: the fine_controller of this process (it hands its laws to the loop, which starts)."""
+        if self.host is None:
+            return []
+        from micro_platform_control.nodes.fine_controller import FineController
+
+        return [FineController(inner_loop=self.host, namespace=self.get_namespace(), use_global_arguments=False,
+                               parameter_overrides=controller_overrides(self))]
+
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Arm the supervisor and start sampling."""
+        if self.host is not None:
+            self._active = True
+            return super().on_activate(state)
         assert self.core is not None and self.cfg is not None
         try:
             self.core.driver.clear_fault(now_s=time.monotonic(), timeout_s=0.2)
@@ -149,6 +195,12 @@ class HardwareBridge(LifecycleNode):
     def _stop_sampling(self, why: str) -> bool:
         ok = True
         self._active = False
+        if self.host is not None:
+            final = self.host.stop()
+            self.host = None
+            parked = (final or {}).get('parked')
+            self.get_logger().info(f'{why}: inner loop stopped, outputs ramped to safe: {parked}')
+            return bool(parked)
         if self._timer is not None:
             self.destroy_timer(self._timer)
             self._timer = None
@@ -192,6 +244,9 @@ class HardwareBridge(LifecycleNode):
 
     def safe_stop(self) -> None:
         """Ramp and close without ROS (used after SIGINT, when the context is already shut down)."""
+        if self.host is not None:
+            self.host.stop()
+            self.host = None
         if self._timer is not None:
             self._timer = None
         if self.core is not None and self.core.is_open and self.cfg is not None:
@@ -356,15 +411,23 @@ def main(args: list[str] | None = None) -> int:
     node = HardwareBridge()
     autostart = autostart or bool(node.get_parameter('autostart').value)
     try:
+        others: list = []
         if autostart:
             node.trigger_configure()
-            if node.core is None:
+            if node.core is None and node.host is None:
                 node.get_logger().error('autostart: configure failed; staying unconfigured')
                 return 1
             node.trigger_activate()
-        rclpy.spin(node)
+            others = node.companions()
+        executor = rclpy.executors.SingleThreadedExecutor()
+        for n in [node, *others]:
+            executor.add_node(n)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except MicroPlatformError as exc:
+        print(f'hardware_bridge: {exc}', flush=True)
+        return 2
     finally:
         node.safe_stop()
         node.destroy_node()

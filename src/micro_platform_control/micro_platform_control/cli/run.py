@@ -35,6 +35,8 @@ examples:
   micro-platform run --controller hinf --out bags/hinf
   micro-platform run --controller pid --rate-hz 10000 --experiment simultaneous --out bags/pid_sim
   micro-platform run --controller hinf_d1 --clock realtime --out bags/hinf_rt
+  micro-platform run --controller hinf_d1 --hardware emulator --out bags/hinf_hw
+  micro-platform run --controller fast --hardware udp://127.0.0.1:47000 --out bags/fast_lab
   micro-platform run --controller h2_d1 --experiment-file my_steps.yaml --clock realtime --out bags/h2_rt
   micro-platform run --experiment sine_dwell --out bags/dwell && micro-platform sysid bags/dwell
   micro-platform autotune bags/dwell --controller fast --loop-rate-hz 1000 --out fast.yaml
@@ -61,7 +63,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'identification run (voltages from the experiment node, no controller)')
     parser.add_argument('--experiment-file', default='', help='YAML step schedule (overrides --experiment)')
     parser.add_argument('--out', required=True, type=Path, help='bag directory to create (must not exist)')
-    parser.add_argument('--clock', choices=('lockstep', 'realtime'), default='lockstep', help='simulator clock')
+    parser.add_argument('--clock', choices=('lockstep', 'realtime'), default=None,
+                        help='simulator clock (default lockstep; with --hardware: realtime)')
+    parser.add_argument('--hardware', default='', metavar='DEVICE',
+                        help='run on the hardware bridge instead of the simulator: "emulator" (the device emulator, '
+                             'started for the run) or udp://HOST:PORT of a running device; real time with the '
+                             "bridge's inner loop (the run prints the device address it uses)")
     parser.add_argument('--rate-hz', type=float, default=1000.0, help='loop rate (Hz)')
     parser.add_argument('--graph-loop', action='store_true',
                         help='realtime: run kinematics and fine_controller as separate processes (the loop crosses '
@@ -133,6 +140,10 @@ def run(args: argparse.Namespace) -> int:
     from micro_platform_bringup.graph import Graph, GraphError, design_options_for, sim_graph
     from micro_platform_control.experiments import schedule_for
 
+    if args.clock is None:
+        args.clock = 'realtime' if args.hardware else 'lockstep'
+    if args.hardware:
+        return _run_hardware(args)
     out: Path = args.out
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise InvalidInputError(f'--out {out} already exists and is not empty; choose a new directory')
@@ -220,6 +231,69 @@ def run(args: argparse.Namespace) -> int:
     bad = {n: c for n, c in codes.items() if c not in (0, None)}
     if bad:
         print(f'run: nodes ended with {bad} (logs in {graph.log_dir})', file=sys.stderr)
+    counts = _bag_counts(out)
+    print(f'run: bag {out} ({", ".join(f"{t}: {n}" for t, n in counts.items())})')
+    return code if not bad.get('recorder') else 1
+
+
+def _run_hardware(args: argparse.Namespace) -> int:
+    """``--hardware``: the bridge graph in real time (inner loop), or hardware in the loop (--clock lockstep)."""
+    from micro_platform_bringup.graph import Graph, GraphError
+    from micro_platform_bringup.hw_run import shifted_schedule_file
+    from micro_platform_bringup.realtime_graph import inner_loop_hw_specs, start_device
+
+    out: Path = args.out
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise InvalidInputError(f'--out {out} already exists and is not empty; choose a new directory')
+    if args.hardware != 'emulator' and not args.hardware.startswith(('udp://', 'serial://')):
+        raise InvalidInputError(f'--hardware must be "emulator" or udp://HOST:PORT, got {args.hardware!r}')
+    if args.clock == 'lockstep':
+        raise InvalidInputError('--hardware with --clock lockstep (hardware in the loop) is '
+                                '"python -m micro_platform_bringup.hw_run --mode hil"; micro-platform run '
+                                '--hardware runs in real time')
+    if args.experiment == 'sine_dwell':
+        raise InvalidInputError('--hardware runs step schedules (--experiment steps/simultaneous or --experiment-file)')
+    log_dir = out.resolve().parent / f'.{out.name}.logs'
+    log_dir.mkdir(parents=True, exist_ok=True)
+    schedule_file = shifted_schedule_file(log_dir / 'schedule.yaml', experiment=args.experiment,
+                                          experiment_file=args.experiment_file, shift_s=REALTIME_SHIFT_S)
+    from micro_platform_control.experiments import schedule_for
+
+    schedule = schedule_for('steps', str(schedule_file))
+    address, stop_device = start_device(args.hardware, max_run_s=args.timeout_s + 60.0)
+    print(f'run: device {address}', flush=True)
+    code = 1
+    try:
+        specs = inner_loop_hw_specs(address=address, controller=args.controller, out=out.resolve(),
+                                    experiment_file=str(schedule_file), rate_hz=args.rate_hz,
+                                    fifo_priority=args.fifo_priority, design_options=args.design_options,
+                                    controller_params={'gains_file': _gains_path(args.gains_file)})
+        graph = Graph(specs, log_dir=log_dir)
+        print(f'run: {args.controller} on {address}, {schedule.duration_s:g} s real time (inner loop), '
+              f'ROS_DOMAIN_ID={graph.domain_id}, logs in {graph.log_dir}', file=sys.stderr)
+        graph.start()
+        try:
+            deadline = time.monotonic() + args.timeout_s
+            experiment = graph.procs['experiment']
+            while experiment.poll() is None:
+                for name, rc in graph.poll().items():
+                    if rc not in (None, 0):
+                        raise GraphError(f'node {name} exited with code {rc}:\n{graph.log_text(name)[-1500:]}')
+                if time.monotonic() > deadline:
+                    raise GraphError(f'the run did not finish within --timeout-s {args.timeout_s:g} s')
+                time.sleep(0.1)
+            time.sleep(0.5)  # the last samples reach the recorder
+            code = 0
+        except KeyboardInterrupt:
+            print('run: interrupted; stopping the graph', file=sys.stderr)
+            code = 130
+        finally:
+            codes = graph.stop()
+    finally:
+        stop_device()
+    bad = {n: c for n, c in codes.items() if c not in (0, None)}
+    if bad:
+        print(f'run: nodes ended with {bad} (logs in {log_dir})', file=sys.stderr)
     counts = _bag_counts(out)
     print(f'run: bag {out} ({", ".join(f"{t}: {n}" for t, n in counts.items())})')
     return code if not bad.get('recorder') else 1

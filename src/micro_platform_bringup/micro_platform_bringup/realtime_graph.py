@@ -1,0 +1,65 @@
+"""The real-time graph on the hardware bridge: the bridge hosts the inner loop, the experiment and recorder run beside.
+
+``micro-platform run --hardware emulator|udp://HOST:PORT`` (SPEC section 5) uses :func:`inner_loop_hw_specs`:
+
+* ``hardware_bridge`` with ``inner_loop: true`` and ``--autostart``: the loop process opens the device and runs
+  BridgeCore + scales -> pose -> law -> DAC per sample; the fine_controller node lives in the bridge's process
+  (its parameters in ``inner_loop_controller``) and hands its laws over (docs/architecture.md, "Real time");
+* ``experiment`` (the schedule shifted by ``shift_s``, so that it reaches the loop before it is due) and
+  ``recorder``. No kinematics node: the loop computes the pose and publishes it as telemetry.
+
+With ``--hardware emulator`` :func:`start_device` starts ``device_emulator --stepping wall`` (the stand-in for the
+board) for the run and returns its ``udp://127.0.0.1:PORT``; with an address, the device must be running.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+from micro_platform_bringup.graph import NodeSpec, config_file, design_options_for, sim_graph
+from micro_platform_bringup.hw_run import REALTIME_BRIDGE_PARAMS
+
+__all__ = ['INNER_LOOP_BRIDGE_PARAMS', 'inner_loop_hw_specs', 'start_device']
+
+#: Bridge parameters of the real-time inner loop (the rest from config/hardware_bridge.yaml): thresholds for a
+#: loaded shared machine, and a 0.4 ms wait for the device's answer (the loop has one period for the exchange
+#: and the law; an answer that comes later is used at the next sample).
+INNER_LOOP_BRIDGE_PARAMS: dict[str, Any] = {**REALTIME_BRIDGE_PARAMS, 'reply_wait_s': 0.0004, 'inner_loop': True,
+                                            'autostart': True}
+
+
+def inner_loop_hw_specs(*, address: str, controller: str, out: Path, experiment_file: str, rate_hz: float = 1000.0,
+                        fifo_priority: int = 50, design_options: str = '',
+                        bridge_params: Mapping[str, Any] | None = None,
+                        controller_params: Mapping[str, Any] | None = None) -> list[NodeSpec]:
+    """NodeSpecs of the real-time bridge graph (module docstring)."""
+    options = design_options_for(design_options, clock_mode='realtime')
+    fc = {'controller': controller, 'rate_hz': float(rate_hz), 'design_options': options,
+          **dict(controller_params or {})}
+    bridge = NodeSpec('hardware_bridge', 'micro_platform_hw.hardware_bridge',
+                      {'device_address': address, 'sample_rate_hz': float(rate_hz), **INNER_LOOP_BRIDGE_PARAMS,
+                       'inner_loop_controller': json.dumps(fc), 'inner_loop_fifo_priority': int(fifo_priority),
+                       **dict(bridge_params or {})},
+                      [config_file('hardware_bridge.yaml')])
+    rest = sim_graph(controller=controller, out=out, clock_mode='realtime', experiment='steps',
+                     experiment_file=experiment_file, rate_hz=rate_hz, include=('experiment', 'recorder'),
+                     design_options=options)
+    for spec in rest:
+        if spec.name == 'experiment':
+            spec.params['wait_for_nodes'] = ['fine_controller', 'recorder']
+    return [bridge, *rest]
+
+
+def start_device(hardware: str, *, max_run_s: float) -> tuple[str, Callable[[], dict]]:
+    """``'emulator'``: start the device emulator (wall-clock stepping); else the address as given.
+
+    Returns the ``udp://HOST:PORT`` address and a function that stops what was started (its stats).
+    """
+    if hardware != 'emulator':
+        return hardware, dict
+    from micro_platform_hw.emulator_process import start_emulator
+
+    emu = start_emulator('--port', '0', '--stepping', 'wall', max_run_s=max_run_s)
+    return emu.address, emu.stop

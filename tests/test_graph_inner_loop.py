@@ -1,0 +1,89 @@
+"""Real time with the inner loop, as real processes: the bag of a run analyses to the predicted Index.
+
+Both hosts of the inner loop are run as ``micro-platform run`` starts them: the simulator (``--clock realtime``)
+and the hardware bridge with the device emulator on the wall clock (``--hardware emulator``). The bag is
+measured by the same analysis as ``micro-platform analyze``; the prediction is the offline closed loop of the
+same law with its design delay (one sample).
+
+Tolerance: +/-25 % on the Index. On this shared 2-core machine (load 10-20 while these were written) the
+recorder, a Python process at normal priority taking 3000 telemetry messages per second, drops some (its
+reader keeps the last 1000 per topic), and a step's settling time is then read at the next recorded sample;
+one lost sample near a band crossing is 1 ms of 18 ms (5.5 % of the Index), and a run of them more. The loop
+itself holds its deadlines (the ``realtime`` block is checked too). Measured: 0.505 against 0.433 (1.17) for
+the simulator at load 20.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from graph_helpers import start_graph, test_domain_id
+from micro_platform_bringup.graph import sim_graph
+from micro_platform_bringup.hw_run import shifted_schedule_file
+from micro_platform_bringup.realtime_graph import inner_loop_hw_specs, start_device
+from micro_platform_control.experiments import paper_steps
+from micro_platform_control.realtime.session import predicted_index
+
+pytestmark = pytest.mark.graph
+
+LAW = 'hinf_d1'
+TOLERANCE = 0.25
+
+
+def _analyse(bag) -> dict:  # noqa: ANN001
+    out = subprocess.run([sys.executable, '-m', 'micro_platform_control.cli', 'analyze', str(bag), '--json'],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout)
+
+
+def _check(report: dict) -> None:
+    predicted = predicted_index(LAW, rate_hz=1000.0, schedule=paper_steps(hold_s=0.15))
+    index = next(iter(report['index'].values()), None)
+    assert index is not None, report
+    assert index == pytest.approx(predicted, rel=TOLERANCE), (index, predicted, report['realtime'])
+    rt = report['realtime']
+    assert rt is not None and rt['rate_hz'] == 1000.0
+    assert rt['samples'] > 1000
+    assert rt['deadline_misses'] <= 0.02 * rt['samples'], rt
+    assert 0.0 < rt['period_jitter_p99_s'] < 1e-3, rt
+
+
+def test_simulator_inner_loop_run_analyses_to_the_predicted_index(tmp_path) -> None:  # noqa: ANN001
+    domain, lock = test_domain_id()
+    schedule = shifted_schedule_file(tmp_path / 'schedule.yaml', shift_s=1.0)
+    bag = tmp_path / 'bag'
+    specs = sim_graph(controller=LAW, out=bag, clock_mode='realtime', experiment_file=str(schedule),
+                      inner_loop=True, fifo_priority=50,
+                      extra_params={'plant_simulator': {'duration_s': paper_steps().duration_s + 2.0}})
+    graph = start_graph(specs, domain_id=domain, log_dir=tmp_path / 'logs')
+    try:
+        assert graph.wait_for_exit('plant_simulator', timeout_s=120.0) == 0, graph.log_text('plant_simulator')
+        graph.wait_for_exit('experiment', timeout_s=30.0)
+    finally:
+        graph.stop()
+        lock.close()
+    _check(_analyse(bag))
+
+
+def test_bridge_inner_loop_with_the_emulator_analyses_to_the_predicted_index(tmp_path) -> None:  # noqa: ANN001
+    domain, lock = test_domain_id()
+    schedule = shifted_schedule_file(tmp_path / 'schedule.yaml', shift_s=1.0)
+    bag = tmp_path / 'bag'
+    address, stop_device = start_device('emulator', max_run_s=180.0)
+    try:
+        specs = inner_loop_hw_specs(address=address, controller=LAW, out=bag, experiment_file=str(schedule),
+                                    fifo_priority=50)
+        graph = start_graph(specs, domain_id=domain, log_dir=tmp_path / 'logs')
+        try:
+            assert graph.wait_for_exit('experiment', timeout_s=120.0) == 0, graph.log_text('hardware_bridge')
+        finally:
+            graph.stop()
+            lock.close()
+    finally:
+        stop_device()
+    _check(_analyse(bag))
