@@ -16,7 +16,8 @@ with the same scheduling (SCHED_FIFO where permitted), doing nothing; its misses
 
     nice -n 10 .venv/bin/python bench/bench_realtime.py --path emulator --seconds 60 --hogs 2
 
-The hogs are ``python -c 'while 1: pass'`` processes, started before and killed after each law.
+The hogs are ``python -c 'while 1: pass'`` processes, started once the loop runs (so that the emulator and the loop
+process start in reasonable time on a loaded machine) and killed after each law.
 """
 
 from __future__ import annotations
@@ -68,10 +69,11 @@ def cycled_schedule(seconds: float) -> tuple[list[tuple[float, tuple[float, floa
     """The paper steps repeated: (t_s, pose) commands over ``seconds``, and one cycle's length."""
     base = paper_steps(hold_s=0.15)
     cycle = base.duration_s + 0.05
+    lead = 1.0  # the hogs start meanwhile; the first cycle starts on a loaded machine
     cmds = []
-    n = max(1, int(seconds // cycle))
+    n = max(1, int((seconds - lead) // cycle))
     for i in range(n):
-        t = i * cycle
+        t = lead + i * cycle
         if i:
             cmds.append((t, (0.0, 0.0, 0.0)))
         for c in base.commands:
@@ -79,20 +81,21 @@ def cycled_schedule(seconds: float) -> tuple[list[tuple[float, tuple[float, floa
     return cmds, cycle
 
 
-def run_law(law: str, args: argparse.Namespace) -> dict:
+def run_law(law: str, args: argparse.Namespace, start_hogs) -> dict:  # noqa: ANN001
     rate = args.rate_hz
     laws = design_laws(loop_rate_hz=rate, names=(law,))
     emulator = None
     if args.path == 'emulator':
         from micro_platform_hw.emulator_process import start_emulator
         emulator = start_emulator('--port', '0', '--stepping', 'wall', '--rate-hz', str(rate),
-                                  max_run_s=args.seconds + 60)
+                                  max_run_s=args.seconds + 120, ready_timeout_s=120.0)
         if args.fifo_priority:
             # the emulator stands in for the board, which has its own processor: the hogs must not become
             # board latency, so it runs SCHED_FIFO just below the loop
             import os
             try:
-                os.sched_setscheduler(emulator.proc.pid, os.SCHED_FIFO, os.sched_param(args.fifo_priority - 5))
+                for task in os.listdir(f'/proc/{emulator.proc.pid}/task'):  # every thread of the emulator
+                    os.sched_setscheduler(int(task), os.SCHED_FIFO, os.sched_param(args.fifo_priority - 5))
             except OSError as exc:
                 print(f'emulator stays at normal scheduling: {exc}', file=sys.stderr)
         factory = 'micro_platform_hw.inner_loop_device:bridge_device'
@@ -108,8 +111,9 @@ def run_law(law: str, args: argparse.Namespace) -> dict:
                      telemetry_capacity=int(rate * (args.seconds + 5)))
     cmds, cycle = cycled_schedule(args.seconds)
     try:
-        lp.start(timeout_s=60)
+        lp.start(timeout_s=120)
         lp.schedule_references([(int(round(t * rate)) + 1, pose) for t, pose in cmds])
+        start_hogs()
         baseline = subprocess.Popen([sys.executable, '-c', BASELINE, str(rate), str(args.seconds),
                                      str(args.fifo_priority)], stdout=subprocess.PIPE, text=True)
         chunks = []
@@ -125,7 +129,7 @@ def run_law(law: str, args: argparse.Namespace) -> dict:
         if emulator is not None:
             emulator.stop()
     tel = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
-    first = {k: v[:int(round(cycle * rate))] for k, v in tel.items()}
+    first = {k: v[:int(round((1.0 + cycle) * rate))] for k, v in tel.items()}
     index, note = run_index(measure_steps(telemetry_as_run(first, label=law, controller=law)))
     schedule = paper_steps(hold_s=0.15)
     predicted = predicted_index(law, rate_hz=rate, schedule=schedule)
@@ -150,9 +154,13 @@ def main() -> None:
     args = parser.parse_args()
     results = []
     for law in args.laws:
-        hogs = [subprocess.Popen([sys.executable, '-c', 'while 1: pass']) for _ in range(args.hogs)]
+        hogs: list[subprocess.Popen] = []
+
+        def start_hogs() -> None:
+            hogs.extend(subprocess.Popen([sys.executable, '-c', 'while 1: pass']) for _ in range(args.hogs))
+
         try:
-            results.append(run_law(law, args))
+            results.append(run_law(law, args, start_hogs))
         finally:
             for h in hogs:
                 h.kill()

@@ -14,7 +14,9 @@ from micro_platform_control.control.table2 import PAPER_TABLE2, schedule_steps, 
 from micro_platform_control.experiments import paper_steps
 from micro_platform_control.metrics import paper_index
 
-ROW_KEYS = {'controller', 'source', 'variant', 'overshoot_pct', 'settling_time_s', 'index', 'stable', 'order'}
+# SPEC section 5's row, extended by the computation delay the row was run with and its disk margin at that delay
+ROW_KEYS = {'controller', 'source', 'variant', 'overshoot_pct', 'settling_time_s', 'index', 'stable', 'order',
+            'delay_samples', 'disk_margin'}
 
 
 @pytest.fixture(scope='module')

@@ -129,7 +129,7 @@ def table2(*, loop_rate_hz: float = DEFAULT_TABLE_RATE_HZ, simultaneous: bool = 
         ref = PAPER_TABLE2[name]
         rows.append({'controller': name, 'source': 'paper', 'variant': 'Table II', 'overshoot_pct': ref['overshoot_pct'],
                      'settling_time_s': ref['settling_time_s'], 'index': ref['index'], 'stable': None, 'order': 4
-                     if name != 'pid' else None})
+                     if name != 'pid' else None, 'delay_samples': None, 'disk_margin': None})
     merged = dict(DEFAULT_OPTIONS)
     merged.update(options)
     runs: dict[str, LawRun] = {}
@@ -238,7 +238,8 @@ def limit_rows(*, loop_rate_hz: float, params: PlantParameters, band: float, del
         lim = settling_limit(band=band, params=params, **kwargs)  # type: ignore[arg-type]
         rows.append({'controller': 'limit', 'source': 'ours', 'variant': variant, 'overshoot_pct': [0.0, 0.0, 0.0],
                      'settling_time_s': [float(v) for v in lim.settling_time_s],
-                     'index': float(lim.index_lower_bound), 'stable': None, 'order': None})
+                     'index': float(lim.index_lower_bound), 'stable': None, 'order': None,
+                     'delay_samples': int(kwargs['delay_samples']), 'disk_margin': None})
     return rows
 
 

@@ -216,7 +216,7 @@ INNER_LOOP_PARAMETERS: dict[str, tuple[Any, str]] = {
     'inner_loop_fifo_priority': (0, 'SCHED_FIFO priority of the loop process (1..99; 0 = normal scheduling)'),
     'inner_loop_cpus': ([-1], 'CPU affinity of the loop process ([-1] = any CPU)'),
     'inner_loop_lock_memory': (False, 'mlockall in the loop process'),
-    'inner_loop_max_consecutive_misses': (5, 'deadline misses in a row that latch the OVERRUN fault'),
+    'inner_loop_max_consecutive_misses': (10, 'deadline misses in a row that latch the OVERRUN fault'),
     'inner_loop_max_miss_rate': (0.05, 'fraction of missed deadlines over the last 1000 samples that latches OVERRUN'),
 }
 

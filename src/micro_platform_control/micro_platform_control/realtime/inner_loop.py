@@ -47,14 +47,16 @@ class SupervisorLimits:
     Attributes
     ----------
     max_consecutive_misses : int
-        This many deadline misses in a row latch the fault (default 5).
+        This many deadline misses in a row latch the fault (default 10: 10 ms without control at 1 kHz; a bare
+        SCHED_FIFO Python loop on the project's VM sees hypervisor stalls of up to 4.4 ms, i.e. 5 misses in a
+        row, docs/benchmarks.md).
     max_miss_rate : float
         Or more than this fraction of the last ``rate_window`` samples missed (default 0.05).
     rate_window : int
         Samples in the rate window (default 1000); the rate is judged only once the window is full.
     """
 
-    max_consecutive_misses: int = 5
+    max_consecutive_misses: int = 10
     max_miss_rate: float = 0.05
     rate_window: int = 1000
 
