@@ -99,7 +99,7 @@ def run_law(law: str, args: argparse.Namespace, start_hogs) -> dict:  # noqa: AN
             except OSError as exc:
                 print(f'emulator stays at normal scheduling: {exc}', file=sys.stderr)
         factory = 'micro_platform_hw.inner_loop_device:bridge_device'
-        kwargs = {'device_address': emulator.address, 'sample_rate_hz': rate, 'safe_voltage': [5.0, 5.0, 5.0],
+        kwargs = {'device_address': emulator.address, 'sample_rate_hz': rate, 'safe_voltage': [args.safe_volts] * 3,
                   'watchdog_s': 0.25, 'reply_timeout_s': 0.25, 'stale_s': 0.25, 'device_watchdog_ms': 250,
                   'reply_wait_s': args.reply_wait_s}
     else:
@@ -150,6 +150,8 @@ def main() -> None:
     parser.add_argument('--reply-wait-s', type=float, default=0.0004,
                         help="bridge reply_wait_s: how long a cycle waits for the device's answer (default 0.4 ms; "
                              'the loop has one period for the exchange and the law)')
+    parser.add_argument('--safe-volts', type=float, default=5.0,
+                        help="emulator path: the bridge's safe voltage (the emulated plant starts settled there)")
     parser.add_argument('--json', action='store_true')
     args = parser.parse_args()
     results = []

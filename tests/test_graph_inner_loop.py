@@ -74,7 +74,7 @@ def test_bridge_inner_loop_with_the_emulator_analyses_to_the_predicted_index(tmp
     domain, lock = test_domain_id()
     schedule = shifted_schedule_file(tmp_path / 'schedule.yaml', shift_s=1.0)
     bag = tmp_path / 'bag'
-    address, stop_device = start_device('emulator', max_run_s=180.0)
+    address, stop_device = start_device('emulator', max_run_s=180.0, fifo_priority=50)
     try:
         specs = inner_loop_hw_specs(address=address, controller=LAW, out=bag, experiment_file=str(schedule),
                                     fifo_priority=50)

@@ -52,14 +52,26 @@ def inner_loop_hw_specs(*, address: str, controller: str, out: Path, experiment_
     return [bridge, *rest]
 
 
-def start_device(hardware: str, *, max_run_s: float) -> tuple[str, Callable[[], dict]]:
+def start_device(hardware: str, *, max_run_s: float, fifo_priority: int = 0) -> tuple[str, Callable[[], dict]]:
     """``'emulator'``: start the device emulator (wall-clock stepping); else the address as given.
+
+    The emulator stands in for the board, which has its own processor: with ``fifo_priority`` > 0 every thread of
+    it runs SCHED_FIFO at ``fifo_priority - 5`` where the OS permits, so that a loaded host does not become board
+    latency (measured: at normal priority and load 16 it stopped answering for 0.25 s within a second).
 
     Returns the ``udp://HOST:PORT`` address and a function that stops what was started (its stats).
     """
     if hardware != 'emulator':
         return hardware, dict
+    import os
+
     from micro_platform_hw.emulator_process import start_emulator
 
-    emu = start_emulator('--port', '0', '--stepping', 'wall', max_run_s=max_run_s)
+    emu = start_emulator('--port', '0', '--stepping', 'wall', max_run_s=max_run_s, ready_timeout_s=120.0)
+    if fifo_priority > 5:
+        try:
+            for task in os.listdir(f'/proc/{emu.proc.pid}/task'):
+                os.sched_setscheduler(int(task), os.SCHED_FIFO, os.sched_param(fifo_priority - 5))
+        except OSError:
+            pass  # normal scheduling: the run still works on an idle machine
     return emu.address, emu.stop

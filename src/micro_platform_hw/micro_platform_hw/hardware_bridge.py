@@ -199,7 +199,8 @@ class HardwareBridge(LifecycleNode):
             final = self.host.stop()
             self.host = None
             parked = (final or {}).get('parked')
-            self.get_logger().info(f'{why}: inner loop stopped, outputs ramped to safe: {parked}')
+            self.get_logger().info(f'{why}: inner loop stopped, outputs ramped to safe: {parked}; device '
+                                   f'{(final or {}).get("device")}; loop {(final or {}).get("stats")}')
             return bool(parked)
         if self._timer is not None:
             self.destroy_timer(self._timer)
@@ -245,8 +246,10 @@ class HardwareBridge(LifecycleNode):
     def safe_stop(self) -> None:
         """Ramp and close without ROS (used after SIGINT, when the context is already shut down)."""
         if self.host is not None:
-            self.host.stop()
+            final = self.host.stop()
             self.host = None
+            print(f'hardware_bridge: inner loop stopped; device {(final or {}).get("device")}; loop '
+                  f'{(final or {}).get("stats")}', flush=True)
         if self._timer is not None:
             self._timer = None
         if self.core is not None and self.core.is_open and self.cfg is not None:

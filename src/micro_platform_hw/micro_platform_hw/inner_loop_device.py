@@ -45,14 +45,23 @@ class BridgeDevice:
         self.last_fault: str | None = None
 
     def start(self) -> None:
-        """Open and configure the device, then arm the supervisor (raises HardwareError naming the device)."""
+        """Open and configure the device (raises HardwareError naming the device). The supervisor is armed at
+        the loop's first sample (:meth:`read`): until then no frames flow, and the link and device watchdogs
+        must not count that wait."""
         self.core.open(timeout_s=self.cfg.configure_timeout_s)
+        self._armed = False
+
+    def _arm(self) -> None:
+        """Clear a device latch left from the wait (its watchdog ran), restart the link supervision, arm."""
         self.core.driver.clear_fault(now_s=self.core.clock(), timeout_s=0.2)
         self.core.monitor.start(self.core.clock())
         self.core.enable()
+        self._armed = True
 
     def read(self) -> NDArray[np.float64] | None:
         """One exchange; the positions (m) the device latched, or None without an answer."""
+        if not getattr(self, '_armed', False):
+            self._arm()
         try:
             sample = self.core.cycle()
         except MicroPlatformError as exc:

@@ -260,7 +260,8 @@ def _run_hardware(args: argparse.Namespace) -> int:
     from micro_platform_control.experiments import schedule_for
 
     schedule = schedule_for('steps', str(schedule_file))
-    address, stop_device = start_device(args.hardware, max_run_s=args.timeout_s + 60.0)
+    address, stop_device = start_device(args.hardware, max_run_s=args.timeout_s + 60.0,
+                                        fifo_priority=args.fifo_priority)
     print(f'run: device {address}', flush=True)
     code = 1
     try:
