@@ -72,7 +72,7 @@ class InnerLoopHost:
     def __init__(self, node: Node, *, rate_hz: float, device_factory: str, device_kwargs: Mapping[str, Any],
                  safe_voltage: float | Sequence[float], settings: RealtimeSettings,
                  limits: SupervisorLimits | None = None, slew_v_per_s: float = 1000.0,
-                 telemetry_period_s: float = 0.02, diagnostics_period_s: float = 1.0) -> None:
+                 telemetry_period_s: float = 0.005, diagnostics_period_s: float = 1.0) -> None:
         self.node = node
         self.rate_hz = float(rate_hz)
         self.period_ns = int(round(1e9 / self.rate_hz))
