@@ -5,12 +5,11 @@ and the hardware bridge with the device emulator on the wall clock (``--hardware
 measured by the same analysis as ``micro-platform analyze``; the prediction is the offline closed loop of the
 same law with its design delay (one sample).
 
-Tolerance: +/-25 % on the Index. On this shared 2-core machine (load 10-20 while these were written) the
-recorder, a Python process at normal priority taking 3000 telemetry messages per second, drops some (its
-reader keeps the last 1000 per topic), and a step's settling time is then read at the next recorded sample;
-one lost sample near a band crossing is 1 ms of 18 ms (5.5 % of the Index), and a run of them more. The loop
-itself holds its deadlines (the ``realtime`` block is checked too). Measured: 0.505 against 0.433 (1.17) for
-the simulator at load 20.
+Tolerance: +/-25 % on the Index, for a shared 2-core machine (load 10-20 while these were written): the
+loop holds its deadlines (checked through the ``realtime`` block), but the telemetry reaches the bag through
+DDS and a Python recorder at normal priority, and a sample it loses near a band crossing moves a settling
+time by 1 ms of 18 (5.5 % of the Index). With telemetry published in 20 ms bursts the recorder lost 8-35 % of
+the samples; in 5 ms bursts, none (2510 of 2510). Measured: simulator 0.4 % off the prediction.
 """
 
 from __future__ import annotations
