@@ -111,3 +111,16 @@ def test_table2_rows_carry_delay_and_disk_margin_and_the_override():
     assert row['delay_samples'] == 1
     assert row['index'] == pytest.approx(runs1['hinf'].index)
     assert row['index'] > 3.0  # the paper's hinf with real time's one sample: 3.27 (docs/controllers.md)
+
+
+def test_margins_of_a_two_dof_law_are_those_of_its_feedback_states():
+    """table2's disk margin of a two-DOF law uses only its feedback states: the same margins as the whole law."""
+    from micro_platform_control.control.table2 import feedback_part
+
+    law = design_laws(loop_rate_hz=1000.0, names=('fast',))['fast']
+    small = feedback_part(law)
+    assert small.n_states < law.n_states
+    full = loop_margins(law, P, delay_samples=1, n_points=400)
+    part = loop_margins(small, P, delay_samples=1, n_points=400)
+    assert part.disk_margin == pytest.approx(full.disk_margin, rel=1e-9)
+    assert part.phase_margin_deg == pytest.approx(full.phase_margin_deg, rel=1e-9)

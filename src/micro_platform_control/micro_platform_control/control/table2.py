@@ -17,7 +17,7 @@ import numpy as np
 from micro_platform_control.control.closed_loop import ClosedLoopResult, simulate
 from micro_platform_control.control.laws import DEFAULT_OPTIONS, LAW_REGISTRY, PAPER_LAWS, available_laws, design_laws
 from micro_platform_control.control.robustness import discrete_closed_loop_matrix, loop_margins, spectral_radius
-from micro_platform_control.control.runtime import RuntimeController
+from micro_platform_control.control.runtime import DiscreteLaw, RuntimeController
 from micro_platform_control.experiments import AXES, StepSchedule, paper_steps
 from micro_platform_control.metrics import StepMetrics, paper_index, step_metrics
 from micro_platform_control.plant import PlantParameters
@@ -98,6 +98,20 @@ def run_law(name: str, laws: Mapping, *, schedule: StepSchedule, params: PlantPa
     return LawRun(name=name, result=result, metrics=metrics, index=index, spectral_radius=radius)
 
 
+def feedback_part(law: DiscreteLaw) -> DiscreteLaw:
+    """The feedback law ``e -> u`` of a two-degree-of-freedom law (its last states), else the law itself.
+
+    The reference register of :func:`two_dof.two_dof_law` is driven by ``r`` only, so from ``e`` it stays at
+    zero and the transfer ``e -> u`` is that of the feedback states alone: the same margins, on a system tens
+    of times smaller (the 10 kHz ``robust`` law has 423 states, its feedback 6).
+    """
+    register = int(dict(law.info.get('details', {}) or {}).get('register_states', 0))
+    if not law.has_reference_path or register <= 0:
+        return law
+    return DiscreteLaw(name=law.name, a=law.a[register:, register:], b=law.b[register:], c=law.c[:, register:],
+                       d=law.d, dt_s=law.dt_s, info=law.info)
+
+
 def _finite_or_none(value: float | None) -> float | None:
     return None if value is None or not math.isfinite(value) else float(value)
 
@@ -141,7 +155,7 @@ def table2(*, loop_rate_hz: float = DEFAULT_TABLE_RATE_HZ, simultaneous: bool = 
         runs[name] = run
         info = laws[name].info
         row_controller = LAW_REGISTRY[name].paper_row or name
-        disk = (float(loop_margins(laws[name], p, delay_samples=delay, n_points=800).disk_margin)
+        disk = (float(loop_margins(feedback_part(laws[name]), p, delay_samples=delay, n_points=800).disk_margin)
                 if run.stable else None)
         rows.append({
             'controller': row_controller, 'source': 'ours',
