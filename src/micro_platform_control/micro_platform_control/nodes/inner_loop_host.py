@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -35,13 +35,15 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from micro_platform_control.control.runtime import DiscreteLaw
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (CONTROL_PUB_QOS, DIAGNOSTICS_QOS, pose_stamped, scales_msg,
                                                       voltage_msg)
-from micro_platform_control.realtime.inner_loop import SupervisorLimits
-from micro_platform_control.realtime.process import LoopProcess
 from micro_platform_control.realtime.timing import RealtimeSettings
+
+if TYPE_CHECKING:  # the loop's modules import the control library: loaded only when a loop is hosted
+    from micro_platform_control.control.runtime import DiscreteLaw
+    from micro_platform_control.realtime.inner_loop import SupervisorLimits
+    from micro_platform_control.realtime.process import LoopProcess
 
 __all__ = ['InnerLoopHost', 'TIMING_TOPIC', 'TIMING_FIELDS', 'INNER_LOOP_PARAMETERS', 'declare_inner_loop_parameters',
            'inner_loop_settings', 'controller_overrides']
@@ -71,7 +73,7 @@ class InnerLoopHost:
 
     def __init__(self, node: Node, *, rate_hz: float, device_factory: str, device_kwargs: Mapping[str, Any],
                  safe_voltage: float | Sequence[float], settings: RealtimeSettings,
-                 limits: SupervisorLimits | None = None, slew_v_per_s: float = 1000.0,
+                 limits: 'SupervisorLimits | None' = None, slew_v_per_s: float = 1000.0,
                  telemetry_period_s: float = 0.005, diagnostics_period_s: float = 1.0) -> None:
         self.node = node
         self.rate_hz = float(rate_hz)
@@ -82,7 +84,7 @@ class InnerLoopHost:
         self._settings = settings
         self._limits = limits
         self._slew = float(slew_v_per_s)
-        self.loop: LoopProcess | None = None
+        self.loop: 'LoopProcess | None' = None
         self.error: str | None = None
         self._scales_pub = node.create_publisher(JointState, 'scales', CONTROL_PUB_QOS)
         self._pose_pub = node.create_publisher(PoseStamped, 'pose', CONTROL_PUB_QOS)
@@ -96,9 +98,11 @@ class InnerLoopHost:
         self.samples_published = 0
 
     # -- the fine_controller's side ------------------------------------------------------------------------
-    def attach(self, *, laws: Mapping[str, DiscreteLaw], active: str, voltage_bias: float, voltage_min: float,
+    def attach(self, *, laws: 'Mapping[str, DiscreteLaw]', active: str, voltage_bias: float, voltage_min: float,
                voltage_max: float, reference: Sequence[float] = (0.0, 0.0, 0.0)) -> list[str]:
         """Start the loop process with the controller's laws (raises ControllerError if it cannot start)."""
+        from micro_platform_control.realtime.process import LoopProcess
+
         self.loop = LoopProcess(laws=laws, active=active, rate_hz=self.rate_hz, device_factory=self._factory,
                                 device_kwargs=self._kwargs, reference=reference, safe_voltage=self._safe,
                                 slew_v_per_s=self._slew, limits=self._limits, voltage_bias=voltage_bias,
@@ -229,8 +233,10 @@ def declare_inner_loop_parameters(node: Node) -> None:
         node.declare_parameter(name, default, ParameterDescriptor(description=text, read_only=True))
 
 
-def inner_loop_settings(node: Node) -> tuple[RealtimeSettings, SupervisorLimits]:
+def inner_loop_settings(node: Node) -> 'tuple[RealtimeSettings, SupervisorLimits]':
     """The loop's OS settings and overrun limits from the node's parameters (InvalidInputError if bad)."""
+    from micro_platform_control.realtime.inner_loop import SupervisorLimits
+
     gp = lambda name: node.get_parameter(name).value  # noqa: E731
     prio = int(gp('inner_loop_fifo_priority'))
     cpus = tuple(int(c) for c in gp('inner_loop_cpus') if int(c) >= 0)
