@@ -181,3 +181,30 @@ def test_starved_loop_trips_the_overrun_fault_and_ends_at_the_safe_voltage():
     # 5 V bias -> 0 V at 1 V per sample takes 5 samples; 20 samples were written after the fault
     assert result['last'] == [0.0, 0.0, 0.0]
     assert result['stats']['deadline_misses'] >= 5
+
+
+def test_scheduled_references_follow_the_time_grid_across_skipped_samples():
+    """A sample lost to an overrun still counts: a reference scheduled for sample 5 takes effect at the sample
+    due at t0 + 4 T, also when sample 2 ran so late that sample 3 was skipped (deadlines: sample k is due at
+    t0 + (k - 1) T and must end by t0 + k T)."""
+    clock = ScriptedClock(start_ns=0)
+    loop = InnerLoop(_integrator_controller(), reference=(0.0, 0.0, 0.0),
+                     limits=SupervisorLimits(max_consecutive_misses=5))
+    loop.schedule_references([(5, (0.1, 0.0, 0.0))])
+    work_us = iter([100, 2500, 100, 100, 100])
+    scales = scales_from_pose([0.0, 0.0, 0.0])
+    refs: list[tuple[int, float]] = []
+
+    def read():
+        clock.t += next(work_us) * 1000
+        return scales
+
+    def write(_v):
+        refs.append((clock.wakes[-1] - 1_000_000, loop.reference[0]))
+
+    run_periodic(loop, period_s=DT, read=read, write=write, should_stop=lambda: len(refs) >= 4, clock=clock)
+    # (times from t0) sample 1 at 0; sample 2 at 1 ms ends at 3.5 ms, past sample 3's deadline (3 ms): skipped;
+    # sample 4 (due 3 ms) starts late at 3.5 ms; sample 5 at 4 ms takes the scheduled reference
+    due = [t for t, _ in refs]
+    assert [r for _, r in refs] == [0.0, 0.0, 0.0, 0.1]
+    assert due[-1] == 4_000_000  # the sample due at t0 + 4 T is sample 5

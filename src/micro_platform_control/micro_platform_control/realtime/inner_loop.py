@@ -163,8 +163,9 @@ class InnerLoop:
             self._reference = checked
 
     def schedule_references(self, commands: Sequence[tuple[int, Sequence[float]]]) -> None:
-        """Targets to take effect at given sample numbers (``steps`` count, increasing): a step experiment
-        timed by the loop itself, with no other thread waking per command."""
+        """Targets to take effect at given sample numbers (``steps``: 1 at the first sample; :func:`run_periodic`
+        counts skipped samples too, so that the number is the sample's place on the time grid), increasing: a
+        step experiment timed by the loop itself, with no other thread waking per command."""
         checked = [(int(k), self._checked_reference(pose)) for k, pose in commands]
         if any(b[0] < a[0] for a, b in zip(checked, checked[1:])):
             raise InvalidInputError('scheduled references must be in increasing sample order')
@@ -291,5 +292,6 @@ deadline runs at once (counted in the jitter, not as a miss). ``read`` returning
             on_timing(int(late), int(skipped))
         for _ in range(1 + int(skipped)):
             loop.record_timing(late > 0)
+        loop.steps += int(skipped)  # ``steps`` numbers the samples of the grid: references are scheduled on it
         k += 1 + int(skipped)
     return st
