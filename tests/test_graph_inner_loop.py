@@ -9,7 +9,8 @@ Tolerance: +/-25 % on the Index, for a shared 2-core machine (load 10-20 while t
 loop holds its deadlines (checked through the ``realtime`` block), but the telemetry reaches the bag through
 DDS and a Python recorder at normal priority, and a sample it loses near a band crossing moves a settling
 time by 1 ms of 18 (5.5 % of the Index). With telemetry published in 20 ms bursts the recorder lost 8-35 % of
-the samples; in 5 ms bursts, none (2510 of 2510). Measured: simulator 0.4 % off the prediction.
+the samples; in 5 ms bursts, none (2510 of 2510). Measured (load 10): simulator 0.444, bridge + emulator 0.467,
+against 0.433.
 """
 
 from __future__ import annotations
