@@ -30,6 +30,7 @@ stated workspace (5 mm x 5 mm, +/-50 deg) is reachable.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,6 +46,8 @@ __all__ = [
     'inverse_fine',
     'inverse_coarse',
     'forward',
+    'forward_closed_form',
+    'coarse_jacobian',
     'jacobians',
     'fine_jacobian',
     'pose_from_scales',
@@ -317,6 +320,70 @@ def forward(fine: ArrayLike, coarse: ArrayLike, geo: Geometry | None = None, *,
     if np.max(np.abs(branch - q)) > 1e-9:
         raise ConvergenceError(f'forward kinematics converged to another assembly branch at {_pose_text(p)}')
     return p
+
+
+def forward_closed_form(fine: ArrayLike, coarse: ArrayLike, geo: Geometry | None = None) -> NDArray[np.float64]:
+    """Pose from fine and coarse inputs in closed form (no iteration): the per-sample forward kinematics.
+
+    Legs 1 and 2 (eqs. 2, 3) do not involve alpha: the point (x, y) lies on two circles of radius L centred at
+    ``A = (R1 - R3 + X_f1, Y_c1)`` and ``B = -(R1 - R3 + X_f2), Y_c2)``. With ``m = (A + B)/2``,
+    ``h = |B - A|/2`` and ``n`` the unit vector of ``B - A`` turned by +90 deg, the nominal assembly (platform
+    below the joints) is ``(x, y) = m + sqrt(L^2 - h^2) n``. Eq. (4) is then ``a cos(alpha) + b sin(alpha) = k``
+    with ``a = -2 R1 (R3 - X_f3)``, ``b = 2 R1 (y - Y_c3)``, ``k = L^2 - R1^2 - (R3 - X_f3)^2 - x^2 - (y - Y_c3)^2``:
+    ``alpha = atan2(b, a) -/+ acos(k / hypot(a, b))``, the root on the nominal branch (leg 3's horizontal and
+    vertical components both negative; the smaller |alpha| if both are). Agrees with :func:`forward` (Newton)
+    to 1e-12 m over the workspace (tests).
+
+    Raises
+    ------
+    UnreachablePoseError
+        If legs 1 and 2 cannot meet (circles apart) or leg 3 cannot close.
+    """
+    g = geo if geo is not None else Geometry()
+    q, c = _as3(fine, 'fine'), _as3(coarse, 'coarse')
+    r1, r3, length = g.r1_m, g.r3, g.link_length_m
+    ax, ay = r1 - r3 + q[0], c[0]
+    bx, by = -(r1 - r3 + q[1]), c[1]
+    dx, dy = bx - ax, by - ay
+    dist = math.hypot(dx, dy)
+    half = 0.5 * dist
+    if not (0.0 < half < length):
+        raise UnreachablePoseError(f'legs 1 and 2 cannot meet for fine {q.tolist()} m, coarse {c.tolist()} m')
+    s = math.sqrt(length * length - half * half)
+    x = 0.5 * (ax + bx) - s * dy / dist
+    y = 0.5 * (ay + by) + s * dx / dist
+    e = r3 - q[2]
+    w0 = y - c[2]
+    a, b = -2.0 * r1 * e, 2.0 * r1 * w0
+    k = length * length - r1 * r1 - e * e - x * x - w0 * w0
+    rho = math.hypot(a, b)
+    if rho == 0.0 or abs(k) > rho:
+        raise UnreachablePoseError(f'leg 3 cannot close for fine {q.tolist()} m, coarse {c.tolist()} m')
+    phi, spread = math.atan2(b, a), math.acos(k / rho)
+    best = None
+    for alpha in (phi - spread, phi + spread):
+        alpha = math.remainder(alpha, 2.0 * math.pi)
+        if -r1 * math.cos(alpha) + e < 0.0 and r1 * math.sin(alpha) + w0 < 0.0:
+            if best is None or abs(alpha) < abs(best):
+                best = alpha
+    if best is None:
+        raise UnreachablePoseError(f'leg 3 has no solution on the nominal assembly branch for fine {q.tolist()} m, '
+                                   f'coarse {c.tolist()} m')
+    return np.array([x, y, best])
+
+
+def coarse_jacobian(pose: ArrayLike, fine: ArrayLike, coarse: ArrayLike, geo: Geometry | None = None
+                    ) -> NDArray[np.float64]:
+    """J_c = J_p^-1 diag(w): dp = J_c dc at fixed fine inputs (from eq. 5 with df_i/dY_ci = -2 w_i).
+
+    With the fine Jacobian ``J_f = J_p^-1 J_q`` this gives the coarse motion that replaces a fine one leg by
+    leg: ``dc_i = (J_q)_ii / w_i dX_fi`` (no coupling between legs).
+    """
+    g = geo if geo is not None else Geometry()
+    p = _as3(pose, 'pose')
+    jp, _ = jacobians(p, fine, coarse, g)
+    _, _, w = _leg_terms(p, _as3(fine, 'fine'), _as3(coarse, 'coarse'), g)
+    return np.linalg.solve(jp, np.diag(w))
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,1 @@
+../micro_platform_control/data/coarse_stage.yaml
