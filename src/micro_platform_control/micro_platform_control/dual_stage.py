@@ -26,7 +26,9 @@ minimum time: no coarse trajectory within the limits brings the slowest leg ther
 
 **Fine stroke.** The fine reference is the planned pose ``FK(0, c_plan)``: the coarse carries the whole
 motion and the fine stage only its tracking error (allocation by range). The stroke in use is
-``max_i |V_i - V_bias| / ((V_max - V_min)/2)``. Above ``slow_above`` the coarse motion is slowed (its time
+``max_i |V_i - V_bias| / ((V_max - V_min)/2)``; the governor takes the larger of it and the stroke the
+coarse following error needs in steady state (seen before the fine loop has answered it). Above
+``slow_above`` the coarse motion is slowed (its time
 scale ``lambda`` falls linearly to 0 at ``stop_above``; ``lambda`` changes at most ``lambda_rate_per_s``, so
 the set-points stay smooth); at rest, a stroke above ``offload_above`` is offloaded to the coarse stage
 (the coarse moves by ``dc_i = (J_q)_ii / w_i q_i``, :func:`kinematics.coarse_jacobian`, and the fine stage
@@ -360,6 +362,7 @@ class MoveCoordinator:
         self._hold_m: NDArray[np.float64] | None = None
         self._stall_s = np.zeros(3)
         self._over_s = 0.0
+        self._need = 0.0
         self._inside_since: float | None = None
         self.offload_count = 0
         self.tolerance = np.asarray(DEFAULT_TOLERANCE)
@@ -479,7 +482,7 @@ class MoveCoordinator:
             self.stage = 'coarse'
         moving = self.stage in ('coarse', 'offload')
         if moving:
-            goal = self._time_scale_target(used)
+            goal = self._time_scale_target(max(used, self._need))
             rate = self.settings.lambda_rate_per_s * dt
             self._lambda = min(goal, self._lambda + rate) if goal > self._lambda else max(goal, self._lambda - rate)
             self._tau = min(self.plan.duration_s, self._tau + self._lambda * dt)
@@ -518,8 +521,23 @@ class MoveCoordinator:
                            enc)
                 return self.step(enc, y, volts)
         planned = kin.forward_closed_form(np.zeros(3), c_cmd, self.geo) if self.stage == 'coarse' else self.target
+        self._need = self._stroke_needed(planned, enc)
         return CoordinatorOutput(c_cmd, v_cmd, self.fine_coordinates(planned, enc), self.fine_coordinates(y, enc),
                                  planned, self.stage, used, self._lambda)
+
+    def _stroke_needed(self, pose: NDArray[np.float64], enc: NDArray[np.float64]) -> float:
+        """Stroke fraction the fine stage needs in steady state to hold ``pose`` with the coarse at ``enc``.
+
+        ``q = inverse_fine(pose, enc)`` (effective leg displacement), piezo displacement ``M^-1 q``, volts
+        ``M^-1 q k / kappa``; the coarse following error shows here before the fine stage has answered it.
+        """
+        try:
+            q = kin.inverse_fine(pose, enc, self.geo)
+        except KinematicsError:
+            return 1.0
+        volts = np.linalg.solve(self._mixing, q) / self._metres_per_volt
+        s = self.settings
+        return float(np.max(np.abs(volts)) / (0.5 * (s.voltage_max - s.voltage_min)))
 
     def _offload(self, volts: ArrayLike) -> None:
         """Move the coarse set-points by the coarse equivalent of the present fine displacement.

@@ -156,6 +156,7 @@ class MovesRun:
     volts: NDArray[np.float64]
     targets: NDArray[np.float64]
     move_starts: list[int]
+    abort_reason: str = ''
 
     def summary(self) -> dict[str, object]:
         """Distribution of the figures over the moves (min, median, max) and the pass counts."""
@@ -288,4 +289,5 @@ def run_moves(targets: list[NDArray[np.float64]] | list[ArrayLike], *, law: str 
     return MovesRun(dt_s=dt, law=law, fine_settle_s=fine_settle, moves=records, times_s=np.asarray(rows['t']),
                     pose=np.asarray(rows['y']), true_pose=np.asarray(rows['yt']), coarse_pose=np.asarray(rows['pc']),
                     coarse_encoder_m=np.asarray(rows['enc']), volts=np.asarray(rows['v']),
-                    targets=np.asarray(rows['tgt']), move_starts=starts)
+                    targets=np.asarray(rows['tgt']), move_starts=starts,
+                    abort_reason=coordinator.reason if coordinator.stage == 'aborted' else '')
