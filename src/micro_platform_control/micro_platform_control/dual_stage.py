@@ -239,9 +239,9 @@ class CoordinatorSettings:
     lambda_rate_per_s : float
         Largest change of the coarse time scale per second (1/s).
     stall_error_m : float
-        Following error (set-point - encoder) that declares a coarse axis stalled.
+        Following error (set-point - encoder) beyond which a coarse axis that does not move is stalled.
     stall_time_s : float
-        How long it must last.
+        How long the encoder must stay within a tenth of ``stall_error_m`` meanwhile.
     offload_delay_s : float
         How long the stroke must stay above ``offload_above`` at rest before it is offloaded.
     settle_hold_s : float
@@ -260,8 +260,8 @@ class CoordinatorSettings:
     stop_above: float = 0.8
     offload_above: float = 0.25
     lambda_rate_per_s: float = 5.0
-    stall_error_m: float = 200e-6
-    stall_time_s: float = 0.05
+    stall_error_m: float = 60e-6
+    stall_time_s: float = 0.005
     offload_delay_s: float = 0.05
     settle_hold_s: float = 0.02
     settle_timeout_s: float = 2.0
@@ -361,6 +361,7 @@ class MoveCoordinator:
         self._lambda = 1.0
         self._hold_m: NDArray[np.float64] | None = None
         self._stall_s = np.zeros(3)
+        self._stall_enc = np.zeros(3)
         self._over_s = 0.0
         self._need = 0.0
         self._inside_since: float | None = None
@@ -488,8 +489,13 @@ class MoveCoordinator:
             self._tau = min(self.plan.duration_s, self._tau + self._lambda * dt)
         c_cmd, v_plan = self.plan.setpoint(self._tau)
         v_cmd = v_plan * self._lambda if moving else np.zeros(3)
+        # stall: a following error beyond stall_error_m while the encoder has not moved by a tenth of it for
+        # stall_time_s (a slow axis that still moves is left to the governor)
         lagging = np.abs(c_cmd - enc) > self.settings.stall_error_m
-        self._stall_s = np.where(lagging, self._stall_s + dt, 0.0)
+        moved = np.abs(enc - self._stall_enc) > 0.1 * self.settings.stall_error_m
+        restart = ~lagging | moved
+        self._stall_enc = np.where(restart, enc, self._stall_enc)
+        self._stall_s = np.where(restart, 0.0, self._stall_s + dt)
         stalled = np.flatnonzero(self._stall_s >= self.settings.stall_time_s)
         if stalled.size:
             leg = int(stalled[0])

@@ -203,7 +203,7 @@ def run_moves(targets: list[NDArray[np.float64]] | list[ArrayLike], *, law: str 
               loop_rate_hz: float = 1000.0, coarse_nonideal: bool = True, fine_nonideal: bool = True,
               settle_window_s: float = 0.3, seed: int = 0, settings: CoordinatorSettings | None = None,
               coarse: CoarseAxisParameters | None = None, limits: TrajectoryLimits | None = None,
-              stall: tuple[int, float] | None = None) -> MovesRun:
+              stall: tuple[int, float] | None = None, hold_after_abort_s: float = 0.0) -> MovesRun:
     """Run a chain of moves in lockstep (module docstring) and measure each with :func:`move_metrics`.
 
     Parameters
@@ -220,6 +220,8 @@ def run_moves(targets: list[NDArray[np.float64]] | list[ArrayLike], *, law: str 
         Time each move runs after its coarse trajectory (window for settling), s.
     stall : (leg, t_s), optional, keyword-only
         Fault injection: coarse axis ``leg`` stalls ``t_s`` after the first move starts.
+    hold_after_abort_s : float, keyword-only
+        Keep simulating this long after an aborted move (the schedule ends there).
     """
     from micro_platform_control.control.laws import design_laws
     from micro_platform_control.control.runtime import RuntimeController
@@ -271,8 +273,8 @@ def run_moves(targets: list[NDArray[np.float64]] | list[ArrayLike], *, law: str 
             k += 1
             if out.stage == 'coarse' and k == k_end - 1:
                 k_end += 1  # slowed down: the window follows the coarse trajectory
-            if out.stage == 'aborted':
-                break
+            if out.stage == 'aborted' and k_end > k + int(round(hold_after_abort_s / dt)):
+                k_end = k + int(round(hold_after_abort_s / dt))
         t_arr = np.asarray(rows['t'][starts[-1]:])
         y_arr = np.asarray(rows['y'][starts[-1]:])
         yt_arr = np.asarray(rows['yt'][starts[-1]:])
