@@ -82,7 +82,8 @@ def test_json_is_exactly_spec_section5(step_bags: dict[str, Path]) -> None:
     """Keys and types of the --json object are those of SPEC section 5; the index is keyed by controller/bag."""
     analyses = [analyse_run(load_run(p)) for p in step_bags.values()]
     obj = analysis_json(analyses)
-    assert set(obj) == {'steps', 'index'}
+    assert {'steps', 'index', 'moves'} <= set(obj) <= {'steps', 'index', 'moves', 'realtime'}
+    assert obj['moves'] == []  # step runs have no dual-stage moves
     keys = {'bag', 'controller', 'axis', 't_cmd_s', 'step_size', 'overshoot_pct', 'settling_time_s',
             'rise_time_s', 'steady_state_error'}
     assert all(set(s) == keys for s in obj['steps'])

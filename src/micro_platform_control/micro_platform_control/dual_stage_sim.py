@@ -243,7 +243,6 @@ def run_moves(targets: list[NDArray[np.float64]] | list[ArrayLike], *, law: str 
     for target in targets:
         tgt = np.asarray(target, dtype=float).reshape(3)
         enc = plant.coarse.encoder_m()
-        start_pose = plant.measured_pose()
         reason = coordinator.check_goal(tgt)
         if reason is not None:
             raise InvalidInputError(f'move {len(starts) + 1}: {reason}')
@@ -279,6 +278,7 @@ def run_moves(targets: list[NDArray[np.float64]] | list[ArrayLike], *, law: str 
         y_arr = np.asarray(rows['y'][starts[-1]:])
         yt_arr = np.asarray(rows['yt'][starts[-1]:])
         v_arr = np.asarray(rows['v'][starts[-1]:])
+        start_pose = y_arr[0]  # the pose at the command sample (analysis.moves: last sample at or before it)
         metrics = move_metrics(t_arr, y_arr, t_cmd_s=starts[-1] * dt, target=tgt, start=start_pose, volts_t_s=t_arr,
                                volts=v_arr)
         true_metrics = move_metrics(t_arr, yt_arr, t_cmd_s=starts[-1] * dt, target=tgt, start=start_pose)

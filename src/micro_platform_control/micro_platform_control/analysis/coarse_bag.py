@@ -94,7 +94,7 @@ def decode_coarse_command(payload: bytes) -> tuple[int, tuple[float, ...], tuple
 
 @dataclass
 class CoarseRecord:
-    """Coarse topics of one bag: state (n, 3) at ``state_t_s``, set-points (m, 3) at ``cmd_t_s`` (s from t0)."""
+    """Coarse topics of one bag: state (n, 3) at ``state_t_s``, set-points (m, 3) at ``cmd_t_s`` (s from ``t0_ns``)."""
 
     state_t_s: NDArray[np.float64]
     position_m: NDArray[np.float64]
@@ -103,6 +103,7 @@ class CoarseRecord:
     cmd_position_m: NDArray[np.float64]
     cmd_velocity_m_s: NDArray[np.float64]
     warnings: list[str]
+    t0_ns: int = 0
 
 
 def _decode_state(raw: RawTopic, warnings: list[str]) -> tuple[NDArray[np.int64], NDArray[np.float64],
@@ -164,7 +165,7 @@ def load_coarse(path: str | Path, *, namespace: str = '/platform') -> CoarseReco
     t0 = int(min(s_ns.min(), c_ns.min() if c_ns.size else s_ns.min()))
     return CoarseRecord(state_t_s=(s_ns[order] - t0) * 1e-9, position_m=pos[order], velocity_m_s=vel[order],
                         cmd_t_s=(c_ns[corder] - t0) * 1e-9, cmd_position_m=cpos[corder],
-                        cmd_velocity_m_s=cvel[corder], warnings=warnings)
+                        cmd_velocity_m_s=cvel[corder], warnings=warnings, t0_ns=t0)
 
 
 def identify_coarse_from_bag(path: str | Path, *, namespace: str = '/platform') -> list[IdentifiedAxis]:

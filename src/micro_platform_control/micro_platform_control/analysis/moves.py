@@ -22,13 +22,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from micro_platform_control.errors import InvalidInputError
 
-__all__ = ['MoveMetrics', 'move_metrics', 'DEFAULT_MOVE_BAND', 'FINAL_WINDOW_S', 'parse_move_band',
+if TYPE_CHECKING:
+    from micro_platform_control.analysis.run import RunData
+
+__all__ = ['MoveMetrics', 'move_metrics', 'measure_moves', 'DEFAULT_MOVE_BAND', 'FINAL_WINDOW_S', 'parse_move_band',
            'stroke_fraction']
 
 #: Absolute settling band of a move: x (m), y (m), alpha (rad).
@@ -143,3 +147,39 @@ def move_metrics(t_s: ArrayLike, pose: ArrayLike, *, t_cmd_s: float, target: Arr
                        distance=tuple(float(v) for v in tgt - st),  # type: ignore[arg-type]
                        final_error=tuple(float(v) for v in final_error),  # type: ignore[arg-type]
                        settle_time_s=settle, fine_stroke_peak=peak)
+
+
+def measure_moves(run: RunData, *, band: ArrayLike = DEFAULT_MOVE_BAND) -> tuple[list[MoveMetrics], list[str]]:
+    """Every move of a run (``move_cmd``) measured with :func:`move_metrics`; (metrics, warnings).
+
+    The window of move j holds the pose samples with ``t_cmd_j <= t < t_cmd_{j+1}`` (to the end of the bag
+    for the last move); the start pose is the last pose sample at or before the command (the first one in
+    the window if none precedes it).
+    """
+    out: list[MoveMetrics] = []
+    warnings: list[str] = []
+    n = run.move_t_s.size
+    if n == 0 or run.pose_t_s.size == 0:
+        return out, warnings
+    end_of_bag = float(max(run.pose_t_s[-1], run.move_t_s[-1]))
+    for j in range(n):
+        t_cmd = float(run.move_t_s[j])
+        t_end = float(run.move_t_s[j + 1]) - 1e-12 if j + 1 < n else end_of_bag
+        before = np.flatnonzero(run.pose_t_s <= t_cmd)
+        inside = np.flatnonzero((run.pose_t_s >= t_cmd) & (run.pose_t_s <= t_end))
+        if inside.size == 0:
+            warnings.append(f'{run.bag}: move at t={t_cmd:.6f} s not measured: no pose sample in its window')
+            continue
+        start = run.pose[before[-1]] if before.size else run.pose[inside[0]]
+        volts_t = run.volts_t_s if run.volts_t_s.size else None
+        volts = run.volts if run.volts_t_s.size else None
+        try:
+            out.append(move_metrics(run.pose_t_s, run.pose, t_cmd_s=t_cmd, target=run.move[j], start=start,
+                                    t_end_s=t_end, band=band, volts_t_s=volts_t, volts=volts))
+        except InvalidInputError as exc:
+            warnings.append(f'{run.bag}: move at t={t_cmd:.6f} s not measured: {exc}')
+            continue
+        if out[-1].settle_time_s is None:
+            warnings.append(f'{run.bag}: move at t={t_cmd:.6f} s does not settle into the band before its window '
+                            'ends')
+    return out, warnings

@@ -12,11 +12,12 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from micro_platform_control.analysis.moves import DEFAULT_MOVE_BAND, MoveMetrics, measure_moves
 from micro_platform_control.analysis.run import RunData
 from micro_platform_control.analysis.steps import StepResult, measure_steps, run_index
 from micro_platform_control.experiments import AXES
 
-__all__ = ['BagAnalysis', 'analyse_run', 'analysis_json', 'format_text', 'index_keys']
+__all__ = ['BagAnalysis', 'analyse_run', 'analysis_json', 'format_text', 'format_moves', 'index_keys']
 
 
 @dataclass
@@ -28,14 +29,17 @@ class BagAnalysis:
     index: float | None
     index_note: str | None
     warnings: list[str] = field(default_factory=list)
+    moves: list[MoveMetrics] = field(default_factory=list)
 
 
-def analyse_run(run: RunData, *, band: float = 0.02) -> BagAnalysis:
-    """Measure every step of a run and its Index (first step per axis)."""
+def analyse_run(run: RunData, *, band: float = 0.02,
+                move_band: tuple[float, float, float] = DEFAULT_MOVE_BAND) -> BagAnalysis:
+    """Measure every step of a run and its Index (first step per axis), and every dual-stage move."""
     results = measure_steps(run, band=band)
-    index, note = run_index(results)
-    warnings = list(run.warnings)
-    if not results:
+    moves, move_warnings = measure_moves(run, band=move_band)
+    index, note = run_index(results) if (results or not moves) else (None, None)
+    warnings = list(run.warnings) + move_warnings
+    if not results and not moves:
         warnings.append(f'{run.bag}: no step found in {run.namespace}/pose_cmd')
     for r in results:
         if r.metrics is None:
@@ -43,7 +47,7 @@ def analyse_run(run: RunData, *, band: float = 0.02) -> BagAnalysis:
                             f'{r.note}')
     if note:
         warnings.append(f'{run.bag}: {note}')
-    return BagAnalysis(run, results, index, note, warnings)
+    return BagAnalysis(run, results, index, note, warnings, moves)
 
 
 def index_keys(analyses: list[BagAnalysis]) -> list[str]:
@@ -82,15 +86,36 @@ def analysis_json(analyses: list[BagAnalysis]) -> dict[str, Any]:
     for key, a in zip(index_keys(analyses), analyses):
         if a.index is not None:
             index[key] = a.index
-    return {'steps': steps, 'index': index}
+    moves = [{'bag': a.run.bag, 't_cmd_s': m.t_cmd_s, 'target': list(m.target), 'distance': list(m.distance),
+              'final_error': list(m.final_error), 'settle_time_s': m.settle_time_s,
+              'fine_stroke_peak': m.fine_stroke_peak} for a in analyses for m in a.moves]
+    return {'steps': steps, 'index': index, 'moves': moves}
 
 
 def _fmt(v: float | None, spec: str) -> str:
     return '-' if v is None else format(v, spec)
 
 
-def format_text(analyses: list[BagAnalysis], *, band: float) -> str:
-    """Every step, then a Table II-style comparison (overshoot %, settling s, Index) per bag."""
+def format_moves(analyses: list[BagAnalysis], *, move_band: tuple[float, float, float]) -> list[str]:
+    """The moves table (mm, deg, nm, urad: the units of the band), or nothing when no bag has moves."""
+    rows = [(a.run.bag, m) for a in analyses for m in a.moves]
+    if not rows:
+        return []
+    lines = ['', f'moves (band {move_band[0] * 1e9:g} nm, {move_band[1] * 1e9:g} nm, {move_band[2] * 1e6:g} urad; '
+             'times from the command):',
+             f'{"bag":<20} {"t_cmd s":>9} {"dx mm":>8} {"dy mm":>8} {"da deg":>8} {"ex nm":>8} {"ey nm":>8} '
+             f'{"ea urad":>8} {"settle s":>9} {"stroke":>7}']
+    for bag, m in rows:
+        d, e = m.distance, m.final_error
+        lines.append(f'{bag[:20]:<20} {m.t_cmd_s:>9.4f} {d[0] * 1e3:>8.4f} {d[1] * 1e3:>8.4f} {math.degrees(d[2]):>8.3f} '
+                     f'{e[0] * 1e9:>8.2f} {e[1] * 1e9:>8.2f} {e[2] * 1e6:>8.3f} {_fmt(m.settle_time_s, ">9.4f")} '
+                     f'{_fmt(m.fine_stroke_peak, ">7.3f")}')
+    return lines
+
+
+def format_text(analyses: list[BagAnalysis], *, band: float,
+                move_band: tuple[float, float, float] = DEFAULT_MOVE_BAND) -> str:
+    """Every step, then a Table II-style comparison (overshoot %, settling s, Index) per bag, then the moves."""
     lines = [f'steps (settling band {band:g} x |step|; times from the command):',
              f'{"bag":<20} {"ctrl":<6} {"axis":<5} {"t_cmd s":>10} {"step":>11} {"OS %":>8} {"Ts s":>8} '
              f'{"Tr s":>8} {"ss error":>11}']
@@ -117,4 +142,5 @@ def format_text(analyses: list[BagAnalysis], *, band: float) -> str:
         st_cells = [_fmt(first[i].metrics.settling_time_s if i in first else None, '8.4f') for i in range(3)]
         lines.append(f'{key[:20]:<20} ' + ' '.join(f'{c:>8}' for c in os_cells) + '  '
                      + ' '.join(f'{c:>8}' for c in st_cells) + f' {_fmt(a.index, "7.3f"):>7}')
+    lines.extend(format_moves(analyses, move_band=move_band))
     return '\n'.join(lines)

@@ -1,7 +1,9 @@
 """One recorded run as plain arrays: pose, pose commands and voltages from a bag, in SI and seconds.
 
 Topics (SPEC section 3/6, full names under a namespace, default ``/platform``): ``pose_cmd`` and ``pose``
-(geometry_msgs/msg/PoseStamped), ``fine/voltage_cmd`` (std_msgs/msg/Float64MultiArray, [V1, V2, V3]).
+(geometry_msgs/msg/PoseStamped), ``fine/voltage_cmd`` (std_msgs/msg/Float64MultiArray, [V1, V2, V3]), and
+for dual-stage runs ``move_cmd`` (geometry_msgs/msg/PoseStamped: each accepted move_to goal's target, published
+by the coordinator; :mod:`analysis.moves`).
 
 Timing:
 
@@ -71,6 +73,10 @@ class RunData:
         Voltage command log times (s); empty when the topic is absent.
     volts : ndarray, shape (k, 3)
         V1..V3 (V).
+    move_t_s : ndarray, shape (j,)
+        Command times of the dual-stage moves on ``move_cmd`` (s), same rule as ``cmd_t_s``; empty without.
+    move : ndarray, shape (j, 3)
+        Move targets (x, y, alpha).
     truncated : bool
         The bag was cut short (everything before the cut was read).
     warnings : list of str
@@ -89,6 +95,8 @@ class RunData:
     volts: NDArray[np.float64]
     truncated: bool = False
     warnings: list[str] = field(default_factory=list)
+    move_t_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    move: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
 
     @property
     def sample_period_s(self) -> float:
@@ -126,9 +134,9 @@ def detect_namespace(channel_types: dict[str, str], *, namespace: str | None = N
     """
     if namespace is not None:
         return '/' + namespace.strip('/') if namespace.strip('/') else ''
-    if '/platform/pose_cmd' in channel_types:
+    if '/platform/pose_cmd' in channel_types or '/platform/move_cmd' in channel_types:
         return '/platform'
-    found = sorted(t[:-len('/pose_cmd')] for t in channel_types if t.endswith('/pose_cmd'))
+    found = sorted({t.rsplit('/', 1)[0] for t in channel_types if t.endswith(('/pose_cmd', '/move_cmd'))})
     if len(found) == 1:
         return found[0]
     if not found:
@@ -157,7 +165,7 @@ def _pose_arrays(arr: PoseStampedArrays, what: str, warnings: list[str]) -> tupl
 
 def _is_run_topic(topic: str) -> bool:
     """The topics analysis decodes (in any namespace); the rest (scales, diagnostics) is not copied."""
-    return topic.endswith(('/pose_cmd', '/pose', '/fine/voltage_cmd'))
+    return topic.endswith(('/pose_cmd', '/pose', '/fine/voltage_cmd', '/move_cmd'))
 
 
 def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool = False,
@@ -185,7 +193,7 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
     warnings = list(raw.warnings)
     if not raw.channel_types:
         raise BagError(f'{raw.path}: the bag holds no topics (empty bag)')
-    pose_topic_needed = ns_given is None and not any(t.endswith('/pose_cmd') for t in raw.channel_types)
+    pose_topic_needed = ns_given is None and not any(t.endswith(('/pose_cmd', '/move_cmd')) for t in raw.channel_types)
     if need_volts and pose_topic_needed:
         # replay/sysid bags need not have pose_cmd: find the namespace from */pose instead
         found = sorted(t[:-len('/pose')] for t in raw.channel_types if t.endswith('/pose'))
@@ -197,8 +205,11 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
             ns = detect_namespace(raw.channel_types)
     else:
         ns = detect_namespace(raw.channel_types, namespace=ns_given)
-    topics = {'pose_cmd': f'{ns}/pose_cmd', 'pose': f'{ns}/pose', 'volts': f'{ns}/fine/voltage_cmd'}
-    required = ['pose'] + (['volts'] if need_volts else ['pose_cmd'])
+    topics = {'pose_cmd': f'{ns}/pose_cmd', 'pose': f'{ns}/pose', 'volts': f'{ns}/fine/voltage_cmd',
+              'move_cmd': f'{ns}/move_cmd'}
+    # a dual-stage move run may have moves (move_cmd) and no pose_cmd step
+    commands = [] if topics['move_cmd'] in raw.topics else ['pose_cmd']
+    required = ['pose'] + (['volts'] if need_volts else commands)
     missing = [topics[k] for k in required if topics[k] not in raw.topics]
     if missing:
         listing = ', '.join(sorted(raw.channel_types)) or '(none)'
@@ -223,6 +234,15 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
         order = np.argsort(cmd_ns, kind='stable')
         cmd_ns, cmd = cmd_ns[order], cmd[order]
 
+    move_ns = np.zeros(0, np.int64)
+    move = np.zeros((0, 3))
+    if topics['move_cmd'] in raw.topics:
+        move_arr = decode_pose_stamped(raw.topics[topics['move_cmd']])
+        mstamp, move, mlog = _pose_arrays(move_arr, topics['move_cmd'], warnings)
+        move_ns = np.maximum(mstamp, mlog)
+        order = np.argsort(move_ns, kind='stable')
+        move_ns, move = move_ns[order], move[order]
+
     volts_ns = np.zeros(0, np.int64)
     volts = np.zeros((0, 3))
     if topics['volts'] in raw.topics:
@@ -242,7 +262,7 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
 
     order = np.argsort(pose_ns, kind='stable')
     pose_ns, pose = pose_ns[order], pose[order]
-    t0 = int(min(pose_ns[0], cmd_ns[0] if cmd_ns.size else pose_ns[0]))
+    t0 = int(min(pose_ns[0], cmd_ns[0] if cmd_ns.size else pose_ns[0], move_ns[0] if move_ns.size else pose_ns[0]))
     if volts_ns.size and need_volts:
         t0 = min(t0, int(volts_ns[0]))
 
@@ -251,5 +271,6 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
 
     return RunData(bag=raw.label, path=raw.path, controller=controller, namespace=ns, t0_ns=t0,
                    pose_t_s=rel(pose_ns), pose=pose, cmd_t_s=rel(cmd_ns), cmd=cmd,
-                   volts_t_s=rel(volts_ns), volts=volts, truncated=raw.truncated, warnings=warnings)
+                   volts_t_s=rel(volts_ns), volts=volts, truncated=raw.truncated, warnings=warnings,
+                   move_t_s=rel(move_ns), move=move)
 
