@@ -3,7 +3,9 @@
 * :func:`fine_plant_variation`: the DC gain ``G_p(0) = C_p kappa / k`` of eq. (8) at every pose of a grid over
   the workspace (:func:`dual_stage.fine_plant_at`): entries relative to the nominal pose, the condition number
   of the scaled gain ``diag(1, 1, R1) G_p(0)`` (alpha as an arc at the platform radius, so that the three
-  outputs share a unit), and ``||G_p(0) G_0(0)^-1 - I||_2``, the decoupling error of the nominal decoupler.
+  outputs share a unit), and ``||S G_p(0) G_0(0)^-1 S^-1 - I||_2`` with that scaling S, the decoupling error
+  of the nominal decoupler. Entry (x, V3) is zero at the nominal pose (eq. 9); its largest size is reported
+  relative to (x, V1).
 * :func:`index_at_poses`: the paper's steps (Table II set-up) at other poses, each law designed at the nominal
   pose and run on the plant at the pose, (a) with the nominal decoupler (the law gets pose errors) and (b)
   scheduled (the law gets ``N_p (r, y)``, ``N_p = J_f0 J_f(p)^-1``, the linearised kinematic map of
@@ -47,6 +49,7 @@ def fine_plant_variation(*, n_xy: int = 5, n_alpha: int = 11,
     rel_max = np.full((3, 3), -np.inf)
     conds, errors = [], []
     worst_pose, worst_err = None, -1.0
+    x_v3 = 0.0
     for x in np.linspace(*ws['x'], n_xy):
         for y in np.linspace(*ws['y'], n_xy):
             for a in np.linspace(*ws['alpha'], n_alpha):
@@ -56,7 +59,8 @@ def fine_plant_variation(*, n_xy: int = 5, n_alpha: int = 11,
                 rel_min = np.fmin(rel_min, rel)
                 rel_max = np.fmax(rel_max, rel)
                 conds.append(float(np.linalg.cond(scale @ gp)))
-                err = float(np.linalg.norm(gp @ g0_inv - np.eye(3), 2))
+                err = float(np.linalg.norm(scale @ gp @ g0_inv @ np.linalg.inv(scale) - np.eye(3), 2))
+                x_v3 = max(x_v3, abs(gp[0, 2]) / abs(g0[0, 0]))
                 errors.append(err)
                 if err > worst_err:
                     worst_err, worst_pose = err, (float(x), float(y), float(a))
@@ -64,7 +68,9 @@ def fine_plant_variation(*, n_xy: int = 5, n_alpha: int = 11,
         'grid': [n_xy, n_xy, n_alpha],
         'nominal_condition': float(np.linalg.cond(scale @ g0)),
         'condition_min_max': [float(min(conds)), float(max(conds))],
-        'entry_ratio_min': rel_min.tolist(), 'entry_ratio_max': rel_max.tolist(),
+        'entry_ratio_min': [[None if not math.isfinite(v) else float(v) for v in row] for row in rel_min],
+        'entry_ratio_max': [[None if not math.isfinite(v) else float(v) for v in row] for row in rel_max],
+        'x_per_v3_over_x_per_v1_max': float(x_v3),
         'decoupling_error_max': float(max(errors)), 'decoupling_error_median': float(np.median(errors)),
         'worst_pose': worst_pose,
     }
@@ -152,3 +158,32 @@ def index_at_poses(poses: Sequence[Sequence[float]] = STUDY_POSES, *, names: Seq
                          'saturated_unscheduled': int(plain.result.saturation_count),
                          'saturated_scheduled': int(res.saturation_count)})
     return rows
+
+
+def main() -> int:
+    """Print the tables of docs/dual_stage.md: ``python -m micro_platform_control.dual_stage_study [--moves]``."""
+    import json
+    import sys
+
+    from micro_platform_control.dual_stage_sim import random_moves, run_moves
+
+    print('fine plant over the workspace (5 x 5 x 11 grid):')
+    print(json.dumps(fine_plant_variation(), indent=1))
+    print('\nIndex at three poses (10 kHz, paper steps, laws designed at the nominal pose):')
+    print('| pose (mm, mm, deg) | law | nominal pose | unscheduled | scheduled | saturated samples (unsch./sch.) |')
+    print('|---|---|---|---|---|---|')
+    for row in index_at_poses():
+        x, y, a = row['pose']  # type: ignore[misc]
+        cells = [f'{v:.4f}' if isinstance(v, float) else '-' for v in
+                 (row['index_nominal_pose'], row['index_unscheduled'], row['index_scheduled'])]
+        print(f'| ({x * 1e3:g}, {y * 1e3:g}, {math.degrees(a):g}) | {row["controller"]} | ' + ' | '.join(cells)
+              + f' | {row["saturated_unscheduled"]} / {row["saturated_scheduled"]} |')
+    if '--moves' in sys.argv[1:]:
+        run = run_moves(random_moves(50, seed=0))
+        print('\n50 random moves (min, median, max):')
+        print(json.dumps(run.summary(), indent=1))
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

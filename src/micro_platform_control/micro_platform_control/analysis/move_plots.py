@@ -2,7 +2,7 @@
 
 Left column: the total pose (measured) and the coarse-realised pose ``FK(0, Y_c)`` (the pose with the fine
 stage at mid-stroke), in mm and degrees. Right column: the fine stage's share, total - coarse, in um and urad,
-and the error to the target in nm and urad. All panels share the time axis; move commands are dashed lines.
+and the error to the target in nm and urad (symmetric log scale, linear inside the band, dotted). All panels share the time axis; move commands are dashed lines.
 """
 
 from __future__ import annotations
@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+from micro_platform_control.analysis.moves import DEFAULT_MOVE_BAND
 
 __all__ = ['plot_moves', 'coarse_pose_series']
 
@@ -25,13 +27,15 @@ def coarse_pose_series(coarse_m: ArrayLike) -> np.ndarray:
 
 
 def plot_moves(path: str | Path, *, t_s: ArrayLike, pose: ArrayLike, coarse_t_s: ArrayLike, coarse_pose: ArrayLike,
-               move_t_s: ArrayLike, targets: ArrayLike, title: str = '') -> Path:
-    """Write the figure (module docstring) to ``path``; returns it."""
+               move_t_s: ArrayLike, targets: ArrayLike, title: str = '',
+               band: ArrayLike = DEFAULT_MOVE_BAND) -> Path:
+    """Write the figure (module docstring) to ``path``; returns it. The error axis is linear inside ``band``."""
     import matplotlib
 
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
+    band = np.asarray(band, dtype=float).reshape(3)
     t = np.asarray(t_s, dtype=float)
     y = np.asarray(pose, dtype=float).reshape(-1, 3)
     tc = np.asarray(coarse_t_s, dtype=float)
@@ -54,7 +58,10 @@ def plot_moves(path: str | Path, *, t_s: ArrayLike, pose: ArrayLike, coarse_t_s:
         axf.plot(t, (y[:, i] - coarse_at_pose[:, i]) * small[i][0], lw=1.0, label=f'fine: total - coarse ({small[i][1]})')
         axe = axf.twinx()
         axe.plot(t, (target_at[:, i] - y[:, i]) * err_scale[i][0], lw=0.7, color='tab:red', alpha=0.7)
-        axe.set_ylabel(f'error ({err_scale[i][1]})', color='tab:red')
+        axe.set_yscale('symlog', linthresh=band[i] * err_scale[i][0])  # linear inside the band, log outside
+        axe.axhline(band[i] * err_scale[i][0], color='tab:red', lw=0.5, ls=':')
+        axe.axhline(-band[i] * err_scale[i][0], color='tab:red', lw=0.5, ls=':')
+        axe.set_ylabel(f'error to target ({err_scale[i][1]})', color='tab:red')
         axf.set_ylabel(f'fine {name} ({small[i][1]})')
         for ti in tm:
             ax.axvline(ti, color='grey', lw=0.6, ls=':')

@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         from micro_platform_control.analysis.plots import plot_step_responses
         for path in plot_step_responses(analyses, out_dir=args.plots, band=args.band):
             print(f'micro-platform analyze: wrote {path}', file=sys.stderr)
-        for path in _plot_moves(analyses, args.plots):
+        for path in _plot_moves(analyses, args.plots, move_band):
             print(f'micro-platform analyze: wrote {path}', file=sys.stderr)
     if args.json:
         print(json.dumps(analysis_json(analyses), indent=2))
@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _plot_moves(analyses: list, out_dir: str) -> list:
+def _plot_moves(analyses: list, out_dir: str, band: tuple[float, float, float]) -> list:
     """``<bag>_moves.png`` for each bag with moves (coarse motion from coarse/state when the bag has it)."""
     from pathlib import Path
 
@@ -109,5 +109,5 @@ def _plot_moves(analyses: list, out_dir: str) -> list:
             coarse_t, coarse_pose = np.zeros(0), np.zeros((0, 3))
         written.append(plot_moves(Path(out_dir) / f'{run.bag}_moves.png', t_s=run.pose_t_s, pose=run.pose,
                                   coarse_t_s=coarse_t, coarse_pose=coarse_pose, move_t_s=run.move_t_s,
-                                  targets=run.move, title=f'{run.bag}: dual-stage moves'))
+                                  targets=run.move, title=f'{run.bag}: dual-stage moves', band=band))
     return written
