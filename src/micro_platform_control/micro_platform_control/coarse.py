@@ -43,7 +43,7 @@ __all__ = [
     'DEFAULT_COARSE_YAML',
 ]
 
-#: The parameter file shipped with the package (also installed as share/micro_platform_control/config/).
+#: The parameter file shipped with the package (package data, so the ROS-free core finds it without ROS).
 DEFAULT_COARSE_YAML = Path(__file__).resolve().parent / 'data' / 'coarse_stage.yaml'
 
 

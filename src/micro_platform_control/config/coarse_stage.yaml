@@ -1,1 +1,0 @@
-../micro_platform_control/data/coarse_stage.yaml
