@@ -131,20 +131,36 @@ def test_goals_outside_the_workspace_are_rejected_with_the_reason() -> None:
         coord.begin((0.0, 0.0, 0.0), GEO.nominal_coarse(), tolerance=(1e-9, -1.0, 0.0))
 
 
-def test_preemption_continues_from_the_running_set_points() -> None:
-    coord = MoveCoordinator(1e-3)
+def test_preemption_stops_smoothly_then_plans_from_rest() -> None:
+    """A new goal mid-move: the set-points decelerate along the old path (velocity continuous, extra
+    deceleration at most lambda_rate * v_max), come to rest, and the new plan starts there at zero velocity."""
+    dt = 1e-3
+    coord = MoveCoordinator(dt)
     enc = GEO.nominal_coarse()
     coord.begin((0.0, 0.0, 40 * DEG), enc)
     pose, volts = np.zeros(3), np.full(3, 5.0)
     for _ in range(300):
         out = coord.step(enc, pose, volts)
-    before = out.coarse_position_m.copy()
-    plan = coord.begin((1e-3, 1e-3, -10 * DEG), enc)
-    np.testing.assert_allclose(plan.start_m, coord.plan.start_m)
-    nxt = coord.step(enc, pose, volts)
-    # the new plan starts where the old set-points were (a new rest-to-rest plan: the velocity is dropped)
-    assert np.max(np.abs(plan.start_m - before)) <= LIMITS.velocity_max_m_s * 1e-3
-    assert nxt.stage == 'coarse'
+        enc, pose = out.coarse_position_m, out.planned_pose  # ideal tracking: encoders and pose follow the plan
+    assert np.max(np.abs(out.coarse_velocity_m_s)) > 0.01  # cruising
+    coord.begin((1e-3, 1e-3, -10 * DEG), enc)
+    positions, velocities, stages = [out.coarse_position_m], [out.coarse_velocity_m_s], []
+    for _ in range(400):
+        o = coord.step(enc, pose, volts)
+        enc, pose = o.coarse_position_m, o.planned_pose
+        positions.append(o.coarse_position_m)
+        velocities.append(o.coarse_velocity_m_s)
+        stages.append(o.stage)
+    v = np.asarray(velocities)
+    accel = np.abs(np.diff(v, axis=0)) / dt
+    bound = LIMITS.acceleration_max_m_s2 + coord.settings.lambda_rate_per_s * LIMITS.velocity_max_m_s
+    assert np.max(accel) <= bound * (1 + 1e-6)
+    assert stages[0] == 'planning' and 'coarse' in stages
+    k = stages.index('coarse') + 1  # positions/velocities hold one sample before the preemption
+    assert np.all(np.abs(v[k]) < 1e-12)  # at rest when the new plan starts
+    np.testing.assert_allclose(coord.plan.start_m, positions[k], rtol=0, atol=1e-15)
+    # it had come to rest: the last step of the time-scale ramp (lambda = rate * dt) times the plan's speed
+    assert np.max(np.abs(v[k - 1])) <= coord.settings.lambda_rate_per_s * dt * LIMITS.velocity_max_m_s * (1 + 1e-9)
     coord.abort('cancelled', enc)
     held = coord.step(enc, pose, volts)
     assert held.stage == 'aborted' and np.array_equal(held.coarse_position_m, enc)

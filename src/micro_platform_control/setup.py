@@ -27,6 +27,7 @@ setup(
             'fine_controller = micro_platform_control.nodes.fine_controller:main',
             'kinematics = micro_platform_control.nodes.kinematics:main',
             'recorder = micro_platform_control.nodes.recorder:main',
+            'coordinator = micro_platform_control.nodes.coordinator:main',
         ],
     },
 )

@@ -321,9 +321,10 @@ class MoveCoordinator:
     """Plans a move, runs the coarse trajectory, hands the fine stage its reference, keeps it in its stroke.
 
     One instance per stage; one move at a time. Per sample: :meth:`step` with the coarse encoder positions,
-    the measured pose and the fine voltages applied last. :meth:`begin` starts a move (a running move is
-    replaced from where the coarse set-points are: preemption), :meth:`abort` stops it in a defined state
-    (coarse held where it is, fine stage back to mid-stroke).
+    the measured pose and the fine voltages applied last. :meth:`begin` starts a move; a running move is
+    preempted smoothly (its trajectory is stopped along its path by ramping the time scale to 0, then the new
+    move is planned from there, at rest). :meth:`abort` stops it in a defined state (coarse set-points frozen
+    at the encoders, fine stage back to mid-stroke).
 
     Parameters
     ----------
@@ -361,6 +362,7 @@ class MoveCoordinator:
         self._lambda = 1.0
         self._hold_m: NDArray[np.float64] | None = None
         self._stall_s = np.zeros(3)
+        self._pending: NDArray[np.float64] | None = None
         self._stall_enc = np.zeros(3)
         self._over_s = 0.0
         self._need = 0.0
@@ -417,18 +419,26 @@ class MoveCoordinator:
         if tol.shape != (3,) or not np.all(np.isfinite(tol)) or np.any(tol < 0):
             raise InvalidInputError(f'tolerance must be 3 finite values >= 0, got {tol.tolist()}')
         self.tolerance = np.where(tol > 0, tol, DEFAULT_TOLERANCE)
-        if self.plan is not None:
-            start, _ = self.plan.setpoint(self._tau)  # preemption: continue from the running set-points
-        elif self._hold_m is not None:
-            start = self._hold_m.copy()
+        end = kin.inverse_coarse(p, np.zeros(3), self.geo)
+        running = self.plan is not None and self.stage in ('planning', 'coarse', 'offload') and self._lambda > 0.0 \
+            and self._tau < self.plan.duration_s
+        if running:
+            # preemption of a running trajectory: stop along it first (time scale ramped to 0), then plan anew
+            self._pending = end
         else:
-            start = enc.copy()
-        self.plan = plan_coarse(start, kin.inverse_coarse(p, np.zeros(3), self.geo), self.limits)
+            if self.plan is not None:
+                start, _ = self.plan.setpoint(self._tau)  # at rest on the last plan's set-points
+            elif self._hold_m is not None:
+                start = self._hold_m.copy()
+            else:
+                start = enc.copy()
+            self.plan = plan_coarse(start, end, self.limits)
+            self._pending = None
+            self._tau = 0.0
+            self._lambda = 1.0
         self.target = p
         self.stage = 'planning'
         self.reason = ''
-        self._tau = 0.0
-        self._lambda = 1.0
         self._stall_s[:] = 0.0
         self._over_s = 0.0
         self._inside_since = None
@@ -442,6 +452,7 @@ class MoveCoordinator:
         """Stop the move: coarse set-points frozen at the encoders, the fine stage back to mid-stroke."""
         self._hold_m = np.asarray(coarse_encoder_m, dtype=float).reshape(3).copy()
         self.plan = None
+        self._pending = None
         self.stage = 'aborted'
         self.reason = reason
 
@@ -479,15 +490,24 @@ class MoveCoordinator:
             return CoordinatorOutput(hold.copy(), np.zeros(3), self.fine_coordinates(mid, enc),
                                      self.fine_coordinates(y, enc), mid, self.stage, used, 0.0)
         assert self.target is not None
-        if self.stage == 'planning':
+        stopping = self.stage == 'planning' and self._pending is not None
+        if self.stage == 'planning' and not stopping:
             self.stage = 'coarse'
-        moving = self.stage in ('coarse', 'offload')
+        moving = self.stage in ('coarse', 'offload') or stopping
         if moving:
-            goal = self._time_scale_target(max(used, self._need))
+            goal = 0.0 if stopping else self._time_scale_target(max(used, self._need))
             rate = self.settings.lambda_rate_per_s * dt
             self._lambda = min(goal, self._lambda + rate) if goal > self._lambda else max(goal, self._lambda - rate)
             self._tau = min(self.plan.duration_s, self._tau + self._lambda * dt)
         c_cmd, v_plan = self.plan.setpoint(self._tau)
+        if stopping and (self._lambda == 0.0 or self._tau >= self.plan.duration_s):
+            assert self._pending is not None
+            self.plan = plan_coarse(c_cmd, self._pending, self.limits)  # at rest: the preempting move
+            self._pending = None
+            self._tau, self._lambda = 0.0, 1.0
+            self.stage = 'coarse'
+            stopping = False
+            c_cmd, v_plan = self.plan.setpoint(0.0)
         v_cmd = v_plan * self._lambda if moving else np.zeros(3)
         # stall: a following error beyond stall_error_m while the encoder has not moved by a tenth of it for
         # stall_time_s (a slow axis that still moves is left to the governor)
@@ -502,7 +522,7 @@ class MoveCoordinator:
             self.abort(f'coarse axis {leg + 1} stalled: following error {(c_cmd[leg] - enc[leg]) * 1e3:.3f} mm '
                        f'for {self._stall_s[leg]:.3f} s', enc)
             return self.step(enc, y, volts)
-        if moving and self._tau >= self.plan.duration_s:
+        if moving and not stopping and self._tau >= self.plan.duration_s:
             if self.stage == 'coarse':
                 self.move_time_s = self.elapsed_s
             self.stage = 'settling'
@@ -517,7 +537,7 @@ class MoveCoordinator:
             if not inside:
                 self._inside_since = None
             elif self._inside_since is None:
-                self._inside_since = self.elapsed_s - dt
+                self._inside_since = self.elapsed_s
             if self._inside_since is not None and self.elapsed_s - self._inside_since >= self.settings.settle_hold_s:
                 self.settle_time_s = self._inside_since
                 self.stage = 'done'
@@ -526,7 +546,8 @@ class MoveCoordinator:
                            f'trajectory (error {((self.target - y) * [1e9, 1e9, 1e6]).round(1).tolist()} nm, nm, urad)',
                            enc)
                 return self.step(enc, y, volts)
-        planned = kin.forward_closed_form(np.zeros(3), c_cmd, self.geo) if self.stage == 'coarse' else self.target
+        on_path = self.stage == 'coarse' or stopping
+        planned = kin.forward_closed_form(np.zeros(3), c_cmd, self.geo) if on_path else self.target
         self._need = self._stroke_needed(planned, enc)
         return CoordinatorOutput(c_cmd, v_cmd, self.fine_coordinates(planned, enc), self.fine_coordinates(y, enc),
                                  planned, self.stage, used, self._lambda)

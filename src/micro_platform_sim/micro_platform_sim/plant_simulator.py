@@ -29,6 +29,15 @@ Two clock modes (parameter ``clock_mode``):
     ``start_resend_s`` (a sample lost to a half-made DDS match; the controller answers a repeated stamp
     without stepping), up to ``start_timeout_s``.
 
+Coarse axes (parameter ``coarse_axes``, off by default): the three coarse servo axes of
+:class:`micro_platform_control.coarse.CoarseStage` (parameters from the packaged coarse_stage.yaml, its
+``nonideal`` block with ``coarse_nonideal``) start at the nominal coarse positions; every sample also goes out
+on ``coarse/state`` (JointState ``coarse_1..3``, encoder position m and velocity m/s, the scales' stamp), the
+axes follow the newest ``coarse/position_cmd`` (CoarseCommand; non-finite ones rejected and counted), and the
+true pose is the mechanism's, ``FK(M X_f, Y_c)`` (:mod:`micro_platform_control.dual_stage`), plus the
+configured noise. ``coarse_stall_leg`` (1..3) stalls that axis ``coarse_stall_after_s`` after the start
+(fault injection).
+
 The run ends after ``duration_s`` of simulated time (0: never); the node then exits.
 Bad input: a command with a non-finite value is rejected (counted, the last command stays).
 """
@@ -46,7 +55,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
-from micro_platform_interfaces.msg import VoltageCommand
+from micro_platform_interfaces.msg import CoarseCommand, VoltageCommand
 
 from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.kinematics import scales_from_pose
@@ -110,6 +119,13 @@ class PlantSimulatorNode(Node):
                                                        floating_point_range=_range(0.1, 3600.0), **ro))
         d('wait_subscribers', ['scales:1'], ParameterDescriptor(description='lockstep: "topic:count" subscribers to wait for', **ro))
         d('wait_publishers', ['fine/voltage_cmd:1'], ParameterDescriptor(description='lockstep: "topic:count" publishers to wait for', **ro))
+        d('coarse_axes', False, ParameterDescriptor(description='simulate the coarse axes (coarse/state, '
+                                                                 'coarse/position_cmd)', **ro))
+        d('coarse_nonideal', False, ParameterDescriptor(description='coarse backlash and friction on', **ro))
+        d('coarse_stall_leg', 0, ParameterDescriptor(description='fault injection: coarse axis 1..3 that stalls (0 = none)',
+                                                     integer_range=[IntegerRange(from_value=0, to_value=3, step=1)], **ro))
+        d('coarse_stall_after_s', 0.0, ParameterDescriptor(description='simulated time of the stall (s)',
+                                                           floating_point_range=_range(0.0, 1e6), **ro))
         d('start_resend_s', 0.5, ParameterDescriptor(
             description='lockstep: re-send sample 0 after this long without its answer (s)',
             floating_point_range=_range(0.01, 60.0), **ro))
@@ -162,6 +178,10 @@ class PlantSimulatorNode(Node):
         self._run_end: float | None = None
 
         self._scales_pub = self.create_publisher(JointState, 'scales', CONTROL_PUB_QOS)
+        self.coarse = None
+        if gp('coarse_axes'):
+            self._setup_coarse(bool(gp('coarse_nonideal')), int(gp('coarse_stall_leg')),
+                               float(gp('coarse_stall_after_s')))
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS) if self.mode == 'lockstep' else None
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         self._cmd_sub = self.create_subscription(VoltageCommand, 'fine/voltage_cmd', self._on_command, CONTROL_QOS)
@@ -177,8 +197,60 @@ class PlantSimulatorNode(Node):
 
     # -- shared -------------------------------------------------------------------------------------------
     def _publish_sample(self, t_ns: int) -> None:
-        readings = scales_from_pose(self.sim.output())
+        pose = self.sim.output()
+        if self.coarse is not None:
+            pose = self._dual_stage_pose(pose)
+        readings = scales_from_pose(pose)
         self._scales_pub.publish(scales_msg(readings, t_ns))
+        if self.coarse is not None:
+            state = JointState()
+            state.header.stamp = ns_to_stamp(t_ns)
+            state.name = ['coarse_1', 'coarse_2', 'coarse_3']
+            state.position = [float(v) for v in self.coarse.encoder_m()]
+            state.velocity = [float(v) for v in self.coarse.velocity_m_s()]
+            self._coarse_pub.publish(state)
+
+    # -- coarse axes ----------------------------------------------------------------------------------------
+    def _setup_coarse(self, nonideal: bool, stall_leg: int, stall_after_s: float) -> None:
+        from micro_platform_control.coarse import CoarseStage, load_coarse_parameters
+        from micro_platform_control.dual_stage import actuator_mixing
+        from micro_platform_control.kinematics import Geometry
+
+        axis, _ = load_coarse_parameters(nonideal=nonideal)
+        self._geo = Geometry()
+        nominal = self._geo.nominal_coarse()
+        self.coarse = CoarseStage(self.dt_s, axis, initial_m=nominal)
+        self._mixing = actuator_mixing(self._geo, self.sim.params)
+        self._coarse_cmd = (nominal.copy(), np.zeros(3))
+        self._stall = (stall_leg - 1, int(round(stall_after_s / self.dt_s))) if stall_leg else None
+        self.coarse_invalid = 0
+        self._coarse_pub = self.create_publisher(JointState, 'coarse/state', CONTROL_PUB_QOS)
+        self.create_subscription(CoarseCommand, 'coarse/position_cmd', self._on_coarse_command, CONTROL_QOS)
+
+    def _dual_stage_pose(self, measured: np.ndarray) -> np.ndarray:
+        """FK(M X_f, Y_c) plus the realisation of the configured noise/quantisation of this sample."""
+        from micro_platform_control.kinematics import forward_closed_form
+
+        true_pose = forward_closed_form(self._mixing @ self.sim.state[0::2], self.coarse.leg_m(), self._geo)
+        return true_pose + (measured - self.sim.true_output())
+
+    def _on_coarse_command(self, msg: CoarseCommand) -> None:
+        pos = np.asarray(msg.position, dtype=float)
+        vel = np.asarray(msg.velocity, dtype=float)
+        if pos.shape != (3,) or vel.shape != (3,) or not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+            self.coarse_invalid += 1
+            self.get_logger().warning('coarse/position_cmd with non-finite values rejected; holding the last one',
+                                      throttle_duration_sec=1.0)
+            return
+        self._coarse_cmd = (pos, vel)
+
+    def _advance_plant(self) -> None:
+        """One sample of the fine plant (and the coarse axes, when simulated)."""
+        self.sim.advance(self.command)
+        if self.coarse is not None:
+            if self._stall is not None and self.k + 1 >= self._stall[1]:
+                self.coarse.stall(self._stall[0])
+            self.coarse.advance(*self._coarse_cmd)
 
     def _on_command(self, msg: VoltageCommand) -> None:
         now = time.monotonic()
@@ -236,7 +308,7 @@ class PlantSimulatorNode(Node):
             self.timeouts += 1
             self.get_logger().warning(f'no command for {self.command_timeout_s:g} s: holding '
                                       f'{np.round(self.command, 4).tolist()} V')
-        self.sim.advance(self.command)
+        self._advance_plant()
         self.k += 1
         if self.n_samples is not None and self.k >= self.n_samples:
             self._finish()
@@ -298,7 +370,7 @@ class PlantSimulatorNode(Node):
             self._advance_lockstep()
 
     def _advance_lockstep(self) -> None:
-        self.sim.advance(self.command)
+        self._advance_plant()
         self.k += 1
         if self.n_samples is not None and self.k >= self.n_samples:
             self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(self.k * self.dt_ns)))

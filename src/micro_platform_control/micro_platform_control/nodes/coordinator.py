@@ -1,0 +1,223 @@
+"""coordinator node: serves the ``move_to`` action (micro_platform_interfaces/action/MoveTo) for the dual stage.
+
+Wiring only; the decisions are :class:`micro_platform_control.dual_stage.MoveCoordinator` (docs/dual_stage.md):
+
+* each ``coarse/state`` sample (JointState ``coarse_1..3``, m, m/s) is one coordinator step with the newest
+  ``pose`` and ``fine/voltage_cmd``; it answers with ``coarse/position_cmd`` (CoarseCommand stamped with that
+  sample's stamp) and, while a move runs, ``move/reference`` (PoseStamped: the pose the fine stage is asked to
+  hold now, for the fine controller);
+* a goal is checked first: outside the workspace, not finite, beyond a coarse travel -> **rejected**, the
+  reason logged (``/rosout``) and in ``/diagnostics`` (``last_rejection``); an accepted goal is published on
+  ``move_cmd`` (PoseStamped target, for bags and ``analyze``);
+* a new goal while one runs **preempts** it: the old one ends aborted ("preempted by a new goal") and the new
+  plan starts from the running set-points; **cancel** freezes the coarse set-points at the encoders and sends
+  the fine stage back to mid-stroke (goal canceled); a **stalled** coarse axis aborts the goal with the reason
+  and leaves the same safe state;
+* feedback every 50 ms: error (target - pose), fine stroke used, stage (planning, coarse, settling).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.action.server import ServerGoalHandle
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.task import Future
+from sensor_msgs.msg import JointState
+
+from micro_platform_interfaces.action import MoveTo
+from micro_platform_interfaces.msg import CoarseCommand, VoltageCommand
+
+from micro_platform_control.coarse import load_coarse_parameters
+from micro_platform_control.dual_stage import CoordinatorSettings, MoveCoordinator
+from micro_platform_control.errors import InvalidInputError
+from micro_platform_control.nodes import diagnostics as diag
+from micro_platform_control.nodes.conversions import (
+    COMMAND_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, NAMESPACE, pose_from_msg, pose_stamped, stamp_to_ns,
+    volts_from_msg)
+from micro_platform_control.nodes.runner import run_node
+
+__all__ = ['CoordinatorNode', 'main', 'COARSE_NAMES']
+
+#: JointState names of the coarse axes.
+COARSE_NAMES: tuple[str, str, str] = ('coarse_1', 'coarse_2', 'coarse_3')
+_FEEDBACK_PERIOD_S = 0.05
+_STAGE_NAMES = {'planning': 'planning', 'coarse': 'coarse', 'settling': 'settling', 'offload': 'settling',
+                'done': 'settling', 'aborted': 'settling', 'idle': 'planning'}
+
+
+class CoordinatorNode(Node):
+    """The coordinator node (module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault('namespace', NAMESPACE)
+        super().__init__('coordinator', **kwargs)
+        self.declare_parameter('rate_hz', 1000.0)
+        self.declare_parameter('coarse_parameters', '')
+        self.declare_parameter('settle_timeout_s', 2.0)
+        rate = float(self.get_parameter('rate_hz').value)
+        if not (math.isfinite(rate) and 1.0 <= rate <= 20000.0):
+            raise InvalidInputError(f'rate_hz must be in [1, 20000] Hz, got {rate!r}')
+        path = str(self.get_parameter('coarse_parameters').value) or None
+        axis, limits = load_coarse_parameters(path)
+        settings = CoordinatorSettings(settle_timeout_s=float(self.get_parameter('settle_timeout_s').value))
+        self.coordinator = MoveCoordinator(1.0 / rate, coarse=axis, limits=limits, settings=settings)
+        self._pose: np.ndarray | None = None
+        self._volts = np.full(3, settings.voltage_bias)
+        self._enc: np.ndarray | None = None
+        self._goal: ServerGoalHandle | None = None
+        self._finished: Future | None = None
+        self._last_feedback = 0.0
+        self.samples = 0
+        self.rejected = 0
+        self.last_rejection = ''
+        self.last_outcome = ''
+        self._cmd_pub = self.create_publisher(CoarseCommand, 'coarse/position_cmd', CONTROL_PUB_QOS)
+        self._ref_pub = self.create_publisher(PoseStamped, 'move/reference', COMMAND_QOS)
+        self._move_pub = self.create_publisher(PoseStamped, 'move_cmd', COMMAND_QOS)
+        self._diag_pub = self.create_publisher(diag.DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        self.create_subscription(PoseStamped, 'pose', self._on_pose, CONTROL_QOS)
+        self.create_subscription(VoltageCommand, 'fine/voltage_cmd', self._on_volts, CONTROL_QOS)
+        self.create_subscription(JointState, 'coarse/state', self._on_coarse, CONTROL_QOS)
+        self._server = ActionServer(self, MoveTo, 'move_to', execute_callback=self._execute,
+                                    goal_callback=self._on_goal, handle_accepted_callback=self._on_accepted,
+                                    cancel_callback=lambda _goal: CancelResponse.ACCEPT)
+        self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    # -- inputs ---------------------------------------------------------------------------------------------
+    def _on_pose(self, msg: PoseStamped) -> None:
+        try:
+            self._pose = pose_from_msg(msg.pose)
+        except InvalidInputError:
+            pass  # a NaN pose (invalid scales) keeps the last good one; the kinematics node reports it
+
+    def _on_volts(self, msg: VoltageCommand) -> None:
+        try:
+            _, self._volts = volts_from_msg(msg)
+        except InvalidInputError:
+            pass
+
+    # -- goals ----------------------------------------------------------------------------------------------
+    def _target(self, goal: Any) -> np.ndarray:
+        return pose_from_msg(goal.target, what='target')
+
+    def _on_goal(self, goal: Any) -> GoalResponse:
+        try:
+            reason = self.coordinator.check_goal(self._target(goal))
+            tol = np.asarray(goal.tolerance, dtype=float)
+            if reason is None and (not np.all(np.isfinite(tol)) or np.any(tol < 0)):
+                reason = f'tolerance must be 3 finite values >= 0, got {tol.tolist()}'
+            if reason is None and self._enc is None:
+                reason = 'no coarse/state received yet: the coarse axes are not running'
+        except InvalidInputError as exc:
+            reason = str(exc)
+        if reason is not None:
+            self.rejected += 1
+            self.last_rejection = reason
+            self.get_logger().warning(f'move_to goal rejected: {reason}')
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def _on_accepted(self, goal_handle: ServerGoalHandle) -> None:
+        if self._goal is not None and self._finished is not None and not self._finished.done():
+            self._finished.set_result(('aborted', 'preempted by a new goal'))
+        goal_handle.execute()
+
+    async def _execute(self, goal_handle: ServerGoalHandle) -> MoveTo.Result:
+        target = self._target(goal_handle.request)
+        assert self._enc is not None
+        self.coordinator.begin(target, self._enc, tolerance=goal_handle.request.tolerance)
+        self._goal = goal_handle
+        finished = Future()
+        self._finished = finished
+        self._move_pub.publish(pose_stamped(target, self.get_clock().now().nanoseconds))
+        self.get_logger().info(f'move_to accepted: target {np.round(target * [1e3, 1e3, 180 / math.pi], 6).tolist()} '
+                               f'(mm, mm, deg), coarse plan {self.coordinator.plan.duration_s:.3f} s')
+        outcome, message = await finished
+        result = MoveTo.Result()
+        error = target - (self._pose if self._pose is not None else target)
+        result.final_error = [float(v) for v in error]
+        result.move_time_s = float(self.coordinator.move_time_s or 0.0)
+        result.settle_time_s = float(self.coordinator.settle_time_s or 0.0)
+        result.success = outcome == 'succeeded'
+        result.message = message
+        self.last_outcome = f'{outcome}: {message}' if message else outcome
+        if outcome == 'succeeded':
+            goal_handle.succeed()
+        elif outcome == 'canceled':
+            goal_handle.canceled()
+        else:
+            goal_handle.abort()
+        if self._goal is goal_handle:
+            self._goal = None
+        return result
+
+    # -- the per-sample step -----------------------------------------------------------------------------------
+    def _on_coarse(self, msg: JointState) -> None:
+        try:
+            order = [list(msg.name).index(n) for n in COARSE_NAMES]
+            enc = np.array([msg.position[i] for i in order], dtype=float)
+        except (ValueError, IndexError):
+            self.get_logger().warning(f'coarse/state without {", ".join(COARSE_NAMES)}: ignored',
+                                      throttle_duration_sec=1.0)
+            return
+        if not np.all(np.isfinite(enc)):
+            return
+        self._enc = enc
+        self.samples += 1
+        coord = self.coordinator
+        goal, finished = self._goal, self._finished
+        if goal is None and coord.plan is None and coord.stage == 'idle':
+            return  # never commanded: the axes hold whatever they hold
+        if goal is not None and finished is not None and not finished.done() and goal.is_cancel_requested:
+            coord.abort('cancelled', enc)
+            finished.set_result(('canceled', 'cancelled by the client: coarse held, fine stage at mid-stroke'))
+        pose = self._pose if self._pose is not None else coord.target if coord.target is not None else np.zeros(3)
+        out = coord.step(enc, pose, self._volts)
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        cmd = CoarseCommand()
+        cmd.header.stamp = msg.header.stamp
+        cmd.header.frame_id = 'platform_base'
+        cmd.position = [float(v) for v in out.coarse_position_m]
+        cmd.velocity = [float(v) for v in out.coarse_velocity_m_s]
+        self._cmd_pub.publish(cmd)
+        self._ref_pub.publish(pose_stamped(out.planned_pose, stamp_ns))
+        if goal is None or finished is None or finished.done():
+            return
+        if out.stage == 'done':
+            finished.set_result(('succeeded', ''))
+        elif out.stage == 'aborted':
+            finished.set_result(('aborted', coord.reason))
+        now = time.monotonic()
+        if now - self._last_feedback >= _FEEDBACK_PERIOD_S:
+            self._last_feedback = now
+            fb = MoveTo.Feedback()
+            fb.error = [float(v) for v in (coord.target - pose)] if coord.target is not None else [0.0] * 3
+            fb.fine_stroke_used = float(out.stroke_used)
+            fb.stage = _STAGE_NAMES.get(out.stage, out.stage)
+            goal.publish_feedback(fb)
+
+    def _publish_diagnostics(self) -> None:
+        coord = self.coordinator
+        level = diag.WARN if coord.stage == 'aborted' else (diag.OK if self.samples else diag.STALE)
+        text = coord.reason if coord.stage == 'aborted' else (coord.stage if self.samples else 'waiting for coarse/state')
+        values = {'samples': self.samples, 'stage': coord.stage, 'goals_rejected': self.rejected,
+                  'last_rejection': self.last_rejection, 'last_outcome': self.last_outcome,
+                  'offloads': coord.offload_count}
+        st = diag.status(self.get_fully_qualified_name(), level, text, values)
+        self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), [st]))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node (Jazzy idiom)."""
+    return run_node(CoordinatorNode, name='coordinator', args=args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
