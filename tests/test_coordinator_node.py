@@ -178,3 +178,55 @@ def test_stalled_axis_aborts_and_leaves_the_fine_stage_safe(tmp_path: Path) -> N
         assert abs(ref.position.x - mid[0]) < 1e-9 and abs(ref.position.y - mid[1]) < 1e-9
     finally:
         g.close()
+
+
+def test_move_with_the_fine_stage_settles_in_the_nanometre_band(tmp_path: Path) -> None:
+    """The whole dual stage in lockstep (1 kHz): simulator with coarse axes, kinematics, fine controller (hinf,
+    scheduled through coarse/state), coordinator. A move of 0.2 mm, -0.1 mm, 2 deg ends inside the default
+    band (20 nm, 20 nm, 1 urad) and the fine stage never reaches its amplifier limits."""
+    rate = 1000.0
+    sim = {'clock_mode': 'lockstep', 'rate_hz': rate, 'duration_s': 0.0, 'coarse_axes': True,
+           'command_timeout_s': 5.0, 'wait_subscribers': ['scales:1'], 'wait_publishers': ['fine/voltage_cmd:1']}
+    specs = [NodeSpec('plant_simulator', 'micro_platform_sim.plant_simulator', sim, [config_file('plant_simulator.yaml')]),
+             NodeSpec('kinematics', 'micro_platform_control.nodes.kinematics', {}, use_sim_time=True),
+             NodeSpec('fine_controller', 'micro_platform_control.nodes.fine_controller',
+                      {'controller': 'hinf', 'rate_hz': rate}, [config_file('fine_controller.yaml')], use_sim_time=True),
+             NodeSpec('coordinator', 'micro_platform_control.nodes.coordinator', {'rate_hz': rate}, use_sim_time=True)]
+    domain, lock = test_domain_id()
+    graph = start_graph(specs, domain_id=domain, log_dir=tmp_path)
+    probe = Probe(domain)
+    client = ActionClient(probe.node, MoveTo, 'move_to')
+    from micro_platform_interfaces.msg import VoltageCommand
+    volts = probe.collect(VoltageCommand, 'fine/voltage_cmd', CONTROL_QOS)
+    diag = probe.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+    try:
+        probe.wait_for(client.server_is_ready, timeout_s=60.0, what='the move_to action server')
+
+        def coordinator_running() -> bool:
+            return any(st.name == '/platform/coordinator' and int({kv.key: kv.value for kv in st.values}['samples']) > 0
+                       for m in diag.messages for st in m.status)
+
+        probe.wait_for(coordinator_running, timeout_s=60.0, what='the coordinator receiving coarse/state')
+        goal = MoveTo.Goal()
+        goal.target = pose_to_msg((2e-4, -1e-4, math.radians(2.0)))
+        goal.tolerance = [0.0, 0.0, 0.0]  # the defaults: 20 nm, 20 nm, 1 urad
+        future = client.send_goal_async(goal)
+        probe.wait_for(future.done, timeout_s=30.0, what='the goal response')
+        handle = future.result()
+        assert handle.accepted
+        n0 = len(volts)
+        res_future = handle.get_result_async()
+        probe.wait_for(res_future.done, timeout_s=240.0, what='the move result')
+        res = res_future.result()
+        assert res.status == GoalStatus.STATUS_SUCCEEDED, res.result.message
+        assert np.all(np.abs(res.result.final_error) <= [20e-9, 20e-9, 1e-6])
+        during = np.array([m.volts for m in volts.messages[n0:]])
+        assert during.size and np.all((during > 0.0) & (during < 10.0))
+    except AssertionError as exc:
+        logs = '\n'.join(f'--- {n}:\n{graph.log_text(n)[-1500:]}' for n in graph.procs)
+        raise AssertionError(f'{exc}\n{logs}') from None
+    finally:
+        client.destroy()
+        probe.close()
+        graph.stop()
+        lock.close()

@@ -55,6 +55,7 @@ __all__ = [
     'fine_output_matrix',
     'fine_plant_at',
     'nominal_equivalent_map',
+    'fine_coordinates',
     'SCurve',
     'CoarsePlan',
     'plan_coarse',
@@ -110,6 +111,28 @@ def nominal_equivalent_map(pose: ArrayLike, *, geo: kin.Geometry | None = None) 
     p = np.asarray(pose, dtype=float).reshape(3)
     coarse = kin.inverse_coarse(p, np.zeros(3), g)
     return _nominal_jacobian(g) @ np.linalg.inv(kin.fine_jacobian(p, np.zeros(3), coarse, g))
+
+
+_J0_CACHE: dict[tuple[float, float, float], NDArray[np.float64]] = {}
+
+
+def fine_coordinates(pose: ArrayLike, coarse_m: ArrayLike, *, geo: kin.Geometry | None = None) -> NDArray[np.float64]:
+    """z(p) = J_f0 inverse_fine(p, Y_c): a pose in the fine law's (nominal-pose) coordinates, module docstring.
+
+    The plant from the fine voltages to ``z`` is the nominal plant of eq. (9) at every coarse position, so the
+    laws, their decoupler and the fine-stroke check of the nominal pose apply to ``z`` unchanged.
+
+    Raises
+    ------
+    UnreachablePoseError
+        If the pose cannot be reached with the coarse axes at ``coarse_m``.
+    """
+    g = geo if geo is not None else kin.Geometry()
+    key = (g.r1_m, g.link_length_m, g.r3)
+    j0 = _J0_CACHE.get(key)
+    if j0 is None:
+        j0 = _J0_CACHE[key] = _nominal_jacobian(g)
+    return j0 @ kin.inverse_fine(pose, coarse_m, g)
 
 
 # -- jerk-limited trajectories ---------------------------------------------------------------------------
@@ -466,7 +489,7 @@ class MoveCoordinator:
     def fine_coordinates(self, pose: ArrayLike, coarse_m: ArrayLike) -> NDArray[np.float64]:
         """z(p): the law's coordinates of a pose with the coarse axes at ``coarse_m`` (module docstring)."""
         if self.settings.scheduled:
-            return self._j0 @ kin.inverse_fine(pose, coarse_m, self.geo)
+            return fine_coordinates(pose, coarse_m, geo=self.geo)
         return np.asarray(pose, dtype=float) - kin.forward_closed_form(np.zeros(3), coarse_m, self.geo)
 
     def _time_scale_target(self, used: float) -> float:

@@ -18,6 +18,11 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
   first pose sample whose stamp is >= its ``header.stamp`` (one stamped in the past, e.g. 0, applies at the
   next sample). Non-finite fields, a foreign frame and targets outside the fine stroke
   (:class:`~micro_platform_control.nodes.stroke.FineStroke`) are rejected with a warning; the queue is unchanged.
+* Dual stage (docs/dual_stage.md): ``move/reference`` (PoseStamped, one per sample from the coordinator during
+  a ``move_to`` goal) is queued like ``pose_cmd``, quietly. Once ``coarse/state`` reports the coarse axes,
+  reference and measurement reach the law mapped into fine actuator space with the newest coarse positions,
+  ``z = J_f0 inverse_fine(p, Y_c)`` (:func:`~micro_platform_control.dual_stage.fine_coordinates`: the law sees
+  the nominal plant at every coarse pose), and the fine-stroke check applies to ``z``.
 * Stale pose: no sample for ``stale_timeout_s`` of steady (wall) time after the first one -> the output is
   held (nothing is published or integrated; the actuator keeps the last command) and ``/diagnostics``
   reports it (WARN) until samples resume. Before the first sample the status is STALE ("waiting").
@@ -52,13 +57,15 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
 from micro_platform_interfaces.msg import VoltageCommand
 
 from micro_platform_control.control.gains_file import load_laws
 from micro_platform_control.control.laws import design_laws
 from micro_platform_control.control.robustness import nominal_loop_radius
 from micro_platform_control.control.runtime import DiscreteLaw, RuntimeController
-from micro_platform_control.errors import ControllerError, InvalidInputError
+from micro_platform_control.dual_stage import fine_coordinates
+from micro_platform_control.errors import ControllerError, InvalidInputError, KinematicsError
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
     COMMAND_SUB_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, NAMESPACE, pose_from_msg,
@@ -143,6 +150,10 @@ class FineController(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
         # pose_cmd first: a command already in the reader is taken before a pose sample of the same wait
         self.create_subscription(PoseStamped, 'pose_cmd', self._on_pose_cmd, COMMAND_SUB_QOS)
+        # dual stage (docs/dual_stage.md): the coordinator's reference, and the coarse axes for the scheduling map
+        self._coarse: np.ndarray | None = None
+        self.create_subscription(PoseStamped, 'move/reference', self._on_move_reference, COMMAND_SUB_QOS)
+        self.create_subscription(JointState, 'coarse/state', self._on_coarse_state, CONTROL_QOS)
         self._pose_sub = self.create_subscription(PoseStamped, 'pose', self._on_pose, CONTROL_QOS)
         self._pub: Any = None  # created by _open_gate once the start gate is open
         self._open_gate()
@@ -216,7 +227,7 @@ class FineController(Node):
             if msg.header.frame_id not in ('', FRAME_BASE):
                 raise InvalidInputError(f'pose_cmd frame_id must be {FRAME_BASE!r}, got {msg.header.frame_id!r}')
             pose = pose_from_msg(msg.pose, what='pose_cmd.pose')
-            problem = self._stroke.violation(pose)
+            problem = self._stroke.violation(self._law_coordinates(pose))
             if problem:
                 raise InvalidInputError(problem)
         except InvalidInputError as exc:
@@ -232,6 +243,40 @@ class FineController(Node):
         self._cmd_accepted += 1
         self._open_gate()
         self._publish_diagnostics()
+
+    def _on_coarse_state(self, msg: JointState) -> None:
+        try:
+            order = [list(msg.name).index(n) for n in ('coarse_1', 'coarse_2', 'coarse_3')]
+            coarse = np.array([msg.position[i] for i in order], dtype=float)
+        except (ValueError, IndexError):
+            return
+        if np.all(np.isfinite(coarse)):
+            self._coarse = coarse
+
+    def _law_coordinates(self, pose: np.ndarray) -> np.ndarray:
+        """The pose as the law sees it: itself, or z = J_f0 inverse_fine(pose, Y_c) once the coarse axes report."""
+        if self._coarse is None:
+            return pose
+        try:
+            return fine_coordinates(pose, self._coarse)
+        except KinematicsError as exc:
+            raise InvalidInputError(str(exc)) from None
+
+    def _on_move_reference(self, msg: PoseStamped) -> None:
+        """The coordinator's reference (one per sample during a move): queued like a pose_cmd, quietly."""
+        try:
+            pose = pose_from_msg(msg.pose, what='move/reference.pose')
+            problem = self._stroke.violation(self._law_coordinates(pose))
+            if problem:
+                raise InvalidInputError(problem)
+        except InvalidInputError as exc:
+            self._cmd_rejected += 1
+            self._last_problem = f'move/reference rejected: {exc}'
+            self.get_logger().warning(self._last_problem, throttle_duration_sec=1.0)
+            return
+        self._arrivals += 1
+        bisect.insort(self._queue, (stamp_to_ns(msg.header.stamp), self._arrivals, pose),
+                      key=lambda item: (item[0], item[1]))
 
     def _open_gate(self) -> None:
         """Create the voltage publisher once ``start_after_commands`` pose commands arrived (module docstring)."""
@@ -269,10 +314,19 @@ class FineController(Node):
             self._held_invalid += 1
             self._last_problem = f'pose sample held: {exc}'
             self.get_logger().warning(f'pose sample held: {exc}', throttle_duration_sec=1.0)
+        if measurement is not None and self._coarse is not None:
+            try:  # dual stage: reference and measurement mapped with the same coarse positions
+                reference, measurement = self._law_coordinates(self._reference), self._law_coordinates(measurement)
+            except InvalidInputError as exc:
+                measurement = None
+                self._held_invalid += 1
+                self._last_problem = f'pose sample held: {exc}'
+        else:
+            reference = self._reference
         if measurement is None:
             volts = self._ctl.hold()
         else:
-            volts = self._ctl.step(self._reference, measurement)
+            volts = self._ctl.step(reference, measurement)
         self._pub.publish(voltage_msg(volts, t_ns))
         self._last_stamp_ns = max(t_ns, self._last_stamp_ns if self._last_stamp_ns is not None else t_ns)
         self._last_volts = np.array(volts, dtype=float)
