@@ -180,9 +180,9 @@ def test_ideal_move_reaches_the_target() -> None:
 def test_a_stalled_coarse_axis_aborts_and_leaves_the_fine_stage_safe() -> None:
     run = run_moves([np.array([0.0, 0.0, 40 * DEG])], stall=(2, 0.3), settle_window_s=0.3)
     assert run.abort_reason.startswith('coarse axis 3 stalled')
-    # detected within a few ms of the stall (60 um following error + 5 ms without motion)
+    # detected soon after the stall (60 um following error, then 20 ms without motion)
     t_abort = run.times_s[-1]
-    assert 0.3 < t_abort < 0.3 + 0.02
+    assert 0.3 < t_abort < 0.3 + 0.03
     # the fine stage is sent back to mid-stroke and held there, inside the amplifier range
     rest = run_moves([np.array([0.0, 0.0, 40 * DEG])], stall=(2, 0.3), settle_window_s=0.3, hold_after_abort_s=0.2)
     tail = rest.volts[rest.times_s >= rest.times_s[-1] - 0.05]

@@ -341,6 +341,9 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
     dwell = experiment == 'sine_dwell' and not experiment_file
     if dwell:  # the experiment drives the voltages; the controller must not run
         include = tuple(n for n in include if n != 'fine_controller')
+    moves = experiment == 'moves' and not experiment_file
+    if moves:  # dual stage: the coordinator runs the move schedule (docs/dual_stage.md); no step experiment
+        include = tuple(n for n in include if n != 'experiment') + ('coordinator',)
     rec = 1 if 'recorder' in include else 0
     has = {n: (n in include) for n in ('kinematics', 'fine_controller', 'experiment')}
     extra = {k: dict(v) for k, v in (extra_params or {}).items()}
@@ -350,6 +353,11 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
         'wait_subscribers': [f'scales:{int(has["kinematics"]) + rec}'],
         'wait_publishers': [f'fine/voltage_cmd:{int(has["fine_controller"] or dwell)}'],
     }
+    if moves:
+        sim_params.update({'coarse_axes': True, 'coarse_nonideal': True,
+                           'wait_subscribers': sim_params['wait_subscribers']
+                           + [f'coarse/state:{1 + int(has["fine_controller"]) + rec}'],
+                           'wait_publishers': sim_params['wait_publishers'] + ['coarse/position_cmd:1']})
     readers = [n for n in ('fine_controller', 'recorder') if n in include]
     # lockstep with the simulator: the controller answers only once it holds the whole schedule (start gate)
     gate = len(schedule.commands) if lockstep and has['experiment'] and 'plant_simulator' in include and not dwell else 0
@@ -368,6 +376,15 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
                   'wait_for_nodes': readers or [''], **extra.get('experiment', {})},
                  [config_file('experiment.yaml')], use_sim_time=lockstep),
     ]
+    if moves:
+        from micro_platform_control.dual_stage_sim import GRAPH_MOVES
+
+        specs.append(NodeSpec('coordinator', 'micro_platform_control.nodes.coordinator',
+                              {'rate_hz': float(rate_hz), 'schedule_moves': GRAPH_MOVES, 'schedule_seed': int(seed),
+                               **extra.get('coordinator', {})}, [], use_sim_time=lockstep))
+        extra.setdefault('recorder', {}).setdefault(
+            'topics', ['pose_cmd', 'pose', 'scales', 'fine/voltage_cmd', '/diagnostics', 'move_cmd', 'coarse/state',
+                       'coarse/position_cmd'])
     if rec:
         if out is None:
             raise GraphError('the recorder needs an output directory (out=)')

@@ -284,7 +284,7 @@ class CoordinatorSettings:
     offload_above: float = 0.25
     lambda_rate_per_s: float = 5.0
     stall_error_m: float = 60e-6
-    stall_time_s: float = 0.005
+    stall_time_s: float = 0.02
     offload_delay_s: float = 0.05
     settle_hold_s: float = 0.02
     settle_timeout_s: float = 2.0

@@ -31,7 +31,7 @@ from micro_platform_control.plant import PlantParameters
 from micro_platform_control.simulation import BoucWenHysteresis, NonIdealities, PlantSimulator
 
 __all__ = ['ScaleSensor', 'DualStagePlant', 'random_moves', 'MoveRecord', 'MovesRun', 'run_moves',
-           'fine_settling_time']
+           'fine_settling_time', 'MoveSchedule', 'move_schedule', 'GRAPH_MOVES']
 
 
 @dataclass
@@ -293,3 +293,40 @@ def run_moves(targets: list[NDArray[np.float64]] | list[ArrayLike], *, law: str 
                     coarse_encoder_m=np.asarray(rows['enc']), volts=np.asarray(rows['v']),
                     targets=np.asarray(rows['tgt']), move_starts=starts,
                     abort_reason=coordinator.reason if coordinator.stage == 'aborted' else '')
+
+
+#: Moves of ``micro-platform run --experiment moves`` and the time each gets after its coarse trajectory (s).
+GRAPH_MOVES = 10
+GRAPH_SETTLE_WINDOW_S = 0.3
+GRAPH_LEAD_S = 0.05
+
+
+@dataclass(frozen=True)
+class MoveSchedule:
+    """Targets and start times of a move run: move i starts at ``start_s[i]``, lasts its coarse minimum time
+    plus ``settle_window_s``, and the next one starts when its window ends (the offline rule of
+    :func:`run_moves`); ``duration_s`` is the end of the last window."""
+
+    targets: tuple[tuple[float, float, float], ...]
+    start_s: tuple[float, ...]
+    duration_s: float
+
+
+def move_schedule(n: int = GRAPH_MOVES, *, seed: int = 0, settle_window_s: float = GRAPH_SETTLE_WINDOW_S,
+                  lead_s: float = GRAPH_LEAD_S, limits: TrajectoryLimits | None = None,
+                  geo: kin.Geometry | None = None) -> MoveSchedule:
+    """The seeded random move schedule (:func:`random_moves`) with its timing, from the nominal pose."""
+    g = geo if geo is not None else kin.Geometry()
+    lim = limits if limits is not None else load_coarse_parameters()[1]
+    if n < 1:
+        raise InvalidInputError(f'a move schedule needs at least one move, got {n}')
+    targets = random_moves(n, seed=seed)
+    coarse = g.nominal_coarse()
+    t = lead_s
+    starts = []
+    for target in targets:
+        end = kin.inverse_coarse(target, np.zeros(3), g)
+        starts.append(t)
+        t += plan_coarse(coarse, end, lim).duration_s + settle_window_s
+        coarse = end
+    return MoveSchedule(tuple(tuple(float(v) for v in p) for p in targets), tuple(starts), t)

@@ -102,7 +102,7 @@ def paper_steps(*, simultaneous: bool = False, hold_s: float = 0.15, lead_s: flo
 
 
 #: Built-in experiments (parameter ``experiment``); sine_dwell drives the voltages itself (no controller).
-EXPERIMENTS = ('steps', 'simultaneous', 'sine_dwell')
+EXPERIMENTS = ('steps', 'simultaneous', 'sine_dwell', 'moves')
 
 
 def load_schedule(path: str | Path) -> StepSchedule:
@@ -184,6 +184,10 @@ def schedule_for(experiment: str, experiment_file: str = '') -> StepSchedule:
         return paper_steps()
     if experiment == 'simultaneous':
         return paper_steps(simultaneous=True)
+    if experiment == 'moves':  # dual-stage moves, sent by the coordinator itself; the run lasts the schedule
+        from micro_platform_control.dual_stage_sim import move_schedule
+
+        return StepSchedule(commands=(), duration_s=float(move_schedule().duration_s), name='moves')
     if experiment == 'sine_dwell':  # no pose commands; the run lasts as long as the plan
         return StepSchedule(commands=(), duration_s=float(sine_dwell_plan().duration_s), name='sine-dwell')
     raise InvalidInputError(f'unknown experiment {experiment!r}; use one of {list(EXPERIMENTS)} or experiment_file')

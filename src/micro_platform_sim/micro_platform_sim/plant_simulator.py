@@ -33,7 +33,8 @@ Coarse axes (parameter ``coarse_axes``, off by default): the three coarse servo 
 :class:`micro_platform_control.coarse.CoarseStage` (parameters from the packaged coarse_stage.yaml, its
 ``nonideal`` block with ``coarse_nonideal``) start at the nominal coarse positions; every sample also goes out
 on ``coarse/state`` (JointState ``coarse_1..3``, encoder position m and velocity m/s, the scales' stamp), the
-axes follow the newest ``coarse/position_cmd`` (CoarseCommand; non-finite ones rejected and counted), and the
+axes follow the newest ``coarse/position_cmd`` (CoarseCommand; non-finite ones rejected and counted; in
+lockstep the one stamped with the sample, and the sample advances once both answers are in), and the
 true pose is the mechanism's, ``FK(M X_f, Y_c)`` (:mod:`micro_platform_control.dual_stage`), plus the
 configured noise. ``coarse_stall_leg`` (1..3) stalls that axis ``coarse_stall_after_s`` after the start
 (fault injection).
@@ -61,7 +62,8 @@ from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.kinematics import scales_from_pose
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
-    CLOCK_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, NAMESPACE, ns_to_stamp, scales_msg, volts_from_msg)
+    CLOCK_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, NAMESPACE, ns_to_stamp, scales_msg, stamp_to_ns,
+    volts_from_msg)
 from micro_platform_control.nodes.runner import run_node
 from micro_platform_control.simulation import NonIdealities, PlantSimulator
 
@@ -155,6 +157,8 @@ class PlantSimulatorNode(Node):
         self.start_resend_s = float(gp('start_resend_s'))
 
         self.done = False
+        self._volts_ready = False
+        self._coarse_ready = False
         self.started = False
         self.k = 0                # index of the sample published last (lockstep: the one awaiting an answer)
         self.answers = 0          # voltage messages received
@@ -242,6 +246,14 @@ class PlantSimulatorNode(Node):
             self.get_logger().warning('coarse/position_cmd with non-finite values rejected; holding the last one',
                                       throttle_duration_sec=1.0)
             return
+        if self.mode == 'lockstep':  # the answer to sample k (as for the voltages): older ones are not
+            stamp_ns = stamp_to_ns(msg.header.stamp)
+            if not self.started or self.done or stamp_ns != self.k * self.dt_ns:
+                return
+            self._coarse_cmd = (pos, vel)
+            self._coarse_ready = True
+            self._try_advance_lockstep()
+            return
         self._coarse_cmd = (pos, vel)
 
     def _advance_plant(self) -> None:
@@ -285,7 +297,13 @@ class PlantSimulatorNode(Node):
         self._last_cmd_at = now
         self.holding = False
         self.answered = True
-        self._advance_lockstep()
+        self._volts_ready = True
+        self._try_advance_lockstep()
+
+    def _try_advance_lockstep(self) -> None:
+        """Advance once sample k has its voltage answer and, with coarse axes, its coarse answer too."""
+        if self._volts_ready and (self.coarse is None or self._coarse_ready):
+            self._advance_lockstep()
 
     # -- realtime -------------------------------------------------------------------------------------------
     def _realtime_tick(self) -> None:
@@ -370,6 +388,8 @@ class PlantSimulatorNode(Node):
             self._advance_lockstep()
 
     def _advance_lockstep(self) -> None:
+        self._volts_ready = False
+        self._coarse_ready = False
         self._advance_plant()
         self.k += 1
         if self.n_samples is not None and self.k >= self.n_samples:

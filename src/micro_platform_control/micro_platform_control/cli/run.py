@@ -47,7 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='JSON object passed to design_laws, e.g. \'{"tau_c_s": 0.002}\'; by default the '
                              'two-DOF laws are designed for the clock mode\'s computation delay '
                              '(lockstep 0 samples, realtime 1)')
-    parser.add_argument('--experiment', choices=('steps', 'simultaneous', 'sine_dwell'), default='steps',
+    parser.add_argument('--experiment', choices=('steps', 'simultaneous', 'sine_dwell', 'moves'), default='steps',
                         help="the paper's single-axis steps (default), all axes at once, or the sine-dwell "
                              'identification run (voltages from the experiment node, no controller)')
     parser.add_argument('--experiment-file', default='', help='YAML step schedule (overrides --experiment)')

@@ -3,8 +3,9 @@
 Wiring only; the decisions are :class:`micro_platform_control.dual_stage.MoveCoordinator` (docs/dual_stage.md):
 
 * each ``coarse/state`` sample (JointState ``coarse_1..3``, m, m/s) is one coordinator step with the newest
-  ``pose`` and ``fine/voltage_cmd``; it answers with ``coarse/position_cmd`` (CoarseCommand stamped with that
-  sample's stamp) and, while a move runs, ``move/reference`` (PoseStamped: the pose the fine stage is asked to
+  ``pose`` and ``fine/voltage_cmd``; it answers every sample with ``coarse/position_cmd`` (CoarseCommand
+  stamped with that sample's stamp; before the first goal: hold where the axes were first seen) and, once a
+  move runs, ``move/reference`` (PoseStamped: the pose the fine stage is asked to
   hold now, for the fine controller);
 * a goal is checked first: outside the workspace, not finite, beyond a coarse travel -> **rejected**, the
   reason logged (``/rosout``) and in ``/diagnostics`` (``last_rejection``); an accepted goal is published on
@@ -13,7 +14,10 @@ Wiring only; the decisions are :class:`micro_platform_control.dual_stage.MoveCoo
   plan starts from the running set-points; **cancel** freezes the coarse set-points at the encoders and sends
   the fine stage back to mid-stroke (goal canceled); a **stalled** coarse axis aborts the goal with the reason
   and leaves the same safe state;
-* feedback every 50 ms: error (target - pose), fine stroke used, stage (planning, coarse, settling).
+* feedback every 50 ms: error (target - pose), fine stroke used, stage (planning, coarse, settling);
+* ``schedule_moves`` > 0 (``micro-platform run --experiment moves``): the node runs that many seeded random
+  moves itself (:func:`~micro_platform_control.dual_stage_sim.move_schedule`, seed ``schedule_seed``), move i
+  at its scheduled time counted in coarse/state samples from the first one, each published on ``move_cmd``.
 """
 
 from __future__ import annotations
@@ -61,6 +65,8 @@ class CoordinatorNode(Node):
         self.declare_parameter('rate_hz', 1000.0)
         self.declare_parameter('coarse_parameters', '')
         self.declare_parameter('settle_timeout_s', 2.0)
+        self.declare_parameter('schedule_moves', 0)
+        self.declare_parameter('schedule_seed', 0)
         rate = float(self.get_parameter('rate_hz').value)
         if not (math.isfinite(rate) and 1.0 <= rate <= 20000.0):
             raise InvalidInputError(f'rate_hz must be in [1, 20000] Hz, got {rate!r}')
@@ -71,6 +77,7 @@ class CoordinatorNode(Node):
         self._pose: np.ndarray | None = None
         self._volts = np.full(3, settings.voltage_bias)
         self._enc: np.ndarray | None = None
+        self._idle_hold: np.ndarray | None = None
         self._goal: ServerGoalHandle | None = None
         self._finished: Future | None = None
         self._last_feedback = 0.0
@@ -78,6 +85,13 @@ class CoordinatorNode(Node):
         self.rejected = 0
         self.last_rejection = ''
         self.last_outcome = ''
+        self._schedule = None
+        n_moves = int(self.get_parameter('schedule_moves').value)
+        if n_moves > 0:
+            from micro_platform_control.dual_stage_sim import move_schedule
+
+            self._schedule = move_schedule(n_moves, seed=int(self.get_parameter('schedule_seed').value), limits=limits)
+        self._next_move = 0
         self._cmd_pub = self.create_publisher(CoarseCommand, 'coarse/position_cmd', CONTROL_PUB_QOS)
         self._ref_pub = self.create_publisher(PoseStamped, 'move/reference', COMMAND_QOS)
         self._move_pub = self.create_publisher(PoseStamped, 'move_cmd', COMMAND_QOS)
@@ -173,21 +187,19 @@ class CoordinatorNode(Node):
         self.samples += 1
         coord = self.coordinator
         goal, finished = self._goal, self._finished
-        if goal is None and coord.plan is None and coord.stage == 'idle':
-            return  # never commanded: the axes hold whatever they hold
+        if self._schedule is not None and goal is None:
+            self._run_schedule(enc, msg)
+        if self._idle_hold is None:
+            self._idle_hold = enc.copy()
         if goal is not None and finished is not None and not finished.done() and goal.is_cancel_requested:
             coord.abort('cancelled', enc)
             finished.set_result(('canceled', 'cancelled by the client: coarse held, fine stage at mid-stroke'))
         pose = self._pose if self._pose is not None else coord.target if coord.target is not None else np.zeros(3)
+        if coord.plan is None and coord.stage == 'idle':  # never commanded: hold where the axes were first seen
+            self._answer(msg, self._idle_hold, np.zeros(3), None)
+            return
         out = coord.step(enc, pose, self._volts)
-        stamp_ns = stamp_to_ns(msg.header.stamp)
-        cmd = CoarseCommand()
-        cmd.header.stamp = msg.header.stamp
-        cmd.header.frame_id = 'platform_base'
-        cmd.position = [float(v) for v in out.coarse_position_m]
-        cmd.velocity = [float(v) for v in out.coarse_velocity_m_s]
-        self._cmd_pub.publish(cmd)
-        self._ref_pub.publish(pose_stamped(out.planned_pose, stamp_ns))
+        self._answer(msg, out.coarse_position_m, out.coarse_velocity_m_s, out.planned_pose)
         if goal is None or finished is None or finished.done():
             return
         if out.stage == 'done':
@@ -203,11 +215,38 @@ class CoordinatorNode(Node):
             fb.stage = _STAGE_NAMES.get(out.stage, out.stage)
             goal.publish_feedback(fb)
 
+    def _answer(self, msg: JointState, position: np.ndarray, velocity: np.ndarray, planned: np.ndarray | None) -> None:
+        """One coarse set-point per coarse/state sample, stamped with it (the lockstep simulator waits for it)."""
+        cmd = CoarseCommand()
+        cmd.header.stamp = msg.header.stamp
+        cmd.header.frame_id = 'platform_base'
+        cmd.position = [float(v) for v in position]
+        cmd.velocity = [float(v) for v in velocity]
+        self._cmd_pub.publish(cmd)
+        if planned is not None:
+            self._ref_pub.publish(pose_stamped(planned, stamp_to_ns(msg.header.stamp)))
+
+    def _run_schedule(self, enc: np.ndarray, msg: JointState) -> None:
+        """Start the scheduled move whose time has come (sample count since the first coarse/state sample)."""
+        sched = self._schedule
+        assert sched is not None
+        if self._next_move >= len(sched.targets):
+            return
+        t = (self.samples - 1) * self.coordinator.dt_s
+        if t + 1e-9 * self.coordinator.dt_s < sched.start_s[self._next_move]:
+            return
+        target = np.asarray(sched.targets[self._next_move])
+        self.coordinator.begin(target, enc)
+        self._move_pub.publish(pose_stamped(target, stamp_to_ns(msg.header.stamp)))
+        self._next_move += 1
+        self.get_logger().info(f'scheduled move {self._next_move}/{len(sched.targets)} started')
+
     def _publish_diagnostics(self) -> None:
         coord = self.coordinator
         level = diag.WARN if coord.stage == 'aborted' else (diag.OK if self.samples else diag.STALE)
         text = coord.reason if coord.stage == 'aborted' else (coord.stage if self.samples else 'waiting for coarse/state')
         values = {'samples': self.samples, 'stage': coord.stage, 'goals_rejected': self.rejected,
+                  'scheduled_moves_started': self._next_move,
                   'last_rejection': self.last_rejection, 'last_outcome': self.last_outcome,
                   'offloads': coord.offload_count}
         st = diag.status(self.get_fully_qualified_name(), level, text, values)

@@ -46,6 +46,9 @@ CONTRACT_TYPES = {
     'fine/voltage_cmd': 'micro_platform_interfaces/msg/VoltageCommand',
     '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
     '/clock': 'rosgraph_msgs/msg/Clock',
+    'move_cmd': 'geometry_msgs/msg/PoseStamped',
+    'coarse/state': 'sensor_msgs/msg/JointState',
+    'coarse/position_cmd': 'micro_platform_interfaces/msg/CoarseCommand',
 }
 
 _RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
