@@ -328,6 +328,9 @@ class CoordinatorOutput:
         Fine stroke fraction in use (0..1).
     time_scale : float
         lambda, the coarse time scale (1 = planned speed).
+    next_planned_pose : ndarray, shape (3,)
+        The planned pose one sample ahead (for a fine controller in another process, which must hold the
+        reference for a sample before that sample's measurement arrives).
     """
 
     coarse_position_m: NDArray[np.float64]
@@ -338,6 +341,7 @@ class CoordinatorOutput:
     stage: str
     stroke_used: float
     time_scale: float
+    next_planned_pose: NDArray[np.float64] | None = None
 
 
 class MoveCoordinator:
@@ -571,9 +575,13 @@ class MoveCoordinator:
                 return self.step(enc, y, volts)
         on_path = self.stage == 'coarse' or stopping
         planned = kin.forward_closed_form(np.zeros(3), c_cmd, self.geo) if on_path else self.target
+        ahead = planned
+        if on_path:
+            c_next, _ = self.plan.setpoint(min(self.plan.duration_s, self._tau + self._lambda * dt))
+            ahead = kin.forward_closed_form(np.zeros(3), c_next, self.geo)
         self._need = self._stroke_needed(planned, enc)
         return CoordinatorOutput(c_cmd, v_cmd, self.fine_coordinates(planned, enc), self.fine_coordinates(y, enc),
-                                 planned, self.stage, used, self._lambda)
+                                 planned, self.stage, used, self._lambda, ahead)
 
     def _stroke_needed(self, pose: NDArray[np.float64], enc: NDArray[np.float64]) -> float:
         """Stroke fraction the fine stage needs in steady state to hold ``pose`` with the coarse at ``enc``.

@@ -5,8 +5,8 @@ Wiring only; the decisions are :class:`micro_platform_control.dual_stage.MoveCoo
 * each ``coarse/state`` sample (JointState ``coarse_1..3``, m, m/s) is one coordinator step with the newest
   ``pose`` and ``fine/voltage_cmd``; it answers every sample with ``coarse/position_cmd`` (CoarseCommand
   stamped with that sample's stamp; before the first goal: hold where the axes were first seen) and, once a
-  move runs, ``move/reference`` (PoseStamped: the pose the fine stage is asked to
-  hold now, for the fine controller);
+  move runs, first ``move/reference`` (PoseStamped: the pose the fine stage is asked to hold at the next
+  sample, stamped for it, so that the fine controller holds it before that sample's pose arrives);
 * a goal is checked first: outside the workspace, not finite, beyond a coarse travel -> **rejected**, the
   reason logged (``/rosout``) and in ``/diagnostics`` (``last_rejection``); an accepted goal is published on
   ``move_cmd`` (PoseStamped target, for bags and ``analyze``);
@@ -74,6 +74,7 @@ class CoordinatorNode(Node):
         axis, limits = load_coarse_parameters(path)
         settings = CoordinatorSettings(settle_timeout_s=float(self.get_parameter('settle_timeout_s').value))
         self.coordinator = MoveCoordinator(1.0 / rate, coarse=axis, limits=limits, settings=settings)
+        self._dt_ns = int(round(1e9 / rate))
         self._pose: np.ndarray | None = None
         self._volts = np.full(3, settings.voltage_bias)
         self._enc: np.ndarray | None = None
@@ -199,7 +200,7 @@ class CoordinatorNode(Node):
             self._answer(msg, self._idle_hold, np.zeros(3), None)
             return
         out = coord.step(enc, pose, self._volts)
-        self._answer(msg, out.coarse_position_m, out.coarse_velocity_m_s, out.planned_pose)
+        self._answer(msg, out.coarse_position_m, out.coarse_velocity_m_s, out.next_planned_pose)
         if goal is None or finished is None or finished.done():
             return
         if out.stage == 'done':
@@ -215,16 +216,20 @@ class CoordinatorNode(Node):
             fb.stage = _STAGE_NAMES.get(out.stage, out.stage)
             goal.publish_feedback(fb)
 
-    def _answer(self, msg: JointState, position: np.ndarray, velocity: np.ndarray, planned: np.ndarray | None) -> None:
-        """One coarse set-point per coarse/state sample, stamped with it (the lockstep simulator waits for it)."""
+    def _answer(self, msg: JointState, position: np.ndarray, velocity: np.ndarray, ahead: np.ndarray | None) -> None:
+        """One coarse set-point per coarse/state sample, stamped with it (the lockstep simulator waits for it).
+
+        The fine reference goes out first and one sample ahead (stamped for the next sample): it is then in the
+        fine controller's queue before that sample's pose, which exists only once this set-point arrived.
+        """
+        if ahead is not None:
+            self._ref_pub.publish(pose_stamped(ahead, stamp_to_ns(msg.header.stamp) + self._dt_ns))
         cmd = CoarseCommand()
         cmd.header.stamp = msg.header.stamp
         cmd.header.frame_id = 'platform_base'
         cmd.position = [float(v) for v in position]
         cmd.velocity = [float(v) for v in velocity]
         self._cmd_pub.publish(cmd)
-        if planned is not None:
-            self._ref_pub.publish(pose_stamped(planned, stamp_to_ns(msg.header.stamp)))
 
     def _run_schedule(self, enc: np.ndarray, msg: JointState) -> None:
         """Start the scheduled move whose time has come (sample count since the first coarse/state sample)."""
