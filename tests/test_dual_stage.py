@@ -217,3 +217,25 @@ def test_random_moves_cover_the_workspace() -> None:
     assert d[:, :2].max() == pytest.approx(5e-3) and d[:, 2].max() == pytest.approx(100 * DEG)
     assert d[:, :2].min() < 1e-4  # small moves too (log-uniform from 10 um)
     assert random_moves(50, seed=0)[17].tolist() == moves[17].tolist()  # seeded
+
+
+def test_moves_experiment_graph_and_schedule() -> None:
+    """`run --experiment moves`: the graph gets the coordinator and the coarse axes, no step experiment, and the
+    run lasts the move schedule (each move: coarse minimum time + settle window, from the nominal pose)."""
+    from micro_platform_bringup.graph import sim_graph
+    from micro_platform_control.dual_stage_sim import GRAPH_MOVES, move_schedule
+    from micro_platform_control.experiments import schedule_for
+
+    specs = {s.name: s for s in sim_graph(experiment='moves', out='/tmp/unused_bag')}
+    assert 'coordinator' in specs and 'experiment' not in specs
+    assert specs['plant_simulator'].params['coarse_axes'] is True
+    assert 'coarse/position_cmd:1' in specs['plant_simulator'].params['wait_publishers']
+    assert specs['coordinator'].params['schedule_moves'] == GRAPH_MOVES
+    assert {'move_cmd', 'coarse/state'} <= set(specs['recorder'].params['topics'])
+    sched = move_schedule(GRAPH_MOVES, seed=0)
+    assert schedule_for('moves').duration_s == pytest.approx(sched.duration_s)
+    assert [list(t) for t in sched.targets] == [t.tolist() for t in random_moves(GRAPH_MOVES, seed=0)]
+    gaps = np.diff(np.array(list(sched.start_s) + [sched.duration_s]))
+    assert np.all(gaps > 0.3) and sched.start_s[0] == pytest.approx(0.05)
+    steps = {s.name for s in sim_graph(experiment='steps', out='/tmp/unused_bag')}
+    assert 'coordinator' not in steps
