@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from action_msgs.msg import GoalStatus
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import Pose, PoseStamped
+from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import Log
 from rclpy.action import ActionClient
 from sensor_msgs.msg import JointState

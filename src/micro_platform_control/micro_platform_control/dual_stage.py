@@ -378,7 +378,6 @@ class MoveCoordinator:
         self.limits = limits if limits is not None else TrajectoryLimits()
         self.settings = settings if settings is not None else CoordinatorSettings()
         self.fine_params = fine_params if fine_params is not None else PlantParameters()
-        self._j0 = _nominal_jacobian(self.geo)
         self._mixing = actuator_mixing(self.geo, self.fine_params)
         self._metres_per_volt = self.fine_params.force_per_volt_n_per_v / self.fine_params.stiffness_n_per_m
         self.plan: CoarsePlan | None = None
