@@ -271,9 +271,6 @@ class CoordinatorSettings:
         How long the pose must stay inside the tolerance for the move to be done.
     settle_timeout_s : float
         Longest settling after the coarse trajectory; then the move aborts.
-    scheduled : bool
-        Map reference and measurement through the kinematics (True) or hand the law pose differences
-        (False: the nominal decoupler at every pose).
     """
 
     voltage_bias: float = 5.0
@@ -288,7 +285,6 @@ class CoordinatorSettings:
     offload_delay_s: float = 0.05
     settle_hold_s: float = 0.02
     settle_timeout_s: float = 2.0
-    scheduled: bool = True
 
     def __post_init__(self) -> None:
         """Reject inconsistent thresholds, naming them."""
@@ -491,9 +487,7 @@ class MoveCoordinator:
 
     def fine_coordinates(self, pose: ArrayLike, coarse_m: ArrayLike) -> NDArray[np.float64]:
         """z(p): the law's coordinates of a pose with the coarse axes at ``coarse_m`` (module docstring)."""
-        if self.settings.scheduled:
-            return fine_coordinates(pose, coarse_m, geo=self.geo)
-        return np.asarray(pose, dtype=float) - kin.forward_closed_form(np.zeros(3), coarse_m, self.geo)
+        return fine_coordinates(pose, coarse_m, geo=self.geo)
 
     def _time_scale_target(self, used: float) -> float:
         s = self.settings
