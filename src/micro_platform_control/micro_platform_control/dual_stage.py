@@ -508,7 +508,7 @@ class MoveCoordinator:
             hold = self._hold_m if self._hold_m is not None else enc
             mid = kin.forward_closed_form(np.zeros(3), enc, self.geo)  # the fine stage at mid-stroke
             return CoordinatorOutput(hold.copy(), np.zeros(3), self.fine_coordinates(mid, enc),
-                                     self.fine_coordinates(y, enc), mid, self.stage, used, 0.0)
+                                     self.fine_coordinates(y, enc), mid, self.stage, used, 0.0, mid)
         assert self.target is not None
         stopping = self.stage == 'planning' and self._pending is not None
         if self.stage == 'planning' and not stopping:
