@@ -86,10 +86,14 @@ def analysis_json(analyses: list[BagAnalysis]) -> dict[str, Any]:
     for key, a in zip(index_keys(analyses), analyses):
         if a.index is not None:
             index[key] = a.index
+    # the real-time inner loop's timing (SPEC section 5): of the first bag that recorded it, else null
+    realtime = next((dict(a.run.realtime) for a in analyses if a.run.realtime is not None), None)
+    if realtime is not None:
+        realtime = {k: realtime[k] for k in ('rate_hz', 'samples', 'deadline_misses', 'period_jitter_p99_s')}
     moves = [{'bag': a.run.bag, 't_cmd_s': m.t_cmd_s, 'target': list(m.target), 'distance': list(m.distance),
               'final_error': list(m.final_error), 'settle_time_s': m.settle_time_s,
               'fine_stroke_peak': m.fine_stroke_peak} for a in analyses for m in a.moves]
-    return {'steps': steps, 'index': index, 'moves': moves}
+    return {'steps': steps, 'index': index, 'moves': moves, 'realtime': realtime}
 
 
 def _fmt(v: float | None, spec: str) -> str:

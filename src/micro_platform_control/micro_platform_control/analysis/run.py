@@ -31,18 +31,25 @@ or of zero norm, is skipped with a warning.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from micro_platform_control.bag.decode import (VOLTAGE_COMMAND_TYPE, PoseStampedArrays, decode_float64_multiarray,
-                                               decode_pose_stamped, decode_voltage_command, normalise_type_name)
-from micro_platform_control.bag.reader import read_raw_bag
+from micro_platform_control.bag.decode import (FLOAT64_MULTIARRAY_TYPE, POSE_STAMPED_TYPE, VOLTAGE_COMMAND_TYPE,
+                                               concatenate_fields, decode_float64_multiarray, decode_pose_stamped,
+                                               decode_voltage_command, normalise_type_name)
+from micro_platform_control.bag.reader import Decoder, RawTopic, read_raw_bag
 from micro_platform_control.errors import BagError
 
-__all__ = ['RunData', 'load_run', 'alpha_from_quaternion', 'detect_namespace', 'RUN_METADATA_NAME',
-           'QUATERNION_OFF_AXIS_TOL']
+__all__ = ['RunData', 'PoseRows', 'pose_rows', 'load_run', 'alpha_from_quaternion', 'detect_namespace',
+           'RUN_METADATA_NAME', 'QUATERNION_OFF_AXIS_TOL']
+
+#: The real-time inner loop's timing topic (relative to the namespace; std_msgs/Float64MultiArray) and its values,
+#: as published by ``nodes/inner_loop_host.py``.
+TIMING_TOPIC = 'realtime/timing'
+TIMING_FIELDS = ('rate_hz', 'samples', 'deadline_misses', 'skipped_samples', 'period_jitter_p99_s', 'max_late_s')
 
 #: Name of our recorder's MCAP metadata record (holds ``controller`` and other run facts).
 RUN_METADATA_NAME = 'micro_platform_run'
@@ -89,6 +96,13 @@ class RunData:
     truncated : bool
         The bag was cut short (everything before the cut was read).
     warnings : list of str
+    dropped_messages : int
+        Pose and voltage messages that were recorded but are not in the arrays (damaged chunks, malformed,
+        non-finite or invalid messages): if 0, the arrays hold every recorded message of those topics, so a
+        cut-short bag lost only its end.
+    realtime : dict or None
+        The real-time inner loop's timing from the last ``realtime/timing`` message (rate_hz, samples,
+        deadline_misses, skipped_samples, period_jitter_p99_s, max_late_s); None if the bag has none.
     """
 
     bag: str
@@ -104,6 +118,8 @@ class RunData:
     volts: NDArray[np.float64]
     truncated: bool = False
     warnings: list[str] = field(default_factory=list)
+    dropped_messages: int = 0
+    realtime: dict[str, float | int] | None = None
     volts_stamped: bool = False
     move_t_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     move: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
@@ -156,26 +172,84 @@ def detect_namespace(channel_types: dict[str, str], *, namespace: str | None = N
                    '--namespace')
 
 
-def _pose_arrays(arr: PoseStampedArrays, what: str, warnings: list[str]) -> tuple[
-        NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:
-    """(stamp_ns, pose (n,3), log_ns) of the valid messages, warning about the skipped ones."""
+@dataclass(frozen=True)
+class PoseRows:
+    """Valid pose messages reduced to what analysis keeps (40 bytes per message, built chunk by chunk).
+
+    Attributes
+    ----------
+    stamp_ns, log_time_ns : ndarray of int64
+    pose : ndarray, shape (n, 3)
+        (x m, y m, alpha rad), alpha from the quaternion (:func:`alpha_from_quaternion`).
+    skipped, bad_rotation, non_finite : int
+        Messages left out: malformed, orientation not a rotation about x, non-finite values.
+    """
+
+    stamp_ns: NDArray[np.int64]
+    log_time_ns: NDArray[np.int64]
+    pose: NDArray[np.float64]
+    skipped: int = 0
+    bad_rotation: int = 0
+    non_finite: int = 0
+    concatenate = classmethod(concatenate_fields)
+
+    @property
+    def dropped(self) -> int:
+        """Every message left out."""
+        return self.skipped + self.bad_rotation + self.non_finite
+
+    def warn(self, what: str, warnings: list[str]) -> None:
+        """One warning line per kind of message left out."""
+        if self.skipped:
+            warnings.append(f'{what}: skipped {self.skipped} malformed message(s) (payload does not fit the type)')
+        if self.bad_rotation:
+            warnings.append(f'{what}: skipped {self.bad_rotation} message(s) whose orientation is not a rotation '
+                            'about x (zero quaternion or significant y/z component)')
+        if self.non_finite:
+            warnings.append(f'{what}: skipped {self.non_finite} message(s) with non-finite values')
+
+
+def pose_rows(raw: RawTopic) -> PoseRows:
+    """Decode PoseStamped messages (:func:`~micro_platform_control.bag.decode.decode_pose_stamped`) and keep
+    the valid ones as (x, y, alpha) (module docstring, rotation)."""
+    arr = decode_pose_stamped(raw)
     alpha, valid = alpha_from_quaternion(arr.orientation)
     finite = np.all(np.isfinite(arr.position[:, :2]), axis=1) & np.isfinite(alpha)
-    bad_q = int(np.sum(~valid))
-    if bad_q:
-        warnings.append(f'{what}: skipped {bad_q} message(s) whose orientation is not a rotation about x '
-                        '(zero quaternion or significant y/z component)')
-    bad_f = int(np.sum(valid & ~finite))
-    if bad_f:
-        warnings.append(f'{what}: skipped {bad_f} message(s) with non-finite values')
     keep = valid & finite
     pose = np.column_stack([arr.position[keep, 0], arr.position[keep, 1], alpha[keep]])
-    return arr.stamp_ns[keep], pose, arr.log_time_ns[keep]
+    return PoseRows(arr.stamp_ns[keep], arr.log_time_ns[keep], pose, skipped=arr.skipped,
+                    bad_rotation=int(np.sum(~valid)), non_finite=int(np.sum(valid & ~finite)))
 
 
 def _is_run_topic(topic: str) -> bool:
     """The topics analysis decodes (in any namespace); the rest (scales, diagnostics) is not copied."""
-    return topic.endswith(('/pose_cmd', '/pose', '/fine/voltage_cmd', '/move_cmd'))
+    return topic.endswith(('/pose_cmd', '/pose', '/fine/voltage_cmd', '/move_cmd', '/' + TIMING_TOPIC))
+
+
+def _run_decoder(topic: str, schema_name: str) -> Decoder | None:
+    """The streaming decoder of a run topic of the expected type; None keeps it raw (a wrong type is then
+    reported by :func:`load_run` only if that topic is the one analysed)."""
+    name = normalise_type_name(schema_name)
+    if topic.endswith('/fine/voltage_cmd'):
+        if name == VOLTAGE_COMMAND_TYPE:
+            return decode_voltage_command
+        if name == FLOAT64_MULTIARRAY_TYPE:
+            return partial(decode_float64_multiarray, width=3)
+        return None
+    return pose_rows if name == POSE_STAMPED_TYPE else None
+
+
+def _decoded(raw: object, topic: str, decoder: Decoder) -> object:
+    """The decoded arrays of ``topic``: streamed by the reader, or decoded now (raises on a wrong type)."""
+    if topic in raw.decoded:  # type: ignore[attr-defined]
+        return raw.decoded[topic]  # type: ignore[attr-defined]
+    return decoder(raw.topics[topic])  # type: ignore[attr-defined]
+
+
+def _skipped(arr: object, topic: str, warnings: list[str]) -> None:
+    skipped = int(getattr(arr, 'skipped', 0))
+    if skipped:
+        warnings.append(f'{topic}: skipped {skipped} malformed message(s) (payload does not fit the type)')
 
 
 def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool = False,
@@ -199,7 +273,7 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
         Missing topics (named), wrong message types, empty topics, unreadable file.
     """
     ns_given = namespace
-    raw = read_raw_bag(path, progress=progress, topics=_is_run_topic)
+    raw = read_raw_bag(path, progress=progress, topics=_is_run_topic, decoders=_run_decoder)
     warnings = list(raw.warnings)
     if not raw.channel_types:
         raise BagError(f'{raw.path}: the bag holds no topics (empty bag)')
@@ -218,16 +292,18 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
     topics = {'pose_cmd': f'{ns}/pose_cmd', 'pose': f'{ns}/pose', 'volts': f'{ns}/fine/voltage_cmd',
               'move_cmd': f'{ns}/move_cmd'}
     # a dual-stage move run may have moves (move_cmd) and no pose_cmd step
-    commands = [] if topics['move_cmd'] in raw.topics else ['pose_cmd']
+    commands = [] if raw.has_topic(topics['move_cmd']) else ['pose_cmd']
     required = ['pose'] + (['volts'] if need_volts else commands)
-    missing = [topics[k] for k in required if topics[k] not in raw.topics]
+    missing = [topics[k] for k in required if not raw.has_topic(topics[k])]
     if missing:
         listing = ', '.join(sorted(raw.channel_types)) or '(none)'
         raise BagError(f'{raw.path}: missing topic(s) {", ".join(missing)} (the bag has: {listing})')
     controller = raw.metadata.get(RUN_METADATA_NAME, {}).get('controller') or None
 
-    pose_arr = decode_pose_stamped(raw.topics[topics['pose']])
-    stamp, pose, log_ns = _pose_arrays(pose_arr, topics['pose'], warnings)
+    rows = _decoded(raw, topics['pose'], pose_rows)
+    rows.warn(topics['pose'], warnings)
+    stamp, pose, log_ns = rows.stamp_ns, rows.pose, rows.log_time_ns
+    dropped = raw.lost_messages.get(topics['pose'], 0) + raw.lost_messages.get(topics['volts'], 0) + rows.dropped
     keep_zero = np.zeros(stamp.size, bool)
     if stamp.size >= 2 and stamp[0] == 0 and 0 < stamp[1] <= 1_000_000_000:
         keep_zero[0] = True  # sample 0 of a clock starting at 0 (lockstep), not a missing stamp
@@ -237,18 +313,20 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
 
     cmd_ns = np.zeros(0, np.int64)
     cmd = np.zeros((0, 3))
-    if topics['pose_cmd'] in raw.topics:
-        cmd_arr = decode_pose_stamped(raw.topics[topics['pose_cmd']])
-        cstamp, cmd, clog = _pose_arrays(cmd_arr, topics['pose_cmd'], warnings)
+    if raw.has_topic(topics['pose_cmd']):
+        cmd_rows = _decoded(raw, topics['pose_cmd'], pose_rows)
+        cmd_rows.warn(topics['pose_cmd'], warnings)
+        cstamp, cmd, clog = cmd_rows.stamp_ns, cmd_rows.pose, cmd_rows.log_time_ns
         cmd_ns = np.maximum(cstamp, clog)
         order = np.argsort(cmd_ns, kind='stable')
         cmd_ns, cmd = cmd_ns[order], cmd[order]
 
     move_ns = np.zeros(0, np.int64)
     move = np.zeros((0, 3))
-    if topics['move_cmd'] in raw.topics:
-        move_arr = decode_pose_stamped(raw.topics[topics['move_cmd']])
-        mstamp, move, mlog = _pose_arrays(move_arr, topics['move_cmd'], warnings)
+    if raw.has_topic(topics['move_cmd']):
+        move_rows = _decoded(raw, topics['move_cmd'], pose_rows)
+        move_rows.warn(topics['move_cmd'], warnings)
+        mstamp, move, mlog = move_rows.stamp_ns, move_rows.pose, move_rows.log_time_ns
         move_ns = np.maximum(mstamp, mlog)
         order = np.argsort(move_ns, kind='stable')
         move_ns, move = move_ns[order], move[order]
@@ -256,19 +334,20 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
     volts_ns = np.zeros(0, np.int64)
     volts = np.zeros((0, 3))
     stamped = False
-    if topics['volts'] in raw.topics:
-        raw_v = raw.topics[topics['volts']]
-        if normalise_type_name(raw_v.msgtype) == VOLTAGE_COMMAND_TYPE:
+    if raw.has_topic(topics['volts']):
+        if normalise_type_name(raw.channel_types.get(topics['volts'], '')) == VOLTAGE_COMMAND_TYPE:
             stamped = True
-            carr = decode_voltage_command(raw_v)
+            carr = _decoded(raw, topics['volts'], decode_voltage_command)
             v_ns, v_vals = carr.stamp_ns, carr.volts
         else:  # a bag of the earlier contract: header-less Float64MultiArray, timed by log time
-            varr = decode_float64_multiarray(raw_v, width=3)
-            dropped = raw_v.count - varr.values.shape[0]
-            if dropped:
-                warnings.append(f'{topics["volts"]}: skipped {dropped} message(s) that do not hold 3 values')
+            varr = _decoded(raw, topics['volts'], partial(decode_float64_multiarray, width=3))
+            if varr.dropped:
+                warnings.append(f'{topics["volts"]}: skipped {varr.dropped} message(s) that do not hold 3 values')
             v_ns, v_vals = varr.log_time_ns, varr.values
+            carr = varr
+        _skipped(carr, topics['volts'], warnings)
         finite = np.all(np.isfinite(v_vals), axis=1)
+        dropped += int(carr.skipped) + int(getattr(carr, 'dropped', 0)) + int(np.sum(~finite))
         if not np.all(finite):
             warnings.append(f'{topics["volts"]}: skipped {int(np.sum(~finite))} non-finite message(s)')
         order = np.argsort(v_ns[finite], kind='stable')
@@ -288,10 +367,19 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
     def rel(ns: NDArray[np.int64]) -> NDArray[np.float64]:
         return (ns - t0).astype(float) * 1e-9
 
+    realtime = None
+    timing_topic = f'{ns}/{TIMING_TOPIC}'
+    if timing_topic in raw.topics or timing_topic in getattr(raw, 'decoded', {}):
+        tarr = _decoded(raw, timing_topic, partial(decode_float64_multiarray, width=len(TIMING_FIELDS)))
+        if tarr.values.shape[0]:
+            last = tarr.values[-1]  # the loop's totals at the last report
+            realtime = {k: (int(v) if k in ('samples', 'deadline_misses', 'skipped_samples') else float(v))
+                        for k, v in zip(TIMING_FIELDS, last)}
     return RunData(bag=raw.label, path=raw.path, controller=controller, namespace=ns, t0_ns=t0,
                    pose_t_s=rel(pose_ns), pose=pose, cmd_t_s=rel(cmd_ns), cmd=cmd,
                    volts_t_s=rel(volts_ns), volts=volts, truncated=raw.truncated, warnings=warnings,
-                   volts_stamped=stamped, move_t_s=rel(move_ns), move=move)
+                   dropped_messages=dropped, volts_stamped=stamped, realtime=realtime,
+                   move_t_s=rel(move_ns), move=move)
 
 
 def _first_of_each_stamp(t_ns: NDArray[np.int64], values: NDArray[np.float64]) -> tuple[
