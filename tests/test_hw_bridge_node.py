@@ -34,6 +34,7 @@ from micro_platform_control.kinematics import ScaleGeometry  # noqa: E402
 from micro_platform_control.plant import identified_dc_gain  # noqa: E402
 from micro_platform_hw import protocol as P  # noqa: E402
 from micro_platform_hw.emulator_process import start_emulator  # noqa: E402
+from micro_platform_hw.link_crypto import write_new_key  # noqa: E402
 
 pytestmark = pytest.mark.graph
 NS = '/platform/hardware_bridge'
@@ -114,10 +115,17 @@ def probe() -> Iterator[Probe]:
             os.environ['ROS_DOMAIN_ID'] = old
 
 
+def _spare_key() -> str:
+    """A valid key file for bridges that never reach a device."""
+    path = Path(tempfile.mkdtemp(prefix='hw_key_')) / 'link.key'
+    write_new_key(path)
+    return str(path)
+
+
 class Bridge:
     """hardware_bridge subprocess with its log in a temp file."""
 
-    def __init__(self, address: str, *params: str, autostart: bool = False) -> None:
+    def __init__(self, address: str, *params: str, autostart: bool = False, key_file: str = '') -> None:
         self._tmp = tempfile.TemporaryDirectory(prefix='hw_bridge_')
         self.log_path = Path(self._tmp.name) / 'bridge.log'
         self._log = open(self.log_path, 'w', encoding='utf-8')  # noqa: SIM115
@@ -126,7 +134,7 @@ class Bridge:
             args.append('--autostart')
         # wall-time thresholds sized for a loaded shared 2-core VM (stalls of 100+ ms seen)
         args += ['--ros-args', '-p', f'device_address:={address}', '-p', 'reply_timeout_s:=0.5', '-p', 'stale_s:=0.5',
-                 '-p', 'device_watchdog_ms:=1000']
+                 '-p', 'device_watchdog_ms:=1000', '-p', f'link_key_file:={key_file or _spare_key()}']
         for p in params:
             args += ['-p', p]
         self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT)
@@ -158,7 +166,7 @@ def test_lifecycle_transitions_through_services(probe: Probe) -> None:
     """configure -> inactive (no scales), activate -> scales at the DC-gain value, deactivate/cleanup/shutdown
     ramp the outputs to the safe 0 V: the emulator's DAC ends at code 0."""
     with start_emulator(max_run_s=60) as emu:
-        bridge = Bridge(emu.address)
+        bridge = Bridge(emu.address, key_file=emu.key_file)
         try:
             assert probe.transition(Transition.TRANSITION_CONFIGURE)
             assert probe.state() == 'inactive'
@@ -194,7 +202,7 @@ def test_safety_behaviour_over_ros(probe: Probe) -> None:
     reset_fault re-arms; SIGINT ramps to safe before exit."""
     with start_emulator(max_run_s=60) as emu:
         bridge = Bridge(emu.address, 'voltage_max:=[8.0, 8.0, 8.0]', 'watchdog_s:=0.5', 'diagnostics_rate_hz:=20.0',
-                        autostart=True)
+                        autostart=True, key_file=emu.key_file)
         try:
             probe.diags.clear()
             assert probe.spin_until(lambda: any(d['state'] == 'ARMED' for d in probe.diags), 15.0), bridge.log()
@@ -235,7 +243,7 @@ def test_configure_fails_without_device(probe: Probe) -> None:
         assert probe.state() == 'unconfigured'
     finally:
         bridge.stop()
-    assert 'no reply from the device at udp://127.0.0.1:9' in bridge.log()
+    assert 'no handshake answer from the device at udp://127.0.0.1:9' in bridge.log()
 
 
 def test_bad_parameter_rejected_at_start(probe: Probe) -> None:

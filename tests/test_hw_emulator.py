@@ -10,26 +10,7 @@ from micro_platform_control.plant import identified_dc_gain
 from micro_platform_hw import protocol as P
 from micro_platform_hw.emulator import DeviceEmulator, EmulatorConfig, FaultPlan
 
-
-class Host:
-    """Minimal host side: numbered frames, decoded replies."""
-
-    def __init__(self, emu: DeviceEmulator) -> None:
-        self.emu = emu
-        self.seq = 0
-
-    def send(self, payload: P.Payload, now_s: float, *, seq: int | None = None) -> list[P.Message]:
-        if seq is None:
-            self.seq += 1
-            seq = self.seq
-        out = self.emu.handle_frame(P.encode(payload, seq=seq, host_time_us=int(now_s * 1e6)), now_s)
-        return [P.decode(f) for _, f in out]
-
-    def set(self, volts: list[float], now_s: float, *, enable: bool = True) -> P.RspState:
-        codes = tuple(int(c) for c in P.volts_to_codes(volts))
-        flags = P.CmdFlags.REQUEST_STATUS | (P.CmdFlags.ENABLE if enable else P.CmdFlags.NONE)
-        (msg,) = self.send(P.CmdSet(codes, flags), now_s)  # type: ignore[arg-type]
-        return msg.payload  # type: ignore[return-value]
+from hw_session_helpers import TEST_KEY, Host
 
 
 def test_lockstep_steady_state_counts_match_dc_gain() -> None:
@@ -38,7 +19,7 @@ def test_lockstep_steady_state_counts_match_dc_gain() -> None:
     The plant settles in ~4 / (zeta wn) = 20 ms; 1000 lockstep samples (1 s) leave a transient far below
     one count. The reference is the closed-form DC gain (N / 49750), not the discretised simulator.
     """
-    emu = DeviceEmulator(EmulatorConfig(stepping='lockstep', resolution_m=5e-9))
+    emu = DeviceEmulator(EmulatorConfig(stepping='lockstep', resolution_m=5e-9), key=TEST_KEY)
     host = Host(emu)
     volts = [5.08, 5.0, 5.2]
     for k in range(1000):
@@ -54,40 +35,47 @@ def test_lockstep_steady_state_counts_match_dc_gain() -> None:
 
 def test_scale_sign_flips_counts() -> None:
     """scale_sign -1 negates that counter."""
-    a = Host(DeviceEmulator(EmulatorConfig(stepping='lockstep')))
-    b = Host(DeviceEmulator(EmulatorConfig(stepping='lockstep', scale_sign=(1, -1, 1))))
+    a = Host(DeviceEmulator(EmulatorConfig(stepping='lockstep'), key=TEST_KEY))
+    b = Host(DeviceEmulator(EmulatorConfig(stepping='lockstep', scale_sign=(1, -1, 1)), key=TEST_KEY))
     for k in range(50):
         ra, rb = a.set([5.0, 6.0, 5.0], 0.001 * k), b.set([5.0, 6.0, 5.0], 0.001 * k)
     assert rb.count == (ra.count[0], -ra.count[1], ra.count[2]) and ra.count[1] != 0
 
 
 def test_duplicate_and_stale_frames_dropped_without_reply() -> None:
-    """A frame whose seq is not newer than the last accepted one gets no reply and is counted."""
-    emu = DeviceEmulator()
+    """An authenticated frame sent again (a replay) or older than the newest accepted one (reordered) gets
+    no reply and is counted by kind; a frame further ahead is fine."""
+    emu = DeviceEmulator(key=TEST_KEY)
     host = Host(emu)
     host.set([5.0] * 3, 0.0)
-    assert host.send(P.CmdSet((1, 2, 3)), 0.001, seq=host.seq) == []
-    assert host.send(P.CmdSet((1, 2, 3)), 0.001, seq=host.seq - 1) == []
-    assert emu.stats.stale_frames == 2
-    assert len(host.send(P.CmdSet((1, 2, 3)), 0.002, seq=host.seq + 10)) == 1
+    assert host.send_raw(host.sent[-1], 0.001) == []                 # the same bytes again
+    older = host.frame(P.CmdSet((1, 2, 3)), 0.001)
+    newer = host.frame(P.CmdSet((1, 2, 3)), 0.001)
+    assert len(host.send_raw(newer, 0.001)) == 1
+    assert host.send_raw(older, 0.001) == []                          # inside the window, never seen: late
+    assert emu.stats.replayed_frames == 1 and emu.stats.stale_frames == 1
+    for _ in range(10):
+        host.frame(P.CmdSet((1, 2, 3)), 0.002)                        # skipped sequence numbers
+    assert len(host.send(P.CmdSet((1, 2, 3)), 0.002)) == 1
 
 
 def test_bad_frames_counted_and_flagged() -> None:
-    """A corrupted frame is dropped; the next reply carries the CRC_ERRORS bit once."""
-    emu = DeviceEmulator()
+    """A frame with one flipped bit fails its tag: dropped; the next reply carries BAD_FRAMES once."""
+    emu = DeviceEmulator(key=TEST_KEY)
     host = Host(emu)
-    frame = bytearray(P.encode(P.CmdSet((1, 1, 1)), seq=1, host_time_us=0))
-    frame[13] ^= 0x40
+    frame = bytearray(host.frame(P.CmdSet((1, 1, 1)), 0.0))
+    frame[17] ^= 0x40
     assert emu.handle_frame(bytes(frame), 0.0) == []
-    assert host.set([5.0] * 3, 0.001).status & P.Status.CRC_ERRORS
-    assert not host.set([5.0] * 3, 0.002).status & P.Status.CRC_ERRORS
-    assert emu.stats.bad_frames == 1
+    assert host.set([5.0] * 3, 0.001).status & P.Status.BAD_FRAMES
+    assert not host.set([5.0] * 3, 0.002).status & P.Status.BAD_FRAMES
+    assert emu.stats.auth_failures == 1
 
 
 def test_device_watchdog_trips_ramps_and_latches_until_clear_and_enable() -> None:
     """No CMD_SET for > watchdog_ms: WATCHDOG latched, output ramps to the safe codes at the configured slew,
-    set-points ignored; CLEAR_FAULT (right token) then an ENABLE set-point re-enables."""
-    emu = DeviceEmulator(EmulatorConfig(watchdog_ms=20))
+    set-points ignored; an authenticated CLEAR_FAULT then an ENABLE set-point re-enables (a forged one does
+    nothing)."""
+    emu = DeviceEmulator(EmulatorConfig(watchdog_ms=20), key=TEST_KEY)
     host = Host(emu)
     host.send(P.CmdConfig(20, 1000, (0, 0, 0)), 0.0)       # 1000 codes per ms
     for k in range(40):
@@ -102,8 +90,9 @@ def test_device_watchdog_trips_ramps_and_latches_until_clear_and_enable() -> Non
     rsp = host.set([5.0] * 3, 0.111)
     assert rsp.fault_latched == P.DeviceFault.WATCHDOG and rsp.dac_applied == (0, 0, 0)
     assert not rsp.status & P.Status.ENABLED
-    (m,) = host.send(P.CmdClearFault(token=0x1234), 0.112)
-    assert m.payload.fault_latched == P.DeviceFault.WATCHDOG       # wrong token: still latched
+    forged = bytearray(host.frame(P.CmdClearFault(), 0.112))
+    forged[-1] ^= 1
+    assert host.send_raw(bytes(forged), 0.112) == [] and emu.fault_latched == P.DeviceFault.WATCHDOG
     (m,) = host.send(P.CmdClearFault(), 0.113)
     assert m.payload.fault_latched == P.DeviceFault.NONE
     rsp = host.set([1.0] * 3, 0.114)
@@ -115,36 +104,44 @@ def test_device_watchdog_trips_ramps_and_latches_until_clear_and_enable() -> Non
 
 def test_fault_injection_drop_corrupt_duplicate_delay() -> None:
     """Probability 1 knobs do exactly what they say."""
-    host = Host(DeviceEmulator(faults=FaultPlan(drop_tx_prob=1.0)))
-    assert host.send(P.CmdSet((1, 1, 1)), 0.0) == []
-    emu = DeviceEmulator(faults=FaultPlan(corrupt_prob=1.0))
-    out = emu.handle_frame(P.encode(P.CmdSet((1, 1, 1)), seq=1, host_time_us=0), 0.0)
+    emu = DeviceEmulator(faults=FaultPlan(drop_tx_prob=1.0), key=TEST_KEY)
+    assert emu.handle_frame(HostProbe.hello(), 0.0) == [] and emu.stats.dropped_tx == 1
+    emu = DeviceEmulator(faults=FaultPlan(corrupt_prob=1.0), key=TEST_KEY)
+    out = emu.handle_frame(HostProbe.hello(), 0.0)
     with pytest.raises(P.ProtocolError):
-        P.decode(out[0][1])
-    emu = DeviceEmulator(faults=FaultPlan(duplicate_prob=1.0, delay_s=0.004))
-    out = emu.handle_frame(P.encode(P.CmdSet((1, 1, 1)), seq=1, host_time_us=0), 0.5)
+        P.decode(out[0][1], key=None)
+    emu = DeviceEmulator(faults=FaultPlan(duplicate_prob=1.0, delay_s=0.004), key=TEST_KEY)
+    out = emu.handle_frame(HostProbe.hello(), 0.5)
     assert len(out) == 2 and out[0] == out[1] and out[0][0] == pytest.approx(0.504)
-    emu = DeviceEmulator(faults=FaultPlan(drop_rx_prob=1.0))
-    assert emu.handle_frame(P.encode(P.CmdSet((1, 1, 1)), seq=1, host_time_us=0), 0.0) == []
+    emu = DeviceEmulator(faults=FaultPlan(drop_rx_prob=1.0), key=TEST_KEY)
+    assert emu.handle_frame(HostProbe.hello(), 0.0) == []
     assert emu.stats.dropped_rx == 1
+
+
+class HostProbe:
+    """A bare HELLO (every device answers it)."""
+
+    @staticmethod
+    def hello() -> bytes:
+        return P.encode(P.Hello(bytes(16)), seq=0, host_time_us=0, key=None)
 
 
 def test_frozen_counters_and_disconnect_windows() -> None:
     """Counters and latch time freeze inside the freeze window; nothing is answered while disconnected."""
     emu = DeviceEmulator(faults=FaultPlan(freeze_at_s=0.010, freeze_for_s=0.010,
-                                          disconnect_at_s=0.030, disconnect_for_s=0.005))
+                                          disconnect_at_s=0.030, disconnect_for_s=0.005), key=TEST_KEY)
     host = Host(emu)
     replies = {k: host.set([5.0 + 0.01 * k, 5.0, 5.0], 0.001 * k) for k in range(0, 30)}
     frozen = [replies[k] for k in range(10, 20)]
     assert len({(r.count, r.dev_time_us) for r in frozen}) == 1
     assert replies[21].dev_time_us > frozen[0].dev_time_us and replies[21].count != frozen[0].count
-    assert emu.handle_frame(P.encode(P.CmdSet((1, 1, 1)), seq=1000, host_time_us=0), 0.032) == []
-    assert len(emu.handle_frame(P.encode(P.CmdSet((1, 1, 1)), seq=1001, host_time_us=0), 0.036)) == 1
+    assert host.send(P.CmdSet((1, 1, 1)), 0.032) == []
+    assert len(host.send(P.CmdSet((1, 1, 1)), 0.036)) == 1
 
 
 def test_encoder_error_sets_status_and_latches() -> None:
     """An injected encoder error shows in the status bits and latches ENCODER until cleared when healthy."""
-    emu = DeviceEmulator(faults=FaultPlan(encoder_error_at_s=0.005, encoder_error_for_s=0.005))
+    emu = DeviceEmulator(faults=FaultPlan(encoder_error_at_s=0.005, encoder_error_for_s=0.005), key=TEST_KEY)
     host = Host(emu)
     for k in range(7):
         rsp = host.set([5.0] * 3, 0.001 * k)
@@ -157,8 +154,8 @@ def test_encoder_error_sets_status_and_latches() -> None:
 
 def test_wall_mode_advances_with_time() -> None:
     """In wall mode the plant steps floor(t / dt) times regardless of the number of frames."""
-    emu = DeviceEmulator(EmulatorConfig(stepping='wall'), now_s=100.0)
-    host = Host(emu)
+    emu = DeviceEmulator(EmulatorConfig(stepping='wall'), key=TEST_KEY, now_s=100.0)
+    host = Host(emu, now_s=100.0)
     host.set([5.0] * 3, 100.0)
     rsp = host.set([5.0] * 3, 100.2505)
     assert emu.k == 250 and rsp.dev_time_us == 250_000
@@ -173,7 +170,7 @@ def test_lockstep_sequencing_matches_the_simulator(delay: int) -> None:
     rng = np.random.default_rng(1)
     volts = P.codes_to_volts(P.volts_to_codes(5.0 + rng.uniform(-1.0, 1.0, size=(40, 3))))
     emu = DeviceEmulator(EmulatorConfig(stepping='lockstep', settle_steps=0, safe_code=(32768,) * 3,
-                                        lockstep_delay_samples=delay, resolution_m=1e-12))
+                                        lockstep_delay_samples=delay, resolution_m=1e-12), key=TEST_KEY)
     emu.plant.reset()                      # at rest at the bias, like the reference
     emu.applied = np.full(3, 32768.0)
     host = Host(emu)

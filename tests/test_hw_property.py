@@ -21,6 +21,8 @@ from micro_platform_hw import protocol as P
 from micro_platform_hw.core import BridgeCore, ScaleConversion
 from micro_platform_hw.drivers.link import LinkDriver
 from micro_platform_hw.emulator import DeviceEmulator, EmulatorConfig, LoopbackTransport
+
+from hw_session_helpers import TEST_KEY
 from micro_platform_hw.safety import LinkLimits, SafetyLimits
 
 CODE_V = 10.0 / P.CODE_MAX
@@ -62,9 +64,9 @@ def limits(draw: st.DrawFn) -> SafetyLimits:
 def test_device_never_sees_unsafe_voltage(lim: SafetyLimits, ops: list) -> None:
     """Random streams: limits and slew hold on every frame the device decoded."""
     clock = Clock()
-    emu = DeviceEmulator(EmulatorConfig(stepping='wall', settle_steps=0), check_slew_v_per_s=lim.slew_rate_v_per_s,
+    emu = DeviceEmulator(EmulatorConfig(stepping='wall', settle_steps=0), key=TEST_KEY, check_slew_v_per_s=lim.slew_rate_v_per_s,
                          now_s=clock.t)
-    driver = LinkDriver('loopback://', transport=LoopbackTransport(emu, clock), reply_wait_s=0.0, clock=clock)
+    driver = LinkDriver('loopback://', key=TEST_KEY, transport=LoopbackTransport(emu, clock), reply_wait_s=0.0, clock=clock)
     core = BridgeCore(driver, limits=lim, link=LinkLimits(), scale=ScaleConversion(), clock=clock)
     core.open(timeout_s=0.1)
     core.enable()
@@ -94,8 +96,8 @@ def test_known_garbage_stream_exact() -> None:
     clock = Clock()
     lim = SafetyLimits(voltage_max=(8.0, 8.0, 8.0), slew_rate_v_per_s=100.0, watchdog_s=0.5,
                        max_consecutive_rejects=5)
-    emu = DeviceEmulator(EmulatorConfig(settle_steps=0), check_slew_v_per_s=100.0, now_s=clock.t)
-    driver = LinkDriver('loopback://', transport=LoopbackTransport(emu, clock), reply_wait_s=0.0, clock=clock)
+    emu = DeviceEmulator(EmulatorConfig(settle_steps=0), key=TEST_KEY, check_slew_v_per_s=100.0, now_s=clock.t)
+    driver = LinkDriver('loopback://', key=TEST_KEY, transport=LoopbackTransport(emu, clock), reply_wait_s=0.0, clock=clock)
     core = BridgeCore(driver, limits=lim, link=LinkLimits(reply_timeout_s=1.0, stale_s=1.0), scale=ScaleConversion(),
                       clock=clock)
     core.open(timeout_s=0.1)

@@ -228,7 +228,7 @@ def test_link_monitor_timeout_stale_and_jump() -> None:
     ('scale_resolution_m', -1e-9, 'resolution'),
     ('dac_range_v', [10.0, 0.0], 'dac_range_v'),
     ('driver', 'ethercat', 'choose one of link, nidaqmx'),
-    ('device_address', 'udp://10.0.0.5:47000', 'only loopback'),
+    ('device_address', 'udp://10.0.0.5', 'needs a host and a port'),
     ('watchdog_s', 0.001, 'shorter than two sample periods'),
     ('voltage_max', [10.0, 10.0, 10.0], None),
 ])

@@ -5,7 +5,9 @@
 /platform/hardware_bridge:
   ros__parameters:
     driver: link                                 # link | nidaqmx
-    device_address: udp://127.0.0.1:47000        # link: udp://127.0.0.1:PORT or serial:///dev/ttyACM0?baudrate=2000000
+    device_address: udp://127.0.0.1:47000        # link: udp://HOST:PORT (loopback or LAN) or serial:///dev/ttyACM0?baudrate=2000000
+    link_key_file: ""                            # link: pre-shared key file (mode 0600), same on the device; make one with
+                                                 # "python -m micro_platform_hw.link_crypto new-key PATH"
                                                  # nidaqmx: Dev1 (ao0:2, ctr0..2) or Dev1?ao=ao0:2&ctr=ctr0,ctr1,ctr2
     sample_rate_hz: 1000.0                       # scales published and set-points sent at this rate
     voltage_min: [0.0, 0.0, 0.0]                 # per-channel soft limits inside the hard 0..10 V range

@@ -22,6 +22,7 @@ __all__ = ['DEFAULTS', 'TRIGGERS', 'CLOCK_SOURCES', 'BridgeConfig', 'validate_pa
 DEFAULTS: dict[str, Any] = {
     'driver': 'link',
     'device_address': 'udp://127.0.0.1:47000',
+    'link_key_file': '',
     'sample_rate_hz': 1000.0,
     'voltage_min': [0.0, 0.0, 0.0],
     'voltage_max': [10.0, 10.0, 10.0],
@@ -75,6 +76,7 @@ class BridgeConfig:
     keepalive_period_s: float = 0.02
     start_wait_subscribers: tuple[tuple[str, int], ...] = ()
     start_wait_publishers: tuple[tuple[str, int], ...] = ()
+    link_key_file: str = ''
 
 
 def _finite(name: str, value: Any, *, lo: float | None = None, hi: float | None = None) -> float:
@@ -182,4 +184,5 @@ def validate_params(params: Mapping[str, Any]) -> BridgeConfig:
                         diagnostics_rate_hz=_finite('diagnostics_rate_hz', p['diagnostics_rate_hz'], lo=0.1, hi=100),
                         trigger=str(p['trigger']), clock_source=str(p['clock_source']), keepalive_period_s=keepalive,
                         start_wait_subscribers=_topic_counts('start_wait_subscribers', p['start_wait_subscribers']),
-                        start_wait_publishers=_topic_counts('start_wait_publishers', p['start_wait_publishers']))
+                        start_wait_publishers=_topic_counts('start_wait_publishers', p['start_wait_publishers']),
+                        link_key_file=str(p['link_key_file']))

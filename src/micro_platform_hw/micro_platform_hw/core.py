@@ -25,8 +25,8 @@ from numpy.typing import NDArray
 from micro_platform_control.errors import HardwareError, InvalidInputError
 from micro_platform_hw import protocol as P
 from micro_platform_hw.drivers.base import DeviceConfig, DeviceReading, Driver
-from micro_platform_hw.safety import (BridgeState, CommandVerdict, Fault, LinkLimits, LinkMonitor,
-                                      SafetyLimits, SafetySupervisor)
+from micro_platform_hw.safety import (BridgeState, CommandVerdict, DacReadbackCheck, Fault, LinkLimits,
+                                      LinkMonitor, SafetyLimits, SafetySupervisor)
 
 __all__ = ['ScaleConversion', 'Sample', 'BridgeCore']
 
@@ -95,6 +95,8 @@ class BridgeCore:
         self.device_time_s = 0.0     # device latch time, unwrapped, from the first reply (s)
         self.last_reading: DeviceReading | None = None
         self.is_open = False
+        self._device_config: DeviceConfig | None = None
+        self.readback: DacReadbackCheck | None = None
 
     # ------------------------------------------------------------------ lifecycle
     def safe_codes(self) -> tuple[int, int, int]:
@@ -106,11 +108,11 @@ class BridgeCore:
         """Open the driver and configure the device (its watchdog, slew limit and safe codes)."""
         self.driver.open()
         try:
-            slew_codes_per_ms = int(min(0xFFFF, math.floor(self.limits.slew_rate_v_per_s * 1e-3
-                                                           / (self.v_hi - self.v_lo) * P.CODE_MAX)))
-            reading = self.driver.configure(DeviceConfig(self.device_watchdog_ms, max(1, slew_codes_per_ms),
-                                                         self.safe_codes()),
-                                            now_s=self.clock(), timeout_s=timeout_s)
+            slew_codes_per_ms = max(1, int(min(0xFFFF, math.floor(self.limits.slew_rate_v_per_s * 1e-3
+                                                                  / (self.v_hi - self.v_lo) * P.CODE_MAX))))
+            self._device_config = DeviceConfig(self.device_watchdog_ms, slew_codes_per_ms, self.safe_codes())
+            self.readback = DacReadbackCheck(safe_codes=self.safe_codes(), slew_codes_per_ms=slew_codes_per_ms)
+            reading = self.driver.configure(self._device_config, now_s=self.clock(), timeout_s=timeout_s)
         except Exception:
             self.driver.close()
             raise
@@ -158,8 +160,23 @@ class BridgeCore:
         if reading.status & P.ENCODER_ERRORS:
             fault |= Fault.ENCODER
             detail = (detail + '; ' if detail else '') + f'encoder error bits {int(reading.status & P.ENCODER_ERRORS):#x}'
+        more, more_detail = self._check_device_state(reading, now_s)
+        if more:
+            fault |= more
+            detail = (detail + '; ' if detail else '') + more_detail
         self.last_reading = reading
         return pos, fault, detail
+
+    def _check_device_state(self, reading: DeviceReading, now_s: float) -> tuple[Fault, str]:
+        """DEVICE_UNCONFIGURED (reply without CONFIGURED) and DAC_MISMATCH (read-back of the applied codes)."""
+        if not reading.status & P.Status.CONFIGURED:
+            return Fault.DEVICE_UNCONFIGURED, ('device reports it is not configured (restarted, or configured '
+                                               'by another host); reset_fault re-configures it')
+        if self.readback is None:
+            return Fault.NONE, ''
+        return self.readback.check(now_s=now_s, sent_codes=reading.sent_codes, sent_enable=reading.sent_enable,
+                                   applied=reading.dac_applied, enabled=bool(reading.status & P.Status.ENABLED),
+                                   slew_limited=bool(reading.status & P.Status.SLEW_LIMITED))
 
     def cycle(self, *, keepalive: bool = False) -> Sample:
         """One sample: step the supervisor, exchange with the device, supervise the link.
@@ -215,20 +232,34 @@ class BridgeCore:
             present |= Fault.ENCODER
         if r is not None and r.fault_latched:
             present |= Fault.DEVICE_FAULT
+        if r is not None and not r.status & P.Status.CONFIGURED:
+            present |= Fault.DEVICE_UNCONFIGURED
         return present
 
     def reset_fault(self, *, timeout_s: float = 0.5) -> tuple[bool, str]:
-        """Clear the device latch, then the host latch if every cause is gone."""
+        """Re-open the device session and re-send its configuration (a restarted device is configured
+        again), clear the device latch, then the host latch if every cause is gone."""
         if self.supervisor.state is not BridgeState.FAULT:
             return False, f'no fault latched (state {self.supervisor.state.value})'
+        note = ''
+        if self._device_config is not None:
+            try:
+                reading = self.driver.resync(self._device_config, now_s=self.clock(), timeout_s=timeout_s)
+            except HardwareError as exc:
+                return False, f'device not reachable: {exc}; check the link, then reset again'
+            if reading is not None:
+                self._absorb(reading, self.clock())
+                if self.driver.device_restarted:
+                    note = 'the device restarted (new boot id) and was configured again; '
         if self.supervisor.faults & Fault.DEVICE_FAULT or (self.last_reading and self.last_reading.fault_latched):
             reading = self.driver.clear_fault(now_s=self.clock(), timeout_s=timeout_s)
             if reading is None:
                 return False, 'device did not answer CLEAR_FAULT; check the link, then reset again'
             self._absorb(reading, self.clock())
-        if self.supervisor.faults & Fault.COUNT_JUMP:
-            self._unwrapped = None   # re-reference the counters after a jump fault
-        return self.supervisor.reset(self.clock(), causes_present=self.causes_present())
+        if self.supervisor.faults & (Fault.COUNT_JUMP | Fault.DEVICE_UNCONFIGURED):
+            self._unwrapped = None   # re-reference the counters after a jump fault or a device restart
+        ok, message = self.supervisor.reset(self.clock(), causes_present=self.causes_present())
+        return ok, note + message
 
     def ramp_to_safe(self, *, period_s: float, max_time_s: float = 2.0) -> bool:
         """Disable and run cycles at ``period_s`` until the outputs are at the safe voltage (bounded).

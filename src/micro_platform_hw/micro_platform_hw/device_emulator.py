@@ -1,10 +1,12 @@
 """``device_emulator``: run :class:`~micro_platform_hw.emulator.DeviceEmulator` as a process.
 
-Transports: ``--transport udp`` binds 127.0.0.1 (``--port 0`` picks a free port) and answers the sender of
-each datagram; ``--transport serial`` opens a pseudo-terminal pair and speaks COBS frames on it (point the
+Transports: ``--transport udp`` binds ``--host`` (127.0.0.1 by default; ``--port 0`` picks a free port) and
+answers the sender of each datagram (the session binds to the peer that opened it); ``--transport serial`` opens a pseudo-terminal pair and speaks COBS frames on it (point the
 bridge at ``serial:///dev/pts/N``). When ready it prints one line on stdout, ``READY udp 127.0.0.1 PORT`` or
 ``READY serial /dev/pts/N``, so a parent can wait for that event. It stops on SIGINT/SIGTERM or after
-``--max-run-s`` and then writes ``--stats-out`` (JSON: frames seen, faults, min/max codes, max slew).
+``--max-run-s`` and then writes ``--stats-out`` (JSON: frames seen, frames dropped by reason, faults, min/max
+codes, max slew, the configuration). ``--key-file`` is the pre-shared link key (mode 0600), the same file
+as the bridge's ``link_key_file``.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import tty
 
 from micro_platform_hw import protocol as P
 from micro_platform_hw.emulator import DeviceEmulator, EmulatorConfig, FaultPlan
+from micro_platform_hw.link_crypto import KeyFileError, load_key_file
 
 __all__ = ['main', 'build_parser']
 
@@ -31,7 +34,11 @@ def build_parser() -> argparse.ArgumentParser:
     """Command-line options."""
     p = argparse.ArgumentParser(prog='device_emulator', description=__doc__.split('\n\n')[0])
     p.add_argument('--transport', choices=('udp', 'serial'), default='udp')
-    p.add_argument('--port', type=int, default=0, help='UDP port on 127.0.0.1 (0 = pick a free one)')
+    p.add_argument('--key-file', required=True,
+                   help='pre-shared link key (hex, mode 0600); make one with python -m micro_platform_hw.link_crypto '
+                        'new-key PATH and give the bridge the same file (parameter link_key_file)')
+    p.add_argument('--host', default='127.0.0.1', help='UDP address to bind (0.0.0.0: every interface)')
+    p.add_argument('--port', type=int, default=0, help='UDP port (0 = pick a free one)')
     p.add_argument('--rate-hz', type=float, default=1000.0, help='plant sample rate (Hz)')
     p.add_argument('--stepping', choices=('wall', 'lockstep'), default='wall')
     p.add_argument('--lockstep-delay', type=int, choices=(0, 1), default=0,
@@ -54,6 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--encoder-error-for-s', type=float, default=math.inf)
     p.add_argument('--check-slew-v-per-s', type=float, default=None,
                    help='record the largest excess of |dV| over slew * dt between received set-points')
+    p.add_argument('--restart-at-s', type=float, default=None,
+                   help='power-cycle the device at t (s after first set): sessions, configuration, latch lost')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--max-run-s', type=float, default=3600.0, help='exit after this long (bound)')
     p.add_argument('--stats-out', default=None, help='write JSON stats here on exit')
@@ -73,6 +82,14 @@ def _validate(args: argparse.Namespace) -> str | None:
             return f'--{name.replace("_", "-")} must be a probability in [0, 1], got {v}'
     if not 0 <= args.port <= 65535:
         return f'--port must be in 0..65535, got {args.port}'
+    if not 1 <= args.watchdog_ms <= 65535:
+        return f'--watchdog-ms must be in 1..65535, got {args.watchdog_ms}'
+    if not args.seed >= 0:
+        return f'--seed must be >= 0, got {args.seed}'
+    for name in ('delay_ms', 'delay_jitter_ms', 'max_run_s'):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v >= 0):
+            return f'--{name.replace("_", "-")} must be finite and >= 0, got {v}'
     return None
 
 
@@ -83,6 +100,11 @@ def main(argv: list[str] | None = None) -> int:
     if err:
         print(f'device_emulator: {err}', file=sys.stderr)
         return 2
+    try:
+        key = load_key_file(args.key_file)
+    except KeyFileError as exc:
+        print(f'device_emulator: {exc}', file=sys.stderr)
+        return 2
     cfg = EmulatorConfig(dt_s=1.0 / args.rate_hz, stepping=args.stepping, resolution_m=args.resolution_m,
                          scale_sign=tuple(args.scale_sign), watchdog_ms=args.watchdog_ms,
                          lockstep_delay_samples=args.lockstep_delay)
@@ -91,10 +113,10 @@ def main(argv: list[str] | None = None) -> int:
                      delay_jitter_s=args.delay_jitter_ms * 1e-3, freeze_at_s=args.freeze_at_s,
                      freeze_for_s=args.freeze_for_s, disconnect_at_s=args.disconnect_at_s,
                      disconnect_for_s=args.disconnect_for_s, encoder_error_at_s=args.encoder_error_at_s,
-                     encoder_error_for_s=args.encoder_error_for_s, seed=args.seed)
+                     encoder_error_for_s=args.encoder_error_for_s, restart_at_s=args.restart_at_s, seed=args.seed)
     clock = time.monotonic
     start = clock()
-    emu = DeviceEmulator(cfg, plan, check_slew_v_per_s=args.check_slew_v_per_s, now_s=start)
+    emu = DeviceEmulator(cfg, plan, key=key, check_slew_v_per_s=args.check_slew_v_per_s, now_s=start)
     stop = {'flag': False}
 
     def _on_signal(signum: int, frame: object) -> None:  # noqa: ARG001
@@ -108,10 +130,14 @@ def main(argv: list[str] | None = None) -> int:
     deframer = P.StreamDeframer()
     if args.transport == 'udp':
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.bind(('127.0.0.1', args.port))
+        try:
+            sock.bind((args.host, args.port))
+        except OSError as exc:
+            print(f'device_emulator: cannot bind udp {args.host}:{args.port}: {exc.strerror}', file=sys.stderr)
+            return 2
         sock.setblocking(False)
         rfd = sock.fileno()
-        print(f'READY udp 127.0.0.1 {sock.getsockname()[1]}', flush=True)
+        print(f'READY udp {sock.getsockname()[0]} {sock.getsockname()[1]}', flush=True)
     else:
         master, slave = os.openpty()
         tty.setraw(slave)
@@ -151,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
             for data, addr in frames:
                 if addr is not None:
                     peer = addr
-                for due, out in emu.handle_frame(data, now):
+                for due, out in emu.handle_frame(data, now, addr if addr is not None else 'serial'):
                     n_out += 1
                     heapq.heappush(pending, (due, n_out, out, addr if addr is not None else peer))
             emu.tick(now)

@@ -2,13 +2,19 @@
 
 What it does per frame (protocol in ``docs/hw_protocol.md``):
 
-- decode; a bad frame (CRC, magic, length, ...) is counted and sets the CRC_ERRORS status bit of the next
-  reply; a frame whose ``seq`` is not newer than the last accepted one (mod 2**32) is a duplicate/stale frame:
-  counted and dropped without reply;
-- CMD_CONFIG sets the device watchdog, the device slew limit and the safe codes;
-- CMD_SET feeds the watchdog; with ENABLE and no latched fault its codes become the DAC goal, otherwise the
-  goal is the safe codes; CMD_CLEAR_FAULT with the right token clears the latch (an encoder fault only if the
-  encoder is healthy again); every accepted frame is answered with RSP_STATE.
+- sessions (:class:`~micro_platform_hw.link_session.DeviceSessions`): a HELLO is answered with a CHALLENGE;
+  every other frame must belong to the established session and come from its peer, or be the first frame
+  of a pending one, carry a valid tag and a sequence number newer than every accepted one. Anything else
+  is counted by reason and dropped without reply, and sets the BAD_FRAMES status bit of the next reply. A
+  newly established session puts the outputs on the way to the safe codes, disables them and opens the
+  configuring state;
+- CMD_CONFIG (only in the configuring state, ``watchdog_ms >= 1``, ``slew_codes_per_ms >= 1``) sets the
+  device watchdog, the device slew limit and the safe codes; a refused one is answered with CONFIG_REFUSED
+  and changes nothing;
+- CMD_SET closes the configuring state and feeds the watchdog; with ENABLE, a configuration accepted in
+  this session and no latched fault its codes become the DAC goal, otherwise the goal is the safe codes;
+  CMD_CLEAR_FAULT clears the latch (an encoder fault only if the encoder is healthy again) and disarms the
+  watchdog until the next CMD_SET; every accepted frame is answered with RSP_STATE.
 
 Device watchdog: no valid CMD_SET for ``watchdog_ms`` -> latch WATCHDOG, ramp to the safe codes, ignore
 set-points until CLEAR_FAULT and a CMD_SET with ENABLE.
@@ -34,7 +40,8 @@ period, interpolated 4096-fold; counters zeroed at the nominal pose). Two steppi
 
 The plant starts settled at the safe voltage. Fault injection (:class:`FaultPlan`), all times relative to
 the first accepted CMD_SET: dropped commands/replies, delayed, duplicated and corrupted replies, frozen
-counters, a disconnect window (nothing received or sent), an encoder error.
+counters, a disconnect window (nothing received or sent), an encoder error, a restart (power cycle:
+sessions, configuration and latch lost, outputs at the power-up safe codes, new boot id).
 """
 
 from __future__ import annotations
@@ -50,6 +57,8 @@ from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.kinematics import scales_from_pose
 from micro_platform_control.simulation import PlantSimulator
 from micro_platform_hw import protocol as P
+from micro_platform_hw.link_crypto import LinkKey
+from micro_platform_hw.link_session import DeviceSessions
 
 __all__ = ['EmulatorConfig', 'FaultPlan', 'DeviceEmulator', 'LoopbackTransport']
 
@@ -73,6 +82,7 @@ class FaultPlan:
     disconnect_for_s: float = math.inf
     encoder_error_at_s: float | None = None
     encoder_error_for_s: float = math.inf
+    restart_at_s: float | None = None
     seed: int = 0
 
 
@@ -114,7 +124,15 @@ class EmulatorStats:
 
     frames: int = 0
     bad_frames: int = 0
-    stale_frames: int = 0
+    stale_frames: int = 0          # authenticated, but not newer than the newest accepted (reordered)
+    replayed_frames: int = 0       # sequence number already accepted, or behind the replay window
+    auth_failures: int = 0         # tag does not verify
+    no_session: int = 0            # unknown session id (no handshake, or a session from before a restart)
+    wrong_peer: int = 0            # the established session's id from another address
+    hellos: int = 0
+    sessions: int = 0
+    config_refused: int = 0
+    restarts: int = 0
     dropped_rx: int = 0
     dropped_tx: int = 0
     corrupted_tx: int = 0
@@ -133,9 +151,10 @@ class EmulatorStats:
 class DeviceEmulator:
     """Board state machine; time is passed in (``now_s``, any monotonic clock)."""
 
-    def __init__(self, config: EmulatorConfig | None = None, faults: FaultPlan | None = None, *,
+    def __init__(self, config: EmulatorConfig | None = None, faults: FaultPlan | None = None, *, key: LinkKey,
                  check_slew_v_per_s: float | None = None, now_s: float = 0.0) -> None:
         self.cfg = config or EmulatorConfig()
+        self.sessions = DeviceSessions(key)
         self.faults = faults or FaultPlan()
         self.check_slew_v_per_s = check_slew_v_per_s
         self.rng = random.Random(self.faults.seed)
@@ -147,14 +166,13 @@ class DeviceEmulator:
         self.goal = self.safe_code.copy()
         self.enabled = False
         self.fault_latched = P.DeviceFault.NONE
-        self.configured = False
-        self._crc_flag = False
-        self._clamp_flag = False
-        self._last_seq: int | None = None
+        self.configured = False        # a CMD_CONFIG was accepted in the present session
+        self.configuring = False       # between session start and the first CMD_SET
+        self._bad_flag = False
+        self._restarted = False
         self._last_set_s: float | None = None
         self._first_set_s: float | None = None
         self._last_applied_s = now_s
-        self._reply_seq = 0
         self.k = 0
         self._t0 = now_s
         for _ in range(self.cfg.settle_steps):        # start at rest at the safe voltage
@@ -214,6 +232,32 @@ class DeviceEmulator:
         c = np.rint(np.asarray(self.cfg.scale_sign) * s / self.cfg.resolution_m).astype(np.int64)
         return (int(c[0]), int(c[1]), int(c[2])), int(round(self.k * self.cfg.dt_s * 1e6)) & 0xFFFFFFFF
 
+    def _power_cycle(self) -> None:
+        """Restart: sessions, configuration and latch lost; outputs at the power-up safe codes at once."""
+        self.sessions.reboot()
+        self.watchdog_ms = int(self.cfg.watchdog_ms)
+        self.slew_codes_per_ms = int(self.cfg.slew_codes_per_ms)
+        self.safe_code = np.asarray(self.cfg.safe_code, dtype=float)
+        self.applied = self.safe_code.copy()
+        self.goal = self.safe_code.copy()
+        self.enabled = False
+        self.fault_latched = P.DeviceFault.NONE
+        self.configured = self.configuring = False
+        self._last_set_s = None
+        self.stats.restarts += 1
+
+    def _start_session(self) -> None:
+        """A new session: outputs disabled (ramping to safe), unconfigured, configuring; watchdog disarmed."""
+        self.enabled = False
+        self.goal = self.safe_code.copy()
+        self.configured = False
+        self.configuring = True
+        self._last_set_s = None
+        self.stats.sessions += 1
+
+    def _config_acceptable(self, pay: P.CmdConfig) -> bool:
+        return self.configuring and pay.watchdog_ms >= 1 and pay.slew_codes_per_ms >= 1
+
     def _trip(self, fault: P.DeviceFault) -> None:
         if not (self.fault_latched & fault) and fault is P.DeviceFault.WATCHDOG:
             self.stats.watchdog_trips += 1
@@ -248,10 +292,14 @@ class DeviceEmulator:
             self._trip(P.DeviceFault.WATCHDOG)
         if self._encoder_bad(now_s):
             self._trip(P.DeviceFault.ENCODER)
+        if (not self._restarted and self.faults.restart_at_s is not None
+                and (rel := self._since_first(now_s)) is not None and rel >= self.faults.restart_at_s):
+            self._restarted = True
+            self._power_cycle()
 
     # ------------------------------------------------------------------ frames
-    def handle_frame(self, data: bytes, now_s: float) -> list[tuple[float, bytes]]:
-        """Process one received frame; returns the replies to send as (due time, bytes)."""
+    def handle_frame(self, data: bytes, now_s: float, peer: object = 'local') -> list[tuple[float, bytes]]:
+        """Process one frame received from ``peer`` (its address); returns the replies as (due time, bytes)."""
         self.tick(now_s)
         if self.disconnected(now_s):
             return []
@@ -259,35 +307,41 @@ class DeviceEmulator:
             self.stats.dropped_rx += 1
             return []
         self.stats.frames += 1
-        try:
-            msg = P.decode(data)
-        except P.ProtocolError:
-            self.stats.bad_frames += 1
-            self._crc_flag = True
+        got = self.sessions.receive(data, peer)   # type: ignore[arg-type]
+        if got.verdict == 'hello':
+            self.stats.hellos += 1
+            assert got.reply is not None
+            return self._outgoing(got.reply, now_s)
+        if got.verdict != 'ok':
+            self._count_drop(got.verdict)
             return []
+        if got.new_session:
+            self._start_session()
+        msg = got.message
+        assert msg is not None
         hdr = msg.header
-        if hdr.msg_type is P.MsgType.RSP_STATE:
-            self.stats.bad_frames += 1
-            return []
-        if self._last_seq is not None and not P.seq_newer(hdr.seq, self._last_seq):
-            self.stats.stale_frames += 1
-            return []
-        self._last_seq = hdr.seq
         pay = msg.payload
         latched: tuple[tuple[int, int, int], int] | None = None
+        refused = False
         if isinstance(pay, P.CmdConfig):
-            self.watchdog_ms = pay.watchdog_ms
-            self.slew_codes_per_ms = pay.slew_codes_per_ms
-            self.safe_code = np.asarray(pay.safe_code, dtype=float)
-            if not self.enabled:
-                self.goal = self.safe_code.copy()
-            self.configured = True
+            if self._config_acceptable(pay):
+                self.watchdog_ms = pay.watchdog_ms
+                self.slew_codes_per_ms = pay.slew_codes_per_ms
+                self.safe_code = np.asarray(pay.safe_code, dtype=float)
+                if not self.enabled:
+                    self.goal = self.safe_code.copy()
+                self.configured = True
+            else:
+                refused = True
+                self.stats.config_refused += 1
         elif isinstance(pay, P.CmdClearFault):
-            if pay.token == P.CLEAR_FAULT_TOKEN:
-                keep = P.DeviceFault.ENCODER if self._encoder_bad(now_s) else P.DeviceFault.NONE
-                self.fault_latched = P.DeviceFault(self.fault_latched & ~pay.fault_mask | (self.fault_latched & keep))
-                self.stats.clears += 1
+            keep = P.DeviceFault.ENCODER if self._encoder_bad(now_s) else P.DeviceFault.NONE
+            self.fault_latched = P.DeviceFault(self.fault_latched & ~pay.fault_mask | (self.fault_latched & keep))
+            if not self.fault_latched & P.DeviceFault.WATCHDOG:
+                self._last_set_s = None         # the watchdog restarts with the next set-point
+            self.stats.clears += 1
         elif isinstance(pay, P.CmdSet):
+            self.configuring = False
             lockstep = self.cfg.stepping == 'lockstep' and not (pay.flags & P.CmdFlags.KEEPALIVE)
             if lockstep and self.cfg.lockstep_delay_samples == 1:
                 self._step_plant()                       # the previous output held over [k - 1, k)
@@ -296,7 +350,7 @@ class DeviceEmulator:
             self._last_set_s = now_s
             if self._first_set_s is None:
                 self._first_set_s = now_s
-            if (pay.flags & P.CmdFlags.ENABLE) and not self.fault_latched:
+            if (pay.flags & P.CmdFlags.ENABLE) and not self.fault_latched and self.configured:
                 self.enabled = True
                 self.goal = np.asarray(pay.dac, dtype=float)
             else:
@@ -315,20 +369,36 @@ class DeviceEmulator:
             status |= P.Status.ENABLED
         if self.fault_latched & P.DeviceFault.WATCHDOG:
             status |= P.Status.WATCHDOG_TRIPPED
-        if self._crc_flag:
-            status |= P.Status.CRC_ERRORS
-            self._crc_flag = False
+        if self._bad_flag:
+            status |= P.Status.BAD_FRAMES
+            self._bad_flag = False
         if self._encoder_bad(now_s):
             status |= P.Status.ENCODER_ERROR_1
         if np.any(np.rint(self.applied) != self.goal):
             status |= P.Status.SLEW_LIMITED
         if self.configured:
             status |= P.Status.CONFIGURED
+        if refused:
+            status |= P.Status.CONFIG_REFUSED
         rsp = P.RspState(hdr.seq, dev_time, counts, tuple(int(c) for c in np.rint(self.applied)),  # type: ignore[arg-type]
                          status, self.fault_latched)
-        self._reply_seq += 1
-        frame = P.encode(rsp, seq=self._reply_seq, host_time_us=hdr.host_time_us)
-        return self._outgoing(frame, now_s)
+        return self._outgoing(self.sessions.seal(rsp, host_time_us=hdr.host_time_us), now_s)
+
+    def _count_drop(self, verdict: str) -> None:
+        st = self.stats
+        self._bad_flag = True
+        if verdict in ('late',):
+            st.stale_frames += 1
+        elif verdict in ('replay', 'old'):
+            st.replayed_frames += 1
+        elif verdict == 'tag':
+            st.auth_failures += 1
+        elif verdict == 'no_session':
+            st.no_session += 1
+        elif verdict == 'wrong_peer':
+            st.wrong_peer += 1
+        else:
+            st.bad_frames += 1
 
     def _outgoing(self, frame: bytes, now_s: float) -> list[tuple[float, bytes]]:
         f = self.faults
@@ -378,6 +448,9 @@ class DeviceEmulator:
         d['fault_latched'] = int(self.fault_latched)
         d['plant_steps'] = self.k
         d['applied_code'] = [int(c) for c in np.rint(self.applied)]
+        d['config'] = {'watchdog_ms': self.watchdog_ms, 'slew_codes_per_ms': self.slew_codes_per_ms,
+                       'safe_code': [int(c) for c in self.safe_code]}
+        d['boot_id'] = self.sessions.boot_id
         return d
 
 

@@ -18,17 +18,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from micro_platform_control.errors import HardwareError
+from micro_platform_hw.link_crypto import write_new_key
 
 __all__ = ['EmulatorProcess', 'start_emulator']
 
 
 @dataclass
 class EmulatorProcess:
-    """A running emulator: ``address`` for the bridge's ``device_address``; ``stop()`` returns its stats."""
+    """A running emulator: ``address`` for the bridge's ``device_address``, ``key_file`` for its
+    ``link_key_file``; ``stop()`` returns its stats."""
 
     proc: subprocess.Popen
     address: str
     stats_path: Path
+    key_file: str
     _tmp: tempfile.TemporaryDirectory = field(repr=False)
 
     def stop(self, *, timeout_s: float = 5.0) -> dict:
@@ -57,12 +60,19 @@ class EmulatorProcess:
 
 
 def start_emulator(*args: str, transport: str = 'udp', max_run_s: float = 120.0,
-                   ready_timeout_s: float = 20.0) -> EmulatorProcess:
-    """Launch ``python -m micro_platform_hw.device_emulator --transport T ARGS`` and wait for READY."""
+                   ready_timeout_s: float = 20.0, key_file: str | None = None) -> EmulatorProcess:
+    """Launch ``python -m micro_platform_hw.device_emulator --transport T ARGS`` and wait for READY.
+
+    Without ``key_file`` a fresh link key is written (mode 0600) into the emulator's temporary directory
+    and removed with it.
+    """
     tmp = tempfile.TemporaryDirectory(prefix='hw_emu_')
     stats = Path(tmp.name) / 'stats.json'
+    if key_file is None:
+        key_file = str(Path(tmp.name) / 'link.key')
+        write_new_key(key_file)
     cmd = [sys.executable, '-m', 'micro_platform_hw.device_emulator', '--transport', transport,
-           '--max-run-s', str(max_run_s), '--stats-out', str(stats), *args]
+           '--max-run-s', str(max_run_s), '--stats-out', str(stats), '--key-file', key_file, *args]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=None, env=dict(os.environ))
     assert proc.stdout is not None
     deadline = time.monotonic() + ready_timeout_s
@@ -82,4 +92,4 @@ def start_emulator(*args: str, transport: str = 'udp', max_run_s: float = 120.0,
         tmp.cleanup()
         raise HardwareError(f'device_emulator did not become ready within {ready_timeout_s} s (got {line!r})')
     address = f'udp://{words[2]}:{words[3]}' if words[1] == 'udp' else f'serial://{words[2]}'
-    return EmulatorProcess(proc, address, stats, tmp)
+    return EmulatorProcess(proc, address, stats, key_file, tmp)

@@ -105,7 +105,8 @@ class HardwareBridge(LifecycleNode):
         try:
             self.cfg = validate_params(self._params())
             driver = make_driver(self.cfg.driver, self.cfg.device_address, sample_rate_hz=self.cfg.sample_rate_hz,
-                                 v_lo=self.cfg.v_lo, v_hi=self.cfg.v_hi, reply_wait_s=self.cfg.reply_wait_s)
+                                 v_lo=self.cfg.v_lo, v_hi=self.cfg.v_hi, reply_wait_s=self.cfg.reply_wait_s,
+                                 key_file=self.cfg.link_key_file)
             core = BridgeCore(driver, limits=self.cfg.limits, link=self.cfg.link, scale=self.cfg.scale,
                               v_lo=self.cfg.v_lo, v_hi=self.cfg.v_hi, device_watchdog_ms=self.cfg.device_watchdog_ms)
             core.open(timeout_s=self.cfg.configure_timeout_s)
@@ -355,10 +356,11 @@ def main(args: list[str] | None = None) -> int:
     try:
         if autostart:
             node.trigger_configure()
-            if node.core is None:
-                node.get_logger().error('autostart: configure failed; staying unconfigured')
-                return 1
-            node.trigger_activate()
+            if node.core is None:          # the reason is in the log line above; the node stays up
+                node.get_logger().error('autostart: configure failed; staying unconfigured (fix the cause, then '
+                                        f'"ros2 lifecycle set {node.get_fully_qualified_name()} configure")')
+            else:
+                node.trigger_activate()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -173,7 +173,8 @@ def run_hw_graph(*, controller: str, out: Path, mode: str = 'hil', experiment: s
     emu = start_emulator('--stepping', stepping, '--lockstep-delay', str(int(lockstep_delay)), *emulator_args,
                          max_run_s=timeout_s + settle_timeout_s + 60)
     specs = hw_specs(address=emu.address, controller=controller, out=out, mode=mode, experiment=experiment,
-                     experiment_file=experiment_file, rate_hz=rate_hz, bridge_params=bridge_params)
+                     experiment_file=experiment_file, rate_hz=rate_hz,
+                     bridge_params={'link_key_file': emu.key_file, **dict(bridge_params or {})})
     exp = next(s for s in specs if s.name == 'experiment')
     first = specs if mode == 'hil' else [s for s in specs if s.name != 'experiment']
     graph = Graph(first, domain_id=domain_id, log_dir=log_dir)

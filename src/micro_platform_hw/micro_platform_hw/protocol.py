@@ -1,13 +1,16 @@
-"""Link protocol v1 between the host bridge and the DAC/encoder board (pure encode/decode, no I/O).
+"""Link protocol v2 between the host bridge and the DAC/encoder board (pure encode/decode, no I/O).
 
 The byte layout is specified in ``docs/hw_protocol.md``; this module is its only implementation. All fields
 are little-endian. One frame is
 
-    header (12 B) | payload | crc32 (4 B)
+    header (16 B) | payload | tag (16 B)
 
-with header ``magic u16 = 0xA55A, version u8 = 1, msg_type u8, seq u32, host_time_us u32`` and
-``crc32 = zlib.crc32(header + payload)`` (CRC-32/ISO-HDLC). Over UDP one datagram carries one frame; over a
-byte stream (serial, USB-CDC, pty) each frame is COBS-encoded and terminated by a 0x00 delimiter.
+with header ``magic u16 = 0xA55A, version u8 = 2, msg_type u8, session_id u32, seq u32, host_time_us u32``
+and ``tag = HMAC-SHA256(key, header + payload)[:16]``, the key being the sender's per-session key
+(:func:`~micro_platform_hw.link_crypto.session_keys`). The one frame without a key is HELLO (it opens a
+session; its tag is 16 zero bytes). Over UDP one datagram carries one frame; over a byte stream (serial,
+USB-CDC, pty) each frame is COBS-encoded and terminated by a 0x00 delimiter. The session logic (handshake,
+replay window, peer binding) is in :mod:`micro_platform_hw.link_session`.
 
 DAC codes map the DAC range linearly: ``code = round((v - v_lo) / (v_hi - v_lo) * 65535)``, by default
 ``v_lo = 0 V``, ``v_hi = 10 V`` (one code = 152.6 uV).
@@ -16,7 +19,6 @@ DAC codes map the DAC range linearly: ``code = round((v - v_lo) / (v_hi - v_lo) 
 from __future__ import annotations
 
 import struct
-import zlib
 from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag
 
@@ -24,37 +26,50 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from micro_platform_control.errors import HardwareError
+from micro_platform_hw.link_crypto import NONCE_SIZE, TAG_SIZE, frame_tag, tags_equal
 
 __all__ = [
-    'MAGIC', 'VERSION', 'HEADER_SIZE', 'CRC_SIZE', 'CODE_MAX', 'CLEAR_FAULT_TOKEN',
+    'MAGIC', 'VERSION', 'HEADER_SIZE', 'TAG_SIZE', 'CODE_MAX', 'RESERVED_TYPES',
     'MsgType', 'CmdFlags', 'Status', 'DeviceFault', 'ProtocolError',
-    'Header', 'CmdSet', 'CmdClearFault', 'CmdConfig', 'RspState', 'Message',
-    'encode', 'decode', 'cobs_encode', 'cobs_decode', 'StreamDeframer',
+    'Header', 'CmdSet', 'CmdClearFault', 'CmdConfig', 'Hello', 'Challenge', 'RspState', 'Message',
+    'encode', 'decode', 'peek', 'cobs_encode', 'cobs_decode', 'StreamDeframer',
     'volts_to_codes', 'codes_to_volts', 'seq_newer', 'u32_delta', 'i32_delta',
 ]
 
 MAGIC = 0xA55A
-VERSION = 1
-HEADER_SIZE = 12
-CRC_SIZE = 4
+VERSION = 2
+HEADER_SIZE = 16
 CODE_MAX = 65535
-#: Constant a CLEAR_FAULT must carry, so that a stray frame cannot clear a latched fault by accident.
-CLEAR_FAULT_TOKEN = 0xC1EA12F0
+_ZERO_TAG = bytes(TAG_SIZE)
 
-_HEADER = struct.Struct('<HBBII')
+_HEADER = struct.Struct('<HBBIII')
 _CMD_SET = struct.Struct('<3HH')
-_CMD_CLEAR = struct.Struct('<II')
+_CMD_CLEAR = struct.Struct('<I')
 _CMD_CONFIG = struct.Struct('<HH3H')
+_HELLO = struct.Struct(f'<{NONCE_SIZE}s')
+_CHALLENGE = struct.Struct(f'<{NONCE_SIZE}s{NONCE_SIZE}sI')
 _RSP_STATE = struct.Struct('<II3i3HHI')
 
 
 class MsgType(IntEnum):
-    """Message types (``msg_type`` header byte)."""
+    """Message types (``msg_type`` header byte). 0x01-0x0F host -> device commands, 0x10 the handshake
+    opener, 0x81-0x8F device -> host state, 0x90 the handshake answer."""
 
     CMD_SET = 0x01
     CMD_CLEAR_FAULT = 0x02
     CMD_CONFIG = 0x03
+    HELLO = 0x10
     RSP_STATE = 0x81
+    CHALLENGE = 0x90
+
+
+#: Type codes reserved for the coarse (stepper) axes of the dual-stage platform; not implemented by this
+#: version: a device drops them as an unknown type, a host never sends them.
+RESERVED_TYPES = {
+    0x04: 'CMD_COARSE_SET (host -> device: coarse set-points, 3 x i32 steps or nm + flags)',
+    0x05: 'CMD_COARSE_CONFIG (host -> device: coarse limits, speeds; configuring state only)',
+    0x82: 'RSP_COARSE_STATE (device -> host: coarse positions, limit switches, status)',
+}
 
 
 class CmdFlags(IntFlag):
@@ -72,20 +87,22 @@ class Status(IntFlag):
     NONE = 0
     ENABLED = 1 << 0
     WATCHDOG_TRIPPED = 1 << 1
-    CRC_ERRORS = 1 << 2          # at least one bad frame since the previous reply
+    BAD_FRAMES = 1 << 2          # at least one frame failed format, tag, session or replay checks since the last reply
     ENCODER_ERROR_1 = 1 << 3
     ENCODER_ERROR_2 = 1 << 4
     ENCODER_ERROR_3 = 1 << 5
     CLAMP_ACTIVE = 1 << 6
     SLEW_LIMITED = 1 << 7
-    CONFIGURED = 1 << 8
+    CONFIGURED = 1 << 8          # a CMD_CONFIG was accepted in this session
+    CONFIG_REFUSED = 1 << 9      # the CMD_CONFIG answered was refused (not configuring, or a zero watchdog/slew)
 
 
 ENCODER_ERRORS = Status.ENCODER_ERROR_1 | Status.ENCODER_ERROR_2 | Status.ENCODER_ERROR_3
+_STATUS_MASK = 0x3FF
 
 
 class DeviceFault(IntFlag):
-    """``fault_latched`` bits of RSP_STATE (cleared only by CMD_CLEAR_FAULT)."""
+    """``fault_latched`` bits of RSP_STATE (cleared only by an authenticated CMD_CLEAR_FAULT)."""
 
     NONE = 0
     WATCHDOG = 1 << 0
@@ -93,7 +110,7 @@ class DeviceFault(IntFlag):
 
 
 class ProtocolError(HardwareError):
-    """A frame could not be decoded; ``reason`` is one of short/magic/version/type/length/crc/cobs."""
+    """A frame could not be decoded; ``reason`` is one of short/magic/version/type/length/tag/cobs/range."""
 
     def __init__(self, reason: str, detail: str) -> None:
         super().__init__(f'link protocol: {reason}: {detail}')
@@ -102,16 +119,17 @@ class ProtocolError(HardwareError):
 
 @dataclass(frozen=True)
 class Header:
-    """Frame header: message type, sequence number and the host time echoed for round-trip timing."""
+    """Frame header: type, session, sequence number and the host time echoed for round-trip timing."""
 
     msg_type: MsgType
     seq: int
     host_time_us: int
+    session_id: int = 0
 
 
 @dataclass(frozen=True)
 class CmdSet:
-    """Set-point: three DAC codes (0..65535) and flags (bit0 enable, bit1 request status)."""
+    """Set-point: three DAC codes (0..65535) and flags (bit0 enable, bit1 request status, bit2 keep-alive)."""
 
     dac: tuple[int, int, int]
     flags: CmdFlags = CmdFlags.ENABLE | CmdFlags.REQUEST_STATUS
@@ -119,19 +137,35 @@ class CmdSet:
 
 @dataclass(frozen=True)
 class CmdClearFault:
-    """Clear the faults in ``fault_mask`` (token must be :data:`CLEAR_FAULT_TOKEN`)."""
+    """Clear the latched faults in ``fault_mask`` (authenticated like every frame; no token)."""
 
     fault_mask: int = 0xFFFFFFFF
-    token: int = CLEAR_FAULT_TOKEN
 
 
 @dataclass(frozen=True)
 class CmdConfig:
-    """Device configuration: watchdog (ms), slew limit (codes per ms, 0 = off) and the safe codes."""
+    """Device configuration: watchdog (ms, >= 1), slew limit (codes per ms, >= 1) and the safe codes."""
 
     watchdog_ms: int
     slew_codes_per_ms: int
     safe_code: tuple[int, int, int]
+
+
+@dataclass(frozen=True)
+class Hello:
+    """Opens a session: the host's fresh random nonce."""
+
+    host_nonce: bytes
+
+
+@dataclass(frozen=True)
+class Challenge:
+    """The device's answer to HELLO: the host nonce echoed, the device's nonce, its boot id (random at
+    power-up). Tagged with the new session's device key: verifying it proves the device holds the key."""
+
+    host_nonce: bytes
+    device_nonce: bytes
+    boot_id: int
 
 
 @dataclass(frozen=True)
@@ -146,7 +180,7 @@ class RspState:
     fault_latched: DeviceFault
 
 
-Payload = CmdSet | CmdClearFault | CmdConfig | RspState
+Payload = CmdSet | CmdClearFault | CmdConfig | Hello | Challenge | RspState
 
 
 @dataclass(frozen=True)
@@ -157,10 +191,11 @@ class Message:
     payload: Payload = field(repr=True)
 
 
-_PAYLOAD_OF = {CmdSet: MsgType.CMD_SET, CmdClearFault: MsgType.CMD_CLEAR_FAULT,
-               CmdConfig: MsgType.CMD_CONFIG, RspState: MsgType.RSP_STATE}
+_PAYLOAD_OF = {CmdSet: MsgType.CMD_SET, CmdClearFault: MsgType.CMD_CLEAR_FAULT, CmdConfig: MsgType.CMD_CONFIG,
+               Hello: MsgType.HELLO, Challenge: MsgType.CHALLENGE, RspState: MsgType.RSP_STATE}
 _SIZE_OF = {MsgType.CMD_SET: _CMD_SET.size, MsgType.CMD_CLEAR_FAULT: _CMD_CLEAR.size,
-            MsgType.CMD_CONFIG: _CMD_CONFIG.size, MsgType.RSP_STATE: _RSP_STATE.size}
+            MsgType.CMD_CONFIG: _CMD_CONFIG.size, MsgType.HELLO: _HELLO.size,
+            MsgType.CHALLENGE: _CHALLENGE.size, MsgType.RSP_STATE: _RSP_STATE.size}
 
 
 def _u16(value: int, name: str) -> int:
@@ -169,61 +204,97 @@ def _u16(value: int, name: str) -> int:
     return int(value)
 
 
+def _nonce(value: bytes, name: str) -> bytes:
+    if len(value) != NONCE_SIZE:
+        raise ProtocolError('range', f'{name} must be {NONCE_SIZE} bytes, got {len(value)}')
+    return bytes(value)
+
+
 def _wrap_i32(value: int) -> int:
     """Two's-complement wrap of an encoder count to int32 (counters are 32-bit on the device)."""
     return ((int(value) + 2**31) % 2**32) - 2**31
 
 
-def encode(payload: Payload, *, seq: int, host_time_us: int) -> bytes:
-    """Build one frame (header + payload + CRC-32) for ``payload``.
-
-    ``seq`` and ``host_time_us`` are taken modulo 2**32.
-    """
-    msg_type = _PAYLOAD_OF[type(payload)]
-    head = _HEADER.pack(MAGIC, VERSION, int(msg_type), int(seq) & 0xFFFFFFFF, int(host_time_us) & 0xFFFFFFFF)
+def _body(payload: Payload) -> bytes:
     if isinstance(payload, CmdSet):
-        body = _CMD_SET.pack(*(_u16(c, 'dac') for c in payload.dac), int(payload.flags) & 0xFFFF)
-    elif isinstance(payload, CmdClearFault):
-        body = _CMD_CLEAR.pack(int(payload.fault_mask) & 0xFFFFFFFF, int(payload.token) & 0xFFFFFFFF)
-    elif isinstance(payload, CmdConfig):
-        body = _CMD_CONFIG.pack(_u16(payload.watchdog_ms, 'watchdog_ms'),
+        return _CMD_SET.pack(*(_u16(c, 'dac') for c in payload.dac), int(payload.flags) & 0xFFFF)
+    if isinstance(payload, CmdClearFault):
+        return _CMD_CLEAR.pack(int(payload.fault_mask) & 0xFFFFFFFF)
+    if isinstance(payload, CmdConfig):
+        return _CMD_CONFIG.pack(_u16(payload.watchdog_ms, 'watchdog_ms'),
                                 _u16(payload.slew_codes_per_ms, 'slew_codes_per_ms'),
                                 *(_u16(c, 'safe_code') for c in payload.safe_code))
-    else:
-        body = _RSP_STATE.pack(int(payload.echo_seq) & 0xFFFFFFFF, int(payload.dev_time_us) & 0xFFFFFFFF,
-                               *(_wrap_i32(c) for c in payload.count),
-                               *(_u16(c, 'dac_applied') for c in payload.dac_applied),
-                               int(payload.status) & 0xFFFF, int(payload.fault_latched) & 0xFFFFFFFF)
-    frame = head + body
-    return frame + struct.pack('<I', zlib.crc32(frame))
+    if isinstance(payload, Hello):
+        return _HELLO.pack(_nonce(payload.host_nonce, 'host_nonce'))
+    if isinstance(payload, Challenge):
+        return _CHALLENGE.pack(_nonce(payload.host_nonce, 'host_nonce'), _nonce(payload.device_nonce, 'device_nonce'),
+                               int(payload.boot_id) & 0xFFFFFFFF)
+    return _RSP_STATE.pack(int(payload.echo_seq) & 0xFFFFFFFF, int(payload.dev_time_us) & 0xFFFFFFFF,
+                           *(_wrap_i32(c) for c in payload.count),
+                           *(_u16(c, 'dac_applied') for c in payload.dac_applied),
+                           int(payload.status) & 0xFFFF, int(payload.fault_latched) & 0xFFFFFFFF)
 
 
-def decode(frame: bytes) -> Message:
-    """Parse and check one frame.
+def encode(payload: Payload, *, seq: int, host_time_us: int, session_id: int = 0, key: bytes | None) -> bytes:
+    """Build one frame: header + payload + tag (``HMAC-SHA256(key, header + payload)[:16]``).
+
+    ``key`` is the sender's session key; only a HELLO goes without one (``key=None``, zero tag).
+    ``seq``, ``session_id`` and ``host_time_us`` are taken modulo 2**32.
+    """
+    msg_type = _PAYLOAD_OF[type(payload)]
+    if key is None and msg_type is not MsgType.HELLO:
+        raise ProtocolError('tag', f'{msg_type.name} needs a session key')
+    head = _HEADER.pack(MAGIC, VERSION, int(msg_type), int(session_id) & 0xFFFFFFFF, int(seq) & 0xFFFFFFFF,
+                        int(host_time_us) & 0xFFFFFFFF)
+    frame = head + _body(payload)
+    return frame + (_ZERO_TAG if key is None else frame_tag(key, frame))
+
+
+def peek(frame: bytes) -> Header:
+    """Check the structure of ``frame`` (size, magic, version, type, length) and return its header,
+    without authenticating it: use only to pick the key (the session) for :func:`decode`.
 
     Raises
     ------
     ProtocolError
-        With ``reason`` short, crc, magic, version, type or length.
+        With ``reason`` short, magic, version, type or length.
     """
-    if len(frame) < HEADER_SIZE + CRC_SIZE:
-        raise ProtocolError('short', f'{len(frame)} bytes, need at least {HEADER_SIZE + CRC_SIZE}')
-    body, (crc,) = frame[:-CRC_SIZE], struct.unpack('<I', frame[-CRC_SIZE:])
-    if zlib.crc32(body) != crc:
-        raise ProtocolError('crc', f'crc32 0x{zlib.crc32(body):08x} != 0x{crc:08x} in a {len(frame)} byte frame')
-    magic, version, msg_type, seq, host_time_us = _HEADER.unpack_from(body)
+    if len(frame) < HEADER_SIZE + TAG_SIZE:
+        raise ProtocolError('short', f'{len(frame)} bytes, need at least {HEADER_SIZE + TAG_SIZE}')
+    magic, version, msg_type, session_id, seq, host_time_us = _HEADER.unpack_from(frame)
     if magic != MAGIC:
         raise ProtocolError('magic', f'0x{magic:04x} != 0x{MAGIC:04x}')
     if version != VERSION:
-        raise ProtocolError('version', f'{version} != {VERSION}')
+        raise ProtocolError('version', f'{version} != {VERSION} (a protocol v{version} peer?)')
     try:
         mtype = MsgType(msg_type)
     except ValueError:
-        raise ProtocolError('type', f'unknown msg_type 0x{msg_type:02x}') from None
-    payload_bytes = body[HEADER_SIZE:]
-    if len(payload_bytes) != _SIZE_OF[mtype]:
-        raise ProtocolError('length', f'{mtype.name} payload has {len(payload_bytes)} bytes, expected {_SIZE_OF[mtype]}')
-    header = Header(mtype, seq, host_time_us)
+        what = RESERVED_TYPES.get(msg_type, 'unknown')
+        raise ProtocolError('type', f'msg_type 0x{msg_type:02x} ({what.split(" ")[0]})') from None
+    n = len(frame) - HEADER_SIZE - TAG_SIZE
+    if n != _SIZE_OF[mtype]:
+        raise ProtocolError('length', f'{mtype.name} payload has {n} bytes, expected {_SIZE_OF[mtype]}')
+    return Header(mtype, seq, host_time_us, session_id)
+
+
+def decode(frame: bytes, *, key: bytes | None) -> Message:
+    """Parse ``frame`` and verify its tag with ``key`` (constant time) before reading the payload.
+
+    A HELLO carries no tag (``key`` is ignored for it); any other frame with ``key=None`` fails.
+
+    Raises
+    ------
+    ProtocolError
+        With ``reason`` short, magic, version, type, length or tag.
+    """
+    header = peek(frame)
+    data, tag = frame[:-TAG_SIZE], frame[-TAG_SIZE:]
+    if header.msg_type is not MsgType.HELLO:
+        if key is None or not tags_equal(frame_tag(key, data), tag):
+            raise ProtocolError('tag', f'{header.msg_type.name} frame fails authentication (session '
+                                       f'0x{header.session_id:08x}, seq {header.seq})')
+    payload_bytes = data[HEADER_SIZE:]
+    mtype = header.msg_type
     if mtype is MsgType.CMD_SET:
         c0, c1, c2, flags = _CMD_SET.unpack(payload_bytes)
         payload: Payload = CmdSet((c0, c1, c2), CmdFlags(flags & 0x7))
@@ -232,9 +303,13 @@ def decode(frame: bytes) -> Message:
     elif mtype is MsgType.CMD_CONFIG:
         wd, slew, s0, s1, s2 = _CMD_CONFIG.unpack(payload_bytes)
         payload = CmdConfig(wd, slew, (s0, s1, s2))
+    elif mtype is MsgType.HELLO:
+        payload = Hello(*_HELLO.unpack(payload_bytes))
+    elif mtype is MsgType.CHALLENGE:
+        payload = Challenge(*_CHALLENGE.unpack(payload_bytes))
     else:
         echo, dev_t, n0, n1, n2, d0, d1, d2, status, faults = _RSP_STATE.unpack(payload_bytes)
-        payload = RspState(echo, dev_t, (n0, n1, n2), (d0, d1, d2), Status(status & 0x1FF),
+        payload = RspState(echo, dev_t, (n0, n1, n2), (d0, d1, d2), Status(status & _STATUS_MASK),
                            DeviceFault(faults & 0x3))
     return Message(header, payload)
 

@@ -25,7 +25,8 @@ it waits for the controller's first command (so that a bridge started before its
 The link supervision (:class:`LinkMonitor`) turns device replies into the link faults: no valid reply for
 ``reply_timeout_s`` (``LINK_TIMEOUT``), the device's counter latch time not advancing for ``stale_s`` while
 replies arrive (``LINK_STALE``, e.g. frozen counters), an encoder jump faster than ``max_scale_speed_m_s``
-(``COUNT_JUMP``).
+(``COUNT_JUMP``). :class:`DacReadbackCheck` compares what the device says its DAC outputs with what the
+host sent (``DAC_MISMATCH``).
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ from micro_platform_control.errors import InvalidInputError
 
 __all__ = [
     'HARD_MIN_V', 'HARD_MAX_V', 'BridgeState', 'Fault', 'SafetyLimits', 'LinkLimits', 'CommandVerdict',
-    'validate_command', 'clamp_volts', 'slew_limit', 'SafetySupervisor', 'LinkMonitor',
+    'validate_command', 'clamp_volts', 'slew_limit', 'SafetySupervisor', 'LinkMonitor', 'DacReadbackCheck',
 ]
 
 #: Hard range of the amplifier's analog modulation input (V).
@@ -70,6 +71,8 @@ class Fault(IntFlag):
     ENCODER = 1 << 4
     REJECTS = 1 << 5
     COUNT_JUMP = 1 << 6
+    DAC_MISMATCH = 1 << 7           # the device's dac_applied differs from what the host sent
+    DEVICE_UNCONFIGURED = 1 << 8    # a reply without CONFIGURED: the device restarted or lost its configuration
 
 
 def _vec3(value: float | Sequence[float], name: str) -> tuple[float, float, float]:
@@ -393,3 +396,46 @@ class LinkMonitor:
     def healthy(self, now_s: float) -> bool:
         """True if a fresh reply with advancing counters was seen (the link causes are gone)."""
         return self.check(now_s)[0] is Fault.NONE and self.last_reply_s is not None
+
+
+class DacReadbackCheck:
+    """Compare the device's ``dac_applied`` with what the host sent (``DAC_MISMATCH``).
+
+    Per reply to a set-point: while the device reports SLEW_LIMITED it is still moving toward its goal, and
+    only the duration is checked (longer than a full-range ramp at its slew limit plus ``margin_s`` is a
+    fault). Otherwise the applied codes must equal the expected ones within ``tolerance_codes``: the codes
+    sent if the device reports ENABLED, else the safe codes. A device that reports ENABLED while the host
+    sent the frame without ENABLE is a fault too. Replies to non-set-point frames (``sent_codes`` None)
+    are not checked.
+    """
+
+    def __init__(self, *, safe_codes: tuple[int, int, int], slew_codes_per_ms: int, tolerance_codes: int = 1,
+                 margin_s: float = 0.1) -> None:
+        self.safe_codes = np.asarray(safe_codes, dtype=np.int64)
+        self.tolerance_codes = int(tolerance_codes)
+        self.max_slewing_s = 65535.0 / max(1, int(slew_codes_per_ms)) * 1e-3 + margin_s
+        self._slewing_since: float | None = None
+
+    def check(self, *, now_s: float, sent_codes: Sequence[int] | None, sent_enable: bool,
+              applied: Sequence[int], enabled: bool, slew_limited: bool) -> tuple[Fault, str]:
+        """``(Fault.DAC_MISMATCH, detail)`` or ``(Fault.NONE, '')`` for one reply."""
+        if sent_codes is None:
+            return Fault.NONE, ''
+        if enabled and not sent_enable:
+            return Fault.DAC_MISMATCH, 'device reports its outputs enabled, but the host sent them disabled'
+        if slew_limited:
+            if self._slewing_since is None:
+                self._slewing_since = now_s
+            elif now_s - self._slewing_since > self.max_slewing_s:
+                return Fault.DAC_MISMATCH, (f'device reports slew limiting for {now_s - self._slewing_since:.3f} s '
+                                            f'(a full-range ramp takes {self.max_slewing_s:.3f} s)')
+            return Fault.NONE, ''
+        self._slewing_since = None
+        expected = np.asarray(sent_codes, dtype=np.int64) if enabled else self.safe_codes
+        diff = np.abs(np.asarray(applied, dtype=np.int64) - expected)
+        if np.any(diff > self.tolerance_codes):
+            i = int(np.argmax(diff))
+            return Fault.DAC_MISMATCH, (f'device applies code {int(applied[i])} on channel {i + 1}, expected '
+                                        f'{int(expected[i])} ({"sent" if enabled else "safe"}; tolerance '
+                                        f'{self.tolerance_codes} code)')
+        return Fault.NONE, ''

@@ -31,6 +31,8 @@ class DeviceReading:
     fault_latched: DeviceFault
     sent_s: float
     received_s: float
+    sent_codes: tuple[int, int, int] | None = None   # the codes of the answered CMD_SET (None: not a set-point)
+    sent_enable: bool = False                         # its ENABLE flag
 
     @property
     def rtt_s(self) -> float:
@@ -75,6 +77,16 @@ class Driver(ABC):
     @abstractmethod
     def clear_fault(self, *, now_s: float, timeout_s: float) -> DeviceReading | None:
         """Ask the device to clear its latched faults; return its answer (None if none in time)."""
+
+    def resync(self, config: DeviceConfig, *, now_s: float, timeout_s: float) -> DeviceReading | None:
+        """Re-establish the device's session and configuration at a fault reset (drivers without a
+        session: nothing to do, None)."""
+        return None
+
+    @property
+    def device_restarted(self) -> bool:
+        """True if the device restarted since the previous configure (drivers that cannot tell: False)."""
+        return False
 
     @abstractmethod
     def close(self) -> None:

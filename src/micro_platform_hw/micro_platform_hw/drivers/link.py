@@ -1,8 +1,13 @@
-"""``link`` driver: the binary protocol of :mod:`micro_platform_hw.protocol` over UDP or a serial stream.
+"""``link`` driver: link protocol v2 (:mod:`micro_platform_hw.protocol`) over UDP or a serial stream.
+
+Every frame is authenticated (per-session keys from the pre-shared key file, :mod:`micro_platform_hw.link_session`);
+``configure`` opens a new session (HELLO -> CHALLENGE, verified) and sends CMD_CONFIG in it, so a bridge that
+re-configures, or a device that restarted, always starts from a fresh session with sequence numbers at 1.
 
 Addresses (parameter ``device_address``):
 
-- ``udp://127.0.0.1:PORT`` - one frame per datagram; the socket is connected, so only the device answers.
+- ``udp://HOST:PORT`` (loopback or a LAN address: the frames are authenticated) - one frame per datagram;
+  the socket is connected, so the kernel delivers only the device's datagrams.
 - ``serial:///dev/ttyACM0?baudrate=2000000`` or ``serial:///dev/pts/N`` - COBS frames with 0x00
   delimiters over pyserial (USB-CDC, FTDI, pty); any pyserial URL works after ``serial+``, e.g.
   ``serial+socket://127.0.0.1:PORT``.
@@ -24,10 +29,10 @@ from urllib.parse import parse_qs, urlparse
 from micro_platform_control.errors import HardwareError
 from micro_platform_hw import protocol as P
 from micro_platform_hw.drivers.base import DeviceConfig, DeviceReading, Driver
+from micro_platform_hw.link_crypto import LinkKey
+from micro_platform_hw.link_session import HostSession
 
 __all__ = ['LinkDriver', 'UdpTransport', 'SerialTransport', 'parse_address']
-
-_LOOPBACK = {'127.0.0.1', 'localhost', '::1'}
 
 
 class UdpTransport:
@@ -149,16 +154,24 @@ def parse_address(address: str) -> tuple[str, dict[str, object]]:
     Raises
     ------
     HardwareError
-        For an unknown scheme, a missing port, or a UDP host that is not loopback (this project only ever
-        talks to 127.0.0.1; set ``allow_remote`` in code to lift that for a lab network).
+        For an unknown scheme, a missing host or port, or a host name that does not resolve to IPv4.
     """
     if address.startswith('udp://'):
-        u = urlparse(address)
-        if u.port is None:
-            raise HardwareError(f'device_address {address!r}: udp needs a port, e.g. udp://127.0.0.1:47000')
-        if u.hostname not in _LOOPBACK:
-            raise HardwareError(f'device_address {address!r}: only loopback (127.0.0.1) is allowed here')
-        return 'udp', {'host': '127.0.0.1' if u.hostname == 'localhost' else u.hostname, 'port': u.port}
+        try:
+            u = urlparse(address)
+            port = u.port
+        except ValueError:
+            port = None
+            u = None
+        if u is None or port is None or not u.hostname:
+            raise HardwareError(f'device_address {address!r}: udp needs a host and a port, e.g. udp://127.0.0.1:47000 '
+                                'or udp://192.168.10.20:47000')
+        try:
+            host = socket.gethostbyname(u.hostname)
+        except OSError:
+            raise HardwareError(f'device_address {address!r}: host {u.hostname!r} does not resolve to an IPv4 '
+                                'address') from None
+        return 'udp', {'host': host, 'port': port}
     if address.startswith('serial://') or address.startswith('serial+'):
         if address.startswith('serial://'):
             rest = address[len('serial://'):]
@@ -170,15 +183,15 @@ def parse_address(address: str) -> tuple[str, dict[str, object]]:
         if not path:
             raise HardwareError(f'device_address {address!r}: serial needs a device path')
         return 'serial', {'url': path, 'baudrate': baud}
-    raise HardwareError(f'device_address {address!r}: use udp://127.0.0.1:PORT or serial:///dev/ttyXXX')
+    raise HardwareError(f'device_address {address!r}: use udp://HOST:PORT or serial:///dev/ttyXXX')
 
 
 class LinkDriver(Driver):
-    """Host end of the link protocol (see the module docstring)."""
+    """Host end of the link protocol (see the module docstring). ``key`` is the pre-shared link key."""
 
     name = 'link'
 
-    def __init__(self, address: str, *, reply_wait_s: float = 0.0005, transport: object | None = None,
+    def __init__(self, address: str, *, key: LinkKey, reply_wait_s: float = 0.0005, transport: object | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.address = address
         self.clock = clock
@@ -194,55 +207,64 @@ class LinkDriver(Driver):
         if not (math.isfinite(reply_wait_s) and 0 <= reply_wait_s <= 0.1):
             raise HardwareError(f'reply_wait_s must be in [0, 0.1] s, got {reply_wait_s!r}')
         self.reply_wait_s = reply_wait_s
-        self._seq = 0
+        self.session = HostSession(key)
         self.last_sent_seq = 0
-        self._sent: dict[int, float] = {}          # seq -> host send time (bounded)
+        # seq -> (host send time, codes sent, enable flag), bounded; one table per session
+        self._sent: dict[int, tuple[float, tuple[int, int, int] | None, bool]] = {}
         self._newest_echo: int | None = None
         self._opened = False
         self.n_sent = 0
         self.n_replies = 0
         self.n_bad = 0
         self.n_stale = 0
+        self.n_auth = 0
+        self.n_sessions = 0
         self.last_rtt_s = math.nan
 
     # -------------------------------------------------------------- helpers
     def _send(self, payload: P.Payload, now_s: float) -> int:
-        self._seq = (self._seq + 1) & 0xFFFFFFFF
-        frame = P.encode(payload, seq=self._seq, host_time_us=int(round(now_s * 1e6)))
-        self._sent[self._seq] = now_s
+        seq, frame = self.session.seal(payload, host_time_us=int(round(now_s * 1e6)))
+        codes = payload.dac if isinstance(payload, P.CmdSet) else None
+        enable = isinstance(payload, P.CmdSet) and bool(payload.flags & P.CmdFlags.ENABLE)
+        self._sent[seq] = (now_s, codes, enable)
         if len(self._sent) > 4096:
-            for key in list(self._sent)[:2048]:
-                del self._sent[key]
+            for k in list(self._sent)[:2048]:
+                del self._sent[k]
         self.transport.send(frame)
         self.n_sent += 1
-        self.last_sent_seq = self._seq
-        return self._seq
+        self.last_sent_seq = seq
+        return seq
 
     def _collect(self, wait_s: float) -> DeviceReading | None:
         newest: DeviceReading | None = None
         for frame in self.transport.recv_frames(wait_s):
             try:
-                msg = P.decode(frame)
-            except P.ProtocolError:
-                self.n_bad += 1
+                msg = self.session.open(frame)
+            except P.ProtocolError as exc:
+                if exc.reason == 'tag':
+                    self.n_auth += 1
+                elif exc.reason in ('replay', 'late', 'old', 'session'):
+                    self.n_stale += 1
+                else:
+                    self.n_bad += 1
                 continue
             rsp = msg.payload
             if not isinstance(rsp, P.RspState):
                 self.n_bad += 1
                 continue
             if self._newest_echo is not None and not P.seq_newer(rsp.echo_seq, self._newest_echo):
-                self.n_stale += 1          # duplicate or reordered reply
+                self.n_stale += 1          # answers an older command than one already answered
                 continue
             sent = self._sent.get(rsp.echo_seq)
             if sent is None:
-                self.n_bad += 1            # not an answer to anything we sent
+                self.n_bad += 1            # not an answer to anything we sent in this session
                 continue
             self._newest_echo = rsp.echo_seq
             now = self.clock()
             self.n_replies += 1
             newest = DeviceReading(rsp.echo_seq, rsp.dev_time_us, rsp.count, rsp.dac_applied, rsp.status,
-                                   rsp.fault_latched, sent, now)
-            self.last_rtt_s = now - sent
+                                   rsp.fault_latched, sent[0], now, sent_codes=sent[1], sent_enable=sent[2])
+            self.last_rtt_s = now - sent[0]
         return newest
 
     def _await_answer(self, seq: int, timeout_s: float) -> DeviceReading | None:
@@ -256,25 +278,70 @@ class LinkDriver(Driver):
                 return reading
         return None
 
+    def _handshake(self, deadline: float) -> None:
+        """HELLO (retried every 50 ms) until a verified CHALLENGE; HandshakeError on a wrong key."""
+        for _ in range(1000):
+            self.transport.send(self.session.hello(host_time_us=int(round(self.clock() * 1e6))))
+            until = min(time.monotonic() + 0.05, deadline)
+            while time.monotonic() < until:
+                for frame in self.transport.recv_frames(max(0.0, until - time.monotonic())):
+                    if self.session.accept_challenge(frame):
+                        self._sent.clear()
+                        self._newest_echo = None
+                        self.n_sessions += 1
+                        return
+            if time.monotonic() >= deadline:
+                break
+        raise HardwareError(f'link driver: no handshake answer from the device at {self.describe()} '
+                            '(is device_emulator or the board running, is the address right?)')
+
     # -------------------------------------------------------------- interface
     def open(self) -> None:
         """Open the transport."""
         self.transport.open()
         self._opened = True
 
+    @property
+    def boot_id(self) -> int | None:
+        """The device's boot id in the present session."""
+        return self.session.boot_id
+
+    @property
+    def device_restarted(self) -> bool:
+        """True if the latest session found another boot id than the session before it."""
+        s = self.session
+        return s.previous_boot_id is not None and s.boot_id != s.previous_boot_id
+
     def configure(self, config: DeviceConfig, *, now_s: float, timeout_s: float) -> DeviceReading:
-        """Send CMD_CONFIG (retried every 50 ms) and wait for the device's state reply."""
+        """Open a new session, send CMD_CONFIG in it (retried every 50 ms) and wait for the device's state.
+
+        Raises
+        ------
+        HandshakeError
+            The device holds another key.
+        HardwareError
+            No answer within ``timeout_s``, or the device refused the configuration.
+        """
         deadline = time.monotonic() + timeout_s
+        self._handshake(deadline)
         for _ in range(1000):
             seq = self._send(P.CmdConfig(config.watchdog_ms, config.slew_codes_per_ms, config.safe_code),
                              self.clock())
             reading = self._await_answer(seq, min(0.05, max(0.0, deadline - time.monotonic())))
             if reading is not None:
+                if reading.status & P.Status.CONFIG_REFUSED or not reading.status & P.Status.CONFIGURED:
+                    raise HardwareError(f'link driver: the device at {self.describe()} refused the configuration '
+                                        f'(watchdog {config.watchdog_ms} ms, slew {config.slew_codes_per_ms} '
+                                        'codes/ms); both must be >= 1')
                 return reading
             if time.monotonic() >= deadline:
                 break
         raise HardwareError(f'link driver: no reply from the device at {self.describe()} within {timeout_s:.1f} s '
                             '(is device_emulator or the board running and is the address right?)')
+
+    def resync(self, config: DeviceConfig, *, now_s: float, timeout_s: float) -> DeviceReading | None:
+        """A new session and CMD_CONFIG (as :meth:`configure`): used at a fault reset."""
+        return self.configure(config, now_s=now_s, timeout_s=timeout_s)
 
     def exchange(self, codes: tuple[int, int, int], *, enable: bool, now_s: float,
                  keepalive: bool = False) -> DeviceReading | None:
@@ -312,4 +379,5 @@ class LinkDriver(Driver):
     def stats(self) -> dict[str, float]:
         """Counters for diagnostics."""
         return {'frames_sent': self.n_sent, 'replies': self.n_replies, 'bad_frames': self.n_bad,
-                'stale_replies': self.n_stale, 'last_rtt_s': self.last_rtt_s}
+                'stale_replies': self.n_stale, 'auth_failures': self.n_auth, 'sessions': self.n_sessions,
+                'last_rtt_s': self.last_rtt_s}
