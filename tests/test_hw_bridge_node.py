@@ -254,3 +254,41 @@ def test_bad_parameter_rejected_at_start(probe: Probe) -> None:
     finally:
         bridge.stop()
     assert 'slew_rate_v_per_s must be finite' in bridge.log()
+
+
+def test_reconfigure_and_reactivate_against_a_running_device(probe: Probe) -> None:
+    """deactivate, idle past the device watchdog, activate: RUNNING without DEVICE_FAULT (the clear restarts the
+    device watchdog); cleanup -> configure -> activate against the same running emulator works (a new session)."""
+    with start_emulator(max_run_s=90) as emu:
+        bridge = Bridge(emu.address, 'device_watchdog_ms:=100', key_file=emu.key_file)
+        try:
+            volts = [5.5, 5.0, 5.0]
+            for round_ in range(2):
+                assert probe.transition(Transition.TRANSITION_CONFIGURE), bridge.log()
+                for _ in range(2):
+                    assert probe.transition(Transition.TRANSITION_ACTIVATE), bridge.log()
+                    probe.diags.clear()
+                    assert probe.spin_until(lambda: any(d['state'] == 'RUNNING' for d in probe.diags), 15.0,
+                                            publish=volts), (round_, probe.diags[-2:], bridge.log()[-2000:])
+                    probe.spin_until(lambda: False, 0.3, publish=volts)
+                    assert not any(d['faults'] != 'NONE' for d in probe.diags), probe.diags[-1]
+                    assert probe.transition(Transition.TRANSITION_DEACTIVATE)
+                    probe.spin_until(lambda: False, 0.3)          # > device watchdog: the device latches
+                assert probe.transition(Transition.TRANSITION_CLEANUP)
+        finally:
+            bridge.stop()
+        stats = emu.stop()
+    assert stats['sessions'] == 2 and stats['watchdog_trips'] >= 3 and stats['last_code'] == [0, 0, 0], stats
+
+
+def test_failed_autostart_keeps_the_node_up_unconfigured(probe: Probe) -> None:
+    """--autostart without a device: the node stays alive in 'unconfigured' and the log says why."""
+    bridge = Bridge('udp://127.0.0.1:9', 'configure_timeout_s:=0.3', autostart=True)
+    try:
+        assert probe.state() == 'unconfigured'
+        assert bridge.proc.poll() is None
+    finally:
+        rc = bridge.stop()
+    assert rc == 0
+    log = bridge.log()
+    assert 'no handshake answer from the device' in log and 'staying unconfigured' in log
