@@ -245,3 +245,34 @@ def test_defaults_validate() -> None:
     """The defaults form a valid configuration (safe voltage 0 V, 1 kHz)."""
     cfg = validate_params(DEFAULTS)
     assert cfg.limits.safe_voltage == (0.0, 0.0, 0.0) and cfg.sample_rate_hz == 1000.0
+
+
+def test_dac_readback_check_exact_sequence() -> None:
+    """DacReadbackCheck: equal or 1 code off passes; 2 codes off latches; slewing passes until longer than a
+    full-range ramp (65535 / 6553 codes/ms = 10.0 ms + 0.1 s margin); a gap between replies restarts that
+    clock; enabled although sent disabled latches; non-set-point replies are not checked."""
+    from micro_platform_hw.safety import DacReadbackCheck
+
+    chk = DacReadbackCheck(safe_codes=(0, 0, 0), slew_codes_per_ms=6553)
+    ok = dict(sent_enable=True, enabled=True, slew_limited=False)
+    assert chk.check(now_s=0.0, sent_codes=(10, 20, 30), applied=(11, 20, 29), **ok) == (Fault.NONE, '')
+    fault, detail = chk.check(now_s=0.0, sent_codes=(10, 20, 30), applied=(10, 22, 30), **ok)
+    assert fault == Fault.DAC_MISMATCH and 'code 22 on channel 2, expected 20' in detail
+    off = dict(sent_enable=False, enabled=False, slew_limited=False)
+    assert chk.check(now_s=0.0, sent_codes=(10, 20, 30), applied=(0, 0, 1), **off)[0] == Fault.NONE
+    assert chk.check(now_s=0.0, sent_codes=(10, 20, 30), applied=(10, 20, 30), **off)[0] == Fault.DAC_MISMATCH
+    assert chk.check(now_s=0.0, sent_codes=(10, 20, 30), applied=(10, 20, 30), sent_enable=False, enabled=True,
+                     slew_limited=False)[0] == Fault.DAC_MISMATCH
+    assert chk.check(now_s=0.0, sent_codes=None, applied=(9, 9, 9), **ok)[0] == Fault.NONE
+    slew = dict(sent_codes=(10, 20, 30), applied=(0, 0, 0), sent_enable=True, enabled=True, slew_limited=True)
+    chk = DacReadbackCheck(safe_codes=(0, 0, 0), slew_codes_per_ms=6553)
+    assert chk.max_slewing_s == pytest.approx(65535 / 6553 * 1e-3 + 0.1)
+    t = 0.0
+    while t <= 0.110:
+        assert chk.check(now_s=t, **slew)[0] == Fault.NONE, t
+        t += 0.001
+    assert chk.check(now_s=0.112, **slew)[0] == Fault.DAC_MISMATCH
+    chk = DacReadbackCheck(safe_codes=(0, 0, 0), slew_codes_per_ms=6553)
+    assert chk.check(now_s=0.0, **slew)[0] == Fault.NONE
+    assert chk.check(now_s=0.5, **slew)[0] == Fault.NONE          # after a 0.5 s gap: a new ramp
+    assert chk.check(now_s=0.55, **slew)[0] == Fault.NONE

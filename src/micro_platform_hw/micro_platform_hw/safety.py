@@ -403,7 +403,8 @@ class DacReadbackCheck:
 
     Per reply to a set-point: while the device reports SLEW_LIMITED it is still moving toward its goal, and
     only the duration is checked (longer than a full-range ramp at its slew limit plus ``margin_s`` is a
-    fault). Otherwise the applied codes must equal the expected ones within ``tolerance_codes``: the codes
+    fault; the duration restarts after a gap between replies longer than that, e.g. while the bridge is
+    inactive). Otherwise the applied codes must equal the expected ones within ``tolerance_codes``: the codes
     sent if the device reports ENABLED, else the safe codes. A device that reports ENABLED while the host
     sent the frame without ENABLE is a fault too. Replies to non-set-point frames (``sent_codes`` None)
     are not checked.
@@ -415,12 +416,16 @@ class DacReadbackCheck:
         self.tolerance_codes = int(tolerance_codes)
         self.max_slewing_s = 65535.0 / max(1, int(slew_codes_per_ms)) * 1e-3 + margin_s
         self._slewing_since: float | None = None
+        self._last_s: float | None = None
 
     def check(self, *, now_s: float, sent_codes: Sequence[int] | None, sent_enable: bool,
               applied: Sequence[int], enabled: bool, slew_limited: bool) -> tuple[Fault, str]:
         """``(Fault.DAC_MISMATCH, detail)`` or ``(Fault.NONE, '')`` for one reply."""
         if sent_codes is None:
             return Fault.NONE, ''
+        if self._last_s is not None and now_s - self._last_s > self.max_slewing_s:
+            self._slewing_since = None
+        self._last_s = now_s
         if enabled and not sent_enable:
             return Fault.DAC_MISMATCH, 'device reports its outputs enabled, but the host sent them disabled'
         if slew_limited:
