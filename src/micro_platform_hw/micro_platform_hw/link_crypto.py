@@ -92,7 +92,7 @@ def session_keys(psk: bytes, *, host_nonce: bytes, device_nonce: bytes, session_
 
 def frame_tag(key: bytes, data: bytes) -> bytes:
     """``HMAC-SHA256(key, data)`` truncated to :data:`TAG_SIZE` octets (leftmost, as RFC 2104 section 5)."""
-    return hmac.new(key, data, hashlib.sha256).digest()[:TAG_SIZE]
+    return hmac.digest(key, data, 'sha256')[:TAG_SIZE]
 
 
 def tags_equal(a: bytes, b: bytes) -> bool:
