@@ -7,6 +7,7 @@ import json
 import math
 import sys
 
+from micro_platform_control.cli._types import finite
 from micro_platform_control.errors import MicroPlatformError
 
 COMMAND = 'analyze'
@@ -32,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bags', nargs='+', metavar='BAG', help='bag directory or .mcap file')
     parser.add_argument('--json', action='store_true', help='print the SPEC section 5 JSON object')
     parser.add_argument('--plots', metavar='DIR', help='write PNG step-response plots into DIR')
-    parser.add_argument('--band', type=float, default=0.02,
+    parser.add_argument('--band', type=finite(1e-4, 1.0), default=0.02,
                         help='settling band as a fraction of |step| (default 0.02)')
     parser.add_argument('--namespace', default=None,
                         help='topic namespace (default /platform, or the only */pose_cmd in the bag)')

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 from pathlib import Path
+
+from micro_platform_control.cli._types import positive
 
 COMMAND = 'autotune'
 HELP = 'identify the plant from a sine-dwell bag, re-synthesise a law for it and write a gains file'
@@ -32,19 +33,13 @@ examples:
 """
 
 
-def _positive(value: str) -> float:
-    number = float(value)
-    if not (math.isfinite(number) and number > 0):
-        raise argparse.ArgumentTypeError(f'must be a finite number > 0, got {value!r}')
-    return number
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``autotune``."""
     parser.add_argument('bag', metavar='BAG', help='bag directory or .mcap file of a sine-dwell run')
     parser.add_argument('--controller', required=True, metavar='LAW',
                         help='law to re-synthesise (a name of the registry: pid, h2, hinf, fast, robust, ...)')
-    parser.add_argument('--loop-rate-hz', type=_positive, default=None,
+    parser.add_argument('--loop-rate-hz', type=positive, default=None,
                         help='loop rate of the law (Hz; default: the sample rate of the bag)')
     parser.add_argument('--out', required=True, type=Path, metavar='GAINS.yaml', help='gains file to write')
     parser.add_argument('--json', action='store_true', help='print one JSON object')

@@ -7,6 +7,8 @@ import json
 import math
 import sys
 
+from micro_platform_control.cli._types import finite, integer
+
 COMMAND = 'replay'
 HELP = 'model validation: feed recorded voltages through the plant model, fit (NRMSE %) per axis'
 DESCRIPTION = """\
@@ -25,8 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bag', metavar='BAG', help='bag directory or .mcap file')
     parser.add_argument('--json', action='store_true', help='print the result as one JSON object')
     parser.add_argument('--plot', metavar='PNG', help='write recorded vs model plot to this file')
-    parser.add_argument('--voltage-bias', type=float, default=5.0, help='operating-point voltage (V, default 5)')
-    parser.add_argument('--max-delay', type=int, default=5, help='largest input delay searched (samples)')
+    parser.add_argument('--voltage-bias', type=finite(0.0, 10.0), default=5.0, help='operating-point voltage (V, default 5)')
+    parser.add_argument('--max-delay', type=integer(0, 1000), default=5, help='largest input delay searched (samples)')
     parser.add_argument('--namespace', default=None, help='topic namespace (default /platform)')
 
 

@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from micro_platform_control.cli._types import positive
 from micro_platform_control.control.laws import DEFAULT_OPTIONS, LAW_REGISTRY, continuous_design, design_laws
 from micro_platform_control.control.robustness import discrete_closed_loop_matrix, loop_margins, spectral_radius
 from micro_platform_control.plant import PlantParameters
@@ -28,24 +29,18 @@ examples:
 """
 
 
-def _positive(value: str) -> float:
-    number = float(value)
-    if not (math.isfinite(number) and number > 0):
-        raise argparse.ArgumentTypeError(f'must be a finite number > 0, got {value!r}')
-    return number
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``synth``."""
     parser.add_argument('--controller', required=True, choices=sorted(LAW_REGISTRY), help='law to synthesise')
     parser.add_argument('--json', action='store_true', help='print one JSON object (SPEC section 5)')
-    parser.add_argument('--loop-rate-hz', type=_positive, default=10000.0,
+    parser.add_argument('--loop-rate-hz', type=positive, default=10000.0,
                         help='loop rate for discretisation and margins (default 10000)')
-    parser.add_argument('--tau-c-s', type=_positive, default=DEFAULT_OPTIONS['tau_c_s'],
+    parser.add_argument('--tau-c-s', type=positive, default=DEFAULT_OPTIONS['tau_c_s'],
                         help='PID: SIMC closed-loop time constant (default 6e-4 s)')
-    parser.add_argument('--derivative-filter-n', type=_positive, default=DEFAULT_OPTIONS['derivative_filter_n'],
+    parser.add_argument('--derivative-filter-n', type=positive, default=DEFAULT_OPTIONS['derivative_filter_n'],
                         help='PID: derivative filter ratio N = tau_D / tau_F (default 10)')
-    parser.add_argument('--hinf-gamma-factor', type=_positive, default=DEFAULT_OPTIONS['hinf_gamma_factor'],
+    parser.add_argument('--hinf-gamma-factor', type=positive, default=DEFAULT_OPTIONS['hinf_gamma_factor'],
                         help='H-infinity: controller at this multiple of the optimal gamma (default 1.05)')
     parser.add_argument('--plots', metavar='DIR', help='write weights.png, controllers_bode.png into DIR')
 

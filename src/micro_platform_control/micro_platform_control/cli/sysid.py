@@ -6,6 +6,8 @@ import argparse
 import json
 import sys
 
+from micro_platform_control.cli._types import finite
+
 COMMAND = 'sysid'
 HELP = 'identify natural frequency, damping and gain matrix from a sine-dwell run (paper Sec. III.C)'
 DESCRIPTION = """\
@@ -26,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bag', metavar='BAG', help='bag directory or .mcap file of a sine-dwell run')
     parser.add_argument('--json', action='store_true', help='print the result as one JSON object')
     parser.add_argument('--plot', metavar='PNG', help='write the Bode plot (points over the fit) to this file')
-    parser.add_argument('--discard', type=float, default=0.04,
+    parser.add_argument('--discard', type=finite(0.0, 60.0), default=0.04,
                         help='transient dropped at the start of each segment (s, at least 2 cycles; default 0.04)')
     parser.add_argument('--namespace', default=None, help='topic namespace (default /platform)')
 

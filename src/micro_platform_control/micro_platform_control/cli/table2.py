@@ -6,7 +6,8 @@ import argparse
 import json
 import math
 
-from micro_platform_control.cli.synth import _clean, _positive
+from micro_platform_control.cli._types import positive
+from micro_platform_control.cli.synth import _clean
 from micro_platform_control.control.laws import DEFAULT_OPTIONS, LAW_REGISTRY
 from micro_platform_control.control.table2 import DEFAULT_TABLE_RATE_HZ, grid_table, robustness_table, table2
 
@@ -37,15 +38,15 @@ examples:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``table2``."""
     parser.add_argument('--json', action='store_true', help='print one JSON object (SPEC section 5)')
-    parser.add_argument('--loop-rate-hz', type=_positive, default=DEFAULT_TABLE_RATE_HZ,
+    parser.add_argument('--loop-rate-hz', type=positive, default=DEFAULT_TABLE_RATE_HZ,
                         help=f'loop rate of the simulation (default {DEFAULT_TABLE_RATE_HZ:g})')
-    parser.add_argument('--band', type=_positive, default=0.02, help='settling band, fraction of the step (0.02)')
+    parser.add_argument('--band', type=positive, default=0.02, help='settling band, fraction of the step (0.02)')
     parser.add_argument('--simultaneous', action='store_true', help='step all three axes at once')
     parser.add_argument('--controllers', nargs='+', choices=sorted(LAW_REGISTRY), help='subset of laws')
-    parser.add_argument('--tau-c-s', type=_positive, default=DEFAULT_OPTIONS['tau_c_s'], help='PID tau_c (s)')
-    parser.add_argument('--derivative-filter-n', type=_positive, default=DEFAULT_OPTIONS['derivative_filter_n'],
+    parser.add_argument('--tau-c-s', type=positive, default=DEFAULT_OPTIONS['tau_c_s'], help='PID tau_c (s)')
+    parser.add_argument('--derivative-filter-n', type=positive, default=DEFAULT_OPTIONS['derivative_filter_n'],
                         help='PID derivative filter ratio N')
-    parser.add_argument('--hinf-gamma-factor', type=_positive, default=DEFAULT_OPTIONS['hinf_gamma_factor'],
+    parser.add_argument('--hinf-gamma-factor', type=positive, default=DEFAULT_OPTIONS['hinf_gamma_factor'],
                         help='H-infinity gamma relative to the optimum')
     parser.add_argument('--robustness', action='store_true',
                         help='also margins and +/-30 %% wn, zeta and +1 sample delay cases')

@@ -1,0 +1,26 @@
+"""Command-line values are checked before anything starts: one line naming the option and the value, exit 2."""
+
+from __future__ import annotations
+
+import pytest
+
+from micro_platform_control.cli import main
+
+
+@pytest.mark.parametrize('argv, words', [
+    (['replay', 'B', '--max-delay', '1e12'], "--max-delay: must be an integer in [0, 1000], got '1e12'"),
+    (['replay', 'B', '--max-delay', '-1'], 'must be an integer in [0, 1000]'),
+    (['replay', 'B', '--voltage-bias', 'nan'], "--voltage-bias: must be a finite number in [0, 10], got 'nan'"),
+    (['analyze', 'B', '--band', 'inf'], '--band: must be a finite number in [0.0001, 1]'),
+    (['sysid', 'B', '--discard', '-0.5'], '--discard: must be a finite number in [0, 60]'),
+    (['synth', '--controller', 'hinf', '--loop-rate-hz', 'nan'], '--loop-rate-hz: must be a finite number > 0'),
+    (['table2', '--tau-c-s', '0'], '--tau-c-s: must be a finite number > 0'),
+    (['autotune', 'B', '--controller', 'hinf', '--out', 'g.yaml', '--loop-rate-hz', '-5'], 'must be a finite number > 0'),
+])
+def test_bad_values_refused_before_anything_runs(argv: list[str], words: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """argparse exits 2 with the option named; nothing is read or computed (the bag 'B' does not exist)."""
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert words in err and 'Traceback' not in err
