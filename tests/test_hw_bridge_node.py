@@ -292,3 +292,19 @@ def test_failed_autostart_keeps_the_node_up_unconfigured(probe: Probe) -> None:
     assert rc == 0
     log = bridge.log()
     assert 'no handshake answer from the device' in log and 'staying unconfigured' in log
+
+
+def test_configure_refuses_a_key_file_others_can_read(probe: Probe, tmp_path: Path) -> None:
+    """link_key_file with mode 0644: configure fails naming the file and the chmod; the key is not in the log."""
+    key = tmp_path / 'link.key'
+    write_new_key(key)
+    os.chmod(key, 0o644)
+    bridge = Bridge('udp://127.0.0.1:9', key_file=str(key))
+    try:
+        assert not probe.transition(Transition.TRANSITION_CONFIGURE)
+        assert probe.state() == 'unconfigured'
+    finally:
+        bridge.stop()
+    log = bridge.log()
+    assert f'link key file {key} has mode 0644: others can read it; run "chmod 600 {key}"' in log
+    assert key.read_text().strip() not in log
