@@ -18,6 +18,11 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
   first pose sample whose stamp is >= its ``header.stamp`` (one stamped in the past, e.g. 0, applies at the
   next sample). Non-finite fields, a foreign frame and targets outside the fine stroke
   (:class:`~micro_platform_control.nodes.stroke.FineStroke`) are rejected with a warning; the queue is unchanged.
+  The input is bounded (:data:`POSE_CMD_LIMITS`, :class:`~micro_platform_control.command_queue.PoseCommandQueue`):
+  beyond a burst of 4096, at most 1000 commands per second are taken, at most 4096 wait in the queue, a stamp
+  more than an hour ahead of the newest sample is refused; refusals are counted by reason in diagnostics, the
+  warning is logged at most once per second (with the number folded in) and diagnostics published because
+  of commands at most every 0.1 s, so a flood cannot starve the loop or grow the memory.
 * Stale pose: no sample for ``stale_timeout_s`` of steady (wall) time after the first one -> the output is
   held (nothing is published or integrated; the actuator keeps the last command) and ``/diagnostics``
   reports it (WARN) until samples resume. Before the first sample the status is STALE ("waiting").
@@ -39,7 +44,6 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
 
 from __future__ import annotations
 
-import bisect
 import dataclasses
 import json
 import math
@@ -54,6 +58,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from micro_platform_interfaces.msg import VoltageCommand
 
+from micro_platform_control.command_queue import EventThrottle, PoseCommandQueue, QueueLimits
 from micro_platform_control.control.gains_file import load_laws
 from micro_platform_control.control.laws import design_laws
 from micro_platform_control.control.robustness import nominal_loop_radius
@@ -67,6 +72,15 @@ from micro_platform_control.nodes.runner import run_node
 from micro_platform_control.nodes.stroke import FineStroke
 
 __all__ = ['FineController', 'main', 'LAW_NAMES', 'tuned_laws', 'unstable_laws']
+
+#: Bounds of the pose_cmd input: 4096 queued at most (a schedule fits), 4096 at once, 1000 per second sustained,
+#: stamps at most one hour ahead of the newest sample.
+POSE_CMD_LIMITS = QueueLimits(capacity=4096, rate_hz=1000.0, burst=4096, max_future_s=3600.0)
+_QUEUE_REFUSALS = {
+    'rate': f'more than {POSE_CMD_LIMITS.rate_hz:g} commands per second (burst {POSE_CMD_LIMITS.burst}); dropped',
+    'full': f'{POSE_CMD_LIMITS.capacity} commands already queued; dropped',
+    'future': f'stamp more than {POSE_CMD_LIMITS.max_future_s:g} s after the newest pose sample; dropped',
+}
 
 #: The paper's laws (SPEC section 4); the ``controller`` parameter accepts every law the node has built.
 LAW_NAMES: tuple[str, ...] = ('pid', 'h2', 'hinf')
@@ -111,8 +125,9 @@ class FineController(Node):
         laws = design_laws(loop_rate_hz=self._rate_hz, **options)
         # a law whose sampled loop is unstable on the nominal plant at this rate (the paper's PID below 2 kHz)
         # is never made active: refused at start and as a switch target, with the reason
-        self._unstable = unstable_laws(laws)
+        # (gains-file laws included: the same gate for every law)
         laws.update(tuned_laws(str(gp('gains_file').value), rate_hz=self._rate_hz))
+        self._unstable = unstable_laws(laws)
         active = str(gp('controller').value)
         if active in self._unstable:
             raise InvalidInputError(self._unstable[active])
@@ -120,8 +135,10 @@ class FineController(Node):
         self._laws_info = {name: dict(getattr(law, 'info', {}) or {}) for name, law in laws.items()}
         self._stroke = FineStroke.nominal(voltage_bias=vbias, voltage_min=vmin, voltage_max=vmax)
         self._reference = np.zeros(3)  # the nominal pose until the first command applies
-        self._queue: list[tuple[int, int, np.ndarray]] = []  # (stamp ns, arrival no., pose)
-        self._arrivals = 0
+        # pose_cmd in bounded time and space: rate limit, bounded stamp-ordered queue, throttled reports
+        self._queue: PoseCommandQueue[np.ndarray] = PoseCommandQueue(POSE_CMD_LIMITS)
+        self._cmd_log = EventThrottle(1.0)
+        self._cmd_diag = EventThrottle(0.1)
         # statistics over one diagnostics period (at least 2000 samples, at most 65536)
         window = int(min(65536, max(2000, self._rate_hz * float(gp('diagnostics_period_s').value) * 1.05)))
         self._period = diag.WindowStats(window)
@@ -212,6 +229,7 @@ class FineController(Node):
 
     # -- commands -------------------------------------------------------------------------------------------
     def _on_pose_cmd(self, msg: PoseStamped) -> None:
+        now = time.monotonic()
         try:
             if msg.header.frame_id not in ('', FRAME_BASE):
                 raise InvalidInputError(f'pose_cmd frame_id must be {FRAME_BASE!r}, got {msg.header.frame_id!r}')
@@ -219,19 +237,23 @@ class FineController(Node):
             problem = self._stroke.violation(pose)
             if problem:
                 raise InvalidInputError(problem)
+            refused = self._queue.offer(pose, stamp_ns=stamp_to_ns(msg.header.stamp), now_s=now)
+            if refused:
+                raise InvalidInputError(_QUEUE_REFUSALS[refused])
         except InvalidInputError as exc:
             self._cmd_rejected += 1
             self._last_problem = f'pose_cmd rejected: {exc}'
-            self.get_logger().warning(f'pose_cmd rejected: {exc}')
+            if self._cmd_log.ready(now):
+                more = f' ({self._cmd_log.folded} more rejected in the last second)' if self._cmd_log.folded else ''
+                self.get_logger().warning(f'pose_cmd rejected: {exc}{more}')
             self._open_gate()
-            self._publish_diagnostics()
+            if self._cmd_diag.ready(now):
+                self._publish_diagnostics()
             return
-        key = (stamp_to_ns(msg.header.stamp), self._arrivals)
-        self._arrivals += 1
-        bisect.insort(self._queue, (key[0], key[1], pose), key=lambda item: (item[0], item[1]))
         self._cmd_accepted += 1
         self._open_gate()
-        self._publish_diagnostics()
+        if self._cmd_diag.ready(now):
+            self._publish_diagnostics()
 
     def _open_gate(self) -> None:
         """Create the voltage publisher once ``start_after_commands`` pose commands arrived (module docstring)."""
@@ -257,8 +279,9 @@ class FineController(Node):
             self._stale = False
             self.get_logger().info('pose samples resumed')
         self._samples += 1
-        while self._queue and self._queue[0][0] <= t_ns:
-            self._reference = self._queue.pop(0)[2]
+        due = self._queue.pop_due(t_ns)
+        if due is not None:
+            self._reference = due
         try:
             if self._last_stamp_ns is not None and t_ns < self._last_stamp_ns:
                 raise InvalidInputError(f'stamp {t_ns} ns is older than the last sample answered '
@@ -311,6 +334,9 @@ class FineController(Node):
             'pose_cmd_accepted': self._cmd_accepted,
             'pose_cmd_rejected': self._cmd_rejected,
             'pose_cmd_queued': len(self._queue),
+            'pose_cmd_rejected_rate': self._queue.rejected['rate'],
+            'pose_cmd_rejected_full': self._queue.rejected['full'],
+            'pose_cmd_rejected_future': self._queue.rejected['future'],
             'law_switches': self._switches,
             'pose_publishers': self._pose_sub.get_publisher_count(),
             'voltage_subscribers': self._pub.get_subscription_count() if self._pub is not None else 0,
