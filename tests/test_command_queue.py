@@ -71,3 +71,24 @@ def test_event_throttle_exact_sequence() -> None:
     assert [f for _, r, f in got if r] == [0, 2, 1]
     with pytest.raises(InvalidInputError, match='throttle period'):
         EventThrottle(float('inf'))
+
+
+def test_admit_then_push() -> None:
+    """admit() takes the token and checks bounds without the item; push() never exceeds capacity."""
+    q: PoseCommandQueue[int] = PoseCommandQueue(QueueLimits(capacity=1, rate_hz=1.0, burst=2))
+    assert q.admit(stamp_ns=5, now_s=0.0) == ''
+    q.push(1, stamp_ns=5)
+    assert q.admit(stamp_ns=6, now_s=0.0) == 'full'
+    q.push(2, stamp_ns=6)                         # pushed without admit: still bounded
+    assert len(q) == 1 and q.rejected['full'] == 2 and q.admit(stamp_ns=7, now_s=0.0) == 'rate'
+
+
+def test_admit_then_push() -> None:
+    """admit() takes the token and checks bounds without the item; push() never exceeds capacity."""
+    q: PoseCommandQueue[int] = PoseCommandQueue(QueueLimits(capacity=1, rate_hz=1.0, burst=2))
+    assert q.admit(stamp_ns=5, now_s=0.0) == ''
+    q.push(1, stamp_ns=5)
+    assert q.admit(stamp_ns=6, now_s=0.0) == 'full'
+    q.push(2, stamp_ns=6)                         # pushed without admit: still bounded
+    assert len(q) == 1 and q.rejected['full'] == 2 and q.admit(stamp_ns=7, now_s=0.0) == 'rate'
+

@@ -92,8 +92,11 @@ class PoseCommandQueue(Generic[T]):
             return True
         return False
 
-    def offer(self, item: T, *, stamp_ns: int, now_s: float) -> str:
-        """Queue ``item`` due at ``stamp_ns``; returns ``''`` if accepted, else the reason (rate/future/full)."""
+    def admit(self, *, stamp_ns: int, now_s: float) -> str:
+        """The cheap checks, before any parsing: rate (takes a token), horizon, capacity.
+
+        Returns ``''`` (then :meth:`push` the command) or the reason it is refused (counted).
+        """
         reason = ''
         if not self._take_token(now_s):
             reason = 'rate'
@@ -104,11 +107,23 @@ class PoseCommandQueue(Generic[T]):
             reason = 'full'
         if reason:
             self.rejected[reason] += 1
-            return reason
+        return reason
+
+    def push(self, item: T, *, stamp_ns: int) -> None:
+        """Queue an admitted command (a later validation failure simply does not push)."""
+        if len(self._heap) >= self.limits.capacity:      # never beyond capacity, even without admit
+            self.rejected['full'] += 1
+            return
         heapq.heappush(self._heap, (int(stamp_ns), self._arrivals, item))
         self._arrivals += 1
         self.accepted += 1
-        return ''
+
+    def offer(self, item: T, *, stamp_ns: int, now_s: float) -> str:
+        """:meth:`admit` then :meth:`push`; returns ``''`` if queued, else the reason (rate/future/full)."""
+        reason = self.admit(stamp_ns=stamp_ns, now_s=now_s)
+        if not reason:
+            self.push(item, stamp_ns=stamp_ns)
+        return reason
 
     def pop_due(self, t_ns: int) -> T | None:
         """Remove every command with stamp <= ``t_ns``; return the latest (by stamp, then arrival) or None."""
@@ -145,3 +160,4 @@ class EventThrottle:
             self._last_s = now_s
             return True
         return False
+

@@ -22,7 +22,9 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
   beyond a burst of 4096, at most 1000 commands per second are taken, at most 4096 wait in the queue, a stamp
   more than an hour ahead of the newest sample is refused; refusals are counted by reason in diagnostics, the
   warning is logged at most once per second (with the number folded in) and diagnostics published because
-  of commands at most every 0.1 s, so a flood cannot starve the loop or grow the memory.
+  of commands at most every 0.1 s; the cheap checks (rate, horizon, capacity) come before any parsing.
+  Memory and the work per command are bounded; the middleware's own cost of receiving a flood is not (see
+  docs/security.md).
 * Stale pose: no sample for ``stale_timeout_s`` of steady (wall) time after the first one -> the output is
   held (nothing is published or integrated; the actuator keeps the last command) and ``/diagnostics``
   reports it (WARN) until samples resume. Before the first sample the status is STALE ("waiting").
@@ -230,16 +232,18 @@ class FineController(Node):
     # -- commands -------------------------------------------------------------------------------------------
     def _on_pose_cmd(self, msg: PoseStamped) -> None:
         now = time.monotonic()
+        stamp_ns = stamp_to_ns(msg.header.stamp)
         try:
+            refused = self._queue.admit(stamp_ns=stamp_ns, now_s=now)   # cheap checks first: a flood costs little
+            if refused:
+                raise InvalidInputError(_QUEUE_REFUSALS[refused])
             if msg.header.frame_id not in ('', FRAME_BASE):
                 raise InvalidInputError(f'pose_cmd frame_id must be {FRAME_BASE!r}, got {msg.header.frame_id!r}')
             pose = pose_from_msg(msg.pose, what='pose_cmd.pose')
             problem = self._stroke.violation(pose)
             if problem:
                 raise InvalidInputError(problem)
-            refused = self._queue.offer(pose, stamp_ns=stamp_to_ns(msg.header.stamp), now_s=now)
-            if refused:
-                raise InvalidInputError(_QUEUE_REFUSALS[refused])
+            self._queue.push(pose, stamp_ns=stamp_ns)
         except InvalidInputError as exc:
             self._cmd_rejected += 1
             self._last_problem = f'pose_cmd rejected: {exc}'
@@ -337,6 +341,7 @@ class FineController(Node):
             'pose_cmd_rejected_rate': self._queue.rejected['rate'],
             'pose_cmd_rejected_full': self._queue.rejected['full'],
             'pose_cmd_rejected_future': self._queue.rejected['future'],
+
             'law_switches': self._switches,
             'pose_publishers': self._pose_sub.get_publisher_count(),
             'voltage_subscribers': self._pub.get_subscription_count() if self._pub is not None else 0,

@@ -1,0 +1,134 @@
+"""A pose_cmd flood (10 000 per second, stamped in the future) against the real-time graph, as real processes.
+
+Asserted: the flood reaches the controller (more than 1000 commands taken), its queue stays at most 4096 and
+its memory grows by less than 20 MB. Measured and printed, not asserted: the samples the simulator offered
+that the controller left unanswered, the longest run of them, per half second, against the same window
+under the same publisher's CPU load without a flood (the publisher on a topic nobody reads). On this shared
+2-core machine those numbers vary from run to run by an order of magnitude (load average 12-21 during
+development), so "no gap of more than two periods" is reported, not promised (docs/security.md).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from micro_platform_interfaces.msg import VoltageCommand
+from sensor_msgs.msg import JointState
+
+from graph_helpers import Probe, start_graph, test_domain_id
+from micro_platform_bringup.graph import sim_graph
+from micro_platform_control.nodes.conversions import CONTROL_QOS, DIAGNOSTICS_QOS, stamp_to_ns
+
+pytestmark = pytest.mark.graph
+
+RATE_HZ = 200.0
+FLOOD_HZ = 10_000.0
+FLOOD_S = 6.0
+HERE = Path(__file__).resolve().parent
+
+
+def _rss_kib(pid: int) -> int:
+    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+        if line.startswith('VmRSS:'):
+            return int(line.split()[1])
+    raise AssertionError(f'no VmRSS for pid {pid}')
+
+
+def _unanswered(offered: list[int], answered: set[int], t0_ns: int, t1_ns: int) -> tuple[int, int, int]:
+    """(unanswered samples, longest run of consecutive unanswered samples the simulator offered one period
+    apart, samples offered) in the window [t0, t1]."""
+    window = [s for s in offered if t0_ns <= s <= t1_ns]
+    period_ns = 1e9 / RATE_HZ
+    worst_run = run = 0
+    for prev, s in zip(window, window[1:]):
+        if s not in answered and s - prev <= 1.5 * period_ns:
+            run += 1
+            worst_run = max(worst_run, run)
+        else:
+            run = 0
+    return sum(1 for s in window if s not in answered), worst_run, len(window)
+
+
+def test_pose_cmd_flood_keeps_the_loop_and_memory_bounded(tmp_path: Path) -> None:
+    domain, lock = test_domain_id()
+    specs = sim_graph(controller='h2', clock_mode='realtime', rate_hz=RATE_HZ,
+                      include=('plant_simulator', 'kinematics', 'fine_controller'),
+                      extra_params={'plant_simulator': {'duration_s': 0.0}})
+    graph = start_graph(specs, domain_id=domain, log_dir=tmp_path)
+    flood = None
+    try:
+        with Probe(domain) as probe:
+            scales = probe.collect(JointState, 'scales', CONTROL_QOS)
+            volts = probe.collect(VoltageCommand, 'fine/voltage_cmd', CONTROL_QOS)
+            diag = probe.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+            probe.wait_for(lambda: len(volts) > 200, timeout_s=60.0, what='the loop running (200 commands)')
+            pid = graph.procs['fine_controller'].pid
+            probe.spin(1.0)
+            # the same window with the same publisher on a topic nobody reads: the CPU it burns, without the
+            # flood reaching the controller; what this (shared, 2-core) machine does to the loop anyway
+            env = {**os.environ, 'ROS_DOMAIN_ID': str(domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+            hog = subprocess.Popen([sys.executable, str(HERE / 'pose_cmd_flood.py'), str(FLOOD_HZ), str(FLOOD_S),
+                                    'flood_sink'], env=env, stdout=subprocess.PIPE, text=True)
+            assert hog.stdout is not None and hog.stdout.readline().strip() == 'FLOODING'
+            base_start_ns = time.time_ns()
+            probe.spin(FLOOD_S)
+            base_end_ns = time.time_ns()
+            hog.wait(timeout=30)
+            rss_before = _rss_kib(pid)
+            flood = subprocess.Popen([sys.executable, str(HERE / 'pose_cmd_flood.py'), str(FLOOD_HZ), str(FLOOD_S)],
+                                     env=env, stdout=subprocess.PIPE, text=True)
+            assert flood.stdout is not None
+            assert flood.stdout.readline().strip() == 'FLOODING'
+            t_start_ns = time.time_ns()
+            probe.spin(FLOOD_S)
+            t_end_ns = time.time_ns()
+            sent = flood.stdout.readline().split()
+            flood.wait(timeout=30)
+            rss_after = _rss_kib(pid)
+            probe.spin(1.5)                       # the controller's periodic diagnostics (1 s) after the flood
+
+            def controller_status() -> dict[str, str]:
+                for m in reversed(diag.messages):
+                    for st in m.status:
+                        if st.name == '/platform/fine_controller':
+                            return {kv.key: kv.value for kv in st.values}
+                return {}
+
+            status = controller_status()
+    finally:
+        if flood is not None and flood.poll() is None:
+            flood.kill()
+        graph.stop()
+        lock.close()
+    assert sent[0] == 'SENT', sent
+    n_sent, rate_sent = int(sent[1]), float(sent[2])
+    answered = {stamp_to_ns(m.header.stamp) for m in volts.messages}
+    all_offered = sorted(stamp_to_ns(m.header.stamp) for m in scales.messages)
+    base_missed, base_run, base_offered = _unanswered(all_offered, answered, base_start_ns, base_end_ns)
+    missed, worst_run, offered = _unanswered(all_offered, answered, t_start_ns, t_end_ns)
+    report = (f'flood {n_sent} pose_cmd at {rate_sent:.0f}/s; {offered} samples offered, {missed} unanswered, '
+              f'longest unanswered run {worst_run} (same CPU load, no flood: {base_missed} unanswered, longest run '
+              f'{base_run}); '
+              f'controller RSS {rss_before} -> {rss_after} KiB; '
+              f'queued {status.get("pose_cmd_queued")}, rejected rate/full/future '
+              f'{status.get("pose_cmd_rejected_rate")}/{status.get("pose_cmd_rejected_full")}/'
+              f'{status.get("pose_cmd_rejected_future")}, taken {status.get("pose_cmd_accepted")} + '
+              f'{status.get("pose_cmd_rejected")} rejected')
+    lost_at = [(st - t_start_ns) * 1e-9 for st in all_offered if t_start_ns <= st <= t_end_ns and st not in answered]
+    histogram = {f'{b * 0.5:.1f}': sum(1 for t in lost_at if b * 0.5 <= t < (b + 1) * 0.5)
+                 for b in range(int(FLOOD_S / 0.5) + 1)}
+    report += f'; unanswered per 0.5 s of the flood: {histogram}'
+    assert rate_sent > 2000, report               # the flood really was a flood on this machine
+    assert offered > 0.5 * FLOOD_S * RATE_HZ, report
+    late_missed, late_run, late_offered = _unanswered(all_offered, answered, t_start_ns + 1_000_000_000, t_end_ns)
+    report += f'; after the first second: {late_missed} of {late_offered} unanswered, longest run {late_run}'
+    print(report)
+    assert int(status['pose_cmd_queued']) <= 4096, report
+    assert int(status['pose_cmd_accepted']) + int(status['pose_cmd_rejected']) > 1000, report   # it hit the node
+    assert rss_after - rss_before < 20_000, report   # KiB: bounded (an unbounded queue grew ~5 MB in 40 s)
