@@ -15,12 +15,13 @@ __all__ = ['finite', 'integer', 'positive']
 
 
 def _describe(lo: float | None, hi: float | None, what: str) -> str:
+    fmt = (lambda v: str(v)) if what == 'an integer' else (lambda v: f'{v:g}')  # noqa: E731
     if lo is not None and hi is not None:
-        return f'{what} in [{lo:g}, {hi:g}]'
+        return f'{what} in [{fmt(lo)}, {fmt(hi)}]'
     if lo is not None:
-        return f'{what} >= {lo:g}'
+        return f'{what} >= {fmt(lo)}'
     if hi is not None:
-        return f'{what} <= {hi:g}'
+        return f'{what} <= {fmt(hi)}'
     return what
 
 

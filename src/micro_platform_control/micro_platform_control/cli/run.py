@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from micro_platform_control.cli._types import finite, integer
 from micro_platform_control.errors import InvalidInputError
 
 COMMAND = 'run'
@@ -53,9 +54,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--experiment-file', default='', help='YAML step schedule (overrides --experiment)')
     parser.add_argument('--out', required=True, type=Path, help='bag directory to create (must not exist)')
     parser.add_argument('--clock', choices=('lockstep', 'realtime'), default='lockstep', help='simulator clock')
-    parser.add_argument('--rate-hz', type=float, default=1000.0, help='loop rate (Hz)')
-    parser.add_argument('--seed', type=int, default=0, help='noise seed of the simulator')
-    parser.add_argument('--timeout-s', type=float, default=600.0, help='give up after this much wall time (s)')
+    parser.add_argument('--rate-hz', type=finite(1.0, 20000.0), default=1000.0, help='loop rate (Hz, 1..20000)')
+    parser.add_argument('--seed', type=integer(0, 2**32 - 1), default=0, help='noise seed of the simulator (0..2^32-1)')
+    parser.add_argument('--timeout-s', type=finite(0.001, 1e6), default=600.0,
+                        help='give up after this much wall time (s)')
     parser.add_argument('--no-progress', action='store_true', help='do not show progress')
 
 
