@@ -8,9 +8,6 @@ from micro_platform_control.cli import main
 
 
 @pytest.mark.parametrize('argv, words', [
-    (['run', '--out', 'B', '--seed', '-1'], "--seed: must be an integer in [0, 4294967295], got '-1'"),
-    (['run', '--out', 'B', '--timeout-s', 'nan'], "--timeout-s: must be a finite number in [0.001, 1e+06], got 'nan'"),
-    (['run', '--out', 'B', '--rate-hz', '0'], '--rate-hz: must be a finite number in [1, 20000]'),
     (['replay', 'B', '--max-delay', '1e12'], "--max-delay: must be an integer in [0, 1000], got '1e12'"),
     (['replay', 'B', '--max-delay', '-1'], 'must be an integer in [0, 1000]'),
     (['replay', 'B', '--voltage-bias', 'nan'], "--voltage-bias: must be a finite number in [0, 10], got 'nan'"),

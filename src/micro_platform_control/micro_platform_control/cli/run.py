@@ -9,11 +9,11 @@ SIGTERM/SIGKILL after a timeout) and leaves the bag directory ``--out``.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
 
-from micro_platform_control.cli._types import finite, integer
 from micro_platform_control.errors import InvalidInputError
 
 COMMAND = 'run'
@@ -54,10 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--experiment-file', default='', help='YAML step schedule (overrides --experiment)')
     parser.add_argument('--out', required=True, type=Path, help='bag directory to create (must not exist)')
     parser.add_argument('--clock', choices=('lockstep', 'realtime'), default='lockstep', help='simulator clock')
-    parser.add_argument('--rate-hz', type=finite(1.0, 20000.0), default=1000.0, help='loop rate (Hz, 1..20000)')
-    parser.add_argument('--seed', type=integer(0, 2**32 - 1), default=0, help='noise seed of the simulator (0..2^32-1)')
-    parser.add_argument('--timeout-s', type=finite(0.001, 1e6), default=600.0,
-                        help='give up after this much wall time (s)')
+    parser.add_argument('--rate-hz', type=float, default=1000.0, help='loop rate (Hz, (0, 20000])')
+    parser.add_argument('--seed', type=int, default=0, help='noise seed of the simulator (0..2^32-1)')
+    parser.add_argument('--timeout-s', type=float, default=600.0, help='give up after this much wall time (s, > 0)')
     parser.add_argument('--no-progress', action='store_true', help='do not show progress')
 
 
@@ -125,6 +124,10 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidInputError(f'--out {out} already exists and is not empty; choose a new directory')
     if not (args.rate_hz > 0 and args.rate_hz <= 20000):
         raise InvalidInputError(f'--rate-hz must be in (0, 20000], got {args.rate_hz}')
+    if not 0 <= args.seed <= 2**32 - 1:
+        raise InvalidInputError(f'--seed must be in 0..{2**32 - 1}, got {args.seed}')
+    if not (math.isfinite(args.timeout_s) and args.timeout_s > 0):
+        raise InvalidInputError(f'--timeout-s must be a finite number > 0, got {args.timeout_s}')
     schedule = schedule_for(args.experiment, args.experiment_file)
     specs = sim_graph(controller=args.controller, out=out.resolve(), clock_mode=args.clock,
                       experiment=args.experiment, experiment_file=args.experiment_file, rate_hz=args.rate_hz,
