@@ -106,3 +106,25 @@ def test_hw_launch_has_a_device_argument() -> None:
     """hw.launch.py device:= sets the bridge's device_address."""
     text = LAUNCH_FILES[1].read_text()
     assert "'device':" in text and "'device_address': value['device']" in text
+
+
+def test_hw_launch_security_wiring() -> None:
+    """hw.launch.py: link_key_file:= reaches the bridge; keystore:= turns DDS security on (ROS_SECURITY_* and
+    one enclave per node); without it, discovery stays on localhost."""
+    path = SRC / 'micro_platform_bringup' / 'launch' / 'hw.launch.py'
+    text = path.read_text()
+    tree = ast.parse(text)
+    args = next(n for n in ast.walk(tree) if isinstance(n, ast.Assign) and getattr(n.targets[0], 'id', '') == 'ARGUMENTS')
+    names = {k.value for k in args.value.keys}  # type: ignore[attr-defined]
+    assert {'link_key_file', 'keystore'} <= names
+    assert "'link_key_file': os.path.expanduser(value['link_key_file'])" in text
+    assert "SetEnvironmentVariable('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')" in text
+    nodes = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, 'id', '') == 'Node']
+    assert nodes and all(any(k.arg == 'ros_arguments' for k in n.keywords) for n in nodes)
+    from micro_platform_hw.dds_security import NODE_ACCESS, enclave_args, security_env
+
+    for n in nodes:
+        name = next(k.value.value for k in n.keywords if k.arg == 'name')
+        assert name in NODE_ACCESS, name                        # every launched node has its enclave
+        assert enclave_args(name) == ['--enclave', f'/platform/{name}']
+    assert set(security_env('/ks')) == {'ROS_SECURITY_KEYSTORE', 'ROS_SECURITY_ENABLE', 'ROS_SECURITY_STRATEGY'}

@@ -4,6 +4,8 @@
     ros2 launch micro_platform_bringup hw.launch.py device:=serial:///dev/ttyACM0?baudrate=2000000 \\
         controller:=h2 experiment:=steps out:=bags/hw_h2
     ros2 launch micro_platform_bringup hw.launch.py --show-args
+    ros2 launch micro_platform_bringup hw.launch.py link_key_file:=~/.config/micro_platform/link.key \\
+        keystore:=~/.config/micro_platform/keystore          # DDS security on (docs/security.md)
 
 Nodes (namespace /platform, node name = executable name): hardware_bridge (config/hardware_bridge.yaml,
 ``device_address`` from ``device:=``), kinematics, fine_controller (config/fine_controller.yaml, the file
@@ -17,7 +19,7 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
@@ -33,6 +35,10 @@ ARGUMENTS = {
     'experiment': ('none', 'none (send pose_cmd by hand), steps or simultaneous'),
     'out': ('', 'bag directory the recorder creates (must not exist); empty: no recorder'),
     'autostart': ('true', 'configure and activate the bridge at start (false: use ros2 lifecycle set)'),
+    'link_key_file': ('', 'pre-shared key file of the device link (mode 0600; the device holds the same key); '
+                          'make one with: python3 -m micro_platform_hw.link_crypto new-key PATH'),
+    'keystore': ('', 'SROS2 keystore (python3 -m micro_platform_hw.dds_security create-keystore DIR): DDS '
+                     'security on, one enclave per node; empty: security off and discovery kept on this machine'),
 }
 
 
@@ -47,32 +53,57 @@ def _nodes(context, *args, **kwargs):
     nodes = {
         'hardware_bridge': Node(
             package='micro_platform_hw', executable='hardware_bridge', name='hardware_bridge', namespace=NAMESPACE,
+            ros_arguments=_enclave('hardware_bridge', value),
             parameters=[_config('hardware_bridge.yaml'),
                         {'device_address': value['device'], 'driver': value['driver'],
+                         'link_key_file': os.path.expanduser(value['link_key_file']),
                          'autostart': value['autostart'].lower() == 'true'}], output='screen'),
         'kinematics': Node(
             package='micro_platform_control', executable='kinematics', name='kinematics', namespace=NAMESPACE,
+            ros_arguments=_enclave('kinematics', value),
             parameters=[_config('kinematics.yaml')], output='screen'),
         'fine_controller': Node(
             package='micro_platform_control', executable='fine_controller', name='fine_controller',
-            namespace=NAMESPACE, parameters=[_config('fine_controller.yaml'),
-                                             {'controller': value['controller'],
-                                              'design_options': '{"ff_delay_samples": 1}'}], output='screen'),
+            namespace=NAMESPACE, ros_arguments=_enclave('fine_controller', value),
+            parameters=[_config('fine_controller.yaml'), {'controller': value['controller'],
+                                                          'design_options': '{"ff_delay_samples": 1}'}],
+            output='screen'),
     }
     readers = ['fine_controller']
     if value['out']:
         nodes['recorder'] = Node(
             package='micro_platform_control', executable='recorder', name='recorder', namespace=NAMESPACE,
+            ros_arguments=_enclave('recorder', value),
             parameters=[_config('recorder.yaml'), {'out': value['out']}], output='screen')
         readers.append('recorder')
     if value['experiment'] != 'none':
         nodes['experiment'] = Node(
             package='micro_platform_sim', executable='experiment', name='experiment', namespace=NAMESPACE,
+            ros_arguments=_enclave('experiment', value),
             parameters=[_config('experiment.yaml'), {'experiment': value['experiment'], 'wait_for_nodes': readers}],
             output='screen')
-    actions = list(nodes.values())
+    actions = _security(value['keystore'], nodes) + list(nodes.values())
     actions += [shutdown_on_exit(node, name) for name, node in nodes.items()]
     return actions
+
+
+def _enclave(name, value):
+    """``--enclave /platform/<name>`` when DDS security is on."""
+    if not value['keystore']:
+        return []
+    from micro_platform_hw.dds_security import enclave_args
+
+    return enclave_args(name, namespace=NAMESPACE)
+
+
+def _security(keystore, nodes):
+    """DDS security: the ROS_SECURITY_* variables and each node's enclave; without a keystore, discovery on
+    localhost only, so that no node of another machine joins a graph that drives the hardware."""
+    if not keystore:
+        return [SetEnvironmentVariable('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')]
+    from micro_platform_hw.dds_security import security_env
+
+    return [SetEnvironmentVariable(k, v) for k, v in security_env(os.path.expanduser(keystore)).items()]
 
 
 def generate_launch_description():
