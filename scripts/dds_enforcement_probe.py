@@ -35,7 +35,9 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         rclpy.init(args=['--ros-args', '--enclave', args.enclave])
-        node = rclpy.create_node(f'probe_{args.role}', namespace='/platform')
+        # the node is named after its enclave: permissions name the node's own services (~/get_parameters...)
+        ns, _, name = args.enclave.rpartition('/')
+        node = rclpy.create_node(name, namespace=ns or '/')
     except Exception as exc:  # noqa: BLE001 (report whatever the rmw says)
         print(f'NODE_REFUSED {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ""}', flush=True)
         return 0

@@ -180,40 +180,73 @@ def test_cli(tmp_path: Path) -> None:
     r = run('env', str(tmp_path))
     assert r.returncode == 0 and 'export ROS_SECURITY_ENABLE=true' in r.stdout and 'ROS_SECURITY_STRATEGY=Enforce' in r.stdout
     r = run('create-keystore', str(tmp_path / 'k'), '--domain-id', '300')
-    assert r.returncode == 2 and '--domain-id must be in 0..232' in r.stderr
+    assert r.returncode == 2 and '--domain-id must be in 0..230' in r.stderr
 
 
-def _probe(keystore: Path, domain: int, *args: str, timeout_s: float = 60.0) -> subprocess.Popen:
-    env = {**os.environ, **S.security_env(keystore), 'ROS_DOMAIN_ID': str(domain),
-           'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
-    return subprocess.Popen([sys.executable, str(PROBE), *args], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+#: A ROS 2 install with a security-enabled DDS to run the probes in: the path of its environment script
+#: (e.g. /work/jazzy/env.sh for a source-built Jazzy with Cyclone DDS security); empty: this venv.
+SECURE_ROS_SETUP = os.environ.get('MICRO_PLATFORM_SECURE_ROS_SETUP', '')
 
 
-def test_enforcement_rogue_enclave_cannot_command_voltages(keystore: Path) -> None:
-    """With DDS security on: fine_controller's enclave reaches a hardware_bridge-enclave listener; the recorder's
-    enclave cannot publish fine/voltage_cmd (refused, or nothing arrives). Skipped where the DDS has no
-    security plugins (the pip Fast DDS), with the rmw's own words."""
+def _probe(keystore: Path, domain: int, *args: str, secure: bool = True) -> subprocess.Popen:
+    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    if secure:
+        env.update(S.security_env(keystore))
+    else:
+        for k in S.security_env(keystore):
+            env.pop(k, None)
+    if SECURE_ROS_SETUP:
+        cmd = ['bash', '-c', f'source {SECURE_ROS_SETUP} && export ROS_DOMAIN_ID={domain} && exec python3 "$@"',
+               'probe', str(PROBE), *args]
+    else:
+        cmd = [sys.executable, str(PROBE), *args]
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _await_line(proc: subprocess.Popen, word: str, *, max_lines: int = 50) -> bool:
+    """Read the process's output until a line holds ``word`` (True) or it ends (False)."""
+    assert proc.stdout is not None
+    for _ in range(max_lines):
+        line = proc.stdout.readline()
+        if not line:
+            return False
+        if word in line:
+            return True
+    return False
+
+
+def test_enforcement_rogue_enclave_cannot_command_voltages(keystore: Path, tmp_path: Path) -> None:
+    """With DDS security on, real processes: fine_controller's enclave reaches a hardware_bridge-enclave
+    listener; the recorder's enclave is refused a fine/voltage_cmd writer; a participant without security and
+    one whose fine_controller enclave comes from another CA reach nothing. Skipped where the DDS has no
+    security plugins (the pip Fast DDS), with the rmw's own words; MICRO_PLATFORM_SECURE_ROS_SETUP names a
+    ROS 2 install that has them."""
     from graph_helpers import test_domain_id
 
-    domain, lock = test_domain_id()
+    domain, lock = test_domain_id(range(200, 231) if SECURE_ROS_SETUP else range(100, 200))
     try:
-        p = _probe(keystore, domain, '--role', 'probe', '--enclave', '/platform/fine_controller')
-        out = p.communicate(timeout=120)[0]
+        out = _probe(keystore, domain, '--role', 'probe', '--enclave', '/platform/fine_controller').communicate(
+            timeout=120)[0]
         if 'NODE_OK' not in out:
             pytest.skip('no security-enabled DDS here: ' + next((ln for ln in out.splitlines()
                                                                   if 'NODE_REFUSED' in ln), out[-200:]))
+        rogue = tmp_path / 'rogue_keystore'
+        S.create_keystore(rogue, nodes=('fine_controller',))     # right enclave name, wrong CA
         results = {}
-        for talker in ('/platform/fine_controller', '/platform/recorder'):
+        for label, ks, enclave, secure in [('controller', keystore, '/platform/fine_controller', True),
+                                           ('recorder', keystore, '/platform/recorder', True),
+                                           ('unsecured', keystore, '/platform/fine_controller', False),
+                                           ('other CA', rogue, '/platform/fine_controller', True)]:
             listener = _probe(keystore, domain, '--role', 'listener', '--enclave', '/platform/hardware_bridge',
-                              '--seconds', '10')
-            talk = _probe(keystore, domain, '--role', 'talker', '--enclave', talker, '--seconds', '10')
-            heard = listener.communicate(timeout=60)[0]
-            said = talk.communicate(timeout=60)[0]
-            results[talker] = (said, heard)
-        said, heard = results['/platform/fine_controller']
-        assert 'PUBLISHER_CREATED' in said and 'RECEIVED 3' in heard, results
-        said, heard = results['/platform/recorder']
-        assert 'PUBLISHER_REFUSED' in said or 'RECEIVED 0' in heard, results
+                              '--seconds', '12')
+            assert _await_line(listener, 'LISTENING'), 'listener did not start'
+            talk = _probe(ks, domain, '--role', 'talker', '--enclave', enclave, '--seconds', '8', secure=secure)
+            said = talk.communicate(timeout=90)[0]
+            heard = listener.communicate(timeout=90)[0]
+            results[label] = (said[-300:], heard[-100:])
+        assert 'PUBLISHER_CREATED' in results['controller'][0] and 'RECEIVED 3' in results['controller'][1], results
+        assert 'PUBLISHER_REFUSED' in results['recorder'][0] and 'RECEIVED 0' in results['recorder'][1], results
+        assert 'RECEIVED 0' in results['unsecured'][1], results
+        assert 'RECEIVED 0' in results['other CA'][1], results
     finally:
         lock.close()

@@ -9,6 +9,7 @@ Who may do what is one table, :data:`NODE_ACCESS` (one enclave per node, ``/plat
   their three services and two topics), default DENY;
 - :func:`governance_xml`: the domain rules (no unauthenticated participants, join access control,
   encrypted discovery and liveliness, signed RTPS, read and write access control on every topic);
+  the DDS documents carry no XML declaration (Cyclone DDS's security parser rejects one);
 - :func:`create_keystore`: a keystore laid out as ``sros2`` lays it out (``public/``, ``private/``,
   ``enclaves/governance.p7s``, ``enclaves/<enclave>/{cert,key}.pem, permissions.{xml,p7s}``), with an ECDSA
   P-256 CA (DDS-Security 9.3.1) and S/MIME signatures made with the ``cryptography`` package.
@@ -35,6 +36,8 @@ __all__ = ['NodeAccess', 'NODE_ACCESS', 'STANDARD_NODE_SERVICES', 'LIFECYCLE_SER
            'policy_xml', 'permissions_xml', 'governance_xml', 'dds_topics', 'create_keystore', 'security_env',
            'enclave_args', 'main']
 
+#: Largest domain id in the documents: Cyclone DDS's security parser refuses ids above 230.
+MAX_DOMAIN_ID = 230
 #: Services every rclpy node of Jazzy offers (parameters, type descriptions), relative to the node (``~/``).
 STANDARD_NODE_SERVICES = ('~/describe_parameters', '~/get_parameter_types', '~/get_parameters',
                           '~/list_parameters', '~/set_parameters', '~/set_parameters_atomically',
@@ -176,14 +179,13 @@ def dds_topics(node: str, *, namespace: str = '/platform', allow_identification:
 
 def _domains_xml(domain_id: int | None, indent: str) -> str:
     if domain_id is None:
-        return f'{indent}<domains><id_range><min>0</min><max>232</max></id_range></domains>'
+        return f'{indent}<domains><id_range><min>0</min><max>{MAX_DOMAIN_ID}</max></id_range></domains>'
     return f'{indent}<domains><id>{int(domain_id)}</id></domains>'
 
 
 def governance_xml(*, domain_id: int | None = None) -> str:
     """Domain governance: authenticated participants only, encrypted discovery, access control on every topic."""
-    return f'''<?xml version="1.0" encoding="UTF-8"?>
-<dds xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance"
+    return f'''<dds xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance"
      xsi:noNamespaceSchemaLocation="http://www.omg.org/spec/DDS-SECURITY/20170901/omg_shared_ca_governance.xsd">
   <domain_access_rules>
     <domain_rule>
@@ -217,8 +219,7 @@ def permissions_xml(node: str, *, not_before: _dt.datetime, not_after: _dt.datet
     pub, sub = dds_topics(node, namespace=namespace, allow_identification=allow_identification)
     fmt = '%Y-%m-%dT%H:%M:%S'
     topics = lambda names: '\n'.join(f'              <topic>{escape(t)}</topic>' for t in names)  # noqa: E731
-    return f'''<?xml version="1.0" encoding="UTF-8"?>
-<dds xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance"
+    return f'''<dds xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance"
      xsi:noNamespaceSchemaLocation="http://www.omg.org/spec/DDS-SECURITY/20170901/omg_shared_ca_permissions.xsd">
   <permissions>
     <grant name="{escape(enclave)}">
@@ -354,7 +355,8 @@ def main(argv: list[str] | None = None) -> int:
     ks = sub.add_parser('create-keystore', help='CA, governance, one enclave per node, signed permissions')
     ks.add_argument('path')
     ks.add_argument('--namespace', default='/platform')
-    ks.add_argument('--domain-id', type=int, default=None, help='restrict to one ROS_DOMAIN_ID (default 0..232)')
+    ks.add_argument('--domain-id', type=int, default=None,
+                    help=f'restrict to one ROS_DOMAIN_ID (default: all of 0..{MAX_DOMAIN_ID})')
     ks.add_argument('--validity-days', type=int, default=3650)
     ks.add_argument('--allow-identification', action='store_true',
                     help='let experiment publish fine/voltage_cmd (sine-dwell identification runs)')
@@ -371,8 +373,8 @@ def main(argv: list[str] | None = None) -> int:
         for k, v in security_env(args.path).items():
             print(f'export {k}={v}')
         return 0
-    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
-        print(f'dds_security: --domain-id must be in 0..232, got {args.domain_id}', file=sys.stderr)
+    if args.domain_id is not None and not 0 <= args.domain_id <= MAX_DOMAIN_ID:
+        print(f'dds_security: --domain-id must be in 0..{MAX_DOMAIN_ID}, got {args.domain_id}', file=sys.stderr)
         return 2
     if not 1 <= args.validity_days <= 36500:
         print(f'dds_security: --validity-days must be in 1..36500, got {args.validity_days}', file=sys.stderr)
