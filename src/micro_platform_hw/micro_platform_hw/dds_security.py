@@ -67,7 +67,8 @@ class NodeAccess:
 #: The graph's access table (SPEC section 3 topics; docs/security.md explains each grant).
 NODE_ACCESS: dict[str, NodeAccess] = {
     'fine_controller': NodeAccess(
-        publish=('fine/voltage_cmd', '/diagnostics'), subscribe=('pose_cmd', 'pose'), lifecycle=True),
+        publish=('fine/voltage_cmd', '/diagnostics'),
+        subscribe=('pose_cmd', 'pose', 'move/reference', 'coarse/state'), lifecycle=True),
     'hardware_bridge': NodeAccess(
         publish=('scales', '/diagnostics', '/clock', 'fine/voltage_cmd'),
         subscribe=('fine/voltage_cmd', 'coarse/position_cmd', 'pose_cmd'),
@@ -79,13 +80,14 @@ NODE_ACCESS: dict[str, NodeAccess] = {
         publish=('pose', '/diagnostics'), subscribe=('scales', 'coarse/state'),
         services=('forward_kinematics', 'inverse_kinematics', 'jacobian')),
     'coordinator': NodeAccess(
-        publish=('coarse/position_cmd', 'pose_cmd', '/diagnostics'), subscribe=('pose', 'coarse/state'),
+        publish=('coarse/position_cmd', 'move/reference', 'move_cmd', 'pose_cmd', '/diagnostics'),
+        subscribe=('pose', 'coarse/state', 'fine/voltage_cmd'),
         action_servers=('move_to',), clients=('inverse_kinematics', 'forward_kinematics', 'jacobian')),
     'experiment': NodeAccess(
         publish=('pose_cmd', '/diagnostics'), subscribe=('pose', '/diagnostics'), action_clients=('move_to',)),
     'recorder': NodeAccess(
         subscribe=('pose_cmd', 'pose', 'scales', 'fine/voltage_cmd', 'coarse/position_cmd', 'coarse/state',
-                   '/diagnostics')),
+                   'move/reference', 'move_cmd', '/diagnostics')),
     # people and tools (ros2 topic echo, ros2 lifecycle set, reset_fault): read everything, command nothing
     'operator': NodeAccess(
         subscribe=('pose_cmd', 'pose', 'scales', 'fine/voltage_cmd', 'coarse/position_cmd', 'coarse/state',
