@@ -28,6 +28,7 @@ from micro_platform_hw.safety import BridgeState, Fault, LinkLimits, SafetyLimit
 from hw_session_helpers import TEST_KEY, Host
 
 VOLTS = [2.0, 2.0, 2.0]                           # what the legitimate controller commands
+DEVICE_WATCHDOG_MS = 1000
 CODES = [int(c) for c in P.volts_to_codes(VOLTS)]
 
 
@@ -49,9 +50,10 @@ class Recorder:
 def _core(emu: EmulatorProcess) -> BridgeCore:
     driver = LinkDriver(emu.address, key=load_key_file(emu.key_file), reply_wait_s=0.0005)
     driver.transport = Recorder(driver.transport)  # type: ignore[assignment]
-    return BridgeCore(driver, limits=SafetyLimits(slew_rate_v_per_s=1000.0, watchdog_s=0.3),
-                      link=LinkLimits(reply_timeout_s=0.3, stale_s=0.3), scale=ScaleConversion(),
-                      device_watchdog_ms=200)
+    # wall-time thresholds sized for a loaded shared 2-core VM (stalls of several 100 ms seen)
+    return BridgeCore(driver, limits=SafetyLimits(slew_rate_v_per_s=1000.0, watchdog_s=1.0),
+                      link=LinkLimits(reply_timeout_s=1.0, stale_s=1.0), scale=ScaleConversion(),
+                      device_watchdog_ms=DEVICE_WATCHDOG_MS)
 
 
 def _run(core: BridgeCore, seconds: float, *, attack=None) -> None:  # noqa: ANN001
@@ -118,7 +120,8 @@ def test_spoofed_set_from_a_second_socket_is_rejected() -> None:
     sock.sendto(_v2_forged(0x01, 0x12345678, 5, full), dest)
     replies_before = core.driver.n_replies
     _run(core, 0.3)
-    assert core.supervisor.state is BridgeState.RUNNING and core.supervisor.faults == Fault.NONE
+    assert core.supervisor.state is BridgeState.RUNNING and core.supervisor.faults == Fault.NONE, \
+        core.supervisor.fault_detail
     assert core.driver.n_replies - replies_before > 50          # the host's frames were not dropped as stale
     sock.close()
     stats = _end_safe(core, emu)
@@ -163,15 +166,15 @@ def test_forged_config_and_clear_fault_are_rejected() -> None:
     reading = core.driver._await_answer(seq, 1.0)
     assert reading is not None and reading.status & P.Status.CONFIG_REFUSED
     _run(core, 0.1)
-    assert core.supervisor.state is BridgeState.RUNNING
+    assert core.supervisor.state is BridgeState.RUNNING, core.supervisor.fault_detail
     sock.close()
-    # the host goes silent: the device watchdog (200 ms, as configured by the host) must still trip
-    time.sleep(0.5)
+    # the host goes silent: the device watchdog (as configured by the host) must still trip
+    time.sleep(DEVICE_WATCHDOG_MS * 1e-3 + 0.5)
     reading = core.driver.exchange(tuple(CODES), enable=True, now_s=time.monotonic())  # type: ignore[arg-type]
     assert reading is not None and reading.fault_latched & P.DeviceFault.WATCHDOG
     core.supervisor.latch(Fault.DEVICE_FAULT, time.monotonic(), 'test: device watchdog')
     stats = _end_safe(core, emu)
-    assert stats['config'] == {'watchdog_ms': 200, 'slew_codes_per_ms': 6553, 'safe_code': [0, 0, 0]}, stats
+    assert stats['config'] == {'watchdog_ms': DEVICE_WATCHDOG_MS, 'slew_codes_per_ms': 6553, 'safe_code': [0, 0, 0]}, stats
     assert stats['config_refused'] == 1 and stats['watchdog_trips'] == 1, stats
     assert stats['bad_frames'] >= 2 and stats['wrong_peer'] >= 2 and stats['auth_failures'] >= 1, stats
 
@@ -198,7 +201,7 @@ def test_device_restart_detected_and_reconfigured_on_reset() -> None:
     emu = start_emulator('--restart-at-s', '0.3', max_run_s=60)
     core = _running_core(emu)
     boot = core.driver.boot_id
-    end = time.monotonic() + 3.0
+    end = time.monotonic() + 6.0
     while time.monotonic() < end and core.supervisor.state is not BridgeState.FAULT:
         _run(core, 0.01)
     assert core.supervisor.faults & Fault.LINK_TIMEOUT, core.supervisor.faults

@@ -21,7 +21,8 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
   The input is bounded (:data:`POSE_CMD_LIMITS`, :class:`~micro_platform_control.command_queue.PoseCommandQueue`):
   beyond a burst of 4096, at most 1000 commands per second are taken, at most 4096 wait in the queue, a stamp
   more than an hour ahead of the newest sample is refused; refusals are counted by reason in diagnostics, the
-  warning is logged at most once per second (with the number folded in) and diagnostics published because
+  warning is logged at most once per second per kind (rate, full, future, frame, value, stroke; with the
+  number folded in) and diagnostics published because
   of commands at most every 0.1 s; the cheap checks (rate, horizon, capacity) come before any parsing.
   Memory and the work per command are bounded; the middleware's own cost of receiving a flood is not (see
   docs/security.md).
@@ -139,7 +140,7 @@ class FineController(Node):
         self._reference = np.zeros(3)  # the nominal pose until the first command applies
         # pose_cmd in bounded time and space: rate limit, bounded stamp-ordered queue, throttled reports
         self._queue: PoseCommandQueue[np.ndarray] = PoseCommandQueue(POSE_CMD_LIMITS)
-        self._cmd_log = EventThrottle(1.0)
+        self._cmd_log: dict[str, EventThrottle] = {}     # one throttle per kind of refusal (at most 6 kinds)
         self._cmd_diag = EventThrottle(0.1)
         # statistics over one diagnostics period (at least 2000 samples, at most 65536)
         window = int(min(65536, max(2000, self._rate_hz * float(gp('diagnostics_period_s').value) * 1.05)))
@@ -233,6 +234,7 @@ class FineController(Node):
     def _on_pose_cmd(self, msg: PoseStamped) -> None:
         now = time.monotonic()
         stamp_ns = stamp_to_ns(msg.header.stamp)
+        refused = ''
         try:
             refused = self._queue.admit(stamp_ns=stamp_ns, now_s=now)   # cheap checks first: a flood costs little
             if refused:
@@ -247,8 +249,11 @@ class FineController(Node):
         except InvalidInputError as exc:
             self._cmd_rejected += 1
             self._last_problem = f'pose_cmd rejected: {exc}'
-            if self._cmd_log.ready(now):
-                more = f' ({self._cmd_log.folded} more rejected in the last second)' if self._cmd_log.folded else ''
+            text = str(exc)
+            kind = refused or ('frame' if 'frame_id' in text else 'stroke' if 'stroke' in text else 'value')
+            throttle = self._cmd_log.setdefault(kind, EventThrottle(1.0))
+            if throttle.ready(now):
+                more = f' ({throttle.folded} more like it in the last second)' if throttle.folded else ''
                 self.get_logger().warning(f'pose_cmd rejected: {exc}{more}')
             self._open_gate()
             if self._cmd_diag.ready(now):

@@ -269,13 +269,13 @@ class LinkDriver(Driver):
 
     def _await_answer(self, seq: int, timeout_s: float) -> DeviceReading | None:
         deadline = time.monotonic() + timeout_s
-        for _ in range(100000):
+        for _ in range(100000):             # at least one poll, even if the deadline passed meanwhile
             remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return None
-            reading = self._collect(min(remaining, 0.01))
+            reading = self._collect(min(max(0.0, remaining), 0.01))
             if reading is not None and not P.seq_newer(seq, reading.echo_seq):
                 return reading
+            if remaining <= 0:
+                return None
         return None
 
     def _handshake(self, deadline: float) -> None:
@@ -283,13 +283,15 @@ class LinkDriver(Driver):
         for _ in range(1000):
             self.transport.send(self.session.hello(host_time_us=int(round(self.clock() * 1e6))))
             until = min(time.monotonic() + 0.05, deadline)
-            while time.monotonic() < until:
+            while True:                     # poll at least once, even if the process was late getting here
                 for frame in self.transport.recv_frames(max(0.0, until - time.monotonic())):
                     if self.session.accept_challenge(frame):
                         self._sent.clear()
                         self._newest_echo = None
                         self.n_sessions += 1
                         return
+                if time.monotonic() >= until:
+                    break
             if time.monotonic() >= deadline:
                 break
         raise HardwareError(f'link driver: no handshake answer from the device at {self.describe()} '
