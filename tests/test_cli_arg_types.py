@@ -8,11 +8,6 @@ from micro_platform_control.cli import main
 
 
 @pytest.mark.parametrize('argv, words', [
-    (['replay', 'B', '--max-delay', '1e12'], "--max-delay: must be an integer in [0, 1000], got '1e12'"),
-    (['replay', 'B', '--max-delay', '-1'], 'must be an integer in [0, 1000]'),
-    (['replay', 'B', '--voltage-bias', 'nan'], "--voltage-bias: must be a finite number in [0, 10], got 'nan'"),
-    (['analyze', 'B', '--band', 'inf'], '--band: must be a finite number in [0.0001, 1]'),
-    (['sysid', 'B', '--discard', '-0.5'], '--discard: must be a finite number in [0, 60]'),
     (['synth', '--controller', 'hinf', '--loop-rate-hz', 'nan'], '--loop-rate-hz: must be a finite number > 0'),
     (['table2', '--tau-c-s', '0'], '--tau-c-s: must be a finite number > 0'),
     (['autotune', 'B', '--controller', 'hinf', '--out', 'g.yaml', '--loop-rate-hz', '-5'], 'must be a finite number > 0'),

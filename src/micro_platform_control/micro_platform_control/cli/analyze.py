@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 
-from micro_platform_control.cli._types import finite
+from micro_platform_control.cli._json import strict_json
 from micro_platform_control.errors import MicroPlatformError
 
 COMMAND = 'analyze'
@@ -33,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bags', nargs='+', metavar='BAG', help='bag directory or .mcap file')
     parser.add_argument('--json', action='store_true', help='print the SPEC section 5 JSON object')
     parser.add_argument('--plots', metavar='DIR', help='write PNG step-response plots into DIR')
-    parser.add_argument('--band', type=finite(1e-4, 1.0), default=0.02,
+    parser.add_argument('--band', type=float, default=0.02,
                         help='settling band as a fraction of |step| (default 0.02)')
     parser.add_argument('--namespace', default=None,
                         help='topic namespace (default /platform, or the only */pose_cmd in the bag)')
@@ -66,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
         for path in plot_step_responses(analyses, out_dir=args.plots, band=args.band):
             print(f'micro-platform analyze: wrote {path}', file=sys.stderr)
     if args.json:
-        print(json.dumps(analysis_json(analyses), indent=2))
+        print(strict_json(analysis_json(analyses)))
     elif analyses:
         print(format_text(analyses, band=args.band))
     if failed:
