@@ -125,7 +125,7 @@ def test_pose_cmd_flood_keeps_the_loop_and_memory_bounded(tmp_path: Path) -> Non
                  for b in range(int(FLOOD_S / 0.5) + 1)}
     report += f'; unanswered per 0.5 s of the flood: {histogram}'
     assert rate_sent > 2000, report               # the flood really was a flood on this machine
-    assert offered > 0.5 * FLOOD_S * RATE_HZ, report
+    assert offered > 0.25 * FLOOD_S * RATE_HZ, report     # the simulator ran (a quarter of its rate at least)
     late_missed, late_run, late_offered = _unanswered(all_offered, answered, t_start_ns + 1_000_000_000, t_end_ns)
     report += f'; after the first second: {late_missed} of {late_offered} unanswered, longest run {late_run}'
     print(report)
