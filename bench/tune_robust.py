@@ -10,6 +10,11 @@ over log(kp, ki, kd, tf, T_r) from the given start. Every evaluation simulates a
     .venv/bin/python bench/tune_robust.py --evaluations 150 [--sampled 2000]
 
 prints the best point; the defaults of ``control.pid.ROBUST_PIDF`` / ``ROBUST_RISE_TIME_S`` came from it.
+
+    .venv/bin/python bench/tune_robust.py --structure smith --loop-rate-hz 1000 --start 3 1000 0.005 5e-4 0.015
+
+the same search for a 1 kHz law with the PIDF inside a discrete Smith predictor for the one sample of delay
+(``control.predictor``); it has found no law that meets the target yet (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -32,7 +37,8 @@ sys.path.insert(0, str(ROOT / 'src' / 'micro_platform_control'))
 
 from micro_platform_control.control.feedforward import smooth_step_feedforward  # noqa: E402
 from micro_platform_control.control.pid import ROBUST_PIDF, ROBUST_RISE_TIME_S, pidf_controller  # noqa: E402
-from micro_platform_control.control.runtime import discretise  # noqa: E402
+from micro_platform_control.control.predictor import smith_predictor_pidf  # noqa: E402
+from micro_platform_control.control.runtime import discrete_law, discretise  # noqa: E402
 from micro_platform_control.control.batch import PlantBatch, batch_index  # noqa: E402
 from micro_platform_control.control.two_dof import two_dof_law  # noqa: E402
 from micro_platform_control.control.uncertainty import (closed_loop_radius, per_leg_corners,  # noqa: E402
@@ -49,6 +55,8 @@ def main() -> None:
                         metavar=('KP', 'KI', 'KD', 'TF_S', 'RISE_S'))
     parser.add_argument('--method', choices=('nelder-mead', 'differential-evolution'), default='nelder-mead',
                         help='local search from --start, or a global search within 1/30..30x of --start (seeded)')
+    parser.add_argument('--structure', choices=('pidf', 'smith'), default='pidf',
+                        help='feedback: decoupled PIDF (the 10 kHz robust law) or PIDF in a Smith predictor (1 kHz)')
     parser.add_argument('--sampled', type=int, default=0, metavar='N',
                         help='also take the worst case over N plants sampled from the grid box (seed 0)')
     args = parser.parse_args()
@@ -64,7 +72,11 @@ def main() -> None:
     def evaluate(x: np.ndarray, verbose: bool = False) -> float:
         kp, ki, kd, tf, rise = np.exp(x)
         try:
-            fb = discretise(pidf_controller(nominal, kp=kp, ki=ki, kd=kd, tf_s=tf), name='fb', dt_s=dt)
+            if args.structure == 'smith':
+                fb = discrete_law(smith_predictor_pidf(nominal, dt_s=dt, delay_samples=1, kp=kp, ki=ki, kd=kd, tf_s=tf),
+                                  name='fb')
+            else:
+                fb = discretise(pidf_controller(nominal, kp=kp, ki=ki, kd=kd, tf_s=tf), name='fb', dt_s=dt)
             ff = smooth_step_feedforward(dt_s=dt, rise_time_s=rise, delay_samples=1, params=nominal)
         except Exception:  # noqa: BLE001 - an infeasible point of the search
             return 1e3
