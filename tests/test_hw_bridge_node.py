@@ -260,7 +260,7 @@ def test_reconfigure_and_reactivate_against_a_running_device(probe: Probe) -> No
     """deactivate, idle past the device watchdog, activate: RUNNING without DEVICE_FAULT (the clear restarts the
     device watchdog); cleanup -> configure -> activate against the same running emulator works (a new session)."""
     with start_emulator(max_run_s=90) as emu:
-        bridge = Bridge(emu.address, 'device_watchdog_ms:=100', key_file=emu.key_file)
+        bridge = Bridge(emu.address, 'device_watchdog_ms:=300', key_file=emu.key_file)   # > host stalls seen
         try:
             volts = [5.5, 5.0, 5.0]
             for round_ in range(2):
@@ -273,7 +273,7 @@ def test_reconfigure_and_reactivate_against_a_running_device(probe: Probe) -> No
                     probe.spin_until(lambda: False, 0.3, publish=volts)
                     assert not any(d['faults'] != 'NONE' for d in probe.diags), probe.diags[-1]
                     assert probe.transition(Transition.TRANSITION_DEACTIVATE)
-                    probe.spin_until(lambda: False, 0.3)          # > device watchdog: the device latches
+                    probe.spin_until(lambda: False, 0.6)          # > device watchdog: the device latches
                 assert probe.transition(Transition.TRANSITION_CLEANUP)
         finally:
             bridge.stop()
