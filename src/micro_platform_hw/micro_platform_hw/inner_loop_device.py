@@ -39,7 +39,7 @@ class BridgeDevice:
         self.cfg = validate_params(dict(params))
         cfg = self.cfg
         driver = make_driver(cfg.driver, cfg.device_address, sample_rate_hz=cfg.sample_rate_hz, v_lo=cfg.v_lo,
-                             v_hi=cfg.v_hi, reply_wait_s=cfg.reply_wait_s)
+                             v_hi=cfg.v_hi, reply_wait_s=cfg.reply_wait_s, key_file=cfg.link_key_file)
         self.core = BridgeCore(driver, limits=cfg.limits, link=cfg.link, scale=cfg.scale, v_lo=cfg.v_lo,
                                v_hi=cfg.v_hi, device_watchdog_ms=cfg.device_watchdog_ms)
         self.last_fault: str | None = None
