@@ -27,7 +27,8 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
   Memory and the work per command are bounded; the middleware's own cost of receiving a flood is not (see
   docs/security.md).
 * Dual stage (docs/dual_stage.md): ``move/reference`` (PoseStamped, one per sample from the coordinator during
-  a ``move_to`` goal) is queued like ``pose_cmd``, quietly. Once ``coarse/state`` reports the coarse axes,
+  a ``move_to`` goal) goes into the same bounded queue (its capacity, not its rate limit: one per sample is
+  the design), quietly. Once ``coarse/state`` reports the coarse axes,
   reference and measurement reach the law mapped into fine actuator space with the newest coarse positions,
   ``z = J_f0 inverse_fine(p, Y_c)`` (:func:`~micro_platform_control.dual_stage.fine_coordinates`: the law sees
   the nominal plant at every coarse pose), and the fine-stroke check applies to ``z``.
