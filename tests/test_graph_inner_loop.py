@@ -74,10 +74,10 @@ def test_bridge_inner_loop_with_the_emulator_analyses_to_the_predicted_index(tmp
     domain, lock = test_domain_id()
     schedule = shifted_schedule_file(tmp_path / 'schedule.yaml', shift_s=1.0)
     bag = tmp_path / 'bag'
-    address, stop_device = start_device('emulator', max_run_s=180.0, fifo_priority=50)
+    address, stop_device, key_file = start_device('emulator', max_run_s=180.0, fifo_priority=50)
     try:
         specs = inner_loop_hw_specs(address=address, controller=LAW, out=bag, experiment_file=str(schedule),
-                                    fifo_priority=50)
+                                    fifo_priority=50, bridge_params={'link_key_file': key_file})
         graph = start_graph(specs, domain_id=domain, log_dir=tmp_path / 'logs')
         try:
             assert graph.wait_for_exit('experiment', timeout_s=120.0) == 0, graph.log_text('hardware_bridge')

@@ -34,6 +34,7 @@ from micro_platform_control.kinematics import ScaleGeometry  # noqa: E402
 from micro_platform_control.plant import identified_dc_gain  # noqa: E402
 from micro_platform_hw import protocol as P  # noqa: E402
 from micro_platform_hw.emulator_process import start_emulator  # noqa: E402
+from micro_platform_hw.link_crypto import write_new_key  # noqa: E402
 
 pytestmark = pytest.mark.graph
 NS = '/platform/hardware_bridge'
@@ -114,10 +115,17 @@ def probe() -> Iterator[Probe]:
             os.environ['ROS_DOMAIN_ID'] = old
 
 
+def _spare_key() -> str:
+    """A valid key file for bridges that never reach a device."""
+    path = Path(tempfile.mkdtemp(prefix='hw_key_')) / 'link.key'
+    write_new_key(path)
+    return str(path)
+
+
 class Bridge:
     """hardware_bridge subprocess with its log in a temp file."""
 
-    def __init__(self, address: str, *params: str, autostart: bool = False) -> None:
+    def __init__(self, address: str, *params: str, autostart: bool = False, key_file: str = '') -> None:
         self._tmp = tempfile.TemporaryDirectory(prefix='hw_bridge_')
         self.log_path = Path(self._tmp.name) / 'bridge.log'
         self._log = open(self.log_path, 'w', encoding='utf-8')  # noqa: SIM115
@@ -126,7 +134,7 @@ class Bridge:
             args.append('--autostart')
         # wall-time thresholds sized for a loaded shared 2-core VM (stalls of 100+ ms seen)
         args += ['--ros-args', '-p', f'device_address:={address}', '-p', 'reply_timeout_s:=0.5', '-p', 'stale_s:=0.5',
-                 '-p', 'device_watchdog_ms:=1000']
+                 '-p', 'device_watchdog_ms:=1000', '-p', f'link_key_file:={key_file or _spare_key()}']
         for p in params:
             args += ['-p', p]
         self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT)
@@ -158,7 +166,7 @@ def test_lifecycle_transitions_through_services(probe: Probe) -> None:
     """configure -> inactive (no scales), activate -> scales at the DC-gain value, deactivate/cleanup/shutdown
     ramp the outputs to the safe 0 V: the emulator's DAC ends at code 0."""
     with start_emulator(max_run_s=60) as emu:
-        bridge = Bridge(emu.address)
+        bridge = Bridge(emu.address, key_file=emu.key_file)
         try:
             assert probe.transition(Transition.TRANSITION_CONFIGURE)
             assert probe.state() == 'inactive'
@@ -194,7 +202,7 @@ def test_safety_behaviour_over_ros(probe: Probe) -> None:
     reset_fault re-arms; SIGINT ramps to safe before exit."""
     with start_emulator(max_run_s=60) as emu:
         bridge = Bridge(emu.address, 'voltage_max:=[8.0, 8.0, 8.0]', 'watchdog_s:=0.5', 'diagnostics_rate_hz:=20.0',
-                        autostart=True)
+                        autostart=True, key_file=emu.key_file)
         try:
             probe.diags.clear()
             assert probe.spin_until(lambda: any(d['state'] == 'ARMED' for d in probe.diags), 15.0), bridge.log()
@@ -235,7 +243,7 @@ def test_configure_fails_without_device(probe: Probe) -> None:
         assert probe.state() == 'unconfigured'
     finally:
         bridge.stop()
-    assert 'no reply from the device at udp://127.0.0.1:9' in bridge.log()
+    assert 'no handshake answer from the device at udp://127.0.0.1:9' in bridge.log()
 
 
 def test_bad_parameter_rejected_at_start(probe: Probe) -> None:
@@ -246,3 +254,57 @@ def test_bad_parameter_rejected_at_start(probe: Probe) -> None:
     finally:
         bridge.stop()
     assert 'slew_rate_v_per_s must be finite' in bridge.log()
+
+
+def test_reconfigure_and_reactivate_against_a_running_device(probe: Probe) -> None:
+    """deactivate, idle past the device watchdog, activate: RUNNING without DEVICE_FAULT (the clear restarts the
+    device watchdog); cleanup -> configure -> activate against the same running emulator works (a new session)."""
+    with start_emulator(max_run_s=90) as emu:
+        bridge = Bridge(emu.address, 'device_watchdog_ms:=300', key_file=emu.key_file)   # > host stalls seen
+        try:
+            volts = [5.5, 5.0, 5.0]
+            for round_ in range(2):
+                assert probe.transition(Transition.TRANSITION_CONFIGURE), bridge.log()
+                for _ in range(2):
+                    assert probe.transition(Transition.TRANSITION_ACTIVATE), bridge.log()
+                    probe.diags.clear()
+                    assert probe.spin_until(lambda: any(d['state'] == 'RUNNING' for d in probe.diags), 15.0,
+                                            publish=volts), (round_, probe.diags[-2:], bridge.log()[-2000:])
+                    probe.spin_until(lambda: False, 0.3, publish=volts)
+                    assert not any(d['faults'] != 'NONE' for d in probe.diags), probe.diags[-1]
+                    assert probe.transition(Transition.TRANSITION_DEACTIVATE)
+                    probe.spin_until(lambda: False, 0.6)          # > device watchdog: the device latches
+                assert probe.transition(Transition.TRANSITION_CLEANUP)
+        finally:
+            bridge.stop()
+        stats = emu.stop()
+    assert stats['sessions'] == 2 and stats['watchdog_trips'] >= 3 and stats['last_code'] == [0, 0, 0], stats
+
+
+def test_failed_autostart_keeps_the_node_up_unconfigured(probe: Probe) -> None:
+    """--autostart without a device: the node stays alive in 'unconfigured' and the log says why."""
+    bridge = Bridge('udp://127.0.0.1:9', 'configure_timeout_s:=0.3', autostart=True)
+    try:
+        assert probe.state() == 'unconfigured'
+        assert bridge.proc.poll() is None
+    finally:
+        rc = bridge.stop()
+    assert rc == 0
+    log = bridge.log()
+    assert 'no handshake answer from the device' in log and 'staying unconfigured' in log
+
+
+def test_configure_refuses_a_key_file_others_can_read(probe: Probe, tmp_path: Path) -> None:
+    """link_key_file with mode 0644: configure fails naming the file and the chmod; the key is not in the log."""
+    key = tmp_path / 'link.key'
+    write_new_key(key)
+    os.chmod(key, 0o644)
+    bridge = Bridge('udp://127.0.0.1:9', key_file=str(key))
+    try:
+        assert not probe.transition(Transition.TRANSITION_CONFIGURE)
+        assert probe.state() == 'unconfigured'
+    finally:
+        bridge.stop()
+    log = bridge.log()
+    assert f'link key file {key} has mode 0644: others can read it; run "chmod 600 {key}"' in log
+    assert key.read_text().strip() not in log

@@ -52,17 +52,19 @@ def inner_loop_hw_specs(*, address: str, controller: str, out: Path, experiment_
     return [bridge, *rest]
 
 
-def start_device(hardware: str, *, max_run_s: float, fifo_priority: int = 0) -> tuple[str, Callable[[], dict]]:
+def start_device(hardware: str, *, max_run_s: float, fifo_priority: int = 0,
+                 key_file: str = '') -> tuple[str, Callable[[], dict], str]:
     """``'emulator'``: start the device emulator (wall-clock stepping); else the address as given.
 
     The emulator stands in for the board, which has its own processor: with ``fifo_priority`` > 0 every thread of
     it runs SCHED_FIFO at ``fifo_priority - 5`` where the OS permits, so that a loaded host does not become board
     latency (measured: at normal priority and load 16 it stopped answering for 0.25 s within a second).
 
-    Returns the ``udp://HOST:PORT`` address and a function that stops what was started (its stats).
+    Returns the ``udp://HOST:PORT`` address, a function that stops what was started (its stats) and the link
+    key file for the bridge (``key_file`` for a device, a fresh key shared with the emulator for ``'emulator'``).
     """
     if hardware != 'emulator':
-        return hardware, dict
+        return hardware, dict, key_file
     import os
 
     from micro_platform_hw.emulator_process import start_emulator
@@ -74,4 +76,4 @@ def start_device(hardware: str, *, max_run_s: float, fifo_priority: int = 0) -> 
                 os.sched_setscheduler(int(task), os.SCHED_FIFO, os.sched_param(fifo_priority - 5))
         except OSError:
             pass  # normal scheduling: the run still works on an idle machine
-    return emu.address, emu.stop
+    return emu.address, emu.stop, emu.key_file

@@ -39,6 +39,16 @@ Two clock modes (parameter ``clock_mode``):
     jitter. No kinematics node is needed. Non-idealities apply as in the other modes except the input delay,
     which must stay 0 (the loop's one sample of computation delay is the device's own).
 
+Coarse axes (parameter ``coarse_axes``, off by default): the three coarse servo axes of
+:class:`micro_platform_control.coarse.CoarseStage` (parameters from the packaged coarse_stage.yaml, its
+``nonideal`` block with ``coarse_nonideal``) start at the nominal coarse positions; every sample also goes out
+on ``coarse/state`` (JointState ``coarse_1..3``, encoder position m and velocity m/s, the scales' stamp), the
+axes follow the newest ``coarse/position_cmd`` (CoarseCommand; non-finite ones rejected and counted; in
+lockstep the one stamped with the sample, and the sample advances once both answers are in), and the
+true pose is the mechanism's, ``FK(M X_f, Y_c)`` (:mod:`micro_platform_control.dual_stage`), plus the
+configured noise. ``coarse_stall_leg`` (1..3) stalls that axis ``coarse_stall_after_s`` after the start
+(fault injection).
+
 The run ends after ``duration_s`` of simulated time (0: never); the node then exits.
 Bad input: a command with a non-finite value is rejected (counted, the last command stays).
 """
@@ -56,13 +66,14 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
-from micro_platform_interfaces.msg import VoltageCommand
+from micro_platform_interfaces.msg import CoarseCommand, VoltageCommand
 
 from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.kinematics import scales_from_pose
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
-    CLOCK_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, NAMESPACE, ns_to_stamp, scales_msg, volts_from_msg)
+    CLOCK_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, NAMESPACE, ns_to_stamp, scales_msg, stamp_to_ns,
+    volts_from_msg)
 from micro_platform_control.nodes.inner_loop_host import (InnerLoopHost, controller_overrides,
                                                           declare_inner_loop_parameters, inner_loop_settings)
 from micro_platform_control.nodes.runner import run_node
@@ -127,6 +138,14 @@ class PlantSimulatorNode(Node):
             description='lockstep: "topic:count" subscribers to wait for', **ro))
         d('wait_publishers', ['fine/voltage_cmd:1'], ParameterDescriptor(
             description='lockstep: "topic:count" publishers to wait for', **ro))
+        d('coarse_axes', False, ParameterDescriptor(description='simulate the coarse axes (coarse/state, '
+                                                                 'coarse/position_cmd)', **ro))
+        d('coarse_nonideal', False, ParameterDescriptor(description='coarse backlash and friction on', **ro))
+        d('coarse_stall_leg', 0, ParameterDescriptor(
+            description='fault injection: coarse axis 1..3 that stalls (0 = none)',
+            integer_range=[IntegerRange(from_value=0, to_value=3, step=1)], **ro))
+        d('coarse_stall_after_s', 0.0, ParameterDescriptor(description='simulated time of the stall (s)',
+                                                           floating_point_range=_range(0.0, 1e6), **ro))
         d('start_resend_s', 0.5, ParameterDescriptor(
             description='lockstep: re-send sample 0 after this long without its answer (s)',
             floating_point_range=_range(0.01, 60.0), **ro))
@@ -158,6 +177,8 @@ class PlantSimulatorNode(Node):
         self.start_resend_s = float(gp('start_resend_s'))
 
         self.done = False
+        self._volts_ready = False
+        self._coarse_ready = False
         self.started = False
         self.k = 0                # index of the sample published last (lockstep: the one awaiting an answer)
         self.answers = 0          # voltage messages received
@@ -181,6 +202,10 @@ class PlantSimulatorNode(Node):
         self._run_end: float | None = None
 
         self._scales_pub = self.create_publisher(JointState, 'scales', CONTROL_PUB_QOS)
+        self.coarse: Any = None  # CoarseStage when coarse_axes is on
+        if gp('coarse_axes'):
+            self._setup_coarse(bool(gp('coarse_nonideal')), int(gp('coarse_stall_leg')),
+                               float(gp('coarse_stall_after_s')))
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS) if self.mode == 'lockstep' else None
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         self._cmd_sub = self.create_subscription(VoltageCommand, 'fine/voltage_cmd', self._on_command, CONTROL_QOS)
@@ -211,8 +236,68 @@ class PlantSimulatorNode(Node):
 
     # -- shared -------------------------------------------------------------------------------------------
     def _publish_sample(self, t_ns: int) -> None:
-        readings = scales_from_pose(self.sim.output())
+        pose = self.sim.output()
+        if self.coarse is not None:
+            pose = self._dual_stage_pose(pose)
+        readings = scales_from_pose(pose)
         self._scales_pub.publish(scales_msg(readings, t_ns))
+        if self.coarse is not None:
+            state = JointState()
+            state.header.stamp = ns_to_stamp(t_ns)
+            state.name = ['coarse_1', 'coarse_2', 'coarse_3']
+            state.position = [float(v) for v in self.coarse.encoder_m()]
+            state.velocity = [float(v) for v in self.coarse.velocity_m_s()]
+            self._coarse_pub.publish(state)
+
+    # -- coarse axes ----------------------------------------------------------------------------------------
+    def _setup_coarse(self, nonideal: bool, stall_leg: int, stall_after_s: float) -> None:
+        from micro_platform_control.coarse import CoarseStage, load_coarse_parameters
+        from micro_platform_control.dual_stage import actuator_mixing
+        from micro_platform_control.kinematics import Geometry
+
+        axis, _ = load_coarse_parameters(nonideal=nonideal)
+        self._geo = Geometry()
+        nominal = self._geo.nominal_coarse()
+        self.coarse = CoarseStage(self.dt_s, axis, initial_m=nominal)
+        self._mixing = actuator_mixing(self._geo, self.sim.params)
+        self._coarse_cmd = (nominal.copy(), np.zeros(3))
+        self._stall = (stall_leg - 1, int(round(stall_after_s / self.dt_s))) if stall_leg else None
+        self.coarse_invalid = 0
+        self._coarse_pub = self.create_publisher(JointState, 'coarse/state', CONTROL_PUB_QOS)
+        self.create_subscription(CoarseCommand, 'coarse/position_cmd', self._on_coarse_command, CONTROL_QOS)
+
+    def _dual_stage_pose(self, measured: np.ndarray) -> np.ndarray:
+        """FK(M X_f, Y_c) plus the realisation of the configured noise/quantisation of this sample."""
+        from micro_platform_control.kinematics import forward_closed_form
+
+        true_pose = forward_closed_form(self._mixing @ self.sim.state[0::2], self.coarse.leg_m(), self._geo)
+        return true_pose + (measured - self.sim.true_output())
+
+    def _on_coarse_command(self, msg: CoarseCommand) -> None:
+        pos = np.asarray(msg.position, dtype=float)
+        vel = np.asarray(msg.velocity, dtype=float)
+        if pos.shape != (3,) or vel.shape != (3,) or not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+            self.coarse_invalid += 1
+            self.get_logger().warning('coarse/position_cmd with non-finite values rejected; holding the last one',
+                                      throttle_duration_sec=1.0)
+            return
+        if self.mode == 'lockstep':  # the answer to sample k (as for the voltages): older ones are not
+            stamp_ns = stamp_to_ns(msg.header.stamp)
+            if not self.started or self.done or stamp_ns != self.k * self.dt_ns:
+                return
+            self._coarse_cmd = (pos, vel)
+            self._coarse_ready = True
+            self._try_advance_lockstep()
+            return
+        self._coarse_cmd = (pos, vel)
+
+    def _advance_plant(self) -> None:
+        """One sample of the fine plant (and the coarse axes, when simulated)."""
+        self.sim.advance(self.command)
+        if self.coarse is not None:
+            if self._stall is not None and self.k + 1 >= self._stall[1]:
+                self.coarse.stall(self._stall[0])
+            self.coarse.advance(*self._coarse_cmd)
 
     def _on_command(self, msg: VoltageCommand) -> None:
         now = time.monotonic()
@@ -247,7 +332,13 @@ class PlantSimulatorNode(Node):
         self._last_cmd_at = now
         self.holding = False
         self.answered = True
-        self._advance_lockstep()
+        self._volts_ready = True
+        self._try_advance_lockstep()
+
+    def _try_advance_lockstep(self) -> None:
+        """Advance once sample k has its voltage answer and, with coarse axes, its coarse answer too."""
+        if self._volts_ready and (self.coarse is None or self._coarse_ready):
+            self._advance_lockstep()
 
     # -- realtime, inner loop ----------------------------------------------------------------------------
     def companions(self) -> list[Node]:
@@ -298,7 +389,7 @@ class PlantSimulatorNode(Node):
             self.timeouts += 1
             self.get_logger().warning(f'no command for {self.command_timeout_s:g} s: holding '
                                       f'{np.round(self.command, 4).tolist()} V')
-        self.sim.advance(self.command)
+        self._advance_plant()
         self.k += 1
         if self.n_samples is not None and self.k >= self.n_samples:
             self._finish()
@@ -362,7 +453,9 @@ class PlantSimulatorNode(Node):
             self._advance_lockstep()
 
     def _advance_lockstep(self) -> None:
-        self.sim.advance(self.command)
+        self._volts_ready = False
+        self._coarse_ready = False
+        self._advance_plant()
         self.k += 1
         if self.n_samples is not None and self.k >= self.n_samples:
             assert self._clock_pub is not None  # lockstep has a /clock publisher

@@ -3,7 +3,8 @@
 Topics (SPEC section 3/6, full names under a namespace, default ``/platform``): ``pose_cmd`` and ``pose``
 (geometry_msgs/msg/PoseStamped), ``fine/voltage_cmd`` (micro_platform_interfaces/msg/VoltageCommand, [V1, V2, V3]
 with the stamp of the sample it answers; bags of the earlier contract hold std_msgs/msg/Float64MultiArray
-there, without a header, and still load).
+there, without a header, and still load), and for dual-stage runs ``move_cmd`` (geometry_msgs/msg/PoseStamped:
+each accepted move_to goal's target, published by the coordinator; :mod:`analysis.moves`).
 
 Timing:
 
@@ -89,6 +90,10 @@ class RunData:
     volts_stamped : bool
         The commands carry the stamp of the sample they answer (VoltageCommand), so ``volts_t_s`` equals
         the ``pose_t_s`` of that sample exactly.
+    move_t_s : ndarray, shape (j,)
+        Command times of the dual-stage moves on ``move_cmd`` (s), same rule as ``cmd_t_s``; empty without.
+    move : ndarray, shape (j, 3)
+        Move targets (x, y, alpha).
     truncated : bool
         The bag was cut short (everything before the cut was read).
     warnings : list of str
@@ -117,6 +122,8 @@ class RunData:
     dropped_messages: int = 0
     realtime: dict[str, float | int] | None = None
     volts_stamped: bool = False
+    move_t_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    move: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
 
     @property
     def sample_period_s(self) -> float:
@@ -154,9 +161,9 @@ def detect_namespace(channel_types: dict[str, str], *, namespace: str | None = N
     """
     if namespace is not None:
         return '/' + namespace.strip('/') if namespace.strip('/') else ''
-    if '/platform/pose_cmd' in channel_types:
+    if '/platform/pose_cmd' in channel_types or '/platform/move_cmd' in channel_types:
         return '/platform'
-    found = sorted(t[:-len('/pose_cmd')] for t in channel_types if t.endswith('/pose_cmd'))
+    found = sorted({t.rsplit('/', 1)[0] for t in channel_types if t.endswith(('/pose_cmd', '/move_cmd'))})
     if len(found) == 1:
         return found[0]
     if not found:
@@ -217,7 +224,7 @@ def pose_rows(raw: RawTopic) -> PoseRows:
 
 def _is_run_topic(topic: str) -> bool:
     """The topics analysis decodes (in any namespace); the rest (scales, diagnostics) is not copied."""
-    return topic.endswith(('/pose_cmd', '/pose', '/fine/voltage_cmd', '/' + TIMING_TOPIC))
+    return topic.endswith(('/pose_cmd', '/pose', '/fine/voltage_cmd', '/move_cmd', '/' + TIMING_TOPIC))
 
 
 def _run_decoder(topic: str, schema_name: str) -> Decoder | None:
@@ -271,7 +278,7 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
     warnings = list(raw.warnings)
     if not raw.channel_types:
         raise BagError(f'{raw.path}: the bag holds no topics (empty bag)')
-    pose_topic_needed = ns_given is None and not any(t.endswith('/pose_cmd') for t in raw.channel_types)
+    pose_topic_needed = ns_given is None and not any(t.endswith(('/pose_cmd', '/move_cmd')) for t in raw.channel_types)
     if need_volts and pose_topic_needed:
         # replay/sysid bags need not have pose_cmd: find the namespace from */pose instead
         found = sorted(t[:-len('/pose')] for t in raw.channel_types if t.endswith('/pose'))
@@ -283,8 +290,11 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
             ns = detect_namespace(raw.channel_types)
     else:
         ns = detect_namespace(raw.channel_types, namespace=ns_given)
-    topics = {'pose_cmd': f'{ns}/pose_cmd', 'pose': f'{ns}/pose', 'volts': f'{ns}/fine/voltage_cmd'}
-    required = ['pose'] + (['volts'] if need_volts else ['pose_cmd'])
+    topics = {'pose_cmd': f'{ns}/pose_cmd', 'pose': f'{ns}/pose', 'volts': f'{ns}/fine/voltage_cmd',
+              'move_cmd': f'{ns}/move_cmd'}
+    # a dual-stage move run may have moves (move_cmd) and no pose_cmd step
+    commands = [] if raw.has_topic(topics['move_cmd']) else ['pose_cmd']
+    required = ['pose'] + (['volts'] if need_volts else commands)
     missing = [topics[k] for k in required if not raw.has_topic(topics[k])]
     if missing:
         listing = ', '.join(sorted(raw.channel_types)) or '(none)'
@@ -311,6 +321,16 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
         cmd_ns = np.maximum(cstamp, clog)
         order = np.argsort(cmd_ns, kind='stable')
         cmd_ns, cmd = cmd_ns[order], cmd[order]
+
+    move_ns = np.zeros(0, np.int64)
+    move = np.zeros((0, 3))
+    if raw.has_topic(topics['move_cmd']):
+        move_rows = _decoded(raw, topics['move_cmd'], pose_rows)
+        move_rows.warn(topics['move_cmd'], warnings)
+        mstamp, move, mlog = move_rows.stamp_ns, move_rows.pose, move_rows.log_time_ns
+        move_ns = np.maximum(mstamp, mlog)
+        order = np.argsort(move_ns, kind='stable')
+        move_ns, move = move_ns[order], move[order]
 
     volts_ns = np.zeros(0, np.int64)
     volts = np.zeros((0, 3))
@@ -341,7 +361,7 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
 
     order = np.argsort(pose_ns, kind='stable')
     pose_ns, pose = _first_of_each_stamp(pose_ns[order], pose[order])
-    t0 = int(min(pose_ns[0], cmd_ns[0] if cmd_ns.size else pose_ns[0]))
+    t0 = int(min(pose_ns[0], cmd_ns[0] if cmd_ns.size else pose_ns[0], move_ns[0] if move_ns.size else pose_ns[0]))
     if volts_ns.size and need_volts:
         t0 = min(t0, int(volts_ns[0]))
 
@@ -359,7 +379,8 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
     return RunData(bag=raw.label, path=raw.path, controller=controller, namespace=ns, t0_ns=t0,
                    pose_t_s=rel(pose_ns), pose=pose, cmd_t_s=rel(cmd_ns), cmd=cmd,
                    volts_t_s=rel(volts_ns), volts=volts, truncated=raw.truncated, warnings=warnings,
-                   dropped_messages=dropped, volts_stamped=stamped, realtime=realtime)
+                   dropped_messages=dropped, volts_stamped=stamped, realtime=realtime,
+                   move_t_s=rel(move_ns), move=move)
 
 
 def _first_of_each_stamp(t_ns: NDArray[np.int64], values: NDArray[np.float64]) -> tuple[

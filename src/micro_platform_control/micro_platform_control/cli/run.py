@@ -9,6 +9,7 @@ SIGTERM/SIGKILL after a timeout) and leaves the bag directory ``--out``.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -58,7 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='JSON object passed to design_laws, e.g. \'{"tau_c_s": 0.002}\'; by default the '
                              'two-DOF laws are designed for the clock mode\'s computation delay '
                              '(lockstep 0 samples, realtime 1)')
-    parser.add_argument('--experiment', choices=('steps', 'simultaneous', 'sine_dwell'), default='steps',
+    parser.add_argument('--experiment', choices=('steps', 'simultaneous', 'sine_dwell', 'moves'), default='steps',
                         help="the paper's single-axis steps (default), all axes at once, or the sine-dwell "
                              'identification run (voltages from the experiment node, no controller)')
     parser.add_argument('--experiment-file', default='', help='YAML step schedule (overrides --experiment)')
@@ -69,15 +70,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='run on the hardware bridge instead of the simulator: "emulator" (the device emulator, '
                              'started for the run) or udp://HOST:PORT of a running device; real time with the '
                              "bridge's inner loop (the run prints the device address it uses)")
-    parser.add_argument('--rate-hz', type=float, default=1000.0, help='loop rate (Hz)')
+    parser.add_argument('--link-key-file', default='', metavar='KEY',
+                        help='--hardware udp://...: the link key file shared with the device (mode 0600); the '
+                             'emulator gets a fresh one')
+    parser.add_argument('--rate-hz', type=float, default=1000.0, help='loop rate (Hz, (0, 20000])')
     parser.add_argument('--graph-loop', action='store_true',
                         help='realtime: run kinematics and fine_controller as separate processes (the loop crosses '
                              'DDS twice) instead of the inner loop')
     parser.add_argument('--fifo-priority', type=int, default=50, metavar='P',
                         help='realtime inner loop: SCHED_FIFO priority 1..99 of the loop process where the OS '
                              'permits (else normal scheduling, with a message in the log); 0 = do not ask (default 50)')
-    parser.add_argument('--seed', type=int, default=0, help='noise seed of the simulator')
-    parser.add_argument('--timeout-s', type=float, default=600.0, help='give up after this much wall time (s)')
+    parser.add_argument('--seed', type=int, default=0, help='noise seed of the simulator (0..2^32-1)')
+    parser.add_argument('--timeout-s', type=float, default=600.0, help='give up after this much wall time (s, > 0)')
     parser.add_argument('--no-progress', action='store_true', help='do not show progress')
 
 
@@ -149,6 +153,10 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidInputError(f'--out {out} already exists and is not empty; choose a new directory')
     if not (args.rate_hz > 0 and args.rate_hz <= 20000):
         raise InvalidInputError(f'--rate-hz must be in (0, 20000], got {args.rate_hz}')
+    if not 0 <= args.seed <= 2**32 - 1:
+        raise InvalidInputError(f'--seed must be in 0..{2**32 - 1}, got {args.seed}')
+    if not (math.isfinite(args.timeout_s) and args.timeout_s > 0):
+        raise InvalidInputError(f'--timeout-s must be a finite number > 0, got {args.timeout_s}')
     if not 0 <= args.fifo_priority <= 99:
         raise InvalidInputError(f'--fifo-priority must be in 0..99, got {args.fifo_priority}')
     inner_loop = args.clock == 'realtime' and not args.graph_loop and args.experiment != 'sine_dwell'
@@ -261,15 +269,16 @@ def _run_hardware(args: argparse.Namespace) -> int:
     from micro_platform_control.experiments import schedule_for
 
     schedule = schedule_for('steps', str(schedule_file))
-    address, stop_device = start_device(args.hardware, max_run_s=args.timeout_s + 60.0,
-                                        fifo_priority=args.fifo_priority)
+    address, stop_device, key_file = start_device(args.hardware, max_run_s=args.timeout_s + 60.0,
+                                                  fifo_priority=args.fifo_priority, key_file=args.link_key_file)
     print(f'run: device {address}', flush=True)
     code = 1
     try:
         specs = inner_loop_hw_specs(address=address, controller=args.controller, out=out.resolve(),
                                     experiment_file=str(schedule_file), rate_hz=args.rate_hz,
                                     fifo_priority=args.fifo_priority, design_options=args.design_options,
-                                    controller_params={'gains_file': _gains_path(args.gains_file)})
+                                    controller_params={'gains_file': _gains_path(args.gains_file)},
+                                    bridge_params={'link_key_file': key_file})
         graph = Graph(specs, log_dir=log_dir)
         print(f'run: {args.controller} on {address}, {schedule.duration_s:g} s real time (inner loop), '
               f'ROS_DOMAIN_ID={graph.domain_id}, logs in {graph.log_dir}', file=sys.stderr)

@@ -21,6 +21,20 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
   first pose sample whose stamp is >= its ``header.stamp`` (one stamped in the past, e.g. 0, applies at the
   next sample). Non-finite fields, a foreign frame and targets outside the fine stroke
   (:class:`~micro_platform_control.nodes.stroke.FineStroke`) are rejected with a warning; the queue is unchanged.
+  The input is bounded (:data:`POSE_CMD_LIMITS`, :class:`~micro_platform_control.command_queue.PoseCommandQueue`):
+  beyond a burst of 4096, at most 1000 commands per second are taken, at most 4096 wait in the queue, a stamp
+  more than an hour ahead of the newest sample is refused; refusals are counted by reason in diagnostics, the
+  warning is logged at most once per second per kind (rate, full, future, frame, value, stroke; with the
+  number folded in) and diagnostics published because
+  of commands at most every 0.1 s; the cheap checks (rate, horizon, capacity) come before any parsing.
+  Memory and the work per command are bounded; the middleware's own cost of receiving a flood is not (see
+  docs/security.md).
+* Dual stage (docs/dual_stage.md): ``move/reference`` (PoseStamped, one per sample from the coordinator during
+  a ``move_to`` goal) goes into the same bounded queue (its capacity, not its rate limit: one per sample is
+  the design), quietly. Once ``coarse/state`` reports the coarse axes,
+  reference and measurement reach the law mapped into fine actuator space with the newest coarse positions,
+  ``z = J_f0 inverse_fine(p, Y_c)`` (:func:`~micro_platform_control.dual_stage.fine_coordinates`: the law sees
+  the nominal plant at every coarse pose), and the fine-stroke check applies to ``z``.
 * Stale pose: no sample for ``stale_timeout_s`` of steady (wall) time after the first one -> the output is
   held (nothing is published or integrated; the actuator keeps the last command) and ``/diagnostics``
   reports it (WARN) until samples resume. Before the first sample the status is STALE ("waiting").
@@ -50,7 +64,6 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
 
 from __future__ import annotations
 
-import bisect
 import dataclasses
 import json
 import math
@@ -63,13 +76,16 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
 from micro_platform_interfaces.msg import VoltageCommand
 
+from micro_platform_control.command_queue import EventThrottle, PoseCommandQueue, QueueLimits
 from micro_platform_control.control.gains_file import load_laws
 from micro_platform_control.control.laws import design_laws
 from micro_platform_control.control.robustness import nominal_loop_radius
 from micro_platform_control.control.runtime import DiscreteLaw, RuntimeController
-from micro_platform_control.errors import ControllerError, InvalidInputError
+from micro_platform_control.dual_stage import fine_coordinates
+from micro_platform_control.errors import ControllerError, InvalidInputError, KinematicsError
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
     COMMAND_SUB_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, NAMESPACE, pose_from_msg,
@@ -78,6 +94,15 @@ from micro_platform_control.nodes.runner import run_node
 from micro_platform_control.nodes.stroke import FineStroke
 
 __all__ = ['FineController', 'main', 'LAW_NAMES', 'tuned_laws', 'unstable_laws']
+
+#: Bounds of the pose_cmd input: 4096 queued at most (a schedule fits), 4096 at once, 1000 per second sustained,
+#: stamps at most one hour ahead of the newest sample.
+POSE_CMD_LIMITS = QueueLimits(capacity=4096, rate_hz=1000.0, burst=4096, max_future_s=3600.0)
+_QUEUE_REFUSALS = {
+    'rate': f'more than {POSE_CMD_LIMITS.rate_hz:g} commands per second (burst {POSE_CMD_LIMITS.burst}); dropped',
+    'full': f'{POSE_CMD_LIMITS.capacity} commands already queued; dropped',
+    'future': f'stamp more than {POSE_CMD_LIMITS.max_future_s:g} s after the newest pose sample; dropped',
+}
 
 #: The paper's laws (SPEC section 4); the ``controller`` parameter accepts every law the node has built.
 LAW_NAMES: tuple[str, ...] = ('pid', 'h2', 'hinf')
@@ -124,8 +149,9 @@ class FineController(Node):
         laws = design_laws(loop_rate_hz=self._rate_hz, **options)
         # a law whose sampled loop is unstable on the nominal plant at this rate (the paper's PID below 2 kHz)
         # is never made active: refused at start and as a switch target, with the reason
-        self._unstable = unstable_laws(laws)
+        # (gains-file laws included: the same gate for every law)
         laws.update(tuned_laws(str(gp('gains_file').value), rate_hz=self._rate_hz))
+        self._unstable = unstable_laws(laws)
         active = str(gp('controller').value)
         if active in self._unstable:
             raise InvalidInputError(self._unstable[active])
@@ -133,8 +159,10 @@ class FineController(Node):
         self._laws_info = {name: dict(getattr(law, 'info', {}) or {}) for name, law in laws.items()}
         self._stroke = FineStroke.nominal(voltage_bias=vbias, voltage_min=vmin, voltage_max=vmax)
         self._reference = np.zeros(3)  # the nominal pose until the first command applies
-        self._queue: list[tuple[int, int, np.ndarray]] = []  # (stamp ns, arrival no., pose)
-        self._arrivals = 0
+        # pose_cmd in bounded time and space: rate limit, bounded stamp-ordered queue, throttled reports
+        self._queue: PoseCommandQueue[np.ndarray] = PoseCommandQueue(POSE_CMD_LIMITS)
+        self._cmd_log: dict[str, EventThrottle] = {}     # one throttle per kind of refusal (at most 6 kinds)
+        self._cmd_diag = EventThrottle(0.1)
         # statistics over one diagnostics period (at least 2000 samples, at most 65536)
         window = int(min(65536, max(2000, self._rate_hz * float(gp('diagnostics_period_s').value) * 1.05)))
         self._period = diag.WindowStats(window)
@@ -162,6 +190,10 @@ class FineController(Node):
             # stamps its schedule on a running loop
             self._inner.attach(laws=laws, active=active, voltage_bias=vbias, voltage_min=vmin, voltage_max=vmax)
         self.create_subscription(PoseStamped, 'pose_cmd', self._on_pose_cmd, COMMAND_SUB_QOS)
+        # dual stage (docs/dual_stage.md): the coordinator's reference, and the coarse axes for the scheduling map
+        self._coarse: np.ndarray | None = None
+        self.create_subscription(PoseStamped, 'move/reference', self._on_move_reference, COMMAND_SUB_QOS)
+        self.create_subscription(JointState, 'coarse/state', self._on_coarse_state, CONTROL_QOS)
         self._pub: Any = None  # created by _open_gate once the start gate is open
         if self._inner is None:
             self._pose_sub: Any = self.create_subscription(PoseStamped, 'pose', self._on_pose, CONTROL_QOS)
@@ -241,31 +273,76 @@ class FineController(Node):
 
     # -- commands -------------------------------------------------------------------------------------------
     def _on_pose_cmd(self, msg: PoseStamped) -> None:
+        now = time.monotonic()
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        refused = ''
         try:
+            refused = self._queue.admit(stamp_ns=stamp_ns, now_s=now)   # cheap checks first: a flood costs little
+            if refused:
+                raise InvalidInputError(_QUEUE_REFUSALS[refused])
             if msg.header.frame_id not in ('', FRAME_BASE):
                 raise InvalidInputError(f'pose_cmd frame_id must be {FRAME_BASE!r}, got {msg.header.frame_id!r}')
             pose = pose_from_msg(msg.pose, what='pose_cmd.pose')
-            problem = self._stroke.violation(pose)
+            problem = self._stroke.violation(self._law_coordinates(pose))
+            if problem:
+                raise InvalidInputError(problem)
+            if self._inner is not None:      # the inner loop holds the stamped references (bridge/simulator)
+                self._inner.set_reference_at(stamp_ns, pose)
+            else:
+                self._queue.push(pose, stamp_ns=stamp_ns)
+        except InvalidInputError as exc:
+            self._cmd_rejected += 1
+            self._last_problem = f'pose_cmd rejected: {exc}'
+            text = str(exc)
+            kind = refused or ('frame' if 'frame_id' in text else 'stroke' if 'stroke' in text else 'value')
+            throttle = self._cmd_log.setdefault(kind, EventThrottle(1.0))
+            if throttle.ready(now):
+                more = f' ({throttle.folded} more like it in the last second)' if throttle.folded else ''
+                self.get_logger().warning(f'pose_cmd rejected: {exc}{more}')
+            self._open_gate()
+            if self._cmd_diag.ready(now):
+                self._publish_diagnostics()
+            return
+        self._cmd_accepted += 1
+        self._open_gate()
+        if self._cmd_diag.ready(now):
+            self._publish_diagnostics()
+
+    def _on_coarse_state(self, msg: JointState) -> None:
+        try:
+            order = [list(msg.name).index(n) for n in ('coarse_1', 'coarse_2', 'coarse_3')]
+            coarse = np.array([msg.position[i] for i in order], dtype=float)
+        except (ValueError, IndexError):
+            return
+        if np.all(np.isfinite(coarse)):
+            self._coarse = coarse
+
+    def _law_coordinates(self, pose: np.ndarray) -> np.ndarray:
+        """The pose as the law sees it: itself, or z = J_f0 inverse_fine(pose, Y_c) once the coarse axes report."""
+        if self._coarse is None:
+            return pose
+        try:
+            return fine_coordinates(pose, self._coarse)
+        except KinematicsError as exc:
+            raise InvalidInputError(str(exc)) from None
+
+    def _on_move_reference(self, msg: PoseStamped) -> None:
+        """The coordinator's reference (one per sample during a move): queued like a pose_cmd, quietly."""
+        try:
+            pose = pose_from_msg(msg.pose, what='move/reference.pose')
+            problem = self._stroke.violation(self._law_coordinates(pose))
             if problem:
                 raise InvalidInputError(problem)
         except InvalidInputError as exc:
             self._cmd_rejected += 1
-            self._last_problem = f'pose_cmd rejected: {exc}'
-            self.get_logger().warning(f'pose_cmd rejected: {exc}')
-            self._open_gate()
-            self._publish_diagnostics()
+            self._last_problem = f'move/reference rejected: {exc}'
+            self.get_logger().warning(self._last_problem, throttle_duration_sec=1.0)
             return
-        key = (stamp_to_ns(msg.header.stamp), self._arrivals)
-        self._arrivals += 1
-        if self._inner is not None:
-            self._inner.set_reference_at(key[0], pose)
-            self._cmd_accepted += 1
-            self._publish_diagnostics()
-            return
-        bisect.insort(self._queue, (key[0], key[1], pose), key=lambda item: (item[0], item[1]))
-        self._cmd_accepted += 1
-        self._open_gate()
-        self._publish_diagnostics()
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        if self._inner is not None:      # the inner loop holds the stamped references (bridge/simulator)
+            self._inner.set_reference_at(stamp_ns, pose)
+        else:   # one per sample by design: not rate-limited like pose_cmd, but bounded by the queue's capacity
+            self._queue.push(pose, stamp_ns=stamp_ns)
 
     def _answer_deferred(self) -> None:
         if self._deferred is not None and self._pub is not None and \
@@ -302,8 +379,9 @@ class FineController(Node):
             self._stale = False
             self.get_logger().info('pose samples resumed')
         self._samples += 1
-        while self._queue and self._queue[0][0] <= t_ns:
-            self._reference = self._queue.pop(0)[2]
+        due = self._queue.pop_due(t_ns)
+        if due is not None:
+            self._reference = due
         try:
             measurement = pose_from_msg(msg.pose)
         except InvalidInputError as exc:
@@ -311,10 +389,19 @@ class FineController(Node):
             self._held_invalid += 1
             self._last_problem = f'pose sample held: {exc}'
             self.get_logger().warning(f'pose sample held: {exc}', throttle_duration_sec=1.0)
+        if measurement is not None and self._coarse is not None:
+            try:  # dual stage: reference and measurement mapped with the same coarse positions
+                reference, measurement = self._law_coordinates(self._reference), self._law_coordinates(measurement)
+            except InvalidInputError as exc:
+                measurement = None
+                self._held_invalid += 1
+                self._last_problem = f'pose sample held: {exc}'
+        else:
+            reference = self._reference
         if measurement is None:
             volts = self._ctl.hold()
         else:
-            volts = self._ctl.step(self._reference, measurement)
+            volts = self._ctl.step(reference, measurement)
         self._pub.publish(voltage_msg(volts, t_ns))
         self._last_stamp_ns = t_ns
         self._last_volts = np.array(volts, dtype=float)
@@ -355,6 +442,10 @@ class FineController(Node):
             'pose_cmd_accepted': self._cmd_accepted,
             'pose_cmd_rejected': self._cmd_rejected,
             'pose_cmd_queued': len(self._queue),
+            'pose_cmd_rejected_rate': self._queue.rejected['rate'],
+            'pose_cmd_rejected_full': self._queue.rejected['full'],
+            'pose_cmd_rejected_future': self._queue.rejected['future'],
+
             'law_switches': self._switches,
             'pose_publishers': self._pose_sub.get_publisher_count() if self._pose_sub is not None else 0,
             'inner_loop': str(self._inner is not None).lower(),

@@ -51,6 +51,9 @@ CONTRACT_TYPES = {
     'fine/voltage_cmd': 'micro_platform_interfaces/msg/VoltageCommand',
     '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
     '/clock': 'rosgraph_msgs/msg/Clock',
+    'move_cmd': 'geometry_msgs/msg/PoseStamped',
+    'coarse/state': 'sensor_msgs/msg/JointState',
+    'coarse/position_cmd': 'micro_platform_interfaces/msg/CoarseCommand',
     'realtime/timing': 'std_msgs/msg/Float64MultiArray',  # the inner loop's timing (nodes/inner_loop_host.py)
 }
 
