@@ -170,7 +170,12 @@ def test_forged_config_and_clear_fault_are_rejected() -> None:
     sock.close()
     # the host goes silent: the device watchdog (as configured by the host) must still trip
     time.sleep(DEVICE_WATCHDOG_MS * 1e-3 + 0.5)
-    reading = core.driver.exchange(tuple(CODES), enable=True, now_s=time.monotonic())  # type: ignore[arg-type]
+    # the answer may come after exchange's short in-cycle wait (the emulator's round trip is ~0.7 ms): a later
+    # exchange collects it, so exchange until an answer arrives (bounded); a latched watchdog stays latched
+    reading = None
+    deadline = time.monotonic() + 1.0
+    while reading is None and time.monotonic() < deadline:
+        reading = core.driver.exchange(tuple(CODES), enable=True, now_s=time.monotonic())  # type: ignore[arg-type]
     assert reading is not None and reading.fault_latched & P.DeviceFault.WATCHDOG
     core.supervisor.latch(Fault.DEVICE_FAULT, time.monotonic(), 'test: device watchdog')
     stats = _end_safe(core, emu)
