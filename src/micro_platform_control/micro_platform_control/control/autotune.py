@@ -1,6 +1,6 @@
 """Self-tuning: identify the fine stage from a sine-dwell run, re-synthesise a law for it, predict its Index.
 
-Procedure (issue 7, item 4; ``micro-platform autotune``):
+Procedure(``micro-platform autotune``):
 
 1. **Identify** (:func:`~micro_platform_control.analysis.sysid.sysid_run`, paper Sec. III.C): the shared
    second-order model ``G_ij(s) = K_ij wn^2 / (s^2 + 2 zeta wn s + wn^2)`` with linearised standard errors,
@@ -14,7 +14,7 @@ Procedure (issue 7, item 4; ``micro-platform autotune``):
    (:func:`~micro_platform_control.experiments.paper_steps`) on the identified plant, simulated with the
    law's design computation delay (``LAW_REGISTRY[law].design_delay_samples``), for the re-tuned law and for
    the law designed for the nominal plant; and the nominal law on the nominal plant, the reference the
-   re-tuned law is meant to recover (issue 7: within 1.2x).
+   re-tuned law is meant to recover (within 1.2x).
 4. **Write** the re-tuned law to a gains file (:func:`~micro_platform_control.control.gains_file.save_laws`)
    with the identified plant, its uncertainty and the source bag; ``fine_controller`` loads it with its
    ``gains_file`` parameter as ``<law>_tuned``.

@@ -1,4 +1,4 @@
-"""Step feedforward for the two-degree-of-freedom laws (issue 7): time-optimal and smooth.
+"""Step feedforward for the two-degree-of-freedom laws: time-optimal and smooth.
 
 The plant is linear, so the input for a step of any size on axis ``a`` is the input for a unit step scaled by
 the size, and a simultaneous step is the sum of the single-axis inputs. Every sequence here moves along the

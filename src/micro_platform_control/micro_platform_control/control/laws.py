@@ -1,7 +1,7 @@
 """Registry of control laws: continuous design + discretisation, cached (one place that builds every law).
 
 Each entry of :data:`LAW_REGISTRY` turns a plant and options into a :class:`ContinuousDesign`; :func:`design_laws`
-discretises them at the loop rate (ZOH, :func:`runtime.discretise`). New laws (issue 7: 'limit', 2-DOF,
+discretises them at the loop rate (ZOH, :func:`runtime.discretise`). New laws ('limit', 2-DOF,
 robust) are added with :func:`register_law`; ``micro-platform table2`` and ``synth`` build their rows from the
 registry.
 
@@ -12,7 +12,7 @@ Laws (all act on ``e = r - y`` in SI and return volts about the bias):
 ``hinf``       per-axis mixed-sensitivity H-infinity, 4th order per axis (Table II's H-infinity row).
 ``h2_mimo``    full-order 3x3 H2 on the 6-state plant (12 states), kept beside the per-axis law.
 ``hinf_mimo``  full-order 3x3 H-infinity (12 states).
-``fast``       two-degree-of-freedom (issue 7): time-optimal step feedforward (:mod:`feedforward`) + the
+``fast``       two-degree-of-freedom: time-optimal step feedforward (:mod:`feedforward`) + the
                per-axis H-infinity law on the model error (:mod:`two_dof`); designed for a computation
                delay of ``ff_delay_samples``.
 ``robust``     two-degree-of-freedom: smooth minimum-jerk feedforward (``robust_rise_time_s``) + a PIDF
@@ -239,7 +239,7 @@ register_law(LawSpec('hinf_d1', 'H-infinity per axis, designed in discrete time 
                      '(eq. 13 weights, Tustin)', _delay_mixsyn_factory('hinf', 1), paper_row='hinf', delay_samples=1,
                      rate_dependent=True))
 
-#: Disk margin the fast law's feedback must keep with its computation delay (issue 7 asks for 0.67).
+#: Disk margin the fast law's feedback must keep with its computation delay (the target is 0.67).
 FAST_MIN_DISK_MARGIN = 0.8
 
 

@@ -1,4 +1,4 @@
-"""Robustness of the sampled loops: margins, plant perturbations, extra delay (issue 3, item 5).
+"""Robustness of the sampled loops: margins, plant perturbations, extra delay.
 
 Everything here works on the **discrete** loop at the loop rate: the plant discretised with the exact ZOH of
 :func:`simulation.zoh_discretise` and the runtime law (a, b, c, d).

@@ -1,4 +1,4 @@
-"""The paper's step experiment in simulation and Table II beside ours (issue 3, items 4 and 5).
+"""The paper's step experiment in simulation and Table II beside ours.
 
 For every registered law (:data:`laws.LAW_REGISTRY`): design at the loop rate, run the paper's steps
 (:func:`experiments.paper_steps`: 1 um x, 1 um y, 0.002 deg alpha; single-axis by default) through
@@ -259,7 +259,7 @@ def limit_rows(*, loop_rate_hz: float, params: PlantParameters, band: float, del
 
 def grid_table(*, loop_rate_hz: float = DEFAULT_TABLE_RATE_HZ, names: Sequence[str] | None = None,
                band: float = 0.02, hold_s: float = 0.06, **options: object) -> list[dict[str, object]]:
-    """Issue 7's robustness report: per law, the Index on each of the 18 grid plants and stability on the 128.
+    """The robustness report: per law, the Index on each of the 18 grid plants and stability on the 128.
 
     Every law is designed on the nominal plant and run on each perturbed plant with the computation delay
     it is designed for (:meth:`LawSpec.design_delay_samples`; 1 for fast/robust, 0 for the paper's laws);

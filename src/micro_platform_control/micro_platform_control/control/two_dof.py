@@ -1,4 +1,4 @@
-"""Two-degree-of-freedom law: model-based step feedforward plus robust feedback on the model error (issue 7).
+"""Two-degree-of-freedom law: model-based step feedforward plus robust feedback on the model error.
 
 Structure (all discrete, at the loop rate, for a law whose output is applied ``delay`` samples later)::
 
