@@ -1,6 +1,6 @@
 """Self-tuning: identify the fine stage from a sine-dwell run, re-synthesise a law for it, predict its Index.
 
-Procedure(``micro-platform autotune``):
+Procedure (``micro-platform autotune``):
 
 1. **Identify** (:func:`~micro_platform_control.analysis.sysid.sysid_run`, paper Sec. III.C): the shared
    second-order model ``G_ij(s) = K_ij wn^2 / (s^2 + 2 zeta wn s + wn^2)`` with linearised standard errors,

@@ -1,4 +1,4 @@
-"""The physical limit: minimum-time settling of the plant under the real input bound (issue 7, item 1).
+"""The physical limit: minimum-time settling of the plant under the real input bound.
 
 For one step of size ``s`` on one axis, find the piecewise-constant voltages on a fine grid ``dt_s`` that make
 the stepped axis settle soonest, subject to

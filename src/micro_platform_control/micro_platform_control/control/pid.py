@@ -61,7 +61,7 @@ DEFAULT_TAU_C_S = 0.6e-3
 #: Derivative filter ratio N = tau_D / tau_F (the classic textbook value; the paper states none).
 DEFAULT_DERIVATIVE_FILTER_N = 10.0
 
-#: Feedback of the ``robust`` law (issue 7): parallel PIDF gains (kp [V/unit], ki [V/(unit s)], kd [V s/unit],
+#: Feedback of the ``robust`` law: parallel PIDF gains (kp [V/unit], ki [V/(unit s)], kd [V s/unit],
 #: tf [s]) per decoupled axis, from a worst-case search over the 18-plant grid at 10 kHz with one sample of
 #: computation delay, constrained to stability on the 128 per-leg corners with one and two samples of delay
 #: (``bench/tune_robust.py`` reproduces it; docs/beyond_the_paper.md).

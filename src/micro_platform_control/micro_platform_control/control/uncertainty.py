@@ -1,4 +1,4 @@
-"""Plant uncertainty sets of issue 7 and robust stability/performance over them.
+"""Plant uncertainty sets (+/- 30 % perturbations) and robust stability/performance over them.
 
 Two sets, both about the nominal eq.-(9) plant:
 
@@ -34,7 +34,7 @@ from micro_platform_control.simulation import zoh_discretise
 
 __all__ = ['GridPlant', 'perturbation_grid', 'per_leg_corners', 'sampled_plants', 'closed_loop_radius', 'FACTORS']
 
-#: The perturbation factors of issue 7 (+/- 30 %).
+#: The perturbation factors (+/- 30 %).
 FACTORS: tuple[float, float, float] = (0.7, 1.0, 1.3)
 
 
