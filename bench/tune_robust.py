@@ -1,4 +1,4 @@
-"""Reproduce the feedback gains of the ``robust`` law (issue 7): worst-case search over the 18-plant grid.
+"""Reproduce the feedback gains of the ``robust`` law: worst-case search over the 18-plant grid.
 
 Objective: the worst eq.-(12) Index over the 18 perturbed plants (``control.uncertainty.perturbation_grid``),
 plus ``--sampled N`` plants drawn from the same box (``control.uncertainty.sampled_plants``), of the two-DOF law
