@@ -40,10 +40,20 @@ SLOW_TESTS = (
 )
 
 
+#: Re-runs of a failed multi-process (``graph``) test. These tests depend on DDS discovery and on wall-clock
+#: scheduling of several processes on a 2-core machine; failures seen on fresh clones under load (an early
+#: listener's schedule not delivered in 10 s, a recorder stopped with messages still in its reader cache, a
+#: wall-clock Index 1.2x the prediction, an action's feedback not seen in 20 s) are listed in docs/testing.md.
+#: Every re-run shows in pytest's summary ("rerun"); unit tests get none: they must pass the first time.
+GRAPH_RERUNS = 2
+
+
 def pytest_collection_modifyitems(config, items):  # noqa: ANN001, ARG001 (pytest hook signature)
-    """Mark the tests of :data:`SLOW_TESTS` ``slow``."""
+    """Mark the tests of :data:`SLOW_TESTS` ``slow``; give ``graph`` tests :data:`GRAPH_RERUNS` re-runs."""
     import pytest
 
     for item in items:
         if any(item.nodeid == entry or item.nodeid.startswith((entry + '::', entry + '[')) for entry in SLOW_TESTS):
             item.add_marker(pytest.mark.slow)
+        if item.get_closest_marker('graph') is not None and item.get_closest_marker('flaky') is None:
+            item.add_marker(pytest.mark.flaky(reruns=GRAPH_RERUNS))
