@@ -142,7 +142,8 @@ def test_signatures_verify_with_openssl(keystore: Path, tmp_path: Path) -> None:
 def _schema_dir() -> Path | None:
     """sros2's schema folder (policy.xsd, dds/governance.xsd, dds/permissions.xsd) where an install has it."""
     candidates = [os.environ.get('SROS2_SCHEMAS_DIR', '')]
-    for base in (sys.prefix, '/opt/ros/jazzy', '/work/jazzy/install', '/work/jazzy/src/sros2/sros2'):
+    prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]  # a sourced install
+    for base in (sys.prefix, '/opt/ros/jazzy', *prefixes):
         candidates += glob.glob(f'{base}/**/sros2/policy/schemas', recursive=True)
     for c in candidates:
         if c and (Path(c) / 'dds' / 'permissions.xsd').is_file():
@@ -184,7 +185,7 @@ def test_cli(tmp_path: Path) -> None:
 
 
 #: A ROS 2 install with a security-enabled DDS to run the probes in: the path of its environment script
-#: (e.g. /work/jazzy/env.sh for a source-built Jazzy with Cyclone DDS security); empty: this venv.
+#: (e.g. the env.sh of a source-built Jazzy with Cyclone DDS security); empty: this venv.
 SECURE_ROS_SETUP = os.environ.get('MICRO_PLATFORM_SECURE_ROS_SETUP', '')
 
 
