@@ -170,7 +170,8 @@ def load_coarse_parameters(path: str | Path | None = None, *, nonideal: bool = F
             raise ModelError(f'{p}: unknown key(s) {sorted(unknown)} in block nonideal')
         axis_values.update(extra)
     try:
-        axis = CoarseAxisParameters(**{k: (int(v) if k == 'substeps' else float(v)) for k, v in axis_values.items()})
+        typed: dict[str, Any] = {k: (int(v) if k == 'substeps' else float(v)) for k, v in axis_values.items()}
+        axis = CoarseAxisParameters(**typed)
         traj = TrajectoryLimits(**{k: float(v) for k, v in block('trajectory', TrajectoryLimits).items()})
     except (TypeError, ValueError) as exc:
         raise ModelError(f'{p}: {exc}') from None

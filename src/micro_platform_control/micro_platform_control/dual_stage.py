@@ -80,7 +80,7 @@ def actuator_mixing(geo: kin.Geometry | None = None, params: PlantParameters | N
     """M = J_f0^-1 C_0: piezo displacements -> effective leg displacements (module docstring)."""
     g = geo if geo is not None else kin.Geometry()
     p = params if params is not None else PlantParameters()
-    return np.linalg.solve(_nominal_jacobian(g), p.output_matrix)
+    return np.asarray(np.linalg.solve(_nominal_jacobian(g), p.output_matrix), dtype=np.float64)
 
 
 def fine_output_matrix(pose: ArrayLike, *, geo: kin.Geometry | None = None,
@@ -468,6 +468,7 @@ class MoveCoordinator:
         self.move_time_s = None
         self.settle_time_s = None
         self.offload_count = 0
+        assert self.plan is not None  # set above, or the running plan that the preemption stops along
         return self.plan
 
     def abort(self, reason: str, coarse_encoder_m: ArrayLike) -> None:

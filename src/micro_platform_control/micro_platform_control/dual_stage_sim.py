@@ -194,9 +194,10 @@ def fine_settling_time(law: str, *, loop_rate_hz: float) -> float:
     laws = design_laws(loop_rate_hz=loop_rate_hz, names=(law,))
     run = run_law(law, laws, schedule=paper_steps(), params=PlantParameters())
     times = [m.settling_time_s for m in run.metrics.values()]
-    if any(t is None for t in times):
+    settled = [t for t in times if t is not None]
+    if len(settled) < len(times):
         raise InvalidInputError(f'law {law!r} does not settle at {loop_rate_hz:g} Hz on the nominal plant')
-    return float(max(times))  # type: ignore[arg-type]
+    return float(max(settled))
 
 
 def run_moves(targets: list[NDArray[np.float64]] | list[ArrayLike], *, law: str = 'hinf',
@@ -329,4 +330,4 @@ def move_schedule(n: int = GRAPH_MOVES, *, seed: int = 0, settle_window_s: float
         starts.append(t)
         t += plan_coarse(coarse, end, lim).duration_s + settle_window_s
         coarse = end
-    return MoveSchedule(tuple(tuple(float(v) for v in p) for p in targets), tuple(starts), t)
+    return MoveSchedule(tuple((float(p[0]), float(p[1]), float(p[2])) for p in targets), tuple(starts), t)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Sequence, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -173,7 +173,7 @@ def main() -> int:
     print('| pose (mm, mm, deg) | law | nominal pose | unscheduled | scheduled | saturated samples (unsch./sch.) |')
     print('|---|---|---|---|---|---|')
     for row in index_at_poses():
-        x, y, a = row['pose']  # type: ignore[misc]
+        x, y, a = (float(v) for v in cast(Sequence[float], row['pose']))
         cells = [f'{v:.4f}' if isinstance(v, float) else '-' for v in
                  (row['index_nominal_pose'], row['index_unscheduled'], row['index_scheduled'])]
         print(f'| ({x * 1e3:g}, {y * 1e3:g}, {math.degrees(a):g}) | {row["controller"]} | ' + ' | '.join(cells)

@@ -163,8 +163,10 @@ def load_coarse(path: str | Path, *, namespace: str = '/platform') -> CoarseReco
     order = np.argsort(s_ns, kind='stable')
     corder = np.argsort(c_ns, kind='stable')
     t0 = int(min(s_ns.min(), c_ns.min() if c_ns.size else s_ns.min()))
-    return CoarseRecord(state_t_s=(s_ns[order] - t0) * 1e-9, position_m=pos[order], velocity_m_s=vel[order],
-                        cmd_t_s=(c_ns[corder] - t0) * 1e-9, cmd_position_m=cpos[corder],
+    state_t_s = ((s_ns[order] - t0) * 1e-9).astype(np.float64)
+    cmd_t_s = ((c_ns[corder] - t0) * 1e-9).astype(np.float64)
+    return CoarseRecord(state_t_s=state_t_s, position_m=pos[order], velocity_m_s=vel[order],
+                        cmd_t_s=cmd_t_s, cmd_position_m=cpos[corder],
                         cmd_velocity_m_s=cvel[corder], warnings=warnings, t0_ns=t0)
 
 

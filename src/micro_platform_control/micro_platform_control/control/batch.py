@@ -148,7 +148,7 @@ def batch_index(law: DiscreteLaw, plants: PlantBatch, schedule: StepSchedule, *,
         raise InvalidInputError(f'band must be > 0, got {band!r}')
     ref = schedule.reference_at_samples(dt)
     n_t, n_plants = ref.shape[0], plants.size
-    t = np.arange(n_t) * dt
+    t = np.arange(n_t, dtype=np.float64) * dt
     gain = law.antiwindup_gain if law.antiwindup_gain is not None else \
         default_antiwindup_gain(law.a, law.c, dt_s=dt)
     free = plant_independent_states(law)
@@ -156,8 +156,8 @@ def batch_index(law: DiscreteLaw, plants: PlantBatch, schedule: StepSchedule, *,
     a_pp, a_pf, a_ff = law.a[np.ix_(p, p)], law.a[np.ix_(p, f)], law.a[np.ix_(f, f)]
     b_p, c_p, c_f, l_p = law.b[p], law.c[:, p], law.c[:, f], gain[p]
     has_ref = law.has_reference_path
-    b_ref = law.b_ref if has_ref else np.zeros_like(law.b)
-    d_ref = law.d_ref if has_ref else np.zeros((3, 3))
+    b_ref = law.b_ref if law.b_ref is not None else np.zeros_like(law.b)
+    d_ref = law.d_ref if law.d_ref is not None else np.zeros((3, 3))
 
     # the first sample: every plant at rest, y = 0, so e_0 = r_0 and the bumpless initialisation is common
     x0 = np.zeros(law.n_states)

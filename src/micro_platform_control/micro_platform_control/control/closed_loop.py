@@ -81,6 +81,6 @@ def simulate(schedule: StepSchedule, *, controller: RuntimeController, simulator
             simulator.advance(line.pop(0))
         else:
             simulator.advance(u)
-    return ClosedLoopResult(times_s=np.arange(n) * dt_s, reference=ref, outputs=outputs, volts=volts,
+    return ClosedLoopResult(times_s=np.arange(n, dtype=np.float64) * dt_s, reference=ref, outputs=outputs, volts=volts,
                             controller=controller.active, saturation_count=controller.saturation_count - sat0,
                             rejected_count=controller.rejected_count - rej0)

@@ -90,7 +90,8 @@ class TustinWeight:
         """Scalar discrete realisation (a, b, c, d): ``x[k+1] = a x + b e``, ``w = c x + d e``."""
         a, b, c, d = self.weight.state_space()
         sysd = control.c2d(control.ss(a, b, c, d), self.dt_s, method='tustin')
-        return tuple(float(np.asarray(m).item()) for m in (sysd.A, sysd.B, sysd.C, sysd.D))  # type: ignore[return-value]
+        ad, bd, cd, dd = (float(np.asarray(m).item()) for m in (sysd.A, sysd.B, sysd.C, sysd.D))
+        return ad, bd, cd, dd
 
 
 def delayed_axis_plant(params: PlantParameters, *, dt_s: float, delay_samples: int) -> control.StateSpace:

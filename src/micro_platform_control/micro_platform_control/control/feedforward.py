@@ -27,6 +27,8 @@ sharp edges, so a plant that differs from the model is excited much less (the ro
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -120,7 +122,7 @@ def _program(k_settle: int, *, phis: list[NDArray[np.float64]], psis: list[NDArr
         block[:, axis * horizon:(axis + 1) * horizon] = psis[axis] / norms[:, None]
         eq_rows.append(block)
         eq_rhs.append(x_ss[:, axis] / norms)
-    bounds = []
+    bounds: list[tuple[float | None, float | None]] = []
     for axis in range(3):
         bounds += [(0.0, 0.0) if j < delay else (None, None) for j in range(horizon)]
     bounds += [(0.0, None)] * n_s
@@ -168,25 +170,25 @@ def design_step_feedforward(*, dt_s: float, delay_samples: int = 1, params: Plan
     p = params if params is not None else PlantParameters()
     horizon = max_settle_samples + tail_samples
     phi, psi, ad, bd = response_matrices(p, dt_s, horizon, substeps)
-    steady = np.linalg.inv(p.dc_gain)
+    steady = np.asarray(np.linalg.inv(p.dc_gain), dtype=np.float64)
     # per axis: inputs along G(0)^-1 e_a, scaled to the paper's step size
     directions = [np.kron(np.eye(horizon), (steady[:, a] * PAPER_STEP_SIZES[a])[:, None]) for a in range(3)]
     phis = [phi @ e for e in directions]
     psis = [psi @ e for e in directions]
     targets = np.diag(PAPER_STEP_SIZES)
-    x_ss = np.linalg.solve(np.eye(6) - ad, bd @ (steady @ targets))
+    x_ss = np.asarray(np.linalg.solve(np.eye(6) - ad, bd @ (steady @ targets)), dtype=np.float64)
     leg_weights = np.abs(steady) * np.abs(PAPER_STEP_SIZES)[None, :]
-    args = dict(phis=phis, psis=psis, x_ss=x_ss, horizon=horizon, substeps=substeps, delay=delay_samples,
-                band=band, share_own=share_own, share_cross=share_cross, budget=voltage_budget,
-                leg_weights=leg_weights)
-    best = _program(max_settle_samples, **args)
+    program = functools.partial(_program, phis=phis, psis=psis, x_ss=x_ss, horizon=horizon, substeps=substeps,
+                                delay=delay_samples, band=band, share_own=share_own, share_cross=share_cross,
+                                budget=voltage_budget, leg_weights=leg_weights)
+    best = program(max_settle_samples)
     if best is None:
         raise SynthesisError(f'no feedforward within {voltage_budget} V settles the paper steps within '
                              f'{max_settle_samples} samples of {dt_s * 1e3:g} ms')
     lo, hi = delay_samples, max_settle_samples
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        sol = _program(mid, **args)
+        sol = program(mid)
         if sol is None:
             lo = mid
         else:
@@ -218,7 +220,7 @@ def smooth_step_feedforward(*, dt_s: float, rise_time_s: float, delay_samples: i
         raise SynthesisError(f'rise_time_s must be longer than one sample ({dt_s} s), got {rise_time_s!r}')
     p = params if params is not None else PlantParameters()
     wn, zeta = p.natural_frequency_rad_s, p.damping_ratio
-    steady = np.linalg.inv(p.dc_gain)
+    steady = np.asarray(np.linalg.inv(p.dc_gain), dtype=np.float64)
     horizon = int(np.ceil(rise_time_s / dt_s)) + delay_samples + 2
     t = (np.arange(horizon) - delay_samples + 0.5) * dt_s
     sn = np.clip(t / rise_time_s, 0.0, 1.0)

@@ -188,8 +188,8 @@ register_law(LawSpec('hinf_mimo', 'mixed-sensitivity H-infinity, full 3x3 design
 
 def _discrete_poles_as_continuous(z: NDArray[np.complex128], dt_s: float) -> NDArray[np.complex128]:
     """``log(z)/T`` of the poles off the origin (the delay line's poles sit at z = 0)."""
-    z = z[np.abs(z) > 1e-9].astype(complex)
-    return np.log(z) / dt_s
+    z = z[np.abs(z) > 1e-9].astype(np.complex128)
+    return np.asarray(np.log(z) / dt_s, dtype=np.complex128)
 
 
 def _delay_mixsyn_factory(norm: str, delay: int) -> Callable[[PlantParameters, Mapping[str, object]], ContinuousDesign]:

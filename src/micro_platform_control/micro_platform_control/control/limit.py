@@ -22,6 +22,8 @@ same grid; since overshoot is >= 0, ``(1/6) sum_axes T_min / 0.02`` bounds the p
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -165,7 +167,7 @@ def _solve(k_settle: int, *, horizon: int, phi: NDArray[np.float64], psi: NDArra
     norms = np.linalg.norm(psi, axis=1)
     a_eq = np.zeros((psi.shape[0], n_var))
     a_eq[:, :n_u] = psi / norms[:, None]
-    bounds = [(0.0, 0.0) if j // 3 < delay else du_bounds for j in range(n_u)]
+    bounds: list[tuple[float, float | None]] = [(0.0, 0.0) if j // 3 < delay else du_bounds for j in range(n_u)]
     cost = np.zeros(n_var)
     if minimise_overshoot:
         bounds.append((0.0, None))
@@ -227,17 +229,18 @@ def minimum_time_step(axis: int, *, step_size: float | None = None, dt_s: float 
     horizon = k_max + tail_samples
     phi, psi, ad, bd = response_matrices(p, dt_s, horizon, substeps)
     # rest state for constant input u_ss: x = (I - Ad)^-1 Bd u_ss
-    x_ss = np.linalg.solve(np.eye(6) - ad, bd @ u_ss)
-    args = dict(horizon=horizon, phi=phi, psi=psi, x_ss=x_ss, target=target, tolerance=tolerance, axis=axis,
-                du_bounds=du_bounds, delay=delay_samples, substeps=substeps)
-    best = _solve(k_max, **args)
+    x_ss = np.asarray(np.linalg.solve(np.eye(6) - ad, bd @ u_ss), dtype=np.float64)
+    solve = functools.partial(_solve, horizon=horizon, phi=phi, psi=psi, x_ss=x_ss, target=target,
+                              tolerance=tolerance, axis=axis, du_bounds=du_bounds, delay=delay_samples,
+                              substeps=substeps)
+    best = solve(k_max)
     if best is None:
         raise SynthesisError(f'no input in [{voltage_min}, {voltage_max}] V settles the {AXES[axis]} step of '
                              f'{size:g} within {max_settle_s} s; raise max_settle_s')
     lo, hi = 0, k_max  # infeasible at lo (y_0 = 0 is outside the band), feasible at hi
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        sol = _solve(mid, **args)
+        sol = solve(mid)
         if sol is None:
             lo = mid
         else:
@@ -248,7 +251,7 @@ def minimum_time_step(axis: int, *, step_size: float | None = None, dt_s: float 
         # smallest per-axis term K dt / 0.02 + overshoot / 10, each K with the overshoot minimised
         best_term = np.inf
         for k in range(hi, min(k_max, hi + index_search_samples) + 1):
-            sol = _solve(k, minimise_overshoot=True, **args)
+            sol = solve(k, minimise_overshoot=True)
             if sol is None:
                 continue
             term = k * dt_s / INDEX_SETTLING_SCALE_S + 100.0 * sol[1] / INDEX_OVERSHOOT_SCALE_PCT

@@ -40,7 +40,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from micro_platform_control.control.weights import FirstOrderWeight, PaperWeights, paper_weights
+from micro_platform_control.control.weights import PaperWeights, ScalarWeight, paper_weights
 from micro_platform_control.errors import SynthesisError
 from micro_platform_control.plant import MM_RAD_TO_SI, PlantParameters, state_space_model
 
@@ -79,7 +79,7 @@ def decoupled_axis_plant(params: PlantParameters) -> control.StateSpace:
     return control.ss([[0.0, 1.0], [-wn2, -two_zeta_wn]], [[0.0], [wn2]], [[1.0, 0.0]], [[0.0]])
 
 
-def _diag_weight(weights: tuple[FirstOrderWeight, ...]) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+def _diag_weight(weights: tuple[ScalarWeight, ...]) -> tuple[NDArray, NDArray, NDArray, NDArray]:
     parts = [w.state_space() for w in weights]
     return (np.diag([p[0] for p in parts]), np.diag([p[1] for p in parts]),
             np.diag([p[2] for p in parts]), np.diag([p[3] for p in parts]))
@@ -87,8 +87,8 @@ def _diag_weight(weights: tuple[FirstOrderWeight, ...]) -> tuple[NDArray, NDArra
 
 def generalised_plant(
     plant: control.StateSpace,
-    performance: tuple[FirstOrderWeight, ...],
-    complementary: tuple[FirstOrderWeight, ...],
+    performance: tuple[ScalarWeight, ...],
+    complementary: tuple[ScalarWeight, ...],
     control_effort: tuple[float, ...],
     *,
     drop_performance_feedthrough: bool = False,
@@ -110,7 +110,8 @@ def generalised_plant(
     ----------
     plant : control.StateSpace
         Square, strictly proper plant G.
-    performance, complementary : tuple of FirstOrderWeight
+    performance, complementary : tuple of ScalarWeight
+        Continuous (:class:`FirstOrderWeight`) or discretised weights, one per axis.
         Diagonal entries of W_p and W_T.
     control_effort : tuple of float
         Diagonal of W_u.

@@ -162,7 +162,7 @@ def design_pid(*, params: PlantParameters | None = None, tau_c_s: float = DEFAUL
     r_f = -kc * tf_ * (1.0 - ti / tf_) * (1.0 - td / tf_) / ti
     axis = control.ss([[0.0, 0.0], [0.0, -1.0 / tf_]], [[1.0], [1.0 / tf_]], [[kc / ti, r_f]],
                       [[kc * derivative_filter_n]])
-    decoupler = np.linalg.inv(p.dc_gain)
+    decoupler = np.asarray(np.linalg.inv(p.dc_gain), dtype=np.float64)
     a = scipy.linalg.block_diag(*[np.asarray(axis.A)] * 3)
     b = scipy.linalg.block_diag(*[np.asarray(axis.B)] * 3)
     c = decoupler @ scipy.linalg.block_diag(*[np.asarray(axis.C)] * 3)

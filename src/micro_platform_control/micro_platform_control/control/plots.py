@@ -66,7 +66,7 @@ def plot_controller_bode(directory: str | Path, **options: object) -> Path:
     fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     gamma_factor = float(options.get('hinf_gamma_factor', DEFAULT_GAMMA_FACTOR))  # type: ignore[arg-type]
     for name in ('h2', 'hinf'):
-        axes = synthesise(name, structure='per-axis', gamma_factor=gamma_factor).axis_controllers  # type: ignore[arg-type]
+        axes = synthesise(name, structure='per-axis', gamma_factor=gamma_factor).axis_controllers
         for k, (ki, label) in enumerate(((axes[0], 'x, y'), (axes[2], 'alpha'))):
             a, b, c, d = (np.asarray(m) for m in (ki.A, ki.B, ki.C, ki.D))
             resp = np.array([(c @ np.linalg.solve(si * np.eye(a.shape[0]) - a, b) + d)[0, 0] for si in s])

@@ -174,12 +174,13 @@ def margins_from_return_ratio(ratio: NDArray, omega_rad_s: NDArray) -> Margins:
         val = l[k] + frac * (l[k + 1] - l[k])
         pms.append(float(np.degrees(np.angle(val)) % 360.0 - 180.0))
         wcs.append(float(w[k] + frac * (w[k + 1] - w[k])))
+    pm: float | None = None
+    wc: float | None = None
+    delay: float | None = None
     if pms:
         i = int(np.argmin(pms))
         pm, wc = pms[i], wcs[i]
         delay = float(np.radians(pm) / wc) if wc > 0 else None
-    else:
-        pm = wc = delay = None
     worst = float(np.max(np.abs((1.0 - l) / (1.0 + l))))
     alpha = 2.0 / worst
     if alpha < 2.0:
@@ -204,8 +205,11 @@ def loop_margins(law: DiscreteLaw, params: PlantParameters | None = None, *, n_p
         finite = [v for v in values if v is not None]
         return min(finite) if finite else None
 
-    pm_channel = min(range(3), key=lambda i: (per_channel[i].phase_margin_deg
-                                              if per_channel[i].phase_margin_deg is not None else np.inf))
+    def phase_margin_or_inf(i: int) -> float:
+        pm = per_channel[i].phase_margin_deg
+        return float(np.inf) if pm is None else pm
+
+    pm_channel = min(range(3), key=phase_margin_or_inf)
     return Margins(
         gain_margin_db=worst([m.gain_margin_db for m in per_channel]),
         phase_margin_deg=per_channel[pm_channel].phase_margin_deg,

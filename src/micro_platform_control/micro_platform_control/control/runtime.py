@@ -137,6 +137,7 @@ class DiscreteLaw:
             raise ControllerError(f'law {self.name!r}: b_ref and d_ref come together (a reference path needs both)')
         if self.b_ref is not None:
             object.__setattr__(self, 'b_ref', _frozen(self.b_ref, (n, 3), 'b_ref'))
+            assert self.d_ref is not None  # checked just above: they come together
             object.__setattr__(self, 'd_ref', _frozen(self.d_ref, (3, 3), 'd_ref'))
             init = np.zeros((n, 3)) if self.ref_init is None else self.ref_init
             object.__setattr__(self, 'ref_init', _frozen(init, (n, 3), 'ref_init'))
@@ -214,14 +215,14 @@ def slow_subspace_initialiser(a: NDArray[np.float64], c: NDArray[np.float64]) ->
     n = a.shape[0]
     moduli = np.sort(np.abs(np.linalg.eigvals(a)))[::-1]
     if n <= 3:
-        return np.linalg.pinv(c)
+        return np.asarray(np.linalg.pinv(c), dtype=np.float64)
     cut = moduli[2] * (1.0 - 1e-9)
     _, z, sdim = scipy.linalg.schur(a, output='real', sort=lambda re, im: math.hypot(re, im) >= cut)
     s = z[:, :max(sdim, 3)]
     cs = c @ s
     if np.linalg.matrix_rank(cs) < 3:
-        return np.linalg.pinv(c)
-    return s @ np.linalg.pinv(cs)
+        return np.asarray(np.linalg.pinv(c), dtype=np.float64)
+    return np.asarray(s @ np.linalg.pinv(cs), dtype=np.float64)
 
 
 class _LawBuffers:
@@ -243,7 +244,10 @@ class _LawBuffers:
         self.x_next = np.zeros(n)
         self.tmp_n = np.zeros(n)
         self.has_ref = law.has_reference_path
-        self.b_ref, self.d_ref, self.ref_init = law.b_ref, law.d_ref, law.ref_init
+        # without a reference path these are never read (has_ref is False); zeros keep them typed as arrays
+        self.b_ref = law.b_ref if law.b_ref is not None else np.zeros((n, 3))
+        self.d_ref = law.d_ref if law.d_ref is not None else np.zeros((3, 3))
+        self.ref_init = law.ref_init if law.ref_init is not None else np.zeros((n, 3))
 
 
 class RuntimeController:

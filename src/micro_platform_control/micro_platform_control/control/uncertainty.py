@@ -63,7 +63,7 @@ def perturbation_grid(params: PlantParameters | None = None) -> list[GridPlant]:
     plants = []
     for keep in ('numerator', 'dc_gain'):
         for fw, fz in itertools.product(FACTORS, FACTORS):
-            q = p.scaled(frequency_factor=fw, damping_factor=fz, keep=keep)  # type: ignore[arg-type]
+            q = p.scaled(frequency_factor=fw, damping_factor=fz, keep=keep)
             n = 3
             a, b, c = _legs_model(np.full(n, q.stiffness_n_per_m), np.full(n, q.damping_n_s_per_m),
                                   np.full(n, q.force_per_volt_n_per_v), q.mass_kg, q.output_matrix)

@@ -22,6 +22,7 @@ Notes on eq. (13):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import control
 import numpy as np
@@ -29,7 +30,15 @@ from numpy.typing import NDArray
 
 from micro_platform_control.errors import SynthesisError
 
-__all__ = ['FirstOrderWeight', 'PaperWeights', 'paper_weights']
+__all__ = ['FirstOrderWeight', 'PaperWeights', 'ScalarWeight', 'paper_weights']
+
+
+class ScalarWeight(Protocol):
+    """Anything with a scalar state-space realisation (a, b, c, d): a continuous or a discretised weight."""
+
+    def state_space(self) -> tuple[float, float, float, float]:
+        """Scalar realisation ``(a, b, c, d)``."""
+        ...
 
 
 @dataclass(frozen=True)

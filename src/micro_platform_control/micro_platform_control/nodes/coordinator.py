@@ -147,13 +147,13 @@ class CoordinatorNode(Node):
     async def _execute(self, goal_handle: ServerGoalHandle) -> MoveTo.Result:
         target = self._target(goal_handle.request)
         assert self._enc is not None
-        self.coordinator.begin(target, self._enc, tolerance=goal_handle.request.tolerance)
+        plan = self.coordinator.begin(target, self._enc, tolerance=goal_handle.request.tolerance)
         self._goal = goal_handle
         finished = Future()
         self._finished = finished
         self._move_pub.publish(pose_stamped(target, self.get_clock().now().nanoseconds))
         self.get_logger().info(f'move_to accepted: target {np.round(target * [1e3, 1e3, 180 / math.pi], 6).tolist()} '
-                               f'(mm, mm, deg), coarse plan {self.coordinator.plan.duration_s:.3f} s')
+                               f'(mm, mm, deg), coarse plan {plan.duration_s:.3f} s')
         outcome, message = await finished
         result = MoveTo.Result()
         error = target - (self._pose if self._pose is not None else target)
