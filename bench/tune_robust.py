@@ -1,21 +1,25 @@
-"""Reproduce the feedback gains of the ``robust`` law: worst-case search over the 18-plant grid.
+"""Reproduce the gains of the ``robust`` law: worst-case search over the 18-plant grid.
 
 Objective: the worst eq.-(12) Index over the 18 perturbed plants (``control.uncertainty.perturbation_grid``),
-plus ``--sampled N`` plants drawn from the same box (``control.uncertainty.sampled_plants``), of the two-DOF law
-"minimum-jerk feedforward of duration T_r + decoupled PIDF feedback", simulated at the
+plus ``--sampled N`` plants drawn from the same box (``control.uncertainty.sampled_plants``), simulated at the
 loop rate with one sample of computation delay, plus a penalty unless the loop is stable with a margin
-(spectral radius < 0.995) on all 128 per-leg corner plants with one and two samples of delay. Nelder-Mead
-over log(kp, ki, kd, tf, T_r) from the given start. Every evaluation simulates all plants at once
-(``control.batch.batch_index``: the same closed loop as ``table2.run_law``, vectorised across plants).
+(spectral radius < 0.995) on all 128 per-leg corner plants with one and two samples of delay. Every evaluation
+simulates all plants at once (``control.batch.batch_index``: the same closed loop as ``table2.run_law``,
+vectorised across plants). Two structures:
 
-    .venv/bin/python bench/tune_robust.py --evaluations 150 [--sampled 2000]
+* ``pidf`` (the 10 kHz law): "minimum-jerk feedforward of duration T_r + decoupled PIDF feedback", searched
+  over log(kp, ki, kd, tf, T_r);
 
-prints the best point; the defaults of ``control.pid.ROBUST_PIDF`` / ``ROBUST_RISE_TIME_S`` came from it.
+      .venv/bin/python bench/tune_robust.py --evaluations 150 [--sampled 2000]
 
-    .venv/bin/python bench/tune_robust.py --structure smith --loop-rate-hz 1000 --start 3 1000 0.005 5e-4 0.015
+  gave ``control.pid.ROBUST_PIDF`` / ``ROBUST_RISE_TIME_S``.
+* ``observer`` (the 1 kHz law, ``control.observer``): state feedback on the delay-augmented model with an
+  input-disturbance observer, searched over log(w_c, zeta_c, w_3, w_o1, w_o2, w_o3) (its poles, rad/s);
 
-the same search for a 1 kHz law with the PIDF inside a discrete Smith predictor for the one sample of delay
-(``control.predictor``); it has found no law that meets the target yet (docs/benchmarks.md).
+      .venv/bin/python bench/tune_robust.py --structure observer --loop-rate-hz 1000 \
+          --method differential-evolution --evaluations 6000
+
+  gave ``control.observer.ROBUST_1KHZ_POLES``.
 """
 
 from __future__ import annotations
@@ -38,8 +42,8 @@ sys.path.insert(0, str(ROOT / 'src' / 'micro_platform_control'))
 
 from micro_platform_control.control.feedforward import smooth_step_feedforward  # noqa: E402
 from micro_platform_control.control.pid import ROBUST_PIDF, ROBUST_RISE_TIME_S, pidf_controller  # noqa: E402
-from micro_platform_control.control.predictor import smith_predictor_pidf  # noqa: E402
-from micro_platform_control.control.runtime import discrete_law, discretise  # noqa: E402
+from micro_platform_control.control.observer import ROBUST_1KHZ_POLES, ObserverPoles, observer_law  # noqa: E402
+from micro_platform_control.control.runtime import DiscreteLaw, discretise  # noqa: E402
 from micro_platform_control.control.batch import PlantBatch, batch_index  # noqa: E402
 from micro_platform_control.control.two_dof import two_dof_law  # noqa: E402
 from micro_platform_control.control.uncertainty import (closed_loop_radius, per_leg_corners,  # noqa: E402
@@ -48,19 +52,46 @@ from micro_platform_control.experiments import paper_steps  # noqa: E402
 from micro_platform_control.plant import PlantParameters  # noqa: E402
 
 
+#: Search box of the global search for each structure (log-uniform between the bounds).
+OBSERVER_BOX = ((100.0, 3000.0), (0.3, 0.99), (50.0, 3000.0), (50.0, 5000.0), (50.0, 5000.0), (50.0, 5000.0))
+
+
+def build_law(structure: str, values: np.ndarray, *, nominal: PlantParameters,
+              dt_s: float) -> tuple[DiscreteLaw, DiscreteLaw]:
+    """(feedback part, whole law) of ``structure`` at the point ``values`` (module docstring)."""
+    if structure == 'observer':
+        wc, zc, w3, wo1, wo2, wo3 = (float(v) for v in values)
+        law = observer_law(nominal, ObserverPoles(wc, zc, w3, (wo1, wo2, wo3)), dt_s=dt_s)
+        return law, law
+    kp, ki, kd, tf, rise = (float(v) for v in values)
+    fb = discretise(pidf_controller(nominal, kp=kp, ki=ki, kd=kd, tf_s=tf), name='fb', dt_s=dt_s)
+    ff = smooth_step_feedforward(dt_s=dt_s, rise_time_s=rise, delay_samples=1, params=nominal)
+    return fb, two_dof_law(feedback=fb, feedforward=ff, name='robust')
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--loop-rate-hz', type=float, default=10000.0)
     parser.add_argument('--evaluations', type=int, default=150)
-    parser.add_argument('--start', type=float, nargs=5, default=[*ROBUST_PIDF, ROBUST_RISE_TIME_S],
-                        metavar=('KP', 'KI', 'KD', 'TF_S', 'RISE_S'))
+    parser.add_argument('--start', type=float, nargs='+', default=None,
+                        help='start point: KP KI KD TF_S RISE_S (pidf) or W_C ZETA_C W_3 W_O1 W_O2 W_O3 '
+                             '(observer); default: the registered law')
     parser.add_argument('--method', choices=('nelder-mead', 'differential-evolution'), default='nelder-mead',
-                        help='local search from --start, or a global search within 1/30..30x of --start (seeded)')
-    parser.add_argument('--structure', choices=('pidf', 'smith'), default='pidf',
-                        help='feedback: decoupled PIDF (the 10 kHz robust law) or PIDF in a Smith predictor (1 kHz)')
+                        help='local search from --start, or a global search (seeded): within 1/30..30x of '
+                             '--start (pidf), or over OBSERVER_BOX (observer)')
+    parser.add_argument('--structure', choices=('pidf', 'observer'), default='pidf',
+                        help='decoupled PIDF with smooth feedforward (the 10 kHz robust law) or the '
+                             'observer-based law (1 kHz)')
     parser.add_argument('--sampled', type=int, default=0, metavar='N',
                         help='also take the worst case over N plants sampled from the grid box (seed 0)')
     args = parser.parse_args()
+    if args.start is None:
+        p = ROBUST_1KHZ_POLES
+        args.start = ([p.control_rad_s, p.control_damping, p.control_real_rad_s, *p.observer_rad_s]
+                      if args.structure == 'observer' else [*ROBUST_PIDF, ROBUST_RISE_TIME_S])
+    expected = 6 if args.structure == 'observer' else 5
+    if len(args.start) != expected:
+        parser.error(f'--start takes {expected} values for --structure {args.structure}, got {len(args.start)}')
     dt = 1.0 / args.loop_rate_hz
     nominal = PlantParameters()
     grid = perturbation_grid(nominal)
@@ -71,19 +102,12 @@ def main() -> None:
     count = [0]
 
     def evaluate(x: np.ndarray, verbose: bool = False) -> float:
-        kp, ki, kd, tf, rise = np.exp(x)
         try:
-            if args.structure == 'smith':
-                fb = discrete_law(smith_predictor_pidf(nominal, dt_s=dt, delay_samples=1, kp=kp, ki=ki, kd=kd, tf_s=tf),
-                                  name='fb')
-            else:
-                fb = discretise(pidf_controller(nominal, kp=kp, ki=ki, kd=kd, tf_s=tf), name='fb', dt_s=dt)
-            ff = smooth_step_feedforward(dt_s=dt, rise_time_s=rise, delay_samples=1, params=nominal)
+            fb, law = build_law(args.structure, np.exp(x), nominal=nominal, dt_s=dt)
         except Exception:  # noqa: BLE001 - an infeasible point of the search
             return 1e3
         radius = max(closed_loop_radius(fb, c, delay_samples=d) for c in corners for d in (1, 2))
         penalty = 0.0 if radius < 0.995 else 10.0 + 100.0 * (radius - 0.995)
-        law = two_dof_law(feedback=fb, feedforward=ff, name='robust')
         result = batch_index(law, plants, schedule, extra_delay_samples=1)
         indices = np.where(np.isfinite(result.index), result.index, 50.0)
         worst = float(indices.max())
@@ -100,13 +124,23 @@ def main() -> None:
         res = minimize(evaluate, x0, method='Nelder-Mead',
                        options={'maxfev': args.evaluations, 'xatol': 1e-3, 'fatol': 1e-4})
     else:
-        width = np.log(30.0)
-        res = differential_evolution(evaluate, [(v - width, v + width) for v in x0], seed=0, polish=False,
-                                     maxiter=max(1, args.evaluations // 75), popsize=15, x0=x0, tol=1e-4)
+        if args.structure == 'observer':
+            bounds = [(float(np.log(lo)), float(np.log(hi))) for lo, hi in OBSERVER_BOX]
+        else:
+            width = np.log(30.0)
+            bounds = [(v - width, v + width) for v in x0]
+        popsize = 15
+        res = differential_evolution(evaluate, bounds, seed=0, polish=False, popsize=popsize,
+                                     maxiter=max(1, args.evaluations // (popsize * len(x0))),
+                                     x0=np.clip(x0, [b[0] for b in bounds], [b[1] for b in bounds]), tol=1e-6)
     best = np.exp(res.x)
     print(f'best worst-case Index {res.fun:.4f} after {count[0]} evaluations, {time.perf_counter() - t0:.0f} s')
-    print('ROBUST_PIDF =', tuple(float(v) for v in best[:4]))
-    print('ROBUST_RISE_TIME_S =', float(best[4]))
+    if args.structure == 'observer':
+        print(f'ROBUST_1KHZ_POLES = ObserverPoles(control_rad_s={best[0]:.1f}, control_damping={best[1]:.3f}, '
+              f'control_real_rad_s={best[2]:.1f}, observer_rad_s=({best[3]:.1f}, {best[4]:.1f}, {best[5]:.1f}))')
+    else:
+        print('ROBUST_PIDF =', tuple(float(v) for v in best[:4]))
+        print('ROBUST_RISE_TIME_S =', float(best[4]))
     evaluate(res.x, verbose=True)
 
 
