@@ -94,16 +94,34 @@ def test_robust_law_worst_case_and_robust_stability() -> None:
         assert worst is None or worst > 2 * robust['worst_index']
 
 
-def test_robust_law_is_offered_only_at_its_tuning_rate() -> None:
-    """Its gains are unstable at 1 kHz (spectral radius 3.3 on the corners): not built there, and asking fails."""
+def test_robust_law_is_offered_only_at_its_tuning_rates() -> None:
+    """Tuned at 10 kHz (PIDF) and 1 kHz (observer-based); the 10 kHz gains are unstable at 1 kHz (spectral
+    radius 3.3 on the corners), so at any other rate it is not built, and asking fails with the command that
+    re-tunes it."""
     from micro_platform_control.control.laws import available_laws
     from micro_platform_control.errors import SynthesisError
 
-    assert 'robust' in available_laws(10000.0) and 'robust' not in available_laws(1000.0)
-    assert 'robust' not in design_laws(loop_rate_hz=1000.0, names=('pid', 'hinf', 'fast'))
-    with pytest.raises(SynthesisError, match="'robust' is tuned for 10000 Hz only"):
-        design_laws(loop_rate_hz=1000.0, names=('robust',))
+    assert 'robust' in available_laws(10000.0) and 'robust' in available_laws(1000.0)
+    assert 'robust' not in available_laws(2000.0)
+    assert design_laws(loop_rate_hz=1000.0, names=('robust',))['robust'].info['variant'].startswith('observer')
+    with pytest.raises(SynthesisError, match="'robust' is tuned for 10000, 1000 Hz only.*tune_robust"):
+        design_laws(loop_rate_hz=2000.0, names=('robust',))
 
+
+def test_1khz_robust_law_settles_on_every_grid_plant_and_is_stable_on_the_corners() -> None:
+    """At 1 kHz with one sample of delay the observer-based law settles on all 18 grid plants within the 60 ms
+    windows and is stable on the 128 per-leg corners with one and two samples of delay. Its worst Index
+    (1.07 after tuning, docs/beyond_the_paper.md) is short of the 0.6 the project aims at; the bound 1.2
+    leaves room for re-tuning only. Every other 1 kHz law either leaves a grid plant unsettled or has a worst
+    Index above 2.5 times the robust law's."""
+    rows = {r['controller']: r for r in grid_table(loop_rate_hz=1000.0,
+                                                    names=['robust', 'pid_d1', 'h2_d1', 'hinf_d1', 'fast'])}
+    robust = rows['robust']
+    assert robust['worst_index'] is not None and robust['worst_index'] <= 1.2
+    assert robust['stable_128_delay_1'] and robust['stable_128_delay_2']
+    for name in ('pid_d1', 'h2_d1', 'hinf_d1', 'fast'):
+        worst = rows[name]['worst_index']
+        assert worst is None or worst > 2.5 * robust['worst_index'], (name, worst)
 
 
 def test_sampled_only_design_still_needs_three_samples_at_1khz() -> None:

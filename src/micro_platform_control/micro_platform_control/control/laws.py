@@ -15,9 +15,10 @@ Laws (all act on ``e = r - y`` in SI and return volts about the bias):
 ``fast``       two-degree-of-freedom: time-optimal step feedforward (:mod:`feedforward`) + the
                per-axis H-infinity law on the model error (:mod:`two_dof`); designed for a computation
                delay of ``ff_delay_samples``.
-``robust``     two-degree-of-freedom: smooth minimum-jerk feedforward (``robust_rise_time_s``) + a PIDF
-               feedback tuned for the worst case over the 18-plant grid and stable on the 128 per-leg
-               corners (:mod:`uncertainty`).
+``robust``     tuned for the worst case over the 18-plant grid and stable on the 128 per-leg corners
+               (:mod:`uncertainty`). At 10 kHz two-degree-of-freedom: smooth minimum-jerk feedforward
+               (``robust_rise_time_s``) + a PIDF feedback; at 1 kHz the observer-based law of
+               :mod:`observer` (designed for one sample of computation delay).
 
 Two-degree-of-freedom laws are registered with a ``wrap`` that turns the discretised feedback into the full
 law; their continuous design (for ``synth``: order, gamma, closed-loop poles) is that of the feedback, which
@@ -40,6 +41,7 @@ from micro_platform_control.control.feedforward import design_step_feedforward, 
 from micro_platform_control.control.mixsyn import DEFAULT_GAMMA_FACTOR, continuous_loop_poles, synthesise
 from micro_platform_control.control.pid import (DEFAULT_DERIVATIVE_FILTER_N, DEFAULT_TAU_C_S, ROBUST_LOOP_RATE_HZ,
                                                 ROBUST_PIDF, ROBUST_RISE_TIME_S, design_pid, pidf_controller)
+from micro_platform_control.control.observer import ROBUST_1KHZ_RATE_HZ, observer_law
 from micro_platform_control.control.two_dof import two_dof_law
 from micro_platform_control.control.runtime import DEFAULT_TRACKING_TIME_S, DiscreteLaw, discrete_law, discretise
 from micro_platform_control.errors import SynthesisError
@@ -295,6 +297,19 @@ def _fast_wrap(feedback: DiscreteLaw, params: PlantParameters, options: Mapping[
 
 
 def _robust_design(params: PlantParameters, options: Mapping[str, object]) -> ContinuousDesign:
+    """10 kHz: the decoupled PIDF of the two-DOF law; 1 kHz: the observer-based law (its feedback part, in
+    discrete time, for ``synth``; the wrap builds the whole law)."""
+    rate = float(options['loop_rate_hz'])  # type: ignore[arg-type]
+    if abs(rate - ROBUST_1KHZ_RATE_HZ) <= 1e-9 * rate:
+        law = observer_law(params, dt_s=1.0 / rate)
+        from micro_platform_control.control.robustness import discrete_closed_loop_matrix
+
+        z = np.linalg.eigvals(discrete_closed_loop_matrix(law, params, delay_samples=1))
+        feedback = control.ss(law.a, law.b, law.c, law.d, law.dt_s)
+        return ContinuousDesign(name='robust', controller=feedback, order=law.n_states // 3,
+                                variant='observer-based (delay-augmented state feedback + disturbance observer)',
+                                gamma=None, h2_norm=None, closed_loop_poles=_discrete_poles_as_continuous(z, law.dt_s),
+                                details=dict(law.info))
     kp, ki, kd, tf = (float(v) for v in options['robust_pidf'])  # type: ignore[union-attr]
     controller = pidf_controller(params, kp=kp, ki=ki, kd=kd, tf_s=tf)
     poles = continuous_loop_poles(state_space_model(params), controller)
@@ -304,6 +319,10 @@ def _robust_design(params: PlantParameters, options: Mapping[str, object]) -> Co
 
 
 def _robust_wrap(feedback: DiscreteLaw, params: PlantParameters, options: Mapping[str, object]) -> DiscreteLaw:
+    if abs(1.0 / feedback.dt_s - ROBUST_1KHZ_RATE_HZ) <= 1e-6 * ROBUST_1KHZ_RATE_HZ:
+        # the observer-based law has its own reference path and its exact anti-windup (control/observer.py)
+        law = observer_law(params, dt_s=feedback.dt_s)
+        return dataclasses.replace(law, info={**feedback.info, **law.info})
     ff = smooth_step_feedforward(dt_s=feedback.dt_s, rise_time_s=float(options['robust_rise_time_s']),  # type: ignore[arg-type]
                                  delay_samples=int(options['ff_delay_samples']), params=params)  # type: ignore[call-overload]
     return _with_info(two_dof_law(feedback=feedback, feedforward=ff, name='robust'), feedback)
@@ -320,9 +339,10 @@ def _with_info(law: DiscreteLaw, feedback: DiscreteLaw) -> DiscreteLaw:
 register_law(LawSpec('fast', 'two-DOF: time-optimal step feedforward + feedback on the model error (per-axis H-infinity, or '
                      'an integral law where H-infinity loses its disk margin with the computation delay)',
                      _mixsyn_factory('hinf', 'per-axis'), wrap=_fast_wrap, delay_option='ff_delay_samples'))
-register_law(LawSpec('robust', 'two-DOF: smooth feedforward + PIDF feedback tuned for the worst case of the 18-plant grid',
+register_law(LawSpec('robust', 'tuned for the worst case of the 18-plant grid: at 10 kHz two-DOF smooth feedforward + '
+                     'PIDF feedback, at 1 kHz an observer-based law for the one sample of delay',
                      _robust_design, wrap=_robust_wrap, delay_option='ff_delay_samples',
-                     loop_rates_hz=(ROBUST_LOOP_RATE_HZ,)))
+                     loop_rates_hz=(ROBUST_LOOP_RATE_HZ, ROBUST_1KHZ_RATE_HZ), rate_dependent=True))
 
 
 def available_laws(loop_rate_hz: float) -> tuple[str, ...]:

@@ -56,7 +56,7 @@ from micro_platform_control.errors import SynthesisError
 from micro_platform_control.plant import PlantParameters
 from micro_platform_control.simulation import zoh_discretise
 
-__all__ = ['AxisDesign', 'ObserverPoles', 'ROBUST_1KHZ_POLES', 'ackermann_gain', 'axis_design', 'axis_observer_law',
+__all__ = ['AxisDesign', 'ObserverPoles', 'ROBUST_1KHZ_POLES', 'ROBUST_1KHZ_RATE_HZ', 'ackermann_gain', 'axis_design', 'axis_observer_law',
            'observer_law']
 
 
@@ -98,11 +98,14 @@ class ObserverPoles:
         return np.exp(control_s * dt_s), np.exp(observer_s * dt_s)
 
 
+#: Loop rate of the observer-based ``robust`` law (its poles are tuned for it).
+ROBUST_1KHZ_RATE_HZ = 1000.0
+
 #: Poles of the 1 kHz ``robust`` law: the best point of ``bench/tune_robust.py --structure observer`` (worst
 #: Index over the 18-plant grid with one sample of delay, every one of the 128 per-leg corners stable with a
 #: spectral radius below 0.995 for one and two samples of delay; docs/beyond_the_paper.md).
-ROBUST_1KHZ_POLES = ObserverPoles(control_rad_s=961.3, control_damping=0.938, control_real_rad_s=131.0,
-                                  observer_rad_s=(1801.3, 4576.1, 535.8))
+ROBUST_1KHZ_POLES = ObserverPoles(control_rad_s=2841.7, control_damping=0.308, control_real_rad_s=157.3,
+                                  observer_rad_s=(658.7, 3252.1, 428.9))
 
 
 def ackermann_gain(a: NDArray[np.float64], b: NDArray[np.float64],
