@@ -3,6 +3,10 @@
 Used by ``micro-platform run`` and by the multi-process tests. Each node is ``sys.executable -m <module>
 --ros-args -r __ns:=/platform -r __node:=<name> --params-file <config yaml> --params-file <overrides yaml>``,
 in its own session (so a terminal's Ctrl-C reaches only the launcher, which then stops the nodes in order).
+Lifecycle nodes (``NodeSpec.lifecycle``: fine_controller, plant_simulator) start unconfigured; once every
+process is started the launcher configures, then activates them through their ``change_state`` services
+(:mod:`micro_platform_bringup.lifecycle`), awaiting each service and response; a failed transition stops the
+graph and raises :class:`GraphError` with the node's reason.
 The environment of every child: ``ROS_DOMAIN_ID`` (a free id unless one is given),
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless set, ``PYTHONPATH`` as given, and the rest inherited.
 
@@ -67,6 +71,8 @@ class NodeSpec:
         Parameter YAML files applied before ``params`` (e.g. ``config/*.yaml``).
     use_sim_time : bool
         Run on ``/clock``.
+    lifecycle : bool
+        A lifecycle node: :meth:`Graph.start` configures and activates it through its lifecycle services.
     """
 
     name: str
@@ -74,6 +80,7 @@ class NodeSpec:
     params: dict[str, Any] = field(default_factory=dict)
     param_files: list[Path] = field(default_factory=list)
     use_sim_time: bool = False
+    lifecycle: bool = False
 
 
 def _port_free(port: int) -> bool:
@@ -199,9 +206,49 @@ class Graph:
         return cmd
 
     def start(self) -> None:
-        """Start every node (in order)."""
+        """Start every node (in order), then bring the lifecycle nodes up (:meth:`bring_up`).
+
+        Raises
+        ------
+        GraphError
+            A lifecycle node did not configure or activate (the message has its reason); the graph is stopped.
+        """
         for spec in self.specs:
             self.start_node(spec)
+        managed = [spec.name for spec in self.specs if spec.lifecycle]
+        if managed:
+            try:
+                self.bring_up(managed)
+            except BaseException:
+                self.stop()
+                raise
+
+    def bring_up(self, names: Sequence[str], *, timeout_s: float = 120.0) -> None:
+        """Configure, then activate the lifecycle nodes ``names`` through their services (each step awaits
+        the service and its response; a node process that exits ends the wait at once).
+
+        Raises
+        ------
+        GraphError
+            A transition failed (with the node's ``configure failed: ...`` line) or did not complete in time.
+        """
+        from micro_platform_bringup.lifecycle import LifecycleClient, LifecycleError
+
+        by_fqn = {f'{NAMESPACE}/{name}': name for name in names}
+
+        def alive(fqn: str) -> str:
+            code = self.procs[by_fqn[fqn]].poll()
+            return '' if code is None else f'the process exited with code {code}'
+
+        try:
+            with LifecycleClient(self.domain_id, env=self.env) as client:
+                client.bring_up(list(by_fqn), timeout_s=timeout_s, alive=alive)
+        except LifecycleError as exc:
+            name = next((n for fqn, n in by_fqn.items() if str(exc).startswith(fqn)), '')
+            reasons = [line.strip() for line in self.log_text(name).splitlines()
+                       if 'configure failed' in line or 'activate failed' in line] if name else []
+            raise GraphError(f'{exc}' + (f': {reasons[-1]}' if reasons else '')
+                             + (f'\n{self.log_text(name)[-1500:]}' if name and not reasons else '')) from None
 
     def start_node(self, spec: NodeSpec) -> subprocess.Popen:
         """Start one node; its output goes to ``<log_dir>/<name>.log``."""
@@ -379,12 +426,12 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
     specs = [
         NodeSpec('plant_simulator', 'micro_platform_sim.plant_simulator',
                  {**sim_params, **extra.get('plant_simulator', {})},
-                 [config_file('plant_simulator.yaml')], use_sim_time=False),
+                 [config_file('plant_simulator.yaml')], use_sim_time=False, lifecycle=True),
         NodeSpec('kinematics', 'micro_platform_control.nodes.kinematics',
                  {'start_pose_readers': (int(has['fine_controller'] or dwell) + rec) if lockstep else 0,
                   **extra.get('kinematics', {})}, [], use_sim_time=lockstep),
         NodeSpec('fine_controller', 'micro_platform_control.nodes.fine_controller', controller_params,
-                 [config_file('fine_controller.yaml')], use_sim_time=lockstep),
+                 [config_file('fine_controller.yaml')], use_sim_time=lockstep, lifecycle=True),
         NodeSpec('experiment', 'micro_platform_sim.experiment',
                  {'experiment': experiment, 'experiment_file': experiment_file,
                   'wait_for_nodes': readers or [''], **extra.get('experiment', {})},

@@ -166,9 +166,12 @@ class HardwareBridge(LifecycleNode):
         if self.host is None:
             return []
         from micro_platform_control.nodes.fine_controller import FineController
+        from micro_platform_control.nodes.lifecycle import bring_up
 
-        return [FineController(inner_loop=self.host, namespace=self.get_namespace(), use_global_arguments=False,
-                               parameter_overrides=controller_overrides(self))]
+        controller = FineController(inner_loop=self.host, namespace=self.get_namespace(), use_global_arguments=False,
+                                    parameter_overrides=controller_overrides(self))
+        bring_up(controller)   # configure (its laws) + activate (hands them to the loop); ControllerError if not
+        return [controller]
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Arm the supervisor and start sampling."""

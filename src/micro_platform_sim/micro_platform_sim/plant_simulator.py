@@ -62,13 +62,13 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from micro_platform_interfaces.msg import CoarseCommand, VoltageCommand
 
-from micro_platform_control.errors import InvalidInputError
+from micro_platform_control.errors import ControllerError, InvalidInputError
 from micro_platform_control.kinematics import scales_from_pose
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
@@ -76,6 +76,7 @@ from micro_platform_control.nodes.conversions import (
     volts_from_msg)
 from micro_platform_control.nodes.inner_loop_host import (InnerLoopHost, controller_overrides,
                                                           declare_inner_loop_parameters, inner_loop_settings)
+from micro_platform_control.nodes.lifecycle import CONFIGURE_ERRORS, Owned, configure_failed
 from micro_platform_control.nodes.runner import run_node
 from micro_platform_control.simulation import NonIdealities, PlantSimulator
 
@@ -105,7 +106,7 @@ def _range(lo: float, hi: float) -> list[FloatingPointRange]:
     return [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
 
 
-class PlantSimulatorNode(Node):
+class PlantSimulatorNode(LifecycleNode):
     """The plant simulator node (module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -151,6 +152,28 @@ class PlantSimulatorNode(Node):
             floating_point_range=_range(0.01, 60.0), **ro))
 
         declare_inner_loop_parameters(self)
+        self.configure_problem = ''
+        self.done = False
+        self.started = False
+        self.host: InnerLoopHost | None = None
+        self.inner = False
+        self.controller: Any = None   # inner-loop mode: the fine_controller node of this process
+        self._configured = Owned(self)   # entities of the inactive state (outputs, inputs)
+        self._running = Owned(self)      # entities of the active state (the sample timers)
+
+    # -- lifecycle ------------------------------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Check the parameters, build the plant and the topics; a bad value is a FAILED transition."""
+        try:
+            self._configure()
+        except CONFIGURE_ERRORS as exc:
+            self._free()
+            return configure_failed(self, exc)
+        self.get_logger().info(f'plant_simulator configured: {self.mode} at {1.0 / self.dt_s:g} Hz'
+                               + (f' for {self.n_samples * self.dt_s:g} s' if self.n_samples else ''))
+        return TransitionCallbackReturn.SUCCESS
+
+    def _configure(self) -> None:
         gp = lambda name: self.get_parameter(name).value  # noqa: E731
         self.mode = str(gp('clock_mode'))
         if self.mode not in CLOCK_MODES:
@@ -163,7 +186,7 @@ class PlantSimulatorNode(Node):
         noise = [float(v) for v in gp('noise_std')]
         quant = [float(v) for v in gp('quantisation')]
         if len(noise) != 3 or len(quant) != 3:
-            raise InvalidInputError('noise_std and quantisation need 3 values (m, m, rad)')
+            raise InvalidInputError(f'noise_std and quantisation need 3 values (m, m, rad), got {noise} and {quant}')
         nonideal = NonIdealities(saturate=bool(gp('saturate')), input_delay_samples=int(gp('input_delay_samples')),
                                  hysteresis=(_hysteresis() if gp('hysteresis') else None),
                                  noise_std=(noise[0], noise[1], noise[2]), quantisation=(quant[0], quant[1], quant[2]),
@@ -175,6 +198,10 @@ class PlantSimulatorNode(Node):
         self.wait_subscribers = parse_count_spec(list(gp('wait_subscribers')))
         self.wait_publishers = parse_count_spec(list(gp('wait_publishers')))
         self.start_resend_s = float(gp('start_resend_s'))
+        self.inner = self.mode == 'realtime' and bool(gp('inner_loop'))
+        if self.inner and nonideal.input_delay_samples:
+            raise InvalidInputError(f'inner_loop: input_delay_samples must be 0 (the loop adds its own sample), '
+                                    f'got {nonideal.input_delay_samples}')
 
         self.done = False
         self._volts_ready = False
@@ -201,38 +228,82 @@ class PlantSimulatorNode(Node):
         self._run_start: float | None = None
         self._run_end: float | None = None
 
-        self._scales_pub = self.create_publisher(JointState, 'scales', CONTROL_PUB_QOS)
+        own = self._configured
         self.coarse: Any = None  # CoarseStage when coarse_axes is on
         if gp('coarse_axes'):
             self._setup_coarse(bool(gp('coarse_nonideal')), int(gp('coarse_stall_leg')),
                                float(gp('coarse_stall_after_s')))
-        self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS) if self.mode == 'lockstep' else None
-        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
-        self._cmd_sub = self.create_subscription(VoltageCommand, 'fine/voltage_cmd', self._on_command, CONTROL_QOS)
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.host: InnerLoopHost | None = None
-        self.inner = self.mode == 'realtime' and bool(gp('inner_loop'))
+        self._clock_pub = (own(self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)) if self.mode == 'lockstep'
+                           else None)
+        self._diag_pub = own(self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS))
         if self.inner:
-            if nonideal.input_delay_samples:
-                raise InvalidInputError('inner_loop: input_delay_samples must be 0 (the loop adds its own sample)')
             settings, limits = inner_loop_settings(self)
             self.host = InnerLoopHost(self, rate_hz=rate,
                                       device_factory='micro_platform_control.realtime.process:simulated_device',
                                       device_kwargs={'rate_hz': rate, 'voltage_bias': float(gp('voltage_bias')),
                                                      'nonideal': nonideal},
                                       safe_voltage=float(gp('voltage_bias')), settings=settings, limits=limits)
-            self.destroy_subscription(self._cmd_sub)
-            self.destroy_publisher(self._scales_pub)
-            self.create_timer(0.05, self._inner_loop_watch, clock=steady)
+            self.controller = self._build_controller()
+        else:
+            self._scales_pub = own(self.create_publisher(JointState, 'scales', CONTROL_PUB_QOS))
+            self._cmd_sub = own(self.create_subscription(VoltageCommand, 'fine/voltage_cmd', self._on_command,
+                                                         CONTROL_QOS))
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Start stepping (realtime: the sample timer; lockstep: wait for the graph, then sample 0)."""
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        own = self._running
+        if self.inner:
+            if self.controller.trigger_activate() != TransitionCallbackReturn.SUCCESS:  # hands its laws over
+                self.configure_problem = self.controller.configure_problem
+                self.get_logger().error(f'activate failed: fine_controller: {self.controller.configure_problem}')
+                return TransitionCallbackReturn.FAILURE
+            own(self.create_timer(0.05, self._inner_loop_watch, clock=steady))
             self.started = True
         elif self.mode == 'realtime':
-            self.create_timer(self.dt_s, self._realtime_tick, clock=steady)
+            own(self.create_timer(self.dt_s, self._realtime_tick, clock=steady))
+            self._last_tick = None
             self.started = True
         else:
-            self.create_timer(0.005, self._lockstep_watch, clock=steady)
-        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
-        self.get_logger().info(f'plant_simulator: {self.mode} at {rate:g} Hz'
-                               + (f' for {duration:g} s' if self.n_samples else ''))
+            self._t0 = time.monotonic()   # start_timeout_s counts from the activation
+            own(self.create_timer(0.005, self._lockstep_watch, clock=steady))
+            if self.started and not self.done:
+                self._publish_lockstep_sample()   # the sample that waits for its answer, again (answered once)
+        own(self.create_timer(1.0, self._publish_diagnostics, clock=steady))
+        self.get_logger().info(f'plant_simulator active: {self.mode}'
+                               + (' (resumed at sample %d)' % self.k if self.k else ''))
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop stepping: the timers go; the plant keeps its state (inner loop: the loop stops and parks)."""
+        self._running.release()
+        if self.inner:
+            self.controller.trigger_deactivate()   # the loop stops and parks the output
+        self._publish_diagnostics()
+        self.get_logger().info(f'plant_simulator inactive at sample {self.k}: not stepping')
+        return super().on_deactivate(state)
+
+    def _free(self) -> None:
+        """Release everything configure and activate made (idempotent; also at process exit)."""
+        self._running.release()
+        if self.controller is not None:
+            controller, self.controller = self.controller, None
+            if self.executor is not None:
+                self.executor.remove_node(controller)
+            controller.destroy_node()
+        self.stop_inner_loop()
+        self._configured.release()
+        self.coarse = None
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Free the plant, its topics and (inner loop) the fine_controller of this process."""
+        self._free()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """From any primary state: stop stepping, free."""
+        self._free()
+        return TransitionCallbackReturn.SUCCESS
 
     # -- shared -------------------------------------------------------------------------------------------
     def _publish_sample(self, t_ns: int) -> None:
@@ -263,8 +334,9 @@ class PlantSimulatorNode(Node):
         self._coarse_cmd = (nominal.copy(), np.zeros(3))
         self._stall = (stall_leg - 1, int(round(stall_after_s / self.dt_s))) if stall_leg else None
         self.coarse_invalid = 0
-        self._coarse_pub = self.create_publisher(JointState, 'coarse/state', CONTROL_PUB_QOS)
-        self.create_subscription(CoarseCommand, 'coarse/position_cmd', self._on_coarse_command, CONTROL_QOS)
+        self._coarse_pub = self._configured(self.create_publisher(JointState, 'coarse/state', CONTROL_PUB_QOS))
+        self._configured(self.create_subscription(CoarseCommand, 'coarse/position_cmd', self._on_coarse_command,
+                                                  CONTROL_QOS))
 
     def _dual_stage_pose(self, measured: np.ndarray) -> np.ndarray:
         """FK(M X_f, Y_c) plus the realisation of the configured noise/quantisation of this sample."""
@@ -341,14 +413,20 @@ class PlantSimulatorNode(Node):
             self._advance_lockstep()
 
     # -- realtime, inner loop ----------------------------------------------------------------------------
-    def companions(self) -> list[Node]:
-        """Inner-loop mode: the fine_controller node of this process (it starts the loop); else none."""
-        if self.host is None:
-            return []
+    def _build_controller(self) -> Any:
+        """Inner-loop mode: the fine_controller node of this process, configured (its laws designed) and spun
+        by this node's executor; its activation starts the loop (ControllerError if it cannot configure)."""
         from micro_platform_control.nodes.fine_controller import FineController
 
-        return [FineController(inner_loop=self.host, namespace=NAMESPACE, use_global_arguments=False,
-                               parameter_overrides=controller_overrides(self))]
+        controller = FineController(inner_loop=self.host, namespace=self.get_namespace(), use_global_arguments=False,
+                                    parameter_overrides=controller_overrides(self))
+        if controller.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            problem = controller.configure_problem
+            controller.destroy_node()
+            raise ControllerError(f'fine_controller of the inner loop: {problem}')
+        if self.executor is not None:
+            self.executor.add_node(controller)
+        return controller
 
     def _inner_loop_watch(self) -> None:
         host = self.host
@@ -361,6 +439,10 @@ class PlantSimulatorNode(Node):
             self._finish()
         elif self.n_samples is not None and self.k >= self.n_samples:
             self._finish()
+
+    def release(self) -> None:
+        """The process is ending: stop the loop, free the companion and the topics."""
+        self._free()
 
     def stop_inner_loop(self) -> None:
         """Stop the loop process (the node is ending)."""
@@ -530,7 +612,7 @@ def _finish(node: PlantSimulatorNode) -> int:
 def main(args: list[str] | None = None) -> int:
     """Run until the simulated duration is over (lockstep) or Ctrl-C; exit 2 with one line on a bad parameter."""
     return run_node(PlantSimulatorNode, name='plant_simulator', args=args, until_done=True, after_spin=_finish,
-                    companions=PlantSimulatorNode.companions, before_destroy=PlantSimulatorNode.stop_inner_loop)
+                    before_destroy=PlantSimulatorNode.release)
 
 if __name__ == '__main__':
     raise SystemExit(main())

@@ -1,5 +1,18 @@
 """fine_controller node: one voltage command per measured pose sample (SPEC sections 3, 4, 7).
 
+A lifecycle node (:mod:`micro_platform_control.nodes.lifecycle`; the launchers drive its transitions):
+
+* ``configure`` reads and checks the parameters and designs the laws. A bad value (voltage limits,
+  ``design_options``, ``gains_file``, an unknown ``controller``) or an active law that is unstable at
+  ``rate_hz`` fails the transition with one log line ``configure failed: <reason naming the value>``; the node
+  stays unconfigured and the process keeps running.
+* ``activate`` subscribes ``pose_cmd``, ``move/reference``, ``coarse/state`` and ``pose`` and opens the voltage
+  output behind the start gate (below); in inner-loop mode it hands the laws to the host, whose loop starts.
+* ``deactivate`` stops answering: the inputs and the ``fine/voltage_cmd`` writer are destroyed (the queue of
+  references stays; the actuator's watchdog takes the output to the safe voltage); in inner-loop mode the loop
+  stops and parks the output. ``activate`` again resumes (a transient-local schedule is delivered again).
+* ``cleanup`` frees the laws; ``shutdown`` does both.
+
 Wiring only; the control law is :class:`~micro_platform_control.control.runtime.RuntimeController` with the
 laws of :func:`~micro_platform_control.control.laws.design_laws`.
 
@@ -49,7 +62,7 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
   (:mod:`~micro_platform_control.control.gains_file`); its laws are added beside the designed ones under
   their file names suffixed ``_tuned`` (``robust`` -> ``robust_tuned``), so ``controller`` can switch to them
   (bumpless, like any law). A file that cannot be loaded, or a law discretised for another loop rate than
-  ``rate_hz``, stops the node at start with a message naming the file and the problem (exit 2).
+  ``rate_hz``, fails the configure transition with a message naming the file and the problem.
 * Inner-loop mode (real time, SPEC section 8): built with ``inner_loop=`` an
   :class:`~micro_platform_control.nodes.inner_loop_host.InnerLoopHost` (the I/O node of the same process), the
   node keeps everything it owns (the law set, ``controller`` with its checks and bumpless switching, gains
@@ -74,7 +87,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from micro_platform_interfaces.msg import VoltageCommand
@@ -85,11 +98,12 @@ from micro_platform_control.control.laws import design_laws
 from micro_platform_control.control.robustness import nominal_loop_radius
 from micro_platform_control.control.runtime import DiscreteLaw, RuntimeController
 from micro_platform_control.dual_stage import fine_coordinates
-from micro_platform_control.errors import ControllerError, InvalidInputError, KinematicsError
+from micro_platform_control.errors import ControllerError, InvalidInputError, KinematicsError, MicroPlatformError
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
     COMMAND_SUB_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, NAMESPACE, pose_from_msg,
     stamp_to_ns, voltage_msg)
+from micro_platform_control.nodes.lifecycle import CONFIGURE_ERRORS, Owned, configure_failed
 from micro_platform_control.nodes.runner import run_node
 from micro_platform_control.nodes.stroke import FineStroke
 
@@ -125,7 +139,7 @@ def _float_param(value: float, lo: float, hi: float, text: str, *,
                                       floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi, step=0.0)])
 
 
-class FineController(Node):
+class FineController(LifecycleNode):
     """The fine-stage controller node (module docstring)."""
 
     def __init__(self, *, inner_loop: Any = None, **kwargs: Any) -> None:
@@ -133,6 +147,34 @@ class FineController(Node):
         super().__init__('fine_controller', **kwargs)
         self._inner = inner_loop
         self._declare_parameters()
+        self._ctl: RuntimeController | None = None   # the law set: built by on_configure
+        self._unstable: dict[str, str] = {}
+        self.configure_problem = ''
+        self._configured = Owned(self)                 # entities of the inactive state (diagnostics)
+        self._running = Owned(self)                    # entities of the active state (inputs, output, timers)
+        self._pub: Any = None  # created by _open_gate once active and the start gate is open
+        self._pose_sub: Any = None
+        self._stale_timer: Any = None
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+    # -- lifecycle ------------------------------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Check the parameters and design the laws; a refused value or law is a FAILED transition."""
+        try:
+            self._configure()
+        except CONFIGURE_ERRORS as exc:
+            self._ctl = None
+            return configure_failed(self, exc)
+        self._diag_pub = self._configured(self.create_publisher(diag.DiagnosticArray, '/diagnostics',
+                                                                DIAGNOSTICS_QOS))
+        ctl = self._ctl
+        assert ctl is not None  # built by _configure
+        self.get_logger().info(f'fine_controller configured: law {ctl.active} at {self._rate_hz:g} Hz, '
+                               f'{ctl.voltage_min:g}..{ctl.voltage_max:g} V around {ctl.voltage_bias:g} V')
+        return TransitionCallbackReturn.SUCCESS
+
+    def _configure(self) -> None:
         gp = self.get_parameter
         self._rate_hz = float(gp('rate_hz').value)
         vmin, vmax, vbias = (float(gp(n).value) for n in ('voltage_min', 'voltage_max', 'voltage_bias'))
@@ -148,13 +190,17 @@ class FineController(Node):
         self._design_options = options
         laws = design_laws(loop_rate_hz=self._rate_hz, **options)
         # a law whose sampled loop is unstable on the nominal plant at this rate (the paper's PID below 2 kHz)
-        # is never made active: refused at start and as a switch target, with the reason
+        # is never made active: refused at configure and as a switch target, with the reason
         # (gains-file laws included: the same gate for every law)
         laws.update(tuned_laws(str(gp('gains_file').value), rate_hz=self._rate_hz))
-        self._unstable = unstable_laws(laws)
+        unstable = unstable_laws(laws)
         active = str(gp('controller').value)
-        if active in self._unstable:
-            raise InvalidInputError(self._unstable[active])
+        if active not in laws:
+            raise InvalidInputError(f'controller must be one of {sorted(laws)}, got {active!r}')
+        if active in unstable:
+            raise InvalidInputError(unstable[active])
+        self._unstable = unstable
+        self._laws = laws
         self._ctl = RuntimeController(laws, active=active, voltage_bias=vbias, voltage_min=vmin, voltage_max=vmax)
         self._laws_info = {name: dict(getattr(law, 'info', {}) or {}) for name, law in laws.items()}
         self._stroke = FineStroke.nominal(voltage_bias=vbias, voltage_min=vmin, voltage_max=vmax)
@@ -182,32 +228,68 @@ class FineController(Node):
         self._start_readers = int(gp('start_voltage_readers').value)
         self._deferred: PoseStamped | None = None  # a sample that came before every voltage reader matched
         self._last_problem = ''
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
-        # pose_cmd first: a command already in the reader is taken before a pose sample of the same wait
+        self._coarse: np.ndarray | None = None
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Start answering: the inputs, the voltage output (behind the start gate) and the timers."""
+        ctl = self._ctl
+        assert ctl is not None  # configured
         if self._inner is not None:
             # the loop runs before the pose_cmd reader exists: an experiment that waits for this reader
             # stamps its schedule on a running loop
-            self._inner.attach(laws=laws, active=active, voltage_bias=vbias, voltage_min=vmin, voltage_max=vmax)
-        self.create_subscription(PoseStamped, 'pose_cmd', self._on_pose_cmd, COMMAND_SUB_QOS)
+            try:
+                self._inner.attach(laws=self._laws, active=ctl.active, voltage_bias=ctl.voltage_bias,
+                                   voltage_min=ctl.voltage_min, voltage_max=ctl.voltage_max)
+            except MicroPlatformError as exc:
+                self.configure_problem = str(exc)
+                self.get_logger().error(f'activate failed: {exc}')
+                return TransitionCallbackReturn.FAILURE
+        own = self._running
+        # pose_cmd first: a command already in the reader is taken before a pose sample of the same wait
+        own(self.create_subscription(PoseStamped, 'pose_cmd', self._on_pose_cmd, COMMAND_SUB_QOS))
         # dual stage (docs/dual_stage.md): the coordinator's reference, and the coarse axes for the scheduling map
-        self._coarse: np.ndarray | None = None
-        self.create_subscription(PoseStamped, 'move/reference', self._on_move_reference, COMMAND_SUB_QOS)
-        self.create_subscription(JointState, 'coarse/state', self._on_coarse_state, CONTROL_QOS)
-        self._pub: Any = None  # created by _open_gate once the start gate is open
+        own(self.create_subscription(PoseStamped, 'move/reference', self._on_move_reference, COMMAND_SUB_QOS))
+        own(self.create_subscription(JointState, 'coarse/state', self._on_coarse_state, CONTROL_QOS))
         if self._inner is None:
-            self._pose_sub: Any = self.create_subscription(PoseStamped, 'pose', self._on_pose, CONTROL_QOS)
+            self._pose_sub = own(self.create_subscription(PoseStamped, 'pose', self._on_pose, CONTROL_QOS))
             self._open_gate()
-        else:
-            self._pose_sub = None
-        self._diag_pub = self.create_publisher(diag.DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(0.005, self._answer_deferred, clock=steady)
-        self._stale_timer = self.create_timer(self._stale_timeout_s() / 4.0, self._check_stale, clock=steady)
-        self._diag_timer = self.create_timer(float(gp('diagnostics_period_s').value), self._publish_diagnostics,
-                                             clock=steady)
-        self.get_logger().info(f'fine_controller: law {active} at {self._rate_hz:g} Hz, '
-                               f'{vmin:g}..{vmax:g} V around {vbias:g} V')
+        own(self.create_timer(0.005, self._answer_deferred, clock=steady))
+        self._stale_timer = own(self.create_timer(self._stale_timeout_s() / 4.0, self._check_stale, clock=steady))
+        own(self.create_timer(float(self.get_parameter('diagnostics_period_s').value), self._publish_diagnostics,
+                              clock=steady))
+        self._last_arrival = None      # stale supervision restarts with the first sample of this activation
+        self.get_logger().info(f'fine_controller active: law {ctl.active}'
+                               + (' (in the inner loop of this process)' if self._inner is not None else ''))
+        return super().on_activate(state)
+
+    def _stop_running(self) -> None:
+        """Destroy the active state's inputs, output and timers; the inner loop (if hosted) stops and parks."""
+        self._running.release()
+        self._pub = self._pose_sub = self._stale_timer = None
+        self._deferred = None
+        if self._inner is not None:
+            self._inner.stop()
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop answering: no voltage output, no inputs (the actuator's watchdog takes it to the safe voltage)."""
+        self._stop_running()
+        if self._ctl is not None:
+            self._publish_diagnostics()
+        self.get_logger().info('fine_controller inactive: not answering pose samples')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Free the laws and the diagnostics output."""
+        self._configured.release()
+        self._ctl = None
+        self._unstable = {}
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """From any primary state: stop, then free."""
+        self._stop_running()
+        return self.on_cleanup(state)
 
     # -- parameters -----------------------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
@@ -247,8 +329,10 @@ class FineController(Node):
     def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
         """Reject with a reason; no side effects (rclpy already enforced types, ranges and read-only)."""
         for p in params:
-            if p.name == 'controller':
-                if p.type_ != Parameter.Type.STRING or p.value not in self._ctl.laws:
+            if p.name == 'controller' and p.type_ != Parameter.Type.STRING:
+                return SetParametersResult(successful=False, reason=f'controller must be a string, got {p.value!r}')
+            if p.name == 'controller' and self._ctl is not None:   # unconfigured: checked by the next configure
+                if p.value not in self._ctl.laws:
                     return SetParametersResult(successful=False, reason=(
                         f'controller must be one of {sorted(self._ctl.laws)}, got {p.value!r}; '
                         f'the active law stays {self._ctl.active}'))
@@ -261,14 +345,14 @@ class FineController(Node):
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
         for p in params:
-            if p.name == 'controller' and p.value != self._ctl.active:
+            if p.name == 'controller' and self._ctl is not None and p.value != self._ctl.active:
                 old = self._ctl.active
                 self._ctl.switch(p.value)
                 if self._inner is not None:
                     self._inner.switch(p.value)
                 self._switches += 1
                 self.get_logger().info(f'control law switched {old} -> {p.value} (bumpless)')
-            elif p.name == 'stale_timeout_s' and hasattr(self, '_stale_timer'):
+            elif p.name == 'stale_timeout_s' and self._stale_timer is not None:
                 self._stale_timer.timer_period_ns = int(p.value / 4.0 * 1e9)
 
     # -- commands -------------------------------------------------------------------------------------------
@@ -398,10 +482,9 @@ class FineController(Node):
                 self._last_problem = f'pose sample held: {exc}'
         else:
             reference = self._reference
-        if measurement is None:
-            volts = self._ctl.hold()
-        else:
-            volts = self._ctl.step(reference, measurement)
+        ctl = self._ctl
+        assert ctl is not None  # pose samples come only while active
+        volts = ctl.hold() if measurement is None else ctl.step(reference, measurement)
         self._pub.publish(voltage_msg(volts, t_ns))
         self._last_stamp_ns = t_ns
         self._last_volts = np.array(volts, dtype=float)
@@ -412,15 +495,20 @@ class FineController(Node):
     def _check_stale(self) -> None:
         if self._last_arrival is None or self._stale:
             return
-        if time.monotonic() - self._last_arrival > self._stale_timeout_s():
+        if time.monotonic() - self._last_arrival > self._stale_timeout_s() and self._ctl is not None:
             self._stale = True
             self.get_logger().warning(f'pose stale (no sample for {self._stale_timeout_s():g} s): holding '
                                       f'{np.round(self._ctl.last_output, 4).tolist()} V, not integrating')
 
     def _publish_diagnostics(self) -> None:
+        ctl = self._ctl
+        if ctl is None:  # unconfigured: nothing to report (and no /diagnostics writer)
+            return
         period, latency = self._period.summary(), self._latency.summary()
-        if self._inner is not None:
-            level, text = diag.OK, f'{self._ctl.active} runs in the inner loop of this process'
+        if self._pub is None and self._inner is None and not self._running:
+            level, text = diag.STALE, 'inactive: not answering pose samples'
+        elif self._inner is not None:
+            level, text = diag.OK, f'{ctl.active} runs in the inner loop of this process'
         elif self._last_arrival is None:
             level, text = diag.STALE, 'waiting for the first pose sample'
         elif self._stale:
@@ -428,17 +516,17 @@ class FineController(Node):
         elif self._last_problem:
             level, text = diag.WARN, self._last_problem
         else:
-            level, text = diag.OK, f'running {self._ctl.active}'
+            level, text = diag.OK, f'running {ctl.active}'
         values = {
-            'active_law': self._ctl.active,
+            'active_law': ctl.active,
             'rate_hz': self._rate_hz,
             'samples': self._samples,
             'commands_published': self._published,
             'loop_period_p50_s': period['p50'], 'loop_period_p99_s': period['p99'],
             'loop_period_max_s': period['max'],
             'latency_p50_s': latency['p50'], 'latency_p99_s': latency['p99'], 'latency_max_s': latency['max'],
-            'saturation_count': int(self._ctl.saturation_count),
-            'rejected_samples': int(self._ctl.rejected_count) + self._held_invalid,
+            'saturation_count': int(ctl.saturation_count),
+            'rejected_samples': int(ctl.rejected_count) + self._held_invalid,
             'pose_cmd_accepted': self._cmd_accepted,
             'pose_cmd_rejected': self._cmd_rejected,
             'pose_cmd_queued': len(self._queue),
@@ -453,7 +541,7 @@ class FineController(Node):
             'repeated_samples': self._repeated,
             'start_gate_open': str(self._pub is not None).lower(),
             'stale': str(self._stale).lower(),
-            'last_output_v': json.dumps([float(v) for v in self._ctl.last_output]),
+            'last_output_v': json.dumps([float(v) for v in ctl.last_output]),
         }
         self._last_problem = ''
         status = diag.status(self.get_fully_qualified_name(), level, text, values)

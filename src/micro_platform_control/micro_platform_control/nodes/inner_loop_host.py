@@ -208,6 +208,7 @@ class InnerLoopHost:
         except Exception:  # noqa: BLE001 - the context may already be shut down at exit
             pass
         self.loop.close()
+        self.loop = None   # stopped for good: a second stop() is a no-op, attach() starts a new loop
         return final
 
 

@@ -1,0 +1,81 @@
+"""Lifecycle plumbing shared by the managed nodes (fine_controller, plant_simulator).
+
+Both follow the same pattern (docs/architecture.md, "Lifecycle"): parameters are declared in ``__init__``;
+``on_configure`` reads and checks them and builds what the node computes with (laws, plant); a refused value
+is a FAILED transition with one log line ``configure failed: <reason naming the value>`` and the node stays
+unconfigured (the process keeps running, so ``ros2 lifecycle set <node> configure`` can be tried again after a
+parameter change); ``on_activate`` creates the inputs and outputs of the running node and its timers, and
+``on_deactivate`` / ``on_cleanup`` / ``on_shutdown`` destroy them again. :class:`Owned` keeps the entities one
+state created, so leaving the state destroys exactly those.
+
+In-process companions (the fine_controller built inside the real-time inner loop's host process) are brought
+up by their host with :func:`bring_up`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
+from rclpy.publisher import Publisher
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
+
+from micro_platform_control.errors import ControllerError, MicroPlatformError
+
+__all__ = ['Owned', 'configure_failed', 'bring_up', 'CONFIGURE_ERRORS']
+
+#: What a bad parameter, schedule or file raises while a node configures (turned into a FAILED transition).
+CONFIGURE_ERRORS = (MicroPlatformError, ValueError, TypeError)
+
+
+class Owned:
+    """The timers, publishers and subscriptions one lifecycle state created (destroyed together)."""
+
+    def __init__(self, node: LifecycleNode) -> None:
+        self._node = node
+        self._items: list[Any] = []
+
+    def __call__(self, entity: Any) -> Any:
+        """Keep ``entity`` (returned unchanged, so ``self._pub = owned(self.create_publisher(...))``)."""
+        self._items.append(entity)
+        return entity
+
+    def release(self) -> None:
+        """Destroy every kept entity, newest first."""
+        node = self._node
+        while self._items:
+            entity = self._items.pop()
+            if isinstance(entity, Timer):
+                node.destroy_timer(entity)
+            elif isinstance(entity, Publisher):
+                node.destroy_publisher(entity)
+            elif isinstance(entity, Subscription):
+                node.destroy_subscription(entity)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+def configure_failed(node: LifecycleNode, exc: BaseException) -> TransitionCallbackReturn:
+    """Log ``configure failed: <exc>`` (one line), remember it as ``node.configure_problem``; FAILURE."""
+    text = str(exc) or type(exc).__name__
+    setattr(node, 'configure_problem', text)
+    node.get_logger().error(f'configure failed: {text}; the node stays unconfigured')
+    return TransitionCallbackReturn.FAILURE
+
+
+def bring_up(node: LifecycleNode) -> None:
+    """Configure and activate ``node`` in this process (the host of an in-process companion).
+
+    Raises
+    ------
+    ControllerError
+        Configure or activate did not succeed (the message is the node's own reason).
+    """
+    if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+        raise ControllerError(f'{node.get_name()}: configure failed: '
+                              f'{getattr(node, "configure_problem", "") or "see the log"}')
+    if node.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+        raise ControllerError(f'{node.get_name()}: activate failed: '
+                              f'{getattr(node, "configure_problem", "") or "see the log"}')
