@@ -28,7 +28,8 @@ from micro_platform_bringup.graph import Graph, NodeSpec, free_domain_id
 #: What rmw reports for an endpoint whose participant (node) has not been discovered yet.
 UNKNOWN_NODE = '_UNKNOWN_'
 
-__all__ = ['test_domain_id', 'start_graph', 'Probe', 'Collected', 'children_of', 'GRAPH_DOMAINS']
+__all__ = ['test_domain_id', 'start_graph', 'Probe', 'Collected', 'children_of', 'GRAPH_DOMAINS',
+           'assert_configure_refused']
 
 #: The domain ids of the graph tests (per the assignment of ranges between test suites).
 GRAPH_DOMAINS = tuple(range(120, 170))
@@ -174,6 +175,23 @@ class Probe:
         self.node.destroy_client(client)
         return list(future.result().results)
 
+    def change_state(self, node_fqn: str, transition: str, *, timeout_s: float = 180.0) -> bool:
+        """``ros2 lifecycle set <node> <transition>`` through ``<node>/change_state``; True if it succeeded."""
+        from lifecycle_msgs.srv import ChangeState
+
+        from micro_platform_bringup.lifecycle import TRANSITIONS
+
+        request = ChangeState.Request()
+        request.transition.id = TRANSITIONS[transition]
+        return bool(self.call(ChangeState, f'{node_fqn}/change_state', request, timeout_s=timeout_s).success)
+
+    def lifecycle_state(self, node_fqn: str, *, timeout_s: float = 180.0) -> str:
+        """``ros2 lifecycle get <node>`` through ``<node>/get_state``: the state's label."""
+        from lifecycle_msgs.srv import GetState
+
+        return str(self.call(GetState, f'{node_fqn}/get_state', GetState.Request(),
+                             timeout_s=timeout_s).current_state.label)
+
     def call(self, srv_type: Any, name: str, request: Any, *, timeout_s: float = 10.0) -> Any:
         """Call a service and return its response."""
         client = self.node.create_client(srv_type, name)
@@ -182,3 +200,15 @@ class Probe:
         self.wait_for(future.done, timeout_s=timeout_s, what=f'the response of {name}')
         self.node.destroy_client(client)
         return future.result()
+
+
+def assert_configure_refused(probe: Probe, graph: Graph, name: str, expected: str) -> None:
+    """Node ``name`` of ``graph`` (started unmanaged) refuses ``configure``: the transition fails, the node
+    stays unconfigured and its process runs on, and its log has ``configure failed: <expected>``, no traceback."""
+    fqn = f'/platform/{name}'
+    assert probe.change_state(fqn, 'configure') is False
+    assert probe.lifecycle_state(fqn) == 'unconfigured'
+    assert graph.poll()[name] is None, graph.log_text(name)            # a failed transition, not an exit
+    log = graph.log_text(name)
+    assert f'configure failed: {expected}' in log, log
+    assert 'Traceback' not in log, log

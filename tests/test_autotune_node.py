@@ -13,9 +13,6 @@ zero state would jump by about that, 8x the bound.
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,12 +21,12 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from micro_platform_interfaces.msg import VoltageCommand
 
-from graph_helpers import Probe, start_graph, test_domain_id
+from graph_helpers import Probe, assert_configure_refused, start_graph, test_domain_id
 from micro_platform_control.control.gains_file import save_laws
 from micro_platform_control.control.laws import design_laws
 from micro_platform_control.nodes.conversions import CONTROL_QOS, DIAGNOSTICS_QOS, pose_stamped
 from micro_platform_control.plant import PlantParameters
-from micro_platform_bringup.graph import sim_graph
+from micro_platform_bringup.graph import NodeSpec, sim_graph
 
 pytestmark = pytest.mark.graph
 
@@ -105,8 +102,9 @@ def test_tuned_law_from_gains_file_switches_bumplessly(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize('problem', ['not_yaml', 'wrong_rate'])
-def test_bad_gains_file_stops_the_node_with_a_message(problem: str, tmp_path: Path) -> None:
-    """Malformed file / law for 10 kHz on a 1 kHz node: exit 2, one message naming the file and the problem."""
+def test_bad_gains_file_fails_configure_with_a_message(problem: str, tmp_path: Path) -> None:
+    """Malformed file / law for 10 kHz on a 1 kHz node: configure fails with one message naming the file and the
+    problem; the node stays unconfigured."""
     if problem == 'not_yaml':
         gains = tmp_path / 'bad.yaml'
         gains.write_text('format: [unclosed\n')
@@ -115,13 +113,13 @@ def test_bad_gains_file_stops_the_node_with_a_message(problem: str, tmp_path: Pa
         gains = _tuned_gains(tmp_path / 'fast.yaml', rate_hz=10000.0)
         expected = "law 'hinf' is discretised for 10000 Hz but the node runs at rate_hz 1000 Hz"
     domain, lock = test_domain_id(DOMAINS)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    graph = start_graph([NodeSpec('fine_controller', 'micro_platform_control.nodes.fine_controller',
+                                  {'rate_hz': RATE_HZ, 'gains_file': str(gains)})],
+                        domain_id=domain, log_dir=tmp_path / 'logs')
     try:
-        proc = subprocess.run([sys.executable, '-m', 'micro_platform_control.nodes.fine_controller', '--ros-args',
-                               '-r', '__ns:=/platform', '-p', f'rate_hz:={RATE_HZ}', '-p', f'gains_file:={gains}'],
-                              env=env, capture_output=True, text=True, timeout=60)
+        with Probe(domain) as probe:
+            assert_configure_refused(probe, graph, 'fine_controller', f'gains file {gains}')
     finally:
+        graph.stop()
         lock.close()
-    assert proc.returncode == 2, proc.stdout + proc.stderr
-    assert f'fine_controller: gains file {gains}' in proc.stdout and expected in proc.stdout, proc.stdout
-    assert 'Traceback' not in proc.stdout + proc.stderr
+    assert expected in graph.log_text('fine_controller'), graph.log_text('fine_controller')

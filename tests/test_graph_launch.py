@@ -50,7 +50,7 @@ def test_hw_launch_starts_existing_executables_with_existing_configs() -> None:
     """Every Node(package=, executable=) is a console script; every _config(pkg, name) file exists."""
     path = LAUNCH_FILES[1]
     tree = ast.parse(path.read_text())
-    nodes = _constant_kwargs(tree, 'Node')
+    nodes = _constant_kwargs(tree, 'Node') + _constant_kwargs(tree, 'LifecycleNode')
     started = {(n['package'], n['executable']) for n in nodes}
     assert started == {('micro_platform_hw', 'hardware_bridge'), ('micro_platform_control', 'kinematics'),
                        ('micro_platform_control', 'fine_controller'), ('micro_platform_sim', 'experiment'),
@@ -120,7 +120,7 @@ def test_hw_launch_security_wiring() -> None:
     assert {'link_key_file', 'keystore'} <= names
     assert "'link_key_file': os.path.expanduser(value['link_key_file'])" in text
     assert "SetEnvironmentVariable('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')" in text
-    nodes = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, 'id', '') == 'Node']
+    nodes = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, 'id', '') in ('Node', 'LifecycleNode')]
     assert nodes and all(any(k.arg == 'ros_arguments' for k in n.keywords) for n in nodes)
     from micro_platform_hw.dds_security import NODE_ACCESS, enclave_args, security_env
 

@@ -21,7 +21,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from graph_helpers import Probe, start_graph, test_domain_id
-from micro_platform_bringup.graph import sim_graph
+from micro_platform_bringup.graph import Graph, sim_graph
 from micro_platform_control.analysis.run import load_run
 from micro_platform_control.experiments import paper_steps
 
@@ -43,9 +43,12 @@ def test_early_pose_cmd_listener_does_not_stop_the_run(tmp_path: Path) -> None:
             probe.spin(0.2)  # the listener exists before any node of the graph
             graph = start_graph(sim_graph(controller='hinf', out=out), domain_id=domain, log_dir=tmp_path / 'logs')
             try:
-                code = graph.wait_for_exit('plant_simulator', timeout_s=120.0)
-                assert code == 0, graph.log_text('plant_simulator')
-                assert graph.wait_for_exit('experiment', timeout_s=20.0) == 0, graph.log_text('experiment')
+                # the listener takes what arrives while the run goes on (it spins as ``ros2 topic echo`` does);
+                # a probe that only spins after the run held the schedule unread while its writer went away
+                probe.wait_for(lambda: _exited(graph, 'plant_simulator'), timeout_s=120.0, what='the end of the run')
+                assert graph.procs['plant_simulator'].returncode == 0, graph.log_text('plant_simulator')
+                probe.wait_for(lambda: _exited(graph, 'experiment'), timeout_s=20.0, what='the experiment to exit')
+                assert graph.procs['experiment'].returncode == 0, graph.log_text('experiment')
                 probe.wait_for(lambda: len(heard) >= len(schedule.commands), timeout_s=10.0,
                                what='the schedule at the early listener')
             finally:
@@ -60,3 +63,11 @@ def test_early_pose_cmd_listener_does_not_stop_the_run(tmp_path: Path) -> None:
     np.testing.assert_allclose(run.pose_t_s, np.arange(n) * 1e-3, atol=1e-12)  # every sample once
     np.testing.assert_allclose(run.cmd_t_s, [c.t_s for c in schedule.commands], atol=1e-12)
     assert run.volts_stamped and np.array_equal(run.volts_t_s, run.pose_t_s)
+
+
+def _exited(graph: Graph, name: str) -> bool:
+    """Whether node ``name`` has exited; raises if another node died first (as Graph.wait_for_exit does)."""
+    codes = graph.poll()
+    for other, code in codes.items():
+        assert other == name or code in (None, 0), f'{other} exited with {code}:\n{graph.log_text(other)[-2000:]}'
+    return codes[name] is not None

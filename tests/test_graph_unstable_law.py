@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-
 import pytest
 
-from graph_helpers import test_domain_id
+from graph_helpers import Probe, assert_configure_refused, start_graph, test_domain_id
+from micro_platform_bringup.graph import Graph, GraphError, NodeSpec, sim_graph
 from micro_platform_control.control.laws import design_laws
 from micro_platform_control.control.robustness import nominal_loop_radius
 
@@ -21,23 +18,28 @@ def test_paper_pid_is_unstable_at_1khz_and_stable_at_10khz() -> None:
 
 
 @pytest.mark.graph
-def test_node_refuses_to_start_an_unstable_law() -> None:
+def test_launcher_stops_the_graph_when_the_controller_refuses_its_law(tmp_path) -> None:  # noqa: ANN001
+    """``micro-platform run --controller pid`` at 1 kHz: the controller's configure fails, the launcher stops
+    every node and raises with the controller's reason (no traceback in its log, no process left)."""
     domain, lock = test_domain_id(DOMAINS)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    graph = Graph(sim_graph(controller='pid', out=tmp_path / 'bag'), domain_id=domain, log_dir=tmp_path / 'logs',
+                  env={'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'})
     try:
-        proc = subprocess.run([sys.executable, '-m', 'micro_platform_control.nodes.fine_controller', '--ros-args',
-                               '-r', '__ns:=/platform', '-p', 'rate_hz:=1000.0', '-p', 'controller:=pid'],
-                              env=env, capture_output=True, text=True, timeout=120)
+        with pytest.raises(GraphError) as info:
+            graph.start()
     finally:
         lock.close()
-    assert proc.returncode == 2, proc.stdout + proc.stderr
-    assert "controller 'pid' is unstable at 1000 Hz on the nominal plant" in proc.stdout, proc.stdout
-    assert 'Traceback' not in proc.stdout + proc.stderr
+    message = str(info.value)
+    assert message.startswith('/platform/fine_controller: configure failed'), message
+    assert "controller 'pid' is unstable at 1000 Hz on the nominal plant" in message, message
+    assert all(code is not None for code in graph.poll().values()), graph.poll()
+    assert 'Traceback' not in graph.log_text('fine_controller')
 
 
+@pytest.mark.graph
 def test_unstable_gains_file_law_is_gated_like_a_built_in_one(tmp_path) -> None:  # noqa: ANN001
-    """hinf with its output matrices c and d negated (positive feedback): the node refuses to start it from a
-    gains file, with the same reason as for a built-in law."""
+    """hinf with its output matrices c and d negated (positive feedback): the node refuses to configure with it
+    from a gains file, with the same reason as for a built-in law, and stays unconfigured."""
     import dataclasses
 
     from micro_platform_control.control.gains_file import save_laws
@@ -47,13 +49,13 @@ def test_unstable_gains_file_law_is_gated_like_a_built_in_one(tmp_path) -> None:
     assert nominal_loop_radius(bad) >= 1.0 > nominal_loop_radius(good)
     path = save_laws(tmp_path / 'gains.yaml', {'hinf': bad})
     domain, lock = test_domain_id(DOMAINS)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    graph = start_graph([NodeSpec('fine_controller', 'micro_platform_control.nodes.fine_controller',
+                                  {'rate_hz': 1000.0, 'controller': 'hinf_tuned', 'gains_file': str(path)})],
+                        domain_id=domain, log_dir=tmp_path / 'logs')
     try:
-        proc = subprocess.run([sys.executable, '-m', 'micro_platform_control.nodes.fine_controller', '--ros-args',
-                               '-r', '__ns:=/platform', '-p', 'rate_hz:=1000.0', '-p', 'controller:=hinf_tuned',
-                               '-p', f'gains_file:={path}'], env=env, capture_output=True, text=True, timeout=120)
+        with Probe(domain) as probe:
+            assert_configure_refused(probe, graph, 'fine_controller',
+                                     "controller 'hinf_tuned' is unstable at 1000 Hz on the nominal plant")
     finally:
+        graph.stop()
         lock.close()
-    assert proc.returncode == 2, proc.stdout + proc.stderr
-    assert "controller 'hinf_tuned' is unstable at 1000 Hz on the nominal plant" in proc.stdout, proc.stdout
-    assert 'Traceback' not in proc.stdout + proc.stderr

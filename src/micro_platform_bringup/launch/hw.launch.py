@@ -11,8 +11,10 @@ Nodes (namespace /platform, node name = executable name): hardware_bridge (confi
 ``device_address`` from ``device:=``), kinematics, fine_controller (config/fine_controller.yaml, the file
 ``micro-platform run`` and sim.launch.py use), and optionally experiment (``experiment:=steps|simultaneous``;
 default none: send steps by hand on /platform/pose_cmd) and recorder (``out:=DIR``). Everything runs on the
-wall clock. The launch ends when the experiment has finished, and shuts everything down (the bridge ramps
-to its safe voltage) when any node exits. Without ``ros2``: ``micro-platform run --hardware udp://HOST:PORT``.
+wall clock. fine_controller is a lifecycle node, configured and activated by the launch (a failed configure
+ends the launch with exit 1); the bridge follows ``autostart:=``. The launch ends when the experiment has
+finished, and shuts everything down (the bridge ramps to its safe voltage) when any node exits.
+Without ``ros2``: ``micro-platform run --hardware udp://HOST:PORT``.
 """
 
 import os
@@ -21,7 +23,7 @@ from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
+from launch_ros.actions import LifecycleNode, Node
 
 NAMESPACE = '/platform'
 
@@ -47,7 +49,7 @@ def _config(name):
 
 
 def _nodes(context, *args, **kwargs):
-    from micro_platform_bringup.launch_actions import RunEnd
+    from micro_platform_bringup.launch_actions import RunEnd, bring_up
 
     value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     nodes = {
@@ -62,7 +64,7 @@ def _nodes(context, *args, **kwargs):
             package='micro_platform_control', executable='kinematics', name='kinematics', namespace=NAMESPACE,
             ros_arguments=_enclave('kinematics', value),
             parameters=[_config('kinematics.yaml')], output='screen'),
-        'fine_controller': Node(
+        'fine_controller': LifecycleNode(
             package='micro_platform_control', executable='fine_controller', name='fine_controller',
             namespace=NAMESPACE, ros_arguments=_enclave('fine_controller', value),
             parameters=[_config('fine_controller.yaml'), {'controller': value['controller'],
@@ -85,6 +87,7 @@ def _nodes(context, *args, **kwargs):
     run_end = RunEnd(['experiment'] if 'experiment' in nodes else [])  # without one, it runs until stopped
     actions = _security(value['keystore'], nodes) + list(nodes.values())
     actions += [run_end.on_exit_of(node, name) for name, node in nodes.items()]
+    actions += bring_up(nodes['fine_controller'], 'fine_controller')   # a lifecycle node: configure, activate
     return actions
 
 

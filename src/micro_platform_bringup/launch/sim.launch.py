@@ -8,13 +8,16 @@ The nodes and their parameters come from ``micro_platform_bringup.graph.sim_grap
 ``micro-platform run`` uses, so both start the same graph with the same ``config/*.yaml`` files and the same
 laws. The launch ends by itself: when the experiment and the simulator have finished the schedule (exit 0),
 or when any other node exits or one of them fails (a refused control law, a crash: every node is stopped,
-exit 1). ``out:=`` empty runs without a recorder.
+exit 1). ``out:=`` empty runs without a recorder. fine_controller and plant_simulator are lifecycle nodes:
+the launch configures each once its process has started and activates it once it reports ``inactive``
+(``ros2 lifecycle get /platform/fine_controller`` shows ``active``); a failed configure (e.g. a law unstable at
+``rate_hz``) ends the launch with exit 1.
 """
 
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
+from launch_ros.actions import LifecycleNode, Node
 
 #: Package of each node's executable (node name = executable name).
 PACKAGE_OF = {
@@ -43,7 +46,7 @@ ARGUMENTS = {
 
 def _nodes(context, *args, **kwargs):
     from micro_platform_bringup.graph import NAMESPACE, sim_graph
-    from micro_platform_bringup.launch_actions import RunEnd
+    from micro_platform_bringup.launch_actions import RunEnd, bring_up
 
     value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     include = ['plant_simulator', 'kinematics', 'fine_controller', 'experiment']
@@ -61,10 +64,13 @@ def _nodes(context, *args, **kwargs):
         params = dict(spec.params)
         if spec.use_sim_time:
             params['use_sim_time'] = True
-        node = Node(package=PACKAGE_OF[spec.name], executable=spec.name, name=spec.name, namespace=NAMESPACE,
+        kind = LifecycleNode if spec.lifecycle else Node
+        node = kind(package=PACKAGE_OF[spec.name], executable=spec.name, name=spec.name, namespace=NAMESPACE,
                     parameters=[str(f) for f in spec.param_files] + [params], output='screen')
         actions.append(node)
         actions.append(run_end.on_exit_of(node, spec.name))
+        if spec.lifecycle:   # configured, then activated, as the project's launcher does it
+            actions.extend(bring_up(node, spec.name))
     return actions
 
 

@@ -223,7 +223,7 @@ class Graph:
                 self.stop()
                 raise
 
-    def bring_up(self, names: Sequence[str], *, timeout_s: float = 120.0) -> None:
+    def bring_up(self, names: Sequence[str], *, timeout_s: float = 300.0) -> None:
         """Configure, then activate the lifecycle nodes ``names`` through their services (each step awaits
         the service and its response; a node process that exits ends the wait at once).
 

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from typing import Any, Iterable
 
-from launch.actions import EmitEvent, LogInfo, RegisterEventHandler
-from launch.event_handlers import OnProcessExit
+from launch.actions import EmitEvent, LogInfo, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit, OnProcessStart
 from launch.events import Shutdown
 
-__all__ = ['RunEnd', 'NodeDied']
+__all__ = ['RunEnd', 'NodeDied', 'bring_up']
 
 
 class NodeDied(RuntimeError):
@@ -50,3 +50,33 @@ class RunEnd:
                     EmitEvent(event=Shutdown(reason='run finished'))]
 
         return RegisterEventHandler(OnProcessExit(target_action=action, on_exit=on_exit))
+
+
+def bring_up(action: Any, name: str) -> list[Any]:
+    """Configure, then activate the lifecycle node of ``action`` (a ``launch_ros.actions.LifecycleNode``).
+
+    Event-ordered, as the project's launcher does it through the same services: once the process has started,
+    a ``ChangeState(configure)`` (launch_ros waits for the node's ``change_state`` service); when the node
+    reports configuring -> inactive, ``ChangeState(activate)``. A failed configure (configuring ->
+    unconfigured: the node logged ``configure failed: <reason>``) raises :class:`NodeDied`, so the launch shuts
+    every node down and exits 1.
+    """
+    from launch.events import matches_action
+    from launch_ros.event_handlers import OnStateTransition
+    from launch_ros.events.lifecycle import ChangeState
+    from lifecycle_msgs.msg import Transition
+
+    def change(transition_id: int) -> EmitEvent:
+        return EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(action), transition_id=transition_id))
+
+    def refused(context: Any) -> list[Any]:
+        if context.is_shutdown:
+            return []
+        raise NodeDied(f'{name}: configure failed (reason in its log above); shutting down the launch')
+
+    configured = OnStateTransition(target_lifecycle_node=action, start_state='configuring', goal_state='inactive',
+                                   entities=[change(Transition.TRANSITION_ACTIVATE)])
+    failed = OnStateTransition(target_lifecycle_node=action, start_state='configuring', goal_state='unconfigured',
+                               entities=[OpaqueFunction(function=refused)])
+    started = OnProcessStart(target_action=action, on_start=[change(Transition.TRANSITION_CONFIGURE)])
+    return [RegisterEventHandler(started), RegisterEventHandler(configured), RegisterEventHandler(failed)]

@@ -3,10 +3,11 @@
 The project's launcher (:class:`micro_platform_bringup.graph.Graph`) starts ``fine_controller`` and
 ``plant_simulator`` as lifecycle nodes (unconfigured) and brings them up with the standard services
 ``<node>/change_state`` and ``<node>/get_state`` (lifecycle_msgs), exactly what ``ros2 lifecycle set`` does:
-every node is configured, then every node is activated. Each step waits for an event (the service becomes
-available, the response arrives), never for a fixed time; a node process that exits meanwhile ends the wait at
-once. A transition that fails raises :class:`LifecycleError` naming the node and the transition; the node's own
-reason is in its log (``configure failed: ...``), which the launcher adds to the message.
+every node is configured, then every node is activated (the requests of a step go out together). Each step
+waits for an event (the service becomes available, the response arrives), never for a fixed time; a node
+process that exits meanwhile ends the wait at once. A transition that fails raises :class:`LifecycleError`
+naming the node and the transition; the node's own reason is in its log (``configure failed: ...``), which the
+launcher adds to the message.
 """
 
 from __future__ import annotations
@@ -94,7 +95,7 @@ class LifecycleClient:
         self._wait(future.done, deadline=deadline, alive=alive, what=f'{node_fqn}/{service}')
         return future.result()
 
-    def change_state(self, node_fqn: str, transition: str, *, timeout_s: float = 60.0,
+    def change_state(self, node_fqn: str, transition: str, *, timeout_s: float = 300.0,
                      alive: Callable[[], str] = lambda: '') -> bool:
         """Request ``transition`` (a key of :data:`TRANSITIONS`); True if the node made it.
 
@@ -107,23 +108,36 @@ class LifecycleClient:
         request.transition.id = TRANSITIONS[transition]
         return bool(self._call(node_fqn, 'change_state', request, timeout_s=timeout_s, alive=alive).success)
 
-    def get_state(self, node_fqn: str, *, timeout_s: float = 60.0, alive: Callable[[], str] = lambda: '') -> str:
+    def get_state(self, node_fqn: str, *, timeout_s: float = 300.0, alive: Callable[[], str] = lambda: '') -> str:
         """The node's current state label (``unconfigured``, ``inactive``, ``active``, ``finalized``)."""
         from lifecycle_msgs.srv import GetState
 
         return str(self._call(node_fqn, 'get_state', GetState.Request(), timeout_s=timeout_s,
                               alive=alive).current_state.label)
 
-    def bring_up(self, node_fqns: Sequence[str], *, timeout_s: float = 60.0,
+    def bring_up(self, node_fqns: Sequence[str], *, timeout_s: float = 300.0,
                  alive: Callable[[str], str] = lambda fqn: '') -> None:
-        """Configure every node, then activate every node (module docstring).
+        """Configure every node, then activate every node (module docstring); the requests of one step go out
+        together, so the nodes configure in parallel (the laws' design takes seconds on a loaded machine).
 
         Raises
         ------
         LifecycleError
             A transition failed (message: node and transition) or a node did not answer within ``timeout_s``.
         """
+        from lifecycle_msgs.srv import ChangeState
+
         for transition in ('configure', 'activate'):
+            deadline = time.monotonic() + timeout_s
+            futures = {}
             for fqn in node_fqns:
-                if not self.change_state(fqn, transition, timeout_s=timeout_s, alive=lambda: alive(fqn)):
+                client = self._client(fqn, 'change_state')
+                self._wait(client.service_is_ready, deadline=deadline, alive=lambda: alive(fqn),
+                           what=f'{fqn}/change_state')
+                request = ChangeState.Request()
+                request.transition.id = TRANSITIONS[transition]
+                futures[fqn] = client.call_async(request)
+            for fqn, future in futures.items():
+                self._wait(future.done, deadline=deadline, alive=lambda: alive(fqn), what=f'{fqn}/change_state')
+                if not future.result().success:
                     raise LifecycleError(f'{fqn}: {transition} failed')

@@ -48,6 +48,7 @@ from micro_platform_interfaces.msg import VoltageCommand
 
 from micro_platform_control.errors import MicroPlatformError
 from micro_platform_control.nodes import diagnostics as diag
+from micro_platform_control.nodes.lifecycle import refuse_unavailable_transitions
 from micro_platform_control.nodes.inner_loop_host import (InnerLoopHost, controller_overrides,
                                                           declare_inner_loop_parameters, inner_loop_settings)
 from micro_platform_control.nodes.conversions import (
@@ -70,6 +71,7 @@ class HardwareBridge(LifecycleNode):
     def __init__(self, **kwargs: Any) -> None:
         kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('hardware_bridge', **kwargs)
+        refuse_unavailable_transitions(self)   # an unavailable transition is refused, not a process exit
         for name, default in DEFAULTS.items():
             self.declare_parameter(name, default)
         # configure + activate at start (same as the --autostart flag; for launchers that only pass parameters)

@@ -76,7 +76,8 @@ from micro_platform_control.nodes.conversions import (
     volts_from_msg)
 from micro_platform_control.nodes.inner_loop_host import (InnerLoopHost, controller_overrides,
                                                           declare_inner_loop_parameters, inner_loop_settings)
-from micro_platform_control.nodes.lifecycle import CONFIGURE_ERRORS, Owned, configure_failed
+from micro_platform_control.nodes.lifecycle import (CONFIGURE_ERRORS, Owned, configure_failed,
+                                                    refuse_unavailable_transitions)
 from micro_platform_control.nodes.runner import run_node
 from micro_platform_control.simulation import NonIdealities, PlantSimulator
 
@@ -152,6 +153,7 @@ class PlantSimulatorNode(LifecycleNode):
             floating_point_range=_range(0.01, 60.0), **ro))
 
         declare_inner_loop_parameters(self)
+        refuse_unavailable_transitions(self)
         self.configure_problem = ''
         self.done = False
         self.started = False

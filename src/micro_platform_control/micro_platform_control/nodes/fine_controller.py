@@ -103,7 +103,8 @@ from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
     COMMAND_SUB_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, NAMESPACE, pose_from_msg,
     stamp_to_ns, voltage_msg)
-from micro_platform_control.nodes.lifecycle import CONFIGURE_ERRORS, Owned, configure_failed
+from micro_platform_control.nodes.lifecycle import (CONFIGURE_ERRORS, Owned, configure_failed,
+                                                    refuse_unavailable_transitions)
 from micro_platform_control.nodes.runner import run_node
 from micro_platform_control.nodes.stroke import FineStroke
 
@@ -147,6 +148,7 @@ class FineController(LifecycleNode):
         super().__init__('fine_controller', **kwargs)
         self._inner = inner_loop
         self._declare_parameters()
+        refuse_unavailable_transitions(self)
         self._ctl: RuntimeController | None = None   # the law set: built by on_configure
         self._unstable: dict[str, str] = {}
         self.configure_problem = ''

@@ -9,7 +9,10 @@ parameter change); ``on_activate`` creates the inputs and outputs of the running
 state created, so leaving the state destroys exactly those.
 
 In-process companions (the fine_controller built inside the real-time inner loop's host process) are brought
-up by their host with :func:`bring_up`.
+up by their host with :func:`bring_up`. :func:`refuse_unavailable_transitions` makes a ``change_state``
+request for a transition the current state does not offer a refusal (``success: false``) instead of an
+exception that ends the process (rclpy 7.1 raises from its service callback for a transition id that is not
+available; ``ros2 lifecycle set`` checks first, other clients need not).
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from rclpy.timer import Timer
 
 from micro_platform_control.errors import ControllerError, MicroPlatformError
 
-__all__ = ['Owned', 'configure_failed', 'bring_up', 'CONFIGURE_ERRORS']
+__all__ = ['Owned', 'configure_failed', 'bring_up', 'refuse_unavailable_transitions', 'CONFIGURE_ERRORS']
 
 #: What a bad parameter, schedule or file raises while a node configures (turned into a FAILED transition).
 CONFIGURE_ERRORS = (MicroPlatformError, ValueError, TypeError)
@@ -79,3 +82,29 @@ def bring_up(node: LifecycleNode) -> None:
     if node.trigger_activate() != TransitionCallbackReturn.SUCCESS:
         raise ControllerError(f'{node.get_name()}: activate failed: '
                               f'{getattr(node, "configure_problem", "") or "see the log"}')
+
+
+def refuse_unavailable_transitions(node: LifecycleNode) -> None:
+    """Answer a ``change_state`` request for an unavailable transition with ``success: false`` and a warning.
+
+    rclpy's own handler raises RCLError ("Transition is not registered") from the service callback, which
+    ends the node's process; the state machine is unchanged when it does, so refusing is exact.
+    """
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    service = getattr(node, '_service_change_state', None)   # rclpy's ChangeState service of the node
+    if service is None:
+        return
+    handle = service.callback
+
+    def guarded(request: Any, response: Any) -> Any:
+        try:
+            return handle(request, response)
+        except _rclpy.RCLError:
+            state = node._state_machine.current_state[1]
+            node.get_logger().warning(f'change_state: transition {request.transition.id} '
+                                      f'{request.transition.label!r} is not available in state {state!r}; refused')
+            response.success = False
+            return response
+
+    service.callback = guarded
