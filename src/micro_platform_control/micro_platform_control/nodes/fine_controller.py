@@ -441,7 +441,7 @@ class FineController(LifecycleNode):
         if self._inner is not None:
             return
         if self._pub is None and self._cmd_accepted + self._cmd_rejected >= self._start_after:
-            self._pub = self.create_publisher(VoltageCommand, 'fine/voltage_cmd', CONTROL_PUB_QOS)
+            self._pub = self._running(self.create_publisher(VoltageCommand, 'fine/voltage_cmd', CONTROL_PUB_QOS))
             if self._start_after:
                 self.get_logger().info(f'start gate open: {self._start_after} pose commands held')
 

@@ -1,6 +1,8 @@
 """The one entry-point lifecycle of every node process (Jazzy idiom), so each node's ``main`` is one call.
 
-``rclpy.init``; build the node; spin (forever, or until ``node.done`` for nodes that end by themselves);
+``rclpy.init``; build the node (a lifecycle node given ``--autostart`` on the command line is configured and
+activated at once, as ``hardware_bridge --autostart``; a failed configure leaves it unconfigured, with its
+reason logged); spin (forever, or until ``node.done`` for nodes that end by themselves);
 Ctrl-C and external shutdown end quietly; a :class:`MicroPlatformError` (a bad parameter, schedule or file)
 is printed as one line ``<name>: <message>`` and gives exit status 2; the node is always destroyed and rclpy
 shut down.
@@ -10,8 +12,11 @@ from __future__ import annotations
 
 from typing import Callable, Sequence, TypeVar
 
+import sys
+
 import rclpy
 import rclpy.executors
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
@@ -23,8 +28,8 @@ N = TypeVar('N', bound=Node)
 
 
 def run_node(factory: Callable[[], N], *, name: str, args: Sequence[str] | None = None, until_done: bool = False,
-             after_spin: Callable[[N], int] | None = None, before_destroy: Callable[[N], None] | None = None,
-             companions: Callable[[N], list[Node]] | None = None) -> int:
+             after_spin: Callable[[N], int] | None = None, before_destroy: Callable[[N], None] | None = None
+             ) -> int:
     """Run one node process; returns its exit status.
 
     Parameters
@@ -41,21 +46,18 @@ def run_node(factory: Callable[[], N], *, name: str, args: Sequence[str] | None 
         Called with the node when spinning ends normally; its return value is the exit status.
     before_destroy : callable, optional, keyword-only
         Called with the node before it is destroyed, whatever happened (e.g. close a bag).
-    companions : callable, optional, keyword-only
-        Called with the node once built; the nodes it returns run in the same process and executor (two nodes,
-        one process: the real-time inner loop's host and its fine_controller) and are destroyed after it.
     """
-    rclpy.init(args=list(args) if args is not None else None)
+    argv = list(sys.argv if args is None else args)
+    autostart = '--autostart' in argv
+    rclpy.init(args=[a for a in argv if a != '--autostart'])
     node: N | None = None
-    others: list[Node] = []
     code = 0
     try:
         node = factory()
-        others = companions(node) if companions is not None else []
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
-        for n in others:
-            executor.add_node(n)
+        if autostart and isinstance(node, LifecycleNode):   # in its executor: it may add in-process nodes
+            _autostart(node)
         if until_done:
             while rclpy.ok() and not getattr(node, 'done'):
                 executor.spin_once(timeout_sec=0.1)
@@ -75,10 +77,17 @@ def run_node(factory: Callable[[], N], *, name: str, args: Sequence[str] | None 
             if before_destroy is not None:
                 _uninterrupted(before_destroy, node)
             _uninterrupted(node.destroy_node)
-        for n in others:
-            _uninterrupted(n.destroy_node)
         _uninterrupted(rclpy.try_shutdown)
     return code
+
+
+def _autostart(node: LifecycleNode) -> None:
+    """Configure, then activate; a failed configure keeps the node unconfigured (the process runs on)."""
+    if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+        node.get_logger().error('autostart: configure failed; staying unconfigured (fix the cause, then '
+                                f'"ros2 lifecycle set {node.get_fully_qualified_name()} configure")')
+        return
+    node.trigger_activate()
 
 
 def _uninterrupted(step: Callable[..., object], *args: object) -> None:
