@@ -18,6 +18,7 @@ import rclpy
 import rclpy.executors
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 from micro_platform_control.errors import MicroPlatformError
@@ -60,7 +61,12 @@ def run_node(factory: Callable[[], N], *, name: str, args: Sequence[str] | None 
             _autostart(node)
         if until_done:
             while rclpy.ok() and not getattr(node, 'done'):
-                executor.spin_once(timeout_sec=0.1)
+                try:
+                    executor.spin_once(timeout_sec=0.1)
+                except _rclpy.RCLError:
+                    if rclpy.ok():
+                        raise
+                    break   # SIGINT shut the context down between the check and the wait: an external shutdown
         else:
             executor.spin()
         if after_spin is not None:
