@@ -245,8 +245,8 @@ class Graph:
                 client.bring_up(list(by_fqn), timeout_s=timeout_s, alive=alive)
         except LifecycleError as exc:
             name = next((n for fqn, n in by_fqn.items() if str(exc).startswith(fqn)), '')
-            reasons = [line.strip() for line in self.log_text(name).splitlines()
-                       if 'configure failed' in line or 'activate failed' in line] if name else []
+            reasons = [line.split(' failed: ', 1)[1].strip() for line in self.log_text(name).splitlines()
+                       if 'configure failed: ' in line or 'activate failed: ' in line] if name else []
             raise GraphError(f'{exc}' + (f': {reasons[-1]}' if reasons else '')
                              + (f'\n{self.log_text(name)[-1500:]}' if name and not reasons else '')) from None
 

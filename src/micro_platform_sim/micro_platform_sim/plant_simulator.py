@@ -49,6 +49,15 @@ true pose is the mechanism's, ``FK(M X_f, Y_c)`` (:mod:`micro_platform_control.d
 configured noise. ``coarse_stall_leg`` (1..3) stalls that axis ``coarse_stall_after_s`` after the start
 (fault injection).
 
+A lifecycle node (:mod:`micro_platform_control.nodes.lifecycle`; the launchers configure and activate it,
+``--autostart`` does both when run by hand): ``configure`` checks the parameters (a bad one fails the
+transition with ``configure failed: <reason>``; the node stays unconfigured), builds the plant and creates its
+topics (inner loop: the host and the in-process fine_controller, configured); ``activate`` starts stepping
+(realtime: the tick timer; lockstep: the wait for the graph, then sample 0, or the waiting sample again when
+resumed; inner loop: activates the fine_controller, whose laws start the loop); ``deactivate`` stops stepping
+(the plant keeps its state; inner loop: the loop stops and parks); ``cleanup`` / ``shutdown`` free everything.
+``start_timeout_s`` counts from the activation.
+
 The run ends after ``duration_s`` of simulated time (0: never); the node then exits.
 Bad input: a command with a non-finite value is rejected (counted, the last command stays).
 """
