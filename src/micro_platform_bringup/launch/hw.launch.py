@@ -49,7 +49,7 @@ def _config(name):
 
 
 def _nodes(context, *args, **kwargs):
-    from micro_platform_bringup.launch_actions import RunEnd, bring_up
+    from micro_platform_bringup.launch_actions import BringUp, RunEnd
 
     value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     nodes = {
@@ -87,7 +87,7 @@ def _nodes(context, *args, **kwargs):
     run_end = RunEnd(['experiment'] if 'experiment' in nodes else [])  # without one, it runs until stopped
     actions = _security(value['keystore'], nodes) + list(nodes.values())
     actions += [run_end.on_exit_of(node, name) for name, node in nodes.items()]
-    actions += bring_up(nodes['fine_controller'], 'fine_controller')   # a lifecycle node: configure, activate
+    actions += BringUp().manage(nodes['fine_controller'], 'fine_controller')   # a lifecycle node: configure, activate
     return actions
 
 

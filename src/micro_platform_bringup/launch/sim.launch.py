@@ -9,7 +9,7 @@ The nodes and their parameters come from ``micro_platform_bringup.graph.sim_grap
 laws. The launch ends by itself: when the experiment and the simulator have finished the schedule (exit 0),
 or when any other node exits or one of them fails (a refused control law, a crash: every node is stopped,
 exit 1). ``out:=`` empty runs without a recorder. fine_controller and plant_simulator are lifecycle nodes:
-the launch configures each once its process has started and activates it once it reports ``inactive``
+the launch configures each once its process has started and activates both once both report ``inactive``
 (``ros2 lifecycle get /platform/fine_controller`` shows ``active``); a failed configure (e.g. a law unstable at
 ``rate_hz``) ends the launch with exit 1.
 """
@@ -46,7 +46,7 @@ ARGUMENTS = {
 
 def _nodes(context, *args, **kwargs):
     from micro_platform_bringup.graph import NAMESPACE, sim_graph
-    from micro_platform_bringup.launch_actions import RunEnd, bring_up
+    from micro_platform_bringup.launch_actions import BringUp, RunEnd
 
     value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     include = ['plant_simulator', 'kinematics', 'fine_controller', 'experiment']
@@ -59,6 +59,7 @@ def _nodes(context, *args, **kwargs):
     # the simulator ends by itself after the schedule's duration (once its last reports are through), the
     # experiment when its clock passes the end: the run is over when both have exited
     run_end = RunEnd(n for n in ('plant_simulator', 'experiment') if n in include)
+    bring_up = BringUp()   # configure every lifecycle node, then activate them all (as micro-platform run)
     actions = []
     for spec in specs:
         params = dict(spec.params)
@@ -69,8 +70,8 @@ def _nodes(context, *args, **kwargs):
                     parameters=[str(f) for f in spec.param_files] + [params], output='screen')
         actions.append(node)
         actions.append(run_end.on_exit_of(node, spec.name))
-        if spec.lifecycle:   # configured, then activated, as the project's launcher does it
-            actions.extend(bring_up(node, spec.name))
+        if spec.lifecycle:
+            actions.extend(bring_up.manage(node, spec.name))
     return actions
 
 

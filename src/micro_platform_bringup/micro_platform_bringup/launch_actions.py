@@ -8,7 +8,7 @@ from launch.actions import EmitEvent, LogInfo, OpaqueFunction, RegisterEventHand
 from launch.event_handlers import OnProcessExit, OnProcessStart
 from launch.events import Shutdown
 
-__all__ = ['RunEnd', 'NodeDied', 'bring_up']
+__all__ = ['RunEnd', 'NodeDied', 'BringUp']
 
 
 class NodeDied(RuntimeError):
@@ -52,31 +52,52 @@ class RunEnd:
         return RegisterEventHandler(OnProcessExit(target_action=action, on_exit=on_exit))
 
 
-def bring_up(action: Any, name: str) -> list[Any]:
-    """Configure, then activate the lifecycle node of ``action`` (a ``launch_ros.actions.LifecycleNode``).
+class BringUp:
+    """Configure every lifecycle node of the launch, then activate them all, as ``graph.Graph`` does.
 
-    Event-ordered, as the project's launcher does it through the same services: once the process has started,
-    a ``ChangeState(configure)`` (launch_ros waits for the node's ``change_state`` service); when the node
-    reports configuring -> inactive, ``ChangeState(activate)``. A failed configure (configuring ->
-    unconfigured: the node logged ``configure failed: <reason>``) raises :class:`NodeDied`, so the launch shuts
-    every node down and exits 1.
+    Event-ordered, through the same services as ``ros2 lifecycle set``: once a node's process has started, a
+    ``ChangeState(configure)`` (launch_ros waits for the node's ``change_state`` service); when the last of
+    them reports configuring -> inactive, ``ChangeState(activate)`` to every one. So no node starts its run
+    (the simulator's ``start_timeout_s`` counts from its activation) while another still designs its laws.
+    A failed configure (configuring -> unconfigured: the node logged ``configure failed: <reason>``) raises
+    :class:`NodeDied`, so the launch shuts every node down and exits 1. Later transitions (by hand) are left
+    alone.
     """
+
+    def __init__(self) -> None:
+        self._actions: dict[str, Any] = {}
+        self._configured: set[str] = set()
+        self._activated = False
+
+    def manage(self, action: Any, name: str) -> list[Any]:
+        """The event handlers that bring up ``action`` (a ``launch_ros.actions.LifecycleNode``) named ``name``."""
+        from launch_ros.event_handlers import OnStateTransition
+        from lifecycle_msgs.msg import Transition
+
+        self._actions[name] = action
+
+        def configured(context: Any) -> list[Any]:
+            self._configured.add(name)
+            if self._activated or self._configured != set(self._actions):
+                return []
+            self._activated = True
+            return [_change(a, Transition.TRANSITION_ACTIVATE) for a in self._actions.values()]
+
+        def refused(context: Any) -> list[Any]:
+            if context.is_shutdown:
+                return []
+            raise NodeDied(f'{name}: configure failed (reason in its log above); shutting down the launch')
+
+        started = OnProcessStart(target_action=action, on_start=[_change(action, Transition.TRANSITION_CONFIGURE)])
+        done = OnStateTransition(target_lifecycle_node=action, start_state='configuring', goal_state='inactive',
+                                 entities=[OpaqueFunction(function=configured)])
+        failed = OnStateTransition(target_lifecycle_node=action, start_state='configuring', goal_state='unconfigured',
+                                   entities=[OpaqueFunction(function=refused)])
+        return [RegisterEventHandler(started), RegisterEventHandler(done), RegisterEventHandler(failed)]
+
+
+def _change(action: Any, transition_id: int) -> EmitEvent:
     from launch.events import matches_action
-    from launch_ros.event_handlers import OnStateTransition
     from launch_ros.events.lifecycle import ChangeState
-    from lifecycle_msgs.msg import Transition
 
-    def change(transition_id: int) -> EmitEvent:
-        return EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(action), transition_id=transition_id))
-
-    def refused(context: Any) -> list[Any]:
-        if context.is_shutdown:
-            return []
-        raise NodeDied(f'{name}: configure failed (reason in its log above); shutting down the launch')
-
-    configured = OnStateTransition(target_lifecycle_node=action, start_state='configuring', goal_state='inactive',
-                                   entities=[change(Transition.TRANSITION_ACTIVATE)])
-    failed = OnStateTransition(target_lifecycle_node=action, start_state='configuring', goal_state='unconfigured',
-                               entities=[OpaqueFunction(function=refused)])
-    started = OnProcessStart(target_action=action, on_start=[change(Transition.TRANSITION_CONFIGURE)])
-    return [RegisterEventHandler(started), RegisterEventHandler(configured), RegisterEventHandler(failed)]
+    return EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(action), transition_id=transition_id))
