@@ -41,8 +41,6 @@ ARGUMENTS = {
                            "clock mode's computation delay only"),
     'seed': ('0', 'noise seed of the simulator'),
     'out': ('', 'bag directory the recorder creates (must not exist); empty: no recorder'),
-    'extra_pose_readers': ('0', 'lockstep: the run starts only once this many more /platform/pose readers are '
-                                'matched, e.g. 1 for a ros2 bag record started first (it then misses no sample)'),
 }
 
 
@@ -57,8 +55,7 @@ def _nodes(context, *args, **kwargs):
     specs = sim_graph(controller=value['controller'], out=value['out'] or None, clock_mode=value['clock_mode'],
                       experiment=value['experiment'], experiment_file=value['experiment_file'],
                       rate_hz=float(value['rate_hz']), seed=int(value['seed']),
-                      design_options=value['design_options'], include=tuple(include),
-                      extra_pose_readers=int(value['extra_pose_readers']))
+                      design_options=value['design_options'], include=tuple(include))
     # the simulator ends by itself after the schedule's duration (once its last reports are through), the
     # experiment when its clock passes the end: the run is over when both have exited
     run_end = RunEnd(n for n in ('plant_simulator', 'experiment') if n in include)

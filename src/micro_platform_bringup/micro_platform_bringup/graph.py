@@ -369,7 +369,7 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
               rate_hz: float = 1000.0, seed: int = 0, design_options: str = '',
               extra_params: Mapping[str, Mapping[str, Any]] | None = None,
               include: Sequence[str] = ('plant_simulator', 'kinematics', 'fine_controller', 'experiment', 'recorder'),
-              inner_loop: bool = False, fifo_priority: int = 0, extra_pose_readers: int = 0) -> list[NodeSpec]:
+              inner_loop: bool = False, fifo_priority: int = 0) -> list[NodeSpec]:
     """The simulator graph of ``micro-platform run`` (and ``sim.launch.py``) as NodeSpecs.
 
     Start-up is ordered by events (docs/architecture.md): the experiment publishes its schedule once the
@@ -384,9 +384,6 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
     fine_controller is built inside the plant_simulator process (its parameters in ``inner_loop_controller``)
     and no kinematics node runs (the loop computes the pose and publishes it as telemetry);
     ``fifo_priority`` > 0 asks SCHED_FIFO for the loop process.
-
-    ``extra_pose_readers`` (lockstep): kinematics also waits for that many more ``pose`` readers before the
-    first sample goes out, e.g. 1 for a ``ros2 bag record`` started before the graph, so it misses no sample.
     """
     from micro_platform_control.experiments import schedule_for
 
@@ -431,8 +428,7 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
                  {**sim_params, **extra.get('plant_simulator', {})},
                  [config_file('plant_simulator.yaml')], use_sim_time=False, lifecycle=True),
         NodeSpec('kinematics', 'micro_platform_control.nodes.kinematics',
-                 {'start_pose_readers': (int(has['fine_controller'] or dwell) + rec + int(extra_pose_readers))
-                  if lockstep else 0,
+                 {'start_pose_readers': (int(has['fine_controller'] or dwell) + rec) if lockstep else 0,
                   **extra.get('kinematics', {})}, [], use_sim_time=lockstep),
         NodeSpec('fine_controller', 'micro_platform_control.nodes.fine_controller', controller_params,
                  [config_file('fine_controller.yaml')], use_sim_time=lockstep, lifecycle=True),
