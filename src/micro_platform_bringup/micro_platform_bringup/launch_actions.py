@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from typing import Any, Iterable
 
-from launch.actions import EmitEvent, LogInfo, RegisterEventHandler
-from launch.event_handlers import OnProcessExit
+from launch.actions import EmitEvent, LogInfo, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit, OnProcessStart
 from launch.events import Shutdown
 
-__all__ = ['RunEnd', 'NodeDied']
+__all__ = ['RunEnd', 'NodeDied', 'BringUp']
 
 
 class NodeDied(RuntimeError):
@@ -50,3 +50,54 @@ class RunEnd:
                     EmitEvent(event=Shutdown(reason='run finished'))]
 
         return RegisterEventHandler(OnProcessExit(target_action=action, on_exit=on_exit))
+
+
+class BringUp:
+    """Configure every lifecycle node of the launch, then activate them all, as ``graph.Graph`` does.
+
+    Event-ordered, through the same services as ``ros2 lifecycle set``: once a node's process has started, a
+    ``ChangeState(configure)`` (launch_ros waits for the node's ``change_state`` service); when the last of
+    them reports configuring -> inactive, ``ChangeState(activate)`` to every one. So no node starts its run
+    (the simulator's ``start_timeout_s`` counts from its activation) while another still designs its laws.
+    A failed configure (configuring -> unconfigured: the node logged ``configure failed: <reason>``) raises
+    :class:`NodeDied`, so the launch shuts every node down and exits 1. Later transitions (by hand) are left
+    alone.
+    """
+
+    def __init__(self) -> None:
+        self._actions: dict[str, Any] = {}
+        self._configured: set[str] = set()
+        self._activated = False
+
+    def manage(self, action: Any, name: str) -> list[Any]:
+        """The event handlers that bring up ``action`` (a ``launch_ros.actions.LifecycleNode``) named ``name``."""
+        from launch_ros.event_handlers import OnStateTransition
+        from lifecycle_msgs.msg import Transition
+
+        self._actions[name] = action
+
+        def configured(context: Any) -> list[Any]:
+            self._configured.add(name)
+            if self._activated or self._configured != set(self._actions):
+                return []
+            self._activated = True
+            return [_change(a, Transition.TRANSITION_ACTIVATE) for a in self._actions.values()]
+
+        def refused(context: Any) -> list[Any]:
+            if context.is_shutdown:
+                return []
+            raise NodeDied(f'{name}: configure failed (reason in its log above); shutting down the launch')
+
+        started = OnProcessStart(target_action=action, on_start=[_change(action, Transition.TRANSITION_CONFIGURE)])
+        done = OnStateTransition(target_lifecycle_node=action, start_state='configuring', goal_state='inactive',
+                                 entities=[OpaqueFunction(function=configured)])
+        failed = OnStateTransition(target_lifecycle_node=action, start_state='configuring', goal_state='unconfigured',
+                                   entities=[OpaqueFunction(function=refused)])
+        return [RegisterEventHandler(started), RegisterEventHandler(done), RegisterEventHandler(failed)]
+
+
+def _change(action: Any, transition_id: int) -> EmitEvent:
+    from launch.events import matches_action
+    from launch_ros.events.lifecycle import ChangeState
+
+    return EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(action), transition_id=transition_id))
