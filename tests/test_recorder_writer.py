@@ -194,7 +194,7 @@ def test_recorder_node_records_with_its_clock_and_survives_a_kill(tmp_path: Path
             out = tmp_path / f'rec_{how}'
             spec = NodeSpec('recorder', 'micro_platform_control.nodes.recorder',
                             {'out': str(out), 'topics': ['pose', 'fine/voltage_cmd'], 'flush_period_s': 0.05,
-                             'run_metadata': '{"controller": "pid", "loop_rate_hz": 1000.0}'})
+                             'run.controller': 'pid', 'run.loop_rate_hz': 1000.0})
             graph = Graph([spec], domain_id=domain, log_dir=tmp_path / f'logs_{how}')
             graph.start()
             with Probe(domain) as probe:

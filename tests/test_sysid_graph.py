@@ -17,7 +17,6 @@ the input, as the log-time pairing gives, moves wn by several percent and fails.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -56,7 +55,7 @@ def dwell_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
     tmp = tmp_path_factory.mktemp('sysid_graph')
     out = tmp / 'bag'
     specs = sim_graph(experiment='sine_dwell', out=out, rate_hz=RATE_HZ, duration_s=plan.duration_s,
-                      extra_params={'experiment': {'sine_dwell_plan': json.dumps(PLAN_FIELDS)}})
+                      extra_params={'experiment': {f'sine_dwell.{k}': v for k, v in PLAN_FIELDS.items()}})
     n = int(round(plan.duration_s * RATE_HZ))
     domain, lock = test_domain_id(DOMAINS)
     graph = start_graph(specs, domain_id=domain, log_dir=tmp / 'logs')

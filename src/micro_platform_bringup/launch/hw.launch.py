@@ -66,7 +66,7 @@ def _nodes(context, *args, **kwargs):
             package='micro_platform_control', executable='fine_controller', name='fine_controller',
             namespace=NAMESPACE, ros_arguments=_enclave('fine_controller', value),
             parameters=[_config('fine_controller.yaml'), {'controller': value['controller'],
-                                                          'design_options': '{"ff_delay_samples": 1}'}],
+                                                          'design.ff_delay_samples': 1}],
             output='screen'),
     }
     readers = ['fine_controller']

@@ -33,8 +33,10 @@ from typing import Any, Iterator, Literal, Mapping, Sequence
 
 import yaml
 
+from micro_platform_control.control.design_options import design_parameters
 from micro_platform_control.errors import InvalidInputError, MicroPlatformError
 from micro_platform_control.nodes.conversions import NAMESPACE
+from micro_platform_control.params.tables import RUN_PREFIX
 
 __all__ = [
     'NAMESPACE',
@@ -369,7 +371,7 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
     gate = len(schedule.commands) if gated else 0
     controller_params = {'controller': controller, 'rate_hz': float(rate_hz), 'start_after_commands': gate,
                          'start_voltage_readers': (int('plant_simulator' in include) + rec) if gate else 0,
-                         'design_options': options, **extra.get('fine_controller', {})}
+                         **design_parameters(json.loads(options)), **extra.get('fine_controller', {})}
     if inner_loop:
         if lockstep:
             raise GraphError('inner_loop needs clock_mode realtime (lockstep runs the graph of separate processes)')
@@ -405,8 +407,9 @@ def sim_graph(*, controller: str = 'hinf', out: Path | str | None = None, clock_
         run_meta = {'controller': controller, 'loop_rate_hz': float(rate_hz), 'clock_mode': clock_mode,
                     'experiment': experiment_file or experiment, 'seed': int(seed),
                     'params': json.dumps({k: v for k, v in extra.items()}, sort_keys=True),
-                    'gains': json.dumps(extra.get('fine_controller', {}).get('design_options', options))}
+                    'gains': options}
         specs.append(NodeSpec('recorder', 'micro_platform_control.nodes.recorder',
-                              {'out': str(out), 'run_metadata': json.dumps(run_meta), **extra.get('recorder', {})},
+                              {'out': str(out), **{f'{RUN_PREFIX}{k}': v for k, v in run_meta.items()},
+                               **extra.get('recorder', {})},
                               [], use_sim_time=lockstep))
     return [s for s in specs if s.name in include]

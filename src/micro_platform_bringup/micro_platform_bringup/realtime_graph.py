@@ -18,6 +18,8 @@ import json
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
+from micro_platform_control.control.design_options import design_parameters
+
 from micro_platform_bringup.graph import NodeSpec, config_file, design_options_for, sim_graph
 from micro_platform_bringup.hw_run import REALTIME_BRIDGE_PARAMS
 
@@ -36,7 +38,7 @@ def inner_loop_hw_specs(*, address: str, controller: str, out: Path, experiment_
                         controller_params: Mapping[str, Any] | None = None) -> list[NodeSpec]:
     """NodeSpecs of the real-time bridge graph (module docstring)."""
     options = design_options_for(design_options, clock_mode='realtime')
-    fc = {'controller': controller, 'rate_hz': float(rate_hz), 'design_options': options,
+    fc = {'controller': controller, 'rate_hz': float(rate_hz), **design_parameters(json.loads(options)),
           **dict(controller_params or {})}
     bridge = NodeSpec('hardware_bridge', 'micro_platform_hw.hardware_bridge',
                       {'device_address': address, 'sample_rate_hz': float(rate_hz), **INNER_LOOP_BRIDGE_PARAMS,

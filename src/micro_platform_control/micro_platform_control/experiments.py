@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 import yaml
@@ -146,29 +146,23 @@ def load_schedule(path: str | Path) -> StepSchedule:
                                   initial_pose=initial)
 
 
-def sine_dwell_plan(options_json: str = '') -> SineDwellPlan:
+def sine_dwell_plan(fields: Mapping[str, Any] | None = None) -> SineDwellPlan:
     """The identification plan of ``experiment: sine_dwell``: analysis.sine_dwell defaults, overridden by
-    ``options_json`` (parameter ``sine_dwell_plan``, a JSON object of SineDwellPlan fields, e.g.
-    ``{"frequencies_hz": [10, 30, 60], "dwell_cycles": 3}``).
+    ``fields`` (SineDwellPlan fields, e.g. ``{"frequencies_hz": [10.0, 30.0], "dwell_cycles": 3}``; the
+    experiment node passes its parameters ``sine_dwell.<field>``).
 
     Raises
     ------
     InvalidInputError
-        Not a JSON object, an unknown field (named), or a field SineDwellPlan rejects.
+        An unknown field (named), or a field SineDwellPlan rejects.
     """
     import dataclasses
-    import json
 
-    try:
-        options = json.loads(options_json) if options_json.strip() else {}
-    except json.JSONDecodeError as exc:
-        raise InvalidInputError(f'sine_dwell_plan is not valid JSON: {exc}') from None
-    if not isinstance(options, dict):
-        raise InvalidInputError(f'sine_dwell_plan must be a JSON object, got {options_json!r}')
+    options = dict(fields or {})
     known = {f.name for f in dataclasses.fields(SineDwellPlan)}
     unknown = sorted(set(options) - known)
     if unknown:
-        raise InvalidInputError(f'sine_dwell_plan: unknown field(s) {unknown}; known: {sorted(known)}')
+        raise InvalidInputError(f'sine dwell plan: unknown field(s) {unknown}; known: {sorted(known)}')
     for key in ('frequencies_hz', 'channels'):
         if key in options:
             options[key] = tuple(options[key])

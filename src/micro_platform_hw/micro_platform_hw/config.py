@@ -1,8 +1,9 @@
 """Bridge parameters (ROS-free): names, defaults, validation, and the objects built from them.
 
-The node declares exactly these parameters (``config/hardware_bridge.yaml`` lists them with comments).
-:func:`validate_params` is used both by the node's parameter callback (reject a bad set with the reason)
-and at configure time.
+The parameters are the node's table (:data:`micro_platform_control.params.tables.HARDWARE_BRIDGE`; the
+generated ``config/hardware_bridge.yaml`` lists them with comments). :func:`validate_params` adds the
+cross-checks and builds the :class:`BridgeConfig`; it runs in the node's parameter callback after the
+table's checks (reject a bad set with the reason) and at configure time.
 """
 
 from __future__ import annotations
@@ -12,40 +13,17 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from micro_platform_control.errors import InvalidInputError
+from micro_platform_control.params.tables import BRIDGE_DEVICE_PARAMETERS
 from micro_platform_hw.core import ScaleConversion
 from micro_platform_hw.drivers import DRIVERS
 from micro_platform_hw.safety import LinkLimits, SafetyLimits
 
 __all__ = ['DEFAULTS', 'TRIGGERS', 'CLOCK_SOURCES', 'BridgeConfig', 'validate_params']
 
-#: Parameter name -> default (types follow the defaults; lists are 3 per-channel values).
-DEFAULTS: dict[str, Any] = {
-    'driver': 'link',
-    'device_address': 'udp://127.0.0.1:47000',
-    'link_key_file': '',
-    'sample_rate_hz': 1000.0,
-    'voltage_min': [0.0, 0.0, 0.0],
-    'voltage_max': [10.0, 10.0, 10.0],
-    'safe_voltage': [0.0, 0.0, 0.0],
-    'slew_rate_v_per_s': 1000.0,
-    'watchdog_s': 0.1,
-    'max_consecutive_rejects': 10,
-    'device_watchdog_ms': 100,
-    'reply_timeout_s': 0.1,
-    'stale_s': 0.1,
-    'max_scale_speed_m_s': 0.2,
-    'reply_wait_s': 0.0007,
-    'scale_resolution_m': 5e-9,
-    'scale_sign': [1, 1, 1],
-    'dac_range_v': [0.0, 10.0],
-    'configure_timeout_s': 2.0,
-    'diagnostics_rate_hz': 10.0,
-    'trigger': 'timer',
-    'clock_source': 'host',
-    'keepalive_period_s': 0.02,
-    'start_wait_subscribers': '',
-    'start_wait_publishers': '',
-}
+#: Parameter name -> default of the device and safety parameters (the table
+#: :data:`micro_platform_control.params.tables.BRIDGE_DEVICE_PARAMETERS`; lists are per-channel values).
+DEFAULTS: dict[str, Any] = {spec.name: (list(spec.default) if spec.is_array else spec.default)
+                            for spec in BRIDGE_DEVICE_PARAMETERS}
 
 #: ``trigger``: ``timer`` samples at sample_rate_hz (hardware); ``command`` runs one cycle per voltage command
 #: (hardware-in-the-loop with a lockstep emulator), with keep-alive cycles every keepalive_period_s.

@@ -32,12 +32,12 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Mapping
 from typing import Any
 
 import rclpy
 import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rosgraph_msgs.msg import Clock
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -48,8 +48,9 @@ from micro_platform_interfaces.msg import VoltageCommand
 
 from micro_platform_control.errors import MicroPlatformError
 from micro_platform_control.nodes import diagnostics as diag
-from micro_platform_control.nodes.inner_loop_host import (InnerLoopHost, controller_overrides,
-                                                          declare_inner_loop_parameters, inner_loop_settings)
+from micro_platform_control.nodes.inner_loop_host import InnerLoopHost, controller_overrides, inner_loop_settings
+from micro_platform_control.nodes.parameters import declare_parameters, install_validation
+from micro_platform_control.params.tables import HARDWARE_BRIDGE
 from micro_platform_control.nodes.conversions import (
     CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, NAMESPACE, ns_to_stamp, scales_msg)
 from micro_platform_hw.config import DEFAULTS, BridgeConfig, validate_params
@@ -70,13 +71,11 @@ class HardwareBridge(LifecycleNode):
     def __init__(self, **kwargs: Any) -> None:
         kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('hardware_bridge', **kwargs)
-        for name, default in DEFAULTS.items():
-            self.declare_parameter(name, default)
-        # configure + activate at start (same as the --autostart flag; for launchers that only pass parameters)
-        self.declare_parameter('autostart', False)
-        declare_inner_loop_parameters(self)
+        # the table: device and safety parameters, autostart (configure + activate at start, like --autostart;
+        # for launchers that only pass parameters) and the inner loop's
+        declare_parameters(self, HARDWARE_BRIDGE)
         self.host: InnerLoopHost | None = None
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        install_validation(self, HARDWARE_BRIDGE, check=self._check_parameters)
         self.cfg: BridgeConfig | None = None
         self.core: BridgeCore | None = None
         self._timer = None
@@ -102,18 +101,15 @@ class HardwareBridge(LifecycleNode):
     def _params(self) -> dict[str, Any]:
         return {name: self.get_parameter(name).value for name in DEFAULTS}
 
-    def _on_set_parameters(self, params: list) -> SetParametersResult:
-        candidate = self._params()
-        for p in params:
-            if p.name in DEFAULTS:
-                candidate[p.name] = p.value
+    def _check_parameters(self, changed: Mapping[str, Any], complete: Mapping[str, Any]) -> str:
+        """After the table's checks: the bridge's cross-checks (:func:`validate_params`) on the complete set."""
         try:
-            validate_params(candidate)
+            validate_params({name: complete[name] for name in DEFAULTS})
         except MicroPlatformError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        if self.core is not None and any(p.name in DEFAULTS for p in params):
+            return str(exc)
+        if self.core is not None and any(name in DEFAULTS for name in changed):
             self.get_logger().info('parameter change accepted; it takes effect at the next configure')
-        return SetParametersResult(successful=True)
+        return ''
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:

@@ -17,7 +17,7 @@ answers every ``pose`` sample (in the controller's place) with the voltages of
 :class:`micro_platform_control.analysis.sine_dwell.
 SineDwellPlan` at the sample's time on ``fine/voltage_cmd`` (the fine controller must not run), one command per
 sample stamped with the sample's stamp, like the controller. The plan's defaults can be
-overridden with ``sine_dwell_plan`` (JSON object of its fields, e.g. a short plan for tests).
+overridden with the parameters ``sine_dwell.<field>`` (e.g. ``sine_dwell.dwell_cycles``; a short plan for tests).
 
 A step can also be sent by hand, e.g.
 ``ros2 topic pub --once /platform/pose_cmd geometry_msgs/msg/PoseStamped
@@ -30,7 +30,6 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
@@ -38,7 +37,9 @@ from micro_platform_control.analysis.sine_dwell import SineDwellPlan
 from micro_platform_control.experiments import EXPERIMENTS, StepSchedule, load_schedule, schedule_for, sine_dwell_plan
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import COMMAND_QOS, DIAGNOSTICS_QOS, NAMESPACE, pose_stamped
+from micro_platform_control.nodes.parameters import declare_parameters
 from micro_platform_control.nodes.runner import run_node
+from micro_platform_control.params.tables import EXPERIMENT, SINE_DWELL_PREFIX
 
 __all__ = ['ExperimentNode', 'load_schedule', 'schedule_for', 'main', 'EXPERIMENTS']
 
@@ -48,15 +49,7 @@ class ExperimentNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('experiment', **kwargs)
-        self.declare_parameter('experiment', 'steps', ParameterDescriptor(
-            description=f'built-in experiment: one of {list(EXPERIMENTS)}', read_only=True))
-        self.declare_parameter('experiment_file', '', ParameterDescriptor(
-            description='YAML step schedule (overrides experiment)', read_only=True))
-        self.declare_parameter('sine_dwell_plan', '', ParameterDescriptor(
-            description='sine_dwell: JSON object of SineDwellPlan fields overriding its defaults', read_only=True))
-        self.declare_parameter('wait_for_nodes', ['fine_controller'], ParameterDescriptor(
-            description='nodes (names) whose pose_cmd readers must be matched before the schedule goes out; '
-                        'other listeners do not count', read_only=True))
+        self._values = declare_parameters(self, EXPERIMENT)  # start-up values validated: bad ones stop the node
         self.schedule = schedule_for(str(self.get_parameter('experiment').value),
                                      str(self.get_parameter('experiment_file').value))
         self.wait_for_nodes = sorted({str(n) for n in self.get_parameter('wait_for_nodes').value if n})
@@ -81,7 +74,8 @@ class ExperimentNode(Node):
 
         from micro_platform_control.nodes.conversions import CONTROL_PUB_QOS, CONTROL_QOS
 
-        plan = sine_dwell_plan(str(self.get_parameter('sine_dwell_plan').value))
+        plan = sine_dwell_plan({k[len(SINE_DWELL_PREFIX):]: v for k, v in self._values.items()
+                                if k.startswith(SINE_DWELL_PREFIX)})
         self.plan = plan
         self.schedule = StepSchedule(commands=(), duration_s=float(plan.duration_s), name='sine-dwell')
         self._volt_pub = self.create_publisher(VoltageCommand, 'fine/voltage_cmd', CONTROL_PUB_QOS)

@@ -60,7 +60,6 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -74,14 +73,13 @@ from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
     CLOCK_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, NAMESPACE, ns_to_stamp, scales_msg, stamp_to_ns,
     volts_from_msg)
-from micro_platform_control.nodes.inner_loop_host import (InnerLoopHost, controller_overrides,
-                                                          declare_inner_loop_parameters, inner_loop_settings)
+from micro_platform_control.nodes.inner_loop_host import InnerLoopHost, controller_overrides, inner_loop_settings
+from micro_platform_control.nodes.parameters import declare_parameters
 from micro_platform_control.nodes.runner import run_node
+from micro_platform_control.params.tables import PLANT_SIMULATOR
 from micro_platform_control.simulation import NonIdealities, PlantSimulator
 
 __all__ = ['PlantSimulatorNode', 'main', 'parse_count_spec']
-
-CLOCK_MODES = ('realtime', 'lockstep')
 
 
 def parse_count_spec(entries: list[str]) -> list[tuple[str, int]]:
@@ -101,60 +99,15 @@ def parse_count_spec(entries: list[str]) -> list[tuple[str, int]]:
     return out
 
 
-def _range(lo: float, hi: float) -> list[FloatingPointRange]:
-    return [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
-
-
 class PlantSimulatorNode(Node):
     """The plant simulator node (module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
         kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('plant_simulator', **kwargs)
-        d = self.declare_parameter
-        ro = dict(read_only=True)
-        d('clock_mode', 'realtime', ParameterDescriptor(description='realtime | lockstep',
-                                                        additional_constraints=str(list(CLOCK_MODES)), **ro))
-        d('rate_hz', 1000.0, ParameterDescriptor(description='sample rate (Hz)',
-                                                 floating_point_range=_range(1.0, 20000.0), **ro))
-        d('duration_s', 0.0, ParameterDescriptor(description='simulated time after which the node exits (s); 0 = never',
-                                                 floating_point_range=_range(0.0, 1e6), **ro))
-        d('voltage_bias', 5.0, ParameterDescriptor(description='operating-point voltage (V)',
-                                                   floating_point_range=_range(0.0, 10.0), **ro))
-        d('saturate', True, ParameterDescriptor(description='clamp inputs to 0..10 V like the amplifier', **ro))
-        d('input_delay_samples', 0, ParameterDescriptor(description='transport delay (samples)',
-                                                        integer_range=[IntegerRange(from_value=0, to_value=1000,
-                                                                                    step=1)], **ro))
-        d('hysteresis', False, ParameterDescriptor(description='Bouc-Wen piezo hysteresis on', **ro))
-        d('noise_std', [0.0, 0.0, 0.0], ParameterDescriptor(description='output noise std (m, m, rad)', **ro))
-        d('quantisation', [0.0, 0.0, 0.0], ParameterDescriptor(description='output quantisation (m, m, rad)', **ro))
-        d('seed', 0, ParameterDescriptor(description='noise seed', **ro))
-        d('command_timeout_s', 0.5, ParameterDescriptor(
-            description='steady time without a command before holding (lockstep: per sample) (s)',
-            floating_point_range=_range(1e-4, 60.0), **ro))
-        d('start_timeout_s', 60.0, ParameterDescriptor(description='lockstep: longest wait for the graph (s)',
-                                                       floating_point_range=_range(0.1, 3600.0), **ro))
-        d('wait_subscribers', ['scales:1'], ParameterDescriptor(
-            description='lockstep: "topic:count" subscribers to wait for', **ro))
-        d('wait_publishers', ['fine/voltage_cmd:1'], ParameterDescriptor(
-            description='lockstep: "topic:count" publishers to wait for', **ro))
-        d('coarse_axes', False, ParameterDescriptor(description='simulate the coarse axes (coarse/state, '
-                                                                 'coarse/position_cmd)', **ro))
-        d('coarse_nonideal', False, ParameterDescriptor(description='coarse backlash and friction on', **ro))
-        d('coarse_stall_leg', 0, ParameterDescriptor(
-            description='fault injection: coarse axis 1..3 that stalls (0 = none)',
-            integer_range=[IntegerRange(from_value=0, to_value=3, step=1)], **ro))
-        d('coarse_stall_after_s', 0.0, ParameterDescriptor(description='simulated time of the stall (s)',
-                                                           floating_point_range=_range(0.0, 1e6), **ro))
-        d('start_resend_s', 0.5, ParameterDescriptor(
-            description='lockstep: re-send sample 0 after this long without its answer (s)',
-            floating_point_range=_range(0.01, 60.0), **ro))
-
-        declare_inner_loop_parameters(self)
+        declare_parameters(self, PLANT_SIMULATOR)  # start-up values validated: bad ones stop the node
         gp = lambda name: self.get_parameter(name).value  # noqa: E731
         self.mode = str(gp('clock_mode'))
-        if self.mode not in CLOCK_MODES:
-            raise InvalidInputError(f'clock_mode must be one of {list(CLOCK_MODES)}, got {self.mode!r}')
         rate = float(gp('rate_hz'))
         self.dt_ns = int(round(1e9 / rate))
         self.dt_s = self.dt_ns * 1e-9
@@ -162,8 +115,6 @@ class PlantSimulatorNode(Node):
         self.n_samples = int(round(duration / self.dt_s)) if duration > 0 else None
         noise = [float(v) for v in gp('noise_std')]
         quant = [float(v) for v in gp('quantisation')]
-        if len(noise) != 3 or len(quant) != 3:
-            raise InvalidInputError('noise_std and quantisation need 3 values (m, m, rad)')
         nonideal = NonIdealities(saturate=bool(gp('saturate')), input_delay_samples=int(gp('input_delay_samples')),
                                  hysteresis=(_hysteresis() if gp('hysteresis') else None),
                                  noise_std=(noise[0], noise[1], noise[2]), quantisation=(quant[0], quant[1], quant[2]),

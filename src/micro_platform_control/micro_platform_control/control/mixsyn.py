@@ -41,6 +41,7 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from micro_platform_control.control.weights import FirstOrderWeight, PaperWeights, paper_weights
+from micro_platform_control.control.defaults import DEFAULT_GAMMA_FACTOR
 from micro_platform_control.errors import SynthesisError
 from micro_platform_control.plant import MM_RAD_TO_SI, PlantParameters, state_space_model
 
@@ -58,11 +59,6 @@ __all__ = [
 
 Norm = Literal['hinf', 'h2']
 Structure = Literal['per-axis', 'mimo']
-
-#: H-infinity level used, relative to the optimum. At gamma_opt the central controller is singular: one pole runs
-#: off to -1.5e6 rad/s (per axis; -1e10 for MIMO) and no sampled implementation below ~100 kHz is stable. 5 %
-#: above the optimum (MATLAB's hinfsyn also stops at a relative tolerance) moves it to -1.3e3 rad/s.
-DEFAULT_GAMMA_FACTOR = 1.05
 
 #: Upper bound SB10AD's gamma bisection starts from, and its relative tolerance.
 GAMMA_START = 1e3

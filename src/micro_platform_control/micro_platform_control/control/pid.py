@@ -40,6 +40,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
+from micro_platform_control.control.defaults import (DEFAULT_DERIVATIVE_FILTER_N, DEFAULT_TAU_C_S, ROBUST_LOOP_RATE_HZ,
+                                                     ROBUST_PIDF, ROBUST_RISE_TIME_S)
 from micro_platform_control.errors import SynthesisError
 from micro_platform_control.plant import PlantParameters
 
@@ -55,23 +57,6 @@ __all__ = [
     'ROBUST_RISE_TIME_S',
     'ROBUST_LOOP_RATE_HZ',
 ]
-
-#: SIMC closed-loop time constant that reproduces the paper's gains (s).
-DEFAULT_TAU_C_S = 0.6e-3
-#: Derivative filter ratio N = tau_D / tau_F (the classic textbook value; the paper states none).
-DEFAULT_DERIVATIVE_FILTER_N = 10.0
-
-#: Feedback of the ``robust`` law: parallel PIDF gains (kp [V/unit], ki [V/(unit s)], kd [V s/unit],
-#: tf [s]) per decoupled axis, from a worst-case search over the 18-plant grid at 10 kHz with one sample of
-#: computation delay, constrained to stability on the 128 per-leg corners with one and two samples of delay
-#: (``bench/tune_robust.py`` reproduces it; docs/beyond_the_paper.md).
-ROBUST_PIDF: tuple[float, float, float, float] = (26.84691628678764, 1243.329743804532, 0.04605920669469877,
-                                                  0.000156609549104247)
-#: Loop rate the robust law is tuned for (Hz); at other rates it is not offered (at 1 kHz these gains are unstable).
-ROBUST_LOOP_RATE_HZ = 10000.0
-#: Duration of the robust law's minimum-jerk feedforward (s), from the same search.
-ROBUST_RISE_TIME_S = 0.013510403260942126
-
 
 @dataclass(frozen=True)
 class SimcGains:

@@ -53,6 +53,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
+from micro_platform_control.control.defaults import DEFAULT_TRACKING_TIME_S
 from micro_platform_control.errors import ControllerError, InvalidInputError
 from micro_platform_control.simulation import zoh_discretise
 
@@ -65,10 +66,6 @@ __all__ = [
     'slow_subspace_initialiser',
     'RuntimeController',
 ]
-
-#: Anti-windup tracking time T_t (s): sqrt(tau_I tau_D) of the paper's PID (Astrom's rule), 4.48 ms.
-DEFAULT_TRACKING_TIME_S = 4.48e-3
-
 
 def _frozen(m: NDArray[np.float64] | Sequence, shape: tuple[int, int], what: str) -> NDArray[np.float64]:
     arr = np.array(m, dtype=float, order='C', copy=True)

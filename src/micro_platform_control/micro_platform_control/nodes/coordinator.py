@@ -45,7 +45,9 @@ from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
     COMMAND_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, NAMESPACE, pose_from_msg, pose_stamped, stamp_to_ns,
     volts_from_msg)
+from micro_platform_control.nodes.parameters import declare_parameters
 from micro_platform_control.nodes.runner import run_node
+from micro_platform_control.params.tables import COORDINATOR
 
 __all__ = ['CoordinatorNode', 'main', 'COARSE_NAMES']
 
@@ -62,14 +64,8 @@ class CoordinatorNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('coordinator', **kwargs)
-        self.declare_parameter('rate_hz', 1000.0)
-        self.declare_parameter('coarse_parameters', '')
-        self.declare_parameter('settle_timeout_s', 2.0)
-        self.declare_parameter('schedule_moves', 0)
-        self.declare_parameter('schedule_seed', 0)
+        declare_parameters(self, COORDINATOR)  # start-up values validated: bad ones stop the node
         rate = float(self.get_parameter('rate_hz').value)
-        if not (math.isfinite(rate) and 1.0 <= rate <= 20000.0):
-            raise InvalidInputError(f'rate_hz must be in [1, 20000] Hz, got {rate!r}')
         path = str(self.get_parameter('coarse_parameters').value) or None
         axis, limits = load_coarse_parameters(path)
         settings = CoordinatorSettings(settle_timeout_s=float(self.get_parameter('settle_timeout_s').value))

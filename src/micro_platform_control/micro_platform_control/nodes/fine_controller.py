@@ -38,13 +38,14 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
 * Stale pose: no sample for ``stale_timeout_s`` of steady (wall) time after the first one -> the output is
   held (nothing is published or integrated; the actuator keeps the last command) and ``/diagnostics``
   reports it (WARN) until samples resume. Before the first sample the status is STALE ("waiting").
-* Parameters (ranges enforced by rclpy, cross-checks by the on-set callback with a reason on rejection):
-  ``controller`` (pid | h2 | hinf of the paper, fast | robust | *_mimo, <law>_tuned from ``gains_file``;
-  switchable at run time, bumpless; a law unstable at ``rate_hz`` is refused), ``rate_hz``, ``voltage_min``,
-  ``voltage_max``, ``voltage_bias`` and ``design_options`` (JSON passed to ``design_laws``: tau_c_s,
-  derivative_filter_n, integral_rule, tracking_time_s, ff_delay_samples, ...), all read-only after start except
-  ``controller``,
-  ``stale_timeout_s`` and ``diagnostics_period_s``.
+* Parameters: the table :data:`~micro_platform_control.params.tables.FINE_CONTROLLER` (declared with its
+  descriptors; every set is validated by the table, then the law is checked: a reason on rejection, nothing
+  changed): ``controller`` (pid | h2 | hinf of the paper, fast | robust | *_mimo, <law>_tuned from
+  ``gains_file``; switchable at run time, bumpless; a law unstable at ``rate_hz`` is refused), ``rate_hz``,
+  ``voltage_min``, ``voltage_max``, ``voltage_bias`` and the design options ``design.<option>`` (typed nested
+  parameters: ``design.tau_c_s``, ``design.integral_rule``, ``design.ff_delay_samples``, ...; built into a
+  :class:`~micro_platform_control.control.design_options.DesignOptions` for ``design_laws``), all read-only
+  after start except ``controller`` and ``stale_timeout_s``.
 * ``gains_file`` (read-only, default ''): a gains file of ``micro-platform autotune``
   (:mod:`~micro_platform_control.control.gains_file`); its laws are added beside the designed ones under
   their file names suffixed ``_tuned`` (``robust`` -> ``robust_tuned``), so ``controller`` can switch to them
@@ -67,12 +68,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Mapping
 import time
 from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -80,6 +81,7 @@ from sensor_msgs.msg import JointState
 from micro_platform_interfaces.msg import VoltageCommand
 
 from micro_platform_control.command_queue import EventThrottle, PoseCommandQueue, QueueLimits
+from micro_platform_control.control.design_options import DesignOptions
 from micro_platform_control.control.gains_file import load_laws
 from micro_platform_control.control.laws import design_laws
 from micro_platform_control.control.robustness import nominal_loop_radius
@@ -87,11 +89,13 @@ from micro_platform_control.control.runtime import DiscreteLaw, RuntimeControlle
 from micro_platform_control.dual_stage import fine_coordinates
 from micro_platform_control.errors import ControllerError, InvalidInputError, KinematicsError
 from micro_platform_control.nodes import diagnostics as diag
+from micro_platform_control.nodes.parameters import declare_parameters, install_validation
 from micro_platform_control.nodes.conversions import (
     COMMAND_SUB_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, NAMESPACE, pose_from_msg,
     stamp_to_ns, voltage_msg)
 from micro_platform_control.nodes.runner import run_node
 from micro_platform_control.nodes.stroke import FineStroke
+from micro_platform_control.params.tables import FINE_CONTROLLER
 
 __all__ = ['FineController', 'main', 'LAW_NAMES', 'tuned_laws', 'unstable_laws']
 
@@ -119,12 +123,6 @@ def unstable_laws(laws: dict) -> dict[str, str]:
     return out
 
 
-def _float_param(value: float, lo: float, hi: float, text: str, *,
-                 read_only: bool) -> tuple[float, ParameterDescriptor]:
-    return value, ParameterDescriptor(description=text, read_only=read_only,
-                                      floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi, step=0.0)])
-
-
 class FineController(Node):
     """The fine-stage controller node (module docstring)."""
 
@@ -132,20 +130,12 @@ class FineController(Node):
         kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('fine_controller', **kwargs)
         self._inner = inner_loop
-        self._declare_parameters()
+        values = declare_parameters(self, FINE_CONTROLLER)
         gp = self.get_parameter
         self._rate_hz = float(gp('rate_hz').value)
         vmin, vmax, vbias = (float(gp(n).value) for n in ('voltage_min', 'voltage_max', 'voltage_bias'))
-        problem = _limits_problem(vmin, vmax, vbias)
-        if problem:
-            raise InvalidInputError(problem)
-        try:
-            options = json.loads(gp('design_options').value or '{}')
-        except json.JSONDecodeError as exc:
-            raise InvalidInputError(f'design_options is not valid JSON: {exc}') from None
-        if not isinstance(options, dict):
-            raise InvalidInputError('design_options must be a JSON object, e.g. {"tau_c_s": 0.002}')
-        self._design_options = options
+        self._design_options = DesignOptions.from_parameters(values)
+        options = self._design_options.as_kwargs()
         laws = design_laws(loop_rate_hz=self._rate_hz, **options)
         # a law whose sampled loop is unstable on the nominal plant at this rate (the paper's PID below 2 kHz)
         # is never made active: refused at start and as a switch target, with the reason
@@ -182,7 +172,7 @@ class FineController(Node):
         self._start_readers = int(gp('start_voltage_readers').value)
         self._deferred: PoseStamped | None = None  # a sample that came before every voltage reader matched
         self._last_problem = ''
-        self.add_on_set_parameters_callback(self._validate_parameters)
+        install_validation(self, FINE_CONTROLLER, check=self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         # pose_cmd first: a command already in the reader is taken before a pose sample of the same wait
         if self._inner is not None:
@@ -210,54 +200,21 @@ class FineController(Node):
                                f'{vmin:g}..{vmax:g} V around {vbias:g} V')
 
     # -- parameters -----------------------------------------------------------------------------------------
-    def _declare_parameters(self) -> None:
-        self.declare_parameter('controller', 'hinf', ParameterDescriptor(
-            description=f'active control law: {", ".join(LAW_NAMES)} (the paper), fast, robust (10 kHz only), '
-                        f'h2_mimo, hinf_mimo, or <law>_tuned from gains_file; switchable at run time (bumpless)',
-            additional_constraints='a law the node has built and that is stable at rate_hz'))
-        for name, (value, desc) in {
-            'rate_hz': _float_param(1000.0, 1.0, 20000.0, 'loop rate the laws are discretised for (Hz)',
-                                    read_only=True),
-            'voltage_min': _float_param(0.0, 0.0, 10.0, 'lowest amplifier command (V)', read_only=True),
-            'voltage_max': _float_param(10.0, 0.0, 10.0, 'highest amplifier command (V)', read_only=True),
-            'voltage_bias': _float_param(5.0, 0.0, 10.0, 'operating-point voltage of every leg (V)', read_only=True),
-            'stale_timeout_s': _float_param(0.05, 0.001, 10.0, 'pose older than this (steady time) is stale (s)',
-                                            read_only=False),
-            'diagnostics_period_s': _float_param(1.0, 0.05, 60.0, 'period of /diagnostics (s)', read_only=True),
-        }.items():
-            self.declare_parameter(name, value, desc)
-        self.declare_parameter('start_after_commands', 0, ParameterDescriptor(
-            description='start gate: answer pose samples only once this many pose_cmd arrived (the launcher '
-                        'sets the schedule length in lockstep); 0 = at once', read_only=True,
-            integer_range=[IntegerRange(from_value=0, to_value=100000, step=1)]))
-        self.declare_parameter('start_voltage_readers', 0, ParameterDescriptor(
-            description='start gate: before the first answer, wait until this many readers (simulator, recorder) '
-                        'matched the voltage publisher; a sample that arrives earlier is answered then', read_only=True,
-            integer_range=[IntegerRange(from_value=0, to_value=100, step=1)]))
-        self.declare_parameter('gains_file', '', ParameterDescriptor(
-            description='gains file of micro-platform autotune; its laws are added as <name>_tuned; read-only',
-            read_only=True))
-        self.declare_parameter('design_options', '{}', ParameterDescriptor(
-            description='JSON object of design_laws options (tau_c_s, derivative_filter_n, integral_rule, '
-                        'antiwindup_rho); read-only', read_only=True))
-
     def _stale_timeout_s(self) -> float:
         return float(self.get_parameter('stale_timeout_s').value)
 
-    def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        """Reject with a reason; no side effects (rclpy already enforced types, ranges and read-only)."""
-        for p in params:
-            if p.name == 'controller':
-                if p.type_ != Parameter.Type.STRING or p.value not in self._ctl.laws:
-                    return SetParametersResult(successful=False, reason=(
-                        f'controller must be one of {sorted(self._ctl.laws)}, got {p.value!r}; '
-                        f'the active law stays {self._ctl.active}'))
-                if p.value in self._unstable:
-                    return SetParametersResult(successful=False, reason=(
-                        f'{self._unstable[p.value]}; the active law stays {self._ctl.active}'))
-            elif p.type_ == Parameter.Type.DOUBLE and not math.isfinite(p.value):
-                return SetParametersResult(successful=False, reason=f'{p.name} must be finite, got {p.value!r}')
-        return SetParametersResult(successful=True)
+    def _check_parameters(self, changed: Mapping[str, Any], complete: Mapping[str, Any]) -> str:
+        """The node's rule after the table's: ``controller`` names a built law that is stable at rate_hz."""
+        law = changed.get('controller')
+        if law is None:
+            return ''
+        if law not in self._ctl.laws:
+            built = ', '.join(sorted(self._ctl.laws))
+            return f'parameter controller = {law!r} is not one of the laws built: {built}; the active law stays ' \
+                   f'{self._ctl.active}'
+        if law in self._unstable:
+            return f'{self._unstable[law]}; the active law stays {self._ctl.active}'
+        return ''
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
         for p in params:
@@ -480,13 +437,6 @@ def tuned_laws(path: str, *, rate_hz: float) -> dict[str, DiscreteLaw]:
         tuned = f'{name}_tuned'
         out[tuned] = dataclasses.replace(law, name=tuned)
     return out
-
-
-def _limits_problem(vmin: float, vmax: float, vbias: float) -> str:
-    if not (vmin < vmax and vmin <= vbias <= vmax):
-        return (f'need voltage_min < voltage_max with voltage_bias between them, got min={vmin}, '
-                f'bias={vbias}, max={vmax}')
-    return ''
 
 
 def main(args: list[str] | None = None) -> int:

@@ -45,8 +45,7 @@ if TYPE_CHECKING:  # the loop's modules import the control library: loaded only 
     from micro_platform_control.realtime.inner_loop import SupervisorLimits
     from micro_platform_control.realtime.process import LoopProcess
 
-__all__ = ['InnerLoopHost', 'TIMING_TOPIC', 'TIMING_FIELDS', 'INNER_LOOP_PARAMETERS', 'declare_inner_loop_parameters',
-           'inner_loop_settings', 'controller_overrides']
+__all__ = ['InnerLoopHost', 'TIMING_TOPIC', 'TIMING_FIELDS', 'inner_loop_settings', 'controller_overrides']
 
 #: Topic of the loop's timing (relative to the namespace) and the order of its values.
 TIMING_TOPIC = 'realtime/timing'
@@ -211,26 +210,8 @@ class InnerLoopHost:
         return final
 
 
-#: Parameters of an I/O node that hosts the inner loop (declared by :func:`declare_inner_loop_parameters`).
-INNER_LOOP_PARAMETERS: dict[str, tuple[Any, str]] = {
-    'inner_loop': (False, 'run the fine loop in this node\'s own inner loop (real time, SPEC section 8): the '
-                          'fine_controller is built in this process and hands its laws to the loop'),
-    'inner_loop_controller': ('{}', 'JSON object of the fine_controller parameters for inner-loop mode, e.g. '
-                                    '{"controller": "hinf_d1", "design_options": "{}"}'),
-    'inner_loop_fifo_priority': (0, 'SCHED_FIFO priority of the loop process (1..99; 0 = normal scheduling)'),
-    'inner_loop_cpus': ([-1], 'CPU affinity of the loop process ([-1] = any CPU)'),
-    'inner_loop_lock_memory': (False, 'mlockall in the loop process'),
-    'inner_loop_max_consecutive_misses': (10, 'deadline misses in a row that latch the OVERRUN fault'),
-    'inner_loop_max_miss_rate': (0.05, 'fraction of missed deadlines over the last 1000 samples that latches OVERRUN'),
-}
-
-
-def declare_inner_loop_parameters(node: Node) -> None:
-    """Declare :data:`INNER_LOOP_PARAMETERS` (read-only) on ``node``."""
-    from rcl_interfaces.msg import ParameterDescriptor
-
-    for name, (default, text) in INNER_LOOP_PARAMETERS.items():
-        node.declare_parameter(name, default, ParameterDescriptor(description=text, read_only=True))
+# The parameters of an I/O node that hosts the inner loop are
+# micro_platform_control.params.tables.INNER_LOOP_PARAMETERS, part of that node's table.
 
 
 def inner_loop_settings(node: Node) -> 'tuple[RealtimeSettings, SupervisorLimits]':

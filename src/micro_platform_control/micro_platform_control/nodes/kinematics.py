@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -30,7 +29,9 @@ from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
     CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, FRAME_BASE, NAMESPACE, pose_from_msg, pose_to_msg,
     scales_from_msg)
+from micro_platform_control.nodes.parameters import declare_parameters
 from micro_platform_control.nodes.runner import run_node
+from micro_platform_control.params.tables import KINEMATICS
 
 try:  # the rosidl package is optional at run time (module docstring)
     from micro_platform_interfaces.srv import ForwardKinematics, InverseKinematics, Jacobian
@@ -51,10 +52,7 @@ class KinematicsNode(Node):
         self._geometry = kin.Geometry()
         self._scales = kin.ScaleGeometry()
         self._samples = 0
-        self.declare_parameter('start_pose_readers', 0, ParameterDescriptor(
-            description='before the first pose, wait until this many readers (controller, recorder) matched the '
-                        'pose publisher; a sample that arrives earlier is published then', read_only=True,
-            integer_range=[IntegerRange(from_value=0, to_value=100, step=1)]))
+        declare_parameters(self, KINEMATICS)
         self._start_readers = int(self.get_parameter('start_pose_readers').value)
         self._deferred: JointState | None = None
         self._invalid = 0

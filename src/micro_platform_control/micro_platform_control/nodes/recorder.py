@@ -5,9 +5,11 @@ serialized CDR (``raw=True`` subscriptions, no decode/encode) and written with l
 (the simulated time under ``use_sim_time``); the publish time is set to the log time.
 
 Parameters: ``out`` (bag directory, required, must not exist or be empty), ``topics`` (names relative to the
-namespace or absolute; default the contract's five), ``run_metadata`` (JSON object stored as the MCAP metadata
-record ``micro_platform_run``: controller, loop_rate_hz, gains/params as JSON text, software version; the
-recorder adds ``software_version`` and ``recorder_started_ns`` itself), ``flush_period_s`` (steady time; every
+namespace or absolute; default the contract's five), ``run.*`` (the run's description stored as the MCAP metadata
+record ``micro_platform_run``: ``run.controller``, ``run.loop_rate_hz``, ``run.clock_mode``,
+``run.experiment``, ``run.seed``, ``run.params`` and ``run.gains`` (text as the launcher wrote it); values
+left at their "not recorded" default are left out; the recorder adds ``software_version`` and
+``recorder_started_ns`` itself), ``flush_period_s`` (steady time; every
 period the chunk in progress is flushed, so a kill loses at most that much or one chunk),
 ``max_bag_size_bytes`` and ``max_bag_duration_s`` (split the bag into files of at most that size or
 recorded duration, as ``ros2 bag record --max-bag-size/--max-bag-duration`` do; 0 = no limit; splitting also
@@ -23,12 +25,10 @@ from __future__ import annotations
 
 import functools
 import importlib
-import json
 import time
 from pathlib import Path
 from typing import Any
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -37,12 +37,15 @@ import micro_platform_control
 from micro_platform_control.bag.writer import BagWriter, qos_profile_dict
 from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.nodes.conversions import NAMESPACE
+from micro_platform_control.nodes.parameters import declare_parameters
 from micro_platform_control.nodes.runner import run_node
+from micro_platform_control.params.tables import DEFAULT_TOPICS as _TABLE_TOPICS
+from micro_platform_control.params.tables import RECORDER, RUN_PREFIX
 
-__all__ = ['Recorder', 'main', 'DEFAULT_TOPICS', 'CONTRACT_TYPES']
+__all__ = ['Recorder', 'main', 'DEFAULT_TOPICS', 'CONTRACT_TYPES', 'run_metadata']
 
 #: What ``micro-platform run`` records (SPEC section 3).
-DEFAULT_TOPICS = ['pose_cmd', 'pose', 'scales', 'fine/voltage_cmd', '/diagnostics', 'realtime/timing']
+DEFAULT_TOPICS = list(_TABLE_TOPICS)
 #: Known types of the contract's topics (by their name relative to the namespace, or absolute).
 CONTRACT_TYPES = {
     'pose_cmd': 'geometry_msgs/msg/PoseStamped',
@@ -87,35 +90,24 @@ def _dist_version() -> str:
         return '0.1.0+source'
 
 
+def run_metadata(values: dict[str, Any]) -> dict[str, str]:
+    """The ``micro_platform_run`` record from the ``run.*`` parameters (those left at their default are left out)."""
+    unset = RECORDER.defaults()
+    return {name[len(RUN_PREFIX):]: str(value) for name, value in values.items()
+            if name.startswith(RUN_PREFIX) and value != unset[name]}
+
+
 class Recorder(Node):
     """The recorder node (module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
         kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('recorder', **kwargs)
-        self.declare_parameter('out', '', ParameterDescriptor(description='bag directory to create', read_only=True))
-        self.declare_parameter('topics', DEFAULT_TOPICS, ParameterDescriptor(
-            description='topics to record (relative to the namespace or absolute)', read_only=True))
-        self.declare_parameter('run_metadata', '{}', ParameterDescriptor(
-            description='JSON object stored as the MCAP metadata record micro_platform_run', read_only=True))
-        self.declare_parameter('flush_period_s', 0.5, ParameterDescriptor(
-            description='steady-time period of flushing the chunk in progress (s)', read_only=True,
-            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0, step=0.0)]))
-        self.declare_parameter('max_bag_size_bytes', 0, ParameterDescriptor(
-            description='split into a new .mcap file at this size (bytes, 0 = no limit)', read_only=True,
-            integer_range=[IntegerRange(from_value=0, to_value=2**62, step=1)]))
-        self.declare_parameter('max_bag_duration_s', 0.0, ParameterDescriptor(
-            description='split into a new .mcap file after this recorded duration (s, 0 = no limit)',
-            read_only=True, floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e9, step=0.0)]))
-        out = str(self.get_parameter('out').value)
+        values = declare_parameters(self, RECORDER)
+        out = str(values['out'])
         if not out:
             raise InvalidInputError('recorder needs the parameter out (bag directory), e.g. -p out:=bags/run1')
-        try:
-            run_meta = json.loads(self.get_parameter('run_metadata').value or '{}')
-        except json.JSONDecodeError as exc:
-            raise InvalidInputError(f'run_metadata is not valid JSON: {exc}') from None
-        if not isinstance(run_meta, dict):
-            raise InvalidInputError('run_metadata must be a JSON object')
+        run_meta = run_metadata(values)
         self.bag = BagWriter(Path(out), max_bag_size_bytes=int(self.get_parameter('max_bag_size_bytes').value),
                              max_bag_duration_s=float(self.get_parameter('max_bag_duration_s').value))
         run_meta.setdefault('software_version', _software_version())
