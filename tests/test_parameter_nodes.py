@@ -16,9 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters
-from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter import parameter_value_to_python
 
 from graph_helpers import Probe, start_graph, test_domain_id
 from micro_platform_bringup.graph import NodeSpec, config_file
@@ -40,11 +39,16 @@ MODULES = {
 }
 
 
-def _specs(tmp_path: Path) -> list[NodeSpec]:
-    overrides: dict[str, dict[str, Any]] = {
+def _overrides(tmp_path: Path) -> dict[str, dict[str, Any]]:
+    return {
         'recorder': {'out': str(tmp_path / 'bag'), 'topics': ['pose_cmd']},
         'plant_simulator': {'rate_hz': 100.0},   # light: it runs in real time with nobody answering
+        'experiment': {'wait_for_nodes': ['nobody']},  # keeps it waiting (it exits once its schedule is over)
     }
+
+
+def _specs(tmp_path: Path) -> list[NodeSpec]:
+    overrides = _overrides(tmp_path)
     return [NodeSpec(node, MODULES[node], overrides.get(node, {}), [config_file(f'{node}.yaml')],
                      use_sim_time=False) for node in TABLES]
 
@@ -66,7 +70,7 @@ def graph_probe(tmp_path_factory: pytest.TempPathFactory) -> Any:
     graph = start_graph(_specs(tmp), domain_id=domain, log_dir=tmp / 'logs')
     try:
         with Probe(domain) as probe:
-            yield graph, probe
+            yield graph, probe, _overrides(tmp)
     finally:
         graph.stop()
         lock.close()
@@ -74,8 +78,9 @@ def graph_probe(tmp_path_factory: pytest.TempPathFactory) -> Any:
 
 @pytest.mark.parametrize('node', list(TABLES))
 def test_declared_parameters_are_the_table(graph_probe: Any, node: str) -> None:
-    graph, probe = graph_probe
+    graph, probe, overrides = graph_probe
     fqn = f'/platform/{node}'
+    assert graph.procs[node].poll() is None, graph.log_text(node)
     listed = probe.call(ListParameters, f'{fqn}/list_parameters', ListParameters.Request(), timeout_s=60.0)
     table = TABLES[node]
     assert set(listed.result.names) - RCLPY_OWN == set(table.names), graph.log_text(node)
@@ -94,9 +99,8 @@ def test_declared_parameters_are_the_table(graph_probe: Any, node: str) -> None:
             assert (r.from_value, r.to_value) == spec.range, spec.name
         else:
             assert not got.floating_point_range and not got.integer_range, spec.name
-    if node not in ('recorder', 'plant_simulator'):  # those two start with overrides
-        values = _get(probe, fqn, list(table.names))
-        assert dict(zip(table.names, map(_plain, values))) == table.defaults()
+    values = dict(zip(table.names, map(_plain, _get(probe, fqn, list(table.names)))))
+    assert values == {**table.defaults(), **overrides.get(node, {})}
 
 
 # (node, parameter, bad value, words the reason must hold) -- the table's checks, rclpy's range and type
@@ -105,7 +109,8 @@ BAD_SETS = [
     ('fine_controller', 'controller', 'lqr', ['controller', "'lqr'", 'laws built']),
     ('fine_controller', 'stale_timeout_s', math.nan, ['stale_timeout_s', 'nan']),
     ('fine_controller', 'stale_timeout_s', 100.0, ['stale_timeout_s', '100.0']),
-    ('fine_controller', 'stale_timeout_s', 1, ['stale_timeout_s']),                  # int for a float: rclpy
+    ('fine_controller', 'stale_timeout_s', 'abc', ['Wrong parameter type']),     # rclpy's own type check
+    ('fine_controller', 'stale_timeout_s', 20, ['stale_timeout_s', '20.0']),     # taken as 20.0: out of range
     ('fine_controller', 'rate_hz', 2000.0, ['rate_hz', 'read-only']),
     ('fine_controller', 'design.tau_c_s', 0.002, ['design.tau_c_s', 'read-only']),
     ('hardware_bridge', 'voltage_min', [math.nan, 0.0, 0.0], ['voltage_min[0]', 'nan', 'finite']),
@@ -115,14 +120,14 @@ BAD_SETS = [
     ('hardware_bridge', 'trigger', 'sometimes', ['trigger', "'sometimes'", 'timer']),
     ('hardware_bridge', 'sample_rate_hz', math.inf, ['sample_rate_hz', 'inf']),
     ('hardware_bridge', 'watchdog_s', 0.001, ['watchdog_s', '0.001', 'two sample periods']),
-    ('hardware_bridge', 'inner_loop_max_miss_rate', 2.0, ['inner_loop_max_miss_rate', '2.0']),
+    ('hardware_bridge', 'inner_loop_max_miss_rate', 0.5, ['inner_loop_max_miss_rate', 'read-only']),
 ]
 
 
 @pytest.mark.parametrize('node, name, value, words', BAD_SETS, ids=[f'{n}.{p}' for n, p, _, _ in BAD_SETS])
 def test_bad_sets_are_refused_and_change_nothing(graph_probe: Any, node: str, name: str, value: Any,
                                                  words: list[str]) -> None:
-    graph, probe = graph_probe
+    graph, probe, _ = graph_probe
     fqn = f'/platform/{node}'
     before = _get(probe, fqn, [name])
     result = probe.set_parameters(fqn, {name: value}, timeout_s=60.0)[0]
@@ -133,10 +138,11 @@ def test_bad_sets_are_refused_and_change_nothing(graph_probe: Any, node: str, na
 
 
 def test_good_sets_are_taken(graph_probe: Any) -> None:
-    graph, probe = graph_probe
+    graph, probe, _ = graph_probe
     assert probe.set_parameters('/platform/fine_controller', {'stale_timeout_s': 0.2})[0].successful
     assert _get(probe, '/platform/fine_controller', ['stale_timeout_s']) == [0.2]
-    result = probe.set_parameters('/platform/hardware_bridge', {'voltage_max': [9.0, 9.0, 9.0]})[0]
+    assert probe.set_parameters('/platform/fine_controller', {'stale_timeout_s': 1})[0].successful  # a whole number
+    assert _get(probe, '/platform/fine_controller', ['stale_timeout_s']) == [1.0]
+    result = probe.set_parameters('/platform/hardware_bridge', {'voltage_max': [9, 9, 9]})[0]
     assert result.successful, result.reason
     assert _plain(_get(probe, '/platform/hardware_bridge', ['voltage_max'])[0]) == [9.0, 9.0, 9.0]
-    assert Parameter.Type.DOUBLE_ARRAY.value == ParameterType.PARAMETER_DOUBLE_ARRAY

@@ -7,7 +7,9 @@
   :class:`~micro_platform_control.errors.InvalidInputError` naming it.
 * :func:`install_validation` adds the on-set callback: every set is checked by the table (type, NaN/Inf,
   range, choices, length, the table's cross rule on the complete values) and then by the node's own rule,
-  if any; a refusal carries the reason and leaves every value unchanged.
+  if any; a refusal carries the reason and leaves every value unchanged. A whole number set on a float
+  parameter (``ros2 param set ... stale_timeout_s 1``) is taken as that float (a pre-set callback); any other
+  type change is refused by rclpy itself ("Wrong parameter type", in the answer for that parameter).
 """
 
 from __future__ import annotations
@@ -97,4 +99,18 @@ def install_validation(node: Node, schema: NodeSchema, *,
             return SetParametersResult(successful=False, reason=f'{problem}; nothing was changed')
         return SetParametersResult(successful=True)
 
+    floats = {spec.name for spec in schema.parameters if spec.element_type == 'float'}
+
+    def whole_numbers_as_floats(params: list[Parameter]) -> list[Parameter]:
+        """``ros2 param set ... rate 5`` means 5.0: rclpy would refuse the int for a float parameter."""
+        out = []
+        for p in params:
+            if p.name in floats and p.type_ == Parameter.Type.INTEGER:
+                p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+            elif p.name in floats and p.type_ == Parameter.Type.INTEGER_ARRAY:
+                p = Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in p.value])
+            out.append(p)
+        return out
+
+    node.add_pre_set_parameters_callback(whole_numbers_as_floats)
     node.add_on_set_parameters_callback(on_set)
