@@ -22,7 +22,8 @@ os.environ['PYTHONPATH'] = os.pathsep.join([str(p) for p in SRC_PACKAGES] + [os.
 
 #: Tests in the slow tier (``-m slow``; the fast tier is ``-m "not graph and not slow"``, README). Measured with
 #: ``pytest tests -m "not graph and not slow" --durations=40``: everything that took more than ~1.5 s on an idle
-#: 2-core machine (syntheses over plant grids, link runs with the emulator, CLI subprocesses that synthesise).
+#: 2-core machine (syntheses over plant grids, link runs with the emulator, CLI subprocesses that synthesise,
+#: rendering of large figures).
 #: Listed here rather than as decorators so the files other work is changing stay untouched; a test id or a
 #: module path (all of its tests) per entry.
 SLOW_TESTS = (
@@ -37,6 +38,16 @@ SLOW_TESTS = (
     'tests/test_packaging.py::test_installed_command_line_runs',
     'tests/test_simulation.py::test_hysteresis_opens_a_loop_and_is_absent_when_off',
     'tests/test_analysis_steps.py::test_cli_analyze_text_plots_and_truncated',
+    'tests/test_analysis_moves.py::test_analyze_plots_the_moves',
+    # the emulator as a real process over UDP with wall-clock watchdogs (2..5 s each on an idle machine);
+    # the device-side checks in process stay in the fast tier
+    'tests/test_hw_security.py::test_spoofed_set_from_a_second_socket_is_rejected',
+    'tests/test_hw_security.py::test_replayed_frame_is_rejected',
+    'tests/test_hw_security.py::test_forged_config_and_clear_fault_are_rejected',
+    'tests/test_hw_security.py::test_wrong_key_fails_the_handshake_with_a_clear_message',
+    'tests/test_hw_security.py::test_device_restart_detected_and_reconfigured_on_reset',
+    # a fine_controller process that synthesises its laws before it refuses the law (3.5 s idle)
+    'tests/test_graph_unstable_law.py::test_unstable_gains_file_law_is_gated_like_a_built_in_one',
 )
 
 

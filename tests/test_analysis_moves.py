@@ -80,11 +80,30 @@ def _cli(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, '-c', code, *args], capture_output=True, text=True, timeout=120)
 
 
-def test_analyze_json_moves_match_the_offline_experiment(moves_bag: tuple[Path, object], tmp_path: Path) -> None:
+def test_analyze_plots_the_moves(moves_bag: tuple[Path, object], tmp_path: Path,
+                                 capsys: pytest.CaptureFixture[str]) -> None:
+    """--plots writes the moves figure (rendering it is most of this test's time: slow tier)."""
+    bag, _ = moves_bag
+    code, _, stderr = _in_process(capsys, 'analyze', str(bag), '--plots', str(tmp_path / 'plots'))
+    assert code == 0, stderr
+    assert (tmp_path / 'plots' / 'dual_stage_moves.png').stat().st_size > 10_000
+
+
+def _in_process(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
+    """The same entry point as the console script, without a new interpreter (imports are paid once)."""
+    from micro_platform_control.cli import main
+
+    code = main(list(args))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_analyze_json_moves_match_the_offline_experiment(moves_bag: tuple[Path, object], tmp_path: Path,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
     bag, run = moves_bag
-    proc = _cli('analyze', str(bag), '--json', '--plots', str(tmp_path / 'plots'))
-    assert proc.returncode == 0, proc.stderr
-    obj = json.loads(proc.stdout)
+    code, stdout, stderr = _in_process(capsys, 'analyze', str(bag), '--json')
+    assert code == 0, stderr
+    obj = json.loads(stdout)
     assert obj['steps'] == [] and obj['index'] == {}
     assert len(obj['moves']) == 2
     keys = {'bag', 't_cmd_s', 'target', 'distance', 'final_error', 'settle_time_s', 'fine_stroke_peak'}
@@ -98,13 +117,12 @@ def test_analyze_json_moves_match_the_offline_experiment(moves_bag: tuple[Path, 
         np.testing.assert_allclose(got['distance'], m.distance, rtol=0, atol=1e-15)
         assert got['fine_stroke_peak'] == pytest.approx(m.fine_stroke_peak, rel=1e-12)
         assert np.all(np.abs(got['final_error']) <= [20e-9, 20e-9, 1e-6])
-    assert (tmp_path / 'plots' / 'dual_stage_moves.png').stat().st_size > 10_000
-    text = _cli('analyze', str(bag))
-    assert text.returncode == 0 and 'moves (band 20 nm, 20 nm, 1 urad' in text.stdout
+    code, stdout, _ = _in_process(capsys, 'analyze', str(bag))
+    assert code == 0 and 'moves (band 20 nm, 20 nm, 1 urad' in stdout
     # a tighter band than the run reaches: the moves do not settle (null), with a warning per move
-    tight = _cli('analyze', str(bag), '--json', '--move-band', '1e-12,1e-12,1e-12')
-    assert tight.returncode == 0
-    assert [m['settle_time_s'] for m in json.loads(tight.stdout)['moves']] == [None, None]
-    assert tight.stderr.count('does not settle') == 2
-    bad = _cli('analyze', str(bag), '--move-band', 'wide')
+    code, stdout, stderr = _in_process(capsys, 'analyze', str(bag), '--json', '--move-band', '1e-12,1e-12,1e-12')
+    assert code == 0
+    assert [m['settle_time_s'] for m in json.loads(stdout)['moves']] == [None, None]
+    assert stderr.count('does not settle') == 2
+    bad = _cli('analyze', str(bag), '--move-band', 'wide')   # a real process: one line, no traceback
     assert bad.returncode != 0 and 'Traceback' not in bad.stderr and '--move-band' in bad.stderr
