@@ -106,7 +106,7 @@ def test_declared_parameters_are_the_table(graph_probe: Any, node: str) -> None:
 # (node, parameter, bad value, words the reason must hold) -- the table's checks, rclpy's range and type
 # checks, and each node's own rule
 BAD_SETS = [
-    ('fine_controller', 'controller', 'lqr', ['controller', "'lqr'", 'laws built']),
+    ('fine_controller', 'controller', 'lqr', ['controller must be one of', "got 'lqr'", 'laws built']),
     ('fine_controller', 'stale_timeout_s', math.nan, ['stale_timeout_s', 'nan']),
     ('fine_controller', 'stale_timeout_s', 100.0, ['stale_timeout_s', '100.0']),
     ('fine_controller', 'stale_timeout_s', 'abc', ['Wrong parameter type']),     # rclpy's own type check

@@ -11,8 +11,9 @@ hardware-in-the-loop runs against the emulator in lockstep: the first sample goe
 connected (``start_wait_subscribers`` / ``start_wait_publishers``, e.g. ``scales:2,pose:2``), then exactly
 one sample per command, so one sample circulates through the loop; when no command arrives for
 ``keepalive_period_s`` a KEEPALIVE frame (not a sample) keeps the device watchdog and the link supervision
-alive. Nothing else publishes samples (a second circulating sample would add one sample of delay). ``clock_source: device`` stamps scales with the device's latch time (0 at the first
-applied command) and publishes it on ``/clock`` so the rest of the graph can run with ``use_sim_time``.
+alive. Nothing else publishes samples (a second circulating sample would add one sample of delay).
+``clock_source: device`` stamps scales with the device's latch time (0 at the first applied command) and
+publishes it on ``/clock`` so the rest of the graph can run with ``use_sim_time``.
 
 Inner-loop mode (``inner_loop: true``, with ``--autostart``; SPEC section 8): the sample loop runs the fine
 loop in its own process beside the I/O (:mod:`micro_platform_hw.inner_loop_device`: BridgeCore per sample, every
@@ -184,7 +185,8 @@ class HardwareBridge(LifecycleNode):
         self._started = self.cfg.trigger == 'timer'
         self._first_sample_s = None
         self._pending = False
-        period = 1.0 / self.cfg.sample_rate_hz if self.cfg.trigger == 'timer' else min(0.01, self.cfg.keepalive_period_s)
+        timer = self.cfg.trigger == 'timer'
+        period = 1.0 / self.cfg.sample_rate_hz if timer else min(0.01, self.cfg.keepalive_period_s)
         self._timer = self.create_timer(period, self._on_tick)
         self._active = True
         self.get_logger().info(f'active: state {self.core.supervisor.state.value}')

@@ -225,7 +225,8 @@ def _hinf(p: control.StateSpace, n: int, gamma_factor: float) -> tuple[control.S
     return k, gamma_factor * gamma_opt, tuple(float(r) for r in np.atleast_1d(out[9])[:2])
 
 
-def _h2(p: control.StateSpace, n: int, _gamma_factor: float = 1.0) -> tuple[control.StateSpace, float, tuple[float, ...]]:
+def _h2(p: control.StateSpace, n: int,
+        _gamma_factor: float = 1.0) -> tuple[control.StateSpace, float, tuple[float, ...]]:
     try:
         k = control.h2syn(p, n, n)
     except Exception as exc:

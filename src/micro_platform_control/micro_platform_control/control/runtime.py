@@ -169,7 +169,8 @@ def discrete_law(sys: control.StateSpace, *, name: str, info: Mapping[str, objec
                  tracking_time_s: float = DEFAULT_TRACKING_TIME_S) -> DiscreteLaw:
     """A law designed in discrete time (``sys.dt > 0``) as it is, with its anti-windup gain."""
     if not sys.dt or sys.dt is True:
-        raise ControllerError(f'law {name!r}: discrete_law needs a discrete system with a numeric dt, got dt={sys.dt!r}')
+        raise ControllerError(f'law {name!r}: discrete_law needs a discrete system with a numeric dt, '
+                              f'got dt={sys.dt!r}')
     a, b, c, d = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
     gain = default_antiwindup_gain(a, c, dt_s=float(sys.dt), tracking_time_s=tracking_time_s)
     return DiscreteLaw(name=name, a=a, b=b, c=c, d=d, dt_s=float(sys.dt), antiwindup_gain=gain, info=dict(info or {}))

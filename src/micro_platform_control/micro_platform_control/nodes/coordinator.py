@@ -148,8 +148,10 @@ class CoordinatorNode(Node):
         finished = Future()
         self._finished = finished
         self._move_pub.publish(pose_stamped(target, self.get_clock().now().nanoseconds))
+        plan = self.coordinator.plan
+        plan_text = f'{plan.duration_s:.3f} s' if plan is not None else 'none'
         self.get_logger().info(f'move_to accepted: target {np.round(target * [1e3, 1e3, 180 / math.pi], 6).tolist()} '
-                               f'(mm, mm, deg), coarse plan {self.coordinator.plan.duration_s:.3f} s')
+                               f'(mm, mm, deg), coarse plan {plan_text}')
         outcome, message = await finished
         result = MoveTo.Result()
         error = target - (self._pose if self._pose is not None else target)
@@ -245,7 +247,8 @@ class CoordinatorNode(Node):
     def _publish_diagnostics(self) -> None:
         coord = self.coordinator
         level = diag.WARN if coord.stage == 'aborted' else (diag.OK if self.samples else diag.STALE)
-        text = coord.reason if coord.stage == 'aborted' else (coord.stage if self.samples else 'waiting for coarse/state')
+        text = coord.reason if coord.stage == 'aborted' else \
+            (coord.stage if self.samples else 'waiting for coarse/state')
         values = {'samples': self.samples, 'stage': coord.stage, 'goals_rejected': self.rejected,
                   'scheduled_moves_started': self._next_move,
                   'last_rejection': self.last_rejection, 'last_outcome': self.last_outcome,

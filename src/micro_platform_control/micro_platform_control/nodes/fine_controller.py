@@ -209,9 +209,8 @@ class FineController(Node):
         if law is None:
             return ''
         if law not in self._ctl.laws:
-            built = ', '.join(sorted(self._ctl.laws))
-            return f'parameter controller = {law!r} is not one of the laws built: {built}; the active law stays ' \
-                   f'{self._ctl.active}'
+            return (f'parameter controller must be one of the laws built {sorted(self._ctl.laws)}, got {law!r}; '
+                    f'the active law stays {self._ctl.active}')
         if law in self._unstable:
             return f'{self._unstable[law]}; the active law stays {self._ctl.active}'
         return ''

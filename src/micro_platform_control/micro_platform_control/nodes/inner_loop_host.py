@@ -188,7 +188,7 @@ class InnerLoopHost:
         level = diag.ERROR if (fault or self.loop.error) else (diag.WARN if timing['deadline_misses'] else diag.OK)
         text = fault or (f'inner loop failed: {self.loop.error.splitlines()[0]}' if self.loop.error else
                          f'inner loop {self.loop.active} at {self.rate_hz:g} Hz')
-        values = {f'inner_loop_{k}': v for k, v in timing.items()}
+        values: dict[str, float | int | str] = {f'inner_loop_{k}': v for k, v in timing.items()}
         values.update({'inner_loop_active_law': self.loop.active, 'inner_loop_fault': fault or 'NONE',
                        'inner_loop_settings': '; '.join(self.loop.notes) or 'normal scheduling',
                        'telemetry_samples_published': self.samples_published,
@@ -221,7 +221,8 @@ def inner_loop_settings(node: Node) -> 'tuple[RealtimeSettings, SupervisorLimits
     gp = lambda name: node.get_parameter(name).value  # noqa: E731
     prio = int(gp('inner_loop_fifo_priority'))
     cpus = tuple(int(c) for c in gp('inner_loop_cpus') if int(c) >= 0)
-    settings = RealtimeSettings(fifo_priority=prio or None, cpus=cpus or None, lock_memory=bool(gp('inner_loop_lock_memory')))
+    settings = RealtimeSettings(fifo_priority=prio or None, cpus=cpus or None,
+                                lock_memory=bool(gp('inner_loop_lock_memory')))
     limits = SupervisorLimits(max_consecutive_misses=int(gp('inner_loop_max_consecutive_misses')),
                               max_miss_rate=float(gp('inner_loop_max_miss_rate')))
     return settings, limits
@@ -239,7 +240,8 @@ def controller_overrides(node: Node) -> list:
     try:
         values = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise InvalidInputError(f'inner_loop_controller is not JSON ({exc.msg}); e.g. \'{{"controller": "hinf_d1"}}\'') from None
+        raise InvalidInputError(f'inner_loop_controller is not JSON ({exc.msg}); '
+                                f'e.g. \'{{"controller": "hinf_d1"}}\'') from None
     if not isinstance(values, dict):
         raise InvalidInputError('inner_loop_controller must be a JSON object, e.g. \'{"controller": "hinf_d1"}\'')
     return [Parameter(k, value=v) for k, v in values.items()]
