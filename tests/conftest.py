@@ -46,8 +46,6 @@ SLOW_TESTS = (
     'tests/test_hw_security.py::test_forged_config_and_clear_fault_are_rejected',
     'tests/test_hw_security.py::test_wrong_key_fails_the_handshake_with_a_clear_message',
     'tests/test_hw_security.py::test_device_restart_detected_and_reconfigured_on_reset',
-    # a fine_controller process that synthesises its laws before it refuses the law (3.5 s idle)
-    'tests/test_graph_unstable_law.py::test_unstable_gains_file_law_is_gated_like_a_built_in_one',
 )
 
 

@@ -19,7 +19,7 @@ import pytest
 from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters
 from rclpy.parameter import parameter_value_to_python
 
-from graph_helpers import Probe, start_graph, test_domain_id
+from graph_helpers import Probe, assert_configure_refused, start_graph, test_domain_id
 from micro_platform_bringup.graph import NodeSpec, config_file
 from micro_platform_control.nodes.parameters import descriptor
 from micro_platform_control.params.tables import TABLES
@@ -28,6 +28,8 @@ pytestmark = pytest.mark.graph
 
 #: Declared by rclpy itself on every node (Jazzy).
 RCLPY_OWN = {'use_sim_time', 'start_type_description_service'}
+#: Brought up (configured, activated) by the launcher; the hardware bridge stays unconfigured (no device).
+LIFECYCLE = ('fine_controller', 'plant_simulator')
 MODULES = {
     'fine_controller': 'micro_platform_control.nodes.fine_controller',
     'kinematics': 'micro_platform_control.nodes.kinematics',
@@ -50,7 +52,7 @@ def _overrides(tmp_path: Path) -> dict[str, dict[str, Any]]:
 def _specs(tmp_path: Path) -> list[NodeSpec]:
     overrides = _overrides(tmp_path)
     return [NodeSpec(node, MODULES[node], overrides.get(node, {}), [config_file(f'{node}.yaml')],
-                     use_sim_time=False) for node in TABLES]
+                     use_sim_time=False, lifecycle=node in LIFECYCLE) for node in TABLES]
 
 
 def _get(probe: Probe, fqn: str, names: list[str]) -> list[Any]:
@@ -146,3 +148,24 @@ def test_good_sets_are_taken(graph_probe: Any) -> None:
     result = probe.set_parameters('/platform/hardware_bridge', {'voltage_max': [9, 9, 9]})[0]
     assert result.successful, result.reason
     assert _plain(_get(probe, '/platform/hardware_bridge', ['voltage_max'])[0]) == [9.0, 9.0, 9.0]
+
+
+@pytest.mark.parametrize('name, value, expected', [
+    ('design.integral_rule', 'ziegler', "parameter design.integral_rule = 'ziegler' is not one of 'tau1', 'simc'"),
+    ('voltage_bias', 9.5, 'need voltage_min < voltage_max with voltage_bias between them'),
+])
+def test_a_bad_start_value_fails_configure_with_its_name(tmp_path: Path, name: str, value: Any,
+                                                         expected: str) -> None:
+    """A value the table refuses, given at start (here with voltage_max 9 V for the bias case): configure
+    fails with the reason, the node stays unconfigured and runs on."""
+    params: dict[str, Any] = {name: value, **({'voltage_max': 9.0} if name == 'voltage_bias' else {})}
+    spec = NodeSpec('fine_controller', MODULES['fine_controller'], params, [config_file('fine_controller.yaml')],
+                    use_sim_time=False)   # unmanaged: the test drives configure
+    domain, lock = test_domain_id()
+    graph = start_graph([spec], domain_id=domain, log_dir=tmp_path / 'logs')
+    try:
+        with Probe(domain) as probe:
+            assert_configure_refused(probe, graph, 'fine_controller', expected)
+    finally:
+        graph.stop()
+        lock.close()

@@ -50,10 +50,11 @@ from micro_platform_interfaces.msg import VoltageCommand
 from micro_platform_control.errors import MicroPlatformError
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.inner_loop_host import InnerLoopHost, controller_overrides, inner_loop_settings
-from micro_platform_control.nodes.parameters import declare_parameters, install_validation
-from micro_platform_control.params.tables import HARDWARE_BRIDGE
+from micro_platform_control.nodes.lifecycle import refuse_unavailable_transitions
 from micro_platform_control.nodes.conversions import (
     CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, NAMESPACE, ns_to_stamp, scales_msg)
+from micro_platform_control.nodes.parameters import declare_parameters, install_validation, validated_values
+from micro_platform_control.params.tables import HARDWARE_BRIDGE
 from micro_platform_hw.config import DEFAULTS, BridgeConfig, validate_params
 from micro_platform_hw.core import BridgeCore, Sample
 from micro_platform_hw.drivers import make_driver
@@ -72,9 +73,10 @@ class HardwareBridge(LifecycleNode):
     def __init__(self, **kwargs: Any) -> None:
         kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('hardware_bridge', **kwargs)
+        refuse_unavailable_transitions(self)   # an unavailable transition is refused, not a process exit
         # the table: device and safety parameters, autostart (configure + activate at start, like --autostart;
         # for launchers that only pass parameters) and the inner loop's
-        declare_parameters(self, HARDWARE_BRIDGE)
+        declare_parameters(self, HARDWARE_BRIDGE, check=False)   # start-up values: checked by configure
         self.host: InnerLoopHost | None = None
         install_validation(self, HARDWARE_BRIDGE, check=self._check_parameters)
         self.cfg: BridgeConfig | None = None
@@ -100,7 +102,9 @@ class HardwareBridge(LifecycleNode):
 
     # ------------------------------------------------------------------ parameters
     def _params(self) -> dict[str, Any]:
-        return {name: self.get_parameter(name).value for name in DEFAULTS}
+        """The device parameters, checked by the table (InvalidInputError naming the value: a failed configure)."""
+        values = validated_values(self, HARDWARE_BRIDGE)
+        return {name: values[name] for name in DEFAULTS}
 
     def _check_parameters(self, changed: Mapping[str, Any], complete: Mapping[str, Any]) -> str:
         """After the table's checks: the bridge's cross-checks (:func:`validate_params`) on the complete set."""
@@ -163,9 +167,12 @@ class HardwareBridge(LifecycleNode):
         if self.host is None:
             return []
         from micro_platform_control.nodes.fine_controller import FineController
+        from micro_platform_control.nodes.lifecycle import bring_up
 
-        return [FineController(inner_loop=self.host, namespace=self.get_namespace(), use_global_arguments=False,
-                               parameter_overrides=controller_overrides(self))]
+        controller = FineController(inner_loop=self.host, namespace=self.get_namespace(), use_global_arguments=False,
+                                    parameter_overrides=controller_overrides(self))
+        bring_up(controller)   # configure (its laws) + activate (hands them to the loop); ControllerError if not
+        return [controller]
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Arm the supervisor and start sampling."""

@@ -24,7 +24,7 @@ from rclpy.parameter import Parameter
 from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.params.schema import NodeSchema, ParameterSpec, validate
 
-__all__ = ['descriptor', 'declare_parameters', 'parameter_values', 'install_validation']
+__all__ = ['descriptor', 'declare_parameters', 'validated_values', 'parameter_values', 'install_validation']
 
 _TYPES = {
     'bool': Parameter.Type.BOOL, 'int': Parameter.Type.INTEGER, 'float': Parameter.Type.DOUBLE,
@@ -61,8 +61,11 @@ def parameter_values(node: Node, schema: NodeSchema) -> dict[str, Any]:
     return {name: _plain(node.get_parameter(name).value) for name in schema.names}
 
 
-def declare_parameters(node: Node, schema: NodeSchema) -> dict[str, Any]:
+def declare_parameters(node: Node, schema: NodeSchema, *, check: bool = True) -> dict[str, Any]:
     """Declare ``schema`` on ``node`` and return the values in force (start-up overrides applied).
+
+    ``check=False`` leaves the check of the start-up values to :func:`validated_values` (a lifecycle node
+    checks them in ``configure``, so that a bad value is a failed transition).
 
     Raises
     ------
@@ -72,10 +75,15 @@ def declare_parameters(node: Node, schema: NodeSchema) -> dict[str, Any]:
     for spec in schema.parameters:
         default = list(spec.default) if spec.is_array else spec.default
         node.declare_parameter(spec.name, default, descriptor(spec))
+    return validated_values(node, schema) if check else parameter_values(node, schema)
+
+
+def validated_values(node: Node, schema: NodeSchema) -> dict[str, Any]:
+    """The node's values of the table, checked as a whole (InvalidInputError naming the parameter and value)."""
     values = parameter_values(node, schema)
     problem = validate(schema, values, complete=values)
     if problem:
-        raise InvalidInputError(f'{schema.node}: {problem}')
+        raise InvalidInputError(problem)
     return values
 
 
