@@ -38,7 +38,8 @@ LOOSE = (5e-6, 5e-6, 1e-4)  # coarse alone: encoder counts of 1 um (alpha: 1 um 
 def _specs(stall_leg: int = 0) -> list[NodeSpec]:
     sim = {'clock_mode': 'realtime', 'rate_hz': RATE_HZ, 'duration_s': 0.0, 'coarse_axes': True,
            'command_timeout_s': 60.0, 'coarse_stall_leg': stall_leg, 'coarse_stall_after_s': 0.0}
-    return [NodeSpec('plant_simulator', 'micro_platform_sim.plant_simulator', sim, [config_file('plant_simulator.yaml')]),
+    return [NodeSpec('plant_simulator', 'micro_platform_sim.plant_simulator', sim, [config_file('plant_simulator.yaml')],
+                     lifecycle=True),
             NodeSpec('kinematics', 'micro_platform_control.nodes.kinematics', {}),
             NodeSpec('coordinator', 'micro_platform_control.nodes.coordinator', {'rate_hz': RATE_HZ})]
 
@@ -187,10 +188,12 @@ def test_move_with_the_fine_stage_settles_in_the_nanometre_band(tmp_path: Path) 
     rate = 1000.0
     sim = {'clock_mode': 'lockstep', 'rate_hz': rate, 'duration_s': 0.0, 'coarse_axes': True,
            'command_timeout_s': 5.0, 'wait_subscribers': ['scales:1'], 'wait_publishers': ['fine/voltage_cmd:1']}
-    specs = [NodeSpec('plant_simulator', 'micro_platform_sim.plant_simulator', sim, [config_file('plant_simulator.yaml')]),
+    specs = [NodeSpec('plant_simulator', 'micro_platform_sim.plant_simulator', sim, [config_file('plant_simulator.yaml')],
+                     lifecycle=True),
              NodeSpec('kinematics', 'micro_platform_control.nodes.kinematics', {}, use_sim_time=True),
              NodeSpec('fine_controller', 'micro_platform_control.nodes.fine_controller',
-                      {'controller': 'hinf', 'rate_hz': rate}, [config_file('fine_controller.yaml')], use_sim_time=True),
+                      {'controller': 'hinf', 'rate_hz': rate}, [config_file('fine_controller.yaml')], use_sim_time=True,
+                      lifecycle=True),
              NodeSpec('coordinator', 'micro_platform_control.nodes.coordinator', {'rate_hz': rate}, use_sim_time=True)]
     domain, lock = test_domain_id()
     graph = start_graph(specs, domain_id=domain, log_dir=tmp_path)
