@@ -28,6 +28,9 @@
     keepalive_period_s: 0.02  # command trigger: KEEPALIVE frame when no command for this long (s); 0.0001..10; next configure
     start_wait_subscribers: ""  # command trigger: first sample once these match, e.g. "scales:2,pose:2"; next configure
     start_wait_publishers: ""  # command trigger: ... and these, e.g. "fine/voltage_cmd:1,pose:1"; next configure
+    coarse_axes: false  # coarse/state and coarse/position_cmd over the link (a device with coarse drives); next configure
+    coarse_stale_s: 0.5  # a coarse command older than this: axes held at the encoders, velocity 0 (s); 0.001..60; next configure
+    coarse_parameters: ""  # coarse_stage.yaml for travel and drive limits (empty: the packaged one); next configure
     autostart: false  # configure and activate at start (like --autostart); read-only
     inner_loop: false  # run the fine loop inside this node's sample loop (real time): the fine_controller is built in this process and hands its laws to the loop; read-only
     inner_loop_controller: "{}"  # JSON object of the in-process fine_controller's parameters, e.g. {"controller": "hinf", "design.ff_delay_samples": 1}; read-only

@@ -261,6 +261,12 @@ BRIDGE_DEVICE_PARAMETERS: tuple[ParameterSpec, ...] = (
       '"scales:2,pose:2"', read_only=False),
     P('start_wait_publishers', 'str', '', 'command trigger: ... and these, e.g. "fine/voltage_cmd:1,pose:1"',
       read_only=False),
+    P('coarse_axes', 'bool', False, 'coarse/state and coarse/position_cmd over the link (a device with coarse '
+      'drives)', read_only=False),
+    P('coarse_stale_s', 'float', 0.5, 'a coarse command older than this: axes held at the encoders, velocity 0',
+      's', range=(1e-3, 60.0), read_only=False),
+    P('coarse_parameters', 'str', '', 'coarse_stage.yaml for travel and drive limits (empty: the packaged one)',
+      read_only=False),
 )
 
 HARDWARE_BRIDGE = NodeSchema('hardware_bridge', 'the device link (lifecycle node); a value set while configured '
