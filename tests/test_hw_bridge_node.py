@@ -253,7 +253,7 @@ def test_bad_parameter_rejected_at_start(probe: Probe) -> None:
         assert not probe.transition(Transition.TRANSITION_CONFIGURE)
     finally:
         bridge.stop()
-    assert 'slew_rate_v_per_s must be finite' in bridge.log()
+    assert 'parameter slew_rate_v_per_s = nan must be finite' in bridge.log()
 
 
 def test_reconfigure_and_reactivate_against_a_running_device(probe: Probe) -> None:

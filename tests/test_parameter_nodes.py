@@ -153,11 +153,14 @@ def test_good_sets_are_taken(graph_probe: Any) -> None:
 @pytest.mark.parametrize('name, value, expected', [
     ('design.integral_rule', 'ziegler', "parameter design.integral_rule = 'ziegler' is not one of 'tau1', 'simc'"),
     ('voltage_bias', 9.5, 'need voltage_min < voltage_max with voltage_bias between them'),
+    ('rate_hz', 1.0e6, 'parameter rate_hz = 1000000.0 is outside 1..20000 Hz'),     # refused by rclpy's range
+    ('stale_timeout_s', 1, 'parameter stale_timeout_s = 1 must be of type float'),   # refused by rclpy's type
 ])
 def test_a_bad_start_value_fails_configure_with_its_name(tmp_path: Path, name: str, value: Any,
                                                          expected: str) -> None:
-    """A value the table refuses, given at start (here with voltage_max 9 V for the bias case): configure
-    fails with the reason, the node stays unconfigured and runs on."""
+    """A value the table refuses, given at start (here with voltage_max 9 V for the bias case), also one that
+    rclpy itself refuses when it declares the parameter: configure fails with the reason, the node stays
+    unconfigured and runs on."""
     params: dict[str, Any] = {name: value, **({'voltage_max': 9.0} if name == 'voltage_bias' else {})}
     spec = NodeSpec('fine_controller', MODULES['fine_controller'], params, [config_file('fine_controller.yaml')],
                     use_sim_time=False)   # unmanaged: the test drives configure

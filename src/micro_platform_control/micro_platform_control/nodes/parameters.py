@@ -14,15 +14,17 @@
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable, Mapping
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from micro_platform_control.errors import InvalidInputError
-from micro_platform_control.params.schema import NodeSchema, ParameterSpec, validate
+from micro_platform_control.params.schema import NodeSchema, ParameterSpec, check_value, validate
 
 __all__ = ['descriptor', 'declare_parameters', 'validated_values', 'parameter_values', 'install_validation']
 
@@ -61,25 +63,45 @@ def parameter_values(node: Node, schema: NodeSchema) -> dict[str, Any]:
     return {name: _plain(node.get_parameter(name).value) for name in schema.names}
 
 
+#: Start-up values that rclpy refused at declaration (wrong type, out of a descriptor's range), per node:
+#: name -> reason. The parameter is declared at its default instead; the reason stays until a set succeeds.
+_START_PROBLEMS: weakref.WeakKeyDictionary[Node, dict[str, str]] = weakref.WeakKeyDictionary()
+
+
 def declare_parameters(node: Node, schema: NodeSchema, *, check: bool = True) -> dict[str, Any]:
     """Declare ``schema`` on ``node`` and return the values in force (start-up overrides applied).
 
-    ``check=False`` leaves the check of the start-up values to :func:`validated_values` (a lifecycle node
-    checks them in ``configure``, so that a bad value is a failed transition).
+    A start-up value that rclpy itself refuses at declaration (wrong type, outside a descriptor's range) does
+    not end the process with rclpy's exception: the parameter is declared at its default and the table's
+    reason is kept for :func:`validated_values`. ``check=False`` leaves the check of the start-up values to
+    :func:`validated_values` (a lifecycle node checks them in ``configure``, so that a bad value is a failed
+    transition).
 
     Raises
     ------
     InvalidInputError
-        A start-up value the table refuses (the message names the parameter and the value).
+        ``check=True`` and a start-up value the table refuses (the message names the parameter and the value).
     """
+    problems = _START_PROBLEMS.setdefault(node, {})
     for spec in schema.parameters:
         default = list(spec.default) if spec.is_array else spec.default
-        node.declare_parameter(spec.name, default, descriptor(spec))
+        try:
+            node.declare_parameter(spec.name, default, descriptor(spec))
+        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            # rclpy keeps the start-up values in _parameter_overrides (no public accessor in Jazzy)
+            given = getattr(node, '_parameter_overrides', {}).get(spec.name)
+            value = _plain(given.value) if given is not None else None
+            problems[spec.name] = check_value(spec, value) or f'parameter {spec.name}: {exc}'
+            node.declare_parameter(spec.name, default, descriptor(spec), ignore_override=True)
     return validated_values(node, schema) if check else parameter_values(node, schema)
 
 
 def validated_values(node: Node, schema: NodeSchema) -> dict[str, Any]:
-    """The node's values of the table, checked as a whole (InvalidInputError naming the parameter and value)."""
+    """The node's values of the table, checked as a whole (InvalidInputError naming the parameter and value,
+    a refused start-up value first)."""
+    refused = [reason for name, reason in _START_PROBLEMS.get(node, {}).items() if name in schema.names]
+    if refused:
+        raise InvalidInputError('; '.join(refused))
     values = parameter_values(node, schema)
     problem = validate(schema, values, complete=values)
     if problem:
@@ -120,5 +142,10 @@ def install_validation(node: Node, schema: NodeSchema, *,
             out.append(p)
         return out
 
+    def forget_refused_start_values(params: list[Parameter]) -> None:
+        for p in params:
+            _START_PROBLEMS.get(node, {}).pop(p.name, None)
+
     node.add_pre_set_parameters_callback(whole_numbers_as_floats)
     node.add_on_set_parameters_callback(on_set)
+    node.add_post_set_parameters_callback(forget_refused_start_values)
