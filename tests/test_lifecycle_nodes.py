@@ -120,7 +120,7 @@ def test_simulator_bad_parameter_fails_configure_and_activation_starts_and_stops
     try:
         with Probe(domain) as probe:
             assert_configure_refused(probe, graph, 'bad_simulator',
-                               "clock_mode must be one of ['realtime', 'lockstep'], got 'sometimes'")
+                               "parameter clock_mode = 'sometimes' is not one of 'realtime', 'lockstep'")
             samples = probe.collect(JointState, 'scales', CONTROL_QOS)
             assert probe.change_state(sim, 'configure') is True
             assert probe.change_state(sim, 'activate') is True

@@ -11,8 +11,9 @@ hardware-in-the-loop runs against the emulator in lockstep: the first sample goe
 connected (``start_wait_subscribers`` / ``start_wait_publishers``, e.g. ``scales:2,pose:2``), then exactly
 one sample per command, so one sample circulates through the loop; when no command arrives for
 ``keepalive_period_s`` a KEEPALIVE frame (not a sample) keeps the device watchdog and the link supervision
-alive. Nothing else publishes samples (a second circulating sample would add one sample of delay). ``clock_source: device`` stamps scales with the device's latch time (0 at the first
-applied command) and publishes it on ``/clock`` so the rest of the graph can run with ``use_sim_time``.
+alive. Nothing else publishes samples (a second circulating sample would add one sample of delay).
+``clock_source: device`` stamps scales with the device's latch time (0 at the first applied command) and
+publishes it on ``/clock`` so the rest of the graph can run with ``use_sim_time``.
 
 Inner-loop mode (``inner_loop: true``, with ``--autostart``; SPEC section 8): the sample loop runs the fine
 loop in its own process beside the I/O (:mod:`micro_platform_hw.inner_loop_device`: BridgeCore per sample, every
@@ -32,12 +33,12 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Mapping
 from typing import Any
 
 import rclpy
 import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rosgraph_msgs.msg import Clock
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -48,11 +49,12 @@ from micro_platform_interfaces.msg import VoltageCommand
 
 from micro_platform_control.errors import MicroPlatformError
 from micro_platform_control.nodes import diagnostics as diag
+from micro_platform_control.nodes.inner_loop_host import InnerLoopHost, controller_overrides, inner_loop_settings
 from micro_platform_control.nodes.lifecycle import refuse_unavailable_transitions
-from micro_platform_control.nodes.inner_loop_host import (InnerLoopHost, controller_overrides,
-                                                          declare_inner_loop_parameters, inner_loop_settings)
 from micro_platform_control.nodes.conversions import (
     CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, NAMESPACE, ns_to_stamp, scales_msg)
+from micro_platform_control.nodes.parameters import declare_parameters, install_validation, validated_values
+from micro_platform_control.params.tables import HARDWARE_BRIDGE
 from micro_platform_hw.config import DEFAULTS, BridgeConfig, validate_params
 from micro_platform_hw.core import BridgeCore, Sample
 from micro_platform_hw.drivers import make_driver
@@ -72,13 +74,11 @@ class HardwareBridge(LifecycleNode):
         kwargs.setdefault('namespace', NAMESPACE)
         super().__init__('hardware_bridge', **kwargs)
         refuse_unavailable_transitions(self)   # an unavailable transition is refused, not a process exit
-        for name, default in DEFAULTS.items():
-            self.declare_parameter(name, default)
-        # configure + activate at start (same as the --autostart flag; for launchers that only pass parameters)
-        self.declare_parameter('autostart', False)
-        declare_inner_loop_parameters(self)
+        # the table: device and safety parameters, autostart (configure + activate at start, like --autostart;
+        # for launchers that only pass parameters) and the inner loop's
+        declare_parameters(self, HARDWARE_BRIDGE, check=False)   # start-up values: checked by configure
         self.host: InnerLoopHost | None = None
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        install_validation(self, HARDWARE_BRIDGE, check=self._check_parameters)
         self.cfg: BridgeConfig | None = None
         self.core: BridgeCore | None = None
         self._timer = None
@@ -102,20 +102,19 @@ class HardwareBridge(LifecycleNode):
 
     # ------------------------------------------------------------------ parameters
     def _params(self) -> dict[str, Any]:
-        return {name: self.get_parameter(name).value for name in DEFAULTS}
+        """The device parameters, checked by the table (InvalidInputError naming the value: a failed configure)."""
+        values = validated_values(self, HARDWARE_BRIDGE)
+        return {name: values[name] for name in DEFAULTS}
 
-    def _on_set_parameters(self, params: list) -> SetParametersResult:
-        candidate = self._params()
-        for p in params:
-            if p.name in DEFAULTS:
-                candidate[p.name] = p.value
+    def _check_parameters(self, changed: Mapping[str, Any], complete: Mapping[str, Any]) -> str:
+        """After the table's checks: the bridge's cross-checks (:func:`validate_params`) on the complete set."""
         try:
-            validate_params(candidate)
+            validate_params({name: complete[name] for name in DEFAULTS})
         except MicroPlatformError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        if self.core is not None and any(p.name in DEFAULTS for p in params):
+            return str(exc)
+        if self.core is not None and any(name in DEFAULTS for name in changed):
             self.get_logger().info('parameter change accepted; it takes effect at the next configure')
-        return SetParametersResult(successful=True)
+        return ''
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -193,7 +192,8 @@ class HardwareBridge(LifecycleNode):
         self._started = self.cfg.trigger == 'timer'
         self._first_sample_s = None
         self._pending = False
-        period = 1.0 / self.cfg.sample_rate_hz if self.cfg.trigger == 'timer' else min(0.01, self.cfg.keepalive_period_s)
+        timer = self.cfg.trigger == 'timer'
+        period = 1.0 / self.cfg.sample_rate_hz if timer else min(0.01, self.cfg.keepalive_period_s)
         self._timer = self.create_timer(period, self._on_tick)
         self._active = True
         self.get_logger().info(f'active: state {self.core.supervisor.state.value}')

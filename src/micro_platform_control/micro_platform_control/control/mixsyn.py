@@ -40,6 +40,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
+from micro_platform_control.control.defaults import DEFAULT_GAMMA_FACTOR
 from micro_platform_control.control.weights import PaperWeights, ScalarWeight, paper_weights
 from micro_platform_control.errors import SynthesisError
 from micro_platform_control.plant import MM_RAD_TO_SI, PlantParameters, state_space_model
@@ -58,11 +59,6 @@ __all__ = [
 
 Norm = Literal['hinf', 'h2']
 Structure = Literal['per-axis', 'mimo']
-
-#: H-infinity level used, relative to the optimum. At gamma_opt the central controller is singular: one pole runs
-#: off to -1.5e6 rad/s (per axis; -1e10 for MIMO) and no sampled implementation below ~100 kHz is stable. 5 %
-#: above the optimum (MATLAB's hinfsyn also stops at a relative tolerance) moves it to -1.3e3 rad/s.
-DEFAULT_GAMMA_FACTOR = 1.05
 
 #: Upper bound SB10AD's gamma bisection starts from, and its relative tolerance.
 GAMMA_START = 1e3
@@ -230,7 +226,8 @@ def _hinf(p: control.StateSpace, n: int, gamma_factor: float) -> tuple[control.S
     return k, gamma_factor * gamma_opt, tuple(float(r) for r in np.atleast_1d(out[9])[:2])
 
 
-def _h2(p: control.StateSpace, n: int, _gamma_factor: float = 1.0) -> tuple[control.StateSpace, float, tuple[float, ...]]:
+def _h2(p: control.StateSpace, n: int,
+        _gamma_factor: float = 1.0) -> tuple[control.StateSpace, float, tuple[float, ...]]:
     try:
         k = control.h2syn(p, n, n)
     except Exception as exc:
