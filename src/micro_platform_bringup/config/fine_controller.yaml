@@ -3,7 +3,7 @@
 # SI units; floats keep their decimal point (ROS fixes a parameter's type when it is declared).
 /platform/fine_controller:
   ros__parameters:
-    controller: "hinf"  # active law: pid, h2, hinf (the paper), fast, robust (10 kHz only), h2_mimo, hinf_mimo, or <law>_tuned from gains_file; switched bumplessly; a law unstable at rate_hz is refused; dynamic
+    controller: "hinf"  # active law: pid, h2, hinf (the paper), fast, robust (10 kHz and 1 kHz), h2_mimo, hinf_mimo, or <law>_tuned from gains_file; switched bumplessly; a law unstable at rate_hz is refused; dynamic
     rate_hz: 1000.0  # loop rate the laws are discretised for (Hz); 1..20000; read-only
     voltage_min: 0.0  # lowest amplifier command (V); 0..10; read-only
     voltage_max: 10.0  # highest amplifier command (V); 0..10; read-only
@@ -22,5 +22,5 @@
       ff_delay_samples: 1  # computation delay the feedforward laws are designed for (0 lockstep, 1 real time) (samples); 0..10; read-only
       ff_substeps: 4  # feedforward inverse-model integration sub-steps per sample; 1..64; read-only
       ff_voltage_budget: 4.5  # largest feedforward voltage about the bias (V); 0..10; read-only
-      robust_rise_time_s: 0.013510403260942126  # robust law: duration of the minimum-jerk reference (s); 0.0001..1; read-only
-      robust_pidf: [26.84691628678764, 1243.329743804532, 0.04605920669469877, 0.000156609549104247]  # robust law: parallel PIDF gains kp (V/unit), ki (V/(unit s)), kd (V s/unit), tf (s); 0..1e+09, 4 values; read-only
+      robust_rise_time_s: 0.013510403260942126  # robust law at 10 kHz: duration of the minimum-jerk reference (s); 0.0001..1; read-only
+      robust_pidf: [26.84691628678764, 1243.329743804532, 0.04605920669469877, 0.000156609549104247]  # robust law at 10 kHz: parallel PIDF gains kp (V/unit), ki (V/(unit s)), kd (V s/unit), tf (s); 0..1e+09, 4 values; read-only

@@ -53,9 +53,9 @@ _DESIGN = (
     P(f'{PARAMETER_PREFIX}ff_voltage_budget', 'float', _D.ff_voltage_budget,
       'largest feedforward voltage about the bias', 'V', range=(0.0, 10.0)),
     P(f'{PARAMETER_PREFIX}robust_rise_time_s', 'float', _D.robust_rise_time_s,
-      'robust law: duration of the minimum-jerk reference', 's', range=(1e-4, 1.0)),
+      'robust law at 10 kHz: duration of the minimum-jerk reference', 's', range=(1e-4, 1.0)),
     P(f'{PARAMETER_PREFIX}robust_pidf', 'float[]', _D.robust_pidf,
-      'robust law: parallel PIDF gains kp (V/unit), ki (V/(unit s)), kd (V s/unit), tf (s)', length=4,
+      'robust law at 10 kHz: parallel PIDF gains kp (V/unit), ki (V/(unit s)), kd (V s/unit), tf (s)', length=4,
       range=(0.0, 1e9)),
 )
 
@@ -69,7 +69,7 @@ def _voltage_limits(values: Mapping[str, Any]) -> str:
 
 
 FINE_CONTROLLER = NodeSchema('fine_controller', 'the fine-stage control law, one voltage command per pose sample', (
-    P('controller', 'str', 'hinf', 'active law: pid, h2, hinf (the paper), fast, robust (10 kHz only), h2_mimo, '
+    P('controller', 'str', 'hinf', 'active law: pid, h2, hinf (the paper), fast, robust (10 kHz and 1 kHz), h2_mimo, '
       'hinf_mimo, or <law>_tuned from gains_file; switched bumplessly; a law unstable at rate_hz is refused',
       read_only=False, dynamic=True),
     P('rate_hz', 'float', 1000.0, 'loop rate the laws are discretised for', 'Hz', range=(1.0, MAX_RATE_HZ)),
