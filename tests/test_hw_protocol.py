@@ -91,7 +91,7 @@ def _frame(head: bytes, body: bytes) -> bytes:
     (_frame(struct.pack('<HBBIII', 0x1234, 2, 1, 0, 0, 0), b'\x00' * 8), 'magic'),
     (_frame(struct.pack('<HBBIII', 0xA55A, 1, 1, 0, 0, 0), b'\x00' * 8), 'version'),
     (_frame(struct.pack('<HBBIII', 0xA55A, 2, 0x7F, 0, 0, 0), b'\x00' * 8), 'type'),
-    (_frame(struct.pack('<HBBIII', 0xA55A, 2, 0x04, 0, 0, 0), b'\x00' * 8), 'type'),   # reserved: coarse set
+    (_frame(struct.pack('<HBBIII', 0xA55A, 2, 0x05, 0, 0, 0), b'\x00' * 8), 'type'),   # reserved: coarse config
     (_frame(struct.pack('<HBBIII', 0xA55A, 2, 1, 0, 0, 0), b'\x00' * 7), 'length'),
 ])
 def test_malformed_frames_have_a_reason(frame: bytes, reason: str) -> None:
@@ -102,8 +102,8 @@ def test_malformed_frames_have_a_reason(frame: bytes, reason: str) -> None:
 
 
 def test_reserved_coarse_types_are_not_message_types() -> None:
-    """The codes reserved for the coarse axes are documented and not (yet) decodable types."""
-    assert set(P.RESERVED_TYPES) == {0x04, 0x05, 0x82}
+    """The code still reserved for the coarse axes (configuration) is documented and not a decodable type."""
+    assert set(P.RESERVED_TYPES) == {0x05}
     assert not set(P.RESERVED_TYPES) & {int(t) for t in P.MsgType}
 
 

@@ -57,6 +57,7 @@ from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.kinematics import scales_from_pose
 from micro_platform_control.simulation import PlantSimulator
 from micro_platform_hw import protocol as P
+from micro_platform_hw.coarse_link import CoarseDeviceConfig, CoarseDrives
 from micro_platform_hw.link_crypto import LinkKey
 from micro_platform_hw.link_session import DeviceSessions
 
@@ -103,6 +104,7 @@ class EmulatorConfig:
     settle_steps: int = 300
     lockstep_delay_samples: int = 0
     trace_limit: int = 200_000
+    coarse: CoarseDeviceConfig | None = None      # coarse drives on the board (None: fine stage only)
 
     def __post_init__(self) -> None:
         """Check the choices and ranges (InvalidInputError naming the field)."""
@@ -159,6 +161,8 @@ class DeviceEmulator:
         self.check_slew_v_per_s = check_slew_v_per_s
         self.rng = random.Random(self.faults.seed)
         self.plant = PlantSimulator(dt_s=self.cfg.dt_s, voltage_bias=self.cfg.voltage_bias)
+        self.coarse = (CoarseDrives(self.cfg.dt_s, self.cfg.coarse, fine_params=self.plant.params)
+                       if self.cfg.coarse is not None else None)
         self.watchdog_ms = int(self.cfg.watchdog_ms)
         self.slew_codes_per_ms = int(self.cfg.slew_codes_per_ms)
         self.safe_code = np.asarray(self.cfg.safe_code, dtype=float)
@@ -217,6 +221,8 @@ class DeviceEmulator:
 
     def _step_plant(self) -> None:
         self.plant.advance(self._volts())
+        if self.coarse is not None:
+            self.coarse.step(self.k)
         self.k += 1
 
     def _latch_counts(self, now_s: float) -> tuple[tuple[int, int, int], int]:
@@ -228,7 +234,10 @@ class DeviceEmulator:
         return self._counts_now()
 
     def _counts_now(self) -> tuple[tuple[int, int, int], int]:
-        s = scales_from_pose(self.plant.output())
+        pose = self.plant.output()
+        if self.coarse is not None:         # the mechanism's pose FK(M X_f, Y_c), noise as configured
+            pose = self.coarse.true_pose(self.plant.state) + (pose - self.plant.true_output())
+        s = scales_from_pose(pose)
         c = np.rint(np.asarray(self.cfg.scale_sign) * s / self.cfg.resolution_m).astype(np.int64)
         return (int(c[0]), int(c[1]), int(c[2])), int(round(self.k * self.cfg.dt_s * 1e6)) & 0xFFFFFFFF
 
@@ -244,6 +253,8 @@ class DeviceEmulator:
         self.fault_latched = P.DeviceFault.NONE
         self.configured = self.configuring = False
         self._last_set_s = None
+        if self.coarse is not None:
+            self.coarse.new_session()
         self.stats.restarts += 1
 
     def _start_session(self) -> None:
@@ -253,6 +264,8 @@ class DeviceEmulator:
         self.configured = False
         self.configuring = True
         self._last_set_s = None
+        if self.coarse is not None:
+            self.coarse.new_session()
         self.stats.sessions += 1
 
     def _config_acceptable(self, pay: P.CmdConfig) -> bool:
@@ -264,6 +277,8 @@ class DeviceEmulator:
         self.fault_latched |= fault
         self.enabled = False
         self.goal = self.safe_code.copy()
+        if self.coarse is not None:
+            self.coarse.hold()
 
     # ------------------------------------------------------------------ time
     def tick(self, now_s: float) -> None:
@@ -323,6 +338,12 @@ class DeviceEmulator:
         pay = msg.payload
         latched: tuple[tuple[int, int, int], int] | None = None
         refused = False
+        if isinstance(pay, P.CmdCoarseSet):         # not answered on its own (coarse_link module docstring)
+            if self.coarse is None:
+                self._count_drop('malformed')       # a board without coarse drives
+            else:
+                self.coarse.command(pay, allowed=self.configured and not self.fault_latched)
+            return []
         if isinstance(pay, P.CmdConfig):
             if self._config_acceptable(pay):
                 self.watchdog_ms = pay.watchdog_ms
@@ -382,7 +403,11 @@ class DeviceEmulator:
             status |= P.Status.CONFIG_REFUSED
         rsp = P.RspState(hdr.seq, dev_time, counts, tuple(int(c) for c in np.rint(self.applied)),  # type: ignore[arg-type]
                          status, self.fault_latched)
-        return self._outgoing(self.sessions.seal(rsp, host_time_us=hdr.host_time_us), now_s)
+        out = []
+        if self.coarse is not None and self.coarse.active and isinstance(pay, P.CmdSet):
+            out = self._outgoing(self.sessions.seal(self.coarse.state(hdr.seq, dev_time), host_time_us=hdr.host_time_us),
+                                 now_s)
+        return out + self._outgoing(self.sessions.seal(rsp, host_time_us=hdr.host_time_us), now_s)
 
     def _count_drop(self, verdict: str) -> None:
         st = self.stats

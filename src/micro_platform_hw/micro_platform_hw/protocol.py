@@ -32,6 +32,7 @@ __all__ = [
     'MAGIC', 'VERSION', 'HEADER_SIZE', 'TAG_SIZE', 'CODE_MAX', 'RESERVED_TYPES',
     'MsgType', 'CmdFlags', 'Status', 'DeviceFault', 'ProtocolError',
     'Header', 'CmdSet', 'CmdClearFault', 'CmdConfig', 'Hello', 'Challenge', 'RspState', 'Message',
+    'CmdCoarseSet', 'RspCoarseState', 'CoarseFlags', 'CoarseStatus', 'COARSE_POSITION_LSB_M', 'COARSE_VELOCITY_LSB_M_S',
     'encode', 'decode', 'peek', 'cobs_encode', 'cobs_decode', 'StreamDeframer',
     'volts_to_codes', 'codes_to_volts', 'seq_newer', 'u32_delta', 'i32_delta',
 ]
@@ -49,6 +50,13 @@ _CMD_CONFIG = struct.Struct('<HH3H')
 _HELLO = struct.Struct(f'<{NONCE_SIZE}s')
 _CHALLENGE = struct.Struct(f'<{NONCE_SIZE}s{NONCE_SIZE}sI')
 _RSP_STATE = struct.Struct('<II3i3HHI')
+_CMD_COARSE_SET = struct.Struct('<3i3iHH')
+_RSP_COARSE_STATE = struct.Struct('<II3i3i3iHH')
+
+#: Coarse axes on the wire (CMD_COARSE_SET, RSP_COARSE_STATE): signed 32-bit fixed point, 1 nm per LSB for
+#: positions (range +/-2.1 m) and 1 nm/s per LSB for velocities (+/-2.1 m/s); ``round(value / LSB)``.
+COARSE_POSITION_LSB_M = 1e-9
+COARSE_VELOCITY_LSB_M_S = 1e-9
 
 
 class MsgType(IntEnum):
@@ -58,17 +66,17 @@ class MsgType(IntEnum):
     CMD_SET = 0x01
     CMD_CLEAR_FAULT = 0x02
     CMD_CONFIG = 0x03
+    CMD_COARSE_SET = 0x04
     HELLO = 0x10
     RSP_STATE = 0x81
+    RSP_COARSE_STATE = 0x82
     CHALLENGE = 0x90
 
 
-#: Type codes reserved for the coarse (stepper) axes of the dual-stage platform; not implemented by this
-#: version: a device drops them as an unknown type, a host never sends them.
+#: Type code reserved for the coarse axes; not implemented by this version (the device's coarse limits are
+#: its own): a device drops it as an unknown type, a host never sends it.
 RESERVED_TYPES = {
-    0x04: 'CMD_COARSE_SET (host -> device: coarse set-points, 3 x i32 steps or nm + flags)',
     0x05: 'CMD_COARSE_CONFIG (host -> device: coarse limits, speeds; configuring state only)',
-    0x82: 'RSP_COARSE_STATE (device -> host: coarse positions, limit switches, status)',
 }
 
 
@@ -115,6 +123,27 @@ class ProtocolError(HardwareError):
     def __init__(self, reason: str, detail: str) -> None:
         super().__init__(f'link protocol: {reason}: {detail}')
         self.reason = reason
+
+
+class CoarseFlags(IntFlag):
+    """``flags`` of CMD_COARSE_SET."""
+
+    NONE = 0
+    ENABLE = 1 << 0           # follow the set-point; without it the axes hold where they are (velocity 0)
+
+
+class CoarseStatus(IntFlag):
+    """``status`` bits of RSP_COARSE_STATE."""
+
+    NONE = 0
+    ENABLED = 1 << 0          # the axes follow the host's set-points (else they hold)
+    LIMIT_1 = 1 << 1          # the set-point of axis 1 was outside its travel and was clamped
+    LIMIT_2 = 1 << 2
+    LIMIT_3 = 1 << 3
+    HOLDING = 1 << 4          # holding: no set-point in this session yet, not enabled, a fine fault latched
+
+
+COARSE_LIMITS = CoarseStatus.LIMIT_1 | CoarseStatus.LIMIT_2 | CoarseStatus.LIMIT_3
 
 
 @dataclass(frozen=True)
@@ -180,7 +209,30 @@ class RspState:
     fault_latched: DeviceFault
 
 
-Payload = CmdSet | CmdClearFault | CmdConfig | Hello | Challenge | RspState
+@dataclass(frozen=True)
+class CmdCoarseSet:
+    """Coarse set-points of Y_C1..3 with their velocity feedforward, in wire units (nm, nm/s; i32), and flags.
+    Applied by the next CMD_SET that is a sample; not answered on its own."""
+
+    position_nm: tuple[int, int, int]
+    velocity_nm_s: tuple[int, int, int]
+    flags: CoarseFlags = CoarseFlags.ENABLE
+
+
+@dataclass(frozen=True)
+class RspCoarseState:
+    """Coarse state sent just before the RSP_STATE of the same CMD_SET (same ``echo_seq`` and ``dev_time_us``):
+    encoder positions (nm), velocities (nm/s), the set-point in force (nm, after the travel clamp), status."""
+
+    echo_seq: int
+    dev_time_us: int
+    position_nm: tuple[int, int, int]
+    velocity_nm_s: tuple[int, int, int]
+    setpoint_nm: tuple[int, int, int]
+    status: CoarseStatus
+
+
+Payload = CmdSet | CmdClearFault | CmdConfig | Hello | Challenge | RspState | CmdCoarseSet | RspCoarseState
 
 
 @dataclass(frozen=True)
@@ -192,10 +244,12 @@ class Message:
 
 
 _PAYLOAD_OF = {CmdSet: MsgType.CMD_SET, CmdClearFault: MsgType.CMD_CLEAR_FAULT, CmdConfig: MsgType.CMD_CONFIG,
-               Hello: MsgType.HELLO, Challenge: MsgType.CHALLENGE, RspState: MsgType.RSP_STATE}
+               Hello: MsgType.HELLO, Challenge: MsgType.CHALLENGE, RspState: MsgType.RSP_STATE,
+               CmdCoarseSet: MsgType.CMD_COARSE_SET, RspCoarseState: MsgType.RSP_COARSE_STATE}
 _SIZE_OF = {MsgType.CMD_SET: _CMD_SET.size, MsgType.CMD_CLEAR_FAULT: _CMD_CLEAR.size,
             MsgType.CMD_CONFIG: _CMD_CONFIG.size, MsgType.HELLO: _HELLO.size,
-            MsgType.CHALLENGE: _CHALLENGE.size, MsgType.RSP_STATE: _RSP_STATE.size}
+            MsgType.CHALLENGE: _CHALLENGE.size, MsgType.RSP_STATE: _RSP_STATE.size,
+            MsgType.CMD_COARSE_SET: _CMD_COARSE_SET.size, MsgType.RSP_COARSE_STATE: _RSP_COARSE_STATE.size}
 
 
 def _u16(value: int, name: str) -> int:
@@ -208,6 +262,12 @@ def _nonce(value: bytes, name: str) -> bytes:
     if len(value) != NONCE_SIZE:
         raise ProtocolError('range', f'{name} must be {NONCE_SIZE} bytes, got {len(value)}')
     return bytes(value)
+
+
+def _i32(value: int, name: str) -> int:
+    if not -2**31 <= int(value) < 2**31:
+        raise ProtocolError('range', f'{name} = {value} does not fit i32')
+    return int(value)
 
 
 def _wrap_i32(value: int) -> int:
@@ -226,6 +286,16 @@ def _body(payload: Payload) -> bytes:
                                 *(_u16(c, 'safe_code') for c in payload.safe_code))
     if isinstance(payload, Hello):
         return _HELLO.pack(_nonce(payload.host_nonce, 'host_nonce'))
+    if isinstance(payload, CmdCoarseSet):
+        return _CMD_COARSE_SET.pack(*(_i32(v, 'position_nm') for v in payload.position_nm),
+                                    *(_i32(v, 'velocity_nm_s') for v in payload.velocity_nm_s),
+                                    int(payload.flags) & 0xFFFF, 0)
+    if isinstance(payload, RspCoarseState):
+        return _RSP_COARSE_STATE.pack(int(payload.echo_seq) & 0xFFFFFFFF, int(payload.dev_time_us) & 0xFFFFFFFF,
+                                      *(_i32(v, 'position_nm') for v in payload.position_nm),
+                                      *(_i32(v, 'velocity_nm_s') for v in payload.velocity_nm_s),
+                                      *(_i32(v, 'setpoint_nm') for v in payload.setpoint_nm),
+                                      int(payload.status) & 0xFFFF, 0)
     if isinstance(payload, Challenge):
         return _CHALLENGE.pack(_nonce(payload.host_nonce, 'host_nonce'), _nonce(payload.device_nonce, 'device_nonce'),
                                int(payload.boot_id) & 0xFFFFFFFF)
@@ -307,6 +377,13 @@ def decode(frame: bytes, *, key: bytes | None) -> Message:
         payload = Hello(*_HELLO.unpack(payload_bytes))
     elif mtype is MsgType.CHALLENGE:
         payload = Challenge(*_CHALLENGE.unpack(payload_bytes))
+    elif mtype is MsgType.CMD_COARSE_SET:
+        v = _CMD_COARSE_SET.unpack(payload_bytes)
+        payload = CmdCoarseSet((v[0], v[1], v[2]), (v[3], v[4], v[5]), CoarseFlags(v[6] & 0x1))
+    elif mtype is MsgType.RSP_COARSE_STATE:
+        v = _RSP_COARSE_STATE.unpack(payload_bytes)
+        payload = RspCoarseState(v[0], v[1], (v[2], v[3], v[4]), (v[5], v[6], v[7]), (v[8], v[9], v[10]),
+                                 CoarseStatus(v[11] & 0x1F))
     else:
         echo, dev_t, n0, n1, n2, d0, d1, d2, status, faults = _RSP_STATE.unpack(payload_bytes)
         payload = RspState(echo, dev_t, (n0, n1, n2), (d0, d1, d2), Status(status & _STATUS_MASK),

@@ -220,6 +220,7 @@ class LinkDriver(Driver):
         self.n_auth = 0
         self.n_sessions = 0
         self.last_rtt_s = math.nan
+        self.coarse_state: P.RspCoarseState | None = None   # newest RSP_COARSE_STATE (coarse_link)
 
     # -------------------------------------------------------------- helpers
     def _send(self, payload: P.Payload, now_s: float) -> int:
@@ -249,6 +250,9 @@ class LinkDriver(Driver):
                     self.n_bad += 1
                 continue
             rsp = msg.payload
+            if isinstance(rsp, P.RspCoarseState):     # sent just before the RSP_STATE of the same sample
+                self.coarse_state = rsp
+                continue
             if not isinstance(rsp, P.RspState):
                 self.n_bad += 1
                 continue
@@ -288,6 +292,7 @@ class LinkDriver(Driver):
                     if self.session.accept_challenge(frame):
                         self._sent.clear()
                         self._newest_echo = None
+                        self.coarse_state = None
                         self.n_sessions += 1
                         return
                 if time.monotonic() >= until:
@@ -362,6 +367,10 @@ class LinkDriver(Driver):
             if (newest is not None and newest.echo_seq == seq) or time.monotonic() >= deadline:
                 break
         return newest
+
+    def send_coarse(self, set_point: P.CmdCoarseSet, *, now_s: float) -> int:
+        """Send CMD_COARSE_SET (not answered on its own: the coarse state comes with the next exchange)."""
+        return self._send(set_point, now_s)
 
     def clear_fault(self, *, now_s: float, timeout_s: float) -> DeviceReading | None:
         """Send CMD_CLEAR_FAULT and wait for the answer."""
