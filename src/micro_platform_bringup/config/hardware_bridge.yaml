@@ -32,3 +32,6 @@
     keepalive_period_s: 0.02                     # command trigger: KEEPALIVE frame when no command for this long
     start_wait_subscribers: ""                   # command trigger: first sample once these match, e.g. "scales:2,pose:2"
     start_wait_publishers: ""                    # command trigger: ... and these, e.g. "fine/voltage_cmd:1,pose:1"
+    coarse_axes: false                           # coarse/state + coarse/position_cmd over the link (device with coarse drives)
+    coarse_stale_s: 0.5                          # coarse command older than this -> axes held at the encoders, velocity 0
+    coarse_parameters: ""                        # coarse_stage.yaml for travel and drive limits ("" = the packaged one)

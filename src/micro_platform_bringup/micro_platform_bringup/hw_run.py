@@ -43,6 +43,14 @@ HIL_BRIDGE_PARAMS: dict[str, Any] = {'trigger': 'command', 'clock_source': 'devi
                                      # launcher's watch node on pose; the controller and kinematics publishing
                                      'start_wait_subscribers': 'scales:2,pose:3',
                                      'start_wait_publishers': 'fine/voltage_cmd:1,pose:1'}
+#: HIL with the dual stage (``--experiment moves``): the bridge carries the coarse axes too; the first sample
+#: waits for coarse/state's readers (coordinator, fine_controller, recorder), pose's (+ the coordinator) and the
+#: coordinator's coarse/position_cmd writer.
+HIL_MOVES_BRIDGE_PARAMS: dict[str, Any] = {'coarse_axes': True, 'coarse_stale_s': 0.5,
+                                           'start_wait_subscribers': 'scales:2,pose:4,coarse/state:3',
+                                           'start_wait_publishers': 'fine/voltage_cmd:1,pose:1,coarse/position_cmd:1'}
+#: Emulator options of the HIL moves run: coarse drives with the non-idealities the simulator's moves run uses.
+HIL_MOVES_EMULATOR_ARGS: tuple[str, ...] = ('--coarse', '--coarse-nonideal')
 REALTIME_BRIDGE_PARAMS: dict[str, Any] = {'watchdog_s': 0.25, 'reply_timeout_s': 0.25, 'stale_s': 0.25,
                                           'device_watchdog_ms': 250}
 
@@ -63,12 +71,18 @@ def shifted_schedule_file(path: Path, *, experiment: str = 'steps', experiment_f
 
 
 def hw_specs(*, address: str, controller: str, out: Path, mode: str = 'hil', experiment: str = 'steps',
-             experiment_file: str = '', rate_hz: float = 1000.0, bridge_params: Mapping[str, Any] | None = None
-             ) -> list:
-    """NodeSpecs of the hardware graph: bridge + the simulator graph's nodes without plant_simulator."""
+             experiment_file: str = '', rate_hz: float = 1000.0, bridge_params: Mapping[str, Any] | None = None,
+             moves: int | None = None) -> list:
+    """NodeSpecs of the hardware graph: bridge + the simulator graph's nodes without plant_simulator.
+
+    ``moves`` (experiment moves): number of scheduled moves of the coordinator (default: the graph's 10;
+    0: none, goals from ``move_to`` clients only).
+    """
     from micro_platform_bringup.graph import NodeSpec, config_file, sim_graph
 
     base = HIL_BRIDGE_PARAMS if mode == 'hil' else REALTIME_BRIDGE_PARAMS
+    if experiment == 'moves' and not experiment_file:
+        base = {**base, **HIL_MOVES_BRIDGE_PARAMS}
     bridge = NodeSpec('hardware_bridge', 'micro_platform_hw.hardware_bridge',
                       {'device_address': address, 'autostart': True, 'sample_rate_hz': float(rate_hz),
                        **base, **dict(bridge_params or {})},
@@ -78,7 +92,9 @@ def hw_specs(*, address: str, controller: str, out: Path, mode: str = 'hil', exp
                      include=('kinematics', 'fine_controller', 'experiment', 'recorder'),
                      # hil: a stalled process pauses the whole loop (plant included), so a longer wall-time
                      # stale limit only avoids needless "stale" holds
-                     extra_params={'fine_controller': {'stale_timeout_s': 0.5}} if mode == 'hil' else None)
+                     extra_params={'fine_controller': {'stale_timeout_s': 0.5},
+                                   **({'coordinator': {'schedule_moves': int(moves)}} if moves is not None else {})}
+                     if mode == 'hil' else None)
     return [bridge, *rest]
 
 
@@ -142,7 +158,7 @@ def run_hw_graph(*, controller: str, out: Path, mode: str = 'hil', experiment: s
                  emulator_args: tuple[str, ...] = (), settle_tol_m: float = 2e-8, settle_samples: int = 200,
                  settle_timeout_s: float = 30.0, timeout_s: float = 180.0,
                  bridge_params: Mapping[str, Any] | None = None, domain_id: int | None = None,
-                 log=print) -> dict[str, Any]:  # noqa: ANN001
+                 moves: int | None = None, log=print) -> dict[str, Any]:  # noqa: ANN001
     """Run the hardware graph once (module docstring).
 
     Returns emulator stats, the bridge's last diagnostics and (hil) the schedule file used.
@@ -164,18 +180,29 @@ def run_hw_graph(*, controller: str, out: Path, mode: str = 'hil', experiment: s
     log_dir = out.parent / f'.{out.name}.logs'
     log_dir.mkdir(parents=True, exist_ok=True)
     result: dict[str, Any] = {'mode': mode}
-    if mode == 'hil':
+    moves_run = experiment == 'moves' and not experiment_file
+    if moves_run and mode != 'hil':
+        raise InvalidInputError('the moves experiment runs on the hardware in hil mode (--clock lockstep) only')
+    if moves_run:
+        emulator_args = (*HIL_MOVES_EMULATOR_ARGS, *emulator_args)
+    elif mode == 'hil':
         experiment_file = str(shifted_schedule_file(log_dir / 'schedule.yaml', experiment=experiment,
                                                     experiment_file=experiment_file, shift_s=shift_s))
         result['schedule_file'] = experiment_file
     schedule = schedule_for(experiment, experiment_file)
+    moves_duration_s = schedule.duration_s
+    if moves_run and moves is not None:
+        from micro_platform_control.dual_stage_sim import move_schedule
+
+        moves_duration_s = move_schedule(int(moves)).duration_s
     stepping = 'lockstep' if mode == 'hil' else 'wall'
     emu = start_emulator('--stepping', stepping, '--lockstep-delay', str(int(lockstep_delay)), *emulator_args,
                          max_run_s=timeout_s + settle_timeout_s + 60)
+    result['address'] = emu.address
     specs = hw_specs(address=emu.address, controller=controller, out=out, mode=mode, experiment=experiment,
-                     experiment_file=experiment_file, rate_hz=rate_hz,
+                     experiment_file=experiment_file, rate_hz=rate_hz, moves=moves,
                      bridge_params={'link_key_file': emu.key_file, **dict(bridge_params or {})})
-    exp = next(s for s in specs if s.name == 'experiment')
+    exp = next((s for s in specs if s.name == 'experiment'), None)
     first = specs if mode == 'hil' else [s for s in specs if s.name != 'experiment']
     graph = Graph(first, domain_id=domain_id, log_dir=log_dir)
     log(f'hw_run: {mode}, {controller}, emulator at {emu.address}, ROS_DOMAIN_ID={graph.domain_id}, '
@@ -185,6 +212,9 @@ def run_hw_graph(*, controller: str, out: Path, mode: str = 'hil', experiment: s
         graph.start()
         watch = _PoseWatch(graph.domain_id)
         watch.expected_commands = len(schedule.commands)
+        if moves_run:                   # the coordinator runs the schedule; the run lasts its graph-clock duration
+            _wait_graph_clock(watch, moves_duration_s, timeout_s=timeout_s, check_alive=lambda: _check(graph))
+            log(f'hw_run: moves schedule done at graph time {watch.last_pose_stamp_s:.3f} s')
 
         def check_alive() -> None:
             for name, rc in graph.poll().items():
@@ -202,16 +232,17 @@ def run_hw_graph(*, controller: str, out: Path, mode: str = 'hil', experiment: s
                                      f'commands {watch.bridge_values.get("commands")})')
                 watch.spin(0.01)
             log('hw_run: loop settled at the nominal pose; starting the experiment')
-            graph.start_node(exp)
+            if exp is not None:
+                graph.start_node(exp)
         deadline = time.monotonic() + timeout_s
-        proc = graph.procs['experiment']
-        while proc.poll() is None:
+        proc = graph.procs['experiment'] if not moves_run else None
+        while proc is not None and proc.poll() is None:
             check_alive()
             if time.monotonic() > deadline:
                 raise GraphError(f'the experiment did not finish within {timeout_s:g} s '
                                  f'(graph clock at {watch.last_pose_stamp_s:.3f} s)')
             watch.spin(0.05)
-        if proc.returncode != 0:
+        if proc is not None and proc.returncode != 0:
             raise GraphError(f'experiment exited with {proc.returncode}:\n{graph.log_text("experiment")[-1500:]}')
         end = time.monotonic() + 0.5                 # let the last samples reach the recorder
         while time.monotonic() < end:
@@ -220,7 +251,7 @@ def run_hw_graph(*, controller: str, out: Path, mode: str = 'hil', experiment: s
         result['pose_stamp_at_schedule_s'] = watch.pose_stamp_at_schedule_s
         if watch.bridge_state != 'RUNNING':
             raise GraphError(f'the bridge left RUNNING during the run: {watch.bridge_values.get("fault_detail")}')
-        if mode == 'hil':
+        if mode == 'hil' and not moves_run:
             t_first = schedule.commands[0].t_s
             got = watch.pose_stamp_at_schedule_s
             if got is None or got >= t_first:
@@ -236,6 +267,28 @@ def run_hw_graph(*, controller: str, out: Path, mode: str = 'hil', experiment: s
     if bad:
         raise MicroPlatformError(f'nodes ended with {bad} (logs in {graph.log_dir})')
     return result
+
+
+def _check(graph: Any) -> None:
+    """Raise GraphError if a node died (the experiment node may end with 0)."""
+    from micro_platform_bringup.graph import GraphError
+
+    for name, rc in graph.poll().items():
+        if rc is not None and not (name == 'experiment' and rc == 0):
+            raise GraphError(f'node {name} exited with code {rc}:\n{graph.log_text(name)[-1500:]}')
+
+
+def _wait_graph_clock(watch: _PoseWatch, until_s: float, *, timeout_s: float, check_alive: Any) -> None:
+    """Spin until the pose stamps (graph clock) reach ``until_s``; GraphError after ``timeout_s`` of wall time."""
+    from micro_platform_bringup.graph import GraphError
+
+    deadline = time.monotonic() + timeout_s
+    while watch.last_pose_stamp_s < until_s:
+        check_alive()
+        if time.monotonic() > deadline:
+            raise GraphError(f'the moves schedule did not finish within {timeout_s:g} s (graph clock at '
+                             f'{watch.last_pose_stamp_s:.3f} of {until_s:.3f} s, bridge {watch.bridge_state or "silent"})')
+        watch.spin(0.05)
 
 
 def main(argv: list[str] | None = None) -> int:

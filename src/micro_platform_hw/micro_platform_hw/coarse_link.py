@@ -314,6 +314,13 @@ class CoarseChannel:
             return sample, None
         return sample, self.absorb(rsp, sample_seq=sample.reading.echo_seq)
 
+    def hold(self, core: BridgeCore) -> None:
+        """Send a hold (encoders, velocity 0) now: before the bridge ramps the voltages to safe and stops."""
+        driver = core.driver
+        if core.is_open and hasattr(driver, 'send_coarse'):
+            now = core.clock()
+            driver.send_coarse(self.set_point(now, running=False), now_s=now)  # type: ignore[attr-defined]
+
     def counters(self) -> dict[str, object]:
         """For diagnostics."""
         return {'coarse_accepted': self.accepted, 'coarse_rejected': self.rejected, 'coarse_clamped': self.clamped,

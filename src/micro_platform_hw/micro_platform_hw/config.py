@@ -45,6 +45,9 @@ DEFAULTS: dict[str, Any] = {
     'keepalive_period_s': 0.02,
     'start_wait_subscribers': '',
     'start_wait_publishers': '',
+    'coarse_axes': False,
+    'coarse_stale_s': 0.5,
+    'coarse_parameters': '',
 }
 
 #: ``trigger``: ``timer`` samples at sample_rate_hz (hardware); ``command`` runs one cycle per voltage command
@@ -77,6 +80,9 @@ class BridgeConfig:
     start_wait_subscribers: tuple[tuple[str, int], ...] = ()
     start_wait_publishers: tuple[tuple[str, int], ...] = ()
     link_key_file: str = ''
+    coarse_axes: bool = False        # coarse/state and coarse/position_cmd over the link (coarse_link)
+    coarse_stale_s: float = 0.5
+    coarse_parameters: str = ''      # coarse_stage.yaml for travel and drive limits ('' = the packaged one)
 
 
 def _finite(name: str, value: Any, *, lo: float | None = None, hi: float | None = None) -> float:
@@ -185,4 +191,6 @@ def validate_params(params: Mapping[str, Any]) -> BridgeConfig:
                         trigger=str(p['trigger']), clock_source=str(p['clock_source']), keepalive_period_s=keepalive,
                         start_wait_subscribers=_topic_counts('start_wait_subscribers', p['start_wait_subscribers']),
                         start_wait_publishers=_topic_counts('start_wait_publishers', p['start_wait_publishers']),
-                        link_key_file=str(p['link_key_file']))
+                        link_key_file=str(p['link_key_file']), coarse_axes=bool(p['coarse_axes']),
+                        coarse_stale_s=_finite('coarse_stale_s', p['coarse_stale_s'], lo=1e-3, hi=60.0),
+                        coarse_parameters=str(p['coarse_parameters']))

@@ -6,7 +6,9 @@ bridge at ``serial:///dev/pts/N``). When ready it prints one line on stdout, ``R
 ``READY serial /dev/pts/N``, so a parent can wait for that event. It stops on SIGINT/SIGTERM or after
 ``--max-run-s`` and then writes ``--stats-out`` (JSON: frames seen, frames dropped by reason, faults, min/max
 codes, max slew, the configuration). ``--key-file`` is the pre-shared link key (mode 0600), the same file
-as the bridge's ``link_key_file``.
+as the bridge's ``link_key_file``. ``--coarse`` adds the three coarse drives (CMD_COARSE_SET / RSP_COARSE_STATE,
+:mod:`micro_platform_hw.coarse_link`); ``--coarse-stall LEG --coarse-stall-after-s T`` jams one of them at
+device time T (fault injection).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import time
 import tty
 
 from micro_platform_hw import protocol as P
+from micro_platform_hw.coarse_link import CoarseDeviceConfig
 from micro_platform_hw.emulator import DeviceEmulator, EmulatorConfig, FaultPlan
 from micro_platform_hw.link_crypto import KeyFileError, load_key_file
 
@@ -64,6 +67,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--restart-at-s', type=float, default=None,
                    help='power-cycle the device at t (s after first set): sessions, configuration, latch lost')
     p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--coarse', action='store_true',
+                   help='emulate the three coarse drives too (coarse frames of the link; model: coarse_stage.yaml)')
+    p.add_argument('--coarse-nonideal', action='store_true',
+                   help='coarse backlash and friction on (the nonideal block of coarse_stage.yaml)')
+    p.add_argument('--coarse-parameters', default='', metavar='YAML',
+                   help='coarse_stage.yaml to use instead of the packaged one')
+    p.add_argument('--coarse-stall', type=int, default=0, metavar='LEG',
+                   help='fault injection: coarse axis 1..3 stalls (stops moving) at --coarse-stall-after-s')
+    p.add_argument('--coarse-stall-after-s', type=float, default=0.0, metavar='T',
+                   help='device time of the stall (s of plant time since the emulator started)')
     p.add_argument('--max-run-s', type=float, default=3600.0, help='exit after this long (bound)')
     p.add_argument('--stats-out', default=None, help='write JSON stats here on exit')
     return p
@@ -84,6 +97,12 @@ def _validate(args: argparse.Namespace) -> str | None:
         return f'--port must be in 0..65535, got {args.port}'
     if not 1 <= args.watchdog_ms <= 65535:
         return f'--watchdog-ms must be in 1..65535, got {args.watchdog_ms}'
+    if not 0 <= args.coarse_stall <= 3:
+        return f'--coarse-stall must be 1..3 (0 = none), got {args.coarse_stall}'
+    if args.coarse_stall and not args.coarse:
+        return '--coarse-stall needs --coarse (the coarse drives are not emulated without it)'
+    if not (math.isfinite(args.coarse_stall_after_s) and args.coarse_stall_after_s >= 0):
+        return f'--coarse-stall-after-s must be finite and >= 0, got {args.coarse_stall_after_s}'
     if not args.seed >= 0:
         return f'--seed must be >= 0, got {args.seed}'
     for name in ('delay_ms', 'delay_jitter_ms', 'max_run_s'):
@@ -107,7 +126,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     cfg = EmulatorConfig(dt_s=1.0 / args.rate_hz, stepping=args.stepping, resolution_m=args.resolution_m,
                          scale_sign=tuple(args.scale_sign), watchdog_ms=args.watchdog_ms,
-                         lockstep_delay_samples=args.lockstep_delay)
+                         lockstep_delay_samples=args.lockstep_delay,
+                         coarse=(CoarseDeviceConfig(parameters_file=args.coarse_parameters, nonideal=args.coarse_nonideal,
+                                                    stall_leg=args.coarse_stall,
+                                                    stall_after_s=args.coarse_stall_after_s)
+                                 if args.coarse else None))
     plan = FaultPlan(drop_rx_prob=args.drop_rx, drop_tx_prob=args.drop_tx, corrupt_prob=args.corrupt,
                      duplicate_prob=args.duplicate, delay_s=args.delay_ms * 1e-3,
                      delay_jitter_s=args.delay_jitter_ms * 1e-3, freeze_at_s=args.freeze_at_s,

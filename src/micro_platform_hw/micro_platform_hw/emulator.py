@@ -476,6 +476,9 @@ class DeviceEmulator:
         d['config'] = {'watchdog_ms': self.watchdog_ms, 'slew_codes_per_ms': self.slew_codes_per_ms,
                        'safe_code': [int(c) for c in self.safe_code]}
         d['boot_id'] = self.sessions.boot_id
+        if self.coarse is not None:
+            d['coarse'] = {'set_points': self.coarse.set_points, 'stalled': list(self.coarse.stage.stalled),
+                           'encoder_m': [float(v) for v in self.coarse.stage.encoder_m()]}
         return d
 
 

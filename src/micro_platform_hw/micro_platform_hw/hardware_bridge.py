@@ -44,7 +44,7 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from std_srvs.srv import Trigger
 from sensor_msgs.msg import JointState
 
-from micro_platform_interfaces.msg import VoltageCommand
+from micro_platform_interfaces.msg import CoarseCommand, VoltageCommand
 
 from micro_platform_control.errors import MicroPlatformError
 from micro_platform_control.nodes import diagnostics as diag
@@ -52,6 +52,7 @@ from micro_platform_control.nodes.inner_loop_host import (InnerLoopHost, control
                                                           declare_inner_loop_parameters, inner_loop_settings)
 from micro_platform_control.nodes.conversions import (
     CLOCK_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, NAMESPACE, ns_to_stamp, scales_msg)
+from micro_platform_hw.coarse_link import COARSE_NAMES, CoarseChannel
 from micro_platform_hw.config import DEFAULTS, BridgeConfig, validate_params
 from micro_platform_hw.core import BridgeCore, Sample
 from micro_platform_hw.drivers import make_driver
@@ -97,6 +98,15 @@ class HardwareBridge(LifecycleNode):
         self._started = False
         self._pending = False
         self._first_sample_s: float | None = None
+        # coarse axes (coarse_axes: true): channel, topics, and the command trigger's pairing by stamp
+        self.coarse: CoarseChannel | None = None
+        self._coarse_pub = None
+        self._coarse_sub = None
+        self._coarse_stamp_ns: int | None = None   # stamp of the last coarse/state published (its answer is awaited)
+        self._volts_in = False
+        self._coarse_in = False
+        self._volts_in_s = 0.0
+        self._last_coarse_log = 0.0
 
     # ------------------------------------------------------------------ parameters
     def _params(self) -> dict[str, Any]:
@@ -133,6 +143,11 @@ class HardwareBridge(LifecycleNode):
             self.cfg = None
             return TransitionCallbackReturn.FAILURE
         self.core = core
+        if self.cfg.coarse_axes and not self._configure_coarse(driver):
+            core.close()
+            self.core = None
+            self.cfg = None
+            return TransitionCallbackReturn.FAILURE
         self._sub = self.create_subscription(VoltageCommand, 'fine/voltage_cmd', self._on_cmd, CONTROL_QOS)
         if self.cfg.clock_source == 'device' and self._clock_pub is None:
             self._clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS)
@@ -140,6 +155,26 @@ class HardwareBridge(LifecycleNode):
         self.get_logger().info(f'configured: {driver.describe()}, {self.cfg.sample_rate_hz:g} Hz, '
                                f'safe {list(self.cfg.limits.safe_voltage)} V, state {core.supervisor.state.value}')
         return TransitionCallbackReturn.SUCCESS
+
+    def _configure_coarse(self, driver: Any) -> bool:
+        """coarse_axes: the coarse channel and its topics (SPEC section 3; :mod:`micro_platform_hw.coarse_link`)."""
+        from micro_platform_control.coarse import load_coarse_parameters
+
+        assert self.cfg is not None
+        if not hasattr(driver, 'send_coarse'):
+            self.get_logger().error(f'configure failed: coarse_axes needs the link driver, not {driver.name}')
+            return False
+        try:
+            axis, _ = load_coarse_parameters(self.cfg.coarse_parameters or None)
+        except MicroPlatformError as exc:
+            self.get_logger().error(f'configure failed: coarse_parameters: {exc}')
+            return False
+        self.coarse = CoarseChannel(axis, stale_s=self.cfg.coarse_stale_s)
+        if self._coarse_pub is None:
+            self._coarse_pub = self.create_publisher(JointState, 'coarse/state', CONTROL_QOS)
+        self._coarse_sub = self.create_subscription(CoarseCommand, 'coarse/position_cmd', self._on_coarse_cmd,
+                                                    CONTROL_QOS)
+        return True
 
     def _configure_inner_loop(self) -> TransitionCallbackReturn:
         """Inner-loop mode (SPEC section 8): the device is opened by the loop process, which runs
@@ -208,6 +243,8 @@ class HardwareBridge(LifecycleNode):
             self.destroy_timer(self._timer)
             self._timer = None
         if self.core is not None and self.core.is_open and self.cfg is not None:
+            if self.coarse is not None:
+                self.coarse.hold(self.core)
             ok = self.core.ramp_to_safe(period_s=1.0 / self.cfg.sample_rate_hz)
             self.get_logger().info(f'{why}: outputs ramped to safe: {ok}')
             self._publish_diagnostics()
@@ -223,6 +260,10 @@ class HardwareBridge(LifecycleNode):
         if self._sub is not None:
             self.destroy_subscription(self._sub)
             self._sub = None
+        if self._coarse_sub is not None:
+            self.destroy_subscription(self._coarse_sub)
+            self._coarse_sub = None
+        self.coarse = None
         if self._diag_timer is not None:
             self.destroy_timer(self._diag_timer)
             self._diag_timer = None
@@ -255,6 +296,8 @@ class HardwareBridge(LifecycleNode):
         if self._timer is not None:
             self._timer = None
         if self.core is not None and self.core.is_open and self.cfg is not None:
+            if self.coarse is not None:
+                self.coarse.hold(self.core)
             self.core.ramp_to_safe(period_s=1.0 / self.cfg.sample_rate_hz)
             self.core.close()
         self.core = None
@@ -266,12 +309,46 @@ class HardwareBridge(LifecycleNode):
             return
         verdict = self.core.command(list(msg.volts))
         if self.cfg is not None and self.cfg.trigger == 'command' and self._started:
-            self._cycle()
+            if self.coarse is None:
+                self._cycle()
+            else:
+                self._volts_in, self._volts_in_s = True, time.monotonic()
+                self._cycle_when_answered()
         if not verdict.accepted:
             now = time.monotonic()
             if now - self._last_reject_log > 1.0:
                 self._last_reject_log = now
                 self.get_logger().warning(f'fine/voltage_cmd rejected: {verdict.reason} (holding last good output)')
+
+    def _on_coarse_cmd(self, msg: CoarseCommand) -> None:
+        """coarse/position_cmd: validated by the channel; with the command trigger only the answer to the
+        sample just published counts (stamped with it), and the next sample goes out once both answers are in."""
+        if self.coarse is None or self.core is None or not self._active or self.cfg is None:
+            return
+        lockstep = self.cfg.trigger == 'command'
+        if lockstep and (self._coarse_stamp_ns is None
+                         or msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec != self._coarse_stamp_ns):
+            return                      # the answer to an earlier sample (or to none yet)
+        verdict = self.coarse.command(list(msg.position), list(msg.velocity), time.monotonic())
+        if verdict.reason:
+            now = time.monotonic()
+            if now - self._last_coarse_log > 1.0:
+                self._last_coarse_log = now
+                self.get_logger().warning(f'coarse/position_cmd {"rejected" if not verdict.accepted else "accepted"}'
+                                          f': {verdict.reason}')
+        if lockstep and self._started:
+            self._coarse_in = True
+            self._cycle_when_answered()
+
+    def _cycle_when_answered(self) -> None:
+        """Command trigger with coarse axes: one sample once the voltage and the coarse answers are in (the
+        coarse one only if the last sample carried a coarse state; after coarse_stale_s without it, the sample
+        goes out anyway and the axes hold)."""
+        assert self.cfg is not None
+        waited = time.monotonic() - self._volts_in_s
+        if self._volts_in and (self._coarse_in or self._coarse_stamp_ns is None or waited > self.cfg.coarse_stale_s):
+            self._volts_in = self._coarse_in = False
+            self._cycle()
 
     def _on_tick(self) -> None:
         cfg = self.cfg
@@ -282,6 +359,9 @@ class HardwareBridge(LifecycleNode):
             return
         # trigger 'command': one sample per voltage command; this timer only starts, completes and keeps alive
         now = time.monotonic()
+        if self.coarse is not None and self._volts_in:
+            self._cycle_when_answered()          # the coarse answer may never come (coordinator gone)
+            return
         if self._pending:
             # the last sample's answer missed reply_wait_s: a KEEPALIVE frame does not advance a lockstep
             # device, so its answer carries that same sample; publish it (the loop must not lose its sample)
@@ -334,8 +414,12 @@ class HardwareBridge(LifecycleNode):
         if self._last_tick is not None:
             self._period.add(now - self._last_tick)
         self._last_tick = now
+        coarse_reading = None
         try:
-            sample = core.cycle(keepalive=keepalive)
+            if self.coarse is not None:
+                sample, coarse_reading = self.coarse.cycle(core, keepalive=keepalive)
+            else:
+                sample = core.cycle(keepalive=keepalive)
         except MicroPlatformError as exc:
             self.get_logger().error(f'driver failed: {exc}')
             core.supervisor.latch(Fault.LINK_TIMEOUT, time.monotonic(), str(exc))
@@ -357,6 +441,21 @@ class HardwareBridge(LifecycleNode):
                 clock.clock = ns_to_stamp(t_ns)
                 self._clock_pub.publish(clock)
             self._scales_pub.publish(scales_msg(sample.positions_m, t_ns))
+            if self.coarse is not None:
+                self._publish_coarse(coarse_reading, t_ns)
+
+    def _publish_coarse(self, reading: Any, t_ns: int) -> None:
+        """coarse/state of the same sample as the scales (same stamp); nothing if its frame did not arrive."""
+        self._coarse_stamp_ns = None
+        if reading is None or self._coarse_pub is None:
+            return
+        state = JointState()
+        state.header.stamp = ns_to_stamp(t_ns)
+        state.name = list(COARSE_NAMES)
+        state.position = [float(v) for v in reading.position_m]
+        state.velocity = [float(v) for v in reading.velocity_m_s]
+        self._coarse_stamp_ns = t_ns
+        self._coarse_pub.publish(state)
 
     # ------------------------------------------------------------------ services and diagnostics
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -399,6 +498,11 @@ class HardwareBridge(LifecycleNode):
         }
         for k, v in core.driver.stats().items():
             values[f'link_{k}'] = v
+        if self.coarse is not None:
+            values.update(self.coarse.counters())
+            if self.coarse.last is not None:
+                values['coarse_position_m'] = [round(float(v), 9) for v in self.coarse.last.position_m]
+                values['coarse_status'] = f'{int(self.coarse.last.status):#x}'
         r = core.last_reading
         if r is not None:
             values['device_status'] = f'{int(r.status):#06x}'

@@ -257,9 +257,7 @@ def _run_hardware(args: argparse.Namespace) -> int:
     if args.hardware != 'emulator' and not args.hardware.startswith(('udp://', 'serial://')):
         raise InvalidInputError(f'--hardware must be "emulator" or udp://HOST:PORT, got {args.hardware!r}')
     if args.clock == 'lockstep':
-        raise InvalidInputError('--hardware with --clock lockstep (hardware in the loop) is '
-                                '"python -m micro_platform_bringup.hw_run --mode hil"; micro-platform run '
-                                '--hardware runs in real time')
+        return _run_hil(args)
     if args.experiment == 'sine_dwell':
         raise InvalidInputError('--hardware runs step schedules (--experiment steps/simultaneous or --experiment-file)')
     log_dir = out.resolve().parent / f'.{out.name}.logs'
@@ -308,6 +306,30 @@ def _run_hardware(args: argparse.Namespace) -> int:
     counts = _bag_counts(out)
     print(f'run: bag {out} ({", ".join(f"{t}: {n}" for t, n in counts.items())})')
     return code if not bad.get('recorder') else 1
+
+
+def _run_hil(args: argparse.Namespace) -> int:
+    """``--hardware emulator --clock lockstep``: hardware in the loop (one device sample per command), the
+    graph of :mod:`micro_platform_bringup.hw_run` (steps, or the dual-stage moves with the coarse axes)."""
+    from micro_platform_bringup.hw_run import run_hw_graph
+    from micro_platform_control.errors import MicroPlatformError
+
+    if args.hardware != 'emulator':
+        raise InvalidInputError('--clock lockstep with --hardware needs the device emulator (--hardware emulator): '
+                                'a real board runs on its own clock (use --clock realtime)')
+    try:
+        res = run_hw_graph(controller=args.controller, out=args.out, mode='hil', experiment=args.experiment,
+                           experiment_file=args.experiment_file, rate_hz=args.rate_hz, timeout_s=args.timeout_s,
+                           log=lambda m: print(m, file=sys.stderr))
+    except MicroPlatformError as exc:
+        print(f'run: {exc}', file=sys.stderr)
+        return 1
+    b = res.get('bridge', {})
+    print(f'run: device {res.get("address", "emulator")}; bridge cycles {b.get("cycles")}, missed replies '
+          f'{b.get("missed_replies")}; emulator frames {res["emulator"].get("frames")}')
+    counts = _bag_counts(args.out)
+    print(f'run: bag {args.out} ({", ".join(f"{t}: {n}" for t, n in counts.items())})')
+    return 0
 
 
 def _gains_path(text: str) -> str:
