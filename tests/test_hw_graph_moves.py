@@ -95,12 +95,13 @@ def test_hil_stalled_coarse_axis_aborts_the_goal_and_leaves_the_fine_stage_safe(
     "coarse axis 3 stalled"; afterwards the coarse set-points are held (velocity 0) and the fine voltages
     come back to the safe 5 V within 0.05 V (the fine reference is mid-stroke: X_f = 0 needs V = bias)."""
     from action_msgs.msg import GoalStatus
+    from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped
     from rclpy.action import ActionClient
 
     from graph_helpers import Probe, start_graph
     from micro_platform_bringup.hw_run import HIL_MOVES_EMULATOR_ARGS, hw_specs
-    from micro_platform_control.nodes.conversions import CONTROL_QOS, pose_to_msg
+    from micro_platform_control.nodes.conversions import CONTROL_QOS, DIAGNOSTICS_QOS, pose_to_msg
     from micro_platform_hw.emulator_process import start_emulator
     from micro_platform_interfaces.action import MoveTo
     from micro_platform_interfaces.msg import CoarseCommand, VoltageCommand
@@ -116,6 +117,14 @@ def test_hil_stalled_coarse_axis_aborts_the_goal_and_leaves_the_fine_stage_safe(
     poses = probe.collect(PoseStamped, 'pose', CONTROL_QOS)          # the bridge waits for this reader too
     volts = probe.collect(VoltageCommand, 'fine/voltage_cmd', CONTROL_QOS)
     cmds = probe.collect(CoarseCommand, 'coarse/position_cmd', CONTROL_QOS)
+    diag = probe.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+
+    def bridge_values() -> dict[str, str]:
+        for msg in reversed(diag.messages):
+            for st in msg.status:
+                if st.name.endswith('/hardware_bridge'):
+                    return {kv.key: kv.value for kv in st.values}
+        return {}
     try:
         probe.wait_for(client.server_is_ready, timeout_s=120.0, what='the move_to action server')
         probe.wait_for(lambda: len(poses) > 50, timeout_s=120.0, what='the HIL loop running (pose samples)')
@@ -134,7 +143,13 @@ def test_hil_stalled_coarse_axis_aborts_the_goal_and_leaves_the_fine_stage_safe(
         n = len(volts)
         probe.wait_for(lambda: len(volts) > n + 400, timeout_s=300.0, what='0.4 s of samples after the abort')
         tail = np.array([m.volts for m in volts.messages[-50:]])
-        assert np.all(np.abs(tail - 5.0) <= 0.05), tail[-1]
+        assert np.all(np.abs(tail - 5.0) <= 0.05), (tail[-1], bridge_values())
+        n_diag = len(diag)
+        probe.wait_for(lambda: len(diag) > n_diag + 3, timeout_s=30.0, what='bridge diagnostics after the abort')
+        values = bridge_values()
+        assert values.get('state') == 'RUNNING', values     # no fault: the fine stage is held by its law
+        applied = np.array(json.loads(values['output_v']))
+        assert np.all(np.abs(applied - 5.0) <= 0.05), values
         held = cmds.messages[-20:]
         assert all(np.all(np.asarray(m.velocity) == 0.0) for m in held)
         assert all(np.array_equal(np.asarray(m.position), np.asarray(held[0].position)) for m in held)

@@ -45,8 +45,9 @@ HIL_BRIDGE_PARAMS: dict[str, Any] = {'trigger': 'command', 'clock_source': 'devi
                                      'start_wait_publishers': 'fine/voltage_cmd:1,pose:1'}
 #: HIL with the dual stage (``--experiment moves``): the bridge carries the coarse axes too; the first sample
 #: waits for coarse/state's readers (coordinator, fine_controller, recorder), pose's (+ the coordinator) and the
-#: coordinator's coarse/position_cmd writer.
-HIL_MOVES_BRIDGE_PARAMS: dict[str, Any] = {'coarse_axes': True, 'coarse_stale_s': 0.5,
+#: coordinator's coarse/position_cmd writer. In lockstep a late coarse answer pauses the loop (plant included),
+#: so the wall-time stale limit only has to catch a coordinator that is gone: 5 s, not the real-time 0.5 s.
+HIL_MOVES_BRIDGE_PARAMS: dict[str, Any] = {'coarse_axes': True, 'coarse_stale_s': 5.0,
                                            'start_wait_subscribers': 'scales:2,pose:4,coarse/state:3',
                                            'start_wait_publishers': 'fine/voltage_cmd:1,pose:1,coarse/position_cmd:1'}
 #: Emulator options of the HIL moves run: coarse drives with the non-idealities the simulator's moves run uses.

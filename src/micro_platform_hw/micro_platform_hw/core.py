@@ -97,6 +97,9 @@ class BridgeCore:
         self.is_open = False
         self._device_config: DeviceConfig | None = None
         self.readback: DacReadbackCheck | None = None
+        #: time base of the read-back's slewing bound: False = host time; True = device time (a lockstep device
+        #: slews per sample, however long the host takes per sample: hardware in the loop)
+        self.readback_on_device_time = False
 
     # ------------------------------------------------------------------ lifecycle
     def safe_codes(self) -> tuple[int, int, int]:
@@ -174,7 +177,8 @@ class BridgeCore:
                                                'by another host); reset_fault re-configures it')
         if self.readback is None:
             return Fault.NONE, ''
-        return self.readback.check(now_s=now_s, sent_codes=reading.sent_codes, sent_enable=reading.sent_enable,
+        t = self.device_time_s if self.readback_on_device_time else now_s
+        return self.readback.check(now_s=t, sent_codes=reading.sent_codes, sent_enable=reading.sent_enable,
                                    applied=reading.dac_applied, enabled=bool(reading.status & P.Status.ENABLED),
                                    slew_limited=bool(reading.status & P.Status.SLEW_LIMITED))
 

@@ -143,6 +143,7 @@ class HardwareBridge(LifecycleNode):
             self.cfg = None
             return TransitionCallbackReturn.FAILURE
         self.core = core
+        core.readback_on_device_time = self.cfg.trigger == 'command'   # one device sample per command (HIL)
         if self.cfg.coarse_axes and not self._configure_coarse(driver):
             core.close()
             self.core = None
@@ -360,7 +361,12 @@ class HardwareBridge(LifecycleNode):
         # trigger 'command': one sample per voltage command; this timer only starts, completes and keeps alive
         now = time.monotonic()
         if self.coarse is not None and self._volts_in:
-            self._cycle_when_answered()          # the coarse answer may never come (coordinator gone)
+            # waiting for the coarse answer: keep the device and the link supervision alive meanwhile; after
+            # coarse_stale_s the sample goes out without it (the coordinator may be gone) and the axes hold
+            if now - self._volts_in_s > cfg.coarse_stale_s:
+                self._cycle_when_answered()
+            elif self._last_cycle_s is None or now - self._last_cycle_s >= cfg.keepalive_period_s:
+                self._cycle(keepalive=True)
             return
         if self._pending:
             # the last sample's answer missed reply_wait_s: a KEEPALIVE frame does not advance a lockstep

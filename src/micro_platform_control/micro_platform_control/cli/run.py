@@ -31,6 +31,10 @@ runs in the simulator's inner loop (its own process beside the plant: scales -> 
 DDS; the fine_controller node lives in the simulator's process and hands its laws over); --graph-loop runs the
 old graph of separate processes in real time instead (3 to 6 samples of DDS delay: most laws limit-cycle).
 In real time use a law designed for the loop's one sample of computation delay: hinf_d1, h2_d1, pid_d1, fast.
+--hardware emulator --clock lockstep is hardware in the loop: the device emulator steps its plant once per
+command (one device sample per command), so the run compares sample by sample with the lockstep simulator;
+with --experiment moves the emulator runs the coarse drives too and the bridge carries coarse/state and
+coarse/position_cmd over the link.
 
 examples:
   micro-platform run --controller hinf --out bags/hinf
@@ -38,6 +42,8 @@ examples:
   micro-platform run --controller hinf_d1 --clock realtime --out bags/hinf_rt
   micro-platform run --controller hinf_d1 --hardware emulator --out bags/hinf_hw
   micro-platform run --controller fast --hardware udp://127.0.0.1:47000 --out bags/fast_lab
+  micro-platform run --hardware emulator --clock lockstep --out bags/hinf_hil
+  micro-platform run --hardware emulator --experiment moves --clock lockstep --out bags/moves_hil
   micro-platform run --controller h2_d1 --experiment-file my_steps.yaml --clock realtime --out bags/h2_rt
   micro-platform run --experiment sine_dwell --out bags/dwell && micro-platform sysid bags/dwell
   micro-platform autotune bags/dwell --controller fast --loop-rate-hz 1000 --out fast.yaml
