@@ -45,9 +45,13 @@ HIL_BRIDGE_PARAMS: dict[str, Any] = {'trigger': 'command', 'clock_source': 'devi
                                      'start_wait_publishers': 'fine/voltage_cmd:1,pose:1'}
 #: HIL with the dual stage (``--experiment moves``): the bridge carries the coarse axes too; the first sample
 #: waits for coarse/state's readers (coordinator, fine_controller, recorder), pose's (+ the coordinator) and the
-#: coordinator's coarse/position_cmd writer. In lockstep a late coarse answer pauses the loop (plant included),
-#: so the wall-time stale limit only has to catch a coordinator that is gone: 5 s, not the real-time 0.5 s.
+#: coordinator's coarse/position_cmd writer. In lockstep a late answer pauses the loop (plant included), so the
+#: wall-time limits only have to catch a process that is gone; with two more processes in the loop than the
+#: step HIL (coordinator, coarse frames), pauses of 0.5 .. 0.6 s were seen on the loaded 2-core VM, hence 2 s
+#: (5 s for the coarse answer).
 HIL_MOVES_BRIDGE_PARAMS: dict[str, Any] = {'coarse_axes': True, 'coarse_stale_s': 5.0,
+                                           'watchdog_s': 2.0, 'reply_timeout_s': 2.0, 'stale_s': 2.0,
+                                           'device_watchdog_ms': 4000,
                                            'start_wait_subscribers': 'scales:2,pose:4,coarse/state:3',
                                            'start_wait_publishers': 'fine/voltage_cmd:1,pose:1,coarse/position_cmd:1'}
 #: Emulator options of the HIL moves run: coarse drives with the non-idealities the simulator's moves run uses.
@@ -93,7 +97,7 @@ def hw_specs(*, address: str, controller: str, out: Path, mode: str = 'hil', exp
                      include=('kinematics', 'fine_controller', 'experiment', 'recorder'),
                      # hil: a stalled process pauses the whole loop (plant included), so a longer wall-time
                      # stale limit only avoids needless "stale" holds
-                     extra_params={'fine_controller': {'stale_timeout_s': 0.5},
+                     extra_params={'fine_controller': {'stale_timeout_s': 2.0 if experiment == 'moves' else 0.5},
                                    **({'coordinator': {'schedule_moves': int(moves)}} if moves is not None else {})}
                      if mode == 'hil' else None)
     return [bridge, *rest]
@@ -288,7 +292,8 @@ def _wait_graph_clock(watch: _PoseWatch, until_s: float, *, timeout_s: float, ch
         check_alive()
         if time.monotonic() > deadline:
             raise GraphError(f'the moves schedule did not finish within {timeout_s:g} s (graph clock at '
-                             f'{watch.last_pose_stamp_s:.3f} of {until_s:.3f} s, bridge {watch.bridge_state or "silent"})')
+                             f'{watch.last_pose_stamp_s:.3f} of {until_s:.3f} s, '
+                             f'bridge {watch.bridge_state or "silent"})')
         watch.spin(0.05)
 
 

@@ -307,7 +307,7 @@ class CoarseChannel:
         if not keepalive:
             running = core.supervisor.state in (BridgeState.ARMED, BridgeState.RUNNING)
             now = core.clock()
-            driver.send_coarse(self.set_point(now, running=running), now_s=now)  # type: ignore[attr-defined]
+            driver.send_coarse(self.set_point(now, running=running), now_s=now)
         sample = core.cycle(keepalive=keepalive)
         rsp = getattr(driver, 'coarse_state', None)
         if rsp is None or sample.reading is None:
@@ -319,7 +319,7 @@ class CoarseChannel:
         driver = core.driver
         if core.is_open and hasattr(driver, 'send_coarse'):
             now = core.clock()
-            driver.send_coarse(self.set_point(now, running=False), now_s=now)  # type: ignore[attr-defined]
+            driver.send_coarse(self.set_point(now, running=False), now_s=now)
 
     def counters(self) -> dict[str, object]:
         """For diagnostics."""
