@@ -11,8 +11,9 @@ starts them (:func:`micro_platform_bringup.hw_run.run_hw_graph`).
    simulator). Tolerances: every move ends inside the band (20 nm, 20 nm, 1 urad), as in the simulator; the
    final errors agree within one scale count of the emulator (5 nm for x, y; for alpha two counts of
    s3 - s2 over the scale radius, 0.32 urad), because the emulator's scales quantise to 5 nm and the
-   simulator's do not; the settle times agree within 10 ms (the 20 nm band is 4 counts wide, so the last
-   band entry can move by a few samples when the pose crosses it at a few um/s).
+   simulator's do not; the settle times agree within 5 ms (the 20 nm band is 4 counts wide, so the last
+   band entry can move by a few samples when the pose crosses it slowly; measured: within +/-1 ms on all 10
+   moves of the schedule, docs/dual_stage.md section 8).
 2. A stalled coarse axis (emulator fault ``--coarse-stall 3``) aborts the ``move_to`` goal (an rclpy action
    client) with the reason, and the fine stage ends at its safe voltage (5 V, the bias, the bridge's safe
    voltage in HIL).
@@ -35,7 +36,7 @@ pytestmark = pytest.mark.graph
 CLI = [sys.executable, '-c', 'import sys; from micro_platform_control.cli import main; sys.exit(main(sys.argv[1:]))']
 BAND = np.array([20e-9, 20e-9, 1e-6])
 SCALE_COUNT_M = 5e-9
-SETTLE_TOL_S = 0.010
+SETTLE_TOL_S = 0.005
 #: The first moves of the graph's schedule (the corner, the full diagonal, one random move): the longest
 #: coarse travel and the largest fine stroke of the schedule, at a third of its run time on a shared machine.
 N_MOVES = 3
@@ -51,7 +52,7 @@ def _domain():  # noqa: ANN202
 
 def test_hil_moves_agree_with_the_simulator(tmp_path: Path) -> None:
     """Per move: final error inside the band and within one scale count of the simulator's; settle time
-    within 10 ms of the simulator's; no saturated voltage; no bad frame on the link."""
+    within 5 ms of the simulator's; fine stroke below its limits; no bad frame on the link."""
     from micro_platform_bringup.hw_run import run_hw_graph
     from micro_platform_control.dual_stage_sim import GRAPH_SETTLE_WINDOW_S, move_schedule, run_moves
     from micro_platform_control.kinematics import ScaleGeometry

@@ -328,7 +328,10 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
         move_rows = _decoded(raw, topics['move_cmd'], pose_rows)
         move_rows.warn(topics['move_cmd'], warnings)
         mstamp, move, mlog = move_rows.stamp_ns, move_rows.pose, move_rows.log_time_ns
-        move_ns = np.maximum(mstamp, mlog)
+        # the coordinator stamps each move with the sample it starts at (the graph clock): that stamp is the
+        # move's time; the log time only stands in for an unstamped message (a recorder that lags the clock
+        # in lockstep logs it late: seen 12 ms late in a HIL run, which moved the window of the move before)
+        move_ns = np.where(mstamp > 0, mstamp, mlog)
         order = np.argsort(move_ns, kind='stable')
         move_ns, move = move_ns[order], move[order]
 
