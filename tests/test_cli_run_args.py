@@ -18,6 +18,8 @@ from micro_platform_control.cli import main
     (['--seed', '-1'], '--seed must be in 0..4294967295, got -1'),
     (['--timeout-s', 'nan'], '--timeout-s must be a finite number > 0, got nan'),
     (['--timeout-s', '0'], '--timeout-s must be a finite number > 0, got 0.0'),
+    (['--hardware', 'udp://127.0.0.1:47000', '--clock', 'lockstep'],
+     '--clock lockstep with --hardware needs the device emulator (--hardware emulator)'),
 ])
 def test_bad_run_arguments_fail_with_one_line(argv: list[str], message: str, tmp_path: Path,
                                               capsys: pytest.CaptureFixture[str]) -> None:
