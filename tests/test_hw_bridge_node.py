@@ -308,3 +308,61 @@ def test_configure_refuses_a_key_file_others_can_read(probe: Probe, tmp_path: Pa
     log = bridge.log()
     assert f'link key file {key} has mode 0644: others can read it; run "chmod 600 {key}"' in log
     assert key.read_text().strip() not in log
+
+
+def test_coarse_axes_over_ros(probe: Probe) -> None:
+    """coarse_axes: coarse/state (coarse_1..3, stamped like the scales of the same sample) follows
+    coarse/position_cmd through the link; NaN is rejected naming the field; out of travel is clamped and
+    reported; commands that stop are held after coarse_stale_s (the axis comes to rest)."""
+    from micro_platform_control.kinematics import Geometry
+    from micro_platform_interfaces.msg import CoarseCommand
+
+    states: list[JointState] = []
+    sub = probe.node.create_subscription(JointState, 'coarse/state', states.append, 50)
+    cmd_pub = probe.node.create_publisher(CoarseCommand, 'coarse/position_cmd', 10)
+    nominal = Geometry().nominal_coarse()
+
+    def coarse(position: list[float], velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        msg = CoarseCommand()
+        msg.position = [float(v) for v in position]
+        msg.velocity = [float(v) for v in velocity]
+        cmd_pub.publish(msg)
+
+    with start_emulator('--coarse', max_run_s=90) as emu:
+        bridge = Bridge(emu.address, 'coarse_axes:=true', 'coarse_stale_s:=0.3', 'diagnostics_rate_hz:=20.0',
+                        'watchdog_s:=0.5', autostart=True, key_file=emu.key_file)
+        try:
+            assert probe.spin_until(lambda: len(states) > 20, 20.0, publish=[5.0] * 3), bridge.log()
+            assert list(states[-1].name) == ['coarse_1', 'coarse_2', 'coarse_3']
+            np.testing.assert_allclose(states[-1].position, nominal, rtol=0, atol=1e-6)   # one encoder count
+            scale_stamps = {(m.header.stamp.sec, m.header.stamp.nanosec) for m in probe.scales[-200:]}
+            assert (states[-1].header.stamp.sec, states[-1].header.stamp.nanosec) in scale_stamps
+            coarse([nominal[0], float('nan'), nominal[2]])
+            probe.diags.clear()
+            assert probe.spin_until(lambda: any(int(d.get('coarse_rejected', 0)) > 0 for d in probe.diags), 15.0,
+                                    publish=[5.0] * 3), probe.diags[-1:]
+            target = nominal + [0.0, 0.0, 1e-3]
+
+            def at_target() -> bool:
+                coarse(list(target))
+                return bool(states) and abs(states[-1].position[2] - target[2]) <= 2e-6
+            assert probe.spin_until(at_target, 20.0, publish=[5.0] * 3), (states[-1].position, bridge.log()[-2000:])
+            coarse([nominal[0], nominal[1], 0.08])
+            probe.diags.clear()
+            assert probe.spin_until(lambda: any(int(d.get('coarse_clamped', 0)) > 0 for d in probe.diags), 15.0,
+                                    publish=[5.0] * 3), probe.diags[-1:]
+            probe.diags.clear()       # no more coarse commands: held at the encoders after 0.3 s
+            assert probe.spin_until(lambda: any(int(d.get('coarse_stale_holds', 0)) > 0 for d in probe.diags), 15.0,
+                                    publish=[5.0] * 3), probe.diags[-1:]
+            assert probe.spin_until(lambda: all(abs(v) < 1e-9 for m in states[-20:] for v in m.velocity), 15.0,
+                                    publish=[5.0] * 3), states[-1].velocity
+            assert states[-1].position[2] < 0.056 - 1e-4        # stopped on the way, not at the clamp
+        finally:
+            rc = bridge.stop(signal.SIGINT)
+            probe.node.destroy_subscription(sub)
+            probe.node.destroy_publisher(cmd_pub)
+        emu.stop()
+    log = bridge.log()
+    assert 'coarse/position_cmd position[1] = nan is not finite' in log, log[-2000:]
+    assert 'position[2] = 80 mm outside the travel [-5, 56] mm' in log, log[-2000:]
+    assert rc == 0, log

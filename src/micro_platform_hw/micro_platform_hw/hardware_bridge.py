@@ -106,7 +106,7 @@ class HardwareBridge(LifecycleNode):
         self._volts_in = False
         self._coarse_in = False
         self._volts_in_s = 0.0
-        self._last_coarse_log = 0.0
+        self._last_coarse_log = {True: 0.0, False: 0.0}   # per kind (clamped, rejected): at most one a second
 
     # ------------------------------------------------------------------ parameters
     def _params(self) -> dict[str, Any]:
@@ -333,8 +333,8 @@ class HardwareBridge(LifecycleNode):
         verdict = self.coarse.command(list(msg.position), list(msg.velocity), time.monotonic())
         if verdict.reason:
             now = time.monotonic()
-            if now - self._last_coarse_log > 1.0:
-                self._last_coarse_log = now
+            if now - self._last_coarse_log[verdict.accepted] > 1.0:
+                self._last_coarse_log[verdict.accepted] = now
                 self.get_logger().warning(f'coarse/position_cmd {"rejected" if not verdict.accepted else "accepted"}'
                                           f': {verdict.reason}')
         if lockstep and self._started:
