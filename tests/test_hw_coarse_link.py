@@ -240,3 +240,18 @@ def test_a_fine_fault_holds_the_coarse_axes() -> None:
     emu.coarse.command(P.CmdCoarseSet(to_wire(nominal + 0.01, 1e-9, 'p'), (0, 0, 0)),
                        allowed=not emu.fault_latched)
     assert not emu.coarse.enabled
+
+
+@pytest.mark.parametrize('argv, message', [
+    (['--coarse-stall', '3'], '--coarse-stall needs --coarse'),
+    (['--coarse', '--coarse-stall', '4'], '--coarse-stall must be 1..3 (0 = none), got 4'),
+    (['--coarse', '--coarse-stall', '1', '--coarse-stall-after-s', 'nan'], '--coarse-stall-after-s must be finite'),
+])
+def test_emulator_coarse_options_are_checked(argv: list[str], message: str, tmp_path) -> None:  # noqa: ANN001
+    """Bad coarse options: exit 2 with one line naming the option, before anything is opened."""
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, '-m', 'micro_platform_hw.device_emulator', '--key-file',
+                          str(tmp_path / 'none.key'), *argv], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and message in res.stderr and res.stderr.count('\n') == 1, res.stderr
