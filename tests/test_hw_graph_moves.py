@@ -52,7 +52,8 @@ def _domain():  # noqa: ANN202
 
 def test_hil_moves_agree_with_the_simulator(tmp_path: Path) -> None:
     """Per move: final error inside the band and within one scale count of the simulator's; settle time
-    within 5 ms of the simulator's; no bad frame on the link, no rejected coarse command."""
+    within 5 ms of the simulator's; fine stroke below its limits; no bad frame on the link, no rejected
+    coarse command."""
     from micro_platform_bringup.hw_run import run_hw_graph
     from micro_platform_control.dual_stage_sim import GRAPH_SETTLE_WINDOW_S, move_schedule, run_moves
     from micro_platform_control.kinematics import ScaleGeometry
@@ -85,8 +86,7 @@ def test_hil_moves_agree_with_the_simulator(tmp_path: Path) -> None:
         assert np.all(np.abs(e_hil - e_sim) <= tol + 1e-15), (move, rec)
         assert move['settle_time_s'] is not None and rec.settle_time_s is not None
         assert abs(move['settle_time_s'] - rec.settle_time_s) <= SETTLE_TOL_S, (move, rec)
-        # (fine_stroke_peak is not asserted: a move/reference that reaches the fine controller after the pose
-        # of its sample saturates a few samples, in the simulator graph as here; docs/dual_stage.md section 8)
+        assert move['fine_stroke_peak'] < 1.0     # never at the amplifier limits (reference paired by stamp)
     print('HIL vs simulator (settle s, |final error| nm/urad):')
     for hs, ss, eh, es in rows:
         print(f'  {hs:.4f} {ss:.4f} {np.round(eh * [1e9, 1e9, 1e6], 3)} {np.round(es * [1e9, 1e9, 1e6], 3)}')

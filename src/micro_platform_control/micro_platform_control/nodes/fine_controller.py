@@ -34,7 +34,11 @@ laws of :func:`~micro_platform_control.control.laws.design_laws`.
   the design), quietly. Once ``coarse/state`` reports the coarse axes,
   reference and measurement reach the law mapped into fine actuator space with the newest coarse positions,
   ``z = J_f0 inverse_fine(p, Y_c)`` (:func:`~micro_platform_control.dual_stage.fine_coordinates`: the law sees
-  the nominal plant at every coarse pose), and the fine-stroke check applies to ``z``.
+  the nominal plant at every coarse pose), and the fine-stroke check applies to ``z``. On the simulated clock
+  (lockstep), once references come, a pose sample is answered only with the reference stamped for it: a pose
+  that arrives before its reference (another DDS connection) waits for it, at most
+  :data:`REFERENCE_WAIT_S` of wall time (then it is answered with the newest one, counted in
+  ``move_reference_late``).
 * Stale pose: no sample for ``stale_timeout_s`` of steady (wall) time after the first one -> the output is
   held (nothing is published or integrated; the actuator keeps the last command) and ``/diagnostics``
   reports it (WARN) until samples resume. Before the first sample the status is STALE ("waiting").
@@ -104,6 +108,8 @@ _QUEUE_REFUSALS = {
     'future': f'stamp more than {POSE_CMD_LIMITS.max_future_s:g} s after the newest pose sample; dropped',
 }
 
+#: Longest wall-time wait of a pose sample for the move/reference stamped for it (lockstep), s.
+REFERENCE_WAIT_S = 0.2
 #: The paper's laws (SPEC section 4); the ``controller`` parameter accepts every law the node has built.
 LAW_NAMES: tuple[str, ...] = ('pid', 'h2', 'hinf')
 
@@ -176,6 +182,10 @@ class FineController(Node):
         self._cmd_rejected = 0
         self._switches = 0
         self._repeated = 0
+        self._ref_stamp_ns: int | None = None          # newest move/reference stamp (lockstep pairing)
+        self._awaiting_ref: tuple[PoseStamped, float] | None = None
+        self._ref_late = 0
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)
         self._last_stamp_ns: int | None = None
         self._last_volts: np.ndarray | None = None
         self._start_after = int(gp('start_after_commands').value)
@@ -203,6 +213,7 @@ class FineController(Node):
         self._diag_pub = self.create_publisher(diag.DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.005, self._answer_deferred, clock=steady)
+        self.create_timer(0.005, self._answer_without_reference, clock=steady)
         self._stale_timer = self.create_timer(self._stale_timeout_s() / 4.0, self._check_stale, clock=steady)
         self._diag_timer = self.create_timer(float(gp('diagnostics_period_s').value), self._publish_diagnostics,
                                              clock=steady)
@@ -343,6 +354,19 @@ class FineController(Node):
             self._inner.set_reference_at(stamp_ns, pose)
         else:   # one per sample by design: not rate-limited like pose_cmd, but bounded by the queue's capacity
             self._queue.push(pose, stamp_ns=stamp_ns)
+            self._ref_stamp_ns = stamp_ns if self._ref_stamp_ns is None else max(self._ref_stamp_ns, stamp_ns)
+            waiting = self._awaiting_ref
+            if waiting is not None and stamp_to_ns(waiting[0].header.stamp) <= stamp_ns:
+                self._awaiting_ref = None
+                self._on_pose(waiting[0])
+
+    def _answer_without_reference(self) -> None:
+        """A pose that waited REFERENCE_WAIT_S for its move/reference is answered with the newest one."""
+        waiting = self._awaiting_ref
+        if waiting is not None and time.monotonic() - waiting[1] > REFERENCE_WAIT_S:
+            self._awaiting_ref = None
+            self._ref_late += 1
+            self._on_pose(waiting[0], waited=True)
 
     def _answer_deferred(self) -> None:
         if self._deferred is not None and self._pub is not None and \
@@ -360,7 +384,7 @@ class FineController(Node):
                 self.get_logger().info(f'start gate open: {self._start_after} pose commands held')
 
     # -- the loop -------------------------------------------------------------------------------------------
-    def _on_pose(self, msg: PoseStamped) -> None:
+    def _on_pose(self, msg: PoseStamped, *, waited: bool = False) -> None:
         if self._pub is None:  # start gate closed: the simulator has not started (it waits for the publisher)
             return
         if self._published == 0 and self._pub.get_subscription_count() < self._start_readers:
@@ -370,6 +394,10 @@ class FineController(Node):
         if t_ns == self._last_stamp_ns and self._last_volts is not None:
             self._repeated += 1  # a re-sent sample: the same answer, the law does not step
             self._pub.publish(voltage_msg(self._last_volts, t_ns))
+            return
+        if (not waited and self._ref_stamp_ns is not None and self._ref_stamp_ns < t_ns and self._inner is None
+                and self._sim_time):
+            self._awaiting_ref = (msg, time.monotonic())   # its reference is on the way (module docstring)
             return
         arrival = time.monotonic()
         if self._last_arrival is not None:
@@ -442,6 +470,7 @@ class FineController(Node):
             'pose_cmd_accepted': self._cmd_accepted,
             'pose_cmd_rejected': self._cmd_rejected,
             'pose_cmd_queued': len(self._queue),
+            'move_reference_late': self._ref_late,
             'pose_cmd_rejected_rate': self._queue.rejected['rate'],
             'pose_cmd_rejected_full': self._queue.rejected['full'],
             'pose_cmd_rejected_future': self._queue.rejected['future'],
