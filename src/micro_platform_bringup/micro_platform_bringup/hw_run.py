@@ -77,11 +77,11 @@ def shifted_schedule_file(path: Path, *, experiment: str = 'steps', experiment_f
 
 def hw_specs(*, address: str, controller: str, out: Path, mode: str = 'hil', experiment: str = 'steps',
              experiment_file: str = '', rate_hz: float = 1000.0, bridge_params: Mapping[str, Any] | None = None,
-             moves: int | None = None) -> list:
+             moves: int | None = None, seed: int = 0) -> list:
     """NodeSpecs of the hardware graph: bridge + the simulator graph's nodes without plant_simulator.
 
     ``moves`` (experiment moves): number of scheduled moves of the coordinator (default: the graph's 10;
-    0: none, goals from ``move_to`` clients only).
+    0: none, goals from ``move_to`` clients only); ``seed`` draws the move schedule.
     """
     from micro_platform_bringup.graph import NodeSpec, config_file, sim_graph
 
@@ -93,7 +93,7 @@ def hw_specs(*, address: str, controller: str, out: Path, mode: str = 'hil', exp
                        **base, **dict(bridge_params or {})},
                       [config_file('hardware_bridge.yaml')])
     rest = sim_graph(controller=controller, out=out, clock_mode='lockstep' if mode == 'hil' else 'realtime',
-                     experiment=experiment, experiment_file=experiment_file, rate_hz=rate_hz,
+                     experiment=experiment, experiment_file=experiment_file, rate_hz=rate_hz, seed=seed,
                      include=('kinematics', 'fine_controller', 'experiment', 'recorder'),
                      # hil: a stalled process pauses the whole loop (plant included), so a longer wall-time
                      # stale limit only avoids needless "stale" holds
@@ -163,7 +163,7 @@ def run_hw_graph(*, controller: str, out: Path, mode: str = 'hil', experiment: s
                  emulator_args: tuple[str, ...] = (), settle_tol_m: float = 2e-8, settle_samples: int = 200,
                  settle_timeout_s: float = 30.0, timeout_s: float = 180.0,
                  bridge_params: Mapping[str, Any] | None = None, domain_id: int | None = None,
-                 moves: int | None = None, log=print) -> dict[str, Any]:  # noqa: ANN001
+                 moves: int | None = None, seed: int = 0, log=print) -> dict[str, Any]:  # noqa: ANN001
     """Run the hardware graph once (module docstring).
 
     Returns emulator stats, the bridge's last diagnostics and (hil) the schedule file used.
@@ -199,13 +199,17 @@ def run_hw_graph(*, controller: str, out: Path, mode: str = 'hil', experiment: s
     if moves_run and moves is not None:
         from micro_platform_control.dual_stage_sim import move_schedule
 
-        moves_duration_s = move_schedule(int(moves)).duration_s
+        moves_duration_s = move_schedule(int(moves), seed=seed).duration_s
+    elif moves_run:
+        from micro_platform_control.dual_stage_sim import move_schedule
+
+        moves_duration_s = move_schedule(seed=seed).duration_s
     stepping = 'lockstep' if mode == 'hil' else 'wall'
     emu = start_emulator('--stepping', stepping, '--lockstep-delay', str(int(lockstep_delay)), *emulator_args,
                          max_run_s=timeout_s + settle_timeout_s + 60)
     result['address'] = emu.address
     specs = hw_specs(address=emu.address, controller=controller, out=out, mode=mode, experiment=experiment,
-                     experiment_file=experiment_file, rate_hz=rate_hz, moves=moves,
+                     experiment_file=experiment_file, rate_hz=rate_hz, moves=moves, seed=seed,
                      bridge_params={'link_key_file': emu.key_file, **dict(bridge_params or {})})
     exp = next((s for s in specs if s.name == 'experiment'), None)
     first = specs if mode == 'hil' else [s for s in specs if s.name != 'experiment']

@@ -326,7 +326,7 @@ def _run_hil(args: argparse.Namespace) -> int:
     try:
         res = run_hw_graph(controller=args.controller, out=args.out, mode='hil', experiment=args.experiment,
                            experiment_file=args.experiment_file, rate_hz=args.rate_hz, timeout_s=args.timeout_s,
-                           log=lambda m: print(m, file=sys.stderr))
+                           seed=args.seed, log=lambda m: print(m, file=sys.stderr))
     except MicroPlatformError as exc:
         print(f'run: {exc}', file=sys.stderr)
         return 1
