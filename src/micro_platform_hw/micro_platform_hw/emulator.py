@@ -38,6 +38,11 @@ period, interpolated 4096-fold; counters zeroed at the nominal pose). Two steppi
   pipeline latency is between 0 and one period. A CMD_SET flagged KEEPALIVE is not a sample: it feeds the
   watchdog and is answered, but the lockstep plant does not advance and its codes are not applied.
 
+Coarse drives (``EmulatorConfig.coarse``, ``device_emulator --coarse``): the three axes of the core's coarse
+model (:class:`~micro_platform_hw.coarse_link.CoarseDrives`) step with every plant sample, CMD_COARSE_SET sets
+them (not answered on its own) and RSP_COARSE_STATE goes out just before each RSP_STATE once the host sent one;
+the scales then measure the mechanism's pose ``FK(M X_f, Y_c)``. Faults and new sessions hold them.
+
 The plant starts settled at the safe voltage. Fault injection (:class:`FaultPlan`), all times relative to
 the first accepted CMD_SET: dropped commands/replies, delayed, duplicated and corrupted replies, frozen
 counters, a disconnect window (nothing received or sent), an encoder error, a restart (power cycle:
