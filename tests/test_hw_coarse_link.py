@@ -255,3 +255,31 @@ def test_emulator_coarse_options_are_checked(argv: list[str], message: str, tmp_
     res = subprocess.run([sys.executable, '-m', 'micro_platform_hw.device_emulator', '--key-file',
                           str(tmp_path / 'none.key'), *argv], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and message in res.stderr and res.stderr.count('\n') == 1, res.stderr
+
+
+def test_a_coarse_read_back_mismatch_latches_a_fault_and_holds() -> None:
+    """The drives report a set-point in force 10 um off the one sent: DAC_MISMATCH latches with the values in
+    mm, and the next set-point frame is a hold (velocity 0) at the encoders."""
+    clock, emu, core, chan = _rig(stale_s=10.0)
+    nominal = Geometry().nominal_coarse()
+    honest = emu.coarse.state
+
+    def lying(echo_seq: int, dev_time_us: int) -> P.RspCoarseState:
+        st = honest(echo_seq, dev_time_us)
+        return P.RspCoarseState(st.echo_seq, st.dev_time_us, st.position_nm, st.velocity_nm_s,
+                                (st.setpoint_nm[0] + 10_000, st.setpoint_nm[1], st.setpoint_nm[2]), st.status)
+
+    for _ in range(3):
+        clock.t += DT
+        core.command([5.0, 5.0, 5.0])
+        chan.command(nominal, np.zeros(3), clock.t)
+        chan.cycle(core)
+    assert core.supervisor.state is BridgeState.RUNNING
+    emu.coarse.state = lying  # type: ignore[method-assign]
+    clock.t += DT
+    chan.command(nominal + [1e-3, 0.0, 0.0], np.zeros(3), clock.t)
+    chan.cycle(core)
+    assert core.supervisor.state is BridgeState.FAULT and 'coarse set-point read-back' in core.supervisor.fault_detail
+    hold = chan.set_point(clock.t, running=core.supervisor.state in (BridgeState.ARMED, BridgeState.RUNNING))
+    assert hold.velocity_nm_s == (0, 0, 0) and hold.flags & P.CoarseFlags.ENABLE
+    assert np.allclose(np.asarray(hold.position_nm) * 1e-9, chan.last.position_m, atol=1e-9)

@@ -18,7 +18,8 @@ never receives one (link protocol v2 without coarse axes is unchanged).
 - :class:`CoarseChannel` is the host's side (used by the bridge): command validation (non-finite rejected
   naming the field; positions outside the travel clamped to it, their feedforward set to 0; velocities
   clamped to the drive limit; each counted), stale commands held, the set-point frame of every sample, the
-  read-back check of the set-point the device reports in force.
+  read-back check of the set-point the device reports in force (a mismatch latches DAC_MISMATCH: the voltages
+  ramp to safe and the axes hold).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from micro_platform_control.coarse import CoarseAxisParameters, CoarseStage, loa
 from micro_platform_control.errors import HardwareError, InvalidInputError
 from micro_platform_hw import protocol as P
 from micro_platform_hw.core import BridgeCore, Sample
-from micro_platform_hw.safety import BridgeState
+from micro_platform_hw.safety import BridgeState, Fault
 
 __all__ = ['to_wire', 'from_wire', 'CoarseDeviceConfig', 'CoarseDrives', 'CoarseReading', 'CoarseVerdict',
            'CoarseChannel', 'COARSE_NAMES']
@@ -312,7 +313,14 @@ class CoarseChannel:
         rsp = getattr(driver, 'coarse_state', None)
         if rsp is None or sample.reading is None:
             return sample, None
-        return sample, self.absorb(rsp, sample_seq=sample.reading.echo_seq)
+        before = self.readback_mismatches
+        reading = self.absorb(rsp, sample_seq=sample.reading.echo_seq)
+        if reading is not None and self.readback_mismatches > before and self.sent_position_m is not None:
+            # what the drives apply is not what was sent: the same response as a DAC read-back mismatch
+            core.supervisor.latch(Fault.DAC_MISMATCH, core.clock(),
+                                  f'coarse set-point read-back {np.round(reading.setpoint_m * 1e3, 6).tolist()} mm '
+                                  f'differs from the one sent {np.round(self.sent_position_m * 1e3, 6).tolist()} mm')
+        return sample, reading
 
     def hold(self, core: BridgeCore) -> None:
         """Send a hold (encoders, velocity 0) now: before the bridge ramps the voltages to safe and stops."""
