@@ -246,6 +246,7 @@ def test_a_fine_fault_holds_the_coarse_axes() -> None:
     (['--coarse-stall', '3'], '--coarse-stall needs --coarse'),
     (['--coarse', '--coarse-stall', '4'], '--coarse-stall must be 1..3 (0 = none), got 4'),
     (['--coarse', '--coarse-stall', '1', '--coarse-stall-after-s', 'nan'], '--coarse-stall-after-s must be finite'),
+    (['--settle-volts', '11'], '--settle-volts must be in [0, 10] V, got 11.0'),
 ])
 def test_emulator_coarse_options_are_checked(argv: list[str], message: str, tmp_path) -> None:  # noqa: ANN001
     """Bad coarse options: exit 2 with one line naming the option, before anything is opened."""

@@ -52,8 +52,8 @@ def _domain():  # noqa: ANN202
 
 def test_hil_moves_agree_with_the_simulator(tmp_path: Path) -> None:
     """Per move: final error inside the band and within one scale count of the simulator's; settle time
-    within 5 ms of the simulator's; fine stroke below its limits; no bad frame on the link, no rejected
-    coarse command."""
+    within 5 ms of the simulator's; no voltage at the amplifier limits in the whole run (0 saturated samples);
+    no bad frame on the link, no rejected coarse command."""
     from micro_platform_bringup.hw_run import run_hw_graph
     from micro_platform_control.dual_stage_sim import GRAPH_SETTLE_WINDOW_S, move_schedule, run_moves
     from micro_platform_control.kinematics import ScaleGeometry
@@ -70,6 +70,10 @@ def test_hil_moves_agree_with_the_simulator(tmp_path: Path) -> None:
     out = subprocess.run([*CLI, 'analyze', str(tmp_path / 'hil'), '--json'], capture_output=True, text=True,
                          timeout=600, check=True)
     hil = json.loads(out.stdout)['moves']
+    from micro_platform_control.analysis.run import load_run
+
+    volts = load_run(tmp_path / 'hil', need_volts=True).volts      # the whole run, start-up included
+    assert volts.size and np.all((volts > 0.0) & (volts < 10.0)), 'the fine stage reached its amplifier limits'
     schedule = move_schedule(N_MOVES)
     ref = run_moves(list(schedule.targets), fine_nonideal=False, coarse_nonideal=True,
                     settle_window_s=GRAPH_SETTLE_WINDOW_S)

@@ -54,8 +54,10 @@ HIL_MOVES_BRIDGE_PARAMS: dict[str, Any] = {'coarse_axes': True, 'coarse_stale_s'
                                            'device_watchdog_ms': 4000,
                                            'start_wait_subscribers': 'scales:2,pose:4,coarse/state:3',
                                            'start_wait_publishers': 'fine/voltage_cmd:1,pose:1,coarse/position_cmd:1'}
-#: Emulator options of the HIL moves run: coarse drives with the non-idealities the simulator's moves run uses.
-HIL_MOVES_EMULATOR_ARGS: tuple[str, ...] = ('--coarse', '--coarse-nonideal')
+#: Emulator options of the HIL moves run: coarse drives with the non-idealities the simulator's moves run uses,
+#: and the fine plant at rest at the bias (5 V) where the simulator starts (from the power-up 0 V the law
+#: would saturate its first samples pulling the platform back, which the simulator run does not have).
+HIL_MOVES_EMULATOR_ARGS: tuple[str, ...] = ('--coarse', '--coarse-nonideal', '--settle-volts', '5')
 REALTIME_BRIDGE_PARAMS: dict[str, Any] = {'watchdog_s': 0.25, 'reply_timeout_s': 0.25, 'stale_s': 0.25,
                                           'device_watchdog_ms': 250}
 

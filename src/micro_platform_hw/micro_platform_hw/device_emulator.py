@@ -67,6 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--restart-at-s', type=float, default=None,
                    help='power-cycle the device at t (s after first set): sessions, configuration, latch lost')
     p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--settle-volts', type=float, default=None, metavar='V',
+                   help='the plant starts at rest at V volts on every channel (default: the power-up safe code, '
+                        '0 V); hardware in the loop uses the bias, 5 V, where the simulator starts')
     p.add_argument('--coarse', action='store_true',
                    help='emulate the three coarse drives too (coarse frames of the link; model: coarse_stage.yaml)')
     p.add_argument('--coarse-nonideal', action='store_true',
@@ -97,6 +100,8 @@ def _validate(args: argparse.Namespace) -> str | None:
         return f'--port must be in 0..65535, got {args.port}'
     if not 1 <= args.watchdog_ms <= 65535:
         return f'--watchdog-ms must be in 1..65535, got {args.watchdog_ms}'
+    if args.settle_volts is not None and not (math.isfinite(args.settle_volts) and 0.0 <= args.settle_volts <= 10.0):
+        return f'--settle-volts must be in [0, 10] V, got {args.settle_volts}'
     if not 0 <= args.coarse_stall <= 3:
         return f'--coarse-stall must be 1..3 (0 = none), got {args.coarse_stall}'
     if args.coarse_stall and not args.coarse:
@@ -126,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     cfg = EmulatorConfig(dt_s=1.0 / args.rate_hz, stepping=args.stepping, resolution_m=args.resolution_m,
                          scale_sign=tuple(args.scale_sign), watchdog_ms=args.watchdog_ms,
-                         lockstep_delay_samples=args.lockstep_delay,
+                         lockstep_delay_samples=args.lockstep_delay, settle_volts=args.settle_volts,
                          coarse=(CoarseDeviceConfig(parameters_file=args.coarse_parameters, nonideal=args.coarse_nonideal,
                                                     stall_leg=args.coarse_stall,
                                                     stall_after_s=args.coarse_stall_after_s)

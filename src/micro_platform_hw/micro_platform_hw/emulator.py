@@ -110,6 +110,7 @@ class EmulatorConfig:
     lockstep_delay_samples: int = 0
     trace_limit: int = 200_000
     coarse: CoarseDeviceConfig | None = None      # coarse drives on the board (None: fine stage only)
+    settle_volts: float | None = None             # the plant starts at rest at these volts (None: the safe code)
 
     def __post_init__(self) -> None:
         """Check the choices and ranges (InvalidInputError naming the field)."""
@@ -184,8 +185,9 @@ class DeviceEmulator:
         self._last_applied_s = now_s
         self.k = 0
         self._t0 = now_s
-        for _ in range(self.cfg.settle_steps):        # start at rest at the safe voltage
-            self.plant.advance(self._volts())
+        settle = self._volts() if self.cfg.settle_volts is None else np.full(3, float(self.cfg.settle_volts))
+        for _ in range(self.cfg.settle_steps):        # start at rest at the safe voltage (or settle_volts)
+            self.plant.advance(settle)
         self._frozen: tuple[tuple[int, int, int], int] | None = None
         self._last_host_set: tuple[int, np.ndarray] | None = None
         self.stats = EmulatorStats()
