@@ -38,6 +38,11 @@ period, interpolated 4096-fold; counters zeroed at the nominal pose). Two steppi
   pipeline latency is between 0 and one period. A CMD_SET flagged KEEPALIVE is not a sample: it feeds the
   watchdog and is answered, but the lockstep plant does not advance and its codes are not applied.
 
+Coarse drives (``EmulatorConfig.coarse``, ``device_emulator --coarse``): the three axes of the core's coarse
+model (:class:`~micro_platform_hw.coarse_link.CoarseDrives`) step with every plant sample, CMD_COARSE_SET sets
+them (not answered on its own) and RSP_COARSE_STATE goes out just before each RSP_STATE once the host sent one;
+the scales then measure the mechanism's pose ``FK(M X_f, Y_c)``. Faults and new sessions hold them.
+
 The plant starts settled at the safe voltage. Fault injection (:class:`FaultPlan`), all times relative to
 the first accepted CMD_SET: dropped commands/replies, delayed, duplicated and corrupted replies, frozen
 counters, a disconnect window (nothing received or sent), an encoder error, a restart (power cycle:
@@ -57,6 +62,7 @@ from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.kinematics import scales_from_pose
 from micro_platform_control.simulation import PlantSimulator
 from micro_platform_hw import protocol as P
+from micro_platform_hw.coarse_link import CoarseDeviceConfig, CoarseDrives
 from micro_platform_hw.link_crypto import LinkKey
 from micro_platform_hw.link_session import DeviceSessions
 
@@ -103,6 +109,8 @@ class EmulatorConfig:
     settle_steps: int = 300
     lockstep_delay_samples: int = 0
     trace_limit: int = 200_000
+    coarse: CoarseDeviceConfig | None = None      # coarse drives on the board (None: fine stage only)
+    settle_volts: float | None = None             # the plant starts at rest at these volts (None: the safe code)
 
     def __post_init__(self) -> None:
         """Check the choices and ranges (InvalidInputError naming the field)."""
@@ -159,6 +167,8 @@ class DeviceEmulator:
         self.check_slew_v_per_s = check_slew_v_per_s
         self.rng = random.Random(self.faults.seed)
         self.plant = PlantSimulator(dt_s=self.cfg.dt_s, voltage_bias=self.cfg.voltage_bias)
+        self.coarse = (CoarseDrives(self.cfg.dt_s, self.cfg.coarse, fine_params=self.plant.params)
+                       if self.cfg.coarse is not None else None)
         self.watchdog_ms = int(self.cfg.watchdog_ms)
         self.slew_codes_per_ms = int(self.cfg.slew_codes_per_ms)
         self.safe_code = np.asarray(self.cfg.safe_code, dtype=float)
@@ -175,8 +185,9 @@ class DeviceEmulator:
         self._last_applied_s = now_s
         self.k = 0
         self._t0 = now_s
-        for _ in range(self.cfg.settle_steps):        # start at rest at the safe voltage
-            self.plant.advance(self._volts())
+        settle = self._volts() if self.cfg.settle_volts is None else np.full(3, float(self.cfg.settle_volts))
+        for _ in range(self.cfg.settle_steps):        # start at rest at the safe voltage (or settle_volts)
+            self.plant.advance(settle)
         self._frozen: tuple[tuple[int, int, int], int] | None = None
         self._last_host_set: tuple[int, np.ndarray] | None = None
         self.stats = EmulatorStats()
@@ -217,6 +228,8 @@ class DeviceEmulator:
 
     def _step_plant(self) -> None:
         self.plant.advance(self._volts())
+        if self.coarse is not None:
+            self.coarse.step(self.k)
         self.k += 1
 
     def _latch_counts(self, now_s: float) -> tuple[tuple[int, int, int], int]:
@@ -228,7 +241,10 @@ class DeviceEmulator:
         return self._counts_now()
 
     def _counts_now(self) -> tuple[tuple[int, int, int], int]:
-        s = scales_from_pose(self.plant.output())
+        pose = self.plant.output()
+        if self.coarse is not None:         # the mechanism's pose FK(M X_f, Y_c), noise as configured
+            pose = self.coarse.true_pose(self.plant.state) + (pose - self.plant.true_output())
+        s = scales_from_pose(pose)
         c = np.rint(np.asarray(self.cfg.scale_sign) * s / self.cfg.resolution_m).astype(np.int64)
         return (int(c[0]), int(c[1]), int(c[2])), int(round(self.k * self.cfg.dt_s * 1e6)) & 0xFFFFFFFF
 
@@ -244,6 +260,8 @@ class DeviceEmulator:
         self.fault_latched = P.DeviceFault.NONE
         self.configured = self.configuring = False
         self._last_set_s = None
+        if self.coarse is not None:
+            self.coarse.new_session()
         self.stats.restarts += 1
 
     def _start_session(self) -> None:
@@ -253,6 +271,8 @@ class DeviceEmulator:
         self.configured = False
         self.configuring = True
         self._last_set_s = None
+        if self.coarse is not None:
+            self.coarse.new_session()
         self.stats.sessions += 1
 
     def _config_acceptable(self, pay: P.CmdConfig) -> bool:
@@ -264,6 +284,8 @@ class DeviceEmulator:
         self.fault_latched |= fault
         self.enabled = False
         self.goal = self.safe_code.copy()
+        if self.coarse is not None:
+            self.coarse.hold()
 
     # ------------------------------------------------------------------ time
     def tick(self, now_s: float) -> None:
@@ -323,6 +345,12 @@ class DeviceEmulator:
         pay = msg.payload
         latched: tuple[tuple[int, int, int], int] | None = None
         refused = False
+        if isinstance(pay, P.CmdCoarseSet):         # not answered on its own (coarse_link module docstring)
+            if self.coarse is None:
+                self._count_drop('malformed')       # a board without coarse drives
+            else:
+                self.coarse.command(pay, allowed=self.configured and not self.fault_latched)
+            return []
         if isinstance(pay, P.CmdConfig):
             if self._config_acceptable(pay):
                 self.watchdog_ms = pay.watchdog_ms
@@ -382,7 +410,11 @@ class DeviceEmulator:
             status |= P.Status.CONFIG_REFUSED
         rsp = P.RspState(hdr.seq, dev_time, counts, tuple(int(c) for c in np.rint(self.applied)),  # type: ignore[arg-type]
                          status, self.fault_latched)
-        return self._outgoing(self.sessions.seal(rsp, host_time_us=hdr.host_time_us), now_s)
+        out = []
+        if self.coarse is not None and self.coarse.active and isinstance(pay, P.CmdSet):
+            out = self._outgoing(self.sessions.seal(self.coarse.state(hdr.seq, dev_time), host_time_us=hdr.host_time_us),
+                                 now_s)
+        return out + self._outgoing(self.sessions.seal(rsp, host_time_us=hdr.host_time_us), now_s)
 
     def _count_drop(self, verdict: str) -> None:
         st = self.stats
@@ -451,6 +483,9 @@ class DeviceEmulator:
         d['config'] = {'watchdog_ms': self.watchdog_ms, 'slew_codes_per_ms': self.slew_codes_per_ms,
                        'safe_code': [int(c) for c in self.safe_code]}
         d['boot_id'] = self.sessions.boot_id
+        if self.coarse is not None:
+            d['coarse'] = {'set_points': self.coarse.set_points, 'stalled': list(self.coarse.stage.stalled),
+                           'encoder_m': [float(v) for v in self.coarse.stage.encoder_m()]}
         return d
 
 

@@ -31,6 +31,10 @@ runs in the simulator's inner loop (its own process beside the plant: scales -> 
 DDS; the fine_controller node lives in the simulator's process and hands its laws over); --graph-loop runs the
 old graph of separate processes in real time instead (3 to 6 samples of DDS delay: most laws limit-cycle).
 In real time use a law designed for the loop's one sample of computation delay: hinf_d1, h2_d1, pid_d1, fast.
+--hardware emulator --clock lockstep is hardware in the loop: the device emulator steps its plant once per
+command (one device sample per command), so the run compares sample by sample with the lockstep simulator;
+with --experiment moves the emulator runs the coarse drives too and the bridge carries coarse/state and
+coarse/position_cmd over the link.
 
 examples:
   micro-platform run --controller hinf --out bags/hinf
@@ -38,6 +42,8 @@ examples:
   micro-platform run --controller hinf_d1 --clock realtime --out bags/hinf_rt
   micro-platform run --controller hinf_d1 --hardware emulator --out bags/hinf_hw
   micro-platform run --controller fast --hardware udp://127.0.0.1:47000 --out bags/fast_lab
+  micro-platform run --hardware emulator --clock lockstep --out bags/hinf_hil
+  micro-platform run --hardware emulator --experiment moves --clock lockstep --out bags/moves_hil
   micro-platform run --controller h2_d1 --experiment-file my_steps.yaml --clock realtime --out bags/h2_rt
   micro-platform run --experiment sine_dwell --out bags/dwell && micro-platform sysid bags/dwell
   micro-platform autotune bags/dwell --controller fast --loop-rate-hz 1000 --out fast.yaml
@@ -257,9 +263,7 @@ def _run_hardware(args: argparse.Namespace) -> int:
     if args.hardware != 'emulator' and not args.hardware.startswith(('udp://', 'serial://')):
         raise InvalidInputError(f'--hardware must be "emulator" or udp://HOST:PORT, got {args.hardware!r}')
     if args.clock == 'lockstep':
-        raise InvalidInputError('--hardware with --clock lockstep (hardware in the loop) is '
-                                '"python -m micro_platform_bringup.hw_run --mode hil"; micro-platform run '
-                                '--hardware runs in real time')
+        return _run_hil(args)
     if args.experiment == 'sine_dwell':
         raise InvalidInputError('--hardware runs step schedules (--experiment steps/simultaneous or --experiment-file)')
     log_dir = out.resolve().parent / f'.{out.name}.logs'
@@ -308,6 +312,30 @@ def _run_hardware(args: argparse.Namespace) -> int:
     counts = _bag_counts(out)
     print(f'run: bag {out} ({", ".join(f"{t}: {n}" for t, n in counts.items())})')
     return code if not bad.get('recorder') else 1
+
+
+def _run_hil(args: argparse.Namespace) -> int:
+    """``--hardware emulator --clock lockstep``: hardware in the loop (one device sample per command), the
+    graph of :mod:`micro_platform_bringup.hw_run` (steps, or the dual-stage moves with the coarse axes)."""
+    from micro_platform_bringup.hw_run import run_hw_graph
+    from micro_platform_control.errors import MicroPlatformError
+
+    if args.hardware != 'emulator':
+        raise InvalidInputError('--clock lockstep with --hardware needs the device emulator (--hardware emulator): '
+                                'a real board runs on its own clock (use --clock realtime)')
+    try:
+        res = run_hw_graph(controller=args.controller, out=args.out, mode='hil', experiment=args.experiment,
+                           experiment_file=args.experiment_file, rate_hz=args.rate_hz, timeout_s=args.timeout_s,
+                           seed=args.seed, log=lambda m: print(m, file=sys.stderr))
+    except MicroPlatformError as exc:
+        print(f'run: {exc}', file=sys.stderr)
+        return 1
+    b = res.get('bridge', {})
+    print(f'run: device {res.get("address", "emulator")}; bridge cycles {b.get("cycles")}, missed replies '
+          f'{b.get("missed_replies")}; emulator frames {res["emulator"].get("frames")}')
+    counts = _bag_counts(args.out)
+    print(f'run: bag {args.out} ({", ".join(f"{t}: {n}" for t, n in counts.items())})')
+    return 0
 
 
 def _gains_path(text: str) -> str:
