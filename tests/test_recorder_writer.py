@@ -268,3 +268,48 @@ def test_recorder_node_splits_by_size(tmp_path: Path) -> None:
             assert sum(1 for _ in reader.messages()) == 2000
     finally:
         lock.close()
+
+
+def test_recorder_records_what_is_still_queued_when_it_is_stopped(tmp_path: Path) -> None:
+    """Acknowledged is not yet recorded: 600 messages sit in the recorder's reader cache (its executor never
+    ran), the context is shut down as rclpy's SIGINT handler does, and closing the recorder still writes
+    all 600, in order (without the drain the bag would hold none)."""
+    import rclpy
+    from graph_helpers import Probe, test_domain_id
+    from rclpy.duration import Duration
+    from rclpy.parameter import Parameter
+
+    from micro_platform_control.nodes.conversions import CONTROL_PUB_QOS
+    from micro_platform_control.nodes.recorder import Recorder
+
+    domain, lock = test_domain_id()
+    try:
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=domain)
+        out = tmp_path / 'queued'
+        recorder = Recorder(context=context, parameter_overrides=[
+            Parameter('out', value=str(out)), Parameter('topics', value=['pose'])])
+        try:
+            with Probe(domain) as probe:
+                pub = probe.node.create_publisher(PoseStamped, 'pose', CONTROL_PUB_QOS)
+                probe.wait_for(lambda: pub.get_subscription_count() >= 1, timeout_s=30.0, what='recorder matched')
+                for i in range(600):
+                    pub.publish(_pose(i))
+                assert pub.wait_for_all_acked(Duration(seconds=30.0)), 'recorder did not acknowledge'
+            assert recorder.received == 0  # nothing was taken before the stop
+            rclpy.try_shutdown(context=context)  # what the SIGINT handler does before the node is closed
+            recorder.close()
+            recorder.close()  # idempotent
+        finally:
+            recorder.destroy_node()
+            rclpy.try_shutdown(context=context)
+        raw = read_raw_bag(out)
+        assert not raw.warnings
+        topic = raw.topics.get('/platform/pose')
+        assert (topic.count if topic else 0) == 600, 'messages queued at the stop were lost'
+        store = get_typestore(Stores.ROS2_JAZZY)
+        xs = [store.deserialize_cdr(topic.payload(i), POSE_T).pose.position.x for i in range(topic.count)]
+        assert xs == [i * 1e-9 for i in range(600)]
+        assert recorder.received == recorder.drained == 600
+    finally:
+        lock.close()

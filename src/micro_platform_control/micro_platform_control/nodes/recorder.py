@@ -16,7 +16,9 @@ keeps the writer's memory flat over a long recording).
 QoS: reliable subscriptions (volatile, so they match every publisher of the topic) with deep queues; each
 channel's ``offered_qos_profiles`` is the publishers' QoS as seen on the live graph when the topic is added.
 Topics of the contract have known types and are subscribed at start; other topics are subscribed once their
-type shows up on the graph. The bag is closed (summary, rosbag2 record, final metadata.yaml) on shutdown.
+type shows up on the graph. On shutdown every message still queued in the subscriptions' reader caches is
+taken and recorded (:mod:`.drain`: a reliable publisher counts a message as delivered once it is queued
+there), then the bag is closed (summary, rosbag2 record, final metadata.yaml).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ import micro_platform_control
 from micro_platform_control.bag.writer import BagWriter, qos_profile_dict
 from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.nodes.conversions import NAMESPACE
+from micro_platform_control.nodes.drain import drain_subscriptions
 from micro_platform_control.nodes.runner import run_node
 
 __all__ = ['Recorder', 'main', 'DEFAULT_TOPICS', 'CONTRACT_TYPES']
@@ -128,6 +131,8 @@ class Recorder(Node):
             self._pending[full] = known
         self._subs: dict[str, Any] = {}
         self.received = 0
+        self.drained = 0  # of them, taken at close from the reader caches (module drain)
+        self._closed = False
         self.get_logger().info(f'recording {sorted(self._pending)} into {out}')
         self._subscribe_known()
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -155,7 +160,9 @@ class Recorder(Node):
         del self._pending[topic]
 
     def _offered_qos(self, topic: str) -> list[dict[str, Any]]:
-        profiles = []
+        profiles: list[dict[str, Any]] = []
+        if not self.context.ok():  # a topic first seen while draining at shutdown: the graph cannot be asked
+            return profiles
         for info in self.get_publishers_info_by_topic(topic):
             q = info.qos_profile
             profiles.append(qos_profile_dict(
@@ -171,14 +178,18 @@ class Recorder(Node):
         self.received += 1
 
     def close(self) -> None:
-        """Finish the bag (idempotent)."""
+        """Record every message still queued in the subscriptions, then finish the bag (idempotent)."""
+        if not self._closed:
+            self.drained = drain_subscriptions(self._subs.values())
+            self._closed = True
         self.bag.close()
 
 
 def _close(node: Recorder) -> None:
     started = time.monotonic()
     node.close()
-    print(f'recorder: bag closed ({node.received} messages, {time.monotonic() - started:.3f} s)', flush=True)
+    print(f'recorder: bag closed ({node.received} messages, {node.drained} of them drained at shutdown, '
+          f'{time.monotonic() - started:.3f} s)', flush=True)
 
 
 def main(args: list[str] | None = None) -> int:
