@@ -497,15 +497,20 @@ class _FileReader:
             total = sum(len(r) for _, r, _ in batch)
             buf = np.zeros(total + PADDING, np.uint8)
             merged: dict[int, list[NDArray]] = {}
+            bases: dict[int, list[tuple[int, int]]] = {}
             base = 0
             for _, records, indexes in batch:
                 buf[base:base + len(records)] = np.frombuffer(records, np.uint8)
                 for cid, entries in indexes.items():  # type: ignore[union-attr]
-                    shifted = entries.copy()
-                    shifted['offset'] += base
-                    merged.setdefault(cid, []).append(shifted)
+                    merged.setdefault(cid, []).append(entries)
+                    bases.setdefault(cid, []).append((base, entries.size))
                 base += len(records)
-            joined = {cid: np.concatenate(parts) for cid, parts in merged.items()}
+            joined = {}
+            for cid, parts in merged.items():  # one copy per channel, offsets shifted to the merged buffer
+                entries = np.concatenate(parts)
+                shift, sizes = zip(*bases[cid])
+                entries['offset'] += np.repeat(np.asarray(shift, np.uint64), sizes)
+                joined[cid] = entries
             msgs, problem = locate_messages(buf.data[:total], joined, padded=buf)
             if problem is None:
                 self._deliver(msgs, buf.data[:total])
@@ -622,7 +627,7 @@ class _FileReader:
                     src.skip_to(loc.start + loc.length + loc.index_length)  # through the CRC if it runs
                     continue
                 pending = (at, src.read(length), [])
-                if loc is not None and src.crc is None:  # seeking: the summary says where the indexes end
+                if loc is not None:  # the summary says where its indexes end: one read (through the CRC)
                     pending[2].append(src.read(loc.index_length))
                     flush_pending()
                 continue

@@ -1,6 +1,7 @@
 """The one entry-point lifecycle of every node process (Jazzy idiom), so each node's ``main`` is one call.
 
-``rclpy.init``; build the node; spin (forever, or until ``node.done`` for nodes that end by themselves);
+``rclpy.init``; build the node; spin (:mod:`.executor`: forever, or until ``node.done`` for nodes that end by
+themselves);
 Ctrl-C and external shutdown end quietly; a :class:`MicroPlatformError` (a bad parameter, schedule or file)
 is printed as one line ``<name>: <message>`` and gives exit status 2; the node is always destroyed and rclpy
 shut down.
@@ -11,11 +12,11 @@ from __future__ import annotations
 from typing import Callable, Sequence, TypeVar
 
 import rclpy
-import rclpy.executors
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from micro_platform_control.errors import MicroPlatformError
+from micro_platform_control.nodes.executor import make_executor, spin_until
 
 __all__ = ['run_node']
 
@@ -52,15 +53,11 @@ def run_node(factory: Callable[[], N], *, name: str, args: Sequence[str] | None 
     try:
         node = factory()
         others = companions(node) if companions is not None else []
-        executor = rclpy.executors.SingleThreadedExecutor()
+        executor = make_executor()  # the EventsExecutor, in spin_once slices (nodes/executor.py)
         executor.add_node(node)
         for n in others:
             executor.add_node(n)
-        if until_done:
-            while rclpy.ok() and not getattr(node, 'done'):
-                executor.spin_once(timeout_sec=0.1)
-        else:
-            executor.spin()
+        spin_until(executor, (lambda: bool(getattr(node, 'done'))) if until_done else (lambda: False))
         if after_spin is not None:
             code = after_spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
