@@ -15,8 +15,8 @@ Two clock modes (parameter ``clock_mode``):
     arrived since the previous tick, so the plant advanced on a stale command), late timer ticks, and the
     answer latency (receive time minus the stamp of the sample the command answers, graph clock).
 ``lockstep``
-    The simulator owns time: it publishes ``/clock`` (t_k = k / rate_hz) and every other node runs with
-    ``use_sim_time``. It publishes sample k, waits for the command stamped t_k (the answer to sample k),
+    The simulator owns time: it publishes ``/clock`` (t_k = k / rate_hz, with every
+    :data:`LOCKSTEP_CLOCK_EVERY`-th sample and the last) and every other node runs with ``use_sim_time``. It publishes sample k, waits for the command stamped t_k (the answer to sample k),
     advances with it (zero computation delay: scales_k -> pose_k -> volts_k, then the plant moves with volts_k
     held), and only then publishes sample k + 1. A command with another stamp is not the answer: an older one
     is counted as late and dropped, a newer one (no such sample yet) is rejected as invalid. If no answer comes
@@ -82,6 +82,12 @@ from micro_platform_control.simulation import NonIdealities, PlantSimulator
 __all__ = ['PlantSimulatorNode', 'main', 'parse_count_spec']
 
 CLOCK_MODES = ('realtime', 'lockstep')
+#: Lockstep: ``/clock`` goes out with every this many samples (and with the last one). The fine loop needs no
+#: graph clock per sample (every message carries its sample's stamp; the recorder's log times step by this
+#: much); each ``/clock`` costs a delivery and a callback in every node on simulated time. 10 samples = 100 Hz
+#: at 1 kHz (``ros2 bag play --clock`` publishes 40 Hz). With the coarse axes it is every sample: the
+#: coordinator stamps its move commands with the graph clock.
+LOCKSTEP_CLOCK_EVERY = 10
 
 
 def parse_count_spec(entries: list[str]) -> list[tuple[str, int]]:
@@ -411,7 +417,8 @@ class PlantSimulatorNode(Node):
     def _publish_lockstep_sample(self) -> None:
         t_ns = self.k * self.dt_ns
         assert self._clock_pub is not None  # lockstep has a /clock publisher
-        self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(t_ns)))
+        if self.coarse is not None or self.k % LOCKSTEP_CLOCK_EVERY == 0:  # the coordinator stamps by the clock
+            self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(t_ns)))
         self._sent_at = time.monotonic()
         self._publish_sample(t_ns)
 
