@@ -51,9 +51,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from micro_platform_control.bag.chunks import PADDING, ChunkMessages, locate_messages
-from micro_platform_control.bag.records import (FOOTER_SIZE, MCAP_MAGIC, MESSAGE_FIXED, OP, PREFIX, ChannelInfo,
+from micro_platform_control.bag.records import (FOOTER_SIZE, MAX_CHUNK_BYTES, MCAP_MAGIC, MESSAGE_FIXED, OP, PREFIX,
+                                                ChannelInfo,
                                                 Cursor,
-                                                ChunkLocation, RecordDamaged, Statistics, decompress,
+                                                ChunkLocation, RecordDamaged, Statistics, decompress_into,
                                                 parse_channel, parse_chunk_header, parse_chunk_index,
                                                 parse_footer, parse_message_indexes, parse_metadata,
                                                 parse_schema, parse_statistics)
@@ -346,6 +347,7 @@ class _FileReader:
         self.loose_bytes = 0
         self.batch: list[tuple[int, bytes | memoryview, dict[int, NDArray] | None]] = []  # checked chunks
         self.batch_bytes = 0
+        self.batch_buf: NDArray[np.uint8] | None = None  # the chunks of the batch, decompressed side by side
 
     # -- definitions ----------------------------------------------------------------------------------------
     def _add_channel(self, cid: int, info: ChannelInfo) -> None:
@@ -468,7 +470,11 @@ class _FileReader:
         """Check, decompress and deliver one complete chunk (``at``: file offset of its record)."""
         try:
             head = parse_chunk_header(body)
-            records = decompress(head.compression, memoryview(body)[head.records_at:], head.uncompressed_size)
+            if not 0 <= head.uncompressed_size <= MAX_CHUNK_BYTES:
+                raise RecordDamaged(f'chunk header gives an impossible uncompressed size ({head.uncompressed_size} '
+                                    'bytes)')
+            records = self._batch_space(head.uncompressed_size)
+            decompress_into(head.compression, memoryview(body)[head.records_at:], records)
             if self.check_chunks and head.uncompressed_crc and zlib.crc32(records) != head.uncompressed_crc:
                 raise RecordDamaged('CRC mismatch')
         except RecordDamaged as exc:
@@ -486,21 +492,30 @@ class _FileReader:
         if self.batch_bytes >= _CHUNK_BATCH_BYTES:
             self._flush_batch()
 
+    def _batch_space(self, size: int) -> memoryview:
+        """``size`` bytes of the batch buffer after the chunks already in it, where the next chunk is decompressed
+        (a new buffer per batch: the delivered arrays may be views of it). A batch that has no room is flushed."""
+        if self.batch_buf is None or self.batch_bytes + size + PADDING > self.batch_buf.size:
+            self._flush_batch()
+            self.batch_buf = np.empty(max(_CHUNK_BATCH_BYTES + (1 << 20), size) + PADDING, np.uint8)
+        return self.batch_buf.data[self.batch_bytes:self.batch_bytes + size]
+
     def _flush_batch(self) -> None:
         """Locate and deliver the batched chunks: their records side by side in one buffer, their indexes
         shifted to match, checked at once (:func:`.chunks.locate_messages`); if that check fails, chunk by
         chunk, so that the mismatch is reported for the chunk it is in."""
         batch, self.batch, self.batch_bytes = self.batch, [], 0
-        if not batch:
+        buf, self.batch_buf = self.batch_buf, None
+        if not batch or buf is None:
             return
         if len(batch) > 1 and all(idx for _, _, idx in batch):
-            total = sum(len(r) for _, r, _ in batch)
-            buf = np.zeros(total + PADDING, np.uint8)
+            total = sum(len(r) for _, r, _ in batch)  # the chunks lie side by side at the start of buf
+            buf = buf[:total + PADDING]
+            buf[total:] = 0
             merged: dict[int, list[NDArray]] = {}
             bases: dict[int, list[tuple[int, int]]] = {}
             base = 0
             for _, records, indexes in batch:
-                buf[base:base + len(records)] = np.frombuffer(records, np.uint8)
                 for cid, entries in indexes.items():  # type: ignore[union-attr]
                     merged.setdefault(cid, []).append(entries)
                     bases.setdefault(cid, []).append((base, entries.size))
