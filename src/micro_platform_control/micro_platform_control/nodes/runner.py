@@ -2,7 +2,7 @@
 
 ``rclpy.init``; build the node (a lifecycle node given ``--autostart`` on the command line is configured and
 activated at once, as ``hardware_bridge --autostart``; a failed configure leaves it unconfigured, with its
-reason logged); spin (forever, or until ``node.done`` for nodes that end by themselves);
+reason logged); spin (:mod:`.executor`: forever, or until ``node.done`` for nodes that end by themselves);
 Ctrl-C and external shutdown end quietly; a :class:`MicroPlatformError` (a bad parameter, schedule or file)
 is printed as one line ``<name>: <message>`` and gives exit status 2; the node is always destroyed and rclpy
 shut down.
@@ -15,13 +15,12 @@ from typing import Callable, Sequence, TypeVar
 import sys
 
 import rclpy
-import rclpy.executors
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.executors import ExternalShutdownException
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 from micro_platform_control.errors import MicroPlatformError
+from micro_platform_control.nodes.executor import make_executor, spin_until
 
 __all__ = ['run_node']
 
@@ -55,20 +54,11 @@ def run_node(factory: Callable[[], N], *, name: str, args: Sequence[str] | None 
     code = 0
     try:
         node = factory()
-        executor = rclpy.executors.SingleThreadedExecutor()
+        executor = make_executor()  # the EventsExecutor, in spin_once slices (nodes/executor.py)
         executor.add_node(node)
         if autostart and isinstance(node, LifecycleNode):   # in its executor: it may add in-process nodes
             _autostart(node)
-        if until_done:
-            while rclpy.ok() and not getattr(node, 'done'):
-                try:
-                    executor.spin_once(timeout_sec=0.1)
-                except _rclpy.RCLError:
-                    if rclpy.ok():
-                        raise
-                    break   # SIGINT shut the context down between the check and the wait: an external shutdown
-        else:
-            executor.spin()
+        spin_until(executor, (lambda: bool(getattr(node, 'done'))) if until_done else (lambda: False))
         if after_spin is not None:
             code = after_spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
