@@ -101,7 +101,7 @@ def run_law(law: str, args: argparse.Namespace, start_hogs) -> dict:  # noqa: AN
         factory = 'micro_platform_hw.inner_loop_device:bridge_device'
         kwargs = {'device_address': emulator.address, 'sample_rate_hz': rate, 'safe_voltage': [args.safe_volts] * 3,
                   'watchdog_s': 0.25, 'reply_timeout_s': 0.25, 'stale_s': 0.25, 'device_watchdog_ms': 250,
-                  'reply_wait_s': args.reply_wait_s}
+                  'reply_wait_s': args.reply_wait_s, 'link_key_file': emulator.key_file}
     else:
         factory = 'micro_platform_control.realtime.process:simulated_device'
         kwargs = {'rate_hz': rate}

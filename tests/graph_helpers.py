@@ -16,7 +16,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -44,9 +44,12 @@ def test_domain_id(candidates: Sequence[int] = GRAPH_DOMAINS) -> tuple[int, Any]
 test_domain_id.__test__ = False  # not a test, despite the name
 
 
-def start_graph(specs: Sequence[NodeSpec], *, domain_id: int, log_dir: Path) -> Graph:
-    """Start ``specs`` as processes on ``domain_id`` (logs in ``log_dir``); stop with ``graph.stop()``."""
-    graph = Graph(specs, domain_id=domain_id, log_dir=log_dir, env={'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'})
+def start_graph(specs: Sequence[NodeSpec], *, domain_id: int, log_dir: Path,
+                env: Mapping[str, str] | None = None) -> Graph:
+    """Start ``specs`` as processes on ``domain_id`` (logs in ``log_dir``, ``env`` added to the environment);
+    stop with ``graph.stop()``."""
+    graph = Graph(specs, domain_id=domain_id, log_dir=log_dir,
+                  env={'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', **dict(env or {})})
     graph.start()
     return graph
 

@@ -18,13 +18,15 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 
 import pytest
+from geometry_msgs.msg import PoseStamped
 
-from graph_helpers import start_graph, test_domain_id
+from graph_helpers import Probe, start_graph, test_domain_id
 from micro_platform_bringup.graph import sim_graph
 from micro_platform_bringup.hw_run import shifted_schedule_file
-from micro_platform_bringup.realtime_graph import inner_loop_hw_specs, start_device
+from micro_platform_bringup.realtime_graph import REALTIME_GRAPH_ENV, inner_loop_hw_specs, start_device
 from micro_platform_control.experiments import paper_steps
 from micro_platform_control.realtime.session import predicted_index
 
@@ -39,6 +41,17 @@ def _analyse(bag) -> dict:  # noqa: ANN001
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout)
+
+
+def await_telemetry_until(domain: int, t_s: float, *, timeout_s: float = 60.0) -> None:
+    """Wait until the host has published the loop's telemetry up to ROS time ``t_s`` (a ``pose`` stamped at
+    or after it). The loop runs ahead of its ROS host: under load the host publishes the samples of its ring
+    late, and stopping the graph at the experiment's exit cut the bag short (seen at load 24: the bag ended
+    0.8 s into a 3.3 s loop run)."""
+    with Probe(domain, name='telemetry_probe') as probe:
+        poses = probe.collect(PoseStamped, 'pose', 100)
+        probe.wait_for(lambda: any(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec >= t_s for m in poses.messages),
+                       timeout_s=timeout_s, what=f'pose telemetry stamped after {t_s:.3f}')
 
 
 def _check(report: dict) -> None:
@@ -70,11 +83,6 @@ def test_simulator_inner_loop_run_analyses_to_the_predicted_index(tmp_path) -> N
     _check(_analyse(bag))
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    'known open defect: with link protocol v2 the emulator answers in ~0.67 ms (cycle p50 507 us at reply_wait 0.5 '
-    'ms, idle machine), later than the inner loop waits (0.4 ms), so replies arrive a sample late, the loop misses '
-    '4-7 % of its deadlines and latches OVERRUN; before the authenticated link the same run gave 1.08x the '
-    'predicted Index. See docs/benchmarks.md, real time through the bridge.'))
 def test_bridge_inner_loop_with_the_emulator_analyses_to_the_predicted_index(tmp_path) -> None:  # noqa: ANN001
     domain, lock = test_domain_id()
     schedule = shifted_schedule_file(tmp_path / 'schedule.yaml', shift_s=1.0)
@@ -83,9 +91,11 @@ def test_bridge_inner_loop_with_the_emulator_analyses_to_the_predicted_index(tmp
     try:
         specs = inner_loop_hw_specs(address=address, controller=LAW, out=bag, experiment_file=str(schedule),
                                     fifo_priority=50, bridge_params={'link_key_file': key_file})
-        graph = start_graph(specs, domain_id=domain, log_dir=tmp_path / 'logs')
+        graph = start_graph(specs, domain_id=domain, log_dir=tmp_path / 'logs', env=REALTIME_GRAPH_ENV)
         try:
             assert graph.wait_for_exit('experiment', timeout_s=120.0) == 0, graph.log_text('hardware_bridge')
+            await_telemetry_until(domain, time.time())
+            graph.stop_node('recorder')     # the bag ends here: the bridge's shutdown ramp is not the step's
         finally:
             graph.stop()
             lock.close()

@@ -21,7 +21,14 @@ from typing import Any, Callable, Mapping
 from micro_platform_bringup.graph import NodeSpec, config_file, design_options_for, sim_graph
 from micro_platform_bringup.hw_run import REALTIME_BRIDGE_PARAMS
 
-__all__ = ['INNER_LOOP_BRIDGE_PARAMS', 'inner_loop_hw_specs', 'start_device']
+__all__ = ['INNER_LOOP_BRIDGE_PARAMS', 'REALTIME_GRAPH_ENV', 'inner_loop_hw_specs', 'start_device']
+
+#: Environment of the real-time graph's processes: Fast DDS on UDP only, without its shared-memory transport.
+#: The loop's host publishes 3 telemetry messages per sample (3000/s at 1 kHz), in bursts of a few hundred when
+#: the machine is loaded; through shared memory, 15-85 % of them never reached the recorder or any other
+#: subscriber at load 10-24 (reliable QoS, 10 s of writer history, no UDP receive-buffer errors), and the
+#: steps' settling was read across the gaps. Over UDP loopback the same runs recorded 4021 of 4026 samples.
+REALTIME_GRAPH_ENV: dict[str, str] = {'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
 
 #: Bridge parameters of the real-time inner loop (the rest from config/hardware_bridge.yaml): thresholds for a
 #: loaded shared machine, and a 0.4 ms wait for the device's answer (the loop has one period for the exchange

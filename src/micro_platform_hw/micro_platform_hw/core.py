@@ -97,6 +97,7 @@ class BridgeCore:
         self.is_open = False
         self._device_config: DeviceConfig | None = None
         self.readback: DacReadbackCheck | None = None
+        self._in_flight: tuple[NDArray[np.float64], tuple[int, int, int], Fault] | None = None
 
     # ------------------------------------------------------------------ lifecycle
     def safe_codes(self) -> tuple[int, int, int]:
@@ -185,6 +186,37 @@ class BridgeCore:
         with a lockstep device, where every ordinary frame is one plant sample); its set-point is the present
         output and the supervisor is not stepped.
         """
+        self._in_flight = None
+        volts, codes, enable, keepalive, now, before = self._begin_cycle(keepalive)
+        reading = self.driver.exchange(codes, enable=enable, now_s=now, keepalive=keepalive)
+        return self._end_cycle(reading, volts, codes, keepalive, before)
+
+    def send_cycle(self) -> None:
+        """First half of a split cycle (drivers with ``split_phase``): step the supervisor and send the
+        set-point without waiting; :meth:`finish_cycle` collects the answer, typically one period later.
+
+        The real-time inner loop sends right after its law and reads the answer at its next sample, so the
+        round trip may take up to a period minus the loop's own work, where :meth:`cycle` allows only its
+        ``reply_wait_s`` (``docs/benchmarks.md``, real time through the bridge).
+        """
+        if not self.driver.split_phase:
+            raise HardwareError(f'bridge core: driver {self.driver.name!r} cannot split an exchange; use cycle()')
+        volts, codes, enable, keepalive, now, before = self._begin_cycle(False)
+        self.driver.send_set(codes, enable=enable, now_s=now)  # type: ignore[attr-defined]
+        self._in_flight = (volts, codes, before)
+
+    def finish_cycle(self, *, wait_s: float) -> Sample:
+        """Second half of a split cycle: the newest answer (waiting at most ``wait_s`` for the answer to the
+        frame :meth:`send_cycle` sent), then the link supervision, as :meth:`cycle`."""
+        if self._in_flight is None:
+            raise HardwareError('bridge core: finish_cycle() without send_cycle()')
+        volts, codes, before = self._in_flight
+        self._in_flight = None
+        reading = self.driver.poll_answer(wait_s)  # type: ignore[attr-defined]
+        return self._end_cycle(reading, volts, codes, False, before)
+
+    def _begin_cycle(self, keepalive: bool) -> tuple[NDArray[np.float64], tuple[int, int, int], bool, bool,
+                                                     float, Fault]:
         if not self.is_open:
             raise HardwareError('bridge core: cycle() before open()')
         now = self.clock()
@@ -197,7 +229,10 @@ class BridgeCore:
         codes_arr = P.volts_to_codes(volts, v_lo=self.v_lo, v_hi=self.v_hi)
         codes = (int(codes_arr[0]), int(codes_arr[1]), int(codes_arr[2]))
         enable = self.supervisor.state is BridgeState.RUNNING
-        reading = self.driver.exchange(codes, enable=enable, now_s=now, keepalive=keepalive)
+        return volts, codes, enable, keepalive, now, before
+
+    def _end_cycle(self, reading: DeviceReading | None, volts: NDArray[np.float64], codes: tuple[int, int, int],
+                   keepalive: bool, before: Fault) -> Sample:
         self.stats.cycles += 1
         pos = None
         t_sample = None

@@ -14,10 +14,28 @@ computation delay, the delay the ``*_d1`` laws are designed for. Every safety ru
 unchanged (the loop's own clamp is inside the same limits). A cycle without an answer gives ``None`` (the loop
 holds its output); a fault the supervisor latches ramps the outputs to the safe voltage whatever the loop
 writes. :meth:`BridgeDevice.park` ramps to safe at the end; :meth:`BridgeDevice.close` closes the device.
+
+With a driver that can split an exchange (the link driver: ``split_phase``) the exchange is pipelined::
+
+    read():   core.finish_cycle()     the answer to the frame sent last period (waits at most reply_wait_s
+                                      more if it is not in yet)
+    write(v): core.command(v); core.send_cycle()     the new set-point leaves at once, right after the law
+
+The device latches its counters when a frame arrives and applies the frame's codes from then on, so the delay
+from a latched sample to the output computed from it is still one period: the ``*_d1`` laws' design delay.
+What changes is the time the round trip may take: a period minus the loop's own work (read, law, send:
+about 0.1 ms in Python), instead of ``reply_wait_s`` out of the period in which the loop also waits. With link
+protocol v2 the emulator answers in 0.4-0.6 ms (p50-p99, idle machine), too late for a blocking 0.4 ms wait
+but well inside a period.
+
+:meth:`BridgeDevice.start` measures the round trip (:data:`RTT_PROBES` frames one period apart, outputs safe)
+and checks it against that budget; :attr:`BridgeDevice.notes` says what it found, and a round trip whose p99
+leaves less than :data:`LOOP_WORK_BUDGET_S` of the period is reported as a delay the laws are not designed for.
 """
 
 from __future__ import annotations
 
+import time
 from typing import Any, Mapping
 
 import numpy as np
@@ -29,7 +47,13 @@ from micro_platform_hw.core import BridgeCore
 from micro_platform_hw.drivers import make_driver
 from micro_platform_hw.safety import Fault
 
-__all__ = ['BridgeDevice', 'bridge_device']
+__all__ = ['BridgeDevice', 'bridge_device', 'RTT_PROBES', 'LOOP_WORK_BUDGET_S']
+
+#: Frames sent at start to measure the link round trip (one period apart, outputs at the safe codes).
+RTT_PROBES = 100
+#: What the loop needs of each period besides the round trip (read, law, telemetry, send; measured about
+#: 0.1 ms p99 in Python on the project machine, docs/benchmarks.md), with margin.
+LOOP_WORK_BUDGET_S = 0.25e-3
 
 
 class BridgeDevice:
@@ -43,13 +67,57 @@ class BridgeDevice:
         self.core = BridgeCore(driver, limits=cfg.limits, link=cfg.link, scale=cfg.scale, v_lo=cfg.v_lo,
                                v_hi=cfg.v_hi, device_watchdog_ms=cfg.device_watchdog_ms)
         self.last_fault: str | None = None
+        self.late_answers = 0             # samples whose answer was not in by the read (reply_wait_s included)
+        self.split = False
+        self.rtt_probe_s: list[float] = []
+        self.notes: list[str] = []
 
     def start(self) -> None:
-        """Open and configure the device (raises HardwareError naming the device). The supervisor is armed at
-        the loop's first sample (:meth:`read`): until then no frames flow, and the link and device watchdogs
-        must not count that wait."""
+        """Open and configure the device (raises HardwareError naming the device), then measure the round
+        trip (:meth:`measure_round_trip`). The supervisor is armed at the loop's first sample (:meth:`read`):
+        until then no frames flow, and the link and device watchdogs must not count that wait."""
         self.core.open(timeout_s=self.cfg.configure_timeout_s)
         self._armed = False
+        self.split = bool(self.core.driver.split_phase)
+        self.rtt_probe_s = self.measure_round_trip() if self.split else []
+        self.notes = self._round_trip_notes()
+
+    def measure_round_trip(self, n: int = RTT_PROBES) -> list[float]:
+        """Round trips (s) of ``n`` CMD_SET frames at the safe codes with outputs disabled, one period apart,
+        each awaited for up to one period (the loop's budget); unanswered ones are left out."""
+        driver = self.core.driver
+        period = 1.0 / self.cfg.sample_rate_hz
+        safe = self.core.safe_codes()
+        rtts: list[float] = []
+        t_next = time.monotonic()
+        for _ in range(n):
+            seq = driver.send_set(safe, enable=False, now_s=self.core.clock())  # type: ignore[attr-defined]
+            reading = driver.poll_answer(period)  # type: ignore[attr-defined]
+            if reading is not None and reading.echo_seq == seq:
+                rtts.append(reading.rtt_s)
+            t_next += period
+            time.sleep(max(0.0, t_next - time.monotonic()))
+        return rtts
+
+    def _round_trip_notes(self) -> list[str]:
+        if not self.split:
+            return [f'device link: {self.core.driver.name} exchanges block for their answer '
+                    f'(reply_wait_s {self.cfg.reply_wait_s * 1e3:g} ms of each period)']
+        period = 1.0 / self.cfg.sample_rate_hz
+        rtts = np.asarray(self.rtt_probe_s)
+        if rtts.size < RTT_PROBES // 2:
+            return [f'device link: only {rtts.size} of {RTT_PROBES} probe frames answered within a period; '
+                    'answers will come a sample late or not at all (check the device and the link)']
+        p50, p99 = (float(np.percentile(rtts, q)) for q in (50, 99))
+        budget = period - LOOP_WORK_BUDGET_S
+        text = (f'device link round trip p50 {p50 * 1e3:.2f} ms, p99 {p99 * 1e3:.2f} ms ({rtts.size} probes), '
+                f'budget {budget * 1e3:.2f} ms (a period minus {LOOP_WORK_BUDGET_S * 1e3:g} ms for the loop)')
+        if p99 > budget:
+            text += ('; ABOVE the budget: answers will often come a sample late and the law will see two samples '
+                     'of delay instead of its design\'s one (lower the rate, or a faster link)')
+        else:
+            text += '; answers arrive within the period: the law sees its design delay of one sample'
+        return [text]
 
     def _arm(self) -> None:
         """Clear a device latch left from the wait (its watchdog ran), restart the link supervision, arm."""
@@ -57,23 +125,36 @@ class BridgeDevice:
         self.core.monitor.start(self.core.clock())
         self.core.enable()
         self._armed = True
+        if self.split:
+            self.core.send_cycle()          # the first frame: the loop's first read collects its answer
 
     def read(self) -> NDArray[np.float64] | None:
-        """One exchange; the positions (m) the device latched, or None without an answer."""
+        """One exchange (pipelined: the answer to last period's frame); the positions (m) the device
+        latched, or None without an answer."""
         if not getattr(self, '_armed', False):
             self._arm()
         try:
-            sample = self.core.cycle()
+            if self.split:
+                sample = self.core.finish_cycle(wait_s=self.cfg.reply_wait_s)
+            else:
+                sample = self.core.cycle()
         except MicroPlatformError as exc:
             self.core.supervisor.latch(Fault.LINK_TIMEOUT, self.core.clock(), str(exc))
             return None
+        if not sample.answered:
+            self.late_answers += 1
         if sample.new_faults:
             self.last_fault = f'{sample.new_faults.name}: {self.core.supervisor.fault_detail}'
         return sample.positions_m
 
     def write(self, volts: NDArray[np.float64]) -> None:
-        """The loop's volts for the next exchange."""
+        """The loop's volts: sent at once (pipelined), else with the next exchange."""
         self.core.command([float(v) for v in volts])
+        if self.split:
+            try:
+                self.core.send_cycle()
+            except MicroPlatformError as exc:
+                self.core.supervisor.latch(Fault.LINK_TIMEOUT, self.core.clock(), str(exc))
 
     def park(self) -> bool:
         """Ramp the outputs to the safe voltage (bounded); True if reached."""
@@ -88,7 +169,8 @@ class BridgeDevice:
         sup = self.core.supervisor
         return {'state': sup.state.value, 'faults': sup.faults.name or 'NONE', 'fault_detail': sup.fault_detail,
                 'cycles': self.core.stats.cycles, 'replies': self.core.stats.replies,
-                'missed_replies': self.core.stats.missed}
+                'missed_replies': self.core.stats.missed, 'late_answers': self.late_answers,
+                'round_trip': self.notes}
 
 
 def bridge_device(**params: Any) -> BridgeDevice:

@@ -249,7 +249,7 @@ def _run_hardware(args: argparse.Namespace) -> int:
     """``--hardware``: the bridge graph in real time (inner loop), or hardware in the loop (--clock lockstep)."""
     from micro_platform_bringup.graph import Graph, GraphError
     from micro_platform_bringup.hw_run import shifted_schedule_file
-    from micro_platform_bringup.realtime_graph import inner_loop_hw_specs, start_device
+    from micro_platform_bringup.realtime_graph import REALTIME_GRAPH_ENV, inner_loop_hw_specs, start_device
 
     out: Path = args.out
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
@@ -279,7 +279,7 @@ def _run_hardware(args: argparse.Namespace) -> int:
                                     fifo_priority=args.fifo_priority, design_options=args.design_options,
                                     controller_params={'gains_file': _gains_path(args.gains_file)},
                                     bridge_params={'link_key_file': key_file})
-        graph = Graph(specs, log_dir=log_dir)
+        graph = Graph(specs, log_dir=log_dir, env=REALTIME_GRAPH_ENV)
         print(f'run: {args.controller} on {address}, {schedule.duration_s:g} s real time (inner loop), '
               f'ROS_DOMAIN_ID={graph.domain_id}, logs in {graph.log_dir}', file=sys.stderr)
         graph.start()

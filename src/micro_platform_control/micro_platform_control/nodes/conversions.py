@@ -102,14 +102,19 @@ def _finite3(values: Sequence[float], what: str, names: Sequence[str]) -> NDArra
 
 def pose_to_msg(pose: ArrayLike) -> Pose:
     """(x, y, alpha) -> ``geometry_msgs/Pose`` (position (x, y, 0), rotation alpha about x)."""
-    x, y, alpha = (float(v) for v in np.asarray(pose, dtype=float).reshape(3))
     msg = Pose()
+    set_pose(msg, *(float(v) for v in np.asarray(pose, dtype=float).reshape(3)))
+    return msg
+
+
+def set_pose(msg: Pose, x: float, y: float, alpha: float) -> None:
+    """Write (x, y, alpha) into an existing ``geometry_msgs/Pose`` in place (as :func:`pose_to_msg`; for
+    publishers that reuse one message per sample)."""
     msg.position.x, msg.position.y, msg.position.z = x, y, 0.0
     msg.orientation.x = math.sin(alpha / 2.0)
     msg.orientation.y = 0.0
     msg.orientation.z = 0.0
     msg.orientation.w = math.cos(alpha / 2.0)
-    return msg
 
 
 def pose_from_msg(msg: Pose, *, what: str = 'pose') -> NDArray[np.float64]:

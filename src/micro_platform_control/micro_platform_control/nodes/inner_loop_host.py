@@ -32,12 +32,13 @@ from geometry_msgs.msg import PoseStamped
 from micro_platform_interfaces.msg import VoltageCommand
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (CONTROL_PUB_QOS, DIAGNOSTICS_QOS, pose_stamped, scales_msg,
-                                                      voltage_msg)
+                                                      set_pose, voltage_msg)
 from micro_platform_control.realtime.timing import RealtimeSettings
 
 if TYPE_CHECKING:  # the loop's modules import the control library: loaded only when a loop is hosted
@@ -45,8 +46,15 @@ if TYPE_CHECKING:  # the loop's modules import the control library: loaded only 
     from micro_platform_control.realtime.inner_loop import SupervisorLimits
     from micro_platform_control.realtime.process import LoopProcess
 
-__all__ = ['InnerLoopHost', 'TIMING_TOPIC', 'TIMING_FIELDS', 'INNER_LOOP_PARAMETERS', 'declare_inner_loop_parameters',
+__all__ = ['InnerLoopHost', 'TELEMETRY_PUB_QOS', 'TIMING_TOPIC', 'TIMING_FIELDS', 'INNER_LOOP_PARAMETERS', 'declare_inner_loop_parameters',
            'inner_loop_settings', 'controller_overrides']
+
+#: Telemetry publishers: CONTROL_PUB_QOS with a writer history of 10 s at 1 kHz. The host publishes in bursts
+#: whenever it ran late (it is a normal-priority process; 3 messages per sample cost it about 0.2 ms in rclpy),
+#: and a reliable writer drops what its history no longer holds before the middleware sent it: with 1 s
+#: of history, a loaded machine (load 12-24) lost up to 85 % of the samples at every subscriber.
+TELEMETRY_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10_000,
+                               reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 #: Topic of the loop's timing (relative to the namespace) and the order of its values.
 TIMING_TOPIC = 'realtime/timing'
@@ -86,9 +94,9 @@ class InnerLoopHost:
         self._slew = float(slew_v_per_s)
         self.loop: 'LoopProcess | None' = None
         self.error: str | None = None
-        self._scales_pub = node.create_publisher(JointState, 'scales', CONTROL_PUB_QOS)
-        self._pose_pub = node.create_publisher(PoseStamped, 'pose', CONTROL_PUB_QOS)
-        self._volts_pub = node.create_publisher(VoltageCommand, 'fine/voltage_cmd', CONTROL_PUB_QOS)
+        self._scales_pub = node.create_publisher(JointState, 'scales', TELEMETRY_PUB_QOS)
+        self._pose_pub = node.create_publisher(PoseStamped, 'pose', TELEMETRY_PUB_QOS)
+        self._volts_pub = node.create_publisher(VoltageCommand, 'fine/voltage_cmd', TELEMETRY_PUB_QOS)
         self._timing_pub = node.create_publisher(Float64MultiArray, TIMING_TOPIC, CONTROL_PUB_QOS)
         self._diag_pub = node.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -96,6 +104,7 @@ class InnerLoopHost:
         self._diag_timer = node.create_timer(float(diagnostics_period_s), self.publish_timing, clock=steady)
         self._fault_reported: str | None = None
         self.samples_published = 0
+        self._messages = (scales_msg(np.zeros(3), 0), pose_stamped(np.zeros(3), 0), voltage_msg(np.zeros(3), 0))
 
     # -- the fine_controller's side ------------------------------------------------------------------------
     def attach(self, *, laws: 'Mapping[str, DiscreteLaw]', active: str, voltage_bias: float, voltage_min: float,
@@ -153,15 +162,26 @@ class InnerLoopHost:
             return
         t = loop.drain()
         offset = self._ros_minus_mono_ns()
-        for i in range(t['stamp_ns'].size):
-            stamp = int(t['stamp_ns'][i]) + offset
-            scales = t['scales'][i]
-            if np.all(np.isfinite(scales)):
-                self._scales_pub.publish(scales_msg(scales, stamp))
-            pose = t['pose'][i]
-            if np.all(np.isfinite(pose)):
-                self._pose_pub.publish(pose_stamped(pose, stamp))
-            self._volts_pub.publish(voltage_msg(t['volts'][i], stamp))
+        # one message per topic, refilled per sample: building a message costs rclpy 25-60 us, filling one 2 us
+        # (the messages are serialised by publish)
+        m_scales, m_pose, m_volts = self._messages
+        scales_ok = np.all(np.isfinite(t['scales']), axis=1).tolist()
+        pose_ok = np.all(np.isfinite(t['pose']), axis=1).tolist()
+        for stamp_ns, scales, pose, volts, s_ok, p_ok in zip(t['stamp_ns'].tolist(), t['scales'].tolist(),
+                                                             t['pose'].tolist(), t['volts'].tolist(), scales_ok,
+                                                             pose_ok):
+            sec, nanosec = divmod(stamp_ns + offset, 1_000_000_000)
+            if s_ok:
+                m_scales.header.stamp.sec, m_scales.header.stamp.nanosec = sec, nanosec
+                m_scales.position = scales
+                self._scales_pub.publish(m_scales)
+            if p_ok:
+                m_pose.header.stamp.sec, m_pose.header.stamp.nanosec = sec, nanosec
+                set_pose(m_pose.pose, *pose)
+                self._pose_pub.publish(m_pose)
+            m_volts.header.stamp.sec, m_volts.header.stamp.nanosec = sec, nanosec
+            m_volts.volts = volts
+            self._volts_pub.publish(m_volts)
         self.samples_published += int(t['stamp_ns'].size)
         if loop.fault and loop.fault != self._fault_reported:
             self._fault_reported = loop.fault

@@ -57,7 +57,9 @@ CONTRACT_TYPES = {
     'realtime/timing': 'std_msgs/msg/Float64MultiArray',  # the inner loop's timing (nodes/inner_loop_host.py)
 }
 
-_RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+#: 10 s at 1 kHz per topic: the recorder is a normal-priority Python process; under load it falls seconds behind
+#: the real-time loop's telemetry (3 topics at 1 kHz), and a KEEP_LAST reader cache drops what it cannot hold.
+_RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
 _CLOCK_RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                                reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)

@@ -13,8 +13,9 @@ It is started as ``python -m micro_platform_control.realtime.process FD`` (a fre
 module), gets its work through the pipe ``FD`` and
 
 1. builds the device from ``device_factory`` (``'module:function'`` plus keyword arguments; the function returns
-   an object with ``read() -> scales | None``, ``write(volts)`` and ``close()``, and may have ``start()`` and
-   ``park() -> bool``), e.g. :func:`simulated_device` or the hardware bridge's link;
+   an object with ``read() -> scales | None``, ``write(volts)`` and ``close()``, and may have ``start()``,
+   ``park() -> bool`` and ``notes`` (lines for the parent, e.g. the measured link round trip)), e.g.
+   :func:`simulated_device` or the hardware bridge's link;
 2. builds the :class:`~.inner_loop.InnerLoop` around a :class:`~micro_platform_control.control.runtime.RuntimeController`
    of the given laws (pickled :class:`~micro_platform_control.control.runtime.DiscreteLaw` objects: the laws the
    fine_controller designed, handed over as they are);
@@ -168,9 +169,10 @@ def _child(conn, ring_name: str, capacity: int, spec: dict[str, Any]) -> None:  
         if 'loop_start_ns' in inspect.signature(factory).parameters:
             kwargs['loop_start_ns'] = t0
         device = factory(**kwargs)
+        notes = apply_realtime_settings(spec['settings'])   # before start: a device may measure its link there
         if hasattr(device, 'start'):
             device.start()
-        notes = apply_realtime_settings(spec['settings'])
+        notes += list(getattr(device, 'notes', []))
         if clock.now_ns() > t0 - int(round(0.5e9 / spec['rate_hz'])):
             raise InvalidInputError(f"start_delay_s = {spec['start_delay_s']:g} s is shorter than the device start")
         conn.send(('ready', {'notes': notes, 'start_ns': t0}))

@@ -57,6 +57,10 @@ class Driver(ABC):
     """
 
     name: str = 'driver'
+    #: True if the driver also offers ``send_set(codes, *, enable, now_s, keepalive=False) -> seq`` and
+    #: ``poll_answer(wait_s) -> DeviceReading | None``: one exchange split in two, so that the answer can be
+    #: collected one period later (:meth:`micro_platform_hw.core.BridgeCore.send_cycle`).
+    split_phase: bool = False
 
     @abstractmethod
     def open(self) -> None:

@@ -349,11 +349,24 @@ class LinkDriver(Driver):
                  keepalive: bool = False) -> DeviceReading | None:
         """Send CMD_SET; wait up to ``reply_wait_s`` for the answer to this frame (earlier answers that
         arrive meanwhile are taken too: the newest one is returned)."""
+        self.send_set(codes, enable=enable, now_s=now_s, keepalive=keepalive)
+        return self.poll_answer(self.reply_wait_s)
+
+    #: :meth:`send_set` and :meth:`poll_answer` split one exchange in two (BridgeCore.send_cycle/finish_cycle).
+    split_phase = True
+
+    def send_set(self, codes: tuple[int, int, int], *, enable: bool, now_s: float, keepalive: bool = False) -> int:
+        """Send CMD_SET without waiting for its answer; returns its sequence number."""
         flags = P.CmdFlags.REQUEST_STATUS | (P.CmdFlags.ENABLE if enable else P.CmdFlags.NONE)
         if keepalive:
             flags |= P.CmdFlags.KEEPALIVE
-        seq = self._send(P.CmdSet((int(codes[0]), int(codes[1]), int(codes[2])), flags), now_s)
-        deadline = time.monotonic() + self.reply_wait_s
+        return self._send(P.CmdSet((int(codes[0]), int(codes[1]), int(codes[2])), flags), now_s)
+
+    def poll_answer(self, wait_s: float) -> DeviceReading | None:
+        """The newest reply received, waiting at most ``wait_s`` for the answer to the last frame sent (it
+        returns as soon as that answer is in; answers to earlier frames are taken meanwhile)."""
+        seq = self.last_sent_seq
+        deadline = time.monotonic() + wait_s
         newest: DeviceReading | None = None
         for _ in range(1000):
             reading = self._collect(max(0.0, deadline - time.monotonic()))
