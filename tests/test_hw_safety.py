@@ -276,3 +276,21 @@ def test_dac_readback_check_exact_sequence() -> None:
     assert chk.check(now_s=0.0, **slew)[0] == Fault.NONE
     assert chk.check(now_s=0.5, **slew)[0] == Fault.NONE          # after a 0.5 s gap: a new ramp
     assert chk.check(now_s=0.55, **slew)[0] == Fault.NONE
+
+
+def test_dac_readback_check_device_following_a_moving_set_point_is_not_stuck() -> None:
+    """A device that applies each frame's codes before the next frame but answers before they act reports
+    SLEW_LIMITED on every reply while the set-point moves; its applied codes equal the previous frame's, so the
+    slewing clock restarts: no fault over 1 s of a ramp (seen through the emulator during a law's transient).
+    The same SLEW_LIMITED replies with the applied codes stuck latch DAC_MISMATCH after a full-range ramp."""
+    from micro_platform_hw.safety import DacReadbackCheck
+
+    chk = DacReadbackCheck(safe_codes=(0, 0, 0), slew_codes_per_ms=6553)
+    flags = dict(sent_enable=True, enabled=True, slew_limited=True)
+    for k in range(1, 1001):
+        assert chk.check(now_s=k * 1e-3, sent_codes=(k, 2 * k, 3 * k), applied=(k - 1, 2 * k - 2, 3 * k - 3),
+                         **flags)[0] == Fault.NONE, k
+    stuck = DacReadbackCheck(safe_codes=(0, 0, 0), slew_codes_per_ms=6553)
+    faults = [stuck.check(now_s=k * 1e-3, sent_codes=(k, 2 * k, 3 * k), applied=(5, 5, 5), **flags)[0]
+              for k in range(1, 201)]
+    assert faults.index(Fault.DAC_MISMATCH) == 111        # first reply after 0.1100 s of slewing (from k = 1)

@@ -404,7 +404,9 @@ class DacReadbackCheck:
     Per reply to a set-point: while the device reports SLEW_LIMITED it is still moving toward its goal, and
     only the duration is checked (longer than a full-range ramp at its slew limit plus ``margin_s`` is a
     fault; the duration restarts after a gap between replies longer than that, e.g. while the bridge is
-    inactive). Otherwise the applied codes must equal the expected ones within ``tolerance_codes``: the codes
+    inactive, and whenever the applied codes equal, within ``tolerance_codes``, the codes of the frame before:
+    a device that follows a moving set-point one frame behind reports SLEW_LIMITED on every reply, because its
+    reply leaves before the new codes took effect, but it is not stuck). Otherwise the applied codes must equal the expected ones within ``tolerance_codes``: the codes
     sent if the device reports ENABLED, else the safe codes. A device that reports ENABLED while the host
     sent the frame without ENABLE is a fault too. Replies to non-set-point frames (``sent_codes`` None)
     are not checked.
@@ -417,6 +419,7 @@ class DacReadbackCheck:
         self.max_slewing_s = 65535.0 / max(1, int(slew_codes_per_ms)) * 1e-3 + margin_s
         self._slewing_since: float | None = None
         self._last_s: float | None = None
+        self._previous_sent: NDArray[np.int64] | None = None
 
     def check(self, *, now_s: float, sent_codes: Sequence[int] | None, sent_enable: bool,
               applied: Sequence[int], enabled: bool, slew_limited: bool) -> tuple[Fault, str]:
@@ -428,7 +431,11 @@ class DacReadbackCheck:
         self._last_s = now_s
         if enabled and not sent_enable:
             return Fault.DAC_MISMATCH, 'device reports its outputs enabled, but the host sent them disabled'
+        previous, self._previous_sent = self._previous_sent, np.asarray(sent_codes, dtype=np.int64)
         if slew_limited:
+            if previous is not None and np.all(np.abs(np.asarray(applied, dtype=np.int64) - previous)
+                                               <= self.tolerance_codes):
+                self._slewing_since = None      # it reached the frame before: following, not stuck
             if self._slewing_since is None:
                 self._slewing_since = now_s
             elif now_s - self._slewing_since > self.max_slewing_s:
