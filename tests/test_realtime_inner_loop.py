@@ -208,3 +208,24 @@ def test_scheduled_references_follow_the_time_grid_across_skipped_samples():
     due = [t for t, _ in refs]
     assert [r for _, r in refs] == [0.0, 0.0, 0.0, 0.1]
     assert due[-1] == 4_000_000  # the sample due at t0 + 4 T is sample 5
+
+
+def test_reference_queue_is_bounded_and_ordered_by_sample() -> None:
+    """The loop's reference queue holds at most ``max_scheduled`` commands (a batch that does not fit is refused
+    whole, naming the numbers), keeps them ordered by sample whatever the arrival order, and of two commands for
+    one sample applies the one scheduled last."""
+    loop = InnerLoop(_integrator_controller(), max_scheduled=3)
+    loop.schedule_references([(3, (0.3, 0.0, 0.0)), (2, (0.2, 0.0, 0.0))])
+    with pytest.raises(InvalidInputError, match='reference queue full: 2 of 3 scheduled, 2 more refused'):
+        loop.schedule_references([(4, (0.4, 0.0, 0.0)), (5, (0.5, 0.0, 0.0))])
+    loop.schedule_references([(2, (0.25, 0.0, 0.0))])
+    with pytest.raises(InvalidInputError, match='reference queue full'):
+        loop.schedule_references([(9, (0.9, 0.0, 0.0))])
+    seen = []
+    for _ in range(4):
+        loop.step([0.0, 0.0, 0.0])
+        seen.append(loop.reference[0])
+    assert seen == [0.0, 0.25, 0.3, 0.3]
+    loop.schedule_references([(9, (0.9, 0.0, 0.0))] * 3)        # drained: room again
+    with pytest.raises(InvalidInputError, match='max_scheduled must be >= 1'):
+        InnerLoop(_integrator_controller(), max_scheduled=0)

@@ -23,6 +23,7 @@ lateness counted in :class:`~.timing.TimingStats` and fed to the supervisor.
 
 from __future__ import annotations
 
+import heapq
 import math
 import threading
 from collections import deque
@@ -37,7 +38,11 @@ from micro_platform_control.errors import ControllerError, InvalidInputError, Ki
 from micro_platform_control.kinematics import ScaleGeometry, pose_from_scales
 from micro_platform_control.realtime.timing import Clock, MonotonicClock, TimingStats
 
-__all__ = ['SupervisorLimits', 'OverrunSupervisor', 'InnerLoop', 'run_periodic']
+__all__ = ['SupervisorLimits', 'OverrunSupervisor', 'InnerLoop', 'run_periodic', 'MAX_SCHEDULED']
+
+#: Pending scheduled references at most: the capacity of the fine_controller's pose_cmd queue
+#: (:class:`micro_platform_control.command_queue.QueueLimits`), so that whatever it accepted fits.
+MAX_SCHEDULED = 4096
 
 
 @dataclass(frozen=True)
@@ -120,11 +125,14 @@ class InnerLoop:
         Ramp rate to the safe voltage (V/s).
     limits : SupervisorLimits, optional, keyword-only
     scale_geometry : ScaleGeometry, optional, keyword-only
+    max_scheduled : int, keyword-only
+        Bound of the reference queue (:meth:`schedule_references`; default :data:`MAX_SCHEDULED`).
     """
 
     def __init__(self, controller: RuntimeController, *, reference: Sequence[float] = (0.0, 0.0, 0.0),
                  safe_voltage: float | Sequence[float] = 0.0, slew_v_per_s: float = 1000.0,
-                 limits: SupervisorLimits | None = None, scale_geometry: ScaleGeometry | None = None) -> None:
+                 limits: SupervisorLimits | None = None, scale_geometry: ScaleGeometry | None = None,
+                 max_scheduled: int = MAX_SCHEDULED) -> None:
         self.controller = controller
         safe = np.broadcast_to(np.asarray(safe_voltage, dtype=float), (3,)).copy()
         if not np.all(np.isfinite(safe)) or np.any(safe < controller.voltage_min) or np.any(safe > controller.voltage_max):
@@ -138,7 +146,11 @@ class InnerLoop:
         self.scale_geometry = scale_geometry if scale_geometry is not None else ScaleGeometry()
         self._reference = self._checked_reference(reference)
         self._pending_switch: str | None = None
-        self._scheduled: deque[tuple[int, tuple[float, float, float]]] = deque()
+        if int(max_scheduled) < 1:
+            raise InvalidInputError(f'max_scheduled must be >= 1, got {max_scheduled!r}')
+        self.max_scheduled = int(max_scheduled)
+        self._scheduled: list[tuple[int, int, tuple[float, float, float]]] = []   # heap by (sample, arrival)
+        self._n_scheduled = 0
         self._lock = threading.Lock()
         self.out = np.array(controller.last_output)
         self.pose = np.full(3, np.nan)
@@ -164,13 +176,26 @@ class InnerLoop:
 
     def schedule_references(self, commands: Sequence[tuple[int, Sequence[float]]]) -> None:
         """Targets to take effect at given sample numbers (``steps``: 1 at the first sample; :func:`run_periodic`
-        counts skipped samples too, so that the number is the sample's place on the time grid), increasing: a
-        step experiment timed by the loop itself, with no other thread waking per command."""
+        counts skipped samples too, so that the number is the sample's place on the time grid): a step
+        experiment timed by the loop itself, with no other thread waking per command.
+
+        The queue is ordered by sample number (commands may come in any order; of several due at one sample
+        the one scheduled last wins) and bounded: at most ``max_scheduled`` pending.
+
+        Raises
+        ------
+        InvalidInputError
+            A non-finite pose, or more commands than the queue has room for (none of them is queued).
+        """
         checked = [(int(k), self._checked_reference(pose)) for k, pose in commands]
-        if any(b[0] < a[0] for a, b in zip(checked, checked[1:])):
-            raise InvalidInputError('scheduled references must be in increasing sample order')
         with self._lock:
-            self._scheduled.extend(checked)
+            room = self.max_scheduled - len(self._scheduled)
+            if len(checked) > room:
+                raise InvalidInputError(f'reference queue full: {len(self._scheduled)} of {self.max_scheduled} '
+                                        f'scheduled, {len(checked)} more refused')
+            for sample, pose in checked:
+                self._n_scheduled += 1
+                heapq.heappush(self._scheduled, (sample, self._n_scheduled, pose))
 
     @property
     def reference(self) -> tuple[float, float, float]:
@@ -204,7 +229,7 @@ class InnerLoop:
         ctl = self.controller
         with self._lock:
             while self._scheduled and self._scheduled[0][0] <= self.steps:
-                self._reference = self._scheduled.popleft()[1]
+                self._reference = heapq.heappop(self._scheduled)[2]
             reference = self._reference
             switch, self._pending_switch = self._pending_switch, None
         if self.supervisor.fault is not None:

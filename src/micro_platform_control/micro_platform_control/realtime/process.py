@@ -177,7 +177,7 @@ def _child(conn, ring_name: str, capacity: int, spec: dict[str, Any]) -> None:  
             raise InvalidInputError(f"start_delay_s = {spec['start_delay_s']:g} s is shorter than the device start")
         conn.send(('ready', {'notes': notes, 'start_ns': t0}))
         row = np.zeros(_FIELDS)
-        state = {'stop': False, 'read_ns': 0, 'fault_sent': False}
+        state = {'stop': False, 'read_ns': 0, 'fault_sent': False, 'refused': 0, 'refused_report_ns': -(10**18)}
         scales_buf = np.full(3, np.nan)
 
         def handle_commands() -> None:
@@ -196,7 +196,13 @@ def _child(conn, ring_name: str, capacity: int, spec: dict[str, Any]) -> None:  
                     elif kind == 'stop':
                         state['stop'] = True
                 except (InvalidInputError, ControllerError) as exc:
-                    conn.send(('rejected', f'{kind}: {exc}'))
+                    # at most one report per second: a flood of refused commands must not fill the pipe (a full
+                    # pipe would block this loop in send)
+                    state['refused'] += 1
+                    now_ns = clock.now_ns()
+                    if now_ns - state['refused_report_ns'] >= 1_000_000_000:
+                        conn.send(('rejected', f'{kind}: {exc} ({state["refused"]} refused since the last report)'))
+                        state['refused'], state['refused_report_ns'] = 0, now_ns
 
         def read():
             handle_commands()
@@ -399,7 +405,7 @@ class LoopProcess:
         elif kind == 'error':
             self.error = arg
         elif kind == 'rejected':
-            self.rejected.append(arg)
+            self.rejected = [*self.rejected[-99:], arg]     # the last 100 reports
         elif kind == 'stopped':
             self.final = arg
             self.fault = arg.get('fault') or self.fault
