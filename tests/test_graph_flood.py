@@ -20,8 +20,9 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from micro_platform_interfaces.msg import VoltageCommand
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 
-from graph_helpers import Probe, start_graph, test_domain_id
+from graph_helpers import Collected, Probe, children_of, start_graph, test_domain_id
 from micro_platform_bringup.graph import sim_graph
 from micro_platform_control.nodes.conversions import CONTROL_QOS, DIAGNOSTICS_QOS, stamp_to_ns
 
@@ -132,3 +133,90 @@ def test_pose_cmd_flood_keeps_the_loop_and_memory_bounded(tmp_path: Path) -> Non
     assert int(status['pose_cmd_queued']) <= 4096, report
     assert int(status['pose_cmd_accepted']) + int(status['pose_cmd_rejected']) > 1000, report   # it hit the node
     assert rss_after - rss_before < 20_000, report   # KiB: bounded (an unbounded queue grew ~5 MB in 40 s)
+
+
+# --------------------------------------------------------------------------------------------- real time
+RT_RATE_HZ = 1000.0
+
+
+def _timing_at(timing: Collected, t_ns: int) -> dict[str, float]:
+    """The loop's own timing record (``realtime/timing``, published every second) received last before ``t_ns``."""
+    from micro_platform_control.nodes.inner_loop_host import TIMING_FIELDS
+
+    before = [m for m, t in zip(timing.messages, timing.times) if t * 1e9 <= t_ns]
+    assert before, f'no realtime/timing message before {t_ns}'
+    return dict(zip(TIMING_FIELDS, before[-1].data))
+
+
+def test_pose_cmd_flood_leaves_the_realtime_inner_loop_on_its_rate(tmp_path: Path) -> None:
+    """The real-time graph (the inner loop hosted by the simulator, SCHED_FIFO) under 10 000 pose_cmd per second.
+
+    The loop is a separate process from the DDS-facing node that takes the flood (fine_controller in the
+    simulator's process), so the flood may cost that node CPU but not the loop its rate. Measured from the
+    loop's own timing record (``realtime/timing``: samples, deadline misses, skipped samples, largest lateness),
+    over the flood and over a window of the same length under the same publisher's CPU load without the flood.
+    "No gap of more than two periods" is "no skipped sample": a sample that ends within its period keeps the
+    next wake-up within two periods of its own (``realtime.timing``); a skipped one does not. This VM skips
+    samples without any flood (hypervisor stalls), so the flood window is held to the baseline's count. Memory: RSS of
+    the node's process and of the loop's process before and after the flood.
+    """
+    domain, lock = test_domain_id()
+    specs = sim_graph(controller='hinf_d1', clock_mode='realtime', rate_hz=RT_RATE_HZ, include=('plant_simulator',),
+                      inner_loop=True, fifo_priority=50, extra_params={'plant_simulator': {'duration_s': 0.0}})
+    graph = start_graph(specs, domain_id=domain, log_dir=tmp_path)
+    flood = None
+    try:
+        with Probe(domain) as probe:
+            timing = probe.collect(Float64MultiArray, 'realtime/timing', CONTROL_QOS)
+            probe.wait_for(lambda: len(timing) >= 2, timeout_s=90.0, what='the inner loop running (timing twice)')
+            node_pid = graph.procs['plant_simulator'].pid
+            loop_pids = [p for p in children_of(node_pid)
+                         if b'micro_platform_control.realtime.process' in Path(f'/proc/{p}/cmdline').read_bytes()]
+            assert len(loop_pids) == 1, loop_pids
+            env = {**os.environ, 'ROS_DOMAIN_ID': str(domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+            hog = subprocess.Popen([sys.executable, str(HERE / 'pose_cmd_flood.py'), str(FLOOD_HZ), str(FLOOD_S),
+                                    'flood_sink'], env=env, stdout=subprocess.PIPE, text=True)
+            assert hog.stdout is not None and hog.stdout.readline().strip() == 'FLOODING'
+            base = (time.monotonic_ns(), None)
+            probe.spin(FLOOD_S)
+            base = (base[0], time.monotonic_ns())
+            hog.wait(timeout=30)
+            rss_before = [_rss_kib(p) for p in (node_pid, *loop_pids)]
+            flood = subprocess.Popen([sys.executable, str(HERE / 'pose_cmd_flood.py'), str(FLOOD_HZ), str(FLOOD_S)],
+                                     env=env, stdout=subprocess.PIPE, text=True)
+            assert flood.stdout is not None and flood.stdout.readline().strip() == 'FLOODING'
+            t_start = time.monotonic_ns()
+            probe.spin(FLOOD_S)
+            t_end = time.monotonic_ns()
+            sent = flood.stdout.readline().split()
+            flood.wait(timeout=30)
+            rss_after = [_rss_kib(p) for p in (node_pid, *loop_pids)]
+            probe.spin(2.5)                   # the timing records that close both windows (published each second)
+            windows = {}
+            for name, (t0, t1) in {'baseline': base, 'flood': (t_start, t_end)}.items():
+                a = _timing_at(timing, t0)
+                b = _timing_at(timing, t1 + 1_100_000_000)
+                windows[name] = {k: b[k] - a[k] for k in ('samples', 'deadline_misses', 'skipped_samples')}
+                windows[name]['span_s'] = (t1 - t0) * 1e-9
+            final = _timing_at(timing, time.monotonic_ns())
+    finally:
+        if flood is not None and flood.poll() is None:
+            flood.kill()
+        graph.stop()
+        lock.close()
+    assert sent[0] == 'SENT', sent
+    report = (f'flood {sent[1]} pose_cmd at {float(sent[2]):.0f}/s; loop over the flood {windows["flood"]}, '
+              f'same CPU load without the flood {windows["baseline"]}; max late over the run '
+              f'{final["max_late_s"] * 1e3:.2f} ms; RSS node/loop {rss_before} -> {rss_after} KiB')
+    print(report)
+    assert float(sent[2]) > 2000, report              # the flood really was a flood on this machine
+    fl = windows['flood']
+    # the loop kept its rate: every sample of the window ran (rate within 1 %; the windows are bounded by the
+    # 1 s timing records, so the span is the window +- 1 s)
+    assert fl['samples'] >= 0.99 * RT_RATE_HZ * (FLOOD_S - 1.0), report
+    # no gap of more than two periods that the flood caused: this VM's hypervisor stalls skip samples of a
+    # SCHED_FIFO loop without any flood (0-13 per 6 s in the baseline window here; the bare loop of
+    # bench_realtime.py sees the same), so the flood window may not skip more than the machine does alone
+    assert fl['skipped_samples'] <= max(3, 2 * windows['baseline']['skipped_samples']), report
+    for before, after in zip(rss_before, rss_after):
+        assert after - before < 20_000, report        # KiB
