@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import rclpy
+from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
@@ -215,3 +216,14 @@ def assert_configure_refused(probe: Probe, graph: Graph, name: str, expected: st
     log = graph.log_text(name)
     assert f'configure failed: {expected}' in log, log
     assert 'Traceback' not in log, log
+
+
+def await_telemetry_until(domain: int, t_s: float, *, timeout_s: float = 60.0) -> None:
+    """Wait until the host has published the loop's telemetry up to ROS time ``t_s`` (a ``pose`` stamped at
+    or after it). The loop runs ahead of its ROS host: under load the host publishes the samples of its ring
+    late, and stopping the graph at the experiment's exit cut the bag short (seen at load 24: the bag ended
+    0.8 s into a 3.3 s loop run)."""
+    with Probe(domain, name='telemetry_probe') as probe:
+        poses = probe.collect(PoseStamped, 'pose', 100)
+        probe.wait_for(lambda: any(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec >= t_s for m in poses.messages),
+                       timeout_s=timeout_s, what=f'pose telemetry stamped after {t_s:.3f}')

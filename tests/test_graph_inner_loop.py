@@ -21,9 +21,8 @@ import sys
 import time
 
 import pytest
-from geometry_msgs.msg import PoseStamped
 
-from graph_helpers import Probe, start_graph, test_domain_id
+from graph_helpers import await_telemetry_until, start_graph, test_domain_id
 from micro_platform_bringup.graph import sim_graph
 from micro_platform_bringup.hw_run import shifted_schedule_file
 from micro_platform_bringup.realtime_graph import REALTIME_GRAPH_ENV, inner_loop_hw_specs, start_device
@@ -41,17 +40,6 @@ def _analyse(bag) -> dict:  # noqa: ANN001
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout)
-
-
-def await_telemetry_until(domain: int, t_s: float, *, timeout_s: float = 60.0) -> None:
-    """Wait until the host has published the loop's telemetry up to ROS time ``t_s`` (a ``pose`` stamped at
-    or after it). The loop runs ahead of its ROS host: under load the host publishes the samples of its ring
-    late, and stopping the graph at the experiment's exit cut the bag short (seen at load 24: the bag ended
-    0.8 s into a 3.3 s loop run)."""
-    with Probe(domain, name='telemetry_probe') as probe:
-        poses = probe.collect(PoseStamped, 'pose', 100)
-        probe.wait_for(lambda: any(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec >= t_s for m in poses.messages),
-                       timeout_s=timeout_s, what=f'pose telemetry stamped after {t_s:.3f}')
 
 
 def _check(report: dict) -> None:

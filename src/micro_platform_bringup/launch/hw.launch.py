@@ -7,6 +7,11 @@
     ros2 launch micro_platform_bringup hw.launch.py link_key_file:=~/.config/micro_platform/link.key \\
         keystore:=~/.config/micro_platform/keystore          # DDS security on (docs/security.md)
 
+By default (``inner_loop:=true``) the fine loop runs in the bridge's inner loop (docs/architecture.md, "Real
+time"): scales -> pose -> law -> DAC in one process beside the I/O, the fine_controller node built inside the
+bridge's process (its ``controller`` parameter switches the law), pose and voltages published as telemetry.
+With ``inner_loop:=false``, the graph of separate nodes below (DDS in the loop):
+
 Nodes (namespace /platform, node name = executable name): hardware_bridge (config/hardware_bridge.yaml,
 ``device_address`` from ``device:=``), kinematics, fine_controller (config/fine_controller.yaml, the file
 ``micro-platform run`` and sim.launch.py use), and optionally experiment (``experiment:=steps|simultaneous``;
@@ -32,9 +37,14 @@ ARGUMENTS = {
     'device': ('udp://127.0.0.1:47000', 'device address: udp://HOST:PORT or serial:///dev/ttyACM0?baudrate=2000000 '
                                         '(link driver), or a DAQ name such as Dev1 with driver:=nidaqmx'),
     'driver': ('link', 'device driver: link (the project protocol over UDP or serial) or nidaqmx'),
-    'controller': ('hinf', 'control law of fine_controller: pid, h2, hinf (the paper), fast, robust, h2_mimo, '
-                           'hinf_mimo'),
+    'controller': ('hinf_d1', 'control law of fine_controller: hinf_d1, h2_d1, pid_d1, fast, robust (designed for '
+                              'one sample of delay: real time), pid, h2, hinf (the paper, zero delay), h2_mimo, '
+                              'hinf_mimo'),
     'experiment': ('none', 'none (send pose_cmd by hand), steps or simultaneous'),
+    'inner_loop': ('true', 'true: the fine loop runs in the bridge\'s inner loop beside the I/O (real time, no DDS '
+                           'in the loop; fine_controller built in the bridge process); false: separate kinematics '
+                           'and fine_controller nodes over DDS (3-6 samples of delay at 1 kHz, no real-time law)'),
+    'fifo_priority': ('50', 'inner loop: SCHED_FIFO priority of the loop process (0: normal scheduling)'),
     'out': ('', 'bag directory the recorder creates (must not exist); empty: no recorder'),
     'autostart': ('true', 'configure and activate the bridge at start (false: use ros2 lifecycle set)'),
     'link_key_file': ('', 'pre-shared key file of the device link (mode 0600; the device holds the same key); '
@@ -52,6 +62,16 @@ def _nodes(context, *args, **kwargs):
     from micro_platform_bringup.launch_actions import RunEnd, bring_up
 
     value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    inner_loop = value['inner_loop'].lower() == 'true'
+    loop_params = {}
+    if inner_loop:
+        import json
+
+        from micro_platform_bringup.realtime_graph import INNER_LOOP_BRIDGE_PARAMS
+
+        loop_params = {**INNER_LOOP_BRIDGE_PARAMS, 'inner_loop_fifo_priority': int(value['fifo_priority']),
+                       'inner_loop_controller': json.dumps({'controller': value['controller'],
+                                                            'design_options': '{"ff_delay_samples": 1}'})}
     nodes = {
         'hardware_bridge': Node(
             package='micro_platform_hw', executable='hardware_bridge', name='hardware_bridge', namespace=NAMESPACE,
@@ -59,7 +79,7 @@ def _nodes(context, *args, **kwargs):
             parameters=[_config('hardware_bridge.yaml'),
                         {'device_address': value['device'], 'driver': value['driver'],
                          'link_key_file': os.path.expanduser(value['link_key_file']),
-                         'autostart': value['autostart'].lower() == 'true'}], output='screen'),
+                         **loop_params, 'autostart': value['autostart'].lower() == 'true'}], output='screen'),
         'kinematics': Node(
             package='micro_platform_control', executable='kinematics', name='kinematics', namespace=NAMESPACE,
             ros_arguments=_enclave('kinematics', value),
@@ -71,6 +91,8 @@ def _nodes(context, *args, **kwargs):
                                                           'design_options': '{"ff_delay_samples": 1}'}],
             output='screen'),
     }
+    if inner_loop:      # the loop computes the pose; the fine_controller node lives in the bridge's process
+        del nodes['kinematics'], nodes['fine_controller']
     readers = ['fine_controller']
     if value['out']:
         nodes['recorder'] = Node(
@@ -87,7 +109,12 @@ def _nodes(context, *args, **kwargs):
     run_end = RunEnd(['experiment'] if 'experiment' in nodes else [])  # without one, it runs until stopped
     actions = _security(value['keystore'], nodes) + list(nodes.values())
     actions += [run_end.on_exit_of(node, name) for name, node in nodes.items()]
-    actions += bring_up(nodes['fine_controller'], 'fine_controller')   # a lifecycle node: configure, activate
+    if not inner_loop:
+        actions += bring_up(nodes['fine_controller'], 'fine_controller')   # a lifecycle node: configure, activate
+    else:   # the inner loop's telemetry over UDP (REALTIME_GRAPH_ENV says why)
+        from micro_platform_bringup.realtime_graph import REALTIME_GRAPH_ENV
+
+        actions = [SetEnvironmentVariable(k, v) for k, v in REALTIME_GRAPH_ENV.items()] + actions
     return actions
 
 

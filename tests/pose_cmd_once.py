@@ -1,0 +1,43 @@
+"""Publish one pose_cmd, as ``ros2 topic pub --once`` does (a helper process of the tests, not a test).
+
+    python tests/pose_cmd_once.py X_M Y_M ALPHA_RAD
+
+One ``geometry_msgs/PoseStamped`` on ``/platform/pose_cmd`` with the default QoS (reliable, volatile, depth 10)
+and a zero stamp (in force at the controller's next sample), once a subscriber has matched (bounded wait); then
+prints ``SENT`` and exits.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import rclpy
+from geometry_msgs.msg import PoseStamped
+
+
+def main() -> int:
+    x, y, alpha = (float(v) for v in sys.argv[1:4])
+    rclpy.init()
+    node = rclpy.create_node('pose_cmd_once', namespace='/platform')
+    pub = node.create_publisher(PoseStamped, 'pose_cmd', 10)
+    end = time.monotonic() + 30.0
+    while pub.get_subscription_count() == 0 and time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    msg = PoseStamped()
+    msg.header.frame_id = 'platform_base'
+    msg.pose.position.x, msg.pose.position.y = x, y
+    msg.pose.orientation.x, msg.pose.orientation.w = math.sin(alpha / 2.0), math.cos(alpha / 2.0)
+    pub.publish(msg)
+    end = time.monotonic() + 1.0          # as ros2 topic pub: stay a moment so that a reliable sample is delivered
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    print('SENT', flush=True)
+    node.destroy_node()
+    rclpy.shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
