@@ -1,9 +1,10 @@
 """Publish one pose_cmd, as ``ros2 topic pub --once`` does (a helper process of the tests, not a test).
 
-    python tests/pose_cmd_once.py X_M Y_M ALPHA_RAD
+    python tests/pose_cmd_once.py X_M Y_M ALPHA_RAD [SUBSCRIBERS]
 
 One ``geometry_msgs/PoseStamped`` on ``/platform/pose_cmd`` with the default QoS (reliable, volatile, depth 10)
-and a zero stamp (in force at the controller's next sample), once a subscriber has matched (bounded wait); then
+and a zero stamp (in force at the controller's next sample), once SUBSCRIBERS (default 1) have matched, as
+``ros2 topic pub --once -w N`` (bounded wait); then
 prints ``SENT`` and exits.
 """
 
@@ -19,11 +20,12 @@ from geometry_msgs.msg import PoseStamped
 
 def main() -> int:
     x, y, alpha = (float(v) for v in sys.argv[1:4])
+    wanted = int(sys.argv[4]) if len(sys.argv) > 4 else 1
     rclpy.init()
     node = rclpy.create_node('pose_cmd_once', namespace='/platform')
     pub = node.create_publisher(PoseStamped, 'pose_cmd', 10)
     end = time.monotonic() + 30.0
-    while pub.get_subscription_count() == 0 and time.monotonic() < end:
+    while pub.get_subscription_count() < wanted and time.monotonic() < end:
         rclpy.spin_once(node, timeout_sec=0.05)
     msg = PoseStamped()
     msg.header.frame_id = 'platform_base'
