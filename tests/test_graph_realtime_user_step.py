@@ -9,9 +9,10 @@ Checked from the bag (``micro-platform analyze``): the command reaches the loop 
 :data:`MAX_COMMAND_LATENCY_S` (DDS and the fine_controller's callback, off the hot path; measured as the
 delay of the response's onset against the prediction's), and from then on the x step settles as the offline
 closed loop of the same law with its design delay of one sample predicts (``control.table2.run_law``,
-``extra_delay_samples=1``), within +/-3 ms (3 samples: the telemetry is recorded through DDS on a loaded 2-core machine, and a loop sample
-skipped by a hypervisor stall near the band crossing moves the settling time by a sample or two; the
-simulated device's loop itself reproduces the prediction to 1.00x, docs/benchmarks.md), the overshoot within
+``extra_delay_samples=1``), within +/-3 ms (3 samples: the telemetry is recorded through DDS on a loaded 2-core
+machine, and a loop sample skipped by a hypervisor stall near the band crossing moves the settling time by a
+sample or two; the simulated device's loop itself reproduces the prediction to 1.00x, docs/benchmarks.md), the
+overshoot within
 2 points of the prediction, and no limit cycle: after settling, the peak-to-peak of x over the last 0.3 s is
 below 2 % of the step (the settling band's width; the limit cycle seen before the inner loop was +/-120 um for
 a 1 um step).
