@@ -83,7 +83,7 @@ def test_bridge_inner_loop_with_the_emulator_analyses_to_the_predicted_index(tmp
         try:
             assert graph.wait_for_exit('experiment', timeout_s=120.0) == 0, graph.log_text('hardware_bridge')
             await_telemetry_until(domain, time.time())
-            graph.stop_node('recorder')     # the bag ends here: the bridge's shutdown ramp is not the step's
+            graph.stop_node('recorder', timeout_s=30.0)   # the bag ends here, after the recorder's backlog
         finally:
             graph.stop()
             lock.close()

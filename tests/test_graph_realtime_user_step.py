@@ -5,10 +5,13 @@ Started with the project's launcher exactly as ``sim.launch.py clock_mode:=realt
 --clock realtime`` start it (``sim_graph(inner_loop=True)``: the fine loop in the simulator's inner loop,
 SCHED_FIFO, the fine_controller built in the simulator's process; the real-time graph environment).
 
-Checked from the bag (``micro-platform analyze``): the command reaches the loop within
-:data:`MAX_COMMAND_LATENCY_S` (DDS and the fine_controller's callback, off the hot path; measured as the
-delay of the response's onset against the prediction's), and from then on the x step settles as the offline
-closed loop of the same law with its design delay of one sample predicts (``control.table2.run_law``,
+The command is stamped 0.5 s ahead (a command stamped ahead takes effect at its stamp: docs/interfaces.md), so
+that the bag holds the instant it took effect. A command stamped 0 takes effect when the fine_controller gets it,
+and the analysis times it by the recorder's log time: on this loaded machine those two differed by -70 to +24 ms
+(the recorder and the controller receive it at different times), which would be measured as part of the step.
+
+Checked from the bag (``micro-platform analyze``): the x step settles as the offline closed loop of the same law
+with its design delay of one sample predicts (``control.table2.run_law``,
 ``extra_delay_samples=1``), within +/-3 ms (3 samples: the telemetry is recorded through DDS on a loaded 2-core
 machine, and a loop sample skipped by a hypervisor stall near the band crossing moves the settling time by a
 sample or two; the simulated device's loop itself reproduces the prediction to 1.00x, docs/benchmarks.md), the
@@ -45,28 +48,17 @@ pytestmark = pytest.mark.graph
 LAW = 'hinf_d1'
 RATE_HZ = 1000.0
 STEP_M = 1e-6
-ONSET = 0.05
-#: The hand-sent command reaches the loop through DDS and the fine_controller (a normal-priority Python node):
-#: measured 24 ms after the recorder logged it at load 10. Bounded here, and taken out of the settling time.
-MAX_COMMAND_LATENCY_S = 0.1
+LEAD_S = 0.5
 HERE = Path(__file__).resolve().parent
 
 
-def _onset_s(t_s: np.ndarray, x_m: np.ndarray, t_cmd_s: float) -> float:
-    """Time from the command to the first sample past 5 % of the step."""
-    moved = (t_s >= t_cmd_s) & (x_m > ONSET * STEP_M)
-    return float(t_s[moved][0] - t_cmd_s) if moved.any() else float('nan')
-
-
-def _predicted() -> tuple[float, float, float]:
-    """(settling time s, overshoot %, onset s) of a 1 um x step, offline, one sample of computation delay."""
+def _predicted() -> tuple[float, float]:
+    """(settling time s, overshoot %) of a 1 um x step, offline, with one sample of computation delay."""
     params = PlantParameters()
     laws = design_laws(loop_rate_hz=RATE_HZ, params=params, names=(LAW,))
     schedule = StepSchedule.from_rows([(0.01, STEP_M, 0.0, 0.0)], duration_s=0.4)
-    run = run_law(LAW, laws, schedule=schedule, params=params, extra_delay_samples=1)
-    m = run.metrics['x']
-    onset = _onset_s(run.result.times_s, run.result.outputs[:, 0], 0.01)
-    return float(m.settling_time_s), float(m.overshoot_pct), onset
+    m = run_law(LAW, laws, schedule=schedule, params=params, extra_delay_samples=1).metrics['x']
+    return float(m.settling_time_s), float(m.overshoot_pct)
 
 
 def test_one_step_sent_by_hand_settles_as_predicted_without_limit_cycle(tmp_path: Path) -> None:
@@ -82,11 +74,11 @@ def test_one_step_sent_by_hand_settles_as_predicted_without_limit_cycle(tmp_path
             probe.wait_for(lambda: len(timing) >= 1, timeout_s=90.0, what='the inner loop running')
         env = {**graph.env}
         # 2 subscribers: the fine_controller and the recorder (ros2 topic pub --once -w 2)
-        out = subprocess.run([sys.executable, str(HERE / 'pose_cmd_once.py'), str(STEP_M), '0', '0', '2'], env=env,
-                             capture_output=True, text=True, timeout=60)
+        out = subprocess.run([sys.executable, str(HERE / 'pose_cmd_once.py'), str(STEP_M), '0', '0', '2',
+                              str(LEAD_S)], env=env, capture_output=True, text=True, timeout=60)
         assert out.stdout.strip() == 'SENT', out.stderr
-        await_telemetry_until(domain, time.time() + 0.6)     # 0.6 s of the response recorded at least
-        graph.stop_node('recorder')
+        await_telemetry_until(domain, time.time() + LEAD_S + 0.65)   # 0.65 s of the response recorded
+        graph.stop_node('recorder', timeout_s=30.0)   # it may be seconds behind: let it record its backlog
     finally:
         graph.stop()
         lock.close()
@@ -94,22 +86,19 @@ def test_one_step_sent_by_hand_settles_as_predicted_without_limit_cycle(tmp_path
                             capture_output=True, text=True, timeout=120)
     assert report.returncode == 0, report.stderr
     steps = [s for s in json.loads(report.stdout)['steps'] if s['axis'] == 'x']
-    assert len(steps) == 1, report.stdout
-    settling, overshoot, onset = _predicted()
+    assert len(steps) == 1, (report.stdout, report.stderr)
+    settling, overshoot = _predicted()
     step = steps[0]
     run = load_run(str(bag))
     t_cmd = step['t_cmd_s']
-    latency = _onset_s(run.pose_t_s, run.pose[:, 0], t_cmd) - onset   # command path: sent -> in the loop
     tail = run.pose[(run.pose_t_s > t_cmd + 0.3) & (run.pose_t_s <= t_cmd + 0.6), 0]
     p2p = float(np.ptp(tail)) if tail.size else float('nan')
-    summary = (f'settling {step["settling_time_s"]} s from the command, {latency * 1e3:.1f} ms of it the command '
-               f'path (predicted {settling:.4f} s from the loop\'s taking it), overshoot {step["overshoot_pct"]} % '
+    summary = (f'settling {step["settling_time_s"]} s (predicted {settling:.4f}), overshoot {step["overshoot_pct"]} % '
                f'(predicted {overshoot:.2f}), peak-to-peak after settling {p2p * 1e9:.1f} nm over {tail.size} '
                f'samples; {json.loads(report.stdout)["realtime"]}')
     print(summary)
     assert step['settling_time_s'] is not None, summary
-    assert 0.0 <= latency < MAX_COMMAND_LATENCY_S, summary
-    assert step['settling_time_s'] - latency == pytest.approx(settling, abs=3e-3), summary
+    assert step['settling_time_s'] == pytest.approx(settling, abs=3e-3), summary
     assert step['overshoot_pct'] == pytest.approx(overshoot, abs=2.0), summary
     assert tail.size > 250, summary
     assert p2p < 0.02 * STEP_M, summary
