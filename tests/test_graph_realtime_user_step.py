@@ -11,12 +11,11 @@ and the analysis times it by the recorder's log time: on this loaded machine tho
 (the recorder and the controller receive it at different times), which would be measured as part of the step.
 
 Checked from the bag (``micro-platform analyze``): the x step settles as the offline closed loop of the same law
-with its design delay of one sample predicts (``control.table2.run_law``,
-``extra_delay_samples=1``), within +/-3 ms (3 samples: the telemetry is recorded through DDS on a loaded 2-core
-machine, and a loop sample skipped by a hypervisor stall near the band crossing moves the settling time by a
-sample or two; the simulated device's loop itself reproduces the prediction to 1.00x, docs/benchmarks.md), the
-overshoot within
-2 points of the prediction, and no limit cycle: after settling, the peak-to-peak of x over the last 0.3 s is
+with its design delay of one sample predicts (``control.table2.run_law``, ``extra_delay_samples=1``), within
++/-3 ms (3 samples: the telemetry is recorded through DDS on a loaded 2-core machine, and a loop sample skipped
+by a hypervisor stall near the band crossing moves the settling time by a sample or two; the simulated device's
+loop itself reproduces the prediction to 1.00x, docs/benchmarks.md), the overshoot within 2 points of the
+prediction, and no limit cycle: after settling, the peak-to-peak of x over the last 0.3 s is
 below 2 % of the step (the settling band's width; the limit cycle seen before the inner loop was +/-120 um for
 a 1 um step).
 """
