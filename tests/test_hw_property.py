@@ -115,3 +115,44 @@ def test_known_garbage_stream_exact() -> None:
     for ch in range(3):
         assert np.allclose(v[:, ch], expected, atol=CODE_V), v[:, ch]
     assert core.supervisor.counters.rejected == 2 and core.supervisor.counters.clamped == [13, 13, 13]
+
+
+def test_split_cycle_sends_now_and_collects_the_answer_later() -> None:
+    """BridgeCore.send_cycle / finish_cycle (the inner loop's pipelined exchange) over the real driver and
+    emulator: the set-point leaves at send_cycle (the device has it before finish_cycle is called), finish_cycle
+    returns the answer to that frame (``answered``) with the safety chain applied (a command above voltage_max is
+    clamped to it), and the calls out of order are refused with a message; a driver that cannot split refuses."""
+    import pytest
+
+    from micro_platform_control.errors import HardwareError
+    from micro_platform_hw.drivers.base import Driver
+
+    clock = Clock()
+    lim = SafetyLimits(voltage_max=(8.0, 8.0, 8.0), slew_rate_v_per_s=1e6)
+    emu = DeviceEmulator(EmulatorConfig(stepping='wall', settle_steps=0), key=TEST_KEY, now_s=clock.t)
+    driver = LinkDriver('loopback://', key=TEST_KEY, transport=LoopbackTransport(emu, clock), reply_wait_s=0.0,
+                        clock=clock)
+    core = BridgeCore(driver, limits=lim, link=LinkLimits(), scale=ScaleConversion(), clock=clock)
+    core.open(timeout_s=0.1)
+    core.enable()
+    with pytest.raises(HardwareError, match=r'finish_cycle\(\) without send_cycle\(\)'):
+        core.finish_cycle(wait_s=0.0)
+    sent = []
+    for k, volts in enumerate([(1.0, 2.0, 3.0), (1.0, 2.0, 3.0), (9.0, 9.0, 9.0)]):
+        clock.t += 1e-3
+        core.command(volts)
+        core.send_cycle()
+        sent.append(list(emu.stats.last_code))        # the device has the frame before finish_cycle
+        clock.t += 1e-3
+        sample = core.finish_cycle(wait_s=0.0)
+        assert sample.answered and sample.positions_m is not None, k
+        assert sent[-1] == list(sample.codes), k
+    # the first frame after enable is the safe voltage (the supervisor starts there), then the commands, the
+    # last one clamped to voltage_max
+    assert sent[1] == [int(c) for c in P.volts_to_codes([1.0, 2.0, 3.0])]
+    assert sent[2] == [int(c) for c in P.volts_to_codes([8.0, 8.0, 8.0])]
+    assert Driver.split_phase is False
+    core.driver.split_phase = False            # as a driver without send_set/poll_answer
+    with pytest.raises(HardwareError, match='cannot split an exchange; use cycle'):
+        core.send_cycle()
+    core.close()
