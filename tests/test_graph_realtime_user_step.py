@@ -65,7 +65,10 @@ def test_one_step_sent_by_hand_settles_as_predicted_without_limit_cycle(tmp_path
     bag = tmp_path / 'bag'
     specs = sim_graph(controller=LAW, out=bag, clock_mode='realtime', rate_hz=RATE_HZ,
                       include=('plant_simulator', 'recorder'), inner_loop=True, fifo_priority=50,
-                      extra_params={'plant_simulator': {'duration_s': 0.0}})
+                      extra_params={'plant_simulator': {'duration_s': 0.0},
+                                    # what analyze needs, as `ros2 bag record /platform/pose_cmd /platform/pose`:
+                                    # all 1 kHz topics put a loaded recorder 10 s and more behind
+                                    'recorder': {'topics': ['pose_cmd', 'pose', 'realtime/timing']}})
     graph = start_graph(specs, domain_id=domain, log_dir=tmp_path / 'logs', env=REALTIME_GRAPH_ENV)
     try:
         with Probe(domain) as probe:
