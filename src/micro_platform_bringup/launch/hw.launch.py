@@ -59,7 +59,7 @@ def _config(name):
 
 
 def _nodes(context, *args, **kwargs):
-    from micro_platform_bringup.launch_actions import RunEnd, bring_up
+    from micro_platform_bringup.launch_actions import BringUp, RunEnd
 
     value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     inner_loop = value['inner_loop'].lower() == 'true'
@@ -110,7 +110,7 @@ def _nodes(context, *args, **kwargs):
     actions = _security(value['keystore'], nodes) + list(nodes.values())
     actions += [run_end.on_exit_of(node, name) for name, node in nodes.items()]
     if not inner_loop:
-        actions += bring_up(nodes['fine_controller'], 'fine_controller')   # a lifecycle node: configure, activate
+        actions += BringUp().manage(nodes['fine_controller'], 'fine_controller')   # lifecycle: configure, activate
     else:   # the inner loop's telemetry over UDP (REALTIME_GRAPH_ENV says why)
         from micro_platform_bringup.realtime_graph import REALTIME_GRAPH_ENV
 
