@@ -18,13 +18,14 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 
 import pytest
 
-from graph_helpers import start_graph, test_domain_id
+from graph_helpers import await_telemetry_until, start_graph, test_domain_id
 from micro_platform_bringup.graph import sim_graph
 from micro_platform_bringup.hw_run import shifted_schedule_file
-from micro_platform_bringup.realtime_graph import inner_loop_hw_specs, start_device
+from micro_platform_bringup.realtime_graph import REALTIME_GRAPH_ENV, inner_loop_hw_specs, start_device
 from micro_platform_control.experiments import paper_steps
 from micro_platform_control.realtime.session import predicted_index
 
@@ -70,11 +71,6 @@ def test_simulator_inner_loop_run_analyses_to_the_predicted_index(tmp_path) -> N
     _check(_analyse(bag))
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    'known open defect: with link protocol v2 the emulator answers in ~0.67 ms (cycle p50 507 us at reply_wait 0.5 '
-    'ms, idle machine), later than the inner loop waits (0.4 ms), so replies arrive a sample late, the loop misses '
-    '4-7 % of its deadlines and latches OVERRUN; before the authenticated link the same run gave 1.08x the '
-    'predicted Index. See docs/benchmarks.md, real time through the bridge.'))
 def test_bridge_inner_loop_with_the_emulator_analyses_to_the_predicted_index(tmp_path) -> None:  # noqa: ANN001
     domain, lock = test_domain_id()
     schedule = shifted_schedule_file(tmp_path / 'schedule.yaml', shift_s=1.0)
@@ -83,9 +79,11 @@ def test_bridge_inner_loop_with_the_emulator_analyses_to_the_predicted_index(tmp
     try:
         specs = inner_loop_hw_specs(address=address, controller=LAW, out=bag, experiment_file=str(schedule),
                                     fifo_priority=50, bridge_params={'link_key_file': key_file})
-        graph = start_graph(specs, domain_id=domain, log_dir=tmp_path / 'logs')
+        graph = start_graph(specs, domain_id=domain, log_dir=tmp_path / 'logs', env=REALTIME_GRAPH_ENV)
         try:
             assert graph.wait_for_exit('experiment', timeout_s=120.0) == 0, graph.log_text('hardware_bridge')
+            await_telemetry_until(domain, time.time())
+            graph.stop_node('recorder', timeout_s=30.0)   # the bag ends here, after the recorder's backlog
         finally:
             graph.stop()
             lock.close()
