@@ -1,8 +1,10 @@
-"""Microseconds per RuntimeController.step() for each law, against a plain numpy A@x + B@e baseline.
+"""Microseconds per RuntimeController.step() for each law, against a plain numpy A@x + B@e
+baseline.
 
-Both are measured in the same run, interleaved, so the ratio is meaningful on a shared machine. The baseline
-is the bare law arithmetic with fresh arrays (``x = a @ x + b @ e; u = c @ x + d @ e``); the controller adds
-input validation, the error, bias, saturation, anti-windup and bookkeeping but allocates no arrays.
+Both are measured in the same run, interleaved, so the ratio is meaningful on a shared machine. The
+baseline is the bare law arithmetic with fresh arrays (``x = a @ x + b @ e; u = c @ x + d @ e``);
+the controller adds input validation, the error, bias, saturation, anti-windup and bookkeeping but
+allocates no arrays.
 
 usage: python bench/bench_controller_step.py [--steps 20000] [--repeats 5] [--rate-hz 1000]
 """
@@ -46,7 +48,9 @@ def _controller(laws, name: str, refs: np.ndarray, meas: np.ndarray) -> float:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument('--steps', type=int, default=20000)
     parser.add_argument('--repeats', type=int, default=5)
     parser.add_argument('--rate-hz', type=float, default=1000.0)
@@ -56,7 +60,10 @@ def main() -> int:
     refs = rng.normal(0.0, 1e-8, (args.steps, 3))
     meas = rng.normal(0.0, 1e-8, (args.steps, 3))
     errors = refs - meas
-    print(f'{len(laws)} laws at {args.rate_hz:g} Hz, {args.steps} steps x {args.repeats} repeats (best of)')
+    print(
+        f'{len(laws)} laws at {args.rate_hz:g} Hz, {args.steps} steps x {args.repeats} repeats '
+        '(best of)'
+    )
     print(f"{'law':<10} {'states':>6} {'step() us':>10} {'numpy us':>9} {'ratio':>6}")
     for name, law in laws.items():
         ours, base = [], []

@@ -1,18 +1,20 @@
-"""Link latency and jitter of the hardware bridge's ``link`` driver against the device emulator process.
+"""Link latency and jitter of the hardware bridge's ``link`` driver against the device emulator
+process.
 
 Measured in one run, so the ratios compare like with like on this (shared, noisy) machine:
 
-- ``inproc``: BridgeCore cycle through the in-process LoopbackTransport (protocol + emulator work, no I/O):
-  the baseline;
-- ``udp``: round trip to ``device_emulator`` over UDP 127.0.0.1, unpaced (one exchange after another);
+- ``inproc``: BridgeCore cycle through the in-process LoopbackTransport (protocol + emulator work,
+  no I/O): the baseline;
+- ``udp``: round trip to ``device_emulator`` over UDP 127.0.0.1, unpaced (one exchange after
+  another);
 - ``serial``: the same over a pty with COBS framing (pyserial);
 - ``udp_1khz``: the bridge's real pattern, paced at 1 kHz (sleep to the next period): cycle period,
   overruns (> 1.5 ms) and replies that missed the 0.5 ms in-cycle wait;
-- ``mac``: what the authentication of protocol v2 costs against v1's CRC-32 framing, in the same run: the
-  codec alone (CMD_SET encode + decode and RSP_STATE encode + decode, i.e. the four codec operations of one
-  round trip) and a UDP round trip to an echo process that decodes each command and answers a state frame,
-  once with v1 framing (header + CRC-32, written out here as the baseline) and once with v2 (tagged,
-  with the session's replay window).
+- ``mac``: what the authentication of protocol v2 costs against v1's CRC-32 framing, in the same
+  run: the codec alone (CMD_SET encode + decode and RSP_STATE encode + decode, i.e. the four codec
+  operations of one round trip) and a UDP round trip to an echo process that decodes each command
+  and answers a state frame, once with v1 framing (header + CRC-32, written out here as the
+  baseline) and once with v2 (tagged, with the session's replay window).
 
 Every loop is bounded in count and time. Output: a JSON object on stdout (``--json``) or a table.
 Usage: ``.venv/bin/python bench/bench_hw_link.py [--cycles 3000] [--json]``.
@@ -36,7 +38,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 _SRC = [str(ROOT / 'src' / pkg) for pkg in ('micro_platform_control', 'micro_platform_hw')]
 sys.path[:0] = _SRC
-os.environ['PYTHONPATH'] = os.pathsep.join(_SRC + [os.environ.get('PYTHONPATH', '')])   # the emulator child
+os.environ['PYTHONPATH'] = os.pathsep.join(
+    _SRC + [os.environ.get('PYTHONPATH', '')]
+)  # the emulator child
 
 from micro_platform_hw.core import BridgeCore, ScaleConversion  # noqa: E402
 from micro_platform_hw.drivers.link import LinkDriver  # noqa: E402
@@ -53,16 +57,29 @@ LINK = LinkLimits(reply_timeout_s=1.0, stale_s=1.0)
 
 
 def _summary(x: np.ndarray) -> dict[str, float]:
-    return {'n': int(x.size), 'median_us': float(np.median(x) * 1e6), 'p99_us': float(np.percentile(x, 99) * 1e6),
-            'max_us': float(np.max(x) * 1e6), 'mean_us': float(np.mean(x) * 1e6)}
+    return {
+        'n': int(x.size),
+        'median_us': float(np.median(x) * 1e6),
+        'p99_us': float(np.percentile(x, 99) * 1e6),
+        'max_us': float(np.max(x) * 1e6),
+        'mean_us': float(np.mean(x) * 1e6),
+    }
 
 
 def bench_inproc(cycles: int) -> dict[str, float]:
     """Baseline: one full cycle through the in-process transport (wall time per cycle)."""
     emu = DeviceEmulator(EmulatorConfig(), key=KEY, now_s=time.monotonic())
-    core = BridgeCore(LinkDriver('loopback://', key=KEY, transport=LoopbackTransport(emu, time.monotonic),
-                                 reply_wait_s=0.0),
-                      limits=LIMITS, link=LINK, scale=ScaleConversion())
+    core = BridgeCore(
+        LinkDriver(
+            'loopback://',
+            key=KEY,
+            transport=LoopbackTransport(emu, time.monotonic),
+            reply_wait_s=0.0,
+        ),
+        limits=LIMITS,
+        link=LINK,
+        scale=ScaleConversion(),
+    )
     core.open(timeout_s=1.0)
     core.enable()
     dts = []
@@ -82,7 +99,9 @@ def bench_link(transport: str, cycles: int, *, paced_hz: float | None = None) ->
     with start_emulator(transport=transport, max_run_s=120) as emu:
         from micro_platform_hw.link_crypto import load_key_file
 
-        driver = LinkDriver(emu.address, key=load_key_file(emu.key_file), reply_wait_s=0.0005 if paced_hz else 0.05)
+        driver = LinkDriver(
+            emu.address, key=load_key_file(emu.key_file), reply_wait_s=0.0005 if paced_hz else 0.05
+        )
         core = BridgeCore(driver, limits=LIMITS, link=LINK, scale=ScaleConversion())
         core.open(timeout_s=5.0)
         core.enable()
@@ -113,8 +132,13 @@ def bench_link(transport: str, cycles: int, *, paced_hz: float | None = None) ->
                 break
         core.close()
         stats = emu.stop()
-    out = {'rtt': _summary(np.asarray(rtts)), 'late_or_missing': late, 'cycles': k + 1,
-           'emulator_frames': stats.get('frames'), 'emulator_bad_frames': stats.get('bad_frames')}
+    out = {
+        'rtt': _summary(np.asarray(rtts)),
+        'late_or_missing': late,
+        'cycles': k + 1,
+        'emulator_frames': stats.get('frames'),
+        'emulator_bad_frames': stats.get('bad_frames'),
+    }
     if paced_hz:
         p = np.asarray(periods)
         out['period'] = _summary(p)
@@ -122,7 +146,7 @@ def bench_link(transport: str, cycles: int, *, paced_hz: float | None = None) ->
     return out
 
 
-# ------------------------------------------------------------------------------------------- v1 vs v2
+# ------------------------------------------------------------------------------------------- v1 vs
 _V1_HEAD = struct.Struct('<HBBII')
 
 
@@ -141,22 +165,35 @@ def _v1_decode(frame: bytes) -> bytes:
 
 
 _SET_BODY = struct.pack('<3HH', 32768, 32768, 32768, 3)
-_RSP = P.RspState(1, 1000, (1, 2, 3), (32768, 32768, 32768), P.Status.ENABLED | P.Status.CONFIGURED,
-                  P.DeviceFault.NONE)
+_RSP = P.RspState(
+    1,
+    1000,
+    (1, 2, 3),
+    (32768, 32768, 32768),
+    P.Status.ENABLED | P.Status.CONFIGURED,
+    P.DeviceFault.NONE,
+)
 _RSP_BODY = struct.pack('<II3i3HHI', 1, 1000, 1, 2, 3, 32768, 32768, 32768, 0x101, 0)
 
 
 def _codec_us(version: int, n: int) -> float:
-    """Mean cost (us) of one round trip's codec work: encode + decode of CMD_SET and of RSP_STATE."""
+    """Mean cost (us) of one round trip's codec work: encode + decode of CMD_SET and of
+    RSP_STATE."""
     t0 = time.perf_counter()
     for k in range(1, n + 1):
         if version == 1:
             _v1_decode(_v1_encode(0x01, _SET_BODY, k))
             _v1_decode(_v1_encode(0x81, _RSP_BODY, k))
         else:
-            P.decode(P.encode(P.CmdSet((32768,) * 3), seq=k, host_time_us=0, session_id=7, key=KEY.secret),
-                     key=KEY.secret)
-            P.decode(P.encode(_RSP, seq=k, host_time_us=0, session_id=7, key=KEY.secret), key=KEY.secret)
+            P.decode(
+                P.encode(
+                    P.CmdSet((32768,) * 3), seq=k, host_time_us=0, session_id=7, key=KEY.secret
+                ),
+                key=KEY.secret,
+            )
+            P.decode(
+                P.encode(_RSP, seq=k, host_time_us=0, session_id=7, key=KEY.secret), key=KEY.secret
+            )
     return (time.perf_counter() - t0) / n * 1e6
 
 
@@ -179,7 +216,12 @@ def _echo_device(version: int, port_out: 'mp.Queue', n: int) -> None:
                     continue
                 P.decode(data, key=KEY.secret)
                 window.accept(hdr.seq)
-                sock.sendto(P.encode(_RSP, seq=k, host_time_us=hdr.host_time_us, session_id=7, key=KEY.secret), addr)
+                sock.sendto(
+                    P.encode(
+                        _RSP, seq=k, host_time_us=hdr.host_time_us, session_id=7, key=KEY.secret
+                    ),
+                    addr,
+                )
     except OSError:
         pass
     finally:
@@ -204,7 +246,11 @@ def _echo_rtt(version: int, n: int) -> dict[str, float]:
                 sock.send(_v1_encode(0x01, _SET_BODY, k))
                 _v1_decode(sock.recv(256))
             else:
-                sock.send(P.encode(P.CmdSet((32768,) * 3), seq=k, host_time_us=0, session_id=7, key=KEY.secret))
+                sock.send(
+                    P.encode(
+                        P.CmdSet((32768,) * 3), seq=k, host_time_us=0, session_id=7, key=KEY.secret
+                    )
+                )
                 reply = sock.recv(256)
                 hdr = P.peek(reply)
                 if window.classify(hdr.seq) == 'new':
@@ -222,7 +268,8 @@ def _echo_rtt(version: int, n: int) -> dict[str, float]:
 
 
 def bench_mac(cycles: int) -> dict[str, object]:
-    """v1 (CRC-32) vs v2 (HMAC-SHA256/128 + replay window): codec cost and echo round trip, one run."""
+    """v1 (CRC-32) vs v2 (HMAC-SHA256/128 + replay window): codec cost and echo round trip, one
+    run."""
     n_codec = max(2000, cycles * 5)
     codec = {'v1_us': _codec_us(1, n_codec), 'v2_us': _codec_us(2, n_codec)}
     codec['added_us'] = codec['v2_us'] - codec['v1_us']
@@ -242,9 +289,12 @@ def bench_mac(cycles: int) -> dict[str, object]:
             tags_equal(frame_tag(KEY.secret, frame), tag)
     codec['mac_only_us'] = (time.perf_counter() - t0) / n_codec * 1e6
     rtt = {'v1': _echo_rtt(1, cycles), 'v2': _echo_rtt(2, cycles)}
-    return {'codec_per_round_trip': codec, 'echo_rtt': rtt,
-            'rtt_median_ratio_v2_v1': rtt['v2']['median_us'] / rtt['v1']['median_us'],
-            'frame_bytes': {'v1_set': 24, 'v2_set': 40, 'v1_state': 48, 'v2_state': 64}}
+    return {
+        'codec_per_round_trip': codec,
+        'echo_rtt': rtt,
+        'rtt_median_ratio_v2_v1': rtt['v2']['median_us'] / rtt['v1']['median_us'],
+        'frame_bytes': {'v1_set': 24, 'v2_set': 40, 'v1_state': 48, 'v2_state': 64},
+    }
 
 
 def main() -> int:
@@ -265,28 +315,48 @@ def main() -> int:
     res['serial'] = bench_link('serial', max(500, args.cycles // 3))
     res['udp_1khz'] = bench_link('udp', args.cycles, paced_hz=1000.0)
     base = res['inproc']['median_us']  # type: ignore[index]
-    res['ratios_vs_inproc_median'] = {k: res[k]['rtt']['median_us'] / base  # type: ignore[index]
-                                      for k in ('udp', 'serial', 'udp_1khz')}
+    res['ratios_vs_inproc_median'] = {
+        k: res[k]['rtt']['median_us'] / base  # type: ignore[index]
+        for k in ('udp', 'serial', 'udp_1khz')
+    }
     if args.json:
         print(json.dumps(res, indent=1))
         return 0
     print(f"{'case':10s} {'median us':>10s} {'p99 us':>10s} {'max us':>10s} {'n':>6s}  notes")
     b = res['inproc']
-    print(f"{'inproc':10s} {b['median_us']:10.1f} {b['p99_us']:10.1f} {b['max_us']:10.1f} {b['n']:6d}  baseline (cycle time)")
+    print(
+        f"{'inproc':10s} {b['median_us']:10.1f} {b['p99_us']:10.1f} {b['max_us']:10.1f} "
+        f"{b['n']:6d}  baseline (cycle time)"
+    )
     for k in ('udp', 'serial', 'udp_1khz'):
         r = res[k]['rtt']
-        note = f"x{res['ratios_vs_inproc_median'][k]:.1f} baseline; late/missing {res[k]['late_or_missing']}"
+        note = (
+            f"x{res['ratios_vs_inproc_median'][k]:.1f} baseline; late/missing "
+            f"{res[k]['late_or_missing']}"
+        )
         if 'period' in res[k]:
             p = res[k]['period']
-            note += (f"; period median {p['median_us']:.0f} us p99 {p['p99_us']:.0f} us max {p['max_us']:.0f} us, "
-                     f"{res[k]['overruns_over_1p5ms']} overruns > 1.5 ms")
-        print(f"{k:10s} {r['median_us']:10.1f} {r['p99_us']:10.1f} {r['max_us']:10.1f} {r['n']:6d}  {note}")
+            note += (
+                f"; period median {p['median_us']:.0f} us p99 {p['p99_us']:.0f} us max "
+                f"{p['max_us']:.0f} us, "
+                f"{res[k]['overruns_over_1p5ms']} overruns > 1.5 ms"
+            )
+        print(
+            f"{k:10s} {r['median_us']:10.1f} {r['p99_us']:10.1f} {r['max_us']:10.1f} {r['n']:6d}  "
+            f"{note}"
+        )
     c = mac['codec_per_round_trip']
-    print(f"codec per round trip: v1 {c['v1_us']:.1f} us, v2 {c['v2_us']:.1f} us (+{c['added_us']:.1f} us); "
-          f"integrity alone: CRC-32 {c['crc_only_us']:.1f} us, MAC {c['mac_only_us']:.1f} us")
+    print(
+        f"codec per round trip: v1 {c['v1_us']:.1f} us, v2 {c['v2_us']:.1f} us "
+        f"(+{c['added_us']:.1f} us); "
+        f"integrity alone: CRC-32 {c['crc_only_us']:.1f} us, MAC {c['mac_only_us']:.1f} us"
+    )
     for v in ('v1', 'v2'):
         r = mac['echo_rtt'][v]
-        print(f"echo {v:8s} {r['median_us']:10.1f} {r['p99_us']:10.1f} {r['max_us']:10.1f} {r['n']:6d}")
+        print(
+            f"echo {v:8s} {r['median_us']:10.1f} {r['p99_us']:10.1f} {r['max_us']:10.1f} "
+            f"{r['n']:6d}"
+        )
     print(f"echo round trip median v2 / v1 = {mac['rtt_median_ratio_v2_v1']:.2f}")
     return 0
 

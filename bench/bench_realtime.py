@@ -1,23 +1,26 @@
 """Real time on the wall clock: the inner loop (its own process) through a device, beside CPU hogs.
 
-For each law: the paper's steps (1 um x, 1 um y, 0.002 deg alpha), repeated for ``--seconds`` (each cycle
-starts back at the nominal pose), through :class:`micro_platform_control.realtime.process.LoopProcess`
-against
+For each law: the paper's steps (1 um x, 1 um y, 0.002 deg alpha), repeated for ``--seconds`` (each
+cycle starts back at the nominal pose), through
+:class:`micro_platform_control.realtime.process.LoopProcess` against
 
 * ``--path sim``: the simulated device (:mod:`micro_platform_control.realtime.sim_io`), or
-* ``--path emulator``: the bridge's device path (:mod:`micro_platform_hw.inner_loop_device`: BridgeCore,
-  safety supervisor, link driver over UDP) and ``device_emulator --stepping wall`` as a separate process.
+* ``--path emulator``: the bridge's device path (:mod:`micro_platform_hw.inner_loop_device`:
+  BridgeCore, safety supervisor, link driver over UDP) and ``device_emulator --stepping wall`` as a
+  separate process.
 
-Reported per law: the Index of the first cycle's steps (measured by the bag analysis from the recorded
-telemetry) against the offline prediction for the same law and delay (``closed_loop.simulate`` with the
-law's design delay of one sample), their ratio; deadline misses over the run, period jitter p99 and max
-lateness. Baseline, run at the same time in its own process: a bare Python 1 kHz loop on absolute deadlines
-with the same scheduling (SCHED_FIFO where permitted), doing nothing; its misses and jitter p99.
+Reported per law: the Index of the first cycle's steps (measured by the bag analysis from the
+recorded telemetry) against the offline prediction for the same law and delay
+(``closed_loop.simulate`` with the law's design delay of one sample), their ratio; deadline misses
+over the run, period jitter p99 and max lateness. Baseline, run at the same time in its own
+process: a bare Python 1 kHz loop on absolute deadlines with the same scheduling (SCHED_FIFO where
+permitted), doing nothing; its misses and jitter p99.
 
     nice -n 10 .venv/bin/python bench/bench_realtime.py --path emulator --seconds 60 --hogs 2
 
-The hogs are ``python -c 'while 1: pass'`` processes, started once the loop runs (so that the emulator and the loop
-process start in reasonable time on a loaded machine) and killed after each law.
+The hogs are ``python -c 'while 1: pass'`` processes, started once the loop runs (so that the
+emulator and the loop process start in reasonable time on a loaded machine) and killed after each
+law.
 """
 
 from __future__ import annotations
@@ -62,10 +65,12 @@ BASELINE = textwrap.dedent('''
         stats.on_done(late_ns=late, skipped=int(skipped))
         k += 1 + int(skipped)
     print(json.dumps({'notes': notes, **stats.as_dict()}))
-''')
+''')  # noqa: E501
 
 
-def cycled_schedule(seconds: float) -> tuple[list[tuple[float, tuple[float, float, float]]], float]:
+def cycled_schedule(
+    seconds: float,
+) -> tuple[list[tuple[float, tuple[float, float, float]]], float]:
     """The paper steps repeated: (t_s, pose) commands over ``seconds``, and one cycle's length."""
     base = paper_steps(hold_s=0.15)
     cycle = base.duration_s + 0.05
@@ -87,35 +92,75 @@ def run_law(law: str, args: argparse.Namespace, start_hogs) -> dict:  # noqa: AN
     emulator = None
     if args.path == 'emulator':
         from micro_platform_hw.emulator_process import start_emulator
-        emulator = start_emulator('--port', '0', '--stepping', 'wall', '--rate-hz', str(rate),
-                                  max_run_s=args.seconds + 120, ready_timeout_s=120.0)
+
+        emulator = start_emulator(
+            '--port',
+            '0',
+            '--stepping',
+            'wall',
+            '--rate-hz',
+            str(rate),
+            max_run_s=args.seconds + 120,
+            ready_timeout_s=120.0,
+        )
         if args.fifo_priority:
-            # the emulator stands in for the board, which has its own processor: the hogs must not become
-            # board latency, so it runs SCHED_FIFO just below the loop
+            # the emulator stands in for the board, which has its own processor: the hogs must not
+            # become board latency, so it runs SCHED_FIFO just below the loop
             import os
+
             try:
-                for task in os.listdir(f'/proc/{emulator.proc.pid}/task'):  # every thread of the emulator
-                    os.sched_setscheduler(int(task), os.SCHED_FIFO, os.sched_param(args.fifo_priority - 5))
+                for task in os.listdir(
+                    f'/proc/{emulator.proc.pid}/task'
+                ):  # every thread of the emulator
+                    os.sched_setscheduler(
+                        int(task), os.SCHED_FIFO, os.sched_param(args.fifo_priority - 5)
+                    )
             except OSError as exc:
                 print(f'emulator stays at normal scheduling: {exc}', file=sys.stderr)
         factory = 'micro_platform_hw.inner_loop_device:bridge_device'
-        kwargs = {'device_address': emulator.address, 'sample_rate_hz': rate, 'safe_voltage': [args.safe_volts] * 3,
-                  'watchdog_s': 0.25, 'reply_timeout_s': 0.25, 'stale_s': 0.25, 'device_watchdog_ms': 250,
-                  'reply_wait_s': args.reply_wait_s, 'link_key_file': emulator.key_file}
+        kwargs = {
+            'device_address': emulator.address,
+            'sample_rate_hz': rate,
+            'safe_voltage': [args.safe_volts] * 3,
+            'watchdog_s': 0.25,
+            'reply_timeout_s': 0.25,
+            'stale_s': 0.25,
+            'device_watchdog_ms': 250,
+            'reply_wait_s': args.reply_wait_s,
+            'link_key_file': emulator.key_file,
+        }
     else:
         factory = 'micro_platform_control.realtime.process:simulated_device'
         kwargs = {'rate_hz': rate}
     settings = RealtimeSettings(fifo_priority=args.fifo_priority or None)
-    lp = LoopProcess(laws=laws, active=law, rate_hz=rate, device_factory=factory, device_kwargs=kwargs,
-                     safe_voltage=5.0, settings=settings, start_delay_s=0.5,
-                     telemetry_capacity=int(rate * (args.seconds + 5)))
+    lp = LoopProcess(
+        laws=laws,
+        active=law,
+        rate_hz=rate,
+        device_factory=factory,
+        device_kwargs=kwargs,
+        safe_voltage=5.0,
+        settings=settings,
+        start_delay_s=0.5,
+        telemetry_capacity=int(rate * (args.seconds + 5)),
+    )
     cmds, cycle = cycled_schedule(args.seconds)
     try:
         lp.start(timeout_s=120)
         lp.schedule_references([(int(round(t * rate)) + 1, pose) for t, pose in cmds])
         start_hogs()
-        baseline = subprocess.Popen([sys.executable, '-c', BASELINE, str(rate), str(args.seconds),
-                                     str(args.fifo_priority)], stdout=subprocess.PIPE, text=True)
+        baseline = subprocess.Popen(
+            [
+                sys.executable,
+                '-c',
+                BASELINE,
+                str(rate),
+                str(args.seconds),
+                str(args.fifo_priority),
+            ],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         chunks = []
         end = time.monotonic() + args.seconds + 0.6
         while time.monotonic() < end and lp.alive:
@@ -129,29 +174,56 @@ def run_law(law: str, args: argparse.Namespace, start_hogs) -> dict:  # noqa: AN
         if emulator is not None:
             emulator.stop()
     tel = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
-    first = {k: v[:int(round((1.0 + cycle) * rate))] for k, v in tel.items()}
+    first = {k: v[: int(round((1.0 + cycle) * rate))] for k, v in tel.items()}
     index, note = run_index(measure_steps(telemetry_as_run(first, label=law, controller=law)))
     schedule = paper_steps(hold_s=0.15)
     predicted = predicted_index(law, rate_hz=rate, schedule=schedule)
-    return {'law': law, 'path': args.path, 'index': index, 'note': note, 'predicted_index': predicted,
-            'ratio': None if index is None else index / predicted, 'timing': lp.timing(), 'notes': lp.notes,
-            'fault': lp.fault, 'error': lp.error, 'device': (final or {}).get('device'),
-            'baseline_bare_loop': json.loads(base_out.strip().splitlines()[-1]) if base_out.strip() else None}
+    return {
+        'law': law,
+        'path': args.path,
+        'index': index,
+        'note': note,
+        'predicted_index': predicted,
+        'ratio': None if index is None else index / predicted,
+        'timing': lp.timing(),
+        'notes': lp.notes,
+        'fault': lp.fault,
+        'error': lp.error,
+        'device': (final or {}).get('device'),
+        'baseline_bare_loop': json.loads(base_out.strip().splitlines()[-1])
+        if base_out.strip()
+        else None,
+    }
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument('--path', choices=('sim', 'emulator'), default='sim')
     parser.add_argument('--laws', nargs='+', default=['fast', 'robust', 'hinf_d1'])
     parser.add_argument('--rate-hz', type=float, default=1000.0)
     parser.add_argument('--seconds', type=float, default=60.0)
-    parser.add_argument('--hogs', type=int, default=2, help='CPU hog processes beside the loop (default 2)')
-    parser.add_argument('--fifo-priority', type=int, default=50, help='SCHED_FIFO priority (0: normal scheduling)')
-    parser.add_argument('--reply-wait-s', type=float, default=0.0004,
-                        help="bridge reply_wait_s: how long a cycle waits for the device's answer (default 0.4 ms; "
-                             'the loop has one period for the exchange and the law)')
-    parser.add_argument('--safe-volts', type=float, default=5.0,
-                        help="emulator path: the bridge's safe voltage (the emulated plant starts settled there)")
+    parser.add_argument(
+        '--hogs', type=int, default=2, help='CPU hog processes beside the loop (default 2)'
+    )
+    parser.add_argument(
+        '--fifo-priority', type=int, default=50, help='SCHED_FIFO priority (0: normal scheduling)'
+    )
+    parser.add_argument(
+        '--reply-wait-s',
+        type=float,
+        default=0.0004,
+        help="bridge reply_wait_s: how long a cycle waits for the device's answer (default 0.4 "
+        "ms; "
+        'the loop has one period for the exchange and the law)',
+    )
+    parser.add_argument(
+        '--safe-volts',
+        type=float,
+        default=5.0,
+        help="emulator path: the bridge's safe voltage (the emulated plant starts settled there)",
+    )
     parser.add_argument('--json', action='store_true')
     args = parser.parse_args()
     results = []
@@ -159,7 +231,9 @@ def main() -> None:
         hogs: list[subprocess.Popen] = []
 
         def start_hogs() -> None:
-            hogs.extend(subprocess.Popen([sys.executable, '-c', 'while 1: pass']) for _ in range(args.hogs))
+            hogs.extend(
+                subprocess.Popen([sys.executable, '-c', 'while 1: pass']) for _ in range(args.hogs)
+            )
 
         try:
             results.append(run_law(law, args, start_hogs))
@@ -169,12 +243,20 @@ def main() -> None:
                 h.wait()
         r = results[-1]
         t, b = r['timing'], r['baseline_bare_loop'] or {}
-        print(f"{law:>8} {args.path}: Index {r['index'] if r['index'] is None else round(r['index'], 4)} "
-              f"(predicted {r['predicted_index']:.4f}, ratio {r['ratio'] if r['ratio'] is None else round(r['ratio'], 3)}); "
-              f"{t['samples']} samples, {t['deadline_misses']} misses, jitter p99 {t['period_jitter_p99_s'] * 1e6:.0f} us, "
-              f"max late {t['max_late_s'] * 1e3:.2f} ms | bare loop: {b.get('deadline_misses')} misses of "
-              f"{b.get('samples')}, jitter p99 {b.get('period_jitter_p99_s', 0) * 1e6:.0f} us | fault {r['fault']} "
-              f"| {r['notes']} {r['error'] or ''}", flush=True)
+        print(
+            f"{law:>8} {args.path}: Index "
+            f"{r['index'] if r['index'] is None else round(r['index'], 4)} "
+            f"(predicted {r['predicted_index']:.4f}, ratio "
+            f"{r['ratio'] if r['ratio'] is None else round(r['ratio'], 3)}); "
+            f"{t['samples']} samples, {t['deadline_misses']} misses, jitter p99 "
+            f"{t['period_jitter_p99_s'] * 1e6:.0f} us, "
+            f"max late {t['max_late_s'] * 1e3:.2f} ms | bare loop: {b.get('deadline_misses')} "
+            "misses of "
+            f"{b.get('samples')}, jitter p99 {b.get('period_jitter_p99_s', 0) * 1e6:.0f} us | "
+            f"fault {r['fault']} "
+            f"| {r['notes']} {r['error'] or ''}",
+            flush=True,
+        )
     if args.json:
         print(json.dumps(results))
 

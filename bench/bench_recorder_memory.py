@@ -1,16 +1,19 @@
-"""Benchmark: memory of the recorder's bag writer over a long 1 kHz recording, one file vs split files.
+"""Benchmark: memory of the recorder's bag writer over a long 1 kHz recording, one file vs split
+files.
 
-The recorder node only hands serialized messages to :class:`micro_platform_control.bag.writer.BagWriter`;
-what grows with the recording is the writer's summary state (mcap keeps one ChunkIndex per chunk until the
-file is finished). This runs the writer alone, as fast as it goes, with the recorder's topics at 1 kHz on
-simulated time (pose, scales, voltage_cmd at 1 kHz; diagnostics at 10 Hz; a pose_cmd per second; payloads
-of the graph's sizes) and samples ``VmRSS`` from ``/proc/self/status`` after every simulated minute, for
+The recorder node only hands serialized messages to
+:class:`micro_platform_control.bag.writer.BagWriter`; what grows with the recording is the writer's
+summary state (mcap keeps one ChunkIndex per chunk until the file is finished). This runs the
+writer alone, as fast as it goes, with the recorder's topics at 1 kHz on simulated time (pose,
+scales, voltage_cmd at 1 kHz; diagnostics at 10 Hz; a pose_cmd per second; payloads of the graph's
+sizes) and samples ``VmRSS`` from ``/proc/self/status`` after every simulated minute, for
 
 * **one file** (no limit, the recorder's default), and
-* **split** every ``--split-s`` seconds of recording (``max_bag_duration_s``, the recorder's parameter).
+* **split** every ``--split-s`` seconds of recording (``max_bag_duration_s``, the recorder's
+  parameter).
 
-The growth is the least-squares slope of RSS over the simulated minutes after the first, in MB per minute
-of recording (MB = 10^6 bytes).
+The growth is the least-squares slope of RSS over the simulated minutes after the first, in MB per
+minute of recording (MB = 10^6 bytes).
 
 Usage: ``.venv/bin/python bench/bench_recorder_memory.py [--minutes 10] [--split-s 60]``
 """
@@ -42,25 +45,54 @@ def vm_rss_bytes() -> int:
 
 
 def record(path: Path, minutes: int, *, split_s: float) -> tuple[list[float], int]:
-    """Write ``minutes`` of simulated 1 kHz recording; RSS (MB) after each minute, and the files written."""
+    """Write ``minutes`` of simulated 1 kHz recording; RSS (MB) after each minute, and the files
+    written."""
     ts = fac.TS
     t = ts.types
     pose = bytes(ts.serialize_cdr(fac.pose_msg(0, 1e-6, 2e-6, 1e-5), fac.POSE_T))
     volts = bytes(ts.serialize_cdr(fac.array_msg([5.0, 5.0, 5.0]), fac.ARRAY_T))
-    scales = bytes(ts.serialize_cdr(t['sensor_msgs/msg/JointState'](
-        header=t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](sec=0, nanosec=0), frame_id=''),
-        name=['scale_1', 'scale_2', 'scale_3'], position=np.zeros(3), velocity=np.zeros(0), effort=np.zeros(0)),
-        'sensor_msgs/msg/JointState'))
+    scales = bytes(
+        ts.serialize_cdr(
+            t['sensor_msgs/msg/JointState'](
+                header=t['std_msgs/msg/Header'](
+                    stamp=t['builtin_interfaces/msg/Time'](sec=0, nanosec=0), frame_id=''
+                ),
+                name=['scale_1', 'scale_2', 'scale_3'],
+                position=np.zeros(3),
+                velocity=np.zeros(0),
+                effort=np.zeros(0),
+            ),
+            'sensor_msgs/msg/JointState',
+        )
+    )
     status = t['diagnostic_msgs/msg/DiagnosticStatus'](
-        level=0, name='fine_controller: loop', message='ok', hardware_id='sim',
-        values=[t['diagnostic_msgs/msg/KeyValue'](key=f'key_{i}', value='0.000123') for i in range(12)])
-    diag = bytes(ts.serialize_cdr(t['diagnostic_msgs/msg/DiagnosticArray'](
-        header=t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](sec=0, nanosec=0), frame_id=''),
-        status=[status]), 'diagnostic_msgs/msg/DiagnosticArray'))
+        level=0,
+        name='fine_controller: loop',
+        message='ok',
+        hardware_id='sim',
+        values=[
+            t['diagnostic_msgs/msg/KeyValue'](key=f'key_{i}', value='0.000123') for i in range(12)
+        ],
+    )
+    diag = bytes(
+        ts.serialize_cdr(
+            t['diagnostic_msgs/msg/DiagnosticArray'](
+                header=t['std_msgs/msg/Header'](
+                    stamp=t['builtin_interfaces/msg/Time'](sec=0, nanosec=0), frame_id=''
+                ),
+                status=[status],
+            ),
+            'diagnostic_msgs/msg/DiagnosticArray',
+        )
+    )
     rss = []
     with BagWriter(path, max_bag_duration_s=split_s) as w:
-        for name, kind in (('pose_cmd', fac.POSE_T), ('pose', fac.POSE_T), ('scales', 'sensor_msgs/msg/JointState'),
-                           ('fine/voltage_cmd', fac.ARRAY_T)):
+        for name, kind in (
+            ('pose_cmd', fac.POSE_T),
+            ('pose', fac.POSE_T),
+            ('scales', 'sensor_msgs/msg/JointState'),
+            ('fine/voltage_cmd', fac.ARRAY_T),
+        ):
             w.add_topic(f'/platform/{name}', kind)
         w.add_topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray')
         for minute in range(minutes):
@@ -79,15 +111,20 @@ def record(path: Path, minutes: int, *, split_s: float) -> tuple[list[float], in
 
 
 def slope_mb_per_min(rss: list[float]) -> float:
-    """Least-squares slope of RSS over minutes 2..N (the first minute holds the start-up allocations)."""
+    """Least-squares slope of RSS over minutes 2..N (the first minute holds the start-up
+    allocations)."""
     y = np.asarray(rss[1:])
     return float(np.polyfit(np.arange(y.size), y, 1)[0]) if y.size >= 2 else float('nan')
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--minutes', type=int, default=10, help='simulated minutes of recording (default 10)')
-    parser.add_argument('--split-s', type=float, default=60.0, help='split period of the second run (default 60 s)')
+    parser.add_argument(
+        '--minutes', type=int, default=10, help='simulated minutes of recording (default 10)'
+    )
+    parser.add_argument(
+        '--split-s', type=float, default=60.0, help='split period of the second run (default 60 s)'
+    )
     args = parser.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix='bench_rec_'))
     try:
@@ -96,8 +133,12 @@ def main() -> int:
             t = time.perf_counter()
             rss, files = record(tmp / label.replace(' ', '_'), args.minutes, split_s=split)
             results[label] = slope_mb_per_min(rss)
-            print(f'{label:<20} {files:3d} file(s), {time.perf_counter() - t:6.1f} s wall; RSS per minute (MB): '
-                  + ' '.join(f'{v:.1f}' for v in rss) + f'; growth {results[label]:+.3f} MB/min')
+            print(
+                f'{label:<20} {files:3d} file(s), {time.perf_counter() - t:6.1f} s wall; RSS per '
+                'minute (MB): '
+                + ' '.join(f'{v:.1f}' for v in rss)
+                + f'; growth {results[label]:+.3f} MB/min'
+            )
         one, split = results.values()
         print(f'growth at 1 kHz: one file {one:+.3f} MB/min, split {split:+.3f} MB/min')
     finally:

@@ -1,20 +1,22 @@
 """Reproduce the gains of the ``robust`` law: worst-case search over the 18-plant grid.
 
-Objective: the worst eq.-(12) Index over the 18 perturbed plants (``control.uncertainty.perturbation_grid``),
-plus ``--sampled N`` plants drawn from the same box (``control.uncertainty.sampled_plants``), simulated at the
-loop rate with one sample of computation delay, plus a penalty unless the loop is stable with a margin
-(spectral radius < 0.995) on all 128 per-leg corner plants with one and two samples of delay. Every evaluation
-simulates all plants at once (``control.batch.batch_index``: the same closed loop as ``table2.run_law``,
-vectorised across plants). Two structures:
+Objective: the worst eq.-(12) Index over the 18 perturbed plants
+(``control.uncertainty.perturbation_grid``), plus ``--sampled N`` plants drawn from the same box
+(``control.uncertainty.sampled_plants``), simulated at the loop rate with one sample of computation
+delay, plus a penalty unless the loop is stable with a margin (spectral radius < 0.995) on all 128
+per-leg corner plants with one and two samples of delay. Every evaluation simulates all plants at
+once (``control.batch.batch_index``: the same closed loop as ``table2.run_law``, vectorised across
+plants). Two structures:
 
-* ``pidf`` (the 10 kHz law): "minimum-jerk feedforward of duration T_r + decoupled PIDF feedback", searched
-  over log(kp, ki, kd, tf, T_r);
+* ``pidf`` (the 10 kHz law): "minimum-jerk feedforward of duration T_r + decoupled PIDF feedback",
+  searched over log(kp, ki, kd, tf, T_r);
 
       .venv/bin/python bench/tune_robust.py --evaluations 150 [--sampled 2000]
 
   gave ``control.pid.ROBUST_PIDF`` / ``ROBUST_RISE_TIME_S``.
-* ``observer`` (the 1 kHz law, ``control.observer``): state feedback on the delay-augmented model with an
-  input-disturbance observer, searched over log(w_c, zeta_c, w_3, w_o1, w_o2, w_o3) (its poles, rad/s);
+* ``observer`` (the 1 kHz law, ``control.observer``): state feedback on the delay-augmented model
+  with an input-disturbance observer, searched over log(w_c, zeta_c, w_3, w_o1, w_o2, w_o3) (its
+  poles, rad/s);
 
       .venv/bin/python bench/tune_robust.py --structure observer --loop-rate-hz 1000 \
           --method differential-evolution --evaluations 6000
@@ -30,8 +32,9 @@ import sys
 import time
 from pathlib import Path
 
-# one BLAS thread: the small matrix products here run hundreds of times slower when BLAS threads compete
-# for the 2 shared cores (measured: a 9x9 expm 13.6 ms instead of 0.06 ms at load average 9)
+# one BLAS thread: the small matrix products here run hundreds of times slower when BLAS threads
+# compete for the 2 shared cores (measured: a 9x9 expm 13.6 ms instead of 0.06 ms at load average
+# 9)
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 import numpy as np  # noqa: E402
@@ -46,18 +49,30 @@ from micro_platform_control.control.observer import ROBUST_1KHZ_POLES, ObserverP
 from micro_platform_control.control.runtime import DiscreteLaw, discretise  # noqa: E402
 from micro_platform_control.control.batch import PlantBatch, batch_index  # noqa: E402
 from micro_platform_control.control.two_dof import two_dof_law  # noqa: E402
-from micro_platform_control.control.uncertainty import (closed_loop_radius, per_leg_corners,  # noqa: E402
-                                                         perturbation_grid, sampled_plants)
+from micro_platform_control.control.uncertainty import (  # noqa: E402
+    closed_loop_radius,
+    per_leg_corners,
+    perturbation_grid,
+    sampled_plants,
+)
 from micro_platform_control.experiments import paper_steps  # noqa: E402
 from micro_platform_control.plant import PlantParameters  # noqa: E402
 
 
 #: Search box of the global search for each structure (log-uniform between the bounds).
-OBSERVER_BOX = ((100.0, 3000.0), (0.3, 0.99), (50.0, 3000.0), (50.0, 5000.0), (50.0, 5000.0), (50.0, 5000.0))
+OBSERVER_BOX = (
+    (100.0, 3000.0),
+    (0.3, 0.99),
+    (50.0, 3000.0),
+    (50.0, 5000.0),
+    (50.0, 5000.0),
+    (50.0, 5000.0),
+)
 
 
-def build_law(structure: str, values: np.ndarray, *, nominal: PlantParameters,
-              dt_s: float) -> tuple[DiscreteLaw, DiscreteLaw]:
+def build_law(
+    structure: str, values: np.ndarray, *, nominal: PlantParameters, dt_s: float
+) -> tuple[DiscreteLaw, DiscreteLaw]:
     """(feedback part, whole law) of ``structure`` at the point ``values`` (module docstring)."""
     if structure == 'observer':
         wc, zc, w3, wo1, wo2, wo3 = (float(v) for v in values)
@@ -70,32 +85,60 @@ def build_law(structure: str, values: np.ndarray, *, nominal: PlantParameters,
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument('--loop-rate-hz', type=float, default=10000.0)
     parser.add_argument('--evaluations', type=int, default=150)
-    parser.add_argument('--start', type=float, nargs='+', default=None,
-                        help='start point: KP KI KD TF_S RISE_S (pidf) or W_C ZETA_C W_3 W_O1 W_O2 W_O3 '
-                             '(observer); default: the registered law')
-    parser.add_argument('--method', choices=('nelder-mead', 'differential-evolution'), default='nelder-mead',
-                        help='local search from --start, or a global search (seeded): within 1/30..30x of '
-                             '--start (pidf), or over OBSERVER_BOX (observer)')
-    parser.add_argument('--structure', choices=('pidf', 'observer'), default='pidf',
-                        help='decoupled PIDF with smooth feedforward (the 10 kHz robust law) or the '
-                             'observer-based law (1 kHz)')
-    parser.add_argument('--sampled', type=int, default=0, metavar='N',
-                        help='also take the worst case over N plants sampled from the grid box (seed 0)')
+    parser.add_argument(
+        '--start',
+        type=float,
+        nargs='+',
+        default=None,
+        help='start point: KP KI KD TF_S RISE_S (pidf) or W_C ZETA_C W_3 W_O1 W_O2 W_O3 '
+        '(observer); default: the registered law',
+    )
+    parser.add_argument(
+        '--method',
+        choices=('nelder-mead', 'differential-evolution'),
+        default='nelder-mead',
+        help='local search from --start, or a global search (seeded): within 1/30..30x of '
+        '--start (pidf), or over OBSERVER_BOX (observer)',
+    )
+    parser.add_argument(
+        '--structure',
+        choices=('pidf', 'observer'),
+        default='pidf',
+        help='decoupled PIDF with smooth feedforward (the 10 kHz robust law) or the '
+        'observer-based law (1 kHz)',
+    )
+    parser.add_argument(
+        '--sampled',
+        type=int,
+        default=0,
+        metavar='N',
+        help='also take the worst case over N plants sampled from the grid box (seed 0)',
+    )
     args = parser.parse_args()
     if args.start is None:
         p = ROBUST_1KHZ_POLES
-        args.start = ([p.control_rad_s, p.control_damping, p.control_real_rad_s, *p.observer_rad_s]
-                      if args.structure == 'observer' else [*ROBUST_PIDF, ROBUST_RISE_TIME_S])
+        args.start = (
+            [p.control_rad_s, p.control_damping, p.control_real_rad_s, *p.observer_rad_s]
+            if args.structure == 'observer'
+            else [*ROBUST_PIDF, ROBUST_RISE_TIME_S]
+        )
     expected = 6 if args.structure == 'observer' else 5
     if len(args.start) != expected:
-        parser.error(f'--start takes {expected} values for --structure {args.structure}, got {len(args.start)}')
+        parser.error(
+            f'--start takes {expected} values for --structure {args.structure}, got '
+            f'{len(args.start)}'
+        )
     dt = 1.0 / args.loop_rate_hz
     nominal = PlantParameters()
     grid = perturbation_grid(nominal)
-    plant_params = [g.params for g in grid] + (sampled_plants(args.sampled, seed=0) if args.sampled > 0 else [])
+    plant_params = [g.params for g in grid] + (
+        sampled_plants(args.sampled, seed=0) if args.sampled > 0 else []
+    )
     plants = PlantBatch.from_params(plant_params, dt_s=dt)
     corners = per_leg_corners(nominal)
     schedule = paper_steps(hold_s=0.06)
@@ -113,16 +156,26 @@ def main() -> None:
         worst = float(indices.max())
         count[0] += 1
         if verbose:
-            print('grid indices', [round(float(v), 3) for v in indices[:len(grid)]],
-                  f'worst of {indices.size} plants', round(worst, 4), 'radius', round(radius, 5))
+            print(
+                'grid indices',
+                [round(float(v), 3) for v in indices[: len(grid)]],
+                f'worst of {indices.size} plants',
+                round(worst, 4),
+                'radius',
+                round(radius, 5),
+            )
         return worst + penalty
 
     x0 = np.log(np.array(args.start, dtype=float))
     t0 = time.perf_counter()
     print('start', evaluate(x0, verbose=True), flush=True)
     if args.method == 'nelder-mead':
-        res = minimize(evaluate, x0, method='Nelder-Mead',
-                       options={'maxfev': args.evaluations, 'xatol': 1e-3, 'fatol': 1e-4})
+        res = minimize(
+            evaluate,
+            x0,
+            method='Nelder-Mead',
+            options={'maxfev': args.evaluations, 'xatol': 1e-3, 'fatol': 1e-4},
+        )
     else:
         if args.structure == 'observer':
             bounds = [(float(np.log(lo)), float(np.log(hi))) for lo, hi in OBSERVER_BOX]
@@ -130,14 +183,28 @@ def main() -> None:
             width = np.log(30.0)
             bounds = [(v - width, v + width) for v in x0]
         popsize = 15
-        res = differential_evolution(evaluate, bounds, seed=0, polish=False, popsize=popsize,
-                                     maxiter=max(1, args.evaluations // (popsize * len(x0))),
-                                     x0=np.clip(x0, [b[0] for b in bounds], [b[1] for b in bounds]), tol=1e-6)
+        res = differential_evolution(
+            evaluate,
+            bounds,
+            seed=0,
+            polish=False,
+            popsize=popsize,
+            maxiter=max(1, args.evaluations // (popsize * len(x0))),
+            x0=np.clip(x0, [b[0] for b in bounds], [b[1] for b in bounds]),
+            tol=1e-6,
+        )
     best = np.exp(res.x)
-    print(f'best worst-case Index {res.fun:.4f} after {count[0]} evaluations, {time.perf_counter() - t0:.0f} s')
+    print(
+        f'best worst-case Index {res.fun:.4f} after {count[0]} evaluations, '
+        f'{time.perf_counter() - t0:.0f} s'
+    )
     if args.structure == 'observer':
-        print(f'ROBUST_1KHZ_POLES = ObserverPoles(control_rad_s={best[0]:.1f}, control_damping={best[1]:.3f}, '
-              f'control_real_rad_s={best[2]:.1f}, observer_rad_s=({best[3]:.1f}, {best[4]:.1f}, {best[5]:.1f}))')
+        print(
+            f'ROBUST_1KHZ_POLES = ObserverPoles(control_rad_s={best[0]:.1f}, '
+            f'control_damping={best[1]:.3f}, '
+            f'control_real_rad_s={best[2]:.1f}, observer_rad_s=({best[3]:.1f}, {best[4]:.1f}, '
+            f'{best[5]:.1f}))'
+        )
     else:
         print('ROBUST_PIDF =', tuple(float(v) for v in best[:4]))
         print('ROBUST_RISE_TIME_S =', float(best[4]))

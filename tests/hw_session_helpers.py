@@ -1,4 +1,5 @@
-"""In-process host end for device-emulator tests: a real :class:`HostSession` over the real frames."""
+"""In-process host end for device-emulator tests: a real :class:`HostSession` over the real
+frames."""
 
 from __future__ import annotations
 
@@ -14,21 +15,32 @@ TEST_KEY = LinkKey(bytes(range(32)), source='<test key>')
 class Host:
     """Handshake at construction, then sealed frames and authenticated replies.
 
-    ``config``: the CMD_CONFIG sent after the handshake (default: the emulator's watchdog, full-range slew
-    per ms, i.e. no slew limit at 1 ms steps, and its safe codes); ``None`` in ``configure=False`` mode.
-    ``last_frames`` keeps every frame sent, for replay attacks.
+    ``config``: the CMD_CONFIG sent after the handshake (default: the emulator's watchdog,
+    full-range slew per ms, i.e. no slew limit at 1 ms steps, and its safe codes); ``None`` in
+    ``configure=False`` mode. ``last_frames`` keeps every frame sent, for replay attacks.
     """
 
-    def __init__(self, emu: DeviceEmulator, *, key: LinkKey = TEST_KEY, peer: object = 'local',
-                 configure: bool = True, now_s: float = 0.0) -> None:
+    def __init__(
+        self,
+        emu: DeviceEmulator,
+        *,
+        key: LinkKey = TEST_KEY,
+        peer: object = 'local',
+        configure: bool = True,
+        now_s: float = 0.0,
+    ) -> None:
         self.emu = emu
         self.peer = peer
         self.session = HostSession(key)
         self.sent: list[bytes] = []
-        (challenge,) = [f for _, f in emu.handle_frame(self.session.hello(host_time_us=0), now_s, peer)]
+        (challenge,) = [
+            f for _, f in emu.handle_frame(self.session.hello(host_time_us=0), now_s, peer)
+        ]
         assert self.session.accept_challenge(challenge)
         if configure:
-            (m,) = self.send(P.CmdConfig(emu.cfg.watchdog_ms, P.CODE_MAX, emu.cfg.safe_code), now_s)
+            (m,) = self.send(
+                P.CmdConfig(emu.cfg.watchdog_ms, P.CODE_MAX, emu.cfg.safe_code), now_s
+            )
             assert m.payload.status & P.Status.CONFIGURED
 
     def frame(self, payload: P.Payload, now_s: float) -> bytes:

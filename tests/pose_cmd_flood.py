@@ -2,11 +2,12 @@
 
     python tests/pose_cmd_flood.py RATE_HZ SECONDS [TOPIC]
 
-TOPIC defaults to pose_cmd; another name (nobody listening) gives the same publisher's load without the flood
-reaching anyone.
+TOPIC defaults to pose_cmd; another name (nobody listening) gives the same publisher's load without
+the flood reaching anyone.
 
-Publishes PoseStamped at up to RATE_HZ (best effort of one Python process) with stamps 10..20 s in the
-future (so nothing comes due and an unbounded queue would grow), then prints ``SENT n RATE`` and exits.
+Publishes PoseStamped at up to RATE_HZ (best effort of one Python process) with stamps 10..20 s in
+the future (so nothing comes due and an unbounded queue would grow), then prints ``SENT n RATE``
+and exits.
 """
 
 from __future__ import annotations
@@ -27,7 +28,9 @@ def main() -> int:
     node = rclpy.create_node('pose_cmd_flood', namespace='/platform')
     pub = node.create_publisher(PoseStamped, topic, COMMAND_QOS)
     end_wait = time.monotonic() + 30.0
-    while topic == 'pose_cmd' and pub.get_subscription_count() == 0 and time.monotonic() < end_wait:
+    while (
+        topic == 'pose_cmd' and pub.get_subscription_count() == 0 and time.monotonic() < end_wait
+    ):
         rclpy.spin_once(node, timeout_sec=0.05)
     print('FLOODING', flush=True)
     msg = PoseStamped()

@@ -1,5 +1,6 @@
-"""Moves in analyze (SPEC section 5 ``moves`` block): closed-form settling, and a simulated dual-stage run written
-to a bag by rosbags and read back by ``micro-platform analyze --json``: same figures as the offline experiment."""
+"""Moves in analyze (SPEC section 5 ``moves`` block): closed-form settling, and a simulated
+dual-stage run written to a bag by rosbags and read back by ``micro-platform analyze --json``: same
+figures as the offline experiment."""
 
 from __future__ import annotations
 
@@ -21,8 +22,8 @@ T0_NS = 1_700_000_000 * 10**9
 
 
 def test_move_settling_time_matches_the_closed_form() -> None:
-    """y = target - d exp(-t/tau) on every axis: the last entry into |e| <= band is at tau ln(d / band),
-    rounded up to the next sample (1 ms)."""
+    """y = target - d exp(-t/tau) on every axis: the last entry into |e| <= band is at tau ln(d /
+    band), rounded up to the next sample (1 ms)."""
     dt, tau = 1e-3, 0.05
     t = np.arange(0, 1.0, dt)
     d = np.array([2e-6, -3e-6, 1e-4])
@@ -52,9 +53,15 @@ def _stamp(ns: int) -> object:
 
 @pytest.fixture(scope='module')
 def moves_bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
-    """Two chained moves simulated offline, recorded as a node graph would (pose, move_cmd, volts, coarse)."""
-    run = run_moves([np.array([1e-3, -5e-4, math.radians(10.0)]), np.array([1.2e-3, -4e-4, math.radians(8.0)])],
-                    settle_window_s=0.2)
+    """Two chained moves simulated offline, recorded as a node graph would (pose, move_cmd, volts,
+    coarse)."""
+    run = run_moves(
+        [
+            np.array([1e-3, -5e-4, math.radians(10.0)]),
+            np.array([1.2e-3, -4e-4, math.radians(8.0)]),
+        ],
+        settle_window_s=0.2,
+    )
     dt_ns = int(round(run.dt_s * 1e9))
     poses, moves, volts, coarse = [], [], [], []
     for k, t in enumerate(run.times_s):
@@ -62,26 +69,43 @@ def moves_bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
         poses.append((ns, fac.pose_msg(ns, *run.pose[k])))
         volts.append((ns, fac.array_msg(run.volts[k])))
         header = fac._T['std_msgs/msg/Header'](stamp=_stamp(ns), frame_id='platform_base')
-        coarse.append((ns, fac._T['sensor_msgs/msg/JointState'](
-            header=header, name=['coarse_1', 'coarse_2', 'coarse_3'], position=run.coarse_encoder_m[k],
-            velocity=np.zeros(3), effort=np.zeros(0))))
+        coarse.append(
+            (
+                ns,
+                fac._T['sensor_msgs/msg/JointState'](
+                    header=header,
+                    name=['coarse_1', 'coarse_2', 'coarse_3'],
+                    position=run.coarse_encoder_m[k],
+                    velocity=np.zeros(3),
+                    effort=np.zeros(0),
+                ),
+            )
+        )
     for k in run.move_starts:
         ns = T0_NS + k * dt_ns
         moves.append((ns, fac.pose_msg(ns, *run.targets[k])))
-    bag = fac.write_rosbags(tmp_path_factory.mktemp('moves') / 'dual_stage', {
-        '/platform/pose': (fac.POSE_T, poses), '/platform/move_cmd': (fac.POSE_T, moves),
-        '/platform/fine/voltage_cmd': (fac.ARRAY_T, volts),
-        '/platform/coarse/state': ('sensor_msgs/msg/JointState', coarse)})
+    bag = fac.write_rosbags(
+        tmp_path_factory.mktemp('moves') / 'dual_stage',
+        {
+            '/platform/pose': (fac.POSE_T, poses),
+            '/platform/move_cmd': (fac.POSE_T, moves),
+            '/platform/fine/voltage_cmd': (fac.ARRAY_T, volts),
+            '/platform/coarse/state': ('sensor_msgs/msg/JointState', coarse),
+        },
+    )
     return bag, run
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
     code = 'import sys; from micro_platform_control.cli import main; sys.exit(main())'
-    return subprocess.run([sys.executable, '-c', code, *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, '-c', code, *args], capture_output=True, text=True, timeout=120
+    )
 
 
-def test_analyze_plots_the_moves(moves_bag: tuple[Path, object], tmp_path: Path,
-                                 capsys: pytest.CaptureFixture[str]) -> None:
+def test_analyze_plots_the_moves(
+    moves_bag: tuple[Path, object], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """--plots writes the moves figure (rendering it is most of this test's time: slow tier)."""
     bag, _ = moves_bag
     code, _, stderr = _in_process(capsys, 'analyze', str(bag), '--plots', str(tmp_path / 'plots'))
@@ -90,7 +114,8 @@ def test_analyze_plots_the_moves(moves_bag: tuple[Path, object], tmp_path: Path,
 
 
 def _in_process(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
-    """The same entry point as the console script, without a new interpreter (imports are paid once)."""
+    """The same entry point as the console script, without a new interpreter (imports are paid
+    once)."""
     from micro_platform_control.cli import main
 
     code = main(list(args))
@@ -98,15 +123,24 @@ def _in_process(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, st
     return code, out.out, out.err
 
 
-def test_analyze_json_moves_match_the_offline_experiment(moves_bag: tuple[Path, object], tmp_path: Path,
-                                                        capsys: pytest.CaptureFixture[str]) -> None:
+def test_analyze_json_moves_match_the_offline_experiment(
+    moves_bag: tuple[Path, object], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     bag, run = moves_bag
     code, stdout, stderr = _in_process(capsys, 'analyze', str(bag), '--json')
     assert code == 0, stderr
     obj = json.loads(stdout)
     assert obj['steps'] == [] and obj['index'] == {}
     assert len(obj['moves']) == 2
-    keys = {'bag', 't_cmd_s', 'target', 'distance', 'final_error', 'settle_time_s', 'fine_stroke_peak'}
+    keys = {
+        'bag',
+        't_cmd_s',
+        'target',
+        'distance',
+        'final_error',
+        'settle_time_s',
+        'fine_stroke_peak',
+    }
     for got, ref in zip(obj['moves'], run.moves):
         assert set(got) == keys and got['bag'] == 'dual_stage'
         m = ref.metrics
@@ -120,9 +154,13 @@ def test_analyze_json_moves_match_the_offline_experiment(moves_bag: tuple[Path, 
     code, stdout, _ = _in_process(capsys, 'analyze', str(bag))
     assert code == 0 and 'moves (band 20 nm, 20 nm, 1 urad' in stdout
     # a tighter band than the run reaches: the moves do not settle (null), with a warning per move
-    code, stdout, stderr = _in_process(capsys, 'analyze', str(bag), '--json', '--move-band', '1e-12,1e-12,1e-12')
+    code, stdout, stderr = _in_process(
+        capsys, 'analyze', str(bag), '--json', '--move-band', '1e-12,1e-12,1e-12'
+    )
     assert code == 0
     assert [m['settle_time_s'] for m in json.loads(stdout)['moves']] == [None, None]
     assert stderr.count('does not settle') == 2
-    bad = _cli('analyze', str(bag), '--move-band', 'wide')   # a real process: one line, no traceback
+    bad = _cli(
+        'analyze', str(bag), '--move-band', 'wide'
+    )  # a real process: one line, no traceback
     assert bad.returncode != 0 and 'Traceback' not in bad.stderr and '--move-band' in bad.stderr

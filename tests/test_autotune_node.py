@@ -1,14 +1,15 @@
-"""fine_controller with a gains file (``gains_file`` parameter): tuned laws load, switch bumplessly, bad files stop it.
+"""fine_controller with a gains file (``gains_file`` parameter): tuned laws load, switch
+bumplessly, bad files stop it.
 
-Real processes and messages: a lockstep graph (plant_simulator, kinematics, fine_controller at 1 kHz) as in
-test_graph_live.py, with the controller started on ``hinf`` and a gains file holding an H-infinity law
-re-synthesised for a perturbed plant (wn x 0.8, zeta x 1.2, numerator kept; written by ``save_laws``, the
-writer ``micro-platform autotune`` uses). The test's own node switches ``controller`` to ``hinf_tuned``
-through the real parameter service.
+Real processes and messages: a lockstep graph (plant_simulator, kinematics, fine_controller at 1
+kHz) as in test_graph_live.py, with the controller started on ``hinf`` and a gains file holding an
+H-infinity law re-synthesised for a perturbed plant (wn x 0.8, zeta x 1.2, numerator kept; written
+by ``save_laws``, the writer ``micro-platform autotune`` uses). The test's own node switches
+``controller`` to ``hinf_tuned`` through the real parameter service.
 
-Bumpless bound (as test_graph_live.py): at rest on a 1 um x target every command is within 5 mV of the
-previous one; the held voltages differ from the bias by ~40 mV for 1 um, so a switch to a law started from
-zero state would jump by about that, 8x the bound.
+Bumpless bound (as test_graph_live.py): at rest on a 1 um x target every command is within 5 mV of
+the previous one; the held voltages differ from the bias by ~40 mV for 1 um, so a switch to a law
+started from zero state would jump by about that, 8x the bound.
 """
 
 from __future__ import annotations
@@ -37,8 +38,12 @@ RATE_HZ = 1000.0
 def _tuned_gains(path: Path, *, rate_hz: float = RATE_HZ) -> Path:
     plant = PlantParameters().scaled(frequency_factor=0.8, damping_factor=1.2)
     laws = design_laws(loop_rate_hz=rate_hz, params=plant, names=('hinf',))
-    return save_laws(path, laws, plant={'natural_frequency_rad_s': plant.natural_frequency_rad_s},
-                     created_by='test_autotune_node')
+    return save_laws(
+        path,
+        laws,
+        plant={'natural_frequency_rad_s': plant.natural_frequency_rad_s},
+        created_by='test_autotune_node',
+    )
 
 
 def _status(box: dict, node: str) -> dict[str, str]:
@@ -50,27 +55,41 @@ def _status(box: dict, node: str) -> dict[str, str]:
 
 
 def test_tuned_law_from_gains_file_switches_bumplessly(tmp_path: Path) -> None:
-    """hinf -> hinf_tuned via the parameter service; commands stay within 5 mV; gains_file is read-only."""
+    """hinf -> hinf_tuned via the parameter service; commands stay within 5 mV; gains_file is
+    read-only."""
     gains = _tuned_gains(tmp_path / 'gains.yaml')
-    specs = sim_graph(controller='hinf', clock_mode='lockstep', rate_hz=RATE_HZ,
-                      include=('plant_simulator', 'kinematics', 'fine_controller'),
-                      extra_params={'plant_simulator': {'command_timeout_s': 0.02, 'duration_s': 0.0},
-                                    'fine_controller': {'gains_file': str(gains), 'diagnostics_period_s': 0.2,
-                                                        'stale_timeout_s': 0.5}})
+    specs = sim_graph(
+        controller='hinf',
+        clock_mode='lockstep',
+        rate_hz=RATE_HZ,
+        include=('plant_simulator', 'kinematics', 'fine_controller'),
+        extra_params={
+            'plant_simulator': {'command_timeout_s': 0.02, 'duration_s': 0.0},
+            'fine_controller': {
+                'gains_file': str(gains),
+                'diagnostics_period_s': 0.2,
+                'stale_timeout_s': 0.5,
+            },
+        },
+    )
     domain, lock = test_domain_id(DOMAINS)
     graph = start_graph(specs, domain_id=domain, log_dir=tmp_path / 'logs')
     probe = Probe(domain)
     try:
-        box = {'volts': probe.collect(VoltageCommand, 'fine/voltage_cmd', CONTROL_QOS),
-               'pose': probe.collect(PoseStamped, 'pose', CONTROL_QOS),
-               'diag': probe.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)}
+        box = {
+            'volts': probe.collect(VoltageCommand, 'fine/voltage_cmd', CONTROL_QOS),
+            'pose': probe.collect(PoseStamped, 'pose', CONTROL_QOS),
+            'diag': probe.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS),
+        }
         cmd_pub = probe.node.create_publisher(PoseStamped, 'pose_cmd', 10)
         try:
             probe.wait_for(lambda: len(box['volts']) > 50, timeout_s=60.0, what='the loop to run')
         except AssertionError as exc:
             logs = '\n'.join(f'--- {n}:\n{graph.log_text(n)[-800:]}' for n in graph.procs)
             raise AssertionError(f'{exc}\n{logs}') from None
-        probe.wait_for(lambda: cmd_pub.get_subscription_count() >= 1, timeout_s=20.0, what='pose_cmd matched')
+        probe.wait_for(
+            lambda: cmd_pub.get_subscription_count() >= 1, timeout_s=20.0, what='pose_cmd matched'
+        )
         target = 1e-6
         start = len(box['pose'])
         cmd_pub.publish(pose_stamped((target, 0.0, 0.0), 0))
@@ -83,11 +102,18 @@ def test_tuned_law_from_gains_file_switches_bumplessly(tmp_path: Path) -> None:
         before = len(box['volts'])
         result = probe.set_parameters('/platform/fine_controller', {'controller': 'hinf_tuned'})[0]
         assert result.successful, result.reason
-        probe.wait_for(lambda: _status(box, 'fine_controller').get('active_law') == 'hinf_tuned', timeout_s=10.0,
-                       what='diagnostics reporting hinf_tuned')
+        probe.wait_for(
+            lambda: _status(box, 'fine_controller').get('active_law') == 'hinf_tuned',
+            timeout_s=10.0,
+            what='diagnostics reporting hinf_tuned',
+        )
         after = len(box['volts'])
-        probe.wait_for(lambda: len(box['volts']) > after + 300, timeout_s=20.0, what='300 commands after the switch')
-        v = np.array([m.volts for m in box['volts'].messages[before - 50:]])
+        probe.wait_for(
+            lambda: len(box['volts']) > after + 300,
+            timeout_s=20.0,
+            what='300 commands after the switch',
+        )
+        v = np.array([m.volts for m in box['volts'].messages[before - 50 :]])
         assert abs(np.mean(v[:50, 0]) - 5.0) > 0.02  # at rest off the bias: a bump would show
         steps = np.max(np.abs(np.diff(v, axis=0)), axis=1)
         assert steps.max() < 5e-3, f'largest command step around the switch: {steps.max():.4g} V'
@@ -103,8 +129,8 @@ def test_tuned_law_from_gains_file_switches_bumplessly(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize('problem', ['not_yaml', 'wrong_rate'])
 def test_bad_gains_file_fails_configure_with_a_message(problem: str, tmp_path: Path) -> None:
-    """Malformed file / law for 10 kHz on a 1 kHz node: configure fails with one message naming the file and the
-    problem; the node stays unconfigured."""
+    """Malformed file / law for 10 kHz on a 1 kHz node: configure fails with one message naming the
+    file and the problem; the node stays unconfigured."""
     if problem == 'not_yaml':
         gains = tmp_path / 'bad.yaml'
         gains.write_text('format: [unclosed\n')
@@ -113,9 +139,17 @@ def test_bad_gains_file_fails_configure_with_a_message(problem: str, tmp_path: P
         gains = _tuned_gains(tmp_path / 'fast.yaml', rate_hz=10000.0)
         expected = "law 'hinf' is discretised for 10000 Hz but the node runs at rate_hz 1000 Hz"
     domain, lock = test_domain_id(DOMAINS)
-    graph = start_graph([NodeSpec('fine_controller', 'micro_platform_control.nodes.fine_controller',
-                                  {'rate_hz': RATE_HZ, 'gains_file': str(gains)})],
-                        domain_id=domain, log_dir=tmp_path / 'logs')
+    graph = start_graph(
+        [
+            NodeSpec(
+                'fine_controller',
+                'micro_platform_control.nodes.fine_controller',
+                {'rate_hz': RATE_HZ, 'gains_file': str(gains)},
+            )
+        ],
+        domain_id=domain,
+        log_dir=tmp_path / 'logs',
+    )
     try:
         with Probe(domain) as probe:
             assert_configure_refused(probe, graph, 'fine_controller', f'gains file {gains}')

@@ -9,20 +9,29 @@ import pytest
 from micro_platform_control.cli import main
 
 
-@pytest.mark.parametrize('argv, message', [
-    (['--gains-file', '/nonexistent/gains.yaml'], '--gains-file /nonexistent/gains.yaml: no such file'),
-    (['--design-options', '{not json'], '--design-options is not JSON'),
-    (['--design-options', '[1, 2]'], '--design-options must be a JSON object'),
-    (['--rate-hz', '0'], '--rate-hz must be in (0, 20000]'),
-    (['--rate-hz', 'nan'], '--rate-hz must be in (0, 20000], got nan'),
-    (['--seed', '-1'], '--seed must be in 0..4294967295, got -1'),
-    (['--timeout-s', 'nan'], '--timeout-s must be a finite number > 0, got nan'),
-    (['--timeout-s', '0'], '--timeout-s must be a finite number > 0, got 0.0'),
-    (['--hardware', 'udp://127.0.0.1:47000', '--clock', 'lockstep'],
-     '--clock lockstep with --hardware needs the device emulator (--hardware emulator)'),
-])
-def test_bad_run_arguments_fail_with_one_line(argv: list[str], message: str, tmp_path: Path,
-                                              capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.parametrize(
+    'argv, message',
+    [
+        (
+            ['--gains-file', '/nonexistent/gains.yaml'],
+            '--gains-file /nonexistent/gains.yaml: no such file',
+        ),
+        (['--design-options', '{not json'], '--design-options is not JSON'),
+        (['--design-options', '[1, 2]'], '--design-options must be a JSON object'),
+        (['--rate-hz', '0'], '--rate-hz must be in (0, 20000]'),
+        (['--rate-hz', 'nan'], '--rate-hz must be in (0, 20000], got nan'),
+        (['--seed', '-1'], '--seed must be in 0..4294967295, got -1'),
+        (['--timeout-s', 'nan'], '--timeout-s must be a finite number > 0, got nan'),
+        (['--timeout-s', '0'], '--timeout-s must be a finite number > 0, got 0.0'),
+        (
+            ['--hardware', 'udp://127.0.0.1:47000', '--clock', 'lockstep'],
+            '--clock lockstep with --hardware needs the device emulator (--hardware emulator)',
+        ),
+    ],
+)
+def test_bad_run_arguments_fail_with_one_line(
+    argv: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     status = main(['run', '--out', str(tmp_path / 'bag'), *argv])
     err = capsys.readouterr().err
     assert status == 2

@@ -1,10 +1,11 @@
-"""Batched closed loop across plants (control/batch.py) against the per-plant loop (table2.run_law).
+"""Batched closed loop across plants (control/batch.py) against the per-plant loop
+(table2.run_law).
 
 The reference is the code every other result uses: ``run_law`` simulates one plant with the runtime
-controller and measures each step with ``step_metrics``. The batch groups the matrix products differently,
-so its outputs differ by round-off (about 1e-15 relative); the Index is asserted equal to 1e-9 relative,
-orders of magnitude above that round-off and far below any change of a sample in the settling band
-(one 0.1 ms sample of settling time moves the Index by 1e-4 / 0.02 / 6 ~ 8e-4).
+controller and measures each step with ``step_metrics``. The batch groups the matrix products
+differently, so its outputs differ by round-off (about 1e-15 relative); the Index is asserted equal
+to 1e-9 relative, orders of magnitude above that round-off and far below any change of a sample in
+the settling band (one 0.1 ms sample of settling time moves the Index by 1e-4 / 0.02 / 6 ~ 8e-4).
 """
 
 from __future__ import annotations
@@ -22,13 +23,22 @@ from micro_platform_control.plant import PlantParameters
 NOMINAL = PlantParameters()
 
 
-def _compare(name: str, rate_hz: float, plants: list[PlantParameters], schedule: object,
-             delay: int) -> tuple[np.ndarray, list]:
+def _compare(
+    name: str, rate_hz: float, plants: list[PlantParameters], schedule: object, delay: int
+) -> tuple[np.ndarray, list]:
     laws = design_laws(loop_rate_hz=rate_hz, params=NOMINAL, names=(name,))
-    runs = [run_law(name, laws, schedule=schedule, params=NOMINAL, sim_params=p, extra_delay_samples=delay)
-            for p in plants]
-    batch = batch_index(laws[name], PlantBatch.from_params(plants, dt_s=laws[name].dt_s), schedule,
-                        extra_delay_samples=delay)
+    runs = [
+        run_law(
+            name, laws, schedule=schedule, params=NOMINAL, sim_params=p, extra_delay_samples=delay
+        )
+        for p in plants
+    ]
+    batch = batch_index(
+        laws[name],
+        PlantBatch.from_params(plants, dt_s=laws[name].dt_s),
+        schedule,
+        extra_delay_samples=delay,
+    )
     ref = np.array([r.index for r in runs])
     assert np.array_equal(np.isinf(ref), np.isinf(batch.index))
     finite = np.isfinite(ref)
@@ -41,30 +51,32 @@ def _compare(name: str, rate_hz: float, plants: list[PlantParameters], schedule:
 
 
 def test_batch_equals_per_plant_loop_on_the_grid() -> None:
-    """hinf at 1 kHz (no reference path, no extra delay) on the 18 grid plants: the Index of each plant,
-    including the plants on which it never settles (inf)."""
+    """hinf at 1 kHz (no reference path, no extra delay) on the 18 grid plants: the Index of each
+    plant, including the plants on which it never settles (inf)."""
     grid = [g.params for g in perturbation_grid(NOMINAL)]
     index, _ = _compare('hinf', 1000.0, grid, paper_steps(hold_s=0.06), 0)
     assert np.isinf(index).any() and np.isfinite(index).any()
 
 
 def test_batch_equals_per_plant_loop_for_the_two_dof_law_with_delay() -> None:
-    """robust at 10 kHz with its one sample of computation delay (417 of its 423 states are the reference
-    register, simulated once for all plants) on four sampled plants."""
+    """robust at 10 kHz with its one sample of computation delay (417 of its 423 states are the
+    reference register, simulated once for all plants) on four sampled plants."""
     delay = LAW_REGISTRY['robust'].design_delay_samples(dict(DEFAULT_OPTIONS))
     assert delay == 1
     _compare('robust', 10000.0, sampled_plants(4, seed=11), paper_steps(hold_s=0.03), delay)
 
 
 def test_batch_equals_per_plant_loop_when_saturated() -> None:
-    """Steps 40x the paper's drive the PID into the 0..10 V limits: the anti-windup path matches too."""
+    """Steps 40x the paper's drive the PID into the 0..10 V limits: the anti-windup path matches
+    too."""
     schedule = paper_steps(hold_s=0.04, step_sizes=[40e-6, -40e-6, 1.4e-3])
     _, runs = _compare('pid', 10000.0, sampled_plants(3, seed=2), schedule, 0)
     assert all(r.result.saturation_count > 0 for r in runs)
 
 
 def test_plant_independent_states_are_the_reference_register() -> None:
-    """The two-DOF law's register (3 x H states) is plant independent; a one-DOF law has no such state."""
+    """The two-DOF law's register (3 x H states) is plant independent; a one-DOF law has no such
+    state."""
     laws = design_laws(loop_rate_hz=10000.0, params=NOMINAL, names=('robust', 'pid'))
     free = plant_independent_states(laws['robust'])
     n_fb = laws['robust'].n_states - int(free.sum())

@@ -1,4 +1,5 @@
-"""Issue 7: the fast and robust two-degree-of-freedom laws, checked on the numbers the issue asks for."""
+"""Issue 7: the fast and robust two-degree-of-freedom laws, checked on the numbers the issue asks
+for."""
 
 from __future__ import annotations
 
@@ -29,8 +30,13 @@ def laws_1k():
 
 @pytest.mark.parametrize('simultaneous', [False, True])
 def test_fast_law_at_10khz_meets_the_index_target(laws_10k, simultaneous: bool) -> None:
-    run = run_law('fast', laws_10k, schedule=paper_steps(simultaneous=simultaneous), params=NOMINAL,
-                  extra_delay_samples=1)
+    run = run_law(
+        'fast',
+        laws_10k,
+        schedule=paper_steps(simultaneous=simultaneous),
+        params=NOMINAL,
+        extra_delay_samples=1,
+    )
     assert run.index <= 0.035  # issue 7; measured 0.0325 (1.3 ms per axis, no overshoot)
     volts = run.result.volts
     assert np.all((volts > 0.0) & (volts < 10.0)) and run.result.saturation_count == 0
@@ -38,10 +44,16 @@ def test_fast_law_at_10khz_meets_the_index_target(laws_10k, simultaneous: bool) 
 
 @pytest.mark.parametrize('simultaneous', [False, True])
 def test_fast_law_at_1khz_is_at_the_intersample_limit(laws_1k, simultaneous: bool) -> None:
-    """3 samples after the command, no overshoot: Index 0.075. The issue's 0.07 needs 2 samples, which with a
-    one-sample computation delay only an input that rings between samples can do (docs/beyond_the_paper.md)."""
-    run = run_law('fast', laws_1k, schedule=paper_steps(simultaneous=simultaneous), params=NOMINAL,
-                  extra_delay_samples=1)
+    """3 samples after the command, no overshoot: Index 0.075. The issue's 0.07 needs 2 samples,
+    which with a one-sample computation delay only an input that rings between samples can do
+    (docs/beyond_the_paper.md)."""
+    run = run_law(
+        'fast',
+        laws_1k,
+        schedule=paper_steps(simultaneous=simultaneous),
+        params=NOMINAL,
+        extra_delay_samples=1,
+    )
     assert run.index == pytest.approx(0.075, abs=1e-9)
     assert all(m.overshoot_pct < 1e-6 for m in run.metrics.values())
 
@@ -54,19 +66,28 @@ def test_fast_law_disk_margin_with_one_sample_of_delay(rate: float, laws_1k, law
 
 
 def test_on_the_nominal_plant_the_feedback_sees_nothing(laws_10k) -> None:
-    """Two-DOF on its own model: the response is the feedforward's, so the feedback states stay at zero."""
+    """Two-DOF on its own model: the response is the feedforward's, so the feedback states stay at
+    zero."""
     law = laws_10k['fast']
     ctl = RuntimeController({'fast': law}, active='fast')
     sim = PlantSimulator(dt_s=law.dt_s)
-    res = simulate(paper_steps(simultaneous=True), controller=ctl, simulator=sim, dt_s=law.dt_s,
-                   extra_delay_samples=1)
+    res = simulate(
+        paper_steps(simultaneous=True),
+        controller=ctl,
+        simulator=sim,
+        dt_s=law.dt_s,
+        extra_delay_samples=1,
+    )
     n_fb = law.info['details']['feedback_order']
     assert np.max(np.abs(ctl.state[-n_fb:])) < 1e-12
     k0 = 100  # the command at 0.01 s
     k_settle = law.info['feedforward_settle_samples']
     steps = np.array(paper_steps(simultaneous=True).commands[0].pose)
-    # from the feedforward's settling sample on, every axis inside 0.9 of its 2 % band (the design's own share)
-    assert np.all(np.abs(res.outputs[k0 + k_settle:] - steps) <= 0.9 * 0.02 * np.abs(steps) * (1 + 1e-6))  # LP tolerance
+    # from the feedforward's settling sample on, every axis inside 0.9 of its 2 % band (the
+    # design's own share)
+    assert np.all(
+        np.abs(res.outputs[k0 + k_settle :] - steps) <= 0.9 * 0.02 * np.abs(steps) * (1 + 1e-6)
+    )  # LP tolerance
     assert not np.all(np.abs(res.outputs[k0 + k_settle - 1] - steps) <= 0.02 * np.abs(steps))
 
 
@@ -84,7 +105,10 @@ def test_switching_into_a_two_dof_law_is_bumpless(laws_1k) -> None:
 
 
 def test_robust_law_worst_case_and_robust_stability() -> None:
-    rows = {r['controller']: r for r in grid_table(loop_rate_hz=10000.0, names=['robust', 'pid', 'h2', 'hinf'])}
+    rows = {
+        r['controller']: r
+        for r in grid_table(loop_rate_hz=10000.0, names=['robust', 'pid', 'h2', 'hinf'])
+    }
     robust = rows['robust']
     assert robust['worst_index'] is not None and robust['worst_index'] <= 0.5
     assert robust['stable_128_delay_1'] and robust['stable_128_delay_2']
@@ -95,27 +119,37 @@ def test_robust_law_worst_case_and_robust_stability() -> None:
 
 
 def test_robust_law_is_offered_only_at_its_tuning_rates() -> None:
-    """Tuned at 10 kHz (PIDF) and 1 kHz (observer-based); the 10 kHz gains are unstable at 1 kHz (spectral
-    radius 3.3 on the corners), so at any other rate it is not built, and asking fails with the command that
-    re-tunes it."""
+    """Tuned at 10 kHz (PIDF) and 1 kHz (observer-based); the 10 kHz gains are unstable at 1 kHz
+    (spectral radius 3.3 on the corners), so at any other rate it is not built, and asking fails
+    with the command that re-tunes it."""
     from micro_platform_control.control.laws import available_laws
     from micro_platform_control.errors import SynthesisError
 
     assert 'robust' in available_laws(10000.0) and 'robust' in available_laws(1000.0)
     assert 'robust' not in available_laws(2000.0)
-    assert design_laws(loop_rate_hz=1000.0, names=('robust',))['robust'].info['variant'].startswith('observer')
-    with pytest.raises(SynthesisError, match="'robust' is tuned for 10000, 1000 Hz only.*tune_robust"):
+    assert (
+        design_laws(loop_rate_hz=1000.0, names=('robust',))['robust']
+        .info['variant']
+        .startswith('observer')
+    )
+    with pytest.raises(
+        SynthesisError, match="'robust' is tuned for 10000, 1000 Hz only.*tune_robust"
+    ):
         design_laws(loop_rate_hz=2000.0, names=('robust',))
 
 
 def test_1khz_robust_law_settles_on_every_grid_plant_and_is_stable_on_the_corners() -> None:
-    """At 1 kHz with one sample of delay the observer-based law settles on all 18 grid plants within the 60 ms
-    windows and is stable on the 128 per-leg corners with one and two samples of delay. Its worst Index
-    (1.07 after tuning, docs/beyond_the_paper.md) is short of the 0.6 the project aims at; the bound 1.2
-    leaves room for re-tuning only. Every other 1 kHz law either leaves a grid plant unsettled or has a worst
-    Index above 2.5 times the robust law's."""
-    rows = {r['controller']: r for r in grid_table(loop_rate_hz=1000.0,
-                                                    names=['robust', 'pid_d1', 'h2_d1', 'hinf_d1', 'fast'])}
+    """At 1 kHz with one sample of delay the observer-based law settles on all 18 grid plants
+    within the 60 ms windows and is stable on the 128 per-leg corners with one and two samples of
+    delay. Its worst Index (1.07 after tuning, docs/beyond_the_paper.md) is short of the 0.6 the
+    project aims at; the bound 1.2 leaves room for re-tuning only. Every other 1 kHz law either
+    leaves a grid plant unsettled or has a worst Index above 2.5 times the robust law's."""
+    rows = {
+        r['controller']: r
+        for r in grid_table(
+            loop_rate_hz=1000.0, names=['robust', 'pid_d1', 'h2_d1', 'hinf_d1', 'fast']
+        )
+    }
     robust = rows['robust']
     assert robust['worst_index'] is not None and robust['worst_index'] <= 1.2
     assert robust['stable_128_delay_1'] and robust['stable_128_delay_2']
@@ -125,7 +159,8 @@ def test_1khz_robust_law_settles_on_every_grid_plant_and_is_stable_on_the_corner
 
 
 def test_sampled_only_design_still_needs_three_samples_at_1khz() -> None:
-    """Even constraining only the loop samples (ff_substeps=1), the shared voltage budget that keeps the paper's
-    steps in any combination inside 0..10 V leaves 3 samples: the issue's 0.07 is out of reach at 1 kHz."""
+    """Even constraining only the loop samples (ff_substeps=1), the shared voltage budget that
+    keeps the paper's steps in any combination inside 0..10 V leaves 3 samples: the issue's 0.07 is
+    out of reach at 1 kHz."""
     laws = design_laws(loop_rate_hz=1000.0, names=('fast',), ff_substeps=1)
     assert laws['fast'].info['feedforward_settle_samples'] == 3

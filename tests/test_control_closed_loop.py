@@ -1,5 +1,5 @@
-"""Closed loop: simulate() against an independently assembled discrete loop, margins against python-control,
-robustness cases."""
+"""Closed loop: simulate() against an independently assembled discrete loop, margins against
+python-control, robustness cases."""
 
 from __future__ import annotations
 
@@ -11,8 +11,12 @@ from micro_platform_control.control.closed_loop import simulate
 from micro_platform_control.control.laws import design_laws
 from micro_platform_control.control.mixsyn import decoupled_axis_plant
 from micro_platform_control.control.pid import design_pid
-from micro_platform_control.control.robustness import (discrete_closed_loop_matrix, discrete_plant, loop_margins,
-                                                       spectral_radius)
+from micro_platform_control.control.robustness import (
+    discrete_closed_loop_matrix,
+    discrete_plant,
+    loop_margins,
+    spectral_radius,
+)
 from micro_platform_control.control.runtime import RuntimeController
 from micro_platform_control.control.table2 import robustness_table
 from micro_platform_control.errors import InvalidInputError
@@ -29,7 +33,8 @@ def laws():
 
 
 def _python_control_loop(law, params, delay_samples=0):
-    """The same sampled loop built by python-control's interconnection (independent of our assembly)."""
+    """The same sampled loop built by python-control's interconnection (independent of our
+    assembly)."""
     ad, bd, cp = discrete_plant(params, law.dt_s)
     plant = control.ss(ad, bd, cp, np.zeros((3, 3)), law.dt_s)
     if delay_samples:
@@ -42,12 +47,15 @@ def _python_control_loop(law, params, delay_samples=0):
 @pytest.mark.parametrize('name', ['pid', 'h2', 'hinf', 'hinf_mimo'])
 @pytest.mark.parametrize('delay', [0, 1])
 def test_simulation_equals_forced_response_of_the_loop(laws, name, delay):
-    """simulate() (controller object + plant simulator) equals control.forced_response of feedback(Gd K)."""
+    """simulate() (controller object + plant simulator) equals control.forced_response of
+    feedback(Gd K)."""
     law = laws[name]
     schedule = paper_steps(hold_s=0.03)
     ctl = RuntimeController(laws, active=name)
     sim = PlantSimulator(dt_s=law.dt_s)
-    ours = simulate(schedule, controller=ctl, simulator=sim, dt_s=law.dt_s, extra_delay_samples=delay)
+    ours = simulate(
+        schedule, controller=ctl, simulator=sim, dt_s=law.dt_s, extra_delay_samples=delay
+    )
     assert ours.saturation_count == 0
     loop = _python_control_loop(law, PlantParameters(), delay)
     ref = control.forced_response(loop, T=ours.times_s, U=ours.reference.T).outputs.T
@@ -57,21 +65,31 @@ def test_simulation_equals_forced_response_of_the_loop(laws, name, delay):
 
 @pytest.mark.parametrize('name', ['pid', 'h2', 'hinf', 'h2_mimo', 'hinf_mimo'])
 def test_discrete_closed_loop_poles_against_python_control(laws, name):
-    """Eigenvalues of our hand-assembled sampled loop equal the poles of python-control's feedback loop."""
+    """Eigenvalues of our hand-assembled sampled loop equal the poles of python-control's feedback
+    loop."""
     for delay in (0, 1):
-        ours = np.sort_complex(np.linalg.eigvals(discrete_closed_loop_matrix(laws[name], PlantParameters(),
-                                                                             delay_samples=delay)))
-        theirs = np.sort_complex(_python_control_loop(laws[name], PlantParameters(), delay).poles())
+        ours = np.sort_complex(
+            np.linalg.eigvals(
+                discrete_closed_loop_matrix(laws[name], PlantParameters(), delay_samples=delay)
+            )
+        )
+        theirs = np.sort_complex(
+            _python_control_loop(laws[name], PlantParameters(), delay).poles()
+        )
         assert ours.shape == theirs.shape
-        # both have eigenvalues clustered near 0 and repeated ones: compare the characteristic spectra by radius
-        assert spectral_radius(np.diag(ours)) == pytest.approx(float(np.max(np.abs(theirs))), rel=1e-9)
+        # both have eigenvalues clustered near 0 and repeated ones: compare the characteristic
+        # spectra by radius
+        assert spectral_radius(np.diag(ours)) == pytest.approx(
+            float(np.max(np.abs(theirs))), rel=1e-9
+        )
         np.testing.assert_allclose(np.sort(np.abs(ours)), np.sort(np.abs(theirs)), atol=1e-6)
         assert spectral_radius(np.diag(ours)) < 1.0
 
 
 @pytest.mark.filterwarnings('ignore:stability_margins')
 def test_pid_margins_against_python_control():
-    """The PID loop is K(z) Pd(z) I, so loop-at-a-time = SISO: compare with stability_margins, disk_margins."""
+    """The PID loop is K(z) Pd(z) I, so loop-at-a-time = SISO: compare with stability_margins,
+    disk_margins."""
     law = design_laws(loop_rate_hz=RATE_HZ, names=('pid',))['pid']
     ours = loop_margins(law, n_points=20000)
     dt = law.dt_s
@@ -85,12 +103,15 @@ def test_pid_margins_against_python_control():
     omega = np.logspace(-1, np.log10(0.999 * np.pi / dt), 20000)
     dm, dgm, dpm = control.disk_margins(loop, omega)
     assert ours.disk_margin == pytest.approx(dm, rel=1e-6)
-    assert ours.disk_gain_margin_db == pytest.approx(dgm, rel=1e-6)  # python-control returns it in dB
+    assert ours.disk_gain_margin_db == pytest.approx(
+        dgm, rel=1e-6
+    )  # python-control returns it in dB
     assert ours.disk_phase_margin_deg == pytest.approx(dpm, rel=1e-6)
 
 
 def test_paper_pid_is_unstable_at_1khz_and_stable_at_10khz():
-    """tau_c = 0.6 ms needs a loop well above 1 kHz: at 1 kHz the sampled loop has spectral radius > 1."""
+    """tau_c = 0.6 ms needs a loop well above 1 kHz: at 1 kHz the sampled loop has spectral radius
+    > 1."""
     slow = design_laws(loop_rate_hz=1000.0, names=('pid',))['pid']
     fast = design_laws(loop_rate_hz=RATE_HZ, names=('pid',))['pid']
     assert spectral_radius(discrete_closed_loop_matrix(slow, PlantParameters())) > 1.0
@@ -98,10 +119,18 @@ def test_paper_pid_is_unstable_at_1khz_and_stable_at_10khz():
 
 
 def test_robustness_cases_for_hinf():
-    """+/-30 % wn and zeta and one extra sample: every case of the per-axis H-infinity law stays stable."""
+    """+/-30 % wn and zeta and one extra sample: every case of the per-axis H-infinity law stays
+    stable."""
     table = robustness_table(names=['hinf'])
     entry = table[0]
-    assert set(entry['cases']) == {'nominal', 'wn x1.3', 'wn x0.7', 'zeta x1.3', 'zeta x0.7', '+1 sample delay'}
+    assert set(entry['cases']) == {
+        'nominal',
+        'wn x1.3',
+        'wn x0.7',
+        'zeta x1.3',
+        'zeta x0.7',
+        '+1 sample delay',
+    }
     for case in entry['cases'].values():
         assert case['stable'] and case['spectral_radius'] < 1.0 and case['index'] is not None
     assert entry['margins']['phase_margin_deg'] > 45.0
@@ -113,5 +142,10 @@ def test_simulate_rejects_mismatched_rates(laws):
     with pytest.raises(InvalidInputError, match='dt_s'):
         simulate(paper_steps(), controller=ctl, simulator=PlantSimulator(dt_s=1e-3), dt_s=1e-3)
     with pytest.raises(InvalidInputError, match='extra_delay'):
-        simulate(paper_steps(), controller=ctl, simulator=PlantSimulator(dt_s=1e-4), dt_s=1e-4,
-                 extra_delay_samples=-1)
+        simulate(
+            paper_steps(),
+            controller=ctl,
+            simulator=PlantSimulator(dt_s=1e-4),
+            dt_s=1e-4,
+            extra_delay_samples=-1,
+        )

@@ -1,4 +1,5 @@
-"""Laws designed for one sample of computation delay (pid_d1, h2_d1, hinf_d1) against independent references."""
+"""Laws designed for one sample of computation delay (pid_d1, h2_d1, hinf_d1) against independent
+references."""
 
 from __future__ import annotations
 
@@ -8,23 +9,34 @@ import pytest
 
 from micro_platform_control.control import delay_design as dd
 from micro_platform_control.control.laws import LAW_REGISTRY, design_laws
-from micro_platform_control.control.robustness import discrete_closed_loop_matrix, loop_margins, spectral_radius
+from micro_platform_control.control.robustness import (
+    discrete_closed_loop_matrix,
+    loop_margins,
+    spectral_radius,
+)
 from micro_platform_control.control.table2 import run_law, table2
 from micro_platform_control.control.weights import paper_weights
 from micro_platform_control.experiments import paper_steps
 from micro_platform_control.plant import PlantParameters
-from micro_platform_control.simulation import zoh_discretise
 
 P = PlantParameters()
 SCHEDULE = paper_steps(hold_s=0.15)
 
 
 def test_delayed_axis_plant_is_the_zoh_plant_one_sample_later():
-    """Impulse response of the augmented plant = that of the ZOH plant shifted by one sample (python-control)."""
+    """Impulse response of the augmented plant = that of the ZOH plant shifted by one sample
+    (python-control)."""
     sys_d = dd.delayed_axis_plant(P, dt_s=1e-3, delay_samples=1)
-    axis = control.c2d(control.ss(control.tf([P.natural_frequency_rad_s ** 2],
-                                             [1, 2 * P.damping_ratio * P.natural_frequency_rad_s,
-                                              P.natural_frequency_rad_s ** 2])), 1e-3, 'zoh')
+    axis = control.c2d(
+        control.ss(
+            control.tf(
+                [P.natural_frequency_rad_s**2],
+                [1, 2 * P.damping_ratio * P.natural_frequency_rad_s, P.natural_frequency_rad_s**2],
+            )
+        ),
+        1e-3,
+        'zoh',
+    )
     _, h_delayed = control.impulse_response(sys_d, T=np.arange(20) * 1e-3)
     _, h = control.impulse_response(axis, T=np.arange(20) * 1e-3)
     np.testing.assert_allclose(np.ravel(h_delayed)[1:], np.ravel(h)[:-1], rtol=1e-9, atol=1e-12)
@@ -33,10 +45,12 @@ def test_delayed_axis_plant_is_the_zoh_plant_one_sample_later():
 
 @pytest.mark.parametrize('rate', [1000.0, 10000.0])
 def test_hinf_d1_is_a_verified_suboptimal_discrete_hinf_controller(rate):
-    """The achieved ||N||_inf (python-control's frequency response, independent of our sweep) lies between the
-    discrete optimum and the level used, and the loop with the delay is stable."""
+    """The achieved ||N||_inf (python-control's frequency response, independent of our sweep) lies
+    between the discrete optimum and the level used, and the loop with the delay is stable."""
     dt = 1.0 / rate
-    gp = dd._axis_generalised_plant(P, paper_weights(), 0, dt_s=dt, delay_samples=1, drop_feedthrough=False)
+    gp = dd._axis_generalised_plant(
+        P, paper_weights(), 0, dt_s=dt, delay_samples=1, drop_feedthrough=False
+    )
     g_opt, _ = dd._gamma_opt(gp)
     gamma, k = dd._controller_at(gp, 1.05 * g_opt)
     assert 1.05 * g_opt <= gamma < 1.2 * g_opt
@@ -50,9 +64,11 @@ def test_hinf_d1_is_a_verified_suboptimal_discrete_hinf_controller(rate):
 
 
 def test_h2_d1_is_h2_optimal_within_its_scalings():
-    """The central controller at a large gamma minimises the discrete H2 norm: scaling it either way raises it
-    (norm from python-control's discrete Gramian, independent of ours)."""
-    gp = dd._axis_generalised_plant(P, paper_weights(), 0, dt_s=1e-3, delay_samples=1, drop_feedthrough=True)
+    """The central controller at a large gamma minimises the discrete H2 norm: scaling it either
+    way raises it (norm from python-control's discrete Gramian, independent of ours)."""
+    gp = dd._axis_generalised_plant(
+        P, paper_weights(), 0, dt_s=1e-3, delay_samples=1, drop_feedthrough=True
+    )
     _, k = dd._controller_at(gp, dd.H2_GAMMA_FACTOR * 1.3)
 
     def h2(scale: float) -> float:
@@ -66,7 +82,8 @@ def test_h2_d1_is_h2_optimal_within_its_scalings():
 
 
 def test_pid_d1_gains_are_simc_with_the_loop_dead_time():
-    """theta = 1.5 T + tau_D/N, tau_c = 1.5 theta, Kc = tau1/(tau_c + theta), tau_I = min(tau1, 4(tau_c + theta))."""
+    """theta = 1.5 T + tau_D/N, tau_c = 1.5 theta, Kc = tau1/(tau_c + theta), tau_I = min(tau1,
+    4(tau_c + theta))."""
     law = design_laws(loop_rate_hz=1000.0, names=('pid_d1',))['pid_d1']
     tau0 = 1.0 / P.natural_frequency_rad_s
     theta = 1.5e-3 + tau0 / 10.0
@@ -84,18 +101,26 @@ def test_delay_designed_laws_are_stable_with_margins_and_beat_the_paper_laws_in_
     for name in names:
         radius = spectral_radius(discrete_closed_loop_matrix(laws[name], P, delay_samples=1))
         run = run_law(name, laws, schedule=SCHEDULE, params=P, extra_delay_samples=1)
-        disk = loop_margins(laws[name], P, delay_samples=1, n_points=800).disk_margin if radius < 1 else 0.0
+        disk = (
+            loop_margins(laws[name], P, delay_samples=1, n_points=800).disk_margin
+            if radius < 1
+            else 0.0
+        )
         result[name] = (radius, run.index, disk)
     for name in ('pid_d1', 'h2_d1', 'hinf_d1'):
         assert result[name][0] < 1.0
         assert result[name][2] >= 0.6, (name, result[name])
         assert LAW_REGISTRY[name].design_delay_samples({}) == 1
-    # with the delay it was designed for, hinf_d1 keeps a larger disk margin than the paper's hinf at both rates
+    # with the delay it was designed for, hinf_d1 keeps a larger disk margin than the paper's hinf
+    # at both rates
     assert result['hinf_d1'][2] > result['hinf'][2]
     if rate == 1000.0:
-        # ... and at 1 kHz, where one sample matters, a much better Index (at 10 kHz it is slower: 0.39 vs 0.29)
+        # ... and at 1 kHz, where one sample matters, a much better Index (at 10 kHz it is slower:
+        # 0.39 vs 0.29)
         assert result['hinf_d1'][1] < 0.5 * result['hinf'][1]
-        assert result['pid'][0] > 1.0  # the paper's PID: unstable at 1 kHz with or without the delay
+        assert (
+            result['pid'][0] > 1.0
+        )  # the paper's PID: unstable at 1 kHz with or without the delay
         assert result['hinf_d1'][1] == pytest.approx(0.433, abs=0.01)  # docs/controllers.md
 
 
@@ -104,17 +129,25 @@ def test_table2_rows_carry_delay_and_disk_margin_and_the_override():
     ours = {r['variant'].split(':')[0]: r for r in table['rows'] if r['source'] == 'ours'}
     assert ours['hinf']['delay_samples'] == 0 and ours['hinf_d1']['delay_samples'] == 1
     assert ours['hinf_d1']['disk_margin'] == pytest.approx(
-        loop_margins(design_laws(loop_rate_hz=1000.0, names=('hinf_d1',))['hinf_d1'], P, delay_samples=1,
-                     n_points=800).disk_margin)
+        loop_margins(
+            design_laws(loop_rate_hz=1000.0, names=('hinf_d1',))['hinf_d1'],
+            P,
+            delay_samples=1,
+            n_points=800,
+        ).disk_margin
+    )
     table1, runs1 = table2(loop_rate_hz=1000.0, names=('hinf',), with_limit=False, delay_samples=1)
     row = [r for r in table1['rows'] if r['source'] == 'ours'][0]
     assert row['delay_samples'] == 1
     assert row['index'] == pytest.approx(runs1['hinf'].index)
-    assert row['index'] > 3.0  # the paper's hinf with real time's one sample: 3.27 (docs/controllers.md)
+    assert (
+        row['index'] > 3.0
+    )  # the paper's hinf with real time's one sample: 3.27 (docs/controllers.md)
 
 
 def test_margins_of_a_two_dof_law_are_those_of_its_feedback_states():
-    """table2's disk margin of a two-DOF law uses only its feedback states: the same margins as the whole law."""
+    """table2's disk margin of a two-DOF law uses only its feedback states: the same margins as the
+    whole law."""
     from micro_platform_control.control.table2 import feedback_part
 
     law = design_laws(loop_rate_hz=1000.0, names=('fast',))['fast']

@@ -1,4 +1,5 @@
-"""The time-optimal step feedforward: checked by simulating it through the plant on a finer grid."""
+"""The time-optimal step feedforward: checked by simulating it through the plant on a finer
+grid."""
 
 from __future__ import annotations
 
@@ -22,16 +23,15 @@ def ff():
 
 
 def test_every_sign_combination_of_the_paper_steps_settles_between_samples_too(ff) -> None:
-    h = ff.volts_per_unit.shape[0]
     for signs in itertools.product([-1.0, 0.0, 1.0], repeat=3):
         if not any(signs):
             continue
         step = np.array(signs) * PAPER_STEP_SIZES
-        volts = 5.0 + ff.volts_per_unit @ step                   # (H, 3)
+        volts = 5.0 + ff.volts_per_unit @ step  # (H, 3)
         volts = np.vstack([volts, np.tile(5.0 + ff.steady_volts_per_unit @ step, (200, 1))])
-        assert np.all((volts >= 0.5) & (volts <= 9.5))           # inside the 4.5 V budget
+        assert np.all((volts >= 0.5) & (volts <= 9.5))  # inside the 4.5 V budget
         fine = PlantSimulator(dt_s=DT / SUB).run_open_loop(np.repeat(volts, SUB, axis=0))
-        after = fine[ff.settle_samples * SUB:]
+        after = fine[ff.settle_samples * SUB :]
         for axis in range(3):
             tol = 0.02 * PAPER_STEP_SIZES[axis] * (1 + 1e-6)
             assert np.all(np.abs(after[:, axis] - step[axis]) <= tol), (signs, axis)
@@ -40,8 +40,9 @@ def test_every_sign_combination_of_the_paper_steps_settles_between_samples_too(f
 
 
 def test_settling_at_1khz_with_one_sample_delay_is_three_samples(ff) -> None:
-    # one sample of computation delay, then two samples of input: the earliest sample-accurate settling
-    # without ringing between samples (a 2-sample solution exists only for the sampled outputs)
+    # one sample of computation delay, then two samples of input: the earliest sample-accurate
+    # settling without ringing between samples (a 2-sample solution exists only for the sampled
+    # outputs)
     assert ff.settle_samples == 3
     np.testing.assert_array_equal(ff.volts_per_unit[0], 0.0)  # the delayed sample
     np.testing.assert_allclose(ff.outputs_per_unit[-1], np.eye(3), atol=1e-9)

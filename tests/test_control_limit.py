@@ -12,7 +12,8 @@ from micro_platform_control.simulation import PlantSimulator
 
 
 def simulate_volts(volts: np.ndarray, dt_s: float, axis: int, extra: int = 400) -> np.ndarray:
-    """Run the LP's voltages, then its steady-state input for ``extra`` samples, through the ZOH simulator."""
+    """Run the LP's voltages, then its steady-state input for ``extra`` samples, through the ZOH
+    simulator."""
     sim = PlantSimulator(dt_s=dt_s)
     target = np.zeros(3)
     target[axis] = PAPER_STEP_SIZES[axis]
@@ -29,7 +30,8 @@ def test_limit_at_1khz_with_one_sample_delay_settles_when_it_says_and_stays(axis
     k = int(round(lim.settling_time_s / 1e-3))
     inside = np.abs(y[:, axis] - size) <= 0.02 * abs(size) * (1 + 1e-6)
     assert inside[k:].all() and not inside[k - 1]
-    # y_0 is at rest and the delayed first input acts from sample 1, so the earliest possible is sample 2
+    # y_0 is at rest and the delayed first input acts from sample 1, so the earliest possible is
+    # sample 2
     assert k == 2
     assert np.all((lim.volts >= 0.0) & (lim.volts <= 10.0))
     assert lim.overshoot_pct < 1e-6  # the index-minimising solution has no overshoot at 1 kHz
@@ -47,4 +49,6 @@ def test_continuous_limit_is_below_the_sampled_ones() -> None:
 
 def test_impossible_request_is_reported() -> None:
     with pytest.raises(SynthesisError, match='settles the x step'):
-        minimum_time_step(0, dt_s=1e-3, step_size=1e-3, max_settle_s=0.005)  # 1 mm is beyond the stroke
+        minimum_time_step(
+            0, dt_s=1e-3, step_size=1e-3, max_settle_s=0.005
+        )  # 1 mm is beyond the stroke

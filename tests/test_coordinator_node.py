@@ -1,11 +1,13 @@
-"""The coordinator as a real process serving ``move_to``, driven by an rclpy action client (graph_helpers.Probe).
+"""The coordinator as a real process serving ``move_to``, driven by an rclpy action client
+(graph_helpers.Probe).
 
-Graph: plant_simulator with its coarse axes (realtime, 500 Hz), kinematics, coordinator; no fine controller,
-so the fine stage stays at mid-stroke and the pose is what the coarse axes realise (1 um encoder counts), hence
-the loose tolerance of the goals here. Checked: a goal outside the workspace is rejected with the reason on
-/rosout; a goal succeeds with its result; a goal preempted by a new one ends aborted with "preempted", the new
-one succeeds; a cancelled goal ends canceled with the coarse axes held; a stalled axis (fault injection in the
-simulator) aborts the goal with the reason, set-points frozen and the fine reference at mid-stroke.
+Graph: plant_simulator with its coarse axes (realtime, 500 Hz), kinematics, coordinator; no fine
+controller, so the fine stage stays at mid-stroke and the pose is what the coarse axes realise (1
+um encoder counts), hence the loose tolerance of the goals here. Checked: a goal outside the
+workspace is rejected with the reason on /rosout; a goal succeeds with its result; a goal preempted
+by a new one ends aborted with "preempted", the new one succeeds; a cancelled goal ends canceled
+with the coarse axes held; a stalled axis (fault injection in the simulator) aborts the goal with
+the reason, set-points frozen and the fine reference at mid-stroke.
 """
 
 from __future__ import annotations
@@ -25,23 +27,46 @@ from sensor_msgs.msg import JointState
 from graph_helpers import Probe, start_graph, test_domain_id
 from micro_platform_bringup.graph import NodeSpec, config_file
 from micro_platform_control import kinematics as kin
-from micro_platform_control.nodes.conversions import COMMAND_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, pose_to_msg
+from micro_platform_control.nodes.conversions import (
+    COMMAND_QOS,
+    CONTROL_QOS,
+    DIAGNOSTICS_QOS,
+    pose_to_msg,
+)
 from micro_platform_interfaces.action import MoveTo
 from micro_platform_interfaces.msg import CoarseCommand
 
 pytestmark = pytest.mark.graph
 
 RATE_HZ = 500.0
-LOOSE = (5e-6, 5e-6, 1e-4)  # coarse alone: encoder counts of 1 um (alpha: 1 um over the 30.9 mm radius)
+LOOSE = (
+    5e-6,
+    5e-6,
+    1e-4,
+)  # coarse alone: encoder counts of 1 um (alpha: 1 um over the 30.9 mm radius)
 
 
 def _specs(stall_leg: int = 0) -> list[NodeSpec]:
-    sim = {'clock_mode': 'realtime', 'rate_hz': RATE_HZ, 'duration_s': 0.0, 'coarse_axes': True,
-           'command_timeout_s': 60.0, 'coarse_stall_leg': stall_leg, 'coarse_stall_after_s': 0.0}
-    return [NodeSpec('plant_simulator', 'micro_platform_sim.plant_simulator', sim, [config_file('plant_simulator.yaml')],
-                     lifecycle=True),
-            NodeSpec('kinematics', 'micro_platform_control.nodes.kinematics', {}),
-            NodeSpec('coordinator', 'micro_platform_control.nodes.coordinator', {'rate_hz': RATE_HZ})]
+    sim = {
+        'clock_mode': 'realtime',
+        'rate_hz': RATE_HZ,
+        'duration_s': 0.0,
+        'coarse_axes': True,
+        'command_timeout_s': 60.0,
+        'coarse_stall_leg': stall_leg,
+        'coarse_stall_after_s': 0.0,
+    }
+    return [
+        NodeSpec(
+            'plant_simulator',
+            'micro_platform_sim.plant_simulator',
+            sim,
+            [config_file('plant_simulator.yaml')],
+            lifecycle=True,
+        ),
+        NodeSpec('kinematics', 'micro_platform_control.nodes.kinematics', {}),
+        NodeSpec('coordinator', 'micro_platform_control.nodes.coordinator', {'rate_hz': RATE_HZ}),
+    ]
 
 
 class _Graph:
@@ -56,12 +81,21 @@ class _Graph:
         self.ref = self.probe.collect(PoseStamped, 'move/reference', COMMAND_QOS)
         self.diag = self.probe.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         try:
-            self.probe.wait_for(self.client.server_is_ready, timeout_s=60.0, what='the move_to action server')
-            self.probe.wait_for(lambda: len(self.coarse) > 20, timeout_s=60.0, what='coarse/state samples')
-            self.probe.wait_for(self._coordinator_has_samples, timeout_s=30.0,
-                                what='the coordinator receiving coarse/state (its diagnostics)')
+            self.probe.wait_for(
+                self.client.server_is_ready, timeout_s=60.0, what='the move_to action server'
+            )
+            self.probe.wait_for(
+                lambda: len(self.coarse) > 20, timeout_s=60.0, what='coarse/state samples'
+            )
+            self.probe.wait_for(
+                self._coordinator_has_samples,
+                timeout_s=30.0,
+                what='the coordinator receiving coarse/state (its diagnostics)',
+            )
         except AssertionError as exc:
-            logs = '\n'.join(f'--- {n}:\n{self.graph.log_text(n)[-1200:]}' for n in self.graph.procs)
+            logs = '\n'.join(
+                f'--- {n}:\n{self.graph.log_text(n)[-1200:]}' for n in self.graph.procs
+            )
             self.close()
             raise AssertionError(f'{exc}\n{logs}') from None
 
@@ -84,7 +118,9 @@ class _Graph:
         goal.target = pose_to_msg(pose)
         goal.tolerance = list(tolerance)
         feedback: list = []
-        future = self.client.send_goal_async(goal, feedback_callback=lambda fb: feedback.append(fb.feedback))
+        future = self.client.send_goal_async(
+            goal, feedback_callback=lambda fb: feedback.append(fb.feedback)
+        )
         self.probe.wait_for(future.done, timeout_s=20.0, what='the goal response')
         return future.result(), feedback
 
@@ -106,8 +142,11 @@ def graph(tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN201
 def test_goal_outside_the_workspace_is_rejected_with_the_reason(graph: _Graph) -> None:
     handle, _ = graph.send((3e-3, 0.0, 0.0))
     assert not handle.accepted
-    graph.probe.wait_for(lambda: any('outside the workspace' in m.msg for m in graph.rosout.messages),
-                         timeout_s=10.0, what='the rejection reason on /rosout')
+    graph.probe.wait_for(
+        lambda: any('outside the workspace' in m.msg for m in graph.rosout.messages),
+        timeout_s=10.0,
+        what='the rejection reason on /rosout',
+    )
     text = next(m.msg for m in graph.rosout.messages if 'outside the workspace' in m.msg)
     assert 'target x = 3 mm is outside the workspace [-2.5, 2.5] mm' in text
     nan_handle, _ = graph.send((0.0, math.nan, 0.0))
@@ -134,7 +173,11 @@ def test_goal_succeeds_with_its_result(graph: _Graph) -> None:
 def test_preempted_goal_aborts_and_the_new_one_succeeds(graph: _Graph) -> None:
     first, fb_first = graph.send((0.0, 0.0, math.radians(15.0)))
     assert first.accepted
-    graph.probe.wait_for(lambda: any(f.stage == 'coarse' for f in fb_first), timeout_s=20.0, what='first move running')
+    graph.probe.wait_for(
+        lambda: any(f.stage == 'coarse' for f in fb_first),
+        timeout_s=20.0,
+        what='first move running',
+    )
     second, _ = graph.send((1e-4, 1e-4, math.radians(1.0)))
     assert second.accepted
     res_first = graph.result(first)
@@ -147,7 +190,9 @@ def test_preempted_goal_aborts_and_the_new_one_succeeds(graph: _Graph) -> None:
 def test_cancelled_goal_holds_the_coarse_axes(graph: _Graph) -> None:
     handle, fb = graph.send((0.0, 0.0, math.radians(-15.0)))
     assert handle.accepted
-    graph.probe.wait_for(lambda: any(f.stage == 'coarse' for f in fb), timeout_s=20.0, what='move running')
+    graph.probe.wait_for(
+        lambda: any(f.stage == 'coarse' for f in fb), timeout_s=20.0, what='move running'
+    )
     cancel = handle.cancel_goal_async()
     graph.probe.wait_for(cancel.done, timeout_s=20.0, what='the cancel response')
     res = graph.result(handle)
@@ -169,8 +214,11 @@ def test_stalled_axis_aborts_and_leaves_the_fine_stage_safe(tmp_path: Path) -> N
         assert res.status == GoalStatus.STATUS_ABORTED
         assert res.result.message.startswith('coarse axis 3 stalled'), res.result.message
         n = len(g.ref)
-        g.probe.wait_for(lambda: len(g.ref) > n + 20, timeout_s=10.0, what='references after the abort')
-        # set-points frozen at the encoders; the fine reference is the coarse-realised pose (fine at mid-stroke)
+        g.probe.wait_for(
+            lambda: len(g.ref) > n + 20, timeout_s=10.0, what='references after the abort'
+        )
+        # set-points frozen at the encoders; the fine reference is the coarse-realised pose (fine
+        # at mid-stroke)
         cmd, state = g.cmd.messages[-1], g.coarse.messages[-1]
         assert np.all(np.asarray(cmd.velocity) == 0.0)
         np.testing.assert_allclose(cmd.position, state.position, rtol=0, atol=2e-6)
@@ -182,34 +230,66 @@ def test_stalled_axis_aborts_and_leaves_the_fine_stage_safe(tmp_path: Path) -> N
 
 
 def test_move_with_the_fine_stage_settles_in_the_nanometre_band(tmp_path: Path) -> None:
-    """The whole dual stage in lockstep (1 kHz): simulator with coarse axes, kinematics, fine controller (hinf,
-    scheduled through coarse/state), coordinator. A move of 0.2 mm, -0.1 mm, 2 deg ends inside the default
-    band (20 nm, 20 nm, 1 urad) and the fine stage never reaches its amplifier limits."""
+    """The whole dual stage in lockstep (1 kHz): simulator with coarse axes, kinematics, fine
+    controller (hinf, scheduled through coarse/state), coordinator. A move of 0.2 mm, -0.1 mm, 2
+    deg ends inside the default band (20 nm, 20 nm, 1 urad) and the fine stage never reaches its
+    amplifier limits."""
     rate = 1000.0
-    sim = {'clock_mode': 'lockstep', 'rate_hz': rate, 'duration_s': 0.0, 'coarse_axes': True,
-           'command_timeout_s': 5.0, 'wait_subscribers': ['scales:1'], 'wait_publishers': ['fine/voltage_cmd:1']}
-    specs = [NodeSpec('plant_simulator', 'micro_platform_sim.plant_simulator', sim, [config_file('plant_simulator.yaml')],
-                     lifecycle=True),
-             NodeSpec('kinematics', 'micro_platform_control.nodes.kinematics', {}, use_sim_time=True),
-             NodeSpec('fine_controller', 'micro_platform_control.nodes.fine_controller',
-                      {'controller': 'hinf', 'rate_hz': rate}, [config_file('fine_controller.yaml')], use_sim_time=True,
-                      lifecycle=True),
-             NodeSpec('coordinator', 'micro_platform_control.nodes.coordinator', {'rate_hz': rate}, use_sim_time=True)]
+    sim = {
+        'clock_mode': 'lockstep',
+        'rate_hz': rate,
+        'duration_s': 0.0,
+        'coarse_axes': True,
+        'command_timeout_s': 5.0,
+        'wait_subscribers': ['scales:1'],
+        'wait_publishers': ['fine/voltage_cmd:1'],
+    }
+    specs = [
+        NodeSpec(
+            'plant_simulator',
+            'micro_platform_sim.plant_simulator',
+            sim,
+            [config_file('plant_simulator.yaml')],
+            lifecycle=True,
+        ),
+        NodeSpec('kinematics', 'micro_platform_control.nodes.kinematics', {}, use_sim_time=True),
+        NodeSpec(
+            'fine_controller',
+            'micro_platform_control.nodes.fine_controller',
+            {'controller': 'hinf', 'rate_hz': rate},
+            [config_file('fine_controller.yaml')],
+            use_sim_time=True,
+            lifecycle=True,
+        ),
+        NodeSpec(
+            'coordinator',
+            'micro_platform_control.nodes.coordinator',
+            {'rate_hz': rate},
+            use_sim_time=True,
+        ),
+    ]
     domain, lock = test_domain_id()
     graph = start_graph(specs, domain_id=domain, log_dir=tmp_path)
     probe = Probe(domain)
     client = ActionClient(probe.node, MoveTo, 'move_to')
     from micro_platform_interfaces.msg import VoltageCommand
+
     volts = probe.collect(VoltageCommand, 'fine/voltage_cmd', CONTROL_QOS)
     diag = probe.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
     try:
         probe.wait_for(client.server_is_ready, timeout_s=60.0, what='the move_to action server')
 
         def coordinator_running() -> bool:
-            return any(st.name == '/platform/coordinator' and int({kv.key: kv.value for kv in st.values}['samples']) > 0
-                       for m in diag.messages for st in m.status)
+            return any(
+                st.name == '/platform/coordinator'
+                and int({kv.key: kv.value for kv in st.values}['samples']) > 0
+                for m in diag.messages
+                for st in m.status
+            )
 
-        probe.wait_for(coordinator_running, timeout_s=60.0, what='the coordinator receiving coarse/state')
+        probe.wait_for(
+            coordinator_running, timeout_s=60.0, what='the coordinator receiving coarse/state'
+        )
         goal = MoveTo.Goal()
         goal.target = pose_to_msg((2e-4, -1e-4, math.radians(2.0)))
         goal.tolerance = [0.0, 0.0, 0.0]  # the defaults: 20 nm, 20 nm, 1 urad

@@ -1,5 +1,6 @@
-"""The dual-stage core: closed-form kinematics, the pose-dependent fine plant, the jerk-limited planner and the
-coordinator's decisions (goals, preemption, stall, stroke governor), against independent references."""
+"""The dual-stage core: closed-form kinematics, the pose-dependent fine plant, the jerk-limited
+planner and the coordinator's decisions (goals, preemption, stall, stroke governor), against
+independent references."""
 
 from __future__ import annotations
 
@@ -10,10 +11,21 @@ import numpy as np
 import pytest
 
 from micro_platform_control import kinematics as kin
-from micro_platform_control.coarse import CoarseAxisParameters, TrajectoryLimits, load_coarse_parameters
-from micro_platform_control.dual_stage import (CoordinatorSettings, MoveCoordinator, SCurve, actuator_mixing,
-                                               fine_output_matrix, fine_plant_at, nominal_equivalent_map,
-                                               plan_coarse)
+from micro_platform_control.coarse import (
+    CoarseAxisParameters,
+    TrajectoryLimits,
+    load_coarse_parameters,
+)
+from micro_platform_control.dual_stage import (
+    CoordinatorSettings,
+    MoveCoordinator,
+    SCurve,
+    actuator_mixing,
+    fine_output_matrix,
+    fine_plant_at,
+    nominal_equivalent_map,
+    plan_coarse,
+)
 from micro_platform_control.dual_stage_sim import random_moves, run_moves
 from micro_platform_control.errors import InvalidInputError, UnreachablePoseError
 from micro_platform_control.plant import PlantParameters
@@ -25,8 +37,12 @@ LIMITS = TrajectoryLimits(0.025, 0.25, 5.0)
 
 def _workspace_grid() -> list[np.ndarray]:
     ws = kin.WORKSPACE
-    return [np.array([x, y, a]) for x in np.linspace(*ws['x'], 3) for y in np.linspace(*ws['y'], 3)
-            for a in np.linspace(*ws['alpha'], 5)]
+    return [
+        np.array([x, y, a])
+        for x in np.linspace(*ws['x'], 3)
+        for y in np.linspace(*ws['y'], 3)
+        for a in np.linspace(*ws['alpha'], 5)
+    ]
 
 
 def test_closed_form_forward_kinematics_matches_newton_over_the_workspace() -> None:
@@ -50,40 +66,68 @@ def test_coarse_jacobian_matches_finite_differences_and_replaces_a_fine_displace
     coarse = kin.inverse_coarse(pose, fine, GEO)
     jc = kin.coarse_jacobian(pose, fine, coarse, GEO)
     h = 1e-7
-    fd = np.column_stack([(kin.forward_closed_form(fine, coarse + h * e, GEO)
-                           - kin.forward_closed_form(fine, coarse - h * e, GEO)) / (2 * h) for e in np.eye(3)])
-    np.testing.assert_allclose(jc, fd, rtol=0, atol=1e-7 * np.max(np.abs(jc)))  # central-difference error ~h^2
-    # the offload rule: fine displacement q, coarse moved by dc_i = (J_q)_ii / w_i q_i, fine back to 0: same pose
+    fd = np.column_stack(
+        [
+            (
+                kin.forward_closed_form(fine, coarse + h * e, GEO)
+                - kin.forward_closed_form(fine, coarse - h * e, GEO)
+            )
+            / (2 * h)
+            for e in np.eye(3)
+        ]
+    )
+    np.testing.assert_allclose(
+        jc, fd, rtol=0, atol=1e-7 * np.max(np.abs(jc))
+    )  # central-difference error ~h^2
+    # the offload rule: fine displacement q, coarse moved by dc_i = (J_q)_ii / w_i q_i, fine back
+    # to 0: same pose
     q = np.array([3e-6, -2e-6, 4e-6])
     coarse_q = kin.inverse_coarse(pose, q, GEO)
     _, jq = kin.jacobians(pose, q, coarse_q, GEO)
     w = pose[1] - coarse_q + np.array([0.0, 0.0, GEO.r1_m * math.sin(pose[2])])
     moved = kin.forward_closed_form(np.zeros(3), coarse_q + np.diag(jq) / w * q, GEO)
-    assert np.max(np.abs(moved - pose) * [1, 1, GEO.r1_m]) < 1e-9  # second order in q: (4 um)^2 / 26 mm
+    assert (
+        np.max(np.abs(moved - pose) * [1, 1, GEO.r1_m]) < 1e-9
+    )  # second order in q: (4 um)^2 / 26 mm
 
 
 def test_fine_plant_is_eq9_at_the_nominal_pose_and_the_mechanism_elsewhere() -> None:
     c0 = PlantParameters().output_matrix
     np.testing.assert_allclose(fine_output_matrix(np.zeros(3)), c0, rtol=1e-12, atol=1e-12)
-    assert fine_plant_at(np.zeros(3)).dc_gain == pytest.approx(PlantParameters().dc_gain, rel=1e-12)
+    assert fine_plant_at(np.zeros(3)).dc_gain == pytest.approx(
+        PlantParameters().dc_gain, rel=1e-12
+    )
     mixing = actuator_mixing()
     for pose in (np.array([2.5e-3, 2.5e-3, 50 * DEG]), np.array([-2.5e-3, 1e-3, -50 * DEG])):
         coarse = kin.inverse_coarse(pose, np.zeros(3), GEO)
         h = 1e-8
-        # independent reference: derivative of the truth FK(M q, Y_c) with respect to the piezo displacements
-        fd = np.column_stack([(kin.forward_closed_form(mixing @ (h * e), coarse, GEO)
-                               - kin.forward_closed_form(mixing @ (-h * e), coarse, GEO)) / (2 * h) for e in np.eye(3)])
+        # independent reference: derivative of the truth FK(M q, Y_c) with respect to the piezo
+        # displacements
+        fd = np.column_stack(
+            [
+                (
+                    kin.forward_closed_form(mixing @ (h * e), coarse, GEO)
+                    - kin.forward_closed_form(mixing @ (-h * e), coarse, GEO)
+                )
+                / (2 * h)
+                for e in np.eye(3)
+            ]
+        )
         cp = fine_output_matrix(pose)
         np.testing.assert_allclose(cp, fd, rtol=0, atol=1e-6 * np.max(np.abs(cp)))
         # scheduling: N_p C_p = C_0 (the law sees the nominal plant)
-        np.testing.assert_allclose(nominal_equivalent_map(pose) @ cp, c0, rtol=0, atol=1e-10 * np.max(np.abs(c0)))
+        np.testing.assert_allclose(
+            nominal_equivalent_map(pose) @ cp, c0, rtol=0, atol=1e-10 * np.max(np.abs(c0))
+        )
     # the plant does change: the alpha gain of V3 at +50 deg is 0.23 of the nominal one
     g = fine_plant_at((0.0, 0.0, 50 * DEG)).dc_gain
     assert g[2, 2] / PlantParameters().dc_gain[2, 2] == pytest.approx(0.2284, abs=1e-3)
 
 
 @pytest.mark.parametrize('distance, regime', [(0.05, 'cruise'), (2e-3, 'accel'), (1e-6, 'jerk')])
-def test_s_curve_duration_matches_the_closed_form_and_respects_the_limits(distance: float, regime: str) -> None:
+def test_s_curve_duration_matches_the_closed_form_and_respects_the_limits(
+    distance: float, regime: str
+) -> None:
     v, a, j = LIMITS.velocity_max_m_s, LIMITS.acceleration_max_m_s2, LIMITS.jerk_max_m_s3
     prof = SCurve(distance, LIMITS)
     if regime == 'cruise':
@@ -98,7 +142,9 @@ def test_s_curve_duration_matches_the_closed_form_and_respects_the_limits(distan
     t = np.linspace(0, prof.duration_s, 4001)
     pva = np.array([prof.evaluate(ti) for ti in t])
     assert pva[-1, 0] == distance and pva[0, 0] == 0.0
-    assert np.max(np.abs(pva[:, 1])) <= v * (1 + 1e-9) and np.max(np.abs(pva[:, 2])) <= a * (1 + 1e-9)
+    assert np.max(np.abs(pva[:, 1])) <= v * (1 + 1e-9) and np.max(np.abs(pva[:, 2])) <= a * (
+        1 + 1e-9
+    )
     jerk = np.diff(pva[:, 2]) / np.diff(t)
     assert np.max(np.abs(jerk)) <= j * (1 + 1e-6)
     assert np.all(np.diff(pva[:, 0]) >= -1e-18)  # monotone: no overshoot of the set-point
@@ -108,10 +154,14 @@ def test_plan_is_synchronised_and_minimum_time() -> None:
     start = GEO.nominal_coarse()
     end = kin.inverse_coarse((1e-3, -2e-3, 40 * DEG), np.zeros(3), GEO)
     plan = plan_coarse(start, end, LIMITS)
-    assert plan.duration_s == pytest.approx(SCurve(float(np.max(np.abs(end - start))), LIMITS).duration_s)
+    assert plan.duration_s == pytest.approx(
+        SCurve(float(np.max(np.abs(end - start))), LIMITS).duration_s
+    )
     mid, vel = plan.setpoint(0.5 * plan.duration_s)
     frac = (mid - start) / (end - start)
-    assert np.allclose(frac, frac[0], rtol=1e-12)  # a straight line in joint space: all legs in step
+    assert np.allclose(
+        frac, frac[0], rtol=1e-12
+    )  # a straight line in joint space: all legs in step
     assert np.max(np.abs(vel)) <= LIMITS.velocity_max_m_s * (1 + 1e-12)
     np.testing.assert_array_equal(plan.setpoint(plan.duration_s + 1.0)[0], end)
 
@@ -123,7 +173,9 @@ def test_goals_outside_the_workspace_are_rejected_with_the_reason() -> None:
     assert 'alpha = 60 deg is outside' in coord.check_goal((0.0, 0.0, 60 * DEG))
     assert 'not finite' in coord.check_goal((0.0, math.nan, 0.0))
     assert '3 values' in coord.check_goal((0.0, 0.0))
-    narrow = MoveCoordinator(1e-3, coarse=CoarseAxisParameters(travel_min_m=0.0, travel_max_m=0.03))
+    narrow = MoveCoordinator(
+        1e-3, coarse=CoarseAxisParameters(travel_min_m=0.0, travel_max_m=0.03)
+    )
     assert 'coarse axis 3' in narrow.check_goal((0.0, 0.0, 40 * DEG))
     with pytest.raises(InvalidInputError, match='outside the workspace'):
         coord.begin((0.0, 3e-3, 0.0), GEO.nominal_coarse())
@@ -132,8 +184,9 @@ def test_goals_outside_the_workspace_are_rejected_with_the_reason() -> None:
 
 
 def test_preemption_stops_smoothly_then_plans_from_rest() -> None:
-    """A new goal mid-move: the set-points decelerate along the old path (velocity continuous, extra
-    deceleration at most lambda_rate * v_max), come to rest, and the new plan starts there at zero velocity."""
+    """A new goal mid-move: the set-points decelerate along the old path (velocity continuous,
+    extra deceleration at most lambda_rate * v_max), come to rest, and the new plan starts there at
+    zero velocity."""
     dt = 1e-3
     coord = MoveCoordinator(dt)
     enc = GEO.nominal_coarse()
@@ -141,7 +194,10 @@ def test_preemption_stops_smoothly_then_plans_from_rest() -> None:
     pose, volts = np.zeros(3), np.full(3, 5.0)
     for _ in range(300):
         out = coord.step(enc, pose, volts)
-        enc, pose = out.coarse_position_m, out.planned_pose  # ideal tracking: encoders and pose follow the plan
+        enc, pose = (
+            out.coarse_position_m,
+            out.planned_pose,
+        )  # ideal tracking: encoders and pose follow the plan
     assert np.max(np.abs(out.coarse_velocity_m_s)) > 0.01  # cruising
     coord.begin((1e-3, 1e-3, -10 * DEG), enc)
     positions, velocities, stages = [out.coarse_position_m], [out.coarse_velocity_m_s], []
@@ -153,14 +209,19 @@ def test_preemption_stops_smoothly_then_plans_from_rest() -> None:
         stages.append(o.stage)
     v = np.asarray(velocities)
     accel = np.abs(np.diff(v, axis=0)) / dt
-    bound = LIMITS.acceleration_max_m_s2 + coord.settings.lambda_rate_per_s * LIMITS.velocity_max_m_s
+    bound = (
+        LIMITS.acceleration_max_m_s2 + coord.settings.lambda_rate_per_s * LIMITS.velocity_max_m_s
+    )
     assert np.max(accel) <= bound * (1 + 1e-6)
     assert stages[0] == 'planning' and 'coarse' in stages
     k = stages.index('coarse') + 1  # positions/velocities hold one sample before the preemption
     assert np.all(np.abs(v[k]) < 1e-12)  # at rest when the new plan starts
     np.testing.assert_allclose(coord.plan.start_m, positions[k], rtol=0, atol=1e-15)
-    # it had come to rest: the last step of the time-scale ramp (lambda = rate * dt) times the plan's speed
-    assert np.max(np.abs(v[k - 1])) <= coord.settings.lambda_rate_per_s * dt * LIMITS.velocity_max_m_s * (1 + 1e-9)
+    # it had come to rest: the last step of the time-scale ramp (lambda = rate * dt) times the
+    # plan's speed
+    assert np.max(
+        np.abs(v[k - 1])
+    ) <= coord.settings.lambda_rate_per_s * dt * LIMITS.velocity_max_m_s * (1 + 1e-9)
     coord.abort('cancelled', enc)
     held = coord.step(enc, pose, volts)
     assert held.stage == 'aborted' and np.array_equal(held.coarse_position_m, enc)
@@ -169,8 +230,13 @@ def test_preemption_stops_smoothly_then_plans_from_rest() -> None:
 
 def test_ideal_move_reaches_the_target() -> None:
     """No non-ideality: the move ends at the target to far below the band (measured < 1e-3 nm)."""
-    run = run_moves([np.array([1e-3, -5e-4, 20 * DEG])], coarse_nonideal=False, fine_nonideal=False,
-                    coarse=CoarseAxisParameters(resolution_m=0.0), settle_window_s=0.3)
+    run = run_moves(
+        [np.array([1e-3, -5e-4, 20 * DEG])],
+        coarse_nonideal=False,
+        fine_nonideal=False,
+        coarse=CoarseAxisParameters(resolution_m=0.0),
+        settle_window_s=0.3,
+    )
     m = run.moves[0]
     assert np.all(np.abs(m.true_final_error) <= [1e-12, 1e-12, 1e-10])
     assert m.metrics.settle_time_s is not None and m.metrics.settle_time_s <= m.bound_s
@@ -184,24 +250,34 @@ def test_a_stalled_coarse_axis_aborts_and_leaves_the_fine_stage_safe() -> None:
     t_abort = run.times_s[-1]
     assert 0.3 < t_abort < 0.3 + 0.03
     # the fine stage is sent back to mid-stroke and held there, inside the amplifier range
-    rest = run_moves([np.array([0.0, 0.0, 40 * DEG])], stall=(2, 0.3), settle_window_s=0.3, hold_after_abort_s=0.2)
+    rest = run_moves(
+        [np.array([0.0, 0.0, 40 * DEG])],
+        stall=(2, 0.3),
+        settle_window_s=0.3,
+        hold_after_abort_s=0.2,
+    )
     tail = rest.volts[rest.times_s >= rest.times_s[-1] - 0.05]
     assert np.all((tail > 0.0) & (tail < 10.0))
     assert np.max(np.abs(tail - 5.0)) < 0.05 * 5.0
 
 
 def test_governor_slows_the_coarse_motion_instead_of_saturating_the_fine_stage() -> None:
-    """A drive slower than the plan (20 mm/s against 25 mm/s): the following error grows during the cruise.
+    """A drive slower than the plan (20 mm/s against 25 mm/s): the following error grows during the
+    cruise.
 
-    With the governor the coarse time scale drops and no sample saturates; with the slow-down moved to the
-    very top of the stroke the fine stage saturates.
+    With the governor the coarse time scale drops and no sample saturates; with the slow-down moved
+    to the very top of the stroke the fine stage saturates.
     """
     axis, _ = load_coarse_parameters(nonideal=True)
     slow = dataclasses.replace(axis, velocity_max_m_s=0.020)
     target = [np.array([0.0, 0.0, 40 * DEG])]
     governed = run_moves(target, coarse=slow, settle_window_s=0.5)
-    late = run_moves(target, coarse=slow, settle_window_s=0.5,
-                     settings=CoordinatorSettings(slow_above=0.98, stop_above=1.0))
+    late = run_moves(
+        target,
+        coarse=slow,
+        settle_window_s=0.5,
+        settings=CoordinatorSettings(slow_above=0.98, stop_above=1.0),
+    )
     assert governed.moves[0].saturated_samples == 0 and governed.moves[0].slowest_time_scale < 0.9
     assert late.moves[0].saturated_samples > 0
     assert governed.moves[0].within_band
@@ -220,8 +296,9 @@ def test_random_moves_cover_the_workspace() -> None:
 
 
 def test_moves_experiment_graph_and_schedule() -> None:
-    """`run --experiment moves`: the graph gets the coordinator and the coarse axes, no step experiment, and the
-    run lasts the move schedule (each move: coarse minimum time + settle window, from the nominal pose)."""
+    """`run --experiment moves`: the graph gets the coordinator and the coarse axes, no step
+    experiment, and the run lasts the move schedule (each move: coarse minimum time + settle
+    window, from the nominal pose)."""
     from micro_platform_bringup.graph import sim_graph
     from micro_platform_control.dual_stage_sim import GRAPH_MOVES, move_schedule
     from micro_platform_control.experiments import schedule_for
@@ -234,7 +311,9 @@ def test_moves_experiment_graph_and_schedule() -> None:
     assert {'move_cmd', 'coarse/state'} <= set(specs['recorder'].params['topics'])
     sched = move_schedule(GRAPH_MOVES, seed=0)
     assert schedule_for('moves').duration_s == pytest.approx(sched.duration_s)
-    assert [list(t) for t in sched.targets] == [t.tolist() for t in random_moves(GRAPH_MOVES, seed=0)]
+    assert [list(t) for t in sched.targets] == [
+        t.tolist() for t in random_moves(GRAPH_MOVES, seed=0)
+    ]
     gaps = np.diff(np.array(list(sched.start_s) + [sched.duration_s]))
     assert np.all(gaps > 0.3) and sched.start_s[0] == pytest.approx(0.05)
     steps = {s.name for s in sim_graph(experiment='steps', out='/tmp/unused_bag')}

@@ -1,6 +1,7 @@
-"""The offline proof of the dual stage: 50 seeded random moves over the whole workspace, in lockstep with the
-fine non-idealities (saturation, Bouc-Wen hysteresis, scale noise and resolution) and the coarse ones (1 um
-encoder, backlash, Coulomb friction) on. Also: the fine laws at three other poses, scheduled vs not."""
+"""The offline proof of the dual stage: 50 seeded random moves over the whole workspace, in
+lockstep with the fine non-idealities (saturation, Bouc-Wen hysteresis, scale noise and resolution)
+and the coarse ones (1 um encoder, backlash, Coulomb friction) on. Also: the fine laws at three
+other poses, scheduled vs not."""
 
 from __future__ import annotations
 
@@ -24,11 +25,17 @@ def test_fifty_random_moves_settle_within_20_nm_and_1_urad_without_saturating() 
         err = np.abs(np.asarray(move.true_final_error))
         measured = np.abs(np.asarray(move.metrics.final_error))
         assert np.all(err <= DEFAULT_MOVE_BAND), f'move {i}: true final error {err.tolist()}'
-        assert np.all(measured <= DEFAULT_MOVE_BAND), f'move {i}: measured final error {measured.tolist()}'
+        assert np.all(measured <= DEFAULT_MOVE_BAND), (
+            f'move {i}: measured final error {measured.tolist()}'
+        )
         assert move.saturated_samples == 0, f'move {i}: {move.saturated_samples} saturated samples'
-        assert move.metrics.settle_time_s is not None and move.metrics.settle_time_s <= move.bound_s, (
-            f'move {i}: settle {move.metrics.settle_time_s} s > 1.2 x ({move.coarse_min_time_s:.3f} s coarse '
-            f'minimum + {run.fine_settle_s:.3f} s fine settling)')
+        assert (
+            move.metrics.settle_time_s is not None and move.metrics.settle_time_s <= move.bound_s
+        ), (
+            f'move {i}: settle {move.metrics.settle_time_s} s > 1.2 x '
+            f'({move.coarse_min_time_s:.3f} s coarse '
+            f'minimum + {run.fine_settle_s:.3f} s fine settling)'
+        )
         assert move.metrics.fine_stroke_peak is not None and move.metrics.fine_stroke_peak < 1.0
     distances = np.abs(np.array([m.metrics.distance for m in run.moves]))
     assert distances[:, :2].max() > 4.9e-3 and distances[:, 2].max() > np.deg2rad(99.0)
@@ -37,9 +44,10 @@ def test_fifty_random_moves_settle_within_20_nm_and_1_urad_without_saturating() 
 
 @pytest.mark.slow
 def test_scheduling_keeps_the_fine_laws_at_other_poses() -> None:
-    """At three poses across the workspace the per-axis H-infinity, H2 and robust laws keep their nominal Index
-    exactly when scheduled (the law sees the nominal plant; 1e-9 allows for round-off in the inverse map), and
-    lose without it (the decoupler of the nominal pose leaves the axes coupled and the gains off)."""
+    """At three poses across the workspace the per-axis H-infinity, H2 and robust laws keep their
+    nominal Index exactly when scheduled (the law sees the nominal plant; 1e-9 allows for round-off
+    in the inverse map), and lose without it (the decoupler of the nominal pose leaves the axes
+    coupled and the gains off)."""
     rows = index_at_poses(STUDY_POSES, names=('h2', 'hinf', 'robust'))
     print('\n' + json.dumps(rows, indent=1))
     for row in rows:

@@ -6,7 +6,12 @@ import numpy as np
 import pytest
 
 from micro_platform_control.errors import InvalidInputError
-from micro_platform_control.experiments import PAPER_STEP_SIZES, PoseCommand, StepSchedule, paper_steps
+from micro_platform_control.experiments import (
+    PAPER_STEP_SIZES,
+    PoseCommand,
+    StepSchedule,
+    paper_steps,
+)
 
 
 def test_paper_steps_single_axis_sequence() -> None:

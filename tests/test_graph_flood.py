@@ -1,11 +1,13 @@
-"""A pose_cmd flood (10 000 per second, stamped in the future) against the real-time graph, as real processes.
+"""A pose_cmd flood (10 000 per second, stamped in the future) against the real-time graph, as real
+processes.
 
-Asserted: the flood reaches the controller (more than 1000 commands taken), its queue stays at most 4096 and
-its memory grows by less than 20 MB. Measured and printed, not asserted: the samples the simulator offered
-that the controller left unanswered, the longest run of them, per half second, against the same window
-under the same publisher's CPU load without a flood (the publisher on a topic nobody reads). On this shared
-2-core machine those numbers vary from run to run by an order of magnitude (load average 12-21 during
-development), so "no gap of more than two periods" is reported, not promised (docs/security.md).
+Asserted: the flood reaches the controller (more than 1000 commands taken), its queue stays at most
+4096 and its memory grows by less than 20 MB. Measured and printed, not asserted: the samples the
+simulator offered that the controller left unanswered, the longest run of them, per half second,
+against the same window under the same publisher's CPU load without a flood (the publisher on a
+topic nobody reads). On this shared 2-core machine those numbers vary from run to run by an order
+of magnitude (load average 12-21 during development), so "no gap of more than two periods" is
+reported, not promised (docs/security.md).
 """
 
 from __future__ import annotations
@@ -41,9 +43,11 @@ def _rss_kib(pid: int) -> int:
     raise AssertionError(f'no VmRSS for pid {pid}')
 
 
-def _unanswered(offered: list[int], answered: set[int], t0_ns: int, t1_ns: int) -> tuple[int, int, int]:
-    """(unanswered samples, longest run of consecutive unanswered samples the simulator offered one period
-    apart, samples offered) in the window [t0, t1]."""
+def _unanswered(
+    offered: list[int], answered: set[int], t0_ns: int, t1_ns: int
+) -> tuple[int, int, int]:
+    """(unanswered samples, longest run of consecutive unanswered samples the simulator offered one
+    period apart, samples offered) in the window [t0, t1]."""
     window = [s for s in offered if t0_ns <= s <= t1_ns]
     period_ns = 1e9 / RATE_HZ
     worst_run = run = 0
@@ -58,9 +62,13 @@ def _unanswered(offered: list[int], answered: set[int], t0_ns: int, t1_ns: int) 
 
 def test_pose_cmd_flood_keeps_the_loop_and_memory_bounded(tmp_path: Path) -> None:
     domain, lock = test_domain_id()
-    specs = sim_graph(controller='h2', clock_mode='realtime', rate_hz=RATE_HZ,
-                      include=('plant_simulator', 'kinematics', 'fine_controller'),
-                      extra_params={'plant_simulator': {'duration_s': 0.0}})
+    specs = sim_graph(
+        controller='h2',
+        clock_mode='realtime',
+        rate_hz=RATE_HZ,
+        include=('plant_simulator', 'kinematics', 'fine_controller'),
+        extra_params={'plant_simulator': {'duration_s': 0.0}},
+    )
     graph = start_graph(specs, domain_id=domain, log_dir=tmp_path)
     flood = None
     try:
@@ -68,22 +76,43 @@ def test_pose_cmd_flood_keeps_the_loop_and_memory_bounded(tmp_path: Path) -> Non
             scales = probe.collect(JointState, 'scales', CONTROL_QOS)
             volts = probe.collect(VoltageCommand, 'fine/voltage_cmd', CONTROL_QOS)
             diag = probe.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
-            probe.wait_for(lambda: len(volts) > 200, timeout_s=60.0, what='the loop running (200 commands)')
+            probe.wait_for(
+                lambda: len(volts) > 200, timeout_s=60.0, what='the loop running (200 commands)'
+            )
             pid = graph.procs['fine_controller'].pid
             probe.spin(1.0)
-            # the same window with the same publisher on a topic nobody reads: the CPU it burns, without the
-            # flood reaching the controller; what this (shared, 2-core) machine does to the loop anyway
-            env = {**os.environ, 'ROS_DOMAIN_ID': str(domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
-            hog = subprocess.Popen([sys.executable, str(HERE / 'pose_cmd_flood.py'), str(FLOOD_HZ), str(FLOOD_S),
-                                    'flood_sink'], env=env, stdout=subprocess.PIPE, text=True)
+            # the same window with the same publisher on a topic nobody reads: the CPU it burns,
+            # without the flood reaching the controller; what this (shared, 2-core) machine does to
+            # the loop anyway
+            env = {
+                **os.environ,
+                'ROS_DOMAIN_ID': str(domain),
+                'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+            }
+            hog = subprocess.Popen(
+                [
+                    sys.executable,
+                    str(HERE / 'pose_cmd_flood.py'),
+                    str(FLOOD_HZ),
+                    str(FLOOD_S),
+                    'flood_sink',
+                ],
+                env=env,
+                stdout=subprocess.PIPE,
+                text=True,
+            )
             assert hog.stdout is not None and hog.stdout.readline().strip() == 'FLOODING'
             base_start_ns = time.time_ns()
             probe.spin(FLOOD_S)
             base_end_ns = time.time_ns()
             hog.wait(timeout=30)
             rss_before = _rss_kib(pid)
-            flood = subprocess.Popen([sys.executable, str(HERE / 'pose_cmd_flood.py'), str(FLOOD_HZ), str(FLOOD_S)],
-                                     env=env, stdout=subprocess.PIPE, text=True)
+            flood = subprocess.Popen(
+                [sys.executable, str(HERE / 'pose_cmd_flood.py'), str(FLOOD_HZ), str(FLOOD_S)],
+                env=env,
+                stdout=subprocess.PIPE,
+                text=True,
+            )
             assert flood.stdout is not None
             assert flood.stdout.readline().strip() == 'FLOODING'
             t_start_ns = time.time_ns()
@@ -92,7 +121,7 @@ def test_pose_cmd_flood_keeps_the_loop_and_memory_bounded(tmp_path: Path) -> Non
             sent = flood.stdout.readline().split()
             flood.wait(timeout=30)
             rss_after = _rss_kib(pid)
-            probe.spin(1.5)                       # the controller's periodic diagnostics (1 s) after the flood
+            probe.spin(1.5)  # the controller's periodic diagnostics (1 s) after the flood
 
             def controller_status() -> dict[str, str]:
                 for m in reversed(diag.messages):
@@ -111,36 +140,60 @@ def test_pose_cmd_flood_keeps_the_loop_and_memory_bounded(tmp_path: Path) -> Non
     n_sent, rate_sent = int(sent[1]), float(sent[2])
     answered = {stamp_to_ns(m.header.stamp) for m in volts.messages}
     all_offered = sorted(stamp_to_ns(m.header.stamp) for m in scales.messages)
-    base_missed, base_run, base_offered = _unanswered(all_offered, answered, base_start_ns, base_end_ns)
+    base_missed, base_run, base_offered = _unanswered(
+        all_offered, answered, base_start_ns, base_end_ns
+    )
     missed, worst_run, offered = _unanswered(all_offered, answered, t_start_ns, t_end_ns)
-    report = (f'flood {n_sent} pose_cmd at {rate_sent:.0f}/s; {offered} samples offered, {missed} unanswered, '
-              f'longest unanswered run {worst_run} (same CPU load, no flood: {base_missed} unanswered, longest run '
-              f'{base_run}); '
-              f'controller RSS {rss_before} -> {rss_after} KiB; '
-              f'queued {status.get("pose_cmd_queued")}, rejected rate/full/future '
-              f'{status.get("pose_cmd_rejected_rate")}/{status.get("pose_cmd_rejected_full")}/'
-              f'{status.get("pose_cmd_rejected_future")}, taken {status.get("pose_cmd_accepted")} + '
-              f'{status.get("pose_cmd_rejected")} rejected')
-    lost_at = [(st - t_start_ns) * 1e-9 for st in all_offered if t_start_ns <= st <= t_end_ns and st not in answered]
-    histogram = {f'{b * 0.5:.1f}': sum(1 for t in lost_at if b * 0.5 <= t < (b + 1) * 0.5)
-                 for b in range(int(FLOOD_S / 0.5) + 1)}
+    report = (
+        f'flood {n_sent} pose_cmd at {rate_sent:.0f}/s; {offered} samples offered, {missed} '
+        'unanswered, '
+        f'longest unanswered run {worst_run} (same CPU load, no flood: {base_missed} unanswered, '
+        'longest run '
+        f'{base_run}); '
+        f'controller RSS {rss_before} -> {rss_after} KiB; '
+        f'queued {status.get("pose_cmd_queued")}, rejected rate/full/future '
+        f'{status.get("pose_cmd_rejected_rate")}/{status.get("pose_cmd_rejected_full")}/'
+        f'{status.get("pose_cmd_rejected_future")}, taken {status.get("pose_cmd_accepted")} + '
+        f'{status.get("pose_cmd_rejected")} rejected'
+    )
+    lost_at = [
+        (st - t_start_ns) * 1e-9
+        for st in all_offered
+        if t_start_ns <= st <= t_end_ns and st not in answered
+    ]
+    histogram = {
+        f'{b * 0.5:.1f}': sum(1 for t in lost_at if b * 0.5 <= t < (b + 1) * 0.5)
+        for b in range(int(FLOOD_S / 0.5) + 1)
+    }
     report += f'; unanswered per 0.5 s of the flood: {histogram}'
-    assert rate_sent > 2000, report               # the flood really was a flood on this machine
-    assert offered > 0.25 * FLOOD_S * RATE_HZ, report     # the simulator ran (a quarter of its rate at least)
-    late_missed, late_run, late_offered = _unanswered(all_offered, answered, t_start_ns + 1_000_000_000, t_end_ns)
-    report += f'; after the first second: {late_missed} of {late_offered} unanswered, longest run {late_run}'
+    assert rate_sent > 2000, report  # the flood really was a flood on this machine
+    assert offered > 0.25 * FLOOD_S * RATE_HZ, (
+        report
+    )  # the simulator ran (a quarter of its rate at least)
+    late_missed, late_run, late_offered = _unanswered(
+        all_offered, answered, t_start_ns + 1_000_000_000, t_end_ns
+    )
+    report += (
+        f'; after the first second: {late_missed} of {late_offered} unanswered, longest '
+        f'run {late_run}'
+    )
     print(report)
     assert int(status['pose_cmd_queued']) <= 4096, report
-    assert int(status['pose_cmd_accepted']) + int(status['pose_cmd_rejected']) > 1000, report   # it hit the node
-    assert rss_after - rss_before < 20_000, report   # KiB: bounded (an unbounded queue grew ~5 MB in 40 s)
+    assert int(status['pose_cmd_accepted']) + int(status['pose_cmd_rejected']) > 1000, (
+        report
+    )  # it hit the node
+    assert rss_after - rss_before < 20_000, (
+        report
+    )  # KiB: bounded (an unbounded queue grew ~5 MB in 40 s)
 
 
-# --------------------------------------------------------------------------------------------- real time
+# --------------------------------------------------------------------------------------------- rea
 RT_RATE_HZ = 1000.0
 
 
 def _timing_at(timing: Collected, t_ns: int) -> dict[str, float]:
-    """The loop's own timing record (``realtime/timing``, published every second) received last before ``t_ns``."""
+    """The loop's own timing record (``realtime/timing``, published every second) received last
+    before ``t_ns``."""
     from micro_platform_control.nodes.inner_loop_host import TIMING_FIELDS
 
     before = [m for m, t in zip(timing.messages, timing.times) if t * 1e9 <= t_ns]
@@ -149,41 +202,76 @@ def _timing_at(timing: Collected, t_ns: int) -> dict[str, float]:
 
 
 def test_pose_cmd_flood_leaves_the_realtime_inner_loop_on_its_rate(tmp_path: Path) -> None:
-    """The real-time graph (the inner loop hosted by the simulator, SCHED_FIFO) under 10 000 pose_cmd per second.
+    """The real-time graph (the inner loop hosted by the simulator, SCHED_FIFO) under 10 000
+    pose_cmd per second.
 
-    The loop is a separate process from the DDS-facing node that takes the flood (fine_controller in the
-    simulator's process), so the flood may cost that node CPU but not the loop its rate. Measured from the
-    loop's own timing record (``realtime/timing``: samples, deadline misses, skipped samples, largest lateness),
-    over the flood and over a window of the same length under the same publisher's CPU load without the flood.
-    "No gap of more than two periods" is "no skipped sample": a sample that ends within its period keeps the
-    next wake-up within two periods of its own (``realtime.timing``); a skipped one does not. This VM skips
-    samples without any flood (hypervisor stalls), so the flood window is held to the baseline's count. Memory: RSS of
+    The loop is a separate process from the DDS-facing node that takes the flood (fine_controller
+    in the simulator's process), so the flood may cost that node CPU but not the loop its rate.
+    Measured from the loop's own timing record (``realtime/timing``: samples, deadline misses,
+    skipped samples, largest lateness), over the flood and over a window of the same length under
+    the same publisher's CPU load without the flood. "No gap of more than two periods" is "no
+    skipped sample": a sample that ends within its period keeps the next wake-up within two periods
+    of its own (``realtime.timing``); a skipped one does not. This VM skips samples without any
+    flood (hypervisor stalls), so the flood window is held to the baseline's count. Memory: RSS of
     the node's process and of the loop's process before and after the flood.
     """
     domain, lock = test_domain_id()
-    specs = sim_graph(controller='hinf_d1', clock_mode='realtime', rate_hz=RT_RATE_HZ, include=('plant_simulator',),
-                      inner_loop=True, fifo_priority=50, extra_params={'plant_simulator': {'duration_s': 0.0}})
+    specs = sim_graph(
+        controller='hinf_d1',
+        clock_mode='realtime',
+        rate_hz=RT_RATE_HZ,
+        include=('plant_simulator',),
+        inner_loop=True,
+        fifo_priority=50,
+        extra_params={'plant_simulator': {'duration_s': 0.0}},
+    )
     graph = start_graph(specs, domain_id=domain, log_dir=tmp_path)
     flood = None
     try:
         with Probe(domain) as probe:
             timing = probe.collect(Float64MultiArray, 'realtime/timing', CONTROL_QOS)
-            probe.wait_for(lambda: len(timing) >= 2, timeout_s=90.0, what='the inner loop running (timing twice)')
+            probe.wait_for(
+                lambda: len(timing) >= 2,
+                timeout_s=90.0,
+                what='the inner loop running (timing twice)',
+            )
             node_pid = graph.procs['plant_simulator'].pid
-            loop_pids = [p for p in children_of(node_pid)
-                         if b'micro_platform_control.realtime.process' in Path(f'/proc/{p}/cmdline').read_bytes()]
+            loop_pids = [
+                p
+                for p in children_of(node_pid)
+                if b'micro_platform_control.realtime.process'
+                in Path(f'/proc/{p}/cmdline').read_bytes()
+            ]
             assert len(loop_pids) == 1, loop_pids
-            env = {**os.environ, 'ROS_DOMAIN_ID': str(domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
-            hog = subprocess.Popen([sys.executable, str(HERE / 'pose_cmd_flood.py'), str(FLOOD_HZ), str(FLOOD_S),
-                                    'flood_sink'], env=env, stdout=subprocess.PIPE, text=True)
+            env = {
+                **os.environ,
+                'ROS_DOMAIN_ID': str(domain),
+                'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+            }
+            hog = subprocess.Popen(
+                [
+                    sys.executable,
+                    str(HERE / 'pose_cmd_flood.py'),
+                    str(FLOOD_HZ),
+                    str(FLOOD_S),
+                    'flood_sink',
+                ],
+                env=env,
+                stdout=subprocess.PIPE,
+                text=True,
+            )
             assert hog.stdout is not None and hog.stdout.readline().strip() == 'FLOODING'
             base = (time.monotonic_ns(), None)
             probe.spin(FLOOD_S)
             base = (base[0], time.monotonic_ns())
             hog.wait(timeout=30)
             rss_before = [_rss_kib(p) for p in (node_pid, *loop_pids)]
-            flood = subprocess.Popen([sys.executable, str(HERE / 'pose_cmd_flood.py'), str(FLOOD_HZ), str(FLOOD_S)],
-                                     env=env, stdout=subprocess.PIPE, text=True)
+            flood = subprocess.Popen(
+                [sys.executable, str(HERE / 'pose_cmd_flood.py'), str(FLOOD_HZ), str(FLOOD_S)],
+                env=env,
+                stdout=subprocess.PIPE,
+                text=True,
+            )
             assert flood.stdout is not None and flood.stdout.readline().strip() == 'FLOODING'
             t_start = time.monotonic_ns()
             probe.spin(FLOOD_S)
@@ -191,12 +279,14 @@ def test_pose_cmd_flood_leaves_the_realtime_inner_loop_on_its_rate(tmp_path: Pat
             sent = flood.stdout.readline().split()
             flood.wait(timeout=30)
             rss_after = [_rss_kib(p) for p in (node_pid, *loop_pids)]
-            probe.spin(2.5)                   # the timing records that close both windows (published each second)
+            probe.spin(2.5)  # the timing records that close both windows (published each second)
             windows = {}
             for name, (t0, t1) in {'baseline': base, 'flood': (t_start, t_end)}.items():
                 a = _timing_at(timing, t0)
                 b = _timing_at(timing, t1 + 1_100_000_000)
-                windows[name] = {k: b[k] - a[k] for k in ('samples', 'deadline_misses', 'skipped_samples')}
+                windows[name] = {
+                    k: b[k] - a[k] for k in ('samples', 'deadline_misses', 'skipped_samples')
+                }
                 windows[name]['span_s'] = (t1 - t0) * 1e-9
             final = _timing_at(timing, time.monotonic_ns())
     finally:
@@ -205,18 +295,22 @@ def test_pose_cmd_flood_leaves_the_realtime_inner_loop_on_its_rate(tmp_path: Pat
         graph.stop()
         lock.close()
     assert sent[0] == 'SENT', sent
-    report = (f'flood {sent[1]} pose_cmd at {float(sent[2]):.0f}/s; loop over the flood {windows["flood"]}, '
-              f'same CPU load without the flood {windows["baseline"]}; max late over the run '
-              f'{final["max_late_s"] * 1e3:.2f} ms; RSS node/loop {rss_before} -> {rss_after} KiB')
+    report = (
+        f'flood {sent[1]} pose_cmd at {float(sent[2]):.0f}/s; loop over the flood '
+        f'{windows["flood"]}, '
+        f'same CPU load without the flood {windows["baseline"]}; max late over the run '
+        f'{final["max_late_s"] * 1e3:.2f} ms; RSS node/loop {rss_before} -> {rss_after} KiB'
+    )
     print(report)
-    assert float(sent[2]) > 2000, report              # the flood really was a flood on this machine
+    assert float(sent[2]) > 2000, report  # the flood really was a flood on this machine
     fl = windows['flood']
-    # the loop kept its rate: every sample of the window ran (rate within 1 %; the windows are bounded by the
-    # 1 s timing records, so the span is the window +- 1 s)
+    # the loop kept its rate: every sample of the window ran (rate within 1 %; the windows are
+    # bounded by the 1 s timing records, so the span is the window +- 1 s)
     assert fl['samples'] >= 0.99 * RT_RATE_HZ * (FLOOD_S - 1.0), report
-    # no gap of more than two periods that the flood caused: this VM's hypervisor stalls skip samples of a
-    # SCHED_FIFO loop without any flood (0-13 per 6 s in the baseline window here; the bare loop of
-    # bench_realtime.py sees the same), so the flood window may not skip more than the machine does alone
+    # no gap of more than two periods that the flood caused: this VM's hypervisor stalls skip
+    # samples of a SCHED_FIFO loop without any flood (0-13 per 6 s in the baseline window here; the
+    # bare loop of bench_realtime.py sees the same), so the flood window may not skip more than the
+    # machine does alone
     assert fl['skipped_samples'] <= max(3, 2 * windows['baseline']['skipped_samples']), report
     for before, after in zip(rss_before, rss_after):
-        assert after - before < 20_000, report        # KiB
+        assert after - before < 20_000, report  # KiB

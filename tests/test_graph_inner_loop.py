@@ -1,16 +1,17 @@
-"""Real time with the inner loop, as real processes: the bag of a run analyses to the predicted Index.
+"""Real time with the inner loop, as real processes: the bag of a run analyses to the predicted
+Index.
 
-Both hosts of the inner loop are run as ``micro-platform run`` starts them: the simulator (``--clock realtime``)
-and the hardware bridge with the device emulator on the wall clock (``--hardware emulator``). The bag is
-measured by the same analysis as ``micro-platform analyze``; the prediction is the offline closed loop of the
-same law with its design delay (one sample).
+Both hosts of the inner loop are run as ``micro-platform run`` starts them: the simulator
+(``--clock realtime``) and the hardware bridge with the device emulator on the wall clock
+(``--hardware emulator``). The bag is measured by the same analysis as ``micro-platform analyze``;
+the prediction is the offline closed loop of the same law with its design delay (one sample).
 
-Tolerance: +/-25 % on the Index, for a shared 2-core machine (load 10-20 while these were written): the
-loop holds its deadlines (checked through the ``realtime`` block), but the telemetry reaches the bag through
-DDS and a Python recorder at normal priority, and a sample it loses near a band crossing moves a settling
-time by 1 ms of 18 (5.5 % of the Index). With telemetry published in 20 ms bursts the recorder lost 8-35 % of
-the samples; in 5 ms bursts, none (2510 of 2510). Measured (load 10): simulator 0.444, bridge + emulator 0.467,
-against 0.433.
+Tolerance: +/-25 % on the Index, for a shared 2-core machine (load 10-20 while these were written):
+the loop holds its deadlines (checked through the ``realtime`` block), but the telemetry reaches
+the bag through DDS and a Python recorder at normal priority, and a sample it loses near a band
+crossing moves a settling time by 1 ms of 18 (5.5 % of the Index). With telemetry published in 20
+ms bursts the recorder lost 8-35 % of the samples; in 5 ms bursts, none (2510 of 2510). Measured
+(load 10): simulator 0.444, bridge + emulator 0.467, against 0.433.
 """
 
 from __future__ import annotations
@@ -25,7 +26,11 @@ import pytest
 from graph_helpers import await_telemetry_until, start_graph, test_domain_id
 from micro_platform_bringup.graph import sim_graph
 from micro_platform_bringup.hw_run import shifted_schedule_file
-from micro_platform_bringup.realtime_graph import REALTIME_GRAPH_ENV, inner_loop_hw_specs, start_device
+from micro_platform_bringup.realtime_graph import (
+    REALTIME_GRAPH_ENV,
+    inner_loop_hw_specs,
+    start_device,
+)
 from micro_platform_control.experiments import paper_steps
 from micro_platform_control.realtime.session import predicted_index
 
@@ -36,8 +41,12 @@ TOLERANCE = 0.25
 
 
 def _analyse(bag) -> dict:  # noqa: ANN001
-    out = subprocess.run([sys.executable, '-m', 'micro_platform_control.cli', 'analyze', str(bag), '--json'],
-                         capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, '-m', 'micro_platform_control.cli', 'analyze', str(bag), '--json'],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout)
 
@@ -58,12 +67,20 @@ def test_simulator_inner_loop_run_analyses_to_the_predicted_index(tmp_path) -> N
     domain, lock = test_domain_id()
     schedule = shifted_schedule_file(tmp_path / 'schedule.yaml', shift_s=1.0)
     bag = tmp_path / 'bag'
-    specs = sim_graph(controller=LAW, out=bag, clock_mode='realtime', experiment_file=str(schedule),
-                      inner_loop=True, fifo_priority=50,
-                      extra_params={'plant_simulator': {'duration_s': paper_steps().duration_s + 2.0}})
+    specs = sim_graph(
+        controller=LAW,
+        out=bag,
+        clock_mode='realtime',
+        experiment_file=str(schedule),
+        inner_loop=True,
+        fifo_priority=50,
+        extra_params={'plant_simulator': {'duration_s': paper_steps().duration_s + 2.0}},
+    )
     graph = start_graph(specs, domain_id=domain, log_dir=tmp_path / 'logs')
     try:
-        assert graph.wait_for_exit('plant_simulator', timeout_s=120.0) == 0, graph.log_text('plant_simulator')
+        assert graph.wait_for_exit('plant_simulator', timeout_s=120.0) == 0, graph.log_text(
+            'plant_simulator'
+        )
         graph.wait_for_exit('experiment', timeout_s=30.0)
     finally:
         graph.stop()
@@ -77,13 +94,25 @@ def test_bridge_inner_loop_with_the_emulator_analyses_to_the_predicted_index(tmp
     bag = tmp_path / 'bag'
     address, stop_device, key_file = start_device('emulator', max_run_s=180.0, fifo_priority=50)
     try:
-        specs = inner_loop_hw_specs(address=address, controller=LAW, out=bag, experiment_file=str(schedule),
-                                    fifo_priority=50, bridge_params={'link_key_file': key_file})
-        graph = start_graph(specs, domain_id=domain, log_dir=tmp_path / 'logs', env=REALTIME_GRAPH_ENV)
+        specs = inner_loop_hw_specs(
+            address=address,
+            controller=LAW,
+            out=bag,
+            experiment_file=str(schedule),
+            fifo_priority=50,
+            bridge_params={'link_key_file': key_file},
+        )
+        graph = start_graph(
+            specs, domain_id=domain, log_dir=tmp_path / 'logs', env=REALTIME_GRAPH_ENV
+        )
         try:
-            assert graph.wait_for_exit('experiment', timeout_s=120.0) == 0, graph.log_text('hardware_bridge')
+            assert graph.wait_for_exit('experiment', timeout_s=120.0) == 0, graph.log_text(
+                'hardware_bridge'
+            )
             await_telemetry_until(domain, time.time())
-            graph.stop_node('recorder', timeout_s=30.0)   # the bag ends here, after the recorder's backlog
+            graph.stop_node(
+                'recorder', timeout_s=30.0
+            )  # the bag ends here, after the recorder's backlog
         finally:
             graph.stop()
             lock.close()

@@ -1,13 +1,15 @@
-"""``micro-platform run`` in lockstep: the recorded response equals the offline closed loop, no stray processes.
+"""``micro-platform run`` in lockstep: the recorded response equals the offline closed loop, no
+stray processes.
 
-One real run (five rclpy processes, real messages, a real bag) is shared by the tests of this module.
+One real run (five rclpy processes, real messages, a real bag) is shared by the tests of this
+module.
 
-Reference: ``control.closed_loop.simulate`` with the same schedule (paper_steps), seed (0, no noise), law
-(hinf at 1 kHz) and plant; the lockstep pipeline has zero computation delay (scales_k -> pose_k -> volts_k, then
-the plant advances with volts_k held), which is exactly the offline loop. Tolerance 1e-9 relative (the brief's):
-both sides do the same float64 operations except the scales round trip s3 = y + r sin(alpha) ->
-alpha = asin((s3 - s2)/r) in the kinematics node, whose round-off (~1e-16 relative) the closed loop carries
-along; CDR transports float64 bit-exactly.
+Reference: ``control.closed_loop.simulate`` with the same schedule (paper_steps), seed (0, no
+noise), law (hinf at 1 kHz) and plant; the lockstep pipeline has zero computation delay (scales_k
+-> pose_k -> volts_k, then the plant advances with volts_k held), which is exactly the offline
+loop. Tolerance 1e-9 relative (the brief's): both sides do the same float64 operations except the
+scales round trip s3 = y + r sin(alpha) -> alpha = asin((s3 - s2)/r) in the kinematics node, whose
+round-off (~1e-16 relative) the closed loop carries along; CDR transports float64 bit-exactly.
 """
 
 from __future__ import annotations
@@ -35,12 +37,24 @@ def _pose_of(msg) -> list[float]:  # noqa: ANN001 (rosbags message)
 
 @pytest.fixture(scope='module')
 def lockstep_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    """Run ``micro-platform run --controller hinf`` as a subprocess on a private domain; read its bag."""
+    """Run ``micro-platform run --controller hinf`` as a subprocess on a private domain; read its
+    bag."""
     domain, lock = test_domain_id()
     out = tmp_path_factory.mktemp('lockstep') / 'bag'
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    cmd = [sys.executable, '-c', 'import sys; from micro_platform_control.cli import main; sys.exit(main())',
-           'run', '--controller', 'hinf', '--out', str(out), '--no-progress', '--timeout-s', '150']
+    cmd = [
+        sys.executable,
+        '-c',
+        'import sys; from micro_platform_control.cli import main; sys.exit(main())',
+        'run',
+        '--controller',
+        'hinf',
+        '--out',
+        str(out),
+        '--no-progress',
+        '--timeout-s',
+        '150',
+    ]
     try:
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=200, cwd=ROOT)
     finally:
@@ -49,16 +63,24 @@ def lockstep_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     data: dict = {'out': out, 'domain': domain, 'stdout': proc.stdout, 'stderr': proc.stderr}
     with AnyReader([out]) as reader:
         conns = {c.topic: c for c in reader.connections}
-        for topic in ('/platform/pose', '/platform/fine/voltage_cmd', '/platform/scales', '/platform/pose_cmd',
-                      '/diagnostics'):
-            msgs = [(t, reader.deserialize(raw, c.msgtype))
-                    for c, t, raw in reader.messages(connections=[conns[topic]])]
+        for topic in (
+            '/platform/pose',
+            '/platform/fine/voltage_cmd',
+            '/platform/scales',
+            '/platform/pose_cmd',
+            '/diagnostics',
+        ):
+            msgs = [
+                (t, reader.deserialize(raw, c.msgtype))
+                for c, t, raw in reader.messages(connections=[conns[topic]])
+            ]
             data[topic] = msgs
     return data
 
 
 def test_lockstep_recording_equals_offline_closed_loop(lockstep_run: dict) -> None:
-    """Recorded pose and voltages equal closed_loop.simulate to 1e-9 relative, sample for sample."""
+    """Recorded pose and voltages equal closed_loop.simulate to 1e-9 relative, sample for
+    sample."""
     from micro_platform_control.control.closed_loop import simulate
     from micro_platform_control.control.laws import design_laws
     from micro_platform_control.control.runtime import RuntimeController
@@ -85,23 +107,30 @@ def test_lockstep_recording_equals_offline_closed_loop(lockstep_run: dict) -> No
     volts = np.array([list(m.volts) for _, m in commands])
     assert volts.shape == (n, 3)
     # every command names the sample it answers: command k carries pose sample k's stamp
-    np.testing.assert_array_equal([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in commands],
-                                  stamps)
+    np.testing.assert_array_equal(
+        [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in commands], stamps
+    )
     assert np.max(np.abs(volts - ref.volts)) <= 1e-9 * np.max(np.abs(ref.volts))
 
 
 def test_lockstep_bag_is_on_the_simulated_clock_and_complete(lockstep_run: dict) -> None:
-    """Log times are simulated time (recorder on use_sim_time); the schedule and diagnostics are recorded."""
+    """Log times are simulated time (recorder on use_sim_time); the schedule and diagnostics are
+    recorded."""
     from micro_platform_control.experiments import paper_steps
 
     schedule = paper_steps()
     log_times = np.array([t for t, _ in lockstep_run['/platform/pose']])
     assert log_times.max() <= int((schedule.duration_s + 0.01) * 1e9)  # not wall-clock epoch times
     cmds = lockstep_run['/platform/pose_cmd']
-    assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in cmds] == \
-        [int(round(c.t_s * 1e9)) for c in schedule.commands]
-    sim_status = [st for _, m in lockstep_run['/diagnostics'] for st in m.status
-                  if st.name == '/platform/plant_simulator']
+    assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in cmds] == [
+        int(round(c.t_s * 1e9)) for c in schedule.commands
+    ]
+    sim_status = [
+        st
+        for _, m in lockstep_run['/diagnostics']
+        for st in m.status
+        if st.name == '/platform/plant_simulator'
+    ]
     final = {kv.key: kv.value for kv in sim_status[-1].values}
     assert final['finished'] == 'true'
     assert final['command_timeouts'] == '0' and final['late_commands'] == '0'
@@ -126,7 +155,8 @@ def test_run_leaves_no_stray_processes(lockstep_run: dict) -> None:
 
 
 def test_replay_of_a_lockstep_bag_fits_the_model_exactly(lockstep_run: dict) -> None:
-    """The simulator is the model, so replay must fit it: > 99.99 % per axis, no delay (voltages paired by stamp)."""
+    """The simulator is the model, so replay must fit it: > 99.99 % per axis, no delay (voltages
+    paired by stamp)."""
     from micro_platform_control.analysis.replay import replay_run
     from micro_platform_control.analysis.run import load_run
 

@@ -1,24 +1,26 @@
-"""The user's path in real time: the real-time graph on the simulated device, one pose_cmd step of 1 um sent
-from a separate process as ``ros2 topic pub --once`` sends it, and the recorded bag.
+"""The user's path in real time: the real-time graph on the simulated device, one pose_cmd step of
+1 um sent from a separate process as ``ros2 topic pub --once`` sends it, and the recorded bag.
 
-Started with the project's launcher exactly as ``sim.launch.py clock_mode:=realtime`` and ``micro-platform run
+Started with the project's launcher exactly as ``sim.launch.py clock_mode:=realtime`` and
+``micro-platform run
 --clock realtime`` start it (``sim_graph(inner_loop=True)``: the fine loop in the simulator's inner loop,
 SCHED_FIFO, the fine_controller built in the simulator's process; the real-time graph environment).
 
-The command is stamped 0.5 s ahead (a command stamped ahead takes effect at its stamp: docs/interfaces.md), so
-that the bag holds the instant it took effect. A command stamped 0 takes effect when the fine_controller gets it,
-and the analysis times it by the recorder's log time: on this loaded machine those two differed by -70 to +24 ms
-(the recorder and the controller receive it at different times), which would be measured as part of the step.
+The command is stamped 0.5 s ahead (a command stamped ahead takes effect at its stamp:
+docs/interfaces.md), so that the bag holds the instant it took effect. A command stamped 0 takes
+effect when the fine_controller gets it, and the analysis times it by the recorder's log time: on
+this loaded machine those two differed by -70 to +24 ms (the recorder and the controller receive it
+at different times), which would be measured as part of the step.
 
-Checked from the bag (``micro-platform analyze``): the x step settles as the offline closed loop of the same law
-with its design delay of one sample predicts (``control.table2.run_law``, ``extra_delay_samples=1``), within
-+/-3 ms (3 samples: the telemetry is recorded through DDS on a loaded 2-core machine, and a loop sample skipped
-by a hypervisor stall near the band crossing moves the settling time by a sample or two; the simulated device's
-loop itself reproduces the prediction to 1.00x, docs/benchmarks.md), the overshoot within 2 points of the
-prediction, and no limit cycle: after settling, the peak-to-peak of x over the last 0.3 s is
-below 2 % of the step (the settling band's width; the limit cycle seen before the inner loop was +/-120 um for
-a 1 um step).
-"""
+Checked from the bag (``micro-platform analyze``): the x step settles as the offline closed loop of
+the same law with its design delay of one sample predicts (``control.table2.run_law``,
+``extra_delay_samples=1``), within +/-3 ms (3 samples: the telemetry is recorded through DDS on a
+loaded 2-core machine, and a loop sample skipped by a hypervisor stall near the band crossing moves
+the settling time by a sample or two; the simulated device's loop itself reproduces the prediction
+to 1.00x, docs/benchmarks.md), the overshoot within 2 points of the prediction, and no limit cycle:
+after settling, the peak-to-peak of x over the last 0.3 s is below 2 % of the step (the settling
+band's width; the limit cycle seen before the inner loop was +/-120 um for a 1 um step).
+"""  # noqa: E501
 
 from __future__ import annotations
 
@@ -52,7 +54,8 @@ HERE = Path(__file__).resolve().parent
 
 
 def _predicted() -> tuple[float, float]:
-    """(settling time s, overshoot %) of a 1 um x step, offline, with one sample of computation delay."""
+    """(settling time s, overshoot %) of a 1 um x step, offline, with one sample of computation
+    delay."""
     params = PlantParameters()
     laws = design_laws(loop_rate_hz=RATE_HZ, params=params, names=(LAW,))
     schedule = StepSchedule.from_rows([(0.01, STEP_M, 0.0, 0.0)], duration_s=0.4)
@@ -63,12 +66,21 @@ def _predicted() -> tuple[float, float]:
 def test_one_step_sent_by_hand_settles_as_predicted_without_limit_cycle(tmp_path: Path) -> None:
     domain, lock = test_domain_id()
     bag = tmp_path / 'bag'
-    specs = sim_graph(controller=LAW, out=bag, clock_mode='realtime', rate_hz=RATE_HZ,
-                      include=('plant_simulator', 'recorder'), inner_loop=True, fifo_priority=50,
-                      extra_params={'plant_simulator': {'duration_s': 0.0},
-                                    # what analyze needs, as `ros2 bag record /platform/pose_cmd /platform/pose`:
-                                    # all 1 kHz topics put a loaded recorder 10 s and more behind
-                                    'recorder': {'topics': ['pose_cmd', 'pose', 'realtime/timing']}})
+    specs = sim_graph(
+        controller=LAW,
+        out=bag,
+        clock_mode='realtime',
+        rate_hz=RATE_HZ,
+        include=('plant_simulator', 'recorder'),
+        inner_loop=True,
+        fifo_priority=50,
+        extra_params={
+            'plant_simulator': {'duration_s': 0.0},
+            # what analyze needs, as `ros2 bag record /platform/pose_cmd /platform/pose`:
+            # all 1 kHz topics put a loaded recorder 10 s and more behind
+            'recorder': {'topics': ['pose_cmd', 'pose', 'realtime/timing']},
+        },
+    )
     graph = start_graph(specs, domain_id=domain, log_dir=tmp_path / 'logs', env=REALTIME_GRAPH_ENV)
     try:
         with Probe(domain) as probe:
@@ -76,16 +88,37 @@ def test_one_step_sent_by_hand_settles_as_predicted_without_limit_cycle(tmp_path
             probe.wait_for(lambda: len(timing) >= 1, timeout_s=90.0, what='the inner loop running')
         env = {**graph.env}
         # 2 subscribers: the fine_controller and the recorder (ros2 topic pub --once -w 2)
-        out = subprocess.run([sys.executable, str(HERE / 'pose_cmd_once.py'), str(STEP_M), '0', '0', '2',
-                              str(LEAD_S)], env=env, capture_output=True, text=True, timeout=60)
+        out = subprocess.run(
+            [
+                sys.executable,
+                str(HERE / 'pose_cmd_once.py'),
+                str(STEP_M),
+                '0',
+                '0',
+                '2',
+                str(LEAD_S),
+            ],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert out.stdout.strip() == 'SENT', out.stderr
-        await_telemetry_until(domain, time.time() + LEAD_S + 0.65)   # 0.65 s of the response recorded
-        graph.stop_node('recorder', timeout_s=30.0)   # it may be seconds behind: let it record its backlog
+        await_telemetry_until(
+            domain, time.time() + LEAD_S + 0.65
+        )  # 0.65 s of the response recorded
+        graph.stop_node(
+            'recorder', timeout_s=30.0
+        )  # it may be seconds behind: let it record its backlog
     finally:
         graph.stop()
         lock.close()
-    report = subprocess.run([sys.executable, '-m', 'micro_platform_control.cli', 'analyze', str(bag), '--json'],
-                            capture_output=True, text=True, timeout=120)
+    report = subprocess.run(
+        [sys.executable, '-m', 'micro_platform_control.cli', 'analyze', str(bag), '--json'],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert report.returncode == 0, report.stderr
     steps = [s for s in json.loads(report.stdout)['steps'] if s['axis'] == 'x']
     assert len(steps) == 1, (report.stdout, report.stderr)
@@ -95,9 +128,13 @@ def test_one_step_sent_by_hand_settles_as_predicted_without_limit_cycle(tmp_path
     t_cmd = step['t_cmd_s']
     tail = run.pose[(run.pose_t_s > t_cmd + 0.3) & (run.pose_t_s <= t_cmd + 0.6), 0]
     p2p = float(np.ptp(tail)) if tail.size else float('nan')
-    summary = (f'settling {step["settling_time_s"]} s (predicted {settling:.4f}), overshoot {step["overshoot_pct"]} % '
-               f'(predicted {overshoot:.2f}), peak-to-peak after settling {p2p * 1e9:.1f} nm over {tail.size} '
-               f'samples; {json.loads(report.stdout)["realtime"]}')
+    summary = (
+        f'settling {step["settling_time_s"]} s (predicted {settling:.4f}), overshoot '
+        f'{step["overshoot_pct"]} % '
+        f'(predicted {overshoot:.2f}), peak-to-peak after settling {p2p * 1e9:.1f} nm over '
+        f'{tail.size} '
+        f'samples; {json.loads(report.stdout)["realtime"]}'
+    )
     print(summary)
     assert step['settling_time_s'] is not None, summary
     assert step['settling_time_s'] == pytest.approx(settling, abs=3e-3), summary

@@ -1,4 +1,5 @@
-"""nidaqmx driver: clear failure where NI-DAQmx is absent; the hardware test skips with that reason."""
+"""nidaqmx driver: clear failure where NI-DAQmx is absent; the hardware test skips with that
+reason."""
 
 from __future__ import annotations
 
@@ -11,9 +12,12 @@ from micro_platform_hw.drivers.nidaqmx_driver import driver_absent_reason
 REASON = driver_absent_reason()
 
 
-@pytest.mark.skipif(REASON is None, reason='NI-DAQmx is installed here; the absent-driver path does not apply')
+@pytest.mark.skipif(
+    REASON is None, reason='NI-DAQmx is installed here; the absent-driver path does not apply'
+)
 def test_open_fails_with_a_clear_message_when_the_driver_is_absent() -> None:
-    """open() (called by configure) raises HardwareError naming what is missing and the alternative."""
+    """open() (called by configure) raises HardwareError naming what is missing and the
+    alternative."""
     drv = make_driver('nidaqmx', 'Dev1', sample_rate_hz=1000.0)
     with pytest.raises(HardwareError) as info:
         drv.open()
@@ -33,6 +37,7 @@ def test_address_parsing() -> None:
 def test_hardware_round_trip() -> None:  # pragma: no cover (needs an NI X-series card)
     """On a lab PC with a card: configure, hold the safe codes, read three counters."""
     from micro_platform_hw.drivers.base import DeviceConfig
+
     drv = make_driver('nidaqmx', 'Dev1', sample_rate_hz=1000.0)
     drv.open()
     try:

@@ -1,12 +1,13 @@
-"""Property: whatever command stream arrives (garbage included), the device never sees a voltage outside the
-limits or a step above the slew limit.
+"""Property: whatever command stream arrives (garbage included), the device never sees a voltage
+outside the limits or a step above the slew limit.
 
-The host side is the real pipeline (BridgeCore -> SafetySupervisor -> LinkDriver -> protocol bytes); the
-device is the real DeviceEmulator, reached through an in-process transport with a test-driven clock, so
-hypothesis can run hundreds of streams quickly. The assertions are on what the emulator decoded.
+The host side is the real pipeline (BridgeCore -> SafetySupervisor -> LinkDriver -> protocol
+bytes); the device is the real DeviceEmulator, reached through an in-process transport with a
+test-driven clock, so hypothesis can run hundreds of streams quickly. The assertions are on what
+the emulator decoded.
 
-Tolerances: the DAC quantises to 10 V / 65535 = 153 uV (round to nearest: 1/2 code each side, so 1 code
-between two frames), and host_time_us is rounded to 1 us on each of two frames (slew * 2 us).
+Tolerances: the DAC quantises to 10 V / 65535 = 153 uV (round to nearest: 1/2 code each side, so 1
+code between two frames), and host_time_us is rounded to 1 us on each of two frames (slew * 2 us).
 """
 
 from __future__ import annotations
@@ -39,24 +40,37 @@ class Clock:
 
 
 finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
-anyfloat = st.one_of(finite, st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([-1.0, 0.0, 5.0, 10.0, 11.0]))
+anyfloat = st.one_of(
+    finite,
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([-1.0, 0.0, 5.0, 10.0, 11.0]),
+)
 command = st.one_of(
     st.lists(anyfloat, min_size=3, max_size=3),
     st.lists(finite, min_size=3, max_size=3),
     st.lists(anyfloat, min_size=0, max_size=6),
-    st.just('garbage'), st.none(), st.lists(st.text(max_size=3), min_size=3, max_size=3),
+    st.just('garbage'),
+    st.none(),
+    st.lists(st.text(max_size=3), min_size=3, max_size=3),
 )
-op = st.tuples(st.floats(min_value=0.0, max_value=0.03), st.one_of(st.none(), command), st.booleans())
+op = st.tuples(
+    st.floats(min_value=0.0, max_value=0.03), st.one_of(st.none(), command), st.booleans()
+)
 
 
 @st.composite
 def limits(draw: st.DrawFn) -> SafetyLimits:
     lo = [draw(st.floats(0.0, 5.0)) for _ in range(3)]
-    hi = [draw(st.floats(l + 0.5, 10.0)) for l in lo]
-    safe = [draw(st.floats(l, h)) for l, h in zip(lo, hi)]
-    return SafetyLimits(voltage_min=tuple(lo), voltage_max=tuple(hi), safe_voltage=tuple(safe),
-                        slew_rate_v_per_s=draw(st.floats(10.0, 5000.0)), watchdog_s=draw(st.floats(0.02, 0.2)),
-                        max_consecutive_rejects=draw(st.integers(1, 20)))
+    hi = [draw(st.floats(low + 0.5, 10.0)) for low in lo]
+    safe = [draw(st.floats(low, high)) for low, high in zip(lo, hi)]
+    return SafetyLimits(
+        voltage_min=tuple(lo),
+        voltage_max=tuple(hi),
+        safe_voltage=tuple(safe),
+        slew_rate_v_per_s=draw(st.floats(10.0, 5000.0)),
+        watchdog_s=draw(st.floats(0.02, 0.2)),
+        max_consecutive_rejects=draw(st.integers(1, 20)),
+    )
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -64,9 +78,19 @@ def limits(draw: st.DrawFn) -> SafetyLimits:
 def test_device_never_sees_unsafe_voltage(lim: SafetyLimits, ops: list) -> None:
     """Random streams: limits and slew hold on every frame the device decoded."""
     clock = Clock()
-    emu = DeviceEmulator(EmulatorConfig(stepping='wall', settle_steps=0), key=TEST_KEY, check_slew_v_per_s=lim.slew_rate_v_per_s,
-                         now_s=clock.t)
-    driver = LinkDriver('loopback://', key=TEST_KEY, transport=LoopbackTransport(emu, clock), reply_wait_s=0.0, clock=clock)
+    emu = DeviceEmulator(
+        EmulatorConfig(stepping='wall', settle_steps=0),
+        key=TEST_KEY,
+        check_slew_v_per_s=lim.slew_rate_v_per_s,
+        now_s=clock.t,
+    )
+    driver = LinkDriver(
+        'loopback://',
+        key=TEST_KEY,
+        transport=LoopbackTransport(emu, clock),
+        reply_wait_s=0.0,
+        clock=clock,
+    )
     core = BridgeCore(driver, limits=lim, link=LinkLimits(), scale=ScaleConversion(), clock=clock)
     core.open(timeout_s=0.1)
     core.enable()
@@ -91,15 +115,32 @@ def test_device_never_sees_unsafe_voltage(lim: SafetyLimits, ops: list) -> None:
 
 
 def test_known_garbage_stream_exact() -> None:
-    """A fixed stream (NaN burst, out-of-range, huge steps, silence) with the slew at 100 V/s, dt = 10 ms:
-    the device sees a ramp of exactly 1 V per frame, never above voltage_max = 8 V."""
+    """A fixed stream (NaN burst, out-of-range, huge steps, silence) with the slew at 100 V/s, dt =
+    10 ms: the device sees a ramp of exactly 1 V per frame, never above voltage_max = 8 V."""
     clock = Clock()
-    lim = SafetyLimits(voltage_max=(8.0, 8.0, 8.0), slew_rate_v_per_s=100.0, watchdog_s=0.5,
-                       max_consecutive_rejects=5)
-    emu = DeviceEmulator(EmulatorConfig(settle_steps=0), key=TEST_KEY, check_slew_v_per_s=100.0, now_s=clock.t)
-    driver = LinkDriver('loopback://', key=TEST_KEY, transport=LoopbackTransport(emu, clock), reply_wait_s=0.0, clock=clock)
-    core = BridgeCore(driver, limits=lim, link=LinkLimits(reply_timeout_s=1.0, stale_s=1.0), scale=ScaleConversion(),
-                      clock=clock)
+    lim = SafetyLimits(
+        voltage_max=(8.0, 8.0, 8.0),
+        slew_rate_v_per_s=100.0,
+        watchdog_s=0.5,
+        max_consecutive_rejects=5,
+    )
+    emu = DeviceEmulator(
+        EmulatorConfig(settle_steps=0), key=TEST_KEY, check_slew_v_per_s=100.0, now_s=clock.t
+    )
+    driver = LinkDriver(
+        'loopback://',
+        key=TEST_KEY,
+        transport=LoopbackTransport(emu, clock),
+        reply_wait_s=0.0,
+        clock=clock,
+    )
+    core = BridgeCore(
+        driver,
+        limits=lim,
+        link=LinkLimits(reply_timeout_s=1.0, stale_s=1.0),
+        scale=ScaleConversion(),
+        clock=clock,
+    )
     core.open(timeout_s=0.1)
     core.enable()
     stream = [[1e9, math.inf, -5.0], [math.nan] * 3, [20.0, 20.0, 20.0]] + [[20.0] * 3] * 12
@@ -114,14 +155,19 @@ def test_known_garbage_stream_exact() -> None:
     assert len(v) == len(stream)
     for ch in range(3):
         assert np.allclose(v[:, ch], expected, atol=CODE_V), v[:, ch]
-    assert core.supervisor.counters.rejected == 2 and core.supervisor.counters.clamped == [13, 13, 13]
+    assert core.supervisor.counters.rejected == 2 and core.supervisor.counters.clamped == [
+        13,
+        13,
+        13,
+    ]
 
 
 def test_split_cycle_sends_now_and_collects_the_answer_later() -> None:
-    """BridgeCore.send_cycle / finish_cycle (the inner loop's pipelined exchange) over the real driver and
-    emulator: the set-point leaves at send_cycle (the device has it before finish_cycle is called), finish_cycle
-    returns the answer to that frame (``answered``) with the safety chain applied (a command above voltage_max is
-    clamped to it), and the calls out of order are refused with a message; a driver that cannot split refuses."""
+    """BridgeCore.send_cycle / finish_cycle (the inner loop's pipelined exchange) over the real
+    driver and emulator: the set-point leaves at send_cycle (the device has it before finish_cycle
+    is called), finish_cycle returns the answer to that frame (``answered``) with the safety chain
+    applied (a command above voltage_max is clamped to it), and the calls out of order are refused
+    with a message; a driver that cannot split refuses."""
     import pytest
 
     from micro_platform_control.errors import HardwareError
@@ -129,9 +175,16 @@ def test_split_cycle_sends_now_and_collects_the_answer_later() -> None:
 
     clock = Clock()
     lim = SafetyLimits(voltage_max=(8.0, 8.0, 8.0), slew_rate_v_per_s=1e6)
-    emu = DeviceEmulator(EmulatorConfig(stepping='wall', settle_steps=0), key=TEST_KEY, now_s=clock.t)
-    driver = LinkDriver('loopback://', key=TEST_KEY, transport=LoopbackTransport(emu, clock), reply_wait_s=0.0,
-                        clock=clock)
+    emu = DeviceEmulator(
+        EmulatorConfig(stepping='wall', settle_steps=0), key=TEST_KEY, now_s=clock.t
+    )
+    driver = LinkDriver(
+        'loopback://',
+        key=TEST_KEY,
+        transport=LoopbackTransport(emu, clock),
+        reply_wait_s=0.0,
+        clock=clock,
+    )
     core = BridgeCore(driver, limits=lim, link=LinkLimits(), scale=ScaleConversion(), clock=clock)
     core.open(timeout_s=0.1)
     core.enable()
@@ -142,17 +195,17 @@ def test_split_cycle_sends_now_and_collects_the_answer_later() -> None:
         clock.t += 1e-3
         core.command(volts)
         core.send_cycle()
-        sent.append(list(emu.stats.last_code))        # the device has the frame before finish_cycle
+        sent.append(list(emu.stats.last_code))  # the device has the frame before finish_cycle
         clock.t += 1e-3
         sample = core.finish_cycle(wait_s=0.0)
         assert sample.answered and sample.positions_m is not None, k
         assert sent[-1] == list(sample.codes), k
-    # the first frame after enable is the safe voltage (the supervisor starts there), then the commands, the
-    # last one clamped to voltage_max
+    # the first frame after enable is the safe voltage (the supervisor starts there), then the
+    # commands, the last one clamped to voltage_max
     assert sent[1] == [int(c) for c in P.volts_to_codes([1.0, 2.0, 3.0])]
     assert sent[2] == [int(c) for c in P.volts_to_codes([8.0, 8.0, 8.0])]
     assert Driver.split_phase is False
-    core.driver.split_phase = False            # as a driver without send_set/poll_answer
+    core.driver.split_phase = False  # as a driver without send_set/poll_answer
     with pytest.raises(HardwareError, match='cannot split an exchange; use cycle'):
         core.send_cycle()
     core.close()

@@ -1,4 +1,5 @@
-"""Kinematics: eqs. (1)-(6), the corrected eq. (3) and J_p, the default geometry and the scale model."""
+"""Kinematics: eqs. (1)-(6), the corrected eq. (3) and J_p, the default geometry and the scale
+model."""
 
 from __future__ import annotations
 
@@ -34,7 +35,9 @@ def workspace_grid(n_xy: int = 5, n_alpha: int = 11) -> list[np.ndarray]:
 
 
 def test_whole_workspace_is_reachable_and_forward_inverts_inverse() -> None:
-    fine = np.array([3e-6, -5e-6, 8e-6])  # a few micrometres of fine stroke on top of the coarse setting
+    fine = np.array(
+        [3e-6, -5e-6, 8e-6]
+    )  # a few micrometres of fine stroke on top of the coarse setting
     worst = 0.0
     for pose in workspace_grid():
         coarse = inverse_coarse(pose, fine, GEO)
@@ -71,13 +74,20 @@ def _fd(fun, x0: np.ndarray, h: float) -> np.ndarray:
     return np.column_stack(cols)
 
 
-@pytest.mark.parametrize('pose', [np.zeros(3), np.array([2e-3, -1.5e-3, np.deg2rad(-45)]),
-                                  np.array([-2.5e-3, 2.5e-3, np.deg2rad(50)])])
+@pytest.mark.parametrize(
+    'pose',
+    [
+        np.zeros(3),
+        np.array([2e-3, -1.5e-3, np.deg2rad(-45)]),
+        np.array([-2.5e-3, 2.5e-3, np.deg2rad(50)]),
+    ],
+)
 def test_jacobians_against_central_differences(pose: np.ndarray) -> None:
     fine = np.array([2e-6, -1e-6, 4e-6])
     coarse = inverse_coarse(pose, fine, GEO)
     jp, jq = jacobians(pose, fine, coarse, GEO)
-    # J_p = (1/2) df/dp, J_q = -(1/2) df/dq; central differences of a quadratic are exact up to round-off
+    # J_p = (1/2) df/dp, J_q = -(1/2) df/dq; central differences of a quadratic are exact up to
+    # round-off
     jp_fd = _fd(lambda p: constraints(p, fine, coarse, GEO), pose, 1e-7) / 2
     jq_fd = -_fd(lambda q: constraints(pose, q, coarse, GEO), fine, 1e-7) / 2
     np.testing.assert_allclose(jp, jp_fd, rtol=1e-6, atol=1e-12)
@@ -88,28 +98,39 @@ def test_jacobians_against_central_differences(pose: np.ndarray) -> None:
 
 
 def test_printed_jp_is_a_typo() -> None:
-    """The paper prints J_p equal to J_q, which would make J_f the identity: x would follow X_f1 alone."""
+    """The paper prints J_p equal to J_q, which would make J_f the identity: x would follow X_f1
+    alone."""
     coarse = GEO.nominal_coarse()
     jp, jq = jacobians(np.zeros(3), np.zeros(3), coarse, GEO)
     assert not np.allclose(jp, jq)
-    np.testing.assert_allclose(np.linalg.solve(jq, jq), np.eye(3))  # what the printed J_p would give
+    np.testing.assert_allclose(
+        np.linalg.solve(jq, jq), np.eye(3)
+    )  # what the printed J_p would give
     assert fine_jacobian(np.zeros(3), np.zeros(3), coarse, GEO)[0, 0] == pytest.approx(0.5)
 
 
 def test_eq3_sign_correction_gives_the_sign_pattern_of_eq9() -> None:
-    """With eq. (3) as printed (-X_f2) x would follow V1 + V2; eq. (9) has x ~ V1 - V2, y ~ V1 + V2."""
+    """With eq. (3) as printed (-X_f2) x would follow V1 + V2; eq. (9) has x ~ V1 - V2, y ~ V1 +
+    V2."""
     coarse = GEO.nominal_coarse()
     jf = fine_jacobian(np.zeros(3), np.zeros(3), coarse, GEO)
     assert jf[0, 0] > 0 > jf[0, 1] and jf[0, 0] == pytest.approx(-jf[0, 1])
     assert jf[1, 0] > 0 and jf[1, 1] > 0 and jf[1, 0] == pytest.approx(jf[1, 1])
 
-    # the printed eq. (3) means B2 = (R3 + X_f2, ...): X_f2 -> -X_f2 in our leg 2, a column sign flip
+    # the printed eq. (3) means B2 = (R3 + X_f2, ...): X_f2 -> -X_f2 in our leg 2, a column sign
+    # flip
     def printed_constraints(p: np.ndarray, q: np.ndarray) -> np.ndarray:
         return constraints(p, q * np.array([1.0, -1.0, 1.0]), coarse, GEO)
-    jf_printed = _fd(lambda q: forward(q * np.array([1.0, -1.0, 1.0]), coarse, GEO, guess=np.zeros(3)),
-                     np.zeros(3), 1e-8)
+
+    jf_printed = _fd(
+        lambda q: forward(q * np.array([1.0, -1.0, 1.0]), coarse, GEO, guess=np.zeros(3)),
+        np.zeros(3),
+        1e-8,
+    )
     assert np.allclose(printed_constraints(np.zeros(3), np.zeros(3)), 0.0, atol=1e-18)
-    assert jf_printed[0, 0] == pytest.approx(jf_printed[0, 1], rel=1e-5)  # x ~ V1 + V2: contradicts eq. (9)
+    assert jf_printed[0, 0] == pytest.approx(
+        jf_printed[0, 1], rel=1e-5
+    )  # x ~ V1 + V2: contradicts eq. (9)
 
 
 def test_default_geometry_reproduces_identified_ratios() -> None:
@@ -119,9 +140,13 @@ def test_default_geometry_reproduces_identified_ratios() -> None:
     assert GEO.r1_m == pytest.approx(30.90e-3, abs=5e-6)
 
 
-@pytest.mark.parametrize('pose', [np.array([30e-3, 0.0, 0.0]), np.array([0.0, 0.0, np.deg2rad(120)])])
+@pytest.mark.parametrize(
+    'pose', [np.array([30e-3, 0.0, 0.0]), np.array([0.0, 0.0, np.deg2rad(120)])]
+)
 def test_unreachable_pose_is_rejected_naming_the_pose(pose: np.ndarray) -> None:
-    with pytest.raises(UnreachablePoseError, match=r'pose \(x=.*mm, y=.*mm, alpha=.*deg\) is unreachable'):
+    with pytest.raises(
+        UnreachablePoseError, match=r'pose \(x=.*mm, y=.*mm, alpha=.*deg\) is unreachable'
+    ):
         inverse_coarse(pose, np.zeros(3), GEO)
 
 
@@ -139,8 +164,9 @@ def test_non_finite_or_wrong_size_input_is_rejected(bad: list) -> None:
 def test_scale_model_round_trip_and_bad_readings() -> None:
     scales = ScaleGeometry()
     for pose in workspace_grid(3, 7):
-        np.testing.assert_allclose(pose_from_scales(scales_from_pose(pose, scales), scales), pose,
-                                   rtol=0, atol=1e-15)
+        np.testing.assert_allclose(
+            pose_from_scales(scales_from_pose(pose, scales), scales), pose, rtol=0, atol=1e-15
+        )
     with pytest.raises(KinematicsError, match='sin'):
         pose_from_scales([0.0, 0.0, 1.0], scales)
     with pytest.raises(KinematicsError, match='finite'):

@@ -25,14 +25,17 @@ def second_order_step(t: np.ndarray, zeta: float, wn: float) -> np.ndarray:
 
 @pytest.mark.parametrize('direction', [1.0, -1.0])
 @pytest.mark.parametrize('zeta', [0.3, 0.6])
-def test_overshoot_of_a_second_order_step_matches_the_closed_form(zeta: float, direction: float) -> None:
+def test_overshoot_of_a_second_order_step_matches_the_closed_form(
+    zeta: float, direction: float
+) -> None:
     wn = 300.0
     t = np.arange(0, 0.2, 1e-6)
     step = 2e-6 * direction
     y = 1e-6 + step * second_order_step(t, zeta, wn)
     m = step_metrics(t + 0.01, y, t_cmd_s=0.01, initial=1e-6, target=1e-6 + step)
     expected = 100 * np.exp(-np.pi * zeta / np.sqrt(1 - zeta**2))
-    # the peak is sampled at 1 us; the error is second order in the sampling offset (< 1e-4 % absolute)
+    # the peak is sampled at 1 us; the error is second order in the sampling offset (< 1e-4 %
+    # absolute)
     assert m.overshoot_pct == pytest.approx(expected, abs=1e-4)
     assert m.step_size == pytest.approx(step)
 
@@ -68,14 +71,17 @@ def test_rise_time_of_a_first_order_step_is_tau_ln9() -> None:
 
 
 def test_index_formula_and_the_papers_rounding() -> None:
-    """eq. (12) on the printed Table II values gives 1.297/0.864/0.564, not the printed 1.289/0.852/0.555.
+    """eq. (12) on the printed Table II values gives 1.297/0.864/0.564, not the printed
+    1.289/0.852/0.555.
 
-    The gaps (0.008, 0.012, 0.009) are all below what rounding the settling times to the printed 1 ms can
-    cause (3 axes x 0.5 ms / 0.02 / 6 = 0.0125), so the paper most likely computed the Index from unrounded
-    values. We report eq. (12) on our own numbers and quote the paper's beside them.
+    The gaps (0.008, 0.012, 0.009) are all below what rounding the settling times to the printed 1
+    ms can cause (3 axes x 0.5 ms / 0.02 / 6 = 0.0125), so the paper most likely computed the Index
+    from unrounded values. We report eq. (12) on our own numbers and quote the paper's beside them.
     """
     ours = {k: paper_index(os, st) for k, (os, st, _) in TABLE2.items()}
-    assert ours['pid'] == pytest.approx((20.27 + 19.30 + 15.27) / 60 + (0.016 + 0.016 + 0.014) / 0.12)
+    assert ours['pid'] == pytest.approx(
+        (20.27 + 19.30 + 15.27) / 60 + (0.016 + 0.016 + 0.014) / 0.12
+    )
     assert ours == pytest.approx({'pid': 1.2973, 'h2': 0.86445, 'hinf': 0.56355}, abs=1e-4)
     for key, (_, _, printed) in TABLE2.items():
         assert 0.0 < ours[key] - printed <= 3 * 0.0005 / 0.02 / 6 + 1e-12
@@ -84,7 +90,9 @@ def test_index_formula_and_the_papers_rounding() -> None:
 
 
 def test_index_accepts_mappings_and_rejects_wrong_sizes() -> None:
-    assert paper_index({'x': 10, 'y': 10, 'alpha': 10}, {'x': 0.02, 'y': 0.02, 'alpha': 0.02}) == pytest.approx(1.0)
+    assert paper_index(
+        {'x': 10, 'y': 10, 'alpha': 10}, {'x': 0.02, 'y': 0.02, 'alpha': 0.02}
+    ) == pytest.approx(1.0)
     with pytest.raises(InvalidInputError, match='one step per axis'):
         paper_index([1, 2], [0.1, 0.1])
 

@@ -1,4 +1,5 @@
-"""Packaging and architecture rules: manifests, console scripts, and a core that never imports rclpy."""
+"""Packaging and architecture rules: manifests, console scripts, and a core that never imports
+rclpy."""
 
 from __future__ import annotations
 
@@ -11,7 +12,12 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ['micro_platform_control', 'micro_platform_sim', 'micro_platform_hw', 'micro_platform_bringup']
+PACKAGES = [
+    'micro_platform_control',
+    'micro_platform_sim',
+    'micro_platform_hw',
+    'micro_platform_bringup',
+]
 #: subpackages/modules that are allowed to import rclpy (the thin ROS layer)
 ROS_LAYER = {
     'micro_platform_control.nodes',
@@ -20,7 +26,8 @@ ROS_LAYER = {
     'micro_platform_sim.nodes',
     'micro_platform_hw.hardware_bridge',
     'micro_platform_hw.nodes',
-    'micro_platform_bringup',  # the launcher and launch helpers (launch_actions needs the launch package)
+    # the launcher and launch helpers (launch_actions needs the launch package)
+    'micro_platform_bringup',
 }
 
 
@@ -29,7 +36,12 @@ def console_scripts(pkg: str) -> list[tuple[str, str]]:
     tree = ast.parse((ROOT / 'src' / pkg / 'setup.py').read_text())
     entries: list[tuple[str, str]] = []
     for node in ast.walk(tree):
-        if isinstance(node, ast.Constant) and isinstance(node.value, str) and ' = ' in node.value and ':' in node.value:
+        if (
+            isinstance(node, ast.Constant)
+            and isinstance(node.value, str)
+            and ' = ' in node.value
+            and ':' in node.value
+        ):
             name, target = (part.strip() for part in node.value.split('=', 1))
             entries.append((name, target))
     return entries
@@ -43,7 +55,8 @@ def test_package_manifest_is_format_3_ament_python(pkg: str) -> None:
     assert manifest.package_format == 3
     assert manifest.name == pkg
     assert [e.content for e in manifest.exports if e.tagname == 'build_type'] == ['ament_python']
-    manifest.validate()  # raises on an invalid maintainer e-mail, which would demote it to a plain (python) package
+    # raises on an invalid maintainer e-mail, which would demote it to a plain (python) package
+    manifest.validate()
     assert (ROOT / 'src' / pkg / 'resource' / pkg).is_file()
     cfg = (ROOT / 'src' / pkg / 'setup.cfg').read_text()
     assert f'script_dir=$base/lib/{pkg}' in cfg and f'install_scripts=$base/lib/{pkg}' in cfg
@@ -51,7 +64,9 @@ def test_package_manifest_is_format_3_ament_python(pkg: str) -> None:
 
 def test_spec_executables_are_declared() -> None:
     declared = {pkg: {name for name, _ in console_scripts(pkg)} for pkg in PACKAGES}
-    assert {'fine_controller', 'kinematics', 'recorder', 'micro-platform'} <= declared['micro_platform_control']
+    assert {'fine_controller', 'kinematics', 'recorder', 'micro-platform'} <= declared[
+        'micro_platform_control'
+    ]
     assert {'plant_simulator', 'experiment'} <= declared['micro_platform_sim']
     assert {'hardware_bridge', 'device_emulator'} <= declared['micro_platform_hw']
     assert {'hw_run'} <= declared['micro_platform_bringup']
@@ -91,12 +106,17 @@ def _core_modules() -> list[str]:
 
 def test_core_modules_do_not_import_rclpy() -> None:
     modules = _core_modules()
-    assert 'micro_platform_control.plant' in modules and 'micro_platform_control.kinematics' in modules
-    code = ('import importlib, sys\n'
-            f'for m in {modules!r}:\n'
-            '    importlib.import_module(m)\n'
-            "bad = sorted(m for m in sys.modules if m == 'rclpy' or m.startswith('rclpy.'))\n"
-            'print(bad)\n'
-            'sys.exit(1 if bad else 0)\n')
+    assert (
+        'micro_platform_control.plant' in modules
+        and 'micro_platform_control.kinematics' in modules
+    )
+    code = (
+        'import importlib, sys\n'
+        f'for m in {modules!r}:\n'
+        '    importlib.import_module(m)\n'
+        "bad = sorted(m for m in sys.modules if m == 'rclpy' or m.startswith('rclpy.'))\n"
+        'print(bad)\n'
+        'sys.exit(1 if bad else 0)\n'
+    )
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, f'rclpy imported by the core: {out.stdout} {out.stderr[-2000:]}'

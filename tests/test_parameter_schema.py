@@ -1,7 +1,8 @@
 """The parameter tables (ROS-free): validation, the generated YAML and docs, the design options.
 
-The references are independent of the generator where it matters: the committed files are compared with the
-generated text, and read back with PyYAML (an independent YAML reader) to the table's defaults and types.
+The references are independent of the generator where it matters: the committed files are compared
+with the generated text, and read back with PyYAML (an independent YAML reader) to the table's
+defaults and types.
 """
 
 from __future__ import annotations
@@ -19,13 +20,31 @@ from micro_platform_control.control.design_options import DesignOptions, design_
 from micro_platform_control.control.laws import DEFAULT_OPTIONS
 from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.params import generate
-from micro_platform_control.params.schema import NodeSchema, ParameterSpec, check_value, format_value, validate
-from micro_platform_control.params.tables import (BRIDGE_DEVICE_PARAMETERS, FINE_CONTROLLER, SINE_DWELL_PREFIX,
-                                                  TABLES, EXPERIMENT)
+from micro_platform_control.params.schema import (
+    NodeSchema,
+    ParameterSpec,
+    check_value,
+    format_value,
+    validate,
+)
+from micro_platform_control.params.tables import (
+    BRIDGE_DEVICE_PARAMETERS,
+    FINE_CONTROLLER,
+    SINE_DWELL_PREFIX,
+    TABLES,
+    EXPERIMENT,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
-NODES = ('fine_controller', 'plant_simulator', 'kinematics', 'recorder', 'experiment', 'coordinator',
-         'hardware_bridge')
+NODES = (
+    'fine_controller',
+    'plant_simulator',
+    'kinematics',
+    'recorder',
+    'experiment',
+    'coordinator',
+    'hardware_bridge',
+)
 
 
 def test_every_node_has_a_table() -> None:
@@ -40,7 +59,9 @@ def test_committed_config_is_the_generated_one(node: str) -> None:
 
 @pytest.mark.parametrize('node', NODES)
 def test_config_reads_back_to_the_defaults_with_their_types(node: str) -> None:
-    data = yaml.safe_load((ROOT / generate.CONFIG_DIR / f'{node}.yaml').read_text(encoding='utf-8'))
+    data = yaml.safe_load(
+        (ROOT / generate.CONFIG_DIR / f'{node}.yaml').read_text(encoding='utf-8')
+    )
     assert list(data) == [f'/platform/{node}']
     values = generate.flatten(data[f'/platform/{node}']['ros__parameters'])
     defaults = TABLES[node].defaults()
@@ -71,27 +92,36 @@ def test_nested_names_are_written_nested() -> None:
 
 def test_floats_keep_a_decimal_point() -> None:
     assert format_value(5e-9) == '5.0e-09' and yaml.safe_load(format_value(5e-9)) == 5e-9
-    assert format_value(1000.0) == '1000.0' and format_value(1) == '1' and format_value(True) == 'true'
+    assert (
+        format_value(1000.0) == '1000.0'
+        and format_value(1) == '1'
+        and format_value(True) == 'true'
+    )
     assert format_value(['a', '']) == '["a", ""]'
 
 
-@pytest.mark.parametrize('name, value, words', [
-    ('rate_hz', math.nan, ['rate_hz', 'nan', 'finite']),
-    ('rate_hz', math.inf, ['rate_hz', 'inf', 'finite']),
-    ('rate_hz', -math.inf, ['rate_hz', '-inf']),
-    ('rate_hz', 30000.0, ['rate_hz', '30000.0', '1..20000 Hz']),
-    ('rate_hz', 1000, ['rate_hz', '1000', 'float', '5.0']),
-    ('voltage_bias', True, ['voltage_bias', 'True', 'float']),
-    ('start_after_commands', -1, ['start_after_commands', '-1', '0..100000']),
-    ('start_after_commands', 1.5, ['start_after_commands', '1.5', 'int']),
-    ('controller', 3, ['controller', '3', 'str']),
-    ('design.integral_rule', 'ziegler', ['design.integral_rule', "'ziegler'", 'tau1']),
-    ('design.robust_pidf', [1.0, 2.0, 3.0], ['design.robust_pidf', '4 values', 'not 3']),
-    ('design.robust_pidf', [1.0, 2.0, math.nan, 4.0], ['design.robust_pidf[2]', 'nan']),
-    ('design.robust_pidf', 'abc', ['design.robust_pidf', "'abc'", 'list']),
-    ('no_such_parameter', 1.0, ['no_such_parameter', 'known']),
-])
-def test_bad_values_are_refused_with_their_name_and_value(name: str, value: object, words: list[str]) -> None:
+@pytest.mark.parametrize(
+    'name, value, words',
+    [
+        ('rate_hz', math.nan, ['rate_hz', 'nan', 'finite']),
+        ('rate_hz', math.inf, ['rate_hz', 'inf', 'finite']),
+        ('rate_hz', -math.inf, ['rate_hz', '-inf']),
+        ('rate_hz', 30000.0, ['rate_hz', '30000.0', '1..20000 Hz']),
+        ('rate_hz', 1000, ['rate_hz', '1000', 'float', '5.0']),
+        ('voltage_bias', True, ['voltage_bias', 'True', 'float']),
+        ('start_after_commands', -1, ['start_after_commands', '-1', '0..100000']),
+        ('start_after_commands', 1.5, ['start_after_commands', '1.5', 'int']),
+        ('controller', 3, ['controller', '3', 'str']),
+        ('design.integral_rule', 'ziegler', ['design.integral_rule', "'ziegler'", 'tau1']),
+        ('design.robust_pidf', [1.0, 2.0, 3.0], ['design.robust_pidf', '4 values', 'not 3']),
+        ('design.robust_pidf', [1.0, 2.0, math.nan, 4.0], ['design.robust_pidf[2]', 'nan']),
+        ('design.robust_pidf', 'abc', ['design.robust_pidf', "'abc'", 'list']),
+        ('no_such_parameter', 1.0, ['no_such_parameter', 'known']),
+    ],
+)
+def test_bad_values_are_refused_with_their_name_and_value(
+    name: str, value: object, words: list[str]
+) -> None:
     reason = validate(FINE_CONTROLLER, {name: value})
     assert reason, f'{name}={value!r} was accepted'
     for word in words:
@@ -100,7 +130,10 @@ def test_bad_values_are_refused_with_their_name_and_value(name: str, value: obje
 
 def test_good_values_pass_and_edges_are_inclusive() -> None:
     assert validate(FINE_CONTROLLER, {'rate_hz': 1.0}) == ''
-    assert validate(FINE_CONTROLLER, {'rate_hz': 20000.0, 'design.robust_pidf': [0.0, 1.0, 2.0, 3.0]}) == ''
+    assert (
+        validate(FINE_CONTROLLER, {'rate_hz': 20000.0, 'design.robust_pidf': [0.0, 1.0, 2.0, 3.0]})
+        == ''
+    )
 
 
 def test_cross_rule_sees_the_complete_values() -> None:
@@ -143,7 +176,11 @@ def test_every_float_of_every_table_refuses_nan() -> None:
 def test_design_options_agree_with_the_laws_and_the_table() -> None:
     assert DesignOptions().as_kwargs() == DEFAULT_OPTIONS
     assert FINE_CONTROLLER.with_prefix('design.') == DesignOptions().parameters(prefix='')
-    values = {**FINE_CONTROLLER.defaults(), 'design.tau_c_s': 0.002, 'design.robust_pidf': [1.0, 2.0, 3.0, 4.0]}
+    values = {
+        **FINE_CONTROLLER.defaults(),
+        'design.tau_c_s': 0.002,
+        'design.robust_pidf': [1.0, 2.0, 3.0, 4.0],
+    }
     options = DesignOptions.from_parameters(values)
     assert options.tau_c_s == 0.002 and options.robust_pidf == (1.0, 2.0, 3.0, 4.0)
     assert hash(tuple(sorted(options.as_kwargs().items())))  # the law cache keys on them
@@ -152,11 +189,17 @@ def test_design_options_agree_with_the_laws_and_the_table() -> None:
 
 
 def test_design_parameters_from_the_cli_json_form() -> None:
-    assert design_parameters({'tau_c_s': 0.002, 'ff_delay_samples': 1}) == \
-        {'design.tau_c_s': 0.002, 'design.ff_delay_samples': 1}
-    assert design_parameters({'ff_voltage_budget': 4}) == {'design.ff_voltage_budget': 4.0}  # JSON's 4 is 4.0
+    assert design_parameters({'tau_c_s': 0.002, 'ff_delay_samples': 1}) == {
+        'design.tau_c_s': 0.002,
+        'design.ff_delay_samples': 1,
+    }
+    assert design_parameters({'ff_voltage_budget': 4}) == {
+        'design.ff_voltage_budget': 4.0
+    }  # JSON's 4 is 4.0
     assert type(design_parameters({'ff_voltage_budget': 4})['design.ff_voltage_budget']) is float
-    with pytest.raises(InvalidInputError, match=r"unknown design option\(s\) \['antiwindup_rho'\]"):
+    with pytest.raises(
+        InvalidInputError, match=r"unknown design option\(s\) \['antiwindup_rho'\]"
+    ):
         design_parameters({'antiwindup_rho': 0.5})
     with pytest.raises(InvalidInputError, match='ff_delay_samples = 1.5'):
         design_parameters({'ff_delay_samples': 1.5})
@@ -175,13 +218,19 @@ def test_sine_dwell_and_bridge_defaults_come_from_one_place() -> None:
 
 def test_check_parameter_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     good = tmp_path / 'good.yaml'
-    good.write_text('/platform/fine_controller:\n  ros__parameters:\n    rate_hz: 2000.0\n'
-                    '    design:\n      tau_c_s: 0.001\n', encoding='utf-8')
+    good.write_text(
+        '/platform/fine_controller:\n  ros__parameters:\n    rate_hz: 2000.0\n'
+        '    design:\n      tau_c_s: 0.001\n',
+        encoding='utf-8',
+    )
     assert cli_main(['params', '--check', str(good)]) == 0
     bad = tmp_path / 'bad.yaml'
-    bad.write_text('fine_controller:\n  ros__parameters:\n    rate_hz: .nan\n'
-                   'plant_simulator:\n  ros__parameters:\n    rate_hz: 1000\n'
-                   'lidar:\n  ros__parameters:\n    x: 1\n', encoding='utf-8')
+    bad.write_text(
+        'fine_controller:\n  ros__parameters:\n    rate_hz: .nan\n'
+        'plant_simulator:\n  ros__parameters:\n    rate_hz: 1000\n'
+        'lidar:\n  ros__parameters:\n    x: 1\n',
+        encoding='utf-8',
+    )
     assert cli_main(['params', '--check', str(bad)]) == 1
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 3

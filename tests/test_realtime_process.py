@@ -37,8 +37,13 @@ class ScriptedClock:
 
 def test_simulated_device_with_the_loop_in_time_equals_the_offline_loop_with_one_sample_of_delay():
     laws = design_laws(loop_rate_hz=RATE, names=('hinf_d1',))
-    offline = simulate(SCHEDULE, controller=RuntimeController(laws, active='hinf_d1'),
-                       simulator=PlantSimulator(dt_s=1e-3), dt_s=1e-3, extra_delay_samples=1)
+    offline = simulate(
+        SCHEDULE,
+        controller=RuntimeController(laws, active='hinf_d1'),
+        simulator=PlantSimulator(dt_s=1e-3),
+        dt_s=1e-3,
+        extra_delay_samples=1,
+    )
     clock = ScriptedClock()
     t0 = clock.t + 1_000_000
     device = SimulatedDevice(PlantSimulator(dt_s=1e-3), clock, start_ns=t0 - 500_000)
@@ -56,8 +61,15 @@ def test_simulated_device_with_the_loop_in_time_equals_the_offline_loop_with_one
         volts.append(v.copy())
 
     n = offline.outputs.shape[0]
-    stats = run_periodic(loop, period_s=1e-3, read=read, write=write, should_stop=lambda: len(volts) >= n,
-                         clock=clock, start_ns=t0)
+    stats = run_periodic(
+        loop,
+        period_s=1e-3,
+        read=read,
+        write=write,
+        should_stop=lambda: len(volts) >= n,
+        clock=clock,
+        start_ns=t0,
+    )
     assert stats.deadline_misses == 0
     np.testing.assert_allclose(np.array(volts), offline.volts, rtol=0, atol=1e-9)
     np.testing.assert_allclose(np.array(poses), offline.outputs, rtol=0, atol=1e-15)
@@ -79,8 +91,15 @@ def test_a_late_write_costs_the_simulated_device_one_more_sample():
 
 def _run_in_process(law: str, settings: RealtimeSettings | None):
     laws = design_laws(loop_rate_hz=RATE, names=(law,))
-    lp = LoopProcess(laws=laws, active=law, rate_hz=RATE, device_factory='micro_platform_control.realtime.process:simulated_device',
-                     device_kwargs={'rate_hz': RATE}, safe_voltage=5.0, settings=settings)
+    lp = LoopProcess(
+        laws=laws,
+        active=law,
+        rate_hz=RATE,
+        device_factory='micro_platform_control.realtime.process:simulated_device',
+        device_kwargs={'rate_hz': RATE},
+        safe_voltage=5.0,
+        settings=settings,
+    )
     try:
         lp.start()
         lp.schedule_references([(int(round(c.t_s * RATE)) + 1, c.pose) for c in SCHEDULE.commands])
@@ -98,9 +117,10 @@ def _run_in_process(law: str, settings: RealtimeSettings | None):
 
 
 def test_loop_process_runs_the_paper_steps_on_the_wall_clock_to_the_predicted_index():
-    """Real process, real clock, SCHED_FIFO where permitted. Tolerance 15 %: a sample that runs late on this
-    shared 2-core machine shifts the measured sample times (the stamps are the real read times), not the
-    plant's (the device keeps its own grid); measured 0.4336 against 0.4333 at load 10."""
+    """Real process, real clock, SCHED_FIFO where permitted. Tolerance 15 %: a sample that runs
+    late on this shared 2-core machine shifts the measured sample times (the stamps are the real
+    read times), not the plant's (the device keeps its own grid); measured 0.4336 against 0.4333 at
+    load 10."""
     tel, lp, final = _run_in_process('hinf_d1', RealtimeSettings(fifo_priority=50))
     assert lp.error is None, lp.error
     index, note = run_index(measure_steps(telemetry_as_run(tel, label='rt', controller='hinf_d1')))
@@ -114,7 +134,12 @@ def test_loop_process_runs_the_paper_steps_on_the_wall_clock_to_the_predicted_in
 
 def test_loop_process_reports_a_device_that_cannot_be_built():
     laws = design_laws(loop_rate_hz=RATE, names=('hinf_d1',))
-    lp = LoopProcess(laws=laws, active='hinf_d1', rate_hz=RATE, device_factory='micro_platform_control.realtime.process:nope')
+    lp = LoopProcess(
+        laws=laws,
+        active='hinf_d1',
+        rate_hz=RATE,
+        device_factory='micro_platform_control.realtime.process:nope',
+    )
     try:
         with pytest.raises(ControllerError, match='inner-loop process failed.*nope'):
             lp.start()

@@ -1,4 +1,5 @@
-"""The simulation core: exact ZOH against independent references, and each optional non-ideality."""
+"""The simulation core: exact ZOH against independent references, and each optional
+non-ideality."""
 
 from __future__ import annotations
 
@@ -9,7 +10,12 @@ import scipy.signal
 
 from micro_platform_control.errors import InvalidInputError, ModelError
 from micro_platform_control.plant import PlantParameters, state_space_model
-from micro_platform_control.simulation import BoucWenHysteresis, NonIdealities, PlantSimulator, zoh_discretise
+from micro_platform_control.simulation import (
+    BoucWenHysteresis,
+    NonIdealities,
+    PlantSimulator,
+    zoh_discretise,
+)
 
 DT = 1e-3
 BIAS = 5.0
@@ -19,11 +25,15 @@ def random_volts(n: int, seed: int = 3) -> np.ndarray:
     return BIAS + np.random.default_rng(seed).normal(0.0, 0.5, (n, 3))
 
 
-def continuous_zoh_reference(params: PlantParameters, volts: np.ndarray, dt_s: float) -> np.ndarray:
-    """Continuous plant under a piecewise-constant input, by superposition of continuous step responses.
+def continuous_zoh_reference(
+    params: PlantParameters, volts: np.ndarray, dt_s: float
+) -> np.ndarray:
+    """Continuous plant under a piecewise-constant input, by superposition of continuous step
+    responses.
 
-    ``control.forced_response`` of the *continuous* system with a constant input is exact (its interpolation
-    of the input is irrelevant for a constant), so y[n] = sum_k S(t_n - t_k) (u_k - u_{k-1}).
+    ``control.forced_response`` of the *continuous* system with a constant input is exact (its
+    interpolation of the input is irrelevant for a constant), so y[n] = sum_k S(t_n - t_k) (u_k -
+    u_{k-1}).
     """
     sys = state_space_model(params)
     n = volts.shape[0]
@@ -51,8 +61,11 @@ def test_zoh_simulation_matches_continuous_forced_response() -> None:
 def test_zoh_matrices_match_scipy_cont2discrete() -> None:
     sys = state_space_model()
     ad, bd = zoh_discretise(np.asarray(sys.A), np.asarray(sys.B), 1e-4)
-    ad_s, bd_s, *_ = scipy.signal.cont2discrete((np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C),
-                                                 np.asarray(sys.D)), 1e-4, method='zoh')
+    ad_s, bd_s, *_ = scipy.signal.cont2discrete(
+        (np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C), np.asarray(sys.D)),
+        1e-4,
+        method='zoh',
+    )
     np.testing.assert_allclose(ad, ad_s, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(bd, bd_s, rtol=1e-12, atol=1e-18)
 
@@ -80,7 +93,9 @@ def test_saturation_equals_simulating_the_clipped_input() -> None:
 def test_input_delay_shifts_the_response_by_whole_samples() -> None:
     volts = random_volts(120)
     base = PlantSimulator(dt_s=DT).run_open_loop(volts)
-    delayed = PlantSimulator(dt_s=DT, nonideal=NonIdealities(input_delay_samples=3)).run_open_loop(volts)
+    delayed = PlantSimulator(dt_s=DT, nonideal=NonIdealities(input_delay_samples=3)).run_open_loop(
+        volts
+    )
     np.testing.assert_allclose(delayed[3:], base[:-3], rtol=0, atol=1e-20)
     np.testing.assert_array_equal(delayed[:4], np.zeros((4, 3)))
 
@@ -107,7 +122,8 @@ def test_hysteresis_opens_a_loop_and_is_absent_when_off() -> None:
     sweep = np.concatenate([up, up[::-1]])
     volts = np.column_stack([sweep, np.full_like(sweep, BIAS), np.full_like(sweep, BIAS)])
     slow = PlantParameters()
-    # quasi-static: hold each voltage 60 ms (the transient decays as e^(-203 t)); compare at equal V up and down
+    # quasi-static: hold each voltage 60 ms (the transient decays as e^(-203 t)); compare at equal
+    # V up and down
 
     def final_outputs(nonideal: NonIdealities) -> np.ndarray:
         sim = PlantSimulator(dt_s=DT, params=slow, nonideal=nonideal)

@@ -21,8 +21,9 @@ setup(
     zip_safe=False,
     maintainer='micro platform control maintainers',
     maintainer_email='maintainers@micro-platform.example.org',
-    description='Bring-up of the micro positioning platform: the graph launcher used without ros2, launch files '
-                'for the simulator and the hardware, parameter files, and the hardware run.',
+    description='Bring-up of the micro positioning platform: the graph launcher used without '
+    'ros2, launch files '
+    'for the simulator and the hardware, parameter files, and the hardware run.',
     license='Apache-2.0',
     extras_require={'test': ['pytest']},
     entry_points={

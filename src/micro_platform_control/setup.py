@@ -1,9 +1,10 @@
 """Packaging for micro_platform_control (ament_python; also installs with plain pip).
 
-``micro-platform`` on PATH: a pip install (wheel) generates it from the console-script entry point into the
-environment's bin/. colcon's install puts console scripts into lib/<package>/ (setup.cfg, where ``ros2 run``
-looks), which is not on PATH, so for every build that is not a wheel the same command is also installed as
-``bin/micro-platform``; colcon's setup.bash puts ``install/micro_platform_control/bin`` on PATH.
+``micro-platform`` on PATH: a pip install (wheel) generates it from the console-script entry point
+into the environment's bin/. colcon's install puts console scripts into lib/<package>/ (setup.cfg,
+where ``ros2 run`` looks), which is not on PATH, so for every build that is not a wheel the same
+command is also installed as ``bin/micro-platform``; colcon's setup.bash puts
+``install/micro_platform_control/bin`` on PATH.
 """
 
 import sys
@@ -28,9 +29,11 @@ setup(
     zip_safe=False,
     maintainer='micro platform control maintainers',
     maintainer_email='maintainers@micro-platform.example.org',
-    description='ROS-free model, kinematics, synthesis, discrete control, simulation, metrics and bag analysis for '
-                'the dual-stage 3-DOF micro parallel positioning platform, plus the fine_controller, kinematics and '
-                'recorder nodes and the micro-platform command line.',
+    description='ROS-free model, kinematics, synthesis, discrete control, simulation, metrics and '
+    'bag analysis for '
+    'the dual-stage 3-DOF micro parallel positioning platform, plus the fine_controller, '
+    'kinematics and '
+    'recorder nodes and the micro-platform command line.',
     license='Apache-2.0',
     extras_require={'test': ['pytest']},
     entry_points={

@@ -17,8 +17,9 @@ setup(
     zip_safe=False,
     maintainer='micro platform control maintainers',
     maintainer_email='maintainers@micro-platform.example.org',
-    description='Hardware bridge node (piezo DAC volts out, linear scale counts in), its drivers and a device '
-                'emulator for the micro positioning platform.',
+    description='Hardware bridge node (piezo DAC volts out, linear scale counts in), its drivers '
+    'and a device '
+    'emulator for the micro positioning platform.',
     license='Apache-2.0',
     extras_require={'test': ['pytest']},
     entry_points={

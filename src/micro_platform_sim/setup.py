@@ -17,8 +17,9 @@ setup(
     zip_safe=False,
     maintainer='micro platform control maintainers',
     maintainer_email='maintainers@micro-platform.example.org',
-    description='Plant simulator node (drop-in for the hardware bridge) and step experiment node for the micro '
-                'positioning platform.',
+    description='Plant simulator node (drop-in for the hardware bridge) and step experiment node '
+    'for the micro '
+    'positioning platform.',
     license='Apache-2.0',
     extras_require={'test': ['pytest']},
     entry_points={

@@ -1,1 +1,2 @@
-"""Bring-up of the micro positioning platform's node graph: launcher, launch files, parameter files, hw_run."""
+"""Bring-up of the micro positioning platform's node graph: launcher, launch files, parameter
+files, hw_run."""

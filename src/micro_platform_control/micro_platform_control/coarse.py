@@ -1,7 +1,8 @@
-"""The coarse stage: three vertical servo linear axes Y_C1..Y_C3, simulated per loop sample, and identified.
+"""The coarse stage: three vertical servo linear axes Y_C1..Y_C3, simulated per loop sample, and
+identified.
 
-The paper gives no coarse dynamics (it names the coarse integration as its next step), so this is our model
-of a DC-servo ball-screw linear axis with a rotary encoder (parameters and their sources:
+The paper gives no coarse dynamics (it names the coarse integration as its next step), so this is
+our model of a DC-servo ball-screw linear axis with a rotary encoder (parameters and their sources:
 ``data/coarse_stage.yaml``, docs/dual_stage.md). Per axis, a cascade:
 
 .. math::
@@ -10,16 +11,17 @@ of a DC-servo ball-screw linear axis with a rotary encoder (parameters and their
     a &= \\mathrm{clip}(k_v (v_{cmd} - v),\\ \\pm a_{max}) - a_c\\,\\mathrm{sign}(v) && \\text{(velocity loop, friction)}\\\\
     \\dot p_m &= v,\\quad \\dot v = a,\\qquad p_{leg} = \\mathrm{play}_b(p_m)      && \\text{(backlash)}
 
-``q`` is the encoder (``resolution_m`` per count), ``omega_p = 2 pi position_bandwidth_hz`` (with the fast
-velocity loop the position loop is first order with this bandwidth), ``k_v = 2 pi velocity_bandwidth_hz``.
-Coulomb friction ``a_c`` (force / moving mass) opposes motion; at rest the axis sticks while the drive
-acceleration is below ``a_c`` (stiction). Backlash is the play operator of width ``backlash_m`` between the
-motor side (encoder) and the leg: the leg stops while the motor crosses the gap. ``coarse/state`` reports the
-encoder position and the drive's velocity, as a real drive does.
+``q`` is the encoder (``resolution_m`` per count), ``omega_p = 2 pi position_bandwidth_hz`` (with
+the fast velocity loop the position loop is first order with this bandwidth), ``k_v = 2 pi
+velocity_bandwidth_hz``. Coulomb friction ``a_c`` (force / moving mass) opposes motion; at rest the
+axis sticks while the drive acceleration is below ``a_c`` (stiction). Backlash is the play operator
+of width ``backlash_m`` between the motor side (encoder) and the leg: the leg stops while the motor
+crosses the gap. ``coarse/state`` reports the encoder position and the drive's velocity, as a real
+drive does.
 
-Integration: semi-implicit Euler with ``substeps`` per loop sample, the set-point held with its velocity
-feedforward over the sample (the drive interpolates linearly between set-points).
-"""
+Integration: semi-implicit Euler with ``substeps`` per loop sample, the set-point held with its
+velocity feedforward over the sample (the drive interpolates linearly between set-points).
+"""  # noqa: E501
 
 from __future__ import annotations
 
@@ -43,19 +45,24 @@ __all__ = [
     'DEFAULT_COARSE_YAML',
 ]
 
-#: The parameter file shipped with the package (package data, so the ROS-free core finds it without ROS).
+#: The parameter file shipped with the package (package data, so the ROS-free core finds it without
+#: ROS).
 DEFAULT_COARSE_YAML = Path(__file__).resolve().parent / 'data' / 'coarse_stage.yaml'
 
 
 def _positive(name: str, value: float, *, allow_zero: bool = False) -> None:
     ok = math.isfinite(value) and (value >= 0 if allow_zero else value > 0)
     if not ok:
-        raise ModelError(f'coarse parameter {name} must be finite and {">=" if allow_zero else ">"} 0, got {value!r}')
+        raise ModelError(
+            f'coarse parameter {name} must be finite and {">=" if allow_zero else ">"} 0, got '
+            f'{value!r}'
+        )
 
 
 @dataclass(frozen=True)
 class CoarseAxisParameters:
-    """One coarse servo axis (identical for the three legs), SI. Defaults: ``data/coarse_stage.yaml``.
+    """One coarse servo axis (identical for the three legs), SI. Defaults:
+    ``data/coarse_stage.yaml``.
 
     Attributes
     ----------
@@ -90,19 +97,33 @@ class CoarseAxisParameters:
 
     def __post_init__(self) -> None:
         """Reject non-physical values, naming the field."""
-        for name in ('position_bandwidth_hz', 'velocity_bandwidth_hz', 'velocity_max_m_s', 'acceleration_max_m_s2'):
+        for name in (
+            'position_bandwidth_hz',
+            'velocity_bandwidth_hz',
+            'velocity_max_m_s',
+            'acceleration_max_m_s2',
+        ):
             _positive(name, float(getattr(self, name)))
         for name in ('resolution_m', 'backlash_m', 'coulomb_friction_m_s2'):
             _positive(name, float(getattr(self, name)), allow_zero=True)
-        if not (math.isfinite(self.travel_min_m) and math.isfinite(self.travel_max_m)
-                and self.travel_min_m < self.travel_max_m):
-            raise ModelError(f'coarse travel must be finite with travel_min_m < travel_max_m, got '
-                             f'{self.travel_min_m!r} .. {self.travel_max_m!r}')
+        if not (
+            math.isfinite(self.travel_min_m)
+            and math.isfinite(self.travel_max_m)
+            and self.travel_min_m < self.travel_max_m
+        ):
+            raise ModelError(
+                f'coarse travel must be finite with travel_min_m < travel_max_m, got '
+                f'{self.travel_min_m!r} .. {self.travel_max_m!r}'
+            )
         if not (isinstance(self.substeps, int) and self.substeps >= 1):
-            raise ModelError(f'coarse parameter substeps must be an integer >= 1, got {self.substeps!r}')
+            raise ModelError(
+                f'coarse parameter substeps must be an integer >= 1, got {self.substeps!r}'
+            )
         if self.coulomb_friction_m_s2 >= self.acceleration_max_m_s2:
-            raise ModelError(f'coulomb_friction_m_s2 ({self.coulomb_friction_m_s2}) must be below '
-                             f'acceleration_max_m_s2 ({self.acceleration_max_m_s2}): the drive could not move')
+            raise ModelError(
+                f'coulomb_friction_m_s2 ({self.coulomb_friction_m_s2}) must be below '
+                f'acceleration_max_m_s2 ({self.acceleration_max_m_s2}): the drive could not move'
+            )
 
     @property
     def omega_p(self) -> float:
@@ -117,7 +138,8 @@ class CoarseAxisParameters:
 
 @dataclass(frozen=True)
 class TrajectoryLimits:
-    """Limits of the planned coarse trajectory per axis (below the drive limits, so the servo keeps up)."""
+    """Limits of the planned coarse trajectory per axis (below the drive limits, so the servo keeps
+    up)."""
 
     velocity_max_m_s: float = 0.025
     acceleration_max_m_s2: float = 0.25
@@ -129,8 +151,9 @@ class TrajectoryLimits:
             _positive(f.name, float(getattr(self, f.name)))
 
 
-def load_coarse_parameters(path: str | Path | None = None, *, nonideal: bool = False
-                           ) -> tuple[CoarseAxisParameters, TrajectoryLimits]:
+def load_coarse_parameters(
+    path: str | Path | None = None, *, nonideal: bool = False
+) -> tuple[CoarseAxisParameters, TrajectoryLimits]:
     """Read the coarse-stage YAML (default: the packaged ``data/coarse_stage.yaml``).
 
     Parameters
@@ -159,7 +182,9 @@ def load_coarse_parameters(path: str | Path | None = None, *, nonideal: bool = F
         known = {f.name for f in fields(cls)}
         unknown = set(values) - known
         if unknown:
-            raise ModelError(f'{p}: unknown key(s) {sorted(unknown)} in block {name!r}; known: {sorted(known)}')
+            raise ModelError(
+                f'{p}: unknown key(s) {sorted(unknown)} in block {name!r}; known: {sorted(known)}'
+            )
         return dict(values)
 
     axis_values = block('axis', CoarseAxisParameters)
@@ -170,9 +195,13 @@ def load_coarse_parameters(path: str | Path | None = None, *, nonideal: bool = F
             raise ModelError(f'{p}: unknown key(s) {sorted(unknown)} in block nonideal')
         axis_values.update(extra)
     try:
-        typed: dict[str, Any] = {k: (int(v) if k == 'substeps' else float(v)) for k, v in axis_values.items()}
+        typed: dict[str, Any] = {
+            k: (int(v) if k == 'substeps' else float(v)) for k, v in axis_values.items()
+        }
         axis = CoarseAxisParameters(**typed)
-        traj = TrajectoryLimits(**{k: float(v) for k, v in block('trajectory', TrajectoryLimits).items()})
+        traj = TrajectoryLimits(
+            **{k: float(v) for k, v in block('trajectory', TrajectoryLimits).items()}
+        )
     except (TypeError, ValueError) as exc:
         raise ModelError(f'{p}: {exc}') from None
     return axis, traj
@@ -189,19 +218,26 @@ class CoarseStage:
     initial_m : array_like, shape (3,)
         Initial leg positions (m); the motor sides start centred in their backlash gap.
 
-    Usage: read :meth:`encoder_m` / :meth:`velocity_m_s` (coarse/state at sample k), then :meth:`advance`
-    with the set-point and velocity feedforward in force over the sample.
+    Usage: read :meth:`encoder_m` / :meth:`velocity_m_s` (coarse/state at sample k), then
+    :meth:`advance` with the set-point and velocity feedforward in force over the sample.
     """
 
-    def __init__(self, dt_s: float, params: CoarseAxisParameters | None = None, *,
-                 initial_m: ArrayLike = (0.0, 0.0, 0.0)) -> None:
+    def __init__(
+        self,
+        dt_s: float,
+        params: CoarseAxisParameters | None = None,
+        *,
+        initial_m: ArrayLike = (0.0, 0.0, 0.0),
+    ) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise ModelError(f'dt_s must be finite and > 0, got {dt_s!r}')
         self.dt_s = float(dt_s)
         self.params = params if params is not None else CoarseAxisParameters()
         init = np.asarray(initial_m, dtype=float).reshape(-1)
         if init.shape != (3,) or not np.all(np.isfinite(init)):
-            raise InvalidInputError(f'initial_m must be 3 finite positions, got {np.asarray(initial_m).tolist()}')
+            raise InvalidInputError(
+                f'initial_m must be 3 finite positions, got {np.asarray(initial_m).tolist()}'
+            )
         self._initial = [float(v) for v in init]
         self.reset()
 
@@ -214,7 +250,8 @@ class CoarseStage:
         self.k = 0
 
     def stall(self, leg: int, stalled: bool = True) -> None:
-        """Fault injection: a stalled axis (jammed screw, tripped drive) does not move whatever it is told."""
+        """Fault injection: a stalled axis (jammed screw, tripped drive) does not move whatever it
+        is told."""
         self.stalled[leg] = bool(stalled)
         if stalled:
             self.velocity[leg] = 0.0
@@ -247,14 +284,25 @@ class CoarseStage:
         """
         pc = np.asarray(position_cmd_m, dtype=float).reshape(-1)
         vf = np.asarray(velocity_ff_m_s, dtype=float).reshape(-1)
-        if pc.shape != (3,) or vf.shape != (3,) or not (np.all(np.isfinite(pc)) and np.all(np.isfinite(vf))):
-            raise InvalidInputError(f'coarse set-points must be 3 finite positions and 3 finite velocities, got '
-                                    f'{pc.tolist()} and {vf.tolist()}')
+        if (
+            pc.shape != (3,)
+            or vf.shape != (3,)
+            or not (np.all(np.isfinite(pc)) and np.all(np.isfinite(vf)))
+        ):
+            raise InvalidInputError(
+                f'coarse set-points must be 3 finite positions and 3 finite velocities, got '
+                f'{pc.tolist()} and {vf.tolist()}'
+            )
         par = self.params
         n = par.substeps
         h = self.dt_s / n
-        wp, kv, vmax, amax, fc = par.omega_p, par.k_v, par.velocity_max_m_s, par.acceleration_max_m_s2, \
-            par.coulomb_friction_m_s2
+        wp, kv, vmax, amax, fc = (
+            par.omega_p,
+            par.k_v,
+            par.velocity_max_m_s,
+            par.acceleration_max_m_s2,
+            par.coulomb_friction_m_s2,
+        )
         half_gap = 0.5 * par.backlash_m
         lo, hi = par.travel_min_m, par.travel_max_m
         for i in range(3):
@@ -276,7 +324,9 @@ class CoarseStage:
                     v = a * h
                 else:
                     v_new = v + (drive - math.copysign(fc, v)) * h
-                    v = 0.0 if v_new * v < 0.0 else v_new  # through zero: stop; stiction decides next
+                    v = (
+                        0.0 if v_new * v < 0.0 else v_new
+                    )  # through zero: stop; stiction decides next
                 pm += v * h
                 if pm - leg > half_gap:
                     leg = pm - half_gap
@@ -297,7 +347,8 @@ class IdentifiedAxis:
     velocity_max_m_s, acceleration_max_m_s2 : float
         The largest |velocity| and |acceleration| seen (lower bounds unless ``*_limit_reached``).
     velocity_limit_reached, acceleration_limit_reached : bool
-        True when the record holds a plateau at that limit (more than 5 % of the samples within 2 % of it).
+        True when the record holds a plateau at that limit (more than 5 % of the samples within 2 %
+        of it).
     coulomb_friction_m_s2 : float
         Friction term of the fit (0 when none is seen).
     samples_used : int
@@ -315,22 +366,34 @@ class IdentifiedAxis:
 
     def as_parameters(self, base: CoarseAxisParameters | None = None) -> CoarseAxisParameters:
         """A parameter set with the identified values (the rest from ``base``)."""
-        return replace(base or CoarseAxisParameters(), position_bandwidth_hz=self.position_bandwidth_hz,
-                       velocity_bandwidth_hz=self.velocity_bandwidth_hz, velocity_max_m_s=self.velocity_max_m_s,
-                       acceleration_max_m_s2=self.acceleration_max_m_s2,
-                       coulomb_friction_m_s2=max(0.0, self.coulomb_friction_m_s2))
+        return replace(
+            base or CoarseAxisParameters(),
+            position_bandwidth_hz=self.position_bandwidth_hz,
+            velocity_bandwidth_hz=self.velocity_bandwidth_hz,
+            velocity_max_m_s=self.velocity_max_m_s,
+            acceleration_max_m_s2=self.acceleration_max_m_s2,
+            coulomb_friction_m_s2=max(0.0, self.coulomb_friction_m_s2),
+        )
 
 
-def identify_axis(t_s: ArrayLike, position_m: ArrayLike, velocity_m_s: ArrayLike, *, cmd_t_s: ArrayLike,
-                  cmd_position_m: ArrayLike, cmd_velocity_m_s: ArrayLike) -> IdentifiedAxis:
-    """Identify one axis from its recorded state (coarse/state) and set-points (coarse/position_cmd).
+def identify_axis(
+    t_s: ArrayLike,
+    position_m: ArrayLike,
+    velocity_m_s: ArrayLike,
+    *,
+    cmd_t_s: ArrayLike,
+    cmd_position_m: ArrayLike,
+    cmd_velocity_m_s: ArrayLike,
+) -> IdentifiedAxis:
+    """Identify one axis from its recorded state (coarse/state) and set-points
+    (coarse/position_cmd).
 
-    Limits: the largest |v| and the 99.5th percentile of |dv/dt| (central differences). Loop gains: over the
-    samples that are far from both limits (|v| < 0.8 v_max, |dv/dt| < 0.8 a_max) and moving, the velocity-loop
-    equation ``dv/dt = k_v (v_ff + omega_p e - v) - a_c sign(v)`` with ``e = p_ref - p`` is linear in
-    ``(k_v, k_v omega_p, a_c)``: least squares on ``[v_ff - v, e, -sign(v)]``. The set-point in force at each
-    sample is the last one at or before it (a command answers the sample it is stamped for), extrapolated with
-    its feedforward.
+    Limits: the largest |v| and the 99.5th percentile of |dv/dt| (central differences). Loop gains:
+    over the samples that are far from both limits (|v| < 0.8 v_max, |dv/dt| < 0.8 a_max) and
+    moving, the velocity-loop equation ``dv/dt = k_v (v_ff + omega_p e - v) - a_c sign(v)`` with
+    ``e = p_ref - p`` is linear in ``(k_v, k_v omega_p, a_c)``: least squares on ``[v_ff - v, e,
+    -sign(v)]``. The set-point in force at each sample is the last one at or before it (a command
+    answers the sample it is stamped for), extrapolated with its feedforward.
 
     Raises
     ------
@@ -344,13 +407,18 @@ def identify_axis(t_s: ArrayLike, position_m: ArrayLike, velocity_m_s: ArrayLike
     cp = np.asarray(cmd_position_m, dtype=float)
     cv = np.asarray(cmd_velocity_m_s, dtype=float)
     if t.size < 20 or p.shape != t.shape or v.shape != t.shape:
-        raise InvalidInputError(f'identify_axis needs at least 20 state samples with position and velocity, got '
-                                f'{t.size}')
+        raise InvalidInputError(
+            f'identify_axis needs at least 20 state samples with position and velocity, got '
+            f'{t.size}'
+        )
     if ct.size == 0 or cp.shape != ct.shape or cv.shape != ct.shape:
-        raise InvalidInputError('identify_axis needs the set-points (times, positions, velocities) of the run')
+        raise InvalidInputError(
+            'identify_axis needs the set-points (times, positions, velocities) of the run'
+        )
     if np.any(np.diff(t) <= 0):
         raise InvalidInputError('coarse state times must be strictly increasing')
-    # midpoint (trapezoidal) form: dv/dt over each sample interval against the regressors averaged over it
+    # midpoint (trapezoidal) form: dv/dt over each sample interval against the regressors averaged
+    # over it
     dt = np.diff(t)
     accel = np.diff(v) / dt
     vmax = float(np.max(np.abs(v)))
@@ -366,24 +434,38 @@ def identify_axis(t_s: ArrayLike, position_m: ArrayLike, velocity_m_s: ArrayLike
         return 0.5 * (x[1:] + x[:-1])
 
     v_mid = mid(v)
-    # a new set-point inside an interval is fine when it continues the previous one (a planned trajectory)
+    # a new set-point inside an interval is fine when it continues the previous one (a planned
+    # trajectory)
     p_ref_next = cp[idx[:-1]] + cv[idx[:-1]] * (t[1:] - ct[idx[:-1]])
-    same_cmd = (np.abs(p_ref_next - p_ref[1:]) <= 1e-12 + 1e-9 * np.abs(p_ref[1:])) & valid[1:] & valid[:-1]
+    same_cmd = (
+        (np.abs(p_ref_next - p_ref[1:]) <= 1e-12 + 1e-9 * np.abs(p_ref[1:]))
+        & valid[1:]
+        & valid[:-1]
+    )
     moving = (v[1:] != 0.0) & (v[:-1] != 0.0) & (np.sign(v[1:]) == np.sign(v[:-1]))
     use = same_cmd & moving & (np.abs(v_mid) < 0.8 * vmax) & (np.abs(accel) < 0.8 * amax)
     if int(np.sum(use)) < 10:
-        raise InvalidInputError('no unsaturated motion in the record to fit the loop gains: record small steps '
-                                '(tens of micrometres) as well as large ones')
+        raise InvalidInputError(
+            'no unsaturated motion in the record to fit the loop gains: record small steps '
+            '(tens of micrometres) as well as large ones'
+        )
     a_mat = np.column_stack([mid(v_ff - v)[use], mid(err)[use], -np.sign(v_mid[use])])
     theta, *_ = np.linalg.lstsq(a_mat, accel[use], rcond=None)
     k_v, k_v_wp, friction = (float(x) for x in theta)
     if not (k_v > 0 and k_v_wp > 0):
-        raise InvalidInputError(f'the fit found no stable cascade (k_v = {k_v:.3g}, k_v omega_p = {k_v_wp:.3g}); '
-                                'is this a coarse axis run with its set-points?')
+        raise InvalidInputError(
+            f'the fit found no stable cascade (k_v = {k_v:.3g}, k_v omega_p = {k_v_wp:.3g}); '
+            'is this a coarse axis run with its set-points?'
+        )
     near_v = np.abs(np.abs(v) - vmax) <= 0.02 * vmax
     near_a = np.abs(np.abs(accel) - amax) <= 0.02 * amax
-    return IdentifiedAxis(position_bandwidth_hz=k_v_wp / k_v / (2 * math.pi),
-                          velocity_bandwidth_hz=k_v / (2 * math.pi), velocity_max_m_s=vmax,
-                          acceleration_max_m_s2=amax, velocity_limit_reached=bool(np.mean(near_v) > 0.05),
-                          acceleration_limit_reached=bool(np.mean(near_a) > 0.05),
-                          coulomb_friction_m_s2=friction, samples_used=int(np.sum(use)))
+    return IdentifiedAxis(
+        position_bandwidth_hz=k_v_wp / k_v / (2 * math.pi),
+        velocity_bandwidth_hz=k_v / (2 * math.pi),
+        velocity_max_m_s=vmax,
+        acceleration_max_m_s2=amax,
+        velocity_limit_reached=bool(np.mean(near_v) > 0.05),
+        acceleration_limit_reached=bool(np.mean(near_a) > 0.05),
+        coulomb_friction_m_s2=friction,
+        samples_used=int(np.sum(use)),
+    )

@@ -1,20 +1,22 @@
-"""Bounded handling of pose commands (ROS-free): a rate limit, a bounded queue ordered by stamp, throttles.
+"""Bounded handling of pose commands (ROS-free): a rate limit, a bounded queue ordered by stamp,
+throttles.
 
-A controller node must not let its command input cost unbounded time or memory: a flood of ``pose_cmd``
-(thousands per second), or commands stamped far in the future that never come due, would otherwise starve
-the loop and grow the queue without end. :class:`PoseCommandQueue` bounds both:
+A controller node must not let its command input cost unbounded time or memory: a flood of
+``pose_cmd`` (thousands per second), or commands stamped far in the future that never come due,
+would otherwise starve the loop and grow the queue without end. :class:`PoseCommandQueue` bounds
+both:
 
-- **rate limit**: a token bucket, ``burst`` commands at once (a whole schedule published at start), refilled
-  at ``rate_hz``; a command beyond it is rejected with reason ``rate``;
-- **horizon**: a command stamped more than ``max_future_s`` after the newest sample time seen is rejected
-  (``future``): it could not come due within the run;
-- **capacity**: at most ``capacity`` queued commands; a new one beyond it is rejected (``full``), so what
-  was queued first (the schedule) keeps its place;
-- ``pop_due(t_ns)`` removes every command due at ``t_ns`` and returns the latest of them (the reference from
-  then on): O(k log n) for k due commands.
+- **rate limit**: a token bucket, ``burst`` commands at once (a whole schedule published at start),
+  refilled at ``rate_hz``; a command beyond it is rejected with reason ``rate``;
+- **horizon**: a command stamped more than ``max_future_s`` after the newest sample time seen is
+  rejected (``future``): it could not come due within the run;
+- **capacity**: at most ``capacity`` queued commands; a new one beyond it is rejected (``full``),
+  so what was queued first (the schedule) keeps its place;
+- ``pop_due(t_ns)`` removes every command due at ``t_ns`` and returns the latest of them (the
+  reference from then on): O(k log n) for k due commands.
 
-Every rejection is counted by reason. :class:`EventThrottle` lets a caller log or publish diagnostics at
-most once per period and say how many events it folded in.
+Every rejection is counted by reason. :class:`EventThrottle` lets a caller log or publish
+diagnostics at most once per period and say how many events it folded in.
 """
 
 from __future__ import annotations
@@ -66,7 +68,8 @@ class QueueLimits:
 
 @dataclass
 class PoseCommandQueue(Generic[T]):
-    """Stamp-ordered, bounded, rate-limited command queue; time is passed in (steady seconds, stamps in ns)."""
+    """Stamp-ordered, bounded, rate-limited command queue; time is passed in (steady seconds,
+    stamps in ns)."""
 
     limits: QueueLimits = field(default_factory=QueueLimits)
     accepted: int = 0
@@ -84,8 +87,10 @@ class PoseCommandQueue(Generic[T]):
 
     def _take_token(self, now_s: float) -> bool:
         if self._refill_s is not None:
-            self._tokens = min(float(self.limits.burst),
-                               self._tokens + max(0.0, now_s - self._refill_s) * self.limits.rate_hz)
+            self._tokens = min(
+                float(self.limits.burst),
+                self._tokens + max(0.0, now_s - self._refill_s) * self.limits.rate_hz,
+            )
         self._refill_s = now_s
         if self._tokens >= 1.0:
             self._tokens -= 1.0
@@ -100,8 +105,10 @@ class PoseCommandQueue(Generic[T]):
         reason = ''
         if not self._take_token(now_s):
             reason = 'rate'
-        elif (self._newest_sample_ns is not None
-              and stamp_ns - self._newest_sample_ns > self.limits.max_future_s * 1e9):
+        elif (
+            self._newest_sample_ns is not None
+            and stamp_ns - self._newest_sample_ns > self.limits.max_future_s * 1e9
+        ):
             reason = 'future'
         elif len(self._heap) >= self.limits.capacity:
             reason = 'full'
@@ -111,7 +118,7 @@ class PoseCommandQueue(Generic[T]):
 
     def push(self, item: T, *, stamp_ns: int) -> None:
         """Queue an admitted command (a later validation failure simply does not push)."""
-        if len(self._heap) >= self.limits.capacity:      # never beyond capacity, even without admit
+        if len(self._heap) >= self.limits.capacity:  # never beyond capacity, even without admit
             self.rejected['full'] += 1
             return
         heapq.heappush(self._heap, (int(stamp_ns), self._arrivals, item))
@@ -119,15 +126,19 @@ class PoseCommandQueue(Generic[T]):
         self.accepted += 1
 
     def offer(self, item: T, *, stamp_ns: int, now_s: float) -> str:
-        """:meth:`admit` then :meth:`push`; returns ``''`` if queued, else the reason (rate/future/full)."""
+        """:meth:`admit` then :meth:`push`; returns ``''`` if queued, else the reason
+        (rate/future/full)."""
         reason = self.admit(stamp_ns=stamp_ns, now_s=now_s)
         if not reason:
             self.push(item, stamp_ns=stamp_ns)
         return reason
 
     def pop_due(self, t_ns: int) -> T | None:
-        """Remove every command with stamp <= ``t_ns``; return the latest (by stamp, then arrival) or None."""
-        self._newest_sample_ns = t_ns if self._newest_sample_ns is None else max(self._newest_sample_ns, t_ns)
+        """Remove every command with stamp <= ``t_ns``; return the latest (by stamp, then arrival)
+        or None."""
+        self._newest_sample_ns = (
+            t_ns if self._newest_sample_ns is None else max(self._newest_sample_ns, t_ns)
+        )
         latest = None
         while self._heap and self._heap[0][0] <= t_ns:
             latest = heapq.heappop(self._heap)[2]
@@ -160,4 +171,3 @@ class EventThrottle:
             self._last_s = now_s
             return True
         return False
-

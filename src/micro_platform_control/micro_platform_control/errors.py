@@ -1,8 +1,9 @@
 """Exception hierarchy of the micro platform control packages.
 
-Every error the project raises on purpose derives from :class:`MicroPlatformError`, so a command line or a
-node can catch the whole family and print one clear line. Subclasses also derive from the closest builtin
-(``ValueError``, ``RuntimeError``) so that callers that only know the builtins still behave sensibly.
+Every error the project raises on purpose derives from :class:`MicroPlatformError`, so a command
+line or a node can catch the whole family and print one clear line. Subclasses also derive from the
+closest builtin (``ValueError``, ``RuntimeError``) so that callers that only know the builtins
+still behave sensibly.
 """
 
 from __future__ import annotations
@@ -50,7 +51,8 @@ class ControllerError(MicroPlatformError, ValueError):
 
 
 class InvalidInputError(MicroPlatformError, ValueError):
-    """A command, parameter or measurement holds a value that is not accepted (NaN, Inf, out of range)."""
+    """A command, parameter or measurement holds a value that is not accepted (NaN, Inf, out of
+    range)."""
 
 
 class BagError(MicroPlatformError, RuntimeError):

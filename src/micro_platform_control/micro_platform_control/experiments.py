@@ -1,8 +1,10 @@
-"""Step experiments: schedules of absolute pose commands (SI), shared by the offline simulation and the nodes.
+"""Step experiments: schedules of absolute pose commands (SI), shared by the offline simulation and
+the nodes.
 
-A :class:`StepSchedule` is a list of (time, pose) commands. The rule that makes offline and on-line runs
-agree sample for sample: **a command with time t_s is in force for every sample k with k dt_s >= t_s**
-(the controller keeps a queue ordered by time; a command stamped in the past applies at the next sample).
+A :class:`StepSchedule` is a list of (time, pose) commands. The rule that makes offline and on-line
+runs agree sample for sample: **a command with time t_s is in force for every sample k with k dt_s
+>= t_s** (the controller keeps a queue ordered by time; a command stamped in the past applies at
+the next sample).
 """
 
 from __future__ import annotations
@@ -18,8 +20,17 @@ from numpy.typing import NDArray
 from micro_platform_control.analysis.sine_dwell import SineDwellPlan
 from micro_platform_control.errors import InvalidInputError
 
-__all__ = ['PoseCommand', 'StepSchedule', 'paper_steps', 'PAPER_STEP_SIZES', 'AXES', 'EXPERIMENTS', 'load_schedule',
-           'schedule_for', 'sine_dwell_plan']
+__all__ = [
+    'PoseCommand',
+    'StepSchedule',
+    'paper_steps',
+    'PAPER_STEP_SIZES',
+    'AXES',
+    'EXPERIMENTS',
+    'load_schedule',
+    'schedule_for',
+    'sine_dwell_plan',
+]
 
 #: Axis names in pose order.
 AXES: tuple[str, str, str] = ('x', 'y', 'alpha')
@@ -61,8 +72,11 @@ class StepSchedule:
         if not (np.isfinite(self.duration_s) and self.duration_s > 0):
             raise InvalidInputError(f'duration_s must be > 0, got {self.duration_s!r}')
 
-    def reference_at_samples(self, dt_s: float, n_samples: int | None = None) -> NDArray[np.float64]:
-        """Reference pose for samples k = 0..N-1 under the rule "in force when k dt >= t_s" (N, 3)."""
+    def reference_at_samples(
+        self, dt_s: float, n_samples: int | None = None
+    ) -> NDArray[np.float64]:
+        """Reference pose for samples k = 0..N-1 under the rule "in force when k dt >= t_s" (N,
+        3)."""
         n = int(round(self.duration_s / dt_s)) if n_samples is None else n_samples
         ref = np.tile(np.asarray(self.initial_pose, dtype=float), (n, 1))
         t = np.arange(n) * dt_s
@@ -72,22 +86,36 @@ class StepSchedule:
         return ref
 
     @classmethod
-    def from_rows(cls, rows: Iterable[Sequence[float]], *, duration_s: float, name: str = 'custom',
-                  initial_pose: Sequence[float] = (0.0, 0.0, 0.0)) -> StepSchedule:
+    def from_rows(
+        cls,
+        rows: Iterable[Sequence[float]],
+        *,
+        duration_s: float,
+        name: str = 'custom',
+        initial_pose: Sequence[float] = (0.0, 0.0, 0.0),
+    ) -> StepSchedule:
         """Build from rows ``(t_s, x, y, alpha)``."""
-        cmds = tuple(PoseCommand(float(r[0]), (float(r[1]), float(r[2]), float(r[3]))) for r in rows)
+        cmds = tuple(
+            PoseCommand(float(r[0]), (float(r[1]), float(r[2]), float(r[3]))) for r in rows
+        )
         init = (float(initial_pose[0]), float(initial_pose[1]), float(initial_pose[2]))
         return cls(commands=cmds, duration_s=duration_s, name=name, initial_pose=init)
 
 
-def paper_steps(*, simultaneous: bool = False, hold_s: float = 0.15, lead_s: float = 0.01,
-                step_sizes: Sequence[float] | None = None) -> StepSchedule:
+def paper_steps(
+    *,
+    simultaneous: bool = False,
+    hold_s: float = 0.15,
+    lead_s: float = 0.01,
+    step_sizes: Sequence[float] | None = None,
+) -> StepSchedule:
     """The paper's step experiment (Fig. 11, Table II).
 
-    Single-axis (default): x steps at ``lead_s``, then y at ``lead_s + hold_s``, then alpha, each held for
-    ``hold_s`` while the others stay; Table II reports one response per axis and the paper shows them
-    as separate plots, and a single-axis step isolates each loop's response from the others'.
-    Simultaneous: all three axes step together at ``lead_s`` (harder on the voltage range).
+    Single-axis (default): x steps at ``lead_s``, then y at ``lead_s + hold_s``, then alpha, each
+    held for ``hold_s`` while the others stay; Table II reports one response per axis and the paper
+    shows them as separate plots, and a single-axis step isolates each loop's response from the
+    others'. Simultaneous: all three axes step together at ``lead_s`` (harder on the voltage
+    range).
     """
     sizes = PAPER_STEP_SIZES if step_sizes is None else np.asarray(step_sizes, dtype=float)
     if simultaneous:
@@ -102,7 +130,8 @@ def paper_steps(*, simultaneous: bool = False, hold_s: float = 0.15, lead_s: flo
     return StepSchedule.from_rows(rows, duration_s=lead_s + 3 * hold_s, name='paper-single-axis')
 
 
-#: Built-in experiments (parameter ``experiment``); sine_dwell drives the voltages itself (no controller).
+#: Built-in experiments (parameter ``experiment``); sine_dwell drives the voltages itself (no
+#: controller).
 EXPERIMENTS = ('steps', 'simultaneous', 'sine_dwell', 'moves')
 
 
@@ -121,7 +150,8 @@ def load_schedule(path: str | Path) -> StepSchedule:
     Raises
     ------
     InvalidInputError
-        Unreadable file, malformed YAML or a field missing or of the wrong kind (the message names it).
+        Unreadable file, malformed YAML or a field missing or of the wrong kind (the message names
+        it).
     """
     p = Path(path)
     try:
@@ -131,7 +161,9 @@ def load_schedule(path: str | Path) -> StepSchedule:
     except yaml.YAMLError as exc:
         raise InvalidInputError(f'experiment file {p} is not valid YAML: {exc}') from None
     if not isinstance(data, dict):
-        raise InvalidInputError(f'experiment file {p}: expected a mapping with duration_s and commands')
+        raise InvalidInputError(
+            f'experiment file {p}: expected a mapping with duration_s and commands'
+        )
     try:
         rows = [(float(c['t_s']), *[float(v) for v in c['pose']]) for c in data['commands']]
         duration = float(data['duration_s'])
@@ -139,17 +171,22 @@ def load_schedule(path: str | Path) -> StepSchedule:
     except KeyError as exc:
         raise InvalidInputError(f'experiment file {p}: missing field {exc.args[0]!r}') from None
     except (TypeError, ValueError) as exc:
-        raise InvalidInputError(f'experiment file {p}: malformed command or number ({exc})') from None
+        raise InvalidInputError(
+            f'experiment file {p}: malformed command or number ({exc})'
+        ) from None
     if any(len(r) != 4 for r in rows) or len(initial) != 3:
-        raise InvalidInputError(f'experiment file {p}: every pose needs 3 values (x m, y m, alpha rad)')
-    return StepSchedule.from_rows(rows, duration_s=duration, name=str(data.get('name', p.stem)),
-                                  initial_pose=initial)
+        raise InvalidInputError(
+            f'experiment file {p}: every pose needs 3 values (x m, y m, alpha rad)'
+        )
+    return StepSchedule.from_rows(
+        rows, duration_s=duration, name=str(data.get('name', p.stem)), initial_pose=initial
+    )
 
 
 def sine_dwell_plan(fields: Mapping[str, Any] | None = None) -> SineDwellPlan:
-    """The identification plan of ``experiment: sine_dwell``: analysis.sine_dwell defaults, overridden by
-    ``fields`` (SineDwellPlan fields, e.g. ``{"frequencies_hz": [10.0, 30.0], "dwell_cycles": 3}``; the
-    experiment node passes its parameters ``sine_dwell.<field>``).
+    """The identification plan of ``experiment: sine_dwell``: analysis.sine_dwell defaults,
+    overridden by ``fields`` (SineDwellPlan fields, e.g. ``{"frequencies_hz": [10.0, 30.0],
+    "dwell_cycles": 3}``; the experiment node passes its parameters ``sine_dwell.<field>``).
 
     Raises
     ------
@@ -162,7 +199,9 @@ def sine_dwell_plan(fields: Mapping[str, Any] | None = None) -> SineDwellPlan:
     known = {f.name for f in dataclasses.fields(SineDwellPlan)}
     unknown = sorted(set(options) - known)
     if unknown:
-        raise InvalidInputError(f'sine dwell plan: unknown field(s) {unknown}; known: {sorted(known)}')
+        raise InvalidInputError(
+            f'sine dwell plan: unknown field(s) {unknown}; known: {sorted(known)}'
+        )
     for key in ('frequencies_hz', 'channels'):
         if key in options:
             options[key] = tuple(options[key])
@@ -177,10 +216,18 @@ def schedule_for(experiment: str, experiment_file: str = '') -> StepSchedule:
         return paper_steps()
     if experiment == 'simultaneous':
         return paper_steps(simultaneous=True)
-    if experiment == 'moves':  # dual-stage moves, sent by the coordinator itself; the run lasts the schedule
+    if (
+        experiment == 'moves'
+    ):  # dual-stage moves, sent by the coordinator itself; the run lasts the schedule
         from micro_platform_control.dual_stage_sim import move_schedule
 
-        return StepSchedule(commands=(), duration_s=float(move_schedule().duration_s), name='moves')
+        return StepSchedule(
+            commands=(), duration_s=float(move_schedule().duration_s), name='moves'
+        )
     if experiment == 'sine_dwell':  # no pose commands; the run lasts as long as the plan
-        return StepSchedule(commands=(), duration_s=float(sine_dwell_plan().duration_s), name='sine-dwell')
-    raise InvalidInputError(f'unknown experiment {experiment!r}; use one of {list(EXPERIMENTS)} or experiment_file')
+        return StepSchedule(
+            commands=(), duration_s=float(sine_dwell_plan().duration_s), name='sine-dwell'
+        )
+    raise InvalidInputError(
+        f'unknown experiment {experiment!r}; use one of {list(EXPERIMENTS)} or experiment_file'
+    )

@@ -1,7 +1,8 @@
-"""Step-response metrics and the paper's performance Index (SPEC section 5, paper eq. 12 of Sec. V).
+"""Step-response metrics and the paper's performance Index (SPEC section 5, paper eq. 12 of Sec.
+V).
 
-All functions take plain arrays (time in s, signal in SI) and are used by the offline experiment, by
-``micro-platform table2`` and by the bag analysis alike: one implementation of each definition.
+All functions take plain arrays (time in s, signal in SI) and are used by the offline experiment,
+by ``micro-platform table2`` and by the bag analysis alike: one implementation of each definition.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ __all__ = [
     'INDEX_SETTLING_SCALE_S',
 ]
 
-#: Normalisation of overshoot in the Index (paper: "10 % ... selected from requirement of the performance").
+#: Normalisation of overshoot in the Index (paper: "10 % ... selected from requirement of the
+#: performance").
 INDEX_OVERSHOOT_SCALE_PCT = 10.0
 #: Normalisation of settling time in the Index (paper: 0.02 s).
 INDEX_SETTLING_SCALE_S = 0.02
@@ -41,10 +43,11 @@ class StepMetrics:
     overshoot_pct : float
         max(0, peak excursion past the target in the step's direction) / |step| x 100.
     settling_time_s : float or None
-        Time from the command to the last entry into ``|y - target| <= band |step|`` after which y stays
-        inside until the window ends; None if it never settles.
+        Time from the command to the last entry into ``|y - target| <= band |step|`` after which y
+        stays inside until the window ends; None if it never settles.
     rise_time_s : float or None
-        Time from the first crossing of 10 % to the first crossing of 90 % of the step; None if not reached.
+        Time from the first crossing of 10 % to the first crossing of 90 % of the step; None if not
+        reached.
     steady_state_error : float
         Target minus the mean of y over the last 10 % of the window (at least one sample), SI.
     """
@@ -61,8 +64,11 @@ class StepMetrics:
         return asdict(self)
 
 
-def _first_crossing_time(t: NDArray[np.float64], progress: NDArray[np.float64], level: float) -> float | None:
-    """Time at which ``progress`` first reaches ``level``, linearly interpolated between samples."""
+def _first_crossing_time(
+    t: NDArray[np.float64], progress: NDArray[np.float64], level: float
+) -> float | None:
+    """Time at which ``progress`` first reaches ``level``, linearly interpolated between
+    samples."""
     idx = np.flatnonzero(progress >= level)
     if idx.size == 0:
         return None
@@ -156,15 +162,23 @@ def paper_index(
     .. math:: Index = \\frac{1}{6}\\Big(\\sum_{x,y,\\alpha} \\frac{overshoot}{10} +
               \\sum_{x,y,\\alpha} \\frac{settling\\ time}{0.02}\\Big)
 
-    Overshoot in percent, settling time in seconds, one step per axis. A step that never settles makes the
-    Index infinite. (The paper numbers this equation (12) a second time; the first (12) is the synthesis
-    problem.)
+    Overshoot in percent, settling time in seconds, one step per axis. A step that never settles
+    makes the Index infinite. (The paper numbers this equation (12) a second time; the first (12)
+    is the synthesis problem.)
     """
-    os_values = list(overshoot_pct.values()) if isinstance(overshoot_pct, Mapping) else list(overshoot_pct)
-    st_values = list(settling_time_s.values()) if isinstance(settling_time_s, Mapping) else list(settling_time_s)
+    os_values = (
+        list(overshoot_pct.values()) if isinstance(overshoot_pct, Mapping) else list(overshoot_pct)
+    )
+    st_values = (
+        list(settling_time_s.values())
+        if isinstance(settling_time_s, Mapping)
+        else list(settling_time_s)
+    )
     if len(os_values) != 3 or len(st_values) != 3:
         raise InvalidInputError(
-            f'the Index needs one step per axis (3 values each), got {len(os_values)} and {len(st_values)}')
+            f'the Index needs one step per axis (3 values each), got {len(os_values)} and '
+            f'{len(st_values)}'
+        )
     settled = [float(s) for s in st_values if s is not None]
     if len(settled) != 3:
         return float('inf')

@@ -1,27 +1,28 @@
-"""Sampled simulation of the fine actuation plant (exact zero-order hold), with optional non-idealities.
+"""Sampled simulation of the fine actuation plant (exact zero-order hold), with optional
+non-idealities.
 
-The continuous plant ``x' = A x + B u, y = C x`` (eq. 8) is discretised exactly for an input held constant
-over each sample period ``dt_s`` (zero-order hold, ZOH):
+The continuous plant ``x' = A x + B u, y = C x`` (eq. 8) is discretised exactly for an input held
+constant over each sample period ``dt_s`` (zero-order hold, ZOH):
 
 .. math::
     \\exp\\left(\\begin{bmatrix} A & B \\\\ 0 & 0 \\end{bmatrix} dt\\right)
     = \\begin{bmatrix} A_d & B_d \\\\ 0 & I \\end{bmatrix},\\qquad
     x_{k+1} = A_d x_k + B_d u_k,\\quad y_k = C x_k.
 
-The plant is linear about the operating point set by the coarse stage: at ``u = voltage_bias`` (all legs)
-and rest, the pose is ``pose_offset``; the model acts on ``u - voltage_bias``.
+The plant is linear about the operating point set by the coarse stage: at ``u = voltage_bias`` (all
+legs) and rest, the pose is ``pose_offset``; the model acts on ``u - voltage_bias``.
 
 Non-idealities (all off by default, all seeded from one ``seed``):
 
 * input saturation to [voltage_min, voltage_max] (the amplifier's 0..10 V range);
 * a transport delay of whole samples on the input;
-* piezo hysteresis: the rate-independent Bouc-Wen model as used for piezo actuators by Low & Guo (1995),
-  ``d_eff = d V - h``, ``dh = alpha d dV - beta |dV| h - gamma dV |h|`` (discretised per sample on the
-  held-voltage increments, so it adds no dynamics between samples);
+* piezo hysteresis: the rate-independent Bouc-Wen model as used for piezo actuators by Low & Guo
+  (1995), ``d_eff = d V - h``, ``dh = alpha d dV - beta |dV| h - gamma dV |h|`` (discretised per
+  sample on the held-voltage increments, so it adds no dynamics between samples);
 * sensor noise (Gaussian, per scale) and quantisation to the linear-scale resolution.
 
-With every non-ideality off the simulated outputs equal ``control.forced_response`` of the continuous plant
-under a ZOH input to round-off (tested to 1e-9 relative).
+With every non-ideality off the simulated outputs equal ``control.forced_response`` of the
+continuous plant under a ZOH input to round-off (tested to 1e-9 relative).
 """
 
 from __future__ import annotations
@@ -73,9 +74,10 @@ def zoh_discretise(
 class BoucWenHysteresis:
     """Rate-independent Bouc-Wen hysteresis per piezo (Low & Guo 1995 form, n = 1).
 
-    ``V_eff = V - h / d`` with ``dh = alpha d dV - beta |dV| h - gamma dV |h|``, in volts-equivalent with
-    ``d = 1``. Typical piezo values give a 10-15 % hysteresis loop width: alpha = 0.2, beta = 0.6,
-    gamma = 0.1 (1/V) (the loop width is ~alpha/(beta+gamma) of the range for large sweeps).
+    ``V_eff = V - h / d`` with ``dh = alpha d dV - beta |dV| h - gamma dV |h|``, in
+    volts-equivalent with ``d = 1``. Typical piezo values give a 10-15 % hysteresis loop width:
+    alpha = 0.2, beta = 0.6, gamma = 0.1 (1/V) (the loop width is ~alpha/(beta+gamma) of the range
+    for large sweeps).
     """
 
     alpha: float = 0.2
@@ -84,7 +86,12 @@ class BoucWenHysteresis:
 
     def update(self, h: NDArray[np.float64], dv: NDArray[np.float64]) -> NDArray[np.float64]:
         """Return h after a voltage increment dv (explicit Euler in the voltage increment)."""
-        return h + self.alpha * dv - self.beta_per_volt * np.abs(dv) * h - self.gamma_per_volt * dv * np.abs(h)
+        return (
+            h
+            + self.alpha * dv
+            - self.beta_per_volt * np.abs(dv) * h
+            - self.gamma_per_volt * dv * np.abs(h)
+        )
 
 
 @dataclass(frozen=True)
@@ -123,7 +130,9 @@ class NonIdealities:
         if self.input_delay_samples < 0:
             raise ModelError(f'input_delay_samples must be >= 0, got {self.input_delay_samples}')
         if not self.voltage_min < self.voltage_max:
-            raise ModelError(f'voltage_min ({self.voltage_min}) must be < voltage_max ({self.voltage_max})')
+            raise ModelError(
+                f'voltage_min ({self.voltage_min}) must be < voltage_max ({self.voltage_max})'
+            )
         if any(s < 0 for s in self.noise_std) or any(q < 0 for q in self.quantisation):
             raise ModelError('noise_std and quantisation must be >= 0')
 
@@ -132,8 +141,8 @@ class NonIdealities:
 class PlantSimulator:
     """Sample-by-sample ZOH simulation of the plant (one instance per run).
 
-    Usage: read :meth:`output` (the measurement at sample k), then :meth:`advance` with the voltages held
-    over [k dt, (k+1) dt).
+    Usage: read :meth:`output` (the measurement at sample k), then :meth:`advance` with the
+    voltages held over [k dt, (k+1) dt).
 
     Parameters
     ----------
@@ -168,7 +177,9 @@ class PlantSimulator:
         self.state = np.zeros(6)
         self.k = 0
         self._rng = np.random.default_rng(self.nonideal.seed)
-        self._delay_line = [np.full(3, self.voltage_bias) for _ in range(self.nonideal.input_delay_samples)]
+        self._delay_line = [
+            np.full(3, self.voltage_bias) for _ in range(self.nonideal.input_delay_samples)
+        ]
         self._hyst_h = np.zeros(3)
         self._last_v = np.full(3, self.voltage_bias)
 
@@ -218,11 +229,11 @@ class PlantSimulator:
         self.k += 1
 
     def run_open_loop(self, volts: ArrayLike) -> NDArray[np.float64]:
-        """Simulate a whole input sequence (shape (N, 3)); returns the N measured outputs (N, 3)."""
+        """Simulate a whole input sequence (shape (N, 3)); returns the N measured outputs (N,
+        3)."""
         u = np.asarray(volts, dtype=float)
         out = np.empty((u.shape[0], 3))
         for k in range(u.shape[0]):
             out[k] = self.output()
             self.advance(u[k])
         return out
-

@@ -1,7 +1,8 @@
-"""Start ``device_emulator`` as a separate process and wait for its READY line (tests, benches, runs).
+"""Start ``device_emulator`` as a separate process and wait for its READY line (tests, benches,
+runs).
 
-Bounded everywhere: the READY wait has a timeout, the emulator gets ``--max-run-s``, and :meth:`stop`
-sends SIGTERM, waits, then kills.
+Bounded everywhere: the READY wait has a timeout, the emulator gets ``--max-run-s``, and
+:meth:`stop` sends SIGTERM, waits, then kills.
 """
 
 from __future__ import annotations
@@ -59,20 +60,38 @@ class EmulatorProcess:
         self.stop()
 
 
-def start_emulator(*args: str, transport: str = 'udp', max_run_s: float = 120.0,
-                   ready_timeout_s: float = 20.0, key_file: str | None = None) -> EmulatorProcess:
-    """Launch ``python -m micro_platform_hw.device_emulator --transport T ARGS`` and wait for READY.
+def start_emulator(
+    *args: str,
+    transport: str = 'udp',
+    max_run_s: float = 120.0,
+    ready_timeout_s: float = 20.0,
+    key_file: str | None = None,
+) -> EmulatorProcess:
+    """Launch ``python -m micro_platform_hw.device_emulator --transport T ARGS`` and wait for
+    READY.
 
-    Without ``key_file`` a fresh link key is written (mode 0600) into the emulator's temporary directory
-    and removed with it.
+    Without ``key_file`` a fresh link key is written (mode 0600) into the emulator's temporary
+    directory and removed with it.
     """
     tmp = tempfile.TemporaryDirectory(prefix='hw_emu_')
     stats = Path(tmp.name) / 'stats.json'
     if key_file is None:
         key_file = str(Path(tmp.name) / 'link.key')
         write_new_key(key_file)
-    cmd = [sys.executable, '-m', 'micro_platform_hw.device_emulator', '--transport', transport,
-           '--max-run-s', str(max_run_s), '--stats-out', str(stats), '--key-file', key_file, *args]
+    cmd = [
+        sys.executable,
+        '-m',
+        'micro_platform_hw.device_emulator',
+        '--transport',
+        transport,
+        '--max-run-s',
+        str(max_run_s),
+        '--stats-out',
+        str(stats),
+        '--key-file',
+        key_file,
+        *args,
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=None, env=dict(os.environ))
     assert proc.stdout is not None
     deadline = time.monotonic() + ready_timeout_s
@@ -90,6 +109,8 @@ def start_emulator(*args: str, transport: str = 'udp', max_run_s: float = 120.0,
         proc.kill()
         proc.wait(timeout=5)
         tmp.cleanup()
-        raise HardwareError(f'device_emulator did not become ready within {ready_timeout_s} s (got {line!r})')
+        raise HardwareError(
+            f'device_emulator did not become ready within {ready_timeout_s} s (got {line!r})'
+        )
     address = f'udp://{words[2]}:{words[3]}' if words[1] == 'udp' else f'serial://{words[2]}'
     return EmulatorProcess(proc, address, stats, key_file, tmp)

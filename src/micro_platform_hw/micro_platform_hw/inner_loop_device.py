@@ -1,37 +1,42 @@
-"""The hardware bridge's device as the inner loop sees it: one exchange per sample, in the loop's own process.
+"""The hardware bridge's device as the inner loop sees it: one exchange per sample, in the loop's
+own process.
 
-:func:`bridge_device` is the ``device_factory`` of :class:`micro_platform_control.realtime.process.LoopProcess`
-for hardware: it validates the bridge parameters (:func:`micro_platform_hw.config.validate_params`), builds
-the same :class:`~micro_platform_hw.core.BridgeCore` the node uses (driver, safety supervisor, link monitor),
-opens and configures the device, and arms the supervisor. Per sample of the loop::
+:func:`bridge_device` is the ``device_factory`` of
+:class:`micro_platform_control.realtime.process.LoopProcess` for hardware: it validates the bridge
+parameters (:func:`micro_platform_hw.config.validate_params`), builds the same
+:class:`~micro_platform_hw.core.BridgeCore` the node uses (driver, safety supervisor, link
+monitor), opens and configures the device, and arms the supervisor. Per sample of the loop::
 
     read():   core.cycle()            send the set-point the loop wrote last period (through the supervisor:
                                       validate, clamp, slew, watchdog), receive the scales the device latched
     write(v): core.command(v)         the loop's DAC volts, sent at the next cycle
 
 so a voltage computed from the scales of sample k reaches the device at sample k + 1: one sample of
-computation delay, the delay the ``*_d1`` laws are designed for. Every safety rule of the bridge applies
-unchanged (the loop's own clamp is inside the same limits). A cycle without an answer gives ``None`` (the loop
-holds its output); a fault the supervisor latches ramps the outputs to the safe voltage whatever the loop
-writes. :meth:`BridgeDevice.park` ramps to safe at the end; :meth:`BridgeDevice.close` closes the device.
+computation delay, the delay the ``*_d1`` laws are designed for. Every safety rule of the bridge
+applies unchanged (the loop's own clamp is inside the same limits). A cycle without an answer gives
+``None`` (the loop holds its output); a fault the supervisor latches ramps the outputs to the safe
+voltage whatever the loop writes. :meth:`BridgeDevice.park` ramps to safe at the end;
+:meth:`BridgeDevice.close` closes the device.
 
-With a driver that can split an exchange (the link driver: ``split_phase``) the exchange is pipelined::
+With a driver that can split an exchange (the link driver: ``split_phase``) the exchange is
+pipelined::
 
     read():   core.finish_cycle()     the answer to the frame sent last period (waits at most reply_wait_s
                                       more if it is not in yet)
     write(v): core.command(v); core.send_cycle()     the new set-point leaves at once, right after the law
 
-The device latches its counters when a frame arrives and applies the frame's codes from then on, so the delay
-from a latched sample to the output computed from it is still one period: the ``*_d1`` laws' design delay.
-What changes is the time the round trip may take: a period minus the loop's own work (read, law, send:
-about 0.1 ms in Python), instead of ``reply_wait_s`` out of the period in which the loop also waits. With link
-protocol v2 the emulator answers in 0.4-0.6 ms (p50-p99, idle machine), too late for a blocking 0.4 ms wait
-but well inside a period.
+The device latches its counters when a frame arrives and applies the frame's codes from then on, so
+the delay from a latched sample to the output computed from it is still one period: the ``*_d1``
+laws' design delay. What changes is the time the round trip may take: a period minus the loop's own
+work (read, law, send: about 0.1 ms in Python), instead of ``reply_wait_s`` out of the period in
+which the loop also waits. With link protocol v2 the emulator answers in 0.4-0.6 ms (p50-p99, idle
+machine), too late for a blocking 0.4 ms wait but well inside a period.
 
-:meth:`BridgeDevice.start` measures the round trip (:data:`RTT_PROBES` frames one period apart, outputs safe)
-and checks it against that budget; :attr:`BridgeDevice.notes` says what it found, and a round trip whose p99
-leaves less than :data:`LOOP_WORK_BUDGET_S` of the period is reported as a delay the laws are not designed for.
-"""
+:meth:`BridgeDevice.start` measures the round trip (:data:`RTT_PROBES` frames one period apart,
+outputs safe) and checks it against that budget; :attr:`BridgeDevice.notes` says what it found, and
+a round trip whose p99 leaves less than :data:`LOOP_WORK_BUDGET_S` of the period is reported as a
+delay the laws are not designed for.
+"""  # noqa: E501
 
 from __future__ import annotations
 
@@ -49,10 +54,11 @@ from micro_platform_hw.safety import Fault
 
 __all__ = ['BridgeDevice', 'bridge_device', 'RTT_PROBES', 'LOOP_WORK_BUDGET_S']
 
-#: Frames sent at start to measure the link round trip (one period apart, outputs at the safe codes).
+#: Frames sent at start to measure the link round trip (one period apart, outputs at the safe
+#: codes).
 RTT_PROBES = 100
-#: What the loop needs of each period besides the round trip (read, law, telemetry, send; measured about
-#: 0.1 ms p99 in Python on the project machine, docs/benchmarks.md), with margin.
+#: What the loop needs of each period besides the round trip (read, law, telemetry, send; measured
+#: about 0.1 ms p99 in Python on the project machine, docs/benchmarks.md), with margin.
 LOOP_WORK_BUDGET_S = 0.25e-3
 
 
@@ -62,20 +68,37 @@ class BridgeDevice:
     def __init__(self, params: Mapping[str, Any]) -> None:
         self.cfg = validate_params(dict(params))
         cfg = self.cfg
-        driver = make_driver(cfg.driver, cfg.device_address, sample_rate_hz=cfg.sample_rate_hz, v_lo=cfg.v_lo,
-                             v_hi=cfg.v_hi, reply_wait_s=cfg.reply_wait_s, key_file=cfg.link_key_file)
-        self.core = BridgeCore(driver, limits=cfg.limits, link=cfg.link, scale=cfg.scale, v_lo=cfg.v_lo,
-                               v_hi=cfg.v_hi, device_watchdog_ms=cfg.device_watchdog_ms)
+        driver = make_driver(
+            cfg.driver,
+            cfg.device_address,
+            sample_rate_hz=cfg.sample_rate_hz,
+            v_lo=cfg.v_lo,
+            v_hi=cfg.v_hi,
+            reply_wait_s=cfg.reply_wait_s,
+            key_file=cfg.link_key_file,
+        )
+        self.core = BridgeCore(
+            driver,
+            limits=cfg.limits,
+            link=cfg.link,
+            scale=cfg.scale,
+            v_lo=cfg.v_lo,
+            v_hi=cfg.v_hi,
+            device_watchdog_ms=cfg.device_watchdog_ms,
+        )
         self.last_fault: str | None = None
-        self.late_answers = 0             # samples whose answer was not in by the read (reply_wait_s included)
+        self.late_answers = (
+            0  # samples whose answer was not in by the read (reply_wait_s included)
+        )
         self.split = False
         self.rtt_probe_s: list[float] = []
         self.notes: list[str] = []
 
     def start(self) -> None:
-        """Open and configure the device (raises HardwareError naming the device), then measure the round
-        trip (:meth:`measure_round_trip`). The supervisor is armed at the loop's first sample (:meth:`read`):
-        until then no frames flow, and the link and device watchdogs must not count that wait."""
+        """Open and configure the device (raises HardwareError naming the device), then measure the
+        round trip (:meth:`measure_round_trip`). The supervisor is armed at the loop's first sample
+        (:meth:`read`): until then no frames flow, and the link and device watchdogs must not count
+        that wait."""
         self.core.open(timeout_s=self.cfg.configure_timeout_s)
         self._armed = False
         self.split = bool(self.core.driver.split_phase)
@@ -83,8 +106,9 @@ class BridgeDevice:
         self.notes = self._round_trip_notes()
 
     def measure_round_trip(self, n: int = RTT_PROBES) -> list[float]:
-        """Round trips (s) of ``n`` CMD_SET frames at the safe codes with outputs disabled, one period apart,
-        each awaited for up to one period (the loop's budget); unanswered ones are left out."""
+        """Round trips (s) of ``n`` CMD_SET frames at the safe codes with outputs disabled, one
+        period apart, each awaited for up to one period (the loop's budget); unanswered ones are
+        left out."""
         driver = self.core.driver
         period = 1.0 / self.cfg.sample_rate_hz
         safe = self.core.safe_codes()
@@ -101,36 +125,51 @@ class BridgeDevice:
 
     def _round_trip_notes(self) -> list[str]:
         if not self.split:
-            return [f'device link: {self.core.driver.name} exchanges block for their answer '
-                    f'(reply_wait_s {self.cfg.reply_wait_s * 1e3:g} ms of each period)']
+            return [
+                f'device link: {self.core.driver.name} exchanges block for their answer '
+                f'(reply_wait_s {self.cfg.reply_wait_s * 1e3:g} ms of each period)'
+            ]
         period = 1.0 / self.cfg.sample_rate_hz
         rtts = np.asarray(self.rtt_probe_s)
         if rtts.size < RTT_PROBES // 2:
-            return [f'device link: only {rtts.size} of {RTT_PROBES} probe frames answered within a period; '
-                    'answers will come a sample late or not at all (check the device and the link)']
+            return [
+                f'device link: only {rtts.size} of {RTT_PROBES} probe frames answered within a '
+                'period; '
+                'answers will come a sample late or not at all (check the device and the link)'
+            ]
         p50, p99 = (float(np.percentile(rtts, q)) for q in (50, 99))
         budget = period - LOOP_WORK_BUDGET_S
-        text = (f'device link round trip p50 {p50 * 1e3:.2f} ms, p99 {p99 * 1e3:.2f} ms ({rtts.size} probes), '
-                f'budget {budget * 1e3:.2f} ms (a period minus {LOOP_WORK_BUDGET_S * 1e3:g} ms for the loop)')
+        text = (
+            f'device link round trip p50 {p50 * 1e3:.2f} ms, p99 {p99 * 1e3:.2f} ms ({rtts.size} '
+            'probes), '
+            f'budget {budget * 1e3:.2f} ms (a period minus {LOOP_WORK_BUDGET_S * 1e3:g} ms for '
+            'the loop)'
+        )
         if p99 > budget:
-            text += ('; ABOVE the budget: answers will often come a sample late and the law will see two samples '
-                     'of delay instead of its design\'s one (lower the rate, or a faster link)')
+            text += (
+                '; ABOVE the budget: answers will often come a sample late and the law will see '
+                'two samples '
+                'of delay instead of its design\'s one (lower the rate, or a faster link)'
+            )
         else:
-            text += '; answers arrive within the period: the law sees its design delay of one sample'
+            text += (
+                '; answers arrive within the period: the law sees its design delay of one sample'
+            )
         return [text]
 
     def _arm(self) -> None:
-        """Clear a device latch left from the wait (its watchdog ran), restart the link supervision, arm."""
+        """Clear a device latch left from the wait (its watchdog ran), restart the link
+        supervision, arm."""
         self.core.driver.clear_fault(now_s=self.core.clock(), timeout_s=0.2)
         self.core.monitor.start(self.core.clock())
         self.core.enable()
         self._armed = True
         if self.split:
-            self.core.send_cycle()          # the first frame: the loop's first read collects its answer
+            self.core.send_cycle()  # the first frame: the loop's first read collects its answer
 
     def read(self) -> NDArray[np.float64] | None:
-        """One exchange (pipelined: the answer to last period's frame); the positions (m) the device
-        latched, or None without an answer."""
+        """One exchange (pipelined: the answer to last period's frame); the positions (m) the
+        device latched, or None without an answer."""
         if not getattr(self, '_armed', False):
             self._arm()
         try:
@@ -167,10 +206,16 @@ class BridgeDevice:
     def status(self) -> dict[str, Any]:
         """Supervisor state and counters (for the final report)."""
         sup = self.core.supervisor
-        return {'state': sup.state.value, 'faults': sup.faults.name or 'NONE', 'fault_detail': sup.fault_detail,
-                'cycles': self.core.stats.cycles, 'replies': self.core.stats.replies,
-                'missed_replies': self.core.stats.missed, 'late_answers': self.late_answers,
-                'round_trip': self.notes}
+        return {
+            'state': sup.state.value,
+            'faults': sup.faults.name or 'NONE',
+            'fault_detail': sup.fault_detail,
+            'cycles': self.core.stats.cycles,
+            'replies': self.core.stats.replies,
+            'missed_replies': self.core.stats.missed,
+            'late_answers': self.late_answers,
+            'round_trip': self.notes,
+        }
 
 
 def bridge_device(**params: Any) -> BridgeDevice:

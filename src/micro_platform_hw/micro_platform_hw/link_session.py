@@ -1,4 +1,5 @@
-"""Sessions of link protocol v2: the handshake, per-session keys, replay windows and peer binding (no I/O).
+"""Sessions of link protocol v2: the handshake, per-session keys, replay windows and peer binding
+(no I/O).
 
 Handshake (``docs/hw_protocol.md``, "Sessions")::
 
@@ -13,10 +14,11 @@ Handshake (``docs/hw_protocol.md``, "Sessions")::
                                                       this peer; outputs go safe; configuring state
 
 :class:`HostSession` is the host end (used by :class:`~micro_platform_hw.drivers.link.LinkDriver`),
-:class:`DeviceSessions` the device end (used by :class:`~micro_platform_hw.emulator.DeviceEmulator`, and the
-reference for firmware). A pending session never disturbs the established one: only a frame authenticated
-with the new session's host key replaces it, so HELLOs from anyone cannot knock the host off.
-"""
+:class:`DeviceSessions` the device end (used by
+:class:`~micro_platform_hw.emulator.DeviceEmulator`, and the reference for firmware). A pending
+session never disturbs the established one: only a frame authenticated with the new session's host
+key replaces it, so HELLOs from anyone cannot knock the host off.
+"""  # noqa: E501
 
 from __future__ import annotations
 
@@ -59,11 +61,12 @@ class _Keys:
 
 
 class HostSession:
-    """Host end of one link: ``hello()`` -> ``accept_challenge(frame)`` -> ``seal``/``open`` frames.
+    """Host end of one link: ``hello()`` -> ``accept_challenge(frame)`` -> ``seal``/``open``
+    frames.
 
-    A new ``hello()`` starts a new session (new nonce); until its challenge is accepted the previous keys
-    stay in use. ``boot_id`` is the device's power-up id of the current session; ``previous_boot_id`` the
-    one before (they differ after a device restart).
+    A new ``hello()`` starts a new session (new nonce); until its challenge is accepted the
+    previous keys stay in use. ``boot_id`` is the device's power-up id of the current session;
+    ``previous_boot_id`` the one before (they differ after a device restart).
     """
 
     def __init__(self, key: LinkKey) -> None:
@@ -92,7 +95,8 @@ class HostSession:
     def accept_challenge(self, frame: bytes) -> bool:
         """Take a CHALLENGE answering our latest HELLO.
 
-        Returns False for a frame that is not such a challenge (another type, a stale nonce: ignore it).
+        Returns False for a frame that is not such a challenge (another type, a stale nonce: ignore
+        it).
 
         Raises
         ------
@@ -105,20 +109,28 @@ class HostSession:
             return False
         if header.msg_type is not P.MsgType.CHALLENGE or self._host_nonce is None:
             return False
-        body = frame[P.HEADER_SIZE:P.HEADER_SIZE + 2 * NONCE_SIZE + 4]
-        host_nonce, device_nonce = body[:NONCE_SIZE], body[NONCE_SIZE:2 * NONCE_SIZE]
+        body = frame[P.HEADER_SIZE : P.HEADER_SIZE + 2 * NONCE_SIZE + 4]
+        host_nonce, device_nonce = body[:NONCE_SIZE], body[NONCE_SIZE : 2 * NONCE_SIZE]
         if host_nonce != self._host_nonce:
             return False
-        boot_id = int.from_bytes(body[2 * NONCE_SIZE:], 'little')
-        tx, rx = session_keys(self.key.secret, host_nonce=host_nonce, device_nonce=device_nonce,
-                              session_id=header.session_id, boot_id=boot_id)
+        boot_id = int.from_bytes(body[2 * NONCE_SIZE :], 'little')
+        tx, rx = session_keys(
+            self.key.secret,
+            host_nonce=host_nonce,
+            device_nonce=device_nonce,
+            session_id=header.session_id,
+            boot_id=boot_id,
+        )
         try:
             P.decode(frame, key=rx)
         except P.ProtocolError:
             raise HandshakeError(
-                f'the device answered the handshake, but its answer does not verify with the link key '
-                f'{self.key.source} (fingerprint {self.key.fingerprint}): the device holds a different key; '
-                'install the same key file on both ends') from None
+                'the device answered the handshake, but its answer does not verify with the link '
+                'key '
+                f'{self.key.source} (fingerprint {self.key.fingerprint}): the device holds a '
+                'different key; '
+                'install the same key file on both ends'
+            ) from None
         keys = _Keys(header.session_id, tx, rx)
         keys.rx_window.accept(header.seq)
         self._keys = keys
@@ -132,8 +144,13 @@ class HostSession:
         if self._keys is None:
             raise HardwareError('link session: no session (handshake first)')
         seq = self._keys.next_seq()
-        return seq, P.encode(payload, seq=seq, host_time_us=host_time_us, session_id=self._keys.session_id,
-                             key=self._keys.tx)
+        return seq, P.encode(
+            payload,
+            seq=seq,
+            host_time_us=host_time_us,
+            session_id=self._keys.session_id,
+            key=self._keys.tx,
+        )
 
     def open(self, frame: bytes) -> P.Message:
         """Authenticate and decode a device frame of the current session.
@@ -141,17 +158,21 @@ class HostSession:
         Raises
         ------
         ProtocolError
-            reason short/magic/version/type/length (malformed), session (another session), tag (forged or
-            damaged), replay (seen before), late/old (reordered or far behind).
+            reason short/magic/version/type/length (malformed), session (another session), tag
+            (forged or damaged), replay (seen before), late/old (reordered or far behind).
         """
         header = P.peek(frame)
         keys = self._keys
         if keys is None or header.session_id != keys.session_id:
-            raise P.ProtocolError('session', f'frame of session 0x{header.session_id:08x}, '
-                                             f'current 0x{self.session_id:08x}')
+            raise P.ProtocolError(
+                'session',
+                f'frame of session 0x{header.session_id:08x}, current 0x{self.session_id:08x}',
+            )
         verdict = keys.rx_window.classify(header.seq)
         if verdict != 'new':
-            raise P.ProtocolError(verdict, f'reply seq {header.seq}, newest {keys.rx_window.highest}')
+            raise P.ProtocolError(
+                verdict, f'reply seq {header.seq}, newest {keys.rx_window.highest}'
+            )
         msg = P.decode(frame, key=keys.rx)
         keys.rx_window.accept(header.seq)
         return msg
@@ -161,10 +182,10 @@ class HostSession:
 class Received:
     """What :meth:`DeviceSessions.receive` made of one frame.
 
-    ``verdict``: ``ok`` (authenticated, newest: act on ``message``), ``hello`` (answer with ``reply``),
-    or why it was dropped: ``malformed``, ``no_session``, ``wrong_peer``, ``tag``, ``replay``, ``late``,
-    ``old``, ``direction``. ``new_session``: this frame established a new session (the device must go to
-    its safe, unconfigured state before acting on it).
+    ``verdict``: ``ok`` (authenticated, newest: act on ``message``), ``hello`` (answer with
+    ``reply``), or why it was dropped: ``malformed``, ``no_session``, ``wrong_peer``, ``tag``,
+    ``replay``, ``late``, ``old``, ``direction``. ``new_session``: this frame established a new
+    session (the device must go to its safe, unconfigured state before acting on it).
     """
 
     verdict: str
@@ -174,7 +195,8 @@ class Received:
 
 
 class DeviceSessions:
-    """Device end: the established session (bound to its peer) and the pending ones (one per peer)."""
+    """Device end: the established session (bound to its peer) and the pending ones (one per
+    peer)."""
 
     def __init__(self, key: LinkKey, *, boot_id: int | None = None) -> None:
         self.key = key
@@ -228,23 +250,38 @@ class DeviceSessions:
         assert isinstance(hello, P.Hello)
         device_nonce = secrets.token_bytes(NONCE_SIZE)
         session_id = _random_u32_nonzero()
-        k_h2d, k_d2h = session_keys(self.key.secret, host_nonce=hello.host_nonce, device_nonce=device_nonce,
-                                    session_id=session_id, boot_id=self.boot_id)
+        k_h2d, k_d2h = session_keys(
+            self.key.secret,
+            host_nonce=hello.host_nonce,
+            device_nonce=device_nonce,
+            session_id=session_id,
+            boot_id=self.boot_id,
+        )
         keys = _Keys(session_id, tx=k_d2h, rx=k_h2d)
         self._pending.pop(peer, None)
         self._pending[peer] = keys
         while len(self._pending) > MAX_PENDING:
             self._pending.popitem(last=False)
-        reply = P.encode(P.Challenge(hello.host_nonce, device_nonce, self.boot_id), seq=keys.next_seq(),
-                         host_time_us=header.host_time_us, session_id=session_id, key=keys.tx)
+        reply = P.encode(
+            P.Challenge(hello.host_nonce, device_nonce, self.boot_id),
+            seq=keys.next_seq(),
+            host_time_us=header.host_time_us,
+            session_id=session_id,
+            key=keys.tx,
+        )
         return Received('hello', reply=reply)
 
     def seal(self, payload: P.Payload, *, host_time_us: int) -> bytes:
         """A device frame in the established session."""
         if self.current is None:
             raise HardwareError('device session: no established session')
-        return P.encode(payload, seq=self.current.next_seq(), host_time_us=host_time_us,
-                        session_id=self.current.session_id, key=self.current.tx)
+        return P.encode(
+            payload,
+            seq=self.current.next_seq(),
+            host_time_us=host_time_us,
+            session_id=self.current.session_id,
+            key=self.current.tx,
+        )
 
     def reboot(self) -> None:
         """Forget every session and draw a new boot id (a power cycle)."""

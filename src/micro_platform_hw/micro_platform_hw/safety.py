@@ -2,15 +2,19 @@
 
 Pipeline applied to every voltage command, in this order (SPEC section 7):
 
-1. **validate**: exactly three finite numbers, else the command is rejected and the state is unchanged
-   (the last good set-point is held). ``max_consecutive_rejects`` rejects in a row latch ``REJECTS``.
+1. **validate**: exactly three finite numbers, else the command is rejected and the state is
+   unchanged (the last good set-point is held). ``max_consecutive_rejects`` rejects in a row latch
+   ``REJECTS``.
 2. **clamp**: first to the hard amplifier input range 0..10 V, then to the per-channel limits
    ``[voltage_min[i], voltage_max[i]]``; clamps are counted per channel.
-3. **slew limit**: the applied output moves toward its goal by at most ``slew_rate_v_per_s * dt`` per step,
-   ``dt`` being the time since the previous step. Ramps to the safe voltage obey the same limit.
-4. **watchdog**: in ``RUNNING``, no valid command for longer than ``watchdog_s`` latches ``HOST_WATCHDOG``.
-5. **fault latch**: any fault sets the goal to the safe voltage and the state to ``FAULT``; it stays there
-   until :meth:`SafetySupervisor.reset`, which is refused while the cause is still present.
+3. **slew limit**: the applied output moves toward its goal by at most ``slew_rate_v_per_s * dt``
+   per step, ``dt`` being the time since the previous step. Ramps to the safe voltage obey the same
+   limit.
+4. **watchdog**: in ``RUNNING``, no valid command for longer than ``watchdog_s`` latches
+   ``HOST_WATCHDOG``.
+5. **fault latch**: any fault sets the goal to the safe voltage and the state to ``FAULT``; it
+   stays there until :meth:`SafetySupervisor.reset`, which is refused while the cause is still
+   present.
 
 States::
 
@@ -19,14 +23,15 @@ States::
         +----disable-------+-------------------------------+      any state --fault--> FAULT
     FAULT --reset (cause gone)--> ARMED if enabled, else DISABLED
 
-In ``DISABLED``, ``ARMED`` and ``FAULT`` the goal is the safe voltage. ``ARMED`` does not run the watchdog:
-it waits for the controller's first command (so that a bridge started before its controller does not trip).
+In ``DISABLED``, ``ARMED`` and ``FAULT`` the goal is the safe voltage. ``ARMED`` does not run the
+watchdog: it waits for the controller's first command (so that a bridge started before its
+controller does not trip).
 
-The link supervision (:class:`LinkMonitor`) turns device replies into the link faults: no valid reply for
-``reply_timeout_s`` (``LINK_TIMEOUT``), the device's counter latch time not advancing for ``stale_s`` while
-replies arrive (``LINK_STALE``, e.g. frozen counters), an encoder jump faster than ``max_scale_speed_m_s``
-(``COUNT_JUMP``). :class:`DacReadbackCheck` compares what the device says its DAC outputs with what the
-host sent (``DAC_MISMATCH``).
+The link supervision (:class:`LinkMonitor`) turns device replies into the link faults: no valid
+reply for ``reply_timeout_s`` (``LINK_TIMEOUT``), the device's counter latch time not advancing for
+``stale_s`` while replies arrive (``LINK_STALE``, e.g. frozen counters), an encoder jump faster
+than ``max_scale_speed_m_s`` (``COUNT_JUMP``). :class:`DacReadbackCheck` compares what the device
+says its DAC outputs with what the host sent (``DAC_MISMATCH``).
 """
 
 from __future__ import annotations
@@ -42,8 +47,19 @@ from numpy.typing import NDArray
 from micro_platform_control.errors import InvalidInputError
 
 __all__ = [
-    'HARD_MIN_V', 'HARD_MAX_V', 'BridgeState', 'Fault', 'SafetyLimits', 'LinkLimits', 'CommandVerdict',
-    'validate_command', 'clamp_volts', 'slew_limit', 'SafetySupervisor', 'LinkMonitor', 'DacReadbackCheck',
+    'HARD_MIN_V',
+    'HARD_MAX_V',
+    'BridgeState',
+    'Fault',
+    'SafetyLimits',
+    'LinkLimits',
+    'CommandVerdict',
+    'validate_command',
+    'clamp_volts',
+    'slew_limit',
+    'SafetySupervisor',
+    'LinkMonitor',
+    'DacReadbackCheck',
 ]
 
 #: Hard range of the amplifier's analog modulation input (V).
@@ -71,8 +87,10 @@ class Fault(IntFlag):
     ENCODER = 1 << 4
     REJECTS = 1 << 5
     COUNT_JUMP = 1 << 6
-    DAC_MISMATCH = 1 << 7           # the device's dac_applied differs from what the host sent
-    DEVICE_UNCONFIGURED = 1 << 8    # a reply without CONFIGURED: the device restarted or lost its configuration
+    DAC_MISMATCH = 1 << 7  # the device's dac_applied differs from what the host sent
+    DEVICE_UNCONFIGURED = (
+        1 << 8
+    )  # a reply without CONFIGURED: the device restarted or lost its configuration
 
 
 def _vec3(value: float | Sequence[float], name: str) -> tuple[float, float, float]:
@@ -80,7 +98,9 @@ def _vec3(value: float | Sequence[float], name: str) -> tuple[float, float, floa
     if arr.size == 1:
         arr = np.repeat(arr, 3)
     if arr.shape != (3,):
-        raise InvalidInputError(f'{name} must be one number or 3 numbers, got {np.asarray(value).tolist()}')
+        raise InvalidInputError(
+            f'{name} must be one number or 3 numbers, got {np.asarray(value).tolist()}'
+        )
     if not np.all(np.isfinite(arr)):
         raise InvalidInputError(f'{name} must be finite, got {arr.tolist()}')
     return (float(arr[0]), float(arr[1]), float(arr[2]))
@@ -119,16 +139,24 @@ class SafetyLimits:
         for i in range(3):
             if not HARD_MIN_V <= lo[i] < hi[i] <= HARD_MAX_V:
                 raise InvalidInputError(
-                    f'channel {i + 1}: need {HARD_MIN_V} <= voltage_min < voltage_max <= {HARD_MAX_V} V, '
-                    f'got voltage_min={lo[i]}, voltage_max={hi[i]}')
+                    f'channel {i + 1}: need {HARD_MIN_V} <= voltage_min < voltage_max <= '
+                    f'{HARD_MAX_V} V, '
+                    f'got voltage_min={lo[i]}, voltage_max={hi[i]}'
+                )
             if not lo[i] <= safe[i] <= hi[i]:
-                raise InvalidInputError(f'channel {i + 1}: safe_voltage {safe[i]} V outside [{lo[i]}, {hi[i]}] V')
+                raise InvalidInputError(
+                    f'channel {i + 1}: safe_voltage {safe[i]} V outside [{lo[i]}, {hi[i]}] V'
+                )
         if not (math.isfinite(self.slew_rate_v_per_s) and self.slew_rate_v_per_s > 0):
-            raise InvalidInputError(f'slew_rate_v_per_s must be finite and > 0, got {self.slew_rate_v_per_s!r}')
+            raise InvalidInputError(
+                f'slew_rate_v_per_s must be finite and > 0, got {self.slew_rate_v_per_s!r}'
+            )
         if not (math.isfinite(self.watchdog_s) and self.watchdog_s > 0):
             raise InvalidInputError(f'watchdog_s must be finite and > 0, got {self.watchdog_s!r}')
         if int(self.max_consecutive_rejects) < 1:
-            raise InvalidInputError(f'max_consecutive_rejects must be >= 1, got {self.max_consecutive_rejects!r}')
+            raise InvalidInputError(
+                f'max_consecutive_rejects must be >= 1, got {self.max_consecutive_rejects!r}'
+            )
         object.__setattr__(self, 'voltage_min', lo)
         object.__setattr__(self, 'voltage_max', hi)
         object.__setattr__(self, 'safe_voltage', safe)
@@ -136,7 +164,8 @@ class SafetyLimits:
 
 @dataclass(frozen=True)
 class CommandVerdict:
-    """What happened to one command: ``accepted`` (valid), ``applied`` (became the goal), ``clamped`` mask."""
+    """What happened to one command: ``accepted`` (valid), ``applied`` (became the goal),
+    ``clamped`` mask."""
 
     accepted: bool
     applied: bool
@@ -162,15 +191,21 @@ def validate_command(volts: object) -> tuple[NDArray[np.float64] | None, str]:
     return arr, ''
 
 
-def clamp_volts(volts: NDArray[np.float64], limits: SafetyLimits) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Clamp to 0..10 V, then to the per-channel limits; returns (clamped volts, which channels were clamped)."""
+def clamp_volts(
+    volts: NDArray[np.float64], limits: SafetyLimits
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Clamp to 0..10 V, then to the per-channel limits; returns (clamped volts, which channels
+    were clamped)."""
     hard = np.clip(volts, HARD_MIN_V, HARD_MAX_V)
     soft = np.clip(hard, np.asarray(limits.voltage_min), np.asarray(limits.voltage_max))
     return soft, soft != volts
 
 
-def slew_limit(previous: NDArray[np.float64], goal: NDArray[np.float64], max_step_v: float) -> NDArray[np.float64]:
-    """Move from ``previous`` toward ``goal`` by at most ``max_step_v`` per channel (``max_step_v >= 0``)."""
+def slew_limit(
+    previous: NDArray[np.float64], goal: NDArray[np.float64], max_step_v: float
+) -> NDArray[np.float64]:
+    """Move from ``previous`` toward ``goal`` by at most ``max_step_v`` per channel (``max_step_v
+    >= 0``)."""
     return previous + np.clip(goal - previous, -max_step_v, max_step_v)
 
 
@@ -188,8 +223,8 @@ class _Counters:
 class SafetySupervisor:
     """The validate -> clamp -> slew -> watchdog -> latch state machine (see the module docstring).
 
-    ``command(volts, now_s)`` offers a set-point; ``step(now_s)`` returns the volts to put on the DAC now.
-    The output starts at the safe voltage in ``DISABLED``.
+    ``command(volts, now_s)`` offers a set-point; ``step(now_s)`` returns the volts to put on the
+    DAC now. The output starts at the safe voltage in ``DISABLED``.
     """
 
     def __init__(self, limits: SafetyLimits) -> None:
@@ -205,7 +240,7 @@ class SafetySupervisor:
         self._last_cmd_s: float | None = None
         self._consecutive_rejects = 0
         self.counters = _Counters()
-        self.transitions: list[tuple[float, str, str, str]] = []   # (now_s, from, to, reason)
+        self.transitions: list[tuple[float, str, str, str]] = []  # (now_s, from, to, reason)
 
     # ------------------------------------------------------------------ transitions
     def _go(self, state: BridgeState, now_s: float, reason: str) -> None:
@@ -227,12 +262,15 @@ class SafetySupervisor:
             self._go(BridgeState.DISABLED, now_s, 'disable')
 
     def latch(self, fault: Fault, now_s: float, detail: str) -> bool:
-        """Latch ``fault`` (ramp to safe, state FAULT). Returns True if this cause was not latched before."""
+        """Latch ``fault`` (ramp to safe, state FAULT). Returns True if this cause was not latched
+        before."""
         new = not (self.faults & fault)
         self.faults |= fault
         if new:
             self.counters.faults += 1
-            self.fault_detail = detail if self.state is not BridgeState.FAULT else f'{self.fault_detail}; {detail}'
+            self.fault_detail = (
+                detail if self.state is not BridgeState.FAULT else f'{self.fault_detail}; {detail}'
+            )
         self._goal = self._safe.copy()
         self._go(BridgeState.FAULT, now_s, f'{fault.name}: {detail}')
         return new
@@ -240,8 +278,8 @@ class SafetySupervisor:
     def reset(self, now_s: float, *, causes_present: Fault = Fault.NONE) -> tuple[bool, str]:
         """Clear the latch if none of the latched causes is still present (``causes_present``).
 
-        After a reset the output continues from its present (ramped) value; it goes back to ARMED if the
-        bridge is enabled (the next valid command re-enables output), else DISABLED.
+        After a reset the output continues from its present (ramped) value; it goes back to ARMED
+        if the bridge is enabled (the next valid command re-enables output), else DISABLED.
         """
         if self.state is not BridgeState.FAULT:
             return False, f'no fault latched (state {self.state.value})'
@@ -255,7 +293,11 @@ class SafetySupervisor:
         self._consecutive_rejects = 0
         self._last_cmd_s = None
         self.counters.resets += 1
-        self._go(BridgeState.ARMED if self.enabled else BridgeState.DISABLED, now_s, f'reset of {cleared.name}')
+        self._go(
+            BridgeState.ARMED if self.enabled else BridgeState.DISABLED,
+            now_s,
+            f'reset of {cleared.name}',
+        )
         return True, f'cleared {cleared.name}; state {self.state.value}'
 
     # ------------------------------------------------------------------ commands and steps
@@ -267,7 +309,11 @@ class SafetySupervisor:
             self.counters.rejected += 1
             self._consecutive_rejects += 1
             if self._consecutive_rejects >= self.limits.max_consecutive_rejects:
-                self.latch(Fault.REJECTS, now_s, f'{self._consecutive_rejects} rejected commands in a row ({reason})')
+                self.latch(
+                    Fault.REJECTS,
+                    now_s,
+                    f'{self._consecutive_rejects} rejected commands in a row ({reason})',
+                )
             return CommandVerdict(False, False, reason)
         self._consecutive_rejects = 0
         clamped, mask = clamp_volts(arr, self.limits)
@@ -285,12 +331,19 @@ class SafetySupervisor:
         return CommandVerdict(True, False, f'ignored in state {self.state.value}', cm, out)
 
     def check_watchdog(self, now_s: float) -> bool:
-        """Latch HOST_WATCHDOG if RUNNING and the last valid command is older than ``watchdog_s``."""
-        if (self.state is BridgeState.RUNNING and self._last_cmd_s is not None
-                and now_s - self._last_cmd_s > self.limits.watchdog_s):
+        """Latch HOST_WATCHDOG if RUNNING and the last valid command is older than
+        ``watchdog_s``."""
+        if (
+            self.state is BridgeState.RUNNING
+            and self._last_cmd_s is not None
+            and now_s - self._last_cmd_s > self.limits.watchdog_s
+        ):
             gap = now_s - self._last_cmd_s
-            return self.latch(Fault.HOST_WATCHDOG, now_s,
-                              f'no voltage command for {gap:.3f} s (watchdog {self.limits.watchdog_s:.3f} s)')
+            return self.latch(
+                Fault.HOST_WATCHDOG,
+                now_s,
+                f'no voltage command for {gap:.3f} s (watchdog {self.limits.watchdog_s:.3f} s)',
+            )
         return False
 
     def step(self, now_s: float) -> NDArray[np.float64]:
@@ -303,7 +356,9 @@ class SafetySupervisor:
         if np.any(new != goal):
             self.counters.slew_limited_steps += 1
         # the goal is inside the limits and the ramp stays between two points inside them
-        self.output = np.clip(new, np.asarray(self.limits.voltage_min), np.asarray(self.limits.voltage_max))
+        self.output = np.clip(
+            new, np.asarray(self.limits.voltage_min), np.asarray(self.limits.voltage_max)
+        )
         return self.output.copy()
 
     def at_safe(self, *, tol_v: float = 1e-9) -> bool:
@@ -311,13 +366,13 @@ class SafetySupervisor:
         return bool(np.all(np.abs(self.output - self._safe) <= tol_v))
 
 
-# ---------------------------------------------------------------------------------------------- link
+# ---------------------------------------------------------------------------------------------- li
 @dataclass(frozen=True)
 class LinkLimits:
     """Link supervision thresholds (s, m/s); see the module docstring.
 
-    ``reply_timeout_s`` must allow a few ms of host scheduling jitter (measured p99 ~2-3 ms, max ~10 ms on
-    a shared VM); ``max_scale_speed_m_s = 0`` disables the jump check.
+    ``reply_timeout_s`` must allow a few ms of host scheduling jitter (measured p99 ~2-3 ms, max
+    ~10 ms on a shared VM); ``max_scale_speed_m_s = 0`` disables the jump check.
     """
 
     reply_timeout_s: float = 0.1
@@ -331,11 +386,14 @@ class LinkLimits:
             if not (math.isfinite(v) and v > 0):
                 raise InvalidInputError(f'{name} must be finite and > 0, got {v!r}')
         if not (math.isfinite(self.max_scale_speed_m_s) and self.max_scale_speed_m_s >= 0):
-            raise InvalidInputError(f'max_scale_speed_m_s must be finite and >= 0, got {self.max_scale_speed_m_s!r}')
+            raise InvalidInputError(
+                f'max_scale_speed_m_s must be finite and >= 0, got {self.max_scale_speed_m_s!r}'
+            )
 
 
 class LinkMonitor:
-    """Turn device replies (or their absence) into link faults; pure bookkeeping, time passed in."""
+    """Turn device replies (or their absence) into link faults; pure bookkeeping, time passed
+    in."""
 
     def __init__(self, limits: LinkLimits, *, resolution_m: float) -> None:
         self.limits = limits
@@ -354,12 +412,20 @@ class LinkMonitor:
         self._dev_time_changed_s = now_s
         self._last_pos = None
 
-    def on_reply(self, now_s: float, *, dev_time_us: int, dev_dt_s: float,
-                 positions_m: NDArray[np.float64], sampled: bool = True) -> tuple[Fault, str]:
+    def on_reply(
+        self,
+        now_s: float,
+        *,
+        dev_time_us: int,
+        dev_dt_s: float,
+        positions_m: NDArray[np.float64],
+        sampled: bool = True,
+    ) -> tuple[Fault, str]:
         """Register a valid reply; returns a jump fault if the scales moved implausibly fast.
 
-        ``sampled = False`` (the answer to a keep-alive frame of a lockstep device, whose time does not
-        advance) counts as a reply but neither as evidence of stale counters nor for the jump check.
+        ``sampled = False`` (the answer to a keep-alive frame of a lockstep device, whose time does
+        not advance) counts as a reply but neither as evidence of stale counters nor for the jump
+        check.
         """
         self.last_reply_s = now_s
         if not sampled:
@@ -375,22 +441,33 @@ class LinkMonitor:
             if np.any(jump > allowed):
                 i = int(np.argmax(jump - allowed))
                 fault = Fault.COUNT_JUMP
-                detail = (f'scale_{i + 1} jumped {jump[i]:.3e} m in {dev_dt_s:.4f} s '
-                          f'(limit {self.limits.max_scale_speed_m_s} m/s)')
+                detail = (
+                    f'scale_{i + 1} jumped {jump[i]:.3e} m in {dev_dt_s:.4f} s '
+                    f'(limit {self.limits.max_scale_speed_m_s} m/s)'
+                )
         self._last_pos = positions_m.copy()
         return fault, detail
 
     def check(self, now_s: float) -> tuple[Fault, str]:
-        """LINK_TIMEOUT if no valid reply for ``reply_timeout_s``, LINK_STALE if counters stopped latching."""
+        """LINK_TIMEOUT if no valid reply for ``reply_timeout_s``, LINK_STALE if counters stopped
+        latching."""
         if self._start_s is None:
             return Fault.NONE, ''
         ref = self.last_reply_s if self.last_reply_s is not None else self._start_s
         if now_s - ref > self.limits.reply_timeout_s:
-            return Fault.LINK_TIMEOUT, (f'no valid reply from the device for {now_s - ref:.3f} s '
-                                        f'(timeout {self.limits.reply_timeout_s:.3f} s)')
-        if self._dev_time_changed_s is not None and now_s - self._dev_time_changed_s > self.limits.stale_s:
-            return Fault.LINK_STALE, (f'device counter time stuck at {self._last_dev_time_us} us for '
-                                      f'{now_s - self._dev_time_changed_s:.3f} s (stale limit {self.limits.stale_s:.3f} s)')
+            return Fault.LINK_TIMEOUT, (
+                f'no valid reply from the device for {now_s - ref:.3f} s '
+                f'(timeout {self.limits.reply_timeout_s:.3f} s)'
+            )
+        if (
+            self._dev_time_changed_s is not None
+            and now_s - self._dev_time_changed_s > self.limits.stale_s
+        ):
+            return Fault.LINK_STALE, (
+                f'device counter time stuck at {self._last_dev_time_us} us for '
+                f'{now_s - self._dev_time_changed_s:.3f} s (stale limit {self.limits.stale_s:.3f} '
+                's)'
+            )
         return Fault.NONE, ''
 
     def healthy(self, now_s: float) -> bool:
@@ -401,19 +478,26 @@ class LinkMonitor:
 class DacReadbackCheck:
     """Compare the device's ``dac_applied`` with what the host sent (``DAC_MISMATCH``).
 
-    Per reply to a set-point: while the device reports SLEW_LIMITED it is still moving toward its goal, and
-    only the duration is checked (longer than a full-range ramp at its slew limit plus ``margin_s`` is a
-    fault; the duration restarts after a gap between replies longer than that, e.g. while the bridge is
-    inactive, and whenever the applied codes equal, within ``tolerance_codes``, the codes of the frame before:
-    a device that follows a moving set-point one frame behind reports SLEW_LIMITED on every reply, because its
-    reply leaves before the new codes took effect, but it is not stuck). Otherwise the applied codes must equal the expected ones within ``tolerance_codes``: the codes
-    sent if the device reports ENABLED, else the safe codes. A device that reports ENABLED while the host
-    sent the frame without ENABLE is a fault too. Replies to non-set-point frames (``sent_codes`` None)
-    are not checked.
+    Per reply to a set-point: while the device reports SLEW_LIMITED it is still moving toward its
+    goal, and only the duration is checked (longer than a full-range ramp at its slew limit plus
+    ``margin_s`` is a fault; the duration restarts after a gap between replies longer than that,
+    e.g. while the bridge is inactive, and whenever the applied codes equal, within
+    ``tolerance_codes``, the codes of the frame before: a device that follows a moving set-point
+    one frame behind reports SLEW_LIMITED on every reply, because its reply leaves before the new
+    codes took effect, but it is not stuck). Otherwise the applied codes must equal the expected
+    ones within ``tolerance_codes``: the codes sent if the device reports ENABLED, else the safe
+    codes. A device that reports ENABLED while the host sent the frame without ENABLE is a fault
+    too. Replies to non-set-point frames (``sent_codes`` None) are not checked.
     """
 
-    def __init__(self, *, safe_codes: tuple[int, int, int], slew_codes_per_ms: int, tolerance_codes: int = 1,
-                 margin_s: float = 0.1) -> None:
+    def __init__(
+        self,
+        *,
+        safe_codes: tuple[int, int, int],
+        slew_codes_per_ms: int,
+        tolerance_codes: int = 1,
+        margin_s: float = 0.1,
+    ) -> None:
         self.safe_codes = np.asarray(safe_codes, dtype=np.int64)
         self.tolerance_codes = int(tolerance_codes)
         self.max_slewing_s = 65535.0 / max(1, int(slew_codes_per_ms)) * 1e-3 + margin_s
@@ -421,8 +505,16 @@ class DacReadbackCheck:
         self._last_s: float | None = None
         self._previous_sent: NDArray[np.int64] | None = None
 
-    def check(self, *, now_s: float, sent_codes: Sequence[int] | None, sent_enable: bool,
-              applied: Sequence[int], enabled: bool, slew_limited: bool) -> tuple[Fault, str]:
+    def check(
+        self,
+        *,
+        now_s: float,
+        sent_codes: Sequence[int] | None,
+        sent_enable: bool,
+        applied: Sequence[int],
+        enabled: bool,
+        slew_limited: bool,
+    ) -> tuple[Fault, str]:
         """``(Fault.DAC_MISMATCH, detail)`` or ``(Fault.NONE, '')`` for one reply."""
         if sent_codes is None:
             return Fault.NONE, ''
@@ -430,24 +522,32 @@ class DacReadbackCheck:
             self._slewing_since = None
         self._last_s = now_s
         if enabled and not sent_enable:
-            return Fault.DAC_MISMATCH, 'device reports its outputs enabled, but the host sent them disabled'
+            return (
+                Fault.DAC_MISMATCH,
+                'device reports its outputs enabled, but the host sent them disabled',
+            )
         previous, self._previous_sent = self._previous_sent, np.asarray(sent_codes, dtype=np.int64)
         if slew_limited:
-            if previous is not None and np.all(np.abs(np.asarray(applied, dtype=np.int64) - previous)
-                                               <= self.tolerance_codes):
-                self._slewing_since = None      # it reached the frame before: following, not stuck
+            if previous is not None and np.all(
+                np.abs(np.asarray(applied, dtype=np.int64) - previous) <= self.tolerance_codes
+            ):
+                self._slewing_since = None  # it reached the frame before: following, not stuck
             if self._slewing_since is None:
                 self._slewing_since = now_s
             elif now_s - self._slewing_since > self.max_slewing_s:
-                return Fault.DAC_MISMATCH, (f'device reports slew limiting for {now_s - self._slewing_since:.3f} s '
-                                            f'(a full-range ramp takes {self.max_slewing_s:.3f} s)')
+                return Fault.DAC_MISMATCH, (
+                    f'device reports slew limiting for {now_s - self._slewing_since:.3f} s '
+                    f'(a full-range ramp takes {self.max_slewing_s:.3f} s)'
+                )
             return Fault.NONE, ''
         self._slewing_since = None
         expected = np.asarray(sent_codes, dtype=np.int64) if enabled else self.safe_codes
         diff = np.abs(np.asarray(applied, dtype=np.int64) - expected)
         if np.any(diff > self.tolerance_codes):
             i = int(np.argmax(diff))
-            return Fault.DAC_MISMATCH, (f'device applies code {int(applied[i])} on channel {i + 1}, expected '
-                                        f'{int(expected[i])} ({"sent" if enabled else "safe"}; tolerance '
-                                        f'{self.tolerance_codes} code)')
+            return Fault.DAC_MISMATCH, (
+                f'device applies code {int(applied[i])} on channel {i + 1}, expected '
+                f'{int(expected[i])} ({"sent" if enabled else "safe"}; tolerance '
+                f'{self.tolerance_codes} code)'
+            )
         return Fault.NONE, ''

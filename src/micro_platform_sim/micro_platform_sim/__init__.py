@@ -1,2 +1,2 @@
-"""Plant simulator node (drop-in for the hardware bridge) and step experiment node for the micro positioning
-platform."""
+"""Plant simulator node (drop-in for the hardware bridge) and step experiment node for the micro
+positioning platform."""

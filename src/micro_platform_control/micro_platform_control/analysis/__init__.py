@@ -1,1 +1,2 @@
-"""Bag analysis: step detection and metrics, plots, model validation (replay) and identification (sysid)."""
+"""Bag analysis: step detection and metrics, plots, model validation (replay) and identification
+(sysid)."""

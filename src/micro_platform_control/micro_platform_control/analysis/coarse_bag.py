@@ -1,10 +1,12 @@
-"""Coarse axes in a bag: ``coarse/state`` and ``coarse/position_cmd`` decoded, and the axes identified from them.
+"""Coarse axes in a bag: ``coarse/state`` and ``coarse/position_cmd`` decoded, and the axes
+identified from them.
 
-``coarse/state`` is sensor_msgs/msg/JointState (names ``coarse_1..3``, position m, velocity m/s, stamp =
-sample time); ``coarse/position_cmd`` is micro_platform_interfaces/msg/CoarseCommand (stamp = the sample the
-set-point is for, ``position[3]`` m, ``velocity[3]`` m/s). Both are decoded here from their CDR payloads
-(XCDR1, alignment relative to the byte after the 4-byte encapsulation header), one message at a time: the
-layouts are variable (strings, sequences) and coarse topics are small.
+``coarse/state`` is sensor_msgs/msg/JointState (names ``coarse_1..3``, position m, velocity m/s,
+stamp = sample time); ``coarse/position_cmd`` is micro_platform_interfaces/msg/CoarseCommand (stamp
+= the sample the set-point is for, ``position[3]`` m, ``velocity[3]`` m/s). Both are decoded here
+from their CDR payloads (XCDR1, alignment relative to the byte after the 4-byte encapsulation
+header), one message at a time: the layouts are variable (strings, sequences) and coarse topics are
+small.
 
 :func:`identify_coarse_from_bag` runs :func:`coarse.identify_axis` on each axis.
 """
@@ -22,8 +24,14 @@ from micro_platform_control.bag.reader import RawTopic, read_raw_bag
 from micro_platform_control.coarse import IdentifiedAxis, identify_axis
 from micro_platform_control.errors import BagError, InvalidInputError
 
-__all__ = ['CoarseRecord', 'decode_joint_state', 'decode_coarse_command', 'load_coarse', 'identify_coarse_from_bag',
-           'COARSE_NAMES']
+__all__ = [
+    'CoarseRecord',
+    'decode_joint_state',
+    'decode_coarse_command',
+    'load_coarse',
+    'identify_coarse_from_bag',
+    'COARSE_NAMES',
+]
 
 #: JointState names of the coarse axes, in leg order.
 COARSE_NAMES: tuple[str, str, str] = ('coarse_1', 'coarse_2', 'coarse_3')
@@ -58,13 +66,13 @@ class _Cdr:
         end = self.pos + n
         if end > len(self.buf):
             raise BagError('CDR payload ends inside a string')
-        text = self.buf[self.pos:end].rstrip(b'\0').decode('utf-8', 'replace')
+        text = self.buf[self.pos : end].rstrip(b'\0').decode('utf-8', 'replace')
         self.pos = end
         return text
 
     def stamp_ns(self) -> int:
-        sec, = self.read('i', 4)
-        nsec, = self.read('I', 4)
+        (sec,) = self.read('i', 4)
+        (nsec,) = self.read('I', 4)
         return int(sec) * 1_000_000_000 + int(nsec)
 
     def float_sequence(self) -> tuple[float, ...]:
@@ -72,7 +80,9 @@ class _Cdr:
         return self.read('d', 8, n) if n else ()
 
 
-def decode_joint_state(payload: bytes) -> tuple[int, list[str], tuple[float, ...], tuple[float, ...]]:
+def decode_joint_state(
+    payload: bytes,
+) -> tuple[int, list[str], tuple[float, ...], tuple[float, ...]]:
     """(stamp ns, names, positions, velocities) of one sensor_msgs/msg/JointState payload."""
     r = _Cdr(payload)
     stamp = r.stamp_ns()
@@ -85,7 +95,8 @@ def decode_joint_state(payload: bytes) -> tuple[int, list[str], tuple[float, ...
 
 
 def decode_coarse_command(payload: bytes) -> tuple[int, tuple[float, ...], tuple[float, ...]]:
-    """(stamp ns, position[3], velocity[3]) of one micro_platform_interfaces/msg/CoarseCommand payload."""
+    """(stamp ns, position[3], velocity[3]) of one micro_platform_interfaces/msg/CoarseCommand
+    payload."""
     r = _Cdr(payload)
     stamp = r.stamp_ns()
     r.string()
@@ -94,7 +105,8 @@ def decode_coarse_command(payload: bytes) -> tuple[int, tuple[float, ...], tuple
 
 @dataclass
 class CoarseRecord:
-    """Coarse topics of one bag: state (n, 3) at ``state_t_s``, set-points (m, 3) at ``cmd_t_s`` (s from ``t0_ns``)."""
+    """Coarse topics of one bag: state (n, 3) at ``state_t_s``, set-points (m, 3) at ``cmd_t_s`` (s
+    from ``t0_ns``)."""
 
     state_t_s: NDArray[np.float64]
     position_m: NDArray[np.float64]
@@ -106,8 +118,9 @@ class CoarseRecord:
     t0_ns: int = 0
 
 
-def _decode_state(raw: RawTopic, warnings: list[str]) -> tuple[NDArray[np.int64], NDArray[np.float64],
-                                                               NDArray[np.float64]]:
+def _decode_state(
+    raw: RawTopic, warnings: list[str]
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
     stamps, pos, vel = [], [], []
     skipped = 0
     for i in range(raw.count):
@@ -124,7 +137,11 @@ def _decode_state(raw: RawTopic, warnings: list[str]) -> tuple[NDArray[np.int64]
         vel.append(row_v)
     if skipped:
         warnings.append(f'{raw.topic}: skipped {skipped} message(s) without coarse_1..3 positions')
-    return np.asarray(stamps, np.int64), np.asarray(pos, float).reshape(-1, 3), np.asarray(vel, float).reshape(-1, 3)
+    return (
+        np.asarray(stamps, np.int64),
+        np.asarray(pos, float).reshape(-1, 3),
+        np.asarray(vel, float).reshape(-1, 3),
+    )
 
 
 def load_coarse(path: str | Path, *, namespace: str = '/platform') -> CoarseRecord:
@@ -154,7 +171,9 @@ def load_coarse(path: str | Path, *, namespace: str = '/platform') -> CoarseReco
                 stamp, p, v = decode_coarse_command(raw.topics[cmd_topic].payload(i))
             except BagError:
                 continue
-            rows.append((stamp if stamp > 0 else int(raw.topics[cmd_topic].log_time_ns[i]), *p, *v))
+            rows.append(
+                (stamp if stamp > 0 else int(raw.topics[cmd_topic].log_time_ns[i]), *p, *v)
+            )
         if rows:
             arr = np.asarray(rows, dtype=object)
             c_ns = arr[:, 0].astype(np.int64)
@@ -165,12 +184,21 @@ def load_coarse(path: str | Path, *, namespace: str = '/platform') -> CoarseReco
     t0 = int(min(s_ns.min(), c_ns.min() if c_ns.size else s_ns.min()))
     state_t_s = ((s_ns[order] - t0) * 1e-9).astype(np.float64)
     cmd_t_s = ((c_ns[corder] - t0) * 1e-9).astype(np.float64)
-    return CoarseRecord(state_t_s=state_t_s, position_m=pos[order], velocity_m_s=vel[order],
-                        cmd_t_s=cmd_t_s, cmd_position_m=cpos[corder],
-                        cmd_velocity_m_s=cvel[corder], warnings=warnings, t0_ns=t0)
+    return CoarseRecord(
+        state_t_s=state_t_s,
+        position_m=pos[order],
+        velocity_m_s=vel[order],
+        cmd_t_s=cmd_t_s,
+        cmd_position_m=cpos[corder],
+        cmd_velocity_m_s=cvel[corder],
+        warnings=warnings,
+        t0_ns=t0,
+    )
 
 
-def identify_coarse_from_bag(path: str | Path, *, namespace: str = '/platform') -> list[IdentifiedAxis]:
+def identify_coarse_from_bag(
+    path: str | Path, *, namespace: str = '/platform'
+) -> list[IdentifiedAxis]:
     """:func:`coarse.identify_axis` for each of the three axes of a recorded run.
 
     Raises
@@ -182,14 +210,23 @@ def identify_coarse_from_bag(path: str | Path, *, namespace: str = '/platform') 
     """
     rec = load_coarse(path, namespace=namespace)
     if rec.cmd_t_s.size == 0:
-        raise BagError(f'{path}: no coarse/position_cmd messages: the loop cannot be identified without its '
-                       'set-points')
+        raise BagError(
+            f'{path}: no coarse/position_cmd messages: the loop cannot be identified without its '
+            'set-points'
+        )
     out = []
     for leg in range(3):
         try:
-            out.append(identify_axis(rec.state_t_s, rec.position_m[:, leg], rec.velocity_m_s[:, leg],
-                                     cmd_t_s=rec.cmd_t_s, cmd_position_m=rec.cmd_position_m[:, leg],
-                                     cmd_velocity_m_s=rec.cmd_velocity_m_s[:, leg]))
+            out.append(
+                identify_axis(
+                    rec.state_t_s,
+                    rec.position_m[:, leg],
+                    rec.velocity_m_s[:, leg],
+                    cmd_t_s=rec.cmd_t_s,
+                    cmd_position_m=rec.cmd_position_m[:, leg],
+                    cmd_velocity_m_s=rec.cmd_velocity_m_s[:, leg],
+                )
+            )
         except InvalidInputError as exc:
             raise InvalidInputError(f'coarse axis {leg + 1}: {exc}') from None
     return out

@@ -1,8 +1,9 @@
 """PNG plot of dual-stage moves: coarse, fine and total motion on one time axis.
 
-Left column: the total pose (measured) and the coarse-realised pose ``FK(0, Y_c)`` (the pose with the fine
-stage at mid-stroke), in mm and degrees. Right column: the fine stage's share, total - coarse, in um and urad,
-and the error to the target in nm and urad (symmetric log scale, linear inside the band, dotted). All panels share the time axis; move commands are dashed lines.
+Left column: the total pose (measured) and the coarse-realised pose ``FK(0, Y_c)`` (the pose with
+the fine stage at mid-stroke), in mm and degrees. Right column: the fine stage's share, total -
+coarse, in um and urad, and the error to the target in nm and urad (symmetric log scale, linear
+inside the band, dotted). All panels share the time axis; move commands are dashed lines.
 """
 
 from __future__ import annotations
@@ -26,10 +27,20 @@ def coarse_pose_series(coarse_m: ArrayLike) -> np.ndarray:
     return np.array([kin.forward_closed_form(np.zeros(3), c, geo) for c in rows])
 
 
-def plot_moves(path: str | Path, *, t_s: ArrayLike, pose: ArrayLike, coarse_t_s: ArrayLike, coarse_pose: ArrayLike,
-               move_t_s: ArrayLike, targets: ArrayLike, title: str = '',
-               band: ArrayLike = DEFAULT_MOVE_BAND) -> Path:
-    """Write the figure (module docstring) to ``path``; returns it. The error axis is linear inside ``band``."""
+def plot_moves(
+    path: str | Path,
+    *,
+    t_s: ArrayLike,
+    pose: ArrayLike,
+    coarse_t_s: ArrayLike,
+    coarse_pose: ArrayLike,
+    move_t_s: ArrayLike,
+    targets: ArrayLike,
+    title: str = '',
+    band: ArrayLike = DEFAULT_MOVE_BAND,
+) -> Path:
+    """Write the figure (module docstring) to ``path``; returns it. The error axis is linear inside
+    ``band``."""
     import matplotlib
 
     matplotlib.use('Agg')
@@ -42,7 +53,11 @@ def plot_moves(path: str | Path, *, t_s: ArrayLike, pose: ArrayLike, coarse_t_s:
     yc = np.asarray(coarse_pose, dtype=float).reshape(-1, 3)
     tm = np.asarray(move_t_s, dtype=float)
     tg = np.asarray(targets, dtype=float).reshape(-1, 3)
-    coarse_at_pose = np.column_stack([np.interp(t, tc, yc[:, i]) for i in range(3)]) if tc.size else np.zeros_like(y)
+    coarse_at_pose = (
+        np.column_stack([np.interp(t, tc, yc[:, i]) for i in range(3)])
+        if tc.size
+        else np.zeros_like(y)
+    )
     idx = np.clip(np.searchsorted(tm, t, side='right') - 1, 0, None)
     target_at = tg[idx] if tg.size else np.full_like(y, np.nan)
     big = [(1e3, 'mm'), (1e3, 'mm'), (180.0 / np.pi, 'deg')]
@@ -55,10 +70,19 @@ def plot_moves(path: str | Path, *, t_s: ArrayLike, pose: ArrayLike, coarse_t_s:
         if tc.size:
             ax.plot(tc, yc[:, i] * big[i][0], lw=0.9, ls='--', label='coarse: FK(0, Y_c)')
         ax.set_ylabel(f'{name} ({big[i][1]})')
-        axf.plot(t, (y[:, i] - coarse_at_pose[:, i]) * small[i][0], lw=1.0, label=f'fine: total - coarse ({small[i][1]})')
+        axf.plot(
+            t,
+            (y[:, i] - coarse_at_pose[:, i]) * small[i][0],
+            lw=1.0,
+            label=f'fine: total - coarse ({small[i][1]})',
+        )
         axe = axf.twinx()
-        axe.plot(t, (target_at[:, i] - y[:, i]) * err_scale[i][0], lw=0.7, color='tab:red', alpha=0.7)
-        axe.set_yscale('symlog', linthresh=band[i] * err_scale[i][0])  # linear inside the band, log outside
+        axe.plot(
+            t, (target_at[:, i] - y[:, i]) * err_scale[i][0], lw=0.7, color='tab:red', alpha=0.7
+        )
+        axe.set_yscale(
+            'symlog', linthresh=band[i] * err_scale[i][0]
+        )  # linear inside the band, log outside
         axe.axhline(band[i] * err_scale[i][0], color='tab:red', lw=0.5, ls=':')
         axe.axhline(-band[i] * err_scale[i][0], color='tab:red', lw=0.5, ls=':')
         axe.set_ylabel(f'error to target ({err_scale[i][1]})', color='tab:red')

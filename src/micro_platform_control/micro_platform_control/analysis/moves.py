@@ -1,18 +1,19 @@
-"""Moves of the dual stage: final error, move-and-settle time and fine stroke peak (SPEC section 5, ``moves``).
+"""Moves of the dual stage: final error, move-and-settle time and fine stroke peak (SPEC section 5,
+``moves``).
 
 A **move** is one goal of the coordinator. In a bag it is one message on ``move_cmd``
-(geometry_msgs/msg/PoseStamped: the target, published by the coordinator when it accepts the goal; command
-time ``t_cmd = max(header.stamp, log time)`` as for ``pose_cmd``). Its window runs to the next move or the end
-of the bag. For each move:
+(geometry_msgs/msg/PoseStamped: the target, published by the coordinator when it accepts the goal;
+command time ``t_cmd = max(header.stamp, log time)`` as for ``pose_cmd``). Its window runs to the
+next move or the end of the bag. For each move:
 
 * ``distance`` = target - measured pose at the command (the last pose sample at or before it);
-* ``final_error`` = target - mean pose over the last ``final_window_s`` (10 ms, at least one sample) of the
-  window;
-* ``settle_time_s`` = time from the command to the last entry into the absolute band
-  ``|pose - target| <= band`` (per axis, default 20 nm, 20 nm, 1 urad) after which every axis stays inside
+* ``final_error`` = target - mean pose over the last ``final_window_s`` (10 ms, at least one
+  sample) of the window;
+* ``settle_time_s`` = time from the command to the last entry into the absolute band ``|pose -
+  target| <= band`` (per axis, default 20 nm, 20 nm, 1 urad) after which every axis stays inside
   until the window ends; null if the window ends outside;
-* ``fine_stroke_peak`` = the largest ``max_i |V_i - V_bias| / ((V_max - V_min)/2)`` of the fine voltages in
-  the window (0..1, default 5 V bias over 0..10 V; null without voltages).
+* ``fine_stroke_peak`` = the largest ``max_i |V_i - V_bias| / ((V_max - V_min)/2)`` of the fine
+  voltages in the window (0..1, default 5 V bias over 0..10 V; null without voltages).
 
 One implementation: the offline move experiment (:mod:`micro_platform_control.dual_stage_sim`) and
 ``analyze`` both call :func:`move_metrics`.
@@ -32,8 +33,15 @@ from micro_platform_control.errors import InvalidInputError
 if TYPE_CHECKING:
     from micro_platform_control.analysis.run import RunData
 
-__all__ = ['MoveMetrics', 'move_metrics', 'measure_moves', 'DEFAULT_MOVE_BAND', 'FINAL_WINDOW_S', 'parse_move_band',
-           'stroke_fraction']
+__all__ = [
+    'MoveMetrics',
+    'move_metrics',
+    'measure_moves',
+    'DEFAULT_MOVE_BAND',
+    'FINAL_WINDOW_S',
+    'parse_move_band',
+    'stroke_fraction',
+]
 
 #: Absolute settling band of a move: x (m), y (m), alpha (rad).
 DEFAULT_MOVE_BAND: tuple[float, float, float] = (20e-9, 20e-9, 1e-6)
@@ -60,15 +68,21 @@ class MoveMetrics:
         return d
 
 
-def stroke_fraction(volts: ArrayLike, *, voltage_bias: float = 5.0, voltage_min: float = 0.0,
-                    voltage_max: float = 10.0) -> NDArray[np.float64]:
+def stroke_fraction(
+    volts: ArrayLike,
+    *,
+    voltage_bias: float = 5.0,
+    voltage_min: float = 0.0,
+    voltage_max: float = 10.0,
+) -> NDArray[np.float64]:
     """Fine stroke in use per sample: ``max_i |V_i - V_bias| / ((V_max - V_min) / 2)`` (n,)."""
     v = np.asarray(volts, dtype=float).reshape(-1, 3)
     return np.max(np.abs(v - voltage_bias), axis=1) / (0.5 * (voltage_max - voltage_min))
 
 
 def parse_move_band(text: str) -> tuple[float, float, float]:
-    """``--move-band``: one value (m) for x and y with the default alpha band, or three values ``x,y,alpha``.
+    """``--move-band``: one value (m) for x and y with the default alpha band, or three values
+    ``x,y,alpha``.
 
     Raises
     ------
@@ -78,19 +92,34 @@ def parse_move_band(text: str) -> tuple[float, float, float]:
     try:
         values = [float(v) for v in str(text).replace(' ', '').split(',') if v != '']
     except ValueError:
-        raise InvalidInputError(f'--move-band must be X_M or X_M,Y_M,ALPHA_RAD (numbers), got {text!r}') from None
+        raise InvalidInputError(
+            f'--move-band must be X_M or X_M,Y_M,ALPHA_RAD (numbers), got {text!r}'
+        ) from None
     if len(values) == 1:
         values = [values[0], values[0], DEFAULT_MOVE_BAND[2]]
     if len(values) != 3 or not all(math.isfinite(v) and v > 0 for v in values):
-        raise InvalidInputError(f'--move-band must be 1 or 3 positive numbers (m, m, rad), got {text!r}')
+        raise InvalidInputError(
+            f'--move-band must be 1 or 3 positive numbers (m, m, rad), got {text!r}'
+        )
     return values[0], values[1], values[2]
 
 
-def move_metrics(t_s: ArrayLike, pose: ArrayLike, *, t_cmd_s: float, target: ArrayLike, start: ArrayLike,
-                 t_end_s: float | None = None, band: ArrayLike = DEFAULT_MOVE_BAND,
-                 volts_t_s: ArrayLike | None = None, volts: ArrayLike | None = None,
-                 voltage_bias: float = 5.0, voltage_min: float = 0.0, voltage_max: float = 10.0,
-                 final_window_s: float = FINAL_WINDOW_S) -> MoveMetrics:
+def move_metrics(
+    t_s: ArrayLike,
+    pose: ArrayLike,
+    *,
+    t_cmd_s: float,
+    target: ArrayLike,
+    start: ArrayLike,
+    t_end_s: float | None = None,
+    band: ArrayLike = DEFAULT_MOVE_BAND,
+    volts_t_s: ArrayLike | None = None,
+    volts: ArrayLike | None = None,
+    voltage_bias: float = 5.0,
+    voltage_min: float = 0.0,
+    voltage_max: float = 10.0,
+    final_window_s: float = FINAL_WINDOW_S,
+) -> MoveMetrics:
     """Measure one move over its window ``t_cmd_s <= t <= t_end_s`` (module docstring).
 
     Parameters
@@ -120,7 +149,11 @@ def move_metrics(t_s: ArrayLike, pose: ArrayLike, *, t_cmd_s: float, target: Arr
         raise InvalidInputError(f'move band must be 3 positive numbers, got {b.tolist()}')
     if not np.all(np.isfinite(tgt)):
         raise InvalidInputError(f'move target must be finite, got {tgt.tolist()}')
-    end = float(t[-1]) if (t_end_s is None and t.size) else (float(t_end_s) if t_end_s is not None else -math.inf)
+    end = (
+        float(t[-1])
+        if (t_end_s is None and t.size)
+        else (float(t_end_s) if t_end_s is not None else -math.inf)
+    )
     inside_window = (t >= t_cmd_s) & (t <= end) & np.all(np.isfinite(y), axis=1)
     tw, yw = t[inside_window], y[inside_window]
     if tw.size == 0:
@@ -140,21 +173,35 @@ def move_metrics(t_s: ArrayLike, pose: ArrayLike, *, t_cmd_s: float, target: Arr
         vv = np.asarray(volts, dtype=float).reshape(-1, 3)
         sel = (vt >= t_cmd_s) & (vt <= end)
         if np.any(sel):
-            peak = float(np.max(stroke_fraction(vv[sel], voltage_bias=voltage_bias, voltage_min=voltage_min,
-                                                voltage_max=voltage_max)))
+            peak = float(
+                np.max(
+                    stroke_fraction(
+                        vv[sel],
+                        voltage_bias=voltage_bias,
+                        voltage_min=voltage_min,
+                        voltage_max=voltage_max,
+                    )
+                )
+            )
     st = np.asarray(start, dtype=float).reshape(3)
-    return MoveMetrics(t_cmd_s=float(t_cmd_s), target=tuple(float(v) for v in tgt),  # type: ignore[arg-type]
-                       distance=tuple(float(v) for v in tgt - st),  # type: ignore[arg-type]
-                       final_error=tuple(float(v) for v in final_error),  # type: ignore[arg-type]
-                       settle_time_s=settle, fine_stroke_peak=peak)
+    return MoveMetrics(
+        t_cmd_s=float(t_cmd_s),
+        target=tuple(float(v) for v in tgt),  # type: ignore[arg-type]
+        distance=tuple(float(v) for v in tgt - st),  # type: ignore[arg-type]
+        final_error=tuple(float(v) for v in final_error),  # type: ignore[arg-type]
+        settle_time_s=settle,
+        fine_stroke_peak=peak,
+    )
 
 
-def measure_moves(run: RunData, *, band: ArrayLike = DEFAULT_MOVE_BAND) -> tuple[list[MoveMetrics], list[str]]:
+def measure_moves(
+    run: RunData, *, band: ArrayLike = DEFAULT_MOVE_BAND
+) -> tuple[list[MoveMetrics], list[str]]:
     """Every move of a run (``move_cmd``) measured with :func:`move_metrics`; (metrics, warnings).
 
-    The window of move j holds the pose samples with ``t_cmd_j <= t < t_cmd_{j+1}`` (to the end of the bag
-    for the last move); the start pose is the last pose sample at or before the command (the first one in
-    the window if none precedes it).
+    The window of move j holds the pose samples with ``t_cmd_j <= t < t_cmd_{j+1}`` (to the end of
+    the bag for the last move); the start pose is the last pose sample at or before the command
+    (the first one in the window if none precedes it).
     """
     out: list[MoveMetrics] = []
     warnings: list[str] = []
@@ -168,18 +215,34 @@ def measure_moves(run: RunData, *, band: ArrayLike = DEFAULT_MOVE_BAND) -> tuple
         before = np.flatnonzero(run.pose_t_s <= t_cmd)
         inside = np.flatnonzero((run.pose_t_s >= t_cmd) & (run.pose_t_s <= t_end))
         if inside.size == 0:
-            warnings.append(f'{run.bag}: move at t={t_cmd:.6f} s not measured: no pose sample in its window')
+            warnings.append(
+                f'{run.bag}: move at t={t_cmd:.6f} s not measured: no pose sample in its window'
+            )
             continue
         start = run.pose[before[-1]] if before.size else run.pose[inside[0]]
         volts_t = run.volts_t_s if run.volts_t_s.size else None
         volts = run.volts if run.volts_t_s.size else None
         try:
-            out.append(move_metrics(run.pose_t_s, run.pose, t_cmd_s=t_cmd, target=run.move[j], start=start,
-                                    t_end_s=t_end, band=band, volts_t_s=volts_t, volts=volts))
+            out.append(
+                move_metrics(
+                    run.pose_t_s,
+                    run.pose,
+                    t_cmd_s=t_cmd,
+                    target=run.move[j],
+                    start=start,
+                    t_end_s=t_end,
+                    band=band,
+                    volts_t_s=volts_t,
+                    volts=volts,
+                )
+            )
         except InvalidInputError as exc:
             warnings.append(f'{run.bag}: move at t={t_cmd:.6f} s not measured: {exc}')
             continue
         if out[-1].settle_time_s is None:
-            warnings.append(f'{run.bag}: move at t={t_cmd:.6f} s does not settle into the band before its window '
-                            'ends')
+            warnings.append(
+                f'{run.bag}: move at t={t_cmd:.6f} s does not settle into the band before its '
+                'window '
+                'ends'
+            )
     return out, warnings

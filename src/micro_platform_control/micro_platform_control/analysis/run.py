@@ -1,31 +1,34 @@
-"""One recorded run as plain arrays: pose, pose commands and voltages from a bag, in SI and seconds.
+"""One recorded run as plain arrays: pose, pose commands and voltages from a bag, in SI and
+seconds.
 
-Topics (SPEC section 3/6, full names under a namespace, default ``/platform``): ``pose_cmd`` and ``pose``
-(geometry_msgs/msg/PoseStamped), ``fine/voltage_cmd`` (micro_platform_interfaces/msg/VoltageCommand, [V1, V2, V3]
-with the stamp of the sample it answers; bags of the earlier contract hold std_msgs/msg/Float64MultiArray
-there, without a header, and still load), and for dual-stage runs ``move_cmd`` (geometry_msgs/msg/PoseStamped:
-each accepted move_to goal's target, published by the coordinator; :mod:`analysis.moves`).
+Topics (SPEC section 3/6, full names under a namespace, default ``/platform``): ``pose_cmd`` and
+``pose`` (geometry_msgs/msg/PoseStamped), ``fine/voltage_cmd``
+(micro_platform_interfaces/msg/VoltageCommand, [V1, V2, V3] with the stamp of the sample it
+answers; bags of the earlier contract hold std_msgs/msg/Float64MultiArray there, without a header,
+and still load), and for dual-stage runs ``move_cmd`` (geometry_msgs/msg/PoseStamped: each accepted
+move_to goal's target, published by the coordinator; :mod:`analysis.moves`).
 
 Timing:
 
-* pose sample time = ``header.stamp`` (the scale sample time); a message with a zero stamp falls back to
-  its MCAP log time, except the first one when the next is stamped within 1 s of 0 (a clock that starts at
-  0, like the lockstep simulator's: its sample 0 is stamped 0);
-* command time of a pose_cmd: ``t_cmd = max(header.stamp, log time)`` (a command stamped ahead takes effect
-  at its stamp; a hand-sent command with stamp 0 takes effect when it was logged);
-* pose samples that repeat a stamp already seen (a sample the lockstep simulator re-sent at start-up) are
-  the same sample: the first is kept;
-* voltage command time = ``header.stamp``, the stamp of the sample it answers (``volts_stamped`` is True),
-  repeats of a stamp dropped like the pose's; an old-format Float64MultiArray command has no header, so its
-  time is the MCAP log time (``volts_stamped`` False; sysid then pairs by sequence or log time).
+* pose sample time = ``header.stamp`` (the scale sample time); a message with a zero stamp falls
+  back to its MCAP log time, except the first one when the next is stamped within 1 s of 0 (a clock
+  that starts at 0, like the lockstep simulator's: its sample 0 is stamped 0);
+* command time of a pose_cmd: ``t_cmd = max(header.stamp, log time)`` (a command stamped ahead
+  takes effect at its stamp; a hand-sent command with stamp 0 takes effect when it was logged);
+* pose samples that repeat a stamp already seen (a sample the lockstep simulator re-sent at
+  start-up) are the same sample: the first is kept;
+* voltage command time = ``header.stamp``, the stamp of the sample it answers (``volts_stamped`` is
+  True), repeats of a stamp dropped like the pose's; an old-format Float64MultiArray command has no
+  header, so its time is the MCAP log time (``volts_stamped`` False; sysid then pairs by sequence
+  or log time).
 
 Times are returned in seconds relative to ``t0_ns``, the earliest pose or command time, so that a
 wall-clock epoch does not eat the float resolution.
 
-Rotation: the pose's orientation is a rotation alpha about x, q = (sin(alpha/2), 0, 0, cos(alpha/2)).
-Any sign or normalisation is accepted: ``alpha = 2 atan2(qx, qw)`` wrapped to (-pi, pi]. A quaternion whose
-y/z part is significant (``|q_yz| > 1e-6 |q|``, i.e. a rotation of more than ~2 urad about another axis),
-or of zero norm, is skipped with a warning.
+Rotation: the pose's orientation is a rotation alpha about x, q = (sin(alpha/2), 0, 0,
+cos(alpha/2)). Any sign or normalisation is accepted: ``alpha = 2 atan2(qx, qw)`` wrapped to (-pi,
+pi]. A quaternion whose y/z part is significant (``|q_yz| > 1e-6 |q|``, i.e. a rotation of more
+than ~2 urad about another axis), or of zero norm, is skipped with a warning.
 """
 
 from __future__ import annotations
@@ -38,19 +41,41 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from micro_platform_control.bag.decode import (FLOAT64_MULTIARRAY_TYPE, POSE_STAMPED_TYPE, VOLTAGE_COMMAND_TYPE,
-                                               concatenate_fields, decode_float64_multiarray, decode_pose_stamped,
-                                               decode_voltage_command, normalise_type_name)
+from micro_platform_control.bag.decode import (
+    FLOAT64_MULTIARRAY_TYPE,
+    POSE_STAMPED_TYPE,
+    VOLTAGE_COMMAND_TYPE,
+    concatenate_fields,
+    decode_float64_multiarray,
+    decode_pose_stamped,
+    decode_voltage_command,
+    normalise_type_name,
+)
 from micro_platform_control.bag.reader import Decoder, RawTopic, read_raw_bag
 from micro_platform_control.errors import BagError
 
-__all__ = ['RunData', 'PoseRows', 'pose_rows', 'load_run', 'alpha_from_quaternion', 'detect_namespace',
-           'RUN_METADATA_NAME', 'QUATERNION_OFF_AXIS_TOL']
+__all__ = [
+    'RunData',
+    'PoseRows',
+    'pose_rows',
+    'load_run',
+    'alpha_from_quaternion',
+    'detect_namespace',
+    'RUN_METADATA_NAME',
+    'QUATERNION_OFF_AXIS_TOL',
+]
 
-#: The real-time inner loop's timing topic (relative to the namespace; std_msgs/Float64MultiArray) and its values,
-#: as published by ``nodes/inner_loop_host.py``.
+#: The real-time inner loop's timing topic (relative to the namespace; std_msgs/Float64MultiArray)
+#: and its values, as published by ``nodes/inner_loop_host.py``.
 TIMING_TOPIC = 'realtime/timing'
-TIMING_FIELDS = ('rate_hz', 'samples', 'deadline_misses', 'skipped_samples', 'period_jitter_p99_s', 'max_late_s')
+TIMING_FIELDS = (
+    'rate_hz',
+    'samples',
+    'deadline_misses',
+    'skipped_samples',
+    'period_jitter_p99_s',
+    'max_late_s',
+)
 
 #: Name of our recorder's MCAP metadata record (holds ``controller`` and other run facts).
 RUN_METADATA_NAME = 'micro_platform_run'
@@ -83,27 +108,29 @@ class RunData:
     cmd : ndarray, shape (m, 3)
         Commanded (x, y, alpha).
     volts_t_s : ndarray, shape (k,)
-        Voltage command times (s): the answered sample's stamp (``volts_stamped``), else the log time; empty
-        when the topic is absent.
+        Voltage command times (s): the answered sample's stamp (``volts_stamped``), else the log
+        time; empty when the topic is absent.
     volts : ndarray, shape (k, 3)
         V1..V3 (V).
     volts_stamped : bool
-        The commands carry the stamp of the sample they answer (VoltageCommand), so ``volts_t_s`` equals
-        the ``pose_t_s`` of that sample exactly.
+        The commands carry the stamp of the sample they answer (VoltageCommand), so ``volts_t_s``
+        equals the ``pose_t_s`` of that sample exactly.
     move_t_s : ndarray, shape (j,)
-        Command times of the dual-stage moves on ``move_cmd`` (s), same rule as ``cmd_t_s``; empty without.
+        Command times of the dual-stage moves on ``move_cmd`` (s), same rule as ``cmd_t_s``; empty
+        without.
     move : ndarray, shape (j, 3)
         Move targets (x, y, alpha).
     truncated : bool
         The bag was cut short (everything before the cut was read).
     warnings : list of str
     dropped_messages : int
-        Pose and voltage messages that were recorded but are not in the arrays (damaged chunks, malformed,
-        non-finite or invalid messages): if 0, the arrays hold every recorded message of those topics, so a
-        cut-short bag lost only its end.
+        Pose and voltage messages that were recorded but are not in the arrays (damaged chunks,
+        malformed, non-finite or invalid messages): if 0, the arrays hold every recorded message of
+        those topics, so a cut-short bag lost only its end.
     realtime : dict or None
-        The real-time inner loop's timing from the last ``realtime/timing`` message (rate_hz, samples,
-        deadline_misses, skipped_samples, period_jitter_p99_s, max_late_s); None if the bag has none.
+        The real-time inner loop's timing from the last ``realtime/timing`` message (rate_hz,
+        samples, deadline_misses, skipped_samples, period_jitter_p99_s, max_late_s); None if the
+        bag has none.
     """
 
     bag: str
@@ -134,7 +161,8 @@ class RunData:
 
 
 def alpha_from_quaternion(q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Rotation about x from quaternions (x, y, z, w): ``alpha = 2 atan2(qx, qw)`` wrapped to (-pi, pi].
+    """Rotation about x from quaternions (x, y, z, w): ``alpha = 2 atan2(qx, qw)`` wrapped to (-pi,
+    pi].
 
     Returns
     -------
@@ -152,7 +180,8 @@ def alpha_from_quaternion(q: NDArray[np.float64]) -> tuple[NDArray[np.float64], 
 
 
 def detect_namespace(channel_types: dict[str, str], *, namespace: str | None = None) -> str:
-    """The namespace to read: the given one, else ``/platform`` if present, else the single ``*/pose_cmd``.
+    """The namespace to read: the given one, else ``/platform`` if present, else the single
+    ``*/pose_cmd``.
 
     Raises
     ------
@@ -163,19 +192,26 @@ def detect_namespace(channel_types: dict[str, str], *, namespace: str | None = N
         return '/' + namespace.strip('/') if namespace.strip('/') else ''
     if '/platform/pose_cmd' in channel_types or '/platform/move_cmd' in channel_types:
         return '/platform'
-    found = sorted({t.rsplit('/', 1)[0] for t in channel_types if t.endswith(('/pose_cmd', '/move_cmd'))})
+    found = sorted(
+        {t.rsplit('/', 1)[0] for t in channel_types if t.endswith(('/pose_cmd', '/move_cmd'))}
+    )
     if len(found) == 1:
         return found[0]
     if not found:
         listing = ', '.join(sorted(channel_types)) or '(none)'
-        raise BagError(f'no pose_cmd topic in the bag (topics: {listing}); is this a platform run?')
-    raise BagError(f'several pose_cmd topics ({", ".join(f + "/pose_cmd" for f in found)}); choose one with '
-                   '--namespace')
+        raise BagError(
+            f'no pose_cmd topic in the bag (topics: {listing}); is this a platform run?'
+        )
+    raise BagError(
+        f'several pose_cmd topics ({", ".join(f + "/pose_cmd" for f in found)}); choose one with '
+        '--namespace'
+    )
 
 
 @dataclass(frozen=True)
 class PoseRows:
-    """Valid pose messages reduced to what analysis keeps (40 bytes per message, built chunk by chunk).
+    """Valid pose messages reduced to what analysis keeps (40 bytes per message, built chunk by
+    chunk).
 
     Attributes
     ----------
@@ -202,34 +238,49 @@ class PoseRows:
     def warn(self, what: str, warnings: list[str]) -> None:
         """One warning line per kind of message left out."""
         if self.skipped:
-            warnings.append(f'{what}: skipped {self.skipped} malformed message(s) (payload does not fit the type)')
+            warnings.append(
+                f'{what}: skipped {self.skipped} malformed message(s) (payload does not fit the '
+                'type)'
+            )
         if self.bad_rotation:
-            warnings.append(f'{what}: skipped {self.bad_rotation} message(s) whose orientation is not a rotation '
-                            'about x (zero quaternion or significant y/z component)')
+            warnings.append(
+                f'{what}: skipped {self.bad_rotation} message(s) whose orientation is not a '
+                'rotation '
+                'about x (zero quaternion or significant y/z component)'
+            )
         if self.non_finite:
             warnings.append(f'{what}: skipped {self.non_finite} message(s) with non-finite values')
 
 
 def pose_rows(raw: RawTopic) -> PoseRows:
-    """Decode PoseStamped messages (:func:`~micro_platform_control.bag.decode.decode_pose_stamped`) and keep
-    the valid ones as (x, y, alpha) (module docstring, rotation)."""
+    """Decode PoseStamped messages (:func:`~micro_platform_control.bag.decode.decode_pose_stamped`)
+    and keep the valid ones as (x, y, alpha) (module docstring, rotation)."""
     arr = decode_pose_stamped(raw)
     alpha, valid = alpha_from_quaternion(arr.orientation)
     finite = np.all(np.isfinite(arr.position[:, :2]), axis=1) & np.isfinite(alpha)
     keep = valid & finite
     pose = np.column_stack([arr.position[keep, 0], arr.position[keep, 1], alpha[keep]])
-    return PoseRows(arr.stamp_ns[keep], arr.log_time_ns[keep], pose, skipped=arr.skipped,
-                    bad_rotation=int(np.sum(~valid)), non_finite=int(np.sum(valid & ~finite)))
+    return PoseRows(
+        arr.stamp_ns[keep],
+        arr.log_time_ns[keep],
+        pose,
+        skipped=arr.skipped,
+        bad_rotation=int(np.sum(~valid)),
+        non_finite=int(np.sum(valid & ~finite)),
+    )
 
 
 def _is_run_topic(topic: str) -> bool:
-    """The topics analysis decodes (in any namespace); the rest (scales, diagnostics) is not copied."""
-    return topic.endswith(('/pose_cmd', '/pose', '/fine/voltage_cmd', '/move_cmd', '/' + TIMING_TOPIC))
+    """The topics analysis decodes (in any namespace); the rest (scales, diagnostics) is not
+    copied."""
+    return topic.endswith(
+        ('/pose_cmd', '/pose', '/fine/voltage_cmd', '/move_cmd', '/' + TIMING_TOPIC)
+    )
 
 
 def _run_decoder(topic: str, schema_name: str) -> Decoder | None:
-    """The streaming decoder of a run topic of the expected type; None keeps it raw (a wrong type is then
-    reported by :func:`load_run` only if that topic is the one analysed)."""
+    """The streaming decoder of a run topic of the expected type; None keeps it raw (a wrong type
+    is then reported by :func:`load_run` only if that topic is the one analysed)."""
     name = normalise_type_name(schema_name)
     if topic.endswith('/fine/voltage_cmd'):
         if name == VOLTAGE_COMMAND_TYPE:
@@ -241,7 +292,8 @@ def _run_decoder(topic: str, schema_name: str) -> Decoder | None:
 
 
 def _decoded(raw: Any, topic: str, decoder: Decoder) -> Any:
-    """The decoded arrays of ``topic``: streamed by the reader, or decoded now (raises on a wrong type)."""
+    """The decoded arrays of ``topic``: streamed by the reader, or decoded now (raises on a wrong
+    type)."""
     if topic in raw.decoded:
         return raw.decoded[topic]
     return decoder(raw.topics[topic])
@@ -250,11 +302,18 @@ def _decoded(raw: Any, topic: str, decoder: Decoder) -> Any:
 def _skipped(arr: object, topic: str, warnings: list[str]) -> None:
     skipped = int(getattr(arr, 'skipped', 0))
     if skipped:
-        warnings.append(f'{topic}: skipped {skipped} malformed message(s) (payload does not fit the type)')
+        warnings.append(
+            f'{topic}: skipped {skipped} malformed message(s) (payload does not fit the type)'
+        )
 
 
-def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool = False,
-             progress: bool | None = None) -> RunData:
+def load_run(
+    path: str | Path,
+    *,
+    namespace: str | None = None,
+    need_volts: bool = False,
+    progress: bool | None = None,
+) -> RunData:
     """Read a bag into :class:`RunData`.
 
     Parameters
@@ -262,7 +321,8 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
     path : str or Path
         Bag directory or .mcap file.
     namespace : str, optional, keyword-only
-        Topic namespace; default ``/platform`` or the only ``*/pose_cmd`` (see :func:`detect_namespace`).
+        Topic namespace; default ``/platform`` or the only ``*/pose_cmd`` (see
+        :func:`detect_namespace`).
     need_volts : bool, keyword-only
         Raise if ``fine/voltage_cmd`` is missing (replay, sysid) instead of returning no voltages.
     progress : bool, optional, keyword-only
@@ -278,10 +338,12 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
     warnings = list(raw.warnings)
     if not raw.channel_types:
         raise BagError(f'{raw.path}: the bag holds no topics (empty bag)')
-    pose_topic_needed = ns_given is None and not any(t.endswith(('/pose_cmd', '/move_cmd')) for t in raw.channel_types)
+    pose_topic_needed = ns_given is None and not any(
+        t.endswith(('/pose_cmd', '/move_cmd')) for t in raw.channel_types
+    )
     if need_volts and pose_topic_needed:
         # replay/sysid bags need not have pose_cmd: find the namespace from */pose instead
-        found = sorted(t[:-len('/pose')] for t in raw.channel_types if t.endswith('/pose'))
+        found = sorted(t[: -len('/pose')] for t in raw.channel_types if t.endswith('/pose'))
         if '/platform/pose' in raw.channel_types:
             ns = '/platform'
         elif len(found) == 1:
@@ -290,21 +352,31 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
             ns = detect_namespace(raw.channel_types)
     else:
         ns = detect_namespace(raw.channel_types, namespace=ns_given)
-    topics = {'pose_cmd': f'{ns}/pose_cmd', 'pose': f'{ns}/pose', 'volts': f'{ns}/fine/voltage_cmd',
-              'move_cmd': f'{ns}/move_cmd'}
+    topics = {
+        'pose_cmd': f'{ns}/pose_cmd',
+        'pose': f'{ns}/pose',
+        'volts': f'{ns}/fine/voltage_cmd',
+        'move_cmd': f'{ns}/move_cmd',
+    }
     # a dual-stage move run may have moves (move_cmd) and no pose_cmd step
     commands = [] if raw.has_topic(topics['move_cmd']) else ['pose_cmd']
     required = ['pose'] + (['volts'] if need_volts else commands)
     missing = [topics[k] for k in required if not raw.has_topic(topics[k])]
     if missing:
         listing = ', '.join(sorted(raw.channel_types)) or '(none)'
-        raise BagError(f'{raw.path}: missing topic(s) {", ".join(missing)} (the bag has: {listing})')
+        raise BagError(
+            f'{raw.path}: missing topic(s) {", ".join(missing)} (the bag has: {listing})'
+        )
     controller = raw.metadata.get(RUN_METADATA_NAME, {}).get('controller') or None
 
     rows = _decoded(raw, topics['pose'], pose_rows)
     rows.warn(topics['pose'], warnings)
     stamp, pose, log_ns = rows.stamp_ns, rows.pose, rows.log_time_ns
-    dropped = raw.lost_messages.get(topics['pose'], 0) + raw.lost_messages.get(topics['volts'], 0) + rows.dropped
+    dropped = (
+        raw.lost_messages.get(topics['pose'], 0)
+        + raw.lost_messages.get(topics['volts'], 0)
+        + rows.dropped
+    )
     keep_zero = np.zeros(stamp.size, bool)
     if stamp.size >= 2 and stamp[0] == 0 and 0 < stamp[1] <= 1_000_000_000:
         keep_zero[0] = True  # sample 0 of a clock starting at 0 (lockstep), not a missing stamp
@@ -328,9 +400,10 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
         move_rows = _decoded(raw, topics['move_cmd'], pose_rows)
         move_rows.warn(topics['move_cmd'], warnings)
         mstamp, move, mlog = move_rows.stamp_ns, move_rows.pose, move_rows.log_time_ns
-        # the coordinator stamps each move with the sample it starts at (the graph clock): that stamp is the
-        # move's time; the log time only stands in for an unstamped message (a recorder that lags the clock
-        # in lockstep logs it late: seen 12 ms late in a HIL run, which moved the window of the move before)
+        # the coordinator stamps each move with the sample it starts at (the graph clock): that
+        # stamp is the move's time; the log time only stands in for an unstamped message (a
+        # recorder that lags the clock in lockstep logs it late: seen 12 ms late in a HIL run,
+        # which moved the window of the move before)
         move_ns = np.where(mstamp > 0, mstamp, mlog)
         order = np.argsort(move_ns, kind='stable')
         move_ns, move = move_ns[order], move[order]
@@ -346,14 +419,19 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
         else:  # a bag of the earlier contract: header-less Float64MultiArray, timed by log time
             varr = _decoded(raw, topics['volts'], partial(decode_float64_multiarray, width=3))
             if varr.dropped:
-                warnings.append(f'{topics["volts"]}: skipped {varr.dropped} message(s) that do not hold 3 values')
+                warnings.append(
+                    f'{topics["volts"]}: skipped {varr.dropped} message(s) that do not hold 3 '
+                    'values'
+                )
             v_ns, v_vals = varr.log_time_ns, varr.values
             carr = varr
         _skipped(carr, topics['volts'], warnings)
         finite = np.all(np.isfinite(v_vals), axis=1)
         dropped += int(carr.skipped) + int(getattr(carr, 'dropped', 0)) + int(np.sum(~finite))
         if not np.all(finite):
-            warnings.append(f'{topics["volts"]}: skipped {int(np.sum(~finite))} non-finite message(s)')
+            warnings.append(
+                f'{topics["volts"]}: skipped {int(np.sum(~finite))} non-finite message(s)'
+            )
         order = np.argsort(v_ns[finite], kind='stable')
         volts_ns = v_ns[finite][order]
         volts = v_vals[finite][order]
@@ -364,7 +442,13 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
 
     order = np.argsort(pose_ns, kind='stable')
     pose_ns, pose = _first_of_each_stamp(pose_ns[order], pose[order])
-    t0 = int(min(pose_ns[0], cmd_ns[0] if cmd_ns.size else pose_ns[0], move_ns[0] if move_ns.size else pose_ns[0]))
+    t0 = int(
+        min(
+            pose_ns[0],
+            cmd_ns[0] if cmd_ns.size else pose_ns[0],
+            move_ns[0] if move_ns.size else pose_ns[0],
+        )
+    )
     if volts_ns.size and need_volts:
         t0 = min(t0, int(volts_ns[0]))
 
@@ -374,23 +458,43 @@ def load_run(path: str | Path, *, namespace: str | None = None, need_volts: bool
     realtime = None
     timing_topic = f'{ns}/{TIMING_TOPIC}'
     if timing_topic in raw.topics or timing_topic in getattr(raw, 'decoded', {}):
-        tarr = _decoded(raw, timing_topic, partial(decode_float64_multiarray, width=len(TIMING_FIELDS)))
+        tarr = _decoded(
+            raw, timing_topic, partial(decode_float64_multiarray, width=len(TIMING_FIELDS))
+        )
         if tarr.values.shape[0]:
             last = tarr.values[-1]  # the loop's totals at the last report
-            realtime = {k: (int(v) if k in ('samples', 'deadline_misses', 'skipped_samples') else float(v))
-                        for k, v in zip(TIMING_FIELDS, last)}
-    return RunData(bag=raw.label, path=raw.path, controller=controller, namespace=ns, t0_ns=t0,
-                   pose_t_s=rel(pose_ns), pose=pose, cmd_t_s=rel(cmd_ns), cmd=cmd,
-                   volts_t_s=rel(volts_ns), volts=volts, truncated=raw.truncated, warnings=warnings,
-                   dropped_messages=dropped, volts_stamped=stamped, realtime=realtime,
-                   move_t_s=rel(move_ns), move=move)
+            realtime = {
+                k: (int(v) if k in ('samples', 'deadline_misses', 'skipped_samples') else float(v))
+                for k, v in zip(TIMING_FIELDS, last)
+            }
+    return RunData(
+        bag=raw.label,
+        path=raw.path,
+        controller=controller,
+        namespace=ns,
+        t0_ns=t0,
+        pose_t_s=rel(pose_ns),
+        pose=pose,
+        cmd_t_s=rel(cmd_ns),
+        cmd=cmd,
+        volts_t_s=rel(volts_ns),
+        volts=volts,
+        truncated=raw.truncated,
+        warnings=warnings,
+        dropped_messages=dropped,
+        volts_stamped=stamped,
+        realtime=realtime,
+        move_t_s=rel(move_ns),
+        move=move,
+    )
 
 
-def _first_of_each_stamp(t_ns: NDArray[np.int64], values: NDArray[np.float64]) -> tuple[
-        NDArray[np.int64], NDArray[np.float64]]:
-    """Keep the first of the messages that share a time (sorted input): a re-sent sample is the same sample."""
+def _first_of_each_stamp(
+    t_ns: NDArray[np.int64], values: NDArray[np.float64]
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Keep the first of the messages that share a time (sorted input): a re-sent sample is the
+    same sample."""
     if t_ns.size < 2:
         return t_ns, values
     keep = np.concatenate([[True], np.diff(t_ns) != 0])
     return t_ns[keep], values[keep]
-

@@ -1,24 +1,27 @@
-"""Vectorised CDR decoders for the fixed-layout messages of our bags (numpy over the raw payload bytes).
+"""Vectorised CDR decoders for the fixed-layout messages of our bags (numpy over the raw payload
+bytes).
 
-Each payload is XCDR1 plain CDR as ROS 2 writes it: a 4-byte encapsulation header (``00 01`` little endian,
-``00 00`` big endian, then two option bytes), then the fields, each aligned to its own size **relative to
-the byte after the header**. Strings are a uint32 length (including the terminating NUL) and the bytes.
+Each payload is XCDR1 plain CDR as ROS 2 writes it: a 4-byte encapsulation header (``00 01`` little
+endian, ``00 00`` big endian, then two option bytes), then the fields, each aligned to its own size
+**relative to the byte after the header**. Strings are a uint32 length (including the terminating
+NUL) and the bytes.
 
 ``geometry_msgs/msg/PoseStamped``::
 
     int32 stamp.sec | uint32 stamp.nanosec | uint32 n | frame_id[n] | pad to 8 | float64 x 7
 
-The frame_id length varies, so the float block starts at ``align8(12 + n)``: it is computed per message
-from the length field, with numpy. Messages are grouped by (payload length, endianness) so that each
-group is one rectangular ``(count, length)`` byte matrix.
+The frame_id length varies, so the float block starts at ``align8(12 + n)``: it is computed per
+message from the length field, with numpy. Messages are grouped by (payload length, endianness) so
+that each group is one rectangular ``(count, length)`` byte matrix.
 
 ``std_msgs/msg/Float64MultiArray``::
 
     uint32 n_dim | dim[n_dim] {string label, uint32 size, uint32 stride} | uint32 data_offset |
     uint32 n | pad to 8 | float64 x n
 
-Messages without layout dimensions (the usual case) are decoded in bulk; a message with dimensions has
-a variable layout and is decoded on its own (rare: the standard publishers leave the layout empty).
+Messages without layout dimensions (the usual case) are decoded in bulk; a message with dimensions
+has a variable layout and is decoded on its own (rare: the standard publishers leave the layout
+empty).
 
 ``micro_platform_interfaces/msg/VoltageCommand`` (std_msgs/Header header, float64[3] volts)::
 
@@ -33,10 +36,11 @@ When every message of a group has the same layout (the usual case: one frame_id,
 field is one column slice of the group's byte matrix viewed as numbers (a fixed-layout CDR view);
 otherwise the per-row offsets are gathered.
 
-Bad messages are behaviour: a payload that is too short, not plain CDR, or does not fit its own layout
-is skipped and counted in the result's ``skipped``; a message with the wrong number of values is counted
-in ``dropped``. Nothing raises except a wrong type or encoding on the topic (a wrong bag, not damage).
-Every result has ``concatenate(parts)``, so the reader can decode chunk by chunk.
+Bad messages are behaviour: a payload that is too short, not plain CDR, or does not fit its own
+layout is skipped and counted in the result's ``skipped``; a message with the wrong number of
+values is counted in ``dropped``. Nothing raises except a wrong type or encoding on the topic (a
+wrong bag, not damage). Every result has ``concatenate(parts)``, so the reader can decode chunk by
+chunk.
 """
 
 from __future__ import annotations
@@ -52,11 +56,22 @@ from micro_platform_control.bag.chunks import byte_matrix
 from micro_platform_control.bag.reader import RawTopic
 from micro_platform_control.errors import BagError
 
-__all__ = ['PoseStampedArrays', 'Float64MultiArrayArrays', 'VoltageCommandArrays', 'JointStateArrays',
-           'decode_pose_stamped', 'decode_float64_multiarray', 'decode_voltage_command', 'decode_joint_state',
-           'normalise_type_name', 'concatenate_fields', 'POSE_STAMPED_TYPE', 'FLOAT64_MULTIARRAY_TYPE',
-           'VOLTAGE_COMMAND_TYPE',
-           'JOINT_STATE_TYPE']
+__all__ = [
+    'PoseStampedArrays',
+    'Float64MultiArrayArrays',
+    'VoltageCommandArrays',
+    'JointStateArrays',
+    'decode_pose_stamped',
+    'decode_float64_multiarray',
+    'decode_voltage_command',
+    'decode_joint_state',
+    'normalise_type_name',
+    'concatenate_fields',
+    'POSE_STAMPED_TYPE',
+    'FLOAT64_MULTIARRAY_TYPE',
+    'VOLTAGE_COMMAND_TYPE',
+    'JOINT_STATE_TYPE',
+]
 
 POSE_STAMPED_TYPE = 'geometry_msgs/msg/PoseStamped'
 #: The header-less voltage array of bags recorded before the stamped VoltageCommand.
@@ -78,8 +93,8 @@ def normalise_type_name(name: str) -> str:
 
 
 def concatenate_fields(cls: type[_T], parts: Sequence[_T]) -> _T:
-    """Join decoded parts of a dataclass (the ``concatenate`` of every result here): arrays along axis 0,
-    integer counters summed."""
+    """Join decoded parts of a dataclass (the ``concatenate`` of every result here): arrays along
+    axis 0, integer counters summed."""
     values = {}
     for f in fields(cls):  # type: ignore[arg-type]
         items = [getattr(p, f.name) for p in parts]
@@ -136,7 +151,8 @@ class Float64MultiArrayArrays:
 
 @dataclass(frozen=True)
 class VoltageCommandArrays:
-    """Decoded VoltageCommand messages: ``stamp_ns`` (the answered sample), ``log_time_ns``, ``volts`` (n, 3)."""
+    """Decoded VoltageCommand messages: ``stamp_ns`` (the answered sample), ``log_time_ns``,
+    ``volts`` (n, 3)."""
 
     stamp_ns: NDArray[np.int64]
     log_time_ns: NDArray[np.int64]
@@ -147,7 +163,8 @@ class VoltageCommandArrays:
 
 @dataclass(frozen=True)
 class JointStateArrays:
-    """Decoded JointState messages with ``width`` positions: ``velocity`` is NaN where a message has none."""
+    """Decoded JointState messages with ``width`` positions: ``velocity`` is NaN where a message
+    has none."""
 
     stamp_ns: NDArray[np.int64]
     log_time_ns: NDArray[np.int64]
@@ -160,13 +177,16 @@ class JointStateArrays:
 
 def _check_type(raw: RawTopic, expected: str) -> None:
     if normalise_type_name(raw.msgtype) != expected:
-        raise BagError(f'topic {raw.topic} has type {raw.msgtype or "(no schema)"}, expected {expected}')
+        raise BagError(
+            f'topic {raw.topic} has type {raw.msgtype or "(no schema)"}, expected {expected}'
+        )
     if raw.encoding != 'cdr':
         raise BagError(f'topic {raw.topic} uses message encoding {raw.encoding!r}, expected cdr')
 
 
 class _Group:
-    """Messages of equal (length, endianness): their indices, byte matrix and endianness, plus a ``good`` mask."""
+    """Messages of equal (length, endianness): their indices, byte matrix and endianness, plus a
+    ``good`` mask."""
 
     def __init__(self, idx: NDArray[np.intp], matrix: NDArray[np.uint8], end: str) -> None:
         self.idx, self.matrix, self.end = idx, matrix, end
@@ -177,8 +197,8 @@ class _Group:
         return int(self.matrix.shape[1])
 
     def read(self, offsets: NDArray[np.int64] | int, kind: str, count: int = 1) -> NDArray:
-        """``count`` values of ``kind`` (e.g. 'u4', 'f8') at a per-row byte offset; rows whose field does not
-        fit are marked bad (and read as zeros)."""
+        """``count`` values of ``kind`` (e.g. 'u4', 'f8') at a per-row byte offset; rows whose
+        field does not fit are marked bad (and read as zeros)."""
         dtype = np.dtype(f'{self.end}{kind}')
         size = dtype.itemsize * count
         rows = self.matrix.shape[0]
@@ -187,18 +207,21 @@ class _Group:
         self.good &= fits
         if rows and np.all(off == off[0]) and fits[0]:
             o = int(off[0])  # one layout for the whole group: a column slice
-            block = np.ascontiguousarray(self.matrix[:, o:o + size])
+            block = np.ascontiguousarray(self.matrix[:, o : o + size])
         else:
             cols = np.where(fits, off, 0)[:, None] + np.arange(size)
             cols = np.minimum(cols, max(self.width - 1, 0))
-            block = np.ascontiguousarray(self.matrix[np.arange(rows)[:, None], cols]) if self.width else \
-                np.zeros((rows, size), np.uint8)
+            block = (
+                np.ascontiguousarray(self.matrix[np.arange(rows)[:, None], cols])
+                if self.width
+                else np.zeros((rows, size), np.uint8)
+            )
         return block.view(dtype).reshape(rows, count)
 
 
 def _groups(raw: RawTopic) -> tuple[list[_Group], NDArray[np.bool_]]:
-    """Split the messages into groups of equal (length, endianness); also the mask of messages that are too
-    short or not plain CDR (bad before any field is read)."""
+    """Split the messages into groups of equal (length, endianness); also the mask of messages that
+    are too short or not plain CDR (bad before any field is read)."""
     groups: list[_Group] = []
     bad = np.zeros(raw.count, bool)
     if raw.count == 0:
@@ -216,9 +239,18 @@ def _groups(raw: RawTopic) -> tuple[list[_Group], NDArray[np.bool_]]:
     else:
         values = np.unique(key[ok])
     for value in values:
-        idx = np.flatnonzero(ok & (key == value)) if values.size > 1 or not ok.all() else np.arange(raw.count)
-        groups.append(_Group(idx, byte_matrix(raw.data, raw.starts[idx], int(value // 2)),
-                             '<' if value % 2 else '>'))
+        idx = (
+            np.flatnonzero(ok & (key == value))
+            if values.size > 1 or not ok.all()
+            else np.arange(raw.count)
+        )
+        groups.append(
+            _Group(
+                idx,
+                byte_matrix(raw.data, raw.starts[idx], int(value // 2)),
+                '<' if value % 2 else '>',
+            )
+        )
     return groups, bad
 
 
@@ -231,7 +263,8 @@ def _stamp_and_string(g: _Group) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
 
 
 def _align(offset: NDArray[np.int64], n: int) -> NDArray[np.int64]:
-    """Align an offset (relative to the row start) to ``n`` bytes relative to the byte after the header."""
+    """Align an offset (relative to the row start) to ``n`` bytes relative to the byte after the
+    header."""
     return _HEADER + (offset - _HEADER + n - 1) // n * n
 
 
@@ -244,7 +277,8 @@ def _collect(raw: RawTopic, bad: NDArray[np.bool_], groups: list[_Group]) -> NDA
 
 
 def decode_pose_stamped(raw: RawTopic) -> PoseStampedArrays:
-    """Decode every ``geometry_msgs/msg/PoseStamped`` of a topic, vectorised (layout: module docstring).
+    """Decode every ``geometry_msgs/msg/PoseStamped`` of a topic, vectorised (layout: module
+    docstring).
 
     Raises
     ------
@@ -262,12 +296,18 @@ def decode_pose_stamped(raw: RawTopic) -> PoseStampedArrays:
         stamp[g.idx] = s
         values[g.idx] = floats
     good = _collect(raw, bad, groups)
-    return PoseStampedArrays(stamp_ns=stamp[good], log_time_ns=raw.log_time_ns[good].astype(np.int64),
-                             position=values[good, :3], orientation=values[good, 3:], skipped=int(n - good.sum()))
+    return PoseStampedArrays(
+        stamp_ns=stamp[good],
+        log_time_ns=raw.log_time_ns[good].astype(np.int64),
+        position=values[good, :3],
+        orientation=values[good, 3:],
+        skipped=int(n - good.sum()),
+    )
 
 
 def decode_voltage_command(raw: RawTopic) -> VoltageCommandArrays:
-    """Decode every ``micro_platform_interfaces/msg/VoltageCommand`` (header + float64[3] volts), vectorised."""
+    """Decode every ``micro_platform_interfaces/msg/VoltageCommand`` (header + float64[3] volts),
+    vectorised."""
     _check_type(raw, VOLTAGE_COMMAND_TYPE)
     n = raw.count
     stamp = np.zeros(n, np.int64)
@@ -278,12 +318,17 @@ def decode_voltage_command(raw: RawTopic) -> VoltageCommandArrays:
         stamp[g.idx] = s
         volts[g.idx] = g.read(_align(after, 8), 'f8', 3)
     good = _collect(raw, bad, groups)
-    return VoltageCommandArrays(stamp_ns=stamp[good], log_time_ns=raw.log_time_ns[good].astype(np.int64),
-                                volts=volts[good], skipped=int(n - good.sum()))
+    return VoltageCommandArrays(
+        stamp_ns=stamp[good],
+        log_time_ns=raw.log_time_ns[good].astype(np.int64),
+        volts=volts[good],
+        skipped=int(n - good.sum()),
+    )
 
 
 def decode_joint_state(raw: RawTopic, *, width: int = 3) -> JointStateArrays:
-    """Decode every ``sensor_msgs/msg/JointState`` with ``width`` positions (velocity: ``width`` or none)."""
+    """Decode every ``sensor_msgs/msg/JointState`` with ``width`` positions (velocity: ``width`` or
+    none)."""
     _check_type(raw, JOINT_STATE_TYPE)
     n = raw.count
     stamp = np.zeros(n, np.int64)
@@ -318,13 +363,19 @@ def decode_joint_state(raw: RawTopic, *, width: int = 3) -> JointStateArrays:
         fitting[g.idx] = pos_ok & ((n_vel == 0) | (n_vel == width))
     good = _collect(raw, bad, groups)
     keep = good & fitting
-    return JointStateArrays(stamp_ns=stamp[keep], log_time_ns=raw.log_time_ns[keep].astype(np.int64),
-                            position=position[keep], velocity=velocity[keep], dropped=int(np.sum(good & ~fitting)),
-                            skipped=int(n - good.sum()))
+    return JointStateArrays(
+        stamp_ns=stamp[keep],
+        log_time_ns=raw.log_time_ns[keep].astype(np.int64),
+        position=position[keep],
+        velocity=velocity[keep],
+        dropped=int(np.sum(good & ~fitting)),
+        skipped=int(n - good.sum()),
+    )
 
 
 def _decode_multiarray_one(payload: bytes) -> NDArray[np.float64] | None:
-    """Decode one Float64MultiArray with layout dimensions (variable layout), plain struct; None if malformed."""
+    """Decode one Float64MultiArray with layout dimensions (variable layout), plain struct; None if
+    malformed."""
     end = '<' if payload[1] == 1 else '>'
     body = payload[_HEADER:]
     try:
@@ -350,7 +401,8 @@ def _decode_multiarray_one(payload: bytes) -> NDArray[np.float64] | None:
 
 
 def decode_float64_multiarray(raw: RawTopic, *, width: int) -> Float64MultiArrayArrays:
-    """Decode every ``std_msgs/msg/Float64MultiArray`` of a topic, keeping messages with ``width`` values.
+    """Decode every ``std_msgs/msg/Float64MultiArray`` of a topic, keeping messages with ``width``
+    values.
 
     Parameters
     ----------
@@ -361,7 +413,8 @@ def decode_float64_multiarray(raw: RawTopic, *, width: int) -> Float64MultiArray
     Returns
     -------
     Float64MultiArrayArrays
-        Messages with a different number of values are counted in ``dropped``, malformed ones in ``skipped``.
+        Messages with a different number of values are counted in ``dropped``, malformed ones in
+        ``skipped``.
 
     Raises
     ------
@@ -397,5 +450,9 @@ def decode_float64_multiarray(raw: RawTopic, *, width: int) -> Float64MultiArray
                 wrong_width[k] = True
     good = _collect(raw, bad, groups)
     ok &= good
-    return Float64MultiArrayArrays(log_time_ns=raw.log_time_ns[ok].astype(np.int64), values=values[ok],
-                                   dropped=int(np.sum(wrong_width & good)), skipped=int(n - good.sum()))
+    return Float64MultiArrayArrays(
+        log_time_ns=raw.log_time_ns[ok].astype(np.int64),
+        values=values[ok],
+        dropped=int(np.sum(wrong_width & good)),
+        skipped=int(n - good.sum()),
+    )

@@ -1,41 +1,50 @@
-"""Fast, checked, streaming reading of rosbag2 MCAP bags into per-topic arrays (no rclpy, no message objects).
+"""Fast, checked, streaming reading of rosbag2 MCAP bags into per-topic arrays (no rclpy, no
+message objects).
 
-What it reads: a rosbag2 bag directory (``metadata.yaml`` + one or more ``*.mcap`` files, a split bag read
-in the order metadata.yaml lists them) or a bare ``.mcap`` file, written by ``ros2 bag record -s mcap``, by
-rosbags, by mcap-ros2-support or by our recorder (SPEC section 6). Record layouts: :mod:`.records`.
+What it reads: a rosbag2 bag directory (``metadata.yaml`` + one or more ``*.mcap`` files, a split
+bag read in the order metadata.yaml lists them) or a bare ``.mcap`` file, written by ``ros2 bag
+record -s mcap``, by rosbags, by mcap-ros2-support or by our recorder (SPEC section 6). Record
+layouts: :mod:`.records`.
 
 How, per file:
 
-1. **Summary.** The Footer at the end gives the summary section; its CRC is checked, then its Schema,
-   Channel, ChunkIndex and Statistics records are parsed. A file without a usable summary (cut short by a
-   killed writer, or a damaged summary, which is reported) is read by the linear scan alone.
-2. **One pass over the data section, in file order, chunk by chunk** (the file is never loaded whole: one
-   chunk and its indexes are in memory at a time). A chunk that holds no wanted channel (known from its
-   ChunkIndex) is skipped unread, unless the data-section CRC is being checked (then its bytes pass
-   through the CRC but it is neither decompressed nor walked). A wanted chunk is read with the MessageIndex
-   records that follow it, decompressed (``zstd``, ``lz4`` or none), its ``uncompressed_crc`` checked, and
-   its message offsets taken from the MessageIndex records once they are proven to describe the records
-   exactly (:mod:`.chunks`); only wanted channels' payloads are then gathered (numpy).
-3. **Checks.** Chunk CRC (zlib.crc32 over the decompressed records; 0 = not written), the data-section CRC
-   of the DataEnd record over every byte before it (0 = not written; our recorder writes it, so every byte
-   of its bags is covered by one CRC or another), the summary CRC, chunk framing against the ChunkIndex,
-   and the per-channel message counts against the Statistics record.
+1. **Summary.** The Footer at the end gives the summary section; its CRC is checked, then its
+   Schema, Channel, ChunkIndex and Statistics records are parsed. A file without a usable summary
+   (cut short by a killed writer, or a damaged summary, which is reported) is read by the linear
+   scan alone.
+2. **One pass over the data section, in file order, chunk by chunk** (the file is never loaded
+   whole: one chunk and its indexes are in memory at a time). A chunk that holds no wanted channel
+   (known from its ChunkIndex) is skipped unread, unless the data-section CRC is being checked
+   (then its bytes pass through the CRC but it is neither decompressed nor walked). A wanted chunk
+   is read with the MessageIndex records that follow it, decompressed (``zstd``, ``lz4`` or none),
+   its ``uncompressed_crc`` checked, and its message offsets taken from the MessageIndex records
+   once they are proven to describe the records exactly (:mod:`.chunks`); only wanted channels'
+   payloads are then gathered (numpy).
+3. **Checks.** Chunk CRC (zlib.crc32 over the decompressed records; 0 = not written), the
+   data-section CRC of the DataEnd record over every byte before it (0 = not written; our recorder
+   writes it, so every byte of its bags is covered by one CRC or another), the summary CRC, chunk
+   framing against the ChunkIndex, and the per-channel message counts against the Statistics
+   record.
 
 What happens to damage, each reported in :attr:`RawBag.warnings` as one line:
 
-* a damaged chunk (bad CRC, does not decompress, framing wrong) is skipped; the messages lost are counted
-  from its MessageIndex records, per topic (:attr:`RawBag.lost_messages`);
-* an index that does not match its chunk: the chunk is walked record by record instead (nothing lost);
-* damage between chunks: with a summary the scan resumes at the next chunk it lists, else it stops there;
-* a data-section or summary CRC mismatch (bytes outside the chunks: metadata, definitions, indexes);
-* a file cut short (no footer): everything before the cut is read, :attr:`RawBag.truncated` is set. The
-  complete messages of an uncompressed chunk that was cut are kept (they cannot be CRC-checked); a cut
-  compressed chunk is lost (a chunk is the unit of compression);
+* a damaged chunk (bad CRC, does not decompress, framing wrong) is skipped; the messages lost are
+  counted from its MessageIndex records, per topic (:attr:`RawBag.lost_messages`);
+* an index that does not match its chunk: the chunk is walked record by record instead (nothing
+  lost);
+* damage between chunks: with a summary the scan resumes at the next chunk it lists, else it stops
+  there;
+* a data-section or summary CRC mismatch (bytes outside the chunks: metadata, definitions,
+  indexes);
+* a file cut short (no footer): everything before the cut is read, :attr:`RawBag.truncated` is set.
+  The complete messages of an uncompressed chunk that was cut are kept (they cannot be
+  CRC-checked); a cut compressed chunk is lost (a chunk is the unit of compression);
 * a message that the decoder cannot parse is skipped and counted by the decoder (:mod:`.decode`).
 
-Two outputs per topic: raw payloads (:class:`RawTopic`, one concatenated ``uint8`` buffer with offsets) or,
-when a decoder is given for the topic, the decoder's arrays built chunk by chunk (:attr:`RawBag.decoded`),
-so that memory holds only the decoded fields, not the payloads: a 10 GB bag is analysed in bounded memory.
+Two outputs per topic: raw payloads (:class:`RawTopic`, one concatenated ``uint8`` buffer with
+offsets) or, when a decoder is given for the topic, the decoder's arrays built chunk by chunk
+(:attr:`RawBag.decoded`), so that memory holds only the decoded fields, not the payloads: a 10 GB
+bag is analysed in bounded memory.
 """
 
 from __future__ import annotations
@@ -51,21 +60,45 @@ import numpy as np
 from numpy.typing import NDArray
 
 from micro_platform_control.bag.chunks import PADDING, ChunkMessages, locate_messages
-from micro_platform_control.bag.records import (FOOTER_SIZE, MAX_CHUNK_BYTES, MCAP_MAGIC, MESSAGE_FIXED, OP, PREFIX,
-                                                ChannelInfo,
-                                                Cursor,
-                                                ChunkLocation, RecordDamaged, Statistics, decompress_into,
-                                                parse_channel, parse_chunk_header, parse_chunk_index,
-                                                parse_footer, parse_message_indexes, parse_metadata,
-                                                parse_schema, parse_statistics)
+from micro_platform_control.bag.records import (
+    FOOTER_SIZE,
+    MAX_CHUNK_BYTES,
+    MCAP_MAGIC,
+    MESSAGE_FIXED,
+    OP,
+    PREFIX,
+    ChannelInfo,
+    Cursor,
+    ChunkLocation,
+    RecordDamaged,
+    Statistics,
+    decompress_into,
+    parse_channel,
+    parse_chunk_header,
+    parse_chunk_index,
+    parse_footer,
+    parse_message_indexes,
+    parse_metadata,
+    parse_schema,
+    parse_statistics,
+)
 from micro_platform_control.errors import BagError
 
-__all__ = ['MCAP_MAGIC', 'RawTopic', 'RawBag', 'Decoder', 'resolve_mcap_path', 'resolve_mcap_paths',
-           'read_raw_bag']
+__all__ = [
+    'MCAP_MAGIC',
+    'RawTopic',
+    'RawBag',
+    'Decoder',
+    'resolve_mcap_path',
+    'resolve_mcap_paths',
+    'read_raw_bag',
+]
 
 _PROGRESS_MIN_BYTES = 32 * 2**20  # show a progress bar only for reads of at least 32 MiB
 _LOOSE_BATCH_BYTES = 1 << 20  # unchunked messages are gathered into batches of about this size
-_CHUNK_BATCH_BYTES = 4 << 20  # checked chunks are located and delivered together, about this many bytes
+_CHUNK_BATCH_BYTES = (
+    4 << 20
+)  # checked chunks are located and delivered together, about this many bytes
 _DATA_END_SIZE = 9 + 4
 
 
@@ -84,7 +117,8 @@ class RawTopic:
     log_time_ns : ndarray of int64, shape (n,)
         MCAP log time of each message (ns).
     data : ndarray of uint8
-        A buffer holding the payloads (the concatenated payloads, or one chunk's records while streaming).
+        A buffer holding the payloads (the concatenated payloads, or one chunk's records while
+        streaming).
     starts, lengths : ndarray of int64, shape (n,)
         Offset and length of each payload in ``data``.
     """
@@ -105,11 +139,11 @@ class RawTopic:
     def payload(self, index: int) -> bytes:
         """The raw CDR payload of message ``index``."""
         s = int(self.starts[index])
-        return self.data[s:s + int(self.lengths[index])].tobytes()
+        return self.data[s : s + int(self.lengths[index])].tobytes()
 
 
-#: A decoder turns a batch of one topic's messages (a :class:`RawTopic`, possibly a view into one chunk)
-#: into an object with a ``concatenate(parts)`` class method (see :mod:`.decode`).
+#: A decoder turns a batch of one topic's messages (a :class:`RawTopic`, possibly a view into one
+#: chunk) into an object with a ``concatenate(parts)`` class method (see :mod:`.decode`).
 Decoder = Callable[[RawTopic], Any]
 
 
@@ -172,16 +206,18 @@ def _check_magic(p: Path) -> None:
 
 
 def resolve_mcap_paths(path: str | Path) -> tuple[list[Path], str]:
-    """The .mcap files of a bag directory (in metadata.yaml's order) or a bare file; return (files, label).
+    """The .mcap files of a bag directory (in metadata.yaml's order) or a bare file; return (files,
+    label).
 
-    A directory uses the ``relative_file_paths`` entries of its ``metadata.yaml`` that end in ``.mcap`` and
-    exist, else every ``*.mcap`` inside it, sorted by the split index of rosbag2's ``<name>_<index>.mcap``.
+    A directory uses the ``relative_file_paths`` entries of its ``metadata.yaml`` that end in
+    ``.mcap`` and exist, else every ``*.mcap`` inside it, sorted by the split index of rosbag2's
+    ``<name>_<index>.mcap``.
 
     Raises
     ------
     BagError
-        If the path does not exist, a directory holds no .mcap file, or a file is empty or does not start
-        with the MCAP magic.
+        If the path does not exist, a directory holds no .mcap file, or a file is empty or does not
+        start with the MCAP magic.
     """
     p = Path(path)
     if not p.exists():
@@ -195,19 +231,27 @@ def resolve_mcap_paths(path: str | Path) -> tuple[list[Path], str]:
     if meta.is_file():
         try:
             import yaml
-            info = yaml.load(meta.read_text(), Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader)) or {}
+
+            info = (
+                yaml.load(meta.read_text(), Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
+                or {}
+            )
             rel = info.get('rosbag2_bagfile_information', {}).get('relative_file_paths', []) or []
             candidates = [p / r for r in rel if str(r).endswith('.mcap') and (p / r).is_file()]
         except Exception:  # noqa: BLE001 - a broken metadata.yaml falls back to globbing
             candidates = []
     if not candidates:
+
         def split_index(f: Path) -> tuple[int, str]:
             tail = f.stem.rsplit('_', 1)[-1]
             return (int(tail) if tail.isdigit() else -1, f.name)
+
         candidates = sorted(p.glob('*.mcap'), key=split_index)
     if not candidates:
-        raise BagError(f'{p}: bag directory holds no .mcap file (is it an MCAP bag? sqlite3 bags are '
-                       'not supported, convert with `ros2 bag convert`)')
+        raise BagError(
+            f'{p}: bag directory holds no .mcap file (is it an MCAP bag? sqlite3 bags are '
+            'not supported, convert with `ros2 bag convert`)'
+        )
     for c in candidates:
         _check_magic(c)
     return candidates, label
@@ -228,8 +272,13 @@ class _RawSink:
         self.datas: list[NDArray[np.uint8]] = []
         self.lengths: list[NDArray[np.int64]] = []
 
-    def add(self, records: NDArray[np.uint8], log_time: NDArray[np.int64], starts: NDArray[np.int64],
-            lengths: NDArray[np.int64]) -> None:
+    def add(
+        self,
+        records: NDArray[np.uint8],
+        log_time: NDArray[np.int64],
+        starts: NDArray[np.int64],
+        lengths: NDArray[np.int64],
+    ) -> None:
         self.log_times.append(log_time)
         self.datas.append(_gather_slices(records, starts, lengths))
         self.lengths.append(lengths)
@@ -246,23 +295,43 @@ class _RawSink:
             data = np.concatenate(self.datas)
             lengths = np.concatenate(self.lengths).astype(np.int64)
         else:
-            log_time, data, lengths = np.zeros(0, np.int64), np.zeros(0, np.uint8), np.zeros(0, np.int64)
+            log_time, data, lengths = (
+                np.zeros(0, np.int64),
+                np.zeros(0, np.uint8),
+                np.zeros(0, np.int64),
+            )
         starts = np.zeros_like(lengths)
         if lengths.size:
             starts[1:] = np.cumsum(lengths)[:-1]
-        return RawTopic(self.topic, self.info.schema_name, self.info.encoding, log_time, data, starts, lengths)
+        return RawTopic(
+            self.topic, self.info.schema_name, self.info.encoding, log_time, data, starts, lengths
+        )
 
 
 class _DecodedSink:
-    """Decodes one topic chunk by chunk: the decoder sees a RawTopic view into the chunk's records."""
+    """Decodes one topic chunk by chunk: the decoder sees a RawTopic view into the chunk's
+    records."""
 
     def __init__(self, topic: str, info: ChannelInfo, decoder: Decoder) -> None:
         self.topic, self.info, self.decoder = topic, info, decoder
         self.parts: list[Any] = []
 
-    def add(self, records: NDArray[np.uint8], log_time: NDArray[np.int64], starts: NDArray[np.int64],
-            lengths: NDArray[np.int64]) -> None:
-        view = RawTopic(self.topic, self.info.schema_name, self.info.encoding, log_time, records, starts, lengths)
+    def add(
+        self,
+        records: NDArray[np.uint8],
+        log_time: NDArray[np.int64],
+        starts: NDArray[np.int64],
+        lengths: NDArray[np.int64],
+    ) -> None:
+        view = RawTopic(
+            self.topic,
+            self.info.schema_name,
+            self.info.encoding,
+            log_time,
+            records,
+            starts,
+            lengths,
+        )
         self.parts.append(self.decoder(view))
 
     def mark(self) -> int:
@@ -272,14 +341,22 @@ class _DecodedSink:
         del self.parts[mark:]
 
     def finish(self) -> Any:
-        empty = RawTopic(self.topic, self.info.schema_name, self.info.encoding, np.zeros(0, np.int64),
-                         np.zeros(0, np.uint8), np.zeros(0, np.int64), np.zeros(0, np.int64))
+        empty = RawTopic(
+            self.topic,
+            self.info.schema_name,
+            self.info.encoding,
+            np.zeros(0, np.int64),
+            np.zeros(0, np.uint8),
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+        )
         first = self.parts[0] if self.parts else self.decoder(empty)
         return type(first).concatenate(self.parts or [first])
 
 
-def _gather_slices(buf: NDArray[np.uint8], starts: NDArray[np.int64],
-                   lengths: NDArray[np.int64]) -> NDArray[np.uint8]:
+def _gather_slices(
+    buf: NDArray[np.uint8], starts: NDArray[np.int64], lengths: NDArray[np.int64]
+) -> NDArray[np.uint8]:
     """Concatenate ``buf[s:s+n]`` for every (s, n), vectorised (no Python loop over slices)."""
     total = int(lengths.sum())
     if total == 0:
@@ -291,7 +368,8 @@ def _gather_slices(buf: NDArray[np.uint8], starts: NDArray[np.int64],
 
 
 class _Source:
-    """The file, read forward; while ``crc`` is not None every byte read passes through a running CRC."""
+    """The file, read forward; while ``crc`` is not None every byte read passes through a running
+    CRC."""
 
     def __init__(self, f: BinaryIO, size: int, *, crc: bool) -> None:
         self.f, self.size, self.pos = f, size, 0
@@ -306,7 +384,9 @@ class _Source:
 
     def skip_to(self, offset: int) -> None:
         """Advance to ``offset``: read through the CRC if it is running, else seek."""
-        if offset < self.pos:  # back over damaged bytes: the running CRC cannot follow (the damage is reported)
+        if (
+            offset < self.pos
+        ):  # back over damaged bytes: the running CRC cannot follow (the damage is reported)
             self.crc = None
         if self.crc is None:
             self.f.seek(offset)
@@ -318,24 +398,37 @@ class _Source:
 
 
 class _Unverified(Exception):
-    """Internal: the data-section CRC did not confirm a read made without chunk CRCs; read again with them."""
+    """Internal: the data-section CRC did not confirm a read made without chunk CRCs; read again
+    with them."""
 
 
 class _FileReader:
     """Reads one .mcap file into the shared sinks (module docstring).
 
-    With a data-section CRC in the file, the first pass checks only that CRC (one CRC over the bytes, not two:
-    it covers every chunk as written); if it does not confirm the read, :class:`_Unverified` is raised and
-    the caller reads the file again with ``chunk_crcs=True``, which checks and reports chunk by chunk.
+    With a data-section CRC in the file, the first pass checks only that CRC (one CRC over the
+    bytes, not two: it covers every chunk as written); if it does not confirm the read,
+    :class:`_Unverified` is raised and the caller reads the file again with ``chunk_crcs=True``,
+    which checks and reports chunk by chunk.
     """
 
-    def __init__(self, path: Path, keep: Callable[[str, ChannelInfo], Any], warnings: list[str],
-                 metadata: dict[str, dict[str, str]], channel_types: dict[str, str], lost: dict[str, int],
-                 bar: Any, *, chunk_crcs: bool = False) -> None:
+    def __init__(
+        self,
+        path: Path,
+        keep: Callable[[str, ChannelInfo], Any],
+        warnings: list[str],
+        metadata: dict[str, dict[str, str]],
+        channel_types: dict[str, str],
+        lost: dict[str, int],
+        bar: Any,
+        *,
+        chunk_crcs: bool = False,
+    ) -> None:
         self.path, self.keep, self.warnings = path, keep, warnings
         self.metadata, self.channel_types, self.lost, self.bar = metadata, channel_types, lost, bar
         self.name = path.name
-        self.chunk_crcs = chunk_crcs  # check every chunk's CRC (else only the data-section CRC, if written)
+        self.chunk_crcs = (
+            chunk_crcs  # check every chunk's CRC (else only the data-section CRC, if written)
+        )
         self.schemas: dict[int, str] = {}
         self.channels: dict[int, ChannelInfo] = {}
         self.sinks: dict[int, Any] = {}  # channel id -> sink or None (not kept)
@@ -345,21 +438,30 @@ class _FileReader:
         self.truncated = False
         self.loose: list[bytes] = []  # unchunked Message records (prefix included), batched
         self.loose_bytes = 0
-        self.batch: list[tuple[int, bytes | memoryview, dict[int, NDArray] | None]] = []  # checked chunks
+        self.batch: list[
+            tuple[int, bytes | memoryview, dict[int, NDArray] | None]
+        ] = []  # checked chunks
         self.batch_bytes = 0
-        self.batch_buf: NDArray[np.uint8] | None = None  # the chunks of the batch, decompressed side by side
+        self.batch_buf: NDArray[np.uint8] | None = (
+            None  # the chunks of the batch, decompressed side by side
+        )
 
-    # -- definitions ----------------------------------------------------------------------------------------
+    # -- definitions ------------------------------------------------------------------------------
     def _add_channel(self, cid: int, info: ChannelInfo) -> None:
         old = self.channels.get(cid)
         if old is not None and old != info:
-            self._warn(f'channel {cid} is defined twice, as {old.topic} and {info.topic}; the first is kept')
+            self._warn(
+                f'channel {cid} is defined twice, as {old.topic} and {info.topic}; the first is '
+                'kept'
+            )
             return
         self.channels[cid] = info
         prev = self.channel_types.setdefault(info.topic, info.schema_name)
         if prev != info.schema_name:
-            raise BagError(f'{self.path}: topic {info.topic} is recorded with two types ({prev} and '
-                           f'{info.schema_name})')
+            raise BagError(
+                f'{self.path}: topic {info.topic} is recorded with two types ({prev} and '
+                f'{info.schema_name})'
+            )
 
     def _definition(self, opcode: int, body: bytes | memoryview) -> None:
         if opcode == OP.SCHEMA:
@@ -383,9 +485,12 @@ class _FileReader:
     def _warn(self, text: str) -> None:
         self.warnings.append(f'{self.name}: {text}')
 
-    # -- summary ---------------------------------------------------------------------------------------------
-    def _summary(self, f: BinaryIO, size: int) -> tuple[int, list[ChunkLocation] | None, Statistics | None]:
-        """(end of the data section, chunk locations, statistics); (size, None, None) without a footer."""
+    # -- summary ----------------------------------------------------------------------------------
+    def _summary(
+        self, f: BinaryIO, size: int
+    ) -> tuple[int, list[ChunkLocation] | None, Statistics | None]:
+        """(end of the data section, chunk locations, statistics); (size, None, None) without a
+        footer."""
         tail_size = FOOTER_SIZE + len(MCAP_MAGIC)
         if size < len(MCAP_MAGIC) + tail_size:
             self.truncated = True
@@ -394,14 +499,18 @@ class _FileReader:
         try:
             footer = parse_footer(f.read(tail_size))
         except RecordDamaged:
-            self.truncated = True  # no footer: a killed writer (or a damaged end, reported by the scan)
+            self.truncated = (
+                True  # no footer: a killed writer (or a damaged end, reported by the scan)
+            )
             return size, None, None
         footer_at = size - tail_size
         if footer.summary_start == 0:
             return footer_at, None, None
         if not len(MCAP_MAGIC) <= footer.summary_start <= footer_at:
-            self._warn(f'the footer points at a summary outside the file (byte {footer.summary_start}); '
-                       'read without the summary')
+            self._warn(
+                f'the footer points at a summary outside the file (byte {footer.summary_start}); '
+                'read without the summary'
+            )
             return footer_at, None, None
         f.seek(footer.summary_start)
         summary = f.read(footer_at - footer.summary_start)
@@ -409,8 +518,11 @@ class _FileReader:
             f.seek(footer_at)
             crc = zlib.crc32(f.read(9 + 16), zlib.crc32(summary))
             if crc != footer.summary_crc:
-                self._warn('summary CRC mismatch (the index at the end of the file is damaged); read the file '
-                           'by a linear scan instead')
+                self._warn(
+                    'summary CRC mismatch (the index at the end of the file is damaged); read the '
+                    'file '
+                    'by a linear scan instead'
+                )
                 return footer.summary_start, None, None
         chunks: list[ChunkLocation] = []
         stats = None
@@ -421,8 +533,10 @@ class _FileReader:
                     raise RecordDamaged('summary ends in an incomplete record')
                 opcode, length = PREFIX.unpack_from(summary, pos)
                 if pos + 9 + length > len(summary):
-                    raise RecordDamaged(f'summary record at byte {footer.summary_start + pos} runs past it')
-                body = memoryview(summary)[pos + 9:pos + 9 + length]
+                    raise RecordDamaged(
+                        f'summary record at byte {footer.summary_start + pos} runs past it'
+                    )
+                body = memoryview(summary)[pos + 9 : pos + 9 + length]
                 if opcode == OP.CHUNK_INDEX:
                     chunks.append(parse_chunk_index(body))
                 elif opcode == OP.STATISTICS:
@@ -434,26 +548,32 @@ class _FileReader:
             end = len(MCAP_MAGIC)
             for c in chunks:
                 if c.start < end or c.start + c.length + c.index_length > footer.summary_start:
-                    raise RecordDamaged(f'chunk index entries overlap or point past the data (byte {c.start})')
+                    raise RecordDamaged(
+                        f'chunk index entries overlap or point past the data (byte {c.start})'
+                    )
                 end = c.start + c.length + c.index_length
         except RecordDamaged as exc:
             self._warn(f'summary does not parse ({exc}); read the file by a linear scan instead')
             return footer.summary_start, None, None
         return footer.summary_start, chunks, stats
 
-    # -- chunks ----------------------------------------------------------------------------------------------
+    # -- chunks -----------------------------------------------------------------------------------
     def _lose(self, at: int, why: str, index_bytes: bytes | None) -> None:
         """Report a skipped chunk, counting its messages per topic from its message indexes."""
         counts: dict[int, int] | None = None
         if index_bytes:
             try:
-                counts = {cid: int(e.size) for cid, e in parse_message_indexes(index_bytes).items()}
+                counts = {
+                    cid: int(e.size) for cid, e in parse_message_indexes(index_bytes).items()
+                }
             except RecordDamaged:
                 counts = None
         if counts is None:
             self.unknown_loss = True
-            self._warn(f'chunk at byte {at} is damaged ({why}); skipped it, its message count is unknown '
-                       '(its message index is missing or damaged too)')
+            self._warn(
+                f'chunk at byte {at} is damaged ({why}); skipped it, its message count is unknown '
+                '(its message index is missing or damaged too)'
+            )
             return
         per_topic: dict[str, int] = {}
         for cid, n in counts.items():
@@ -463,19 +583,29 @@ class _FileReader:
             if cid in self.channels:
                 self.lost[topic] = self.lost.get(topic, 0) + n
         listing = ', '.join(f'{t} {n}' for t, n in sorted(per_topic.items())) or 'none'
-        self._warn(f'chunk at byte {at} is damaged ({why}); skipped it: {sum(counts.values())} message(s) '
-                   f'lost ({listing})')
+        self._warn(
+            f'chunk at byte {at} is damaged ({why}); skipped it: {sum(counts.values())} '
+            'message(s) '
+            f'lost ({listing})'
+        )
 
     def _chunk(self, at: int, body: bytes, index_bytes: bytes) -> None:
         """Check, decompress and deliver one complete chunk (``at``: file offset of its record)."""
         try:
             head = parse_chunk_header(body)
             if not 0 <= head.uncompressed_size <= MAX_CHUNK_BYTES:
-                raise RecordDamaged(f'chunk header gives an impossible uncompressed size ({head.uncompressed_size} '
-                                    'bytes)')
+                raise RecordDamaged(
+                    'chunk header gives an impossible uncompressed size '
+                    f'({head.uncompressed_size} '
+                    'bytes)'
+                )
             records = self._batch_space(head.uncompressed_size)
-            decompress_into(head.compression, memoryview(body)[head.records_at:], records)
-            if self.check_chunks and head.uncompressed_crc and zlib.crc32(records) != head.uncompressed_crc:
+            decompress_into(head.compression, memoryview(body)[head.records_at :], records)
+            if (
+                self.check_chunks
+                and head.uncompressed_crc
+                and zlib.crc32(records) != head.uncompressed_crc
+            ):
                 raise RecordDamaged('CRC mismatch')
         except RecordDamaged as exc:
             self._lose(at, str(exc), index_bytes)
@@ -485,32 +615,40 @@ class _FileReader:
             try:
                 indexes = parse_message_indexes(index_bytes)
             except RecordDamaged as exc:
-                self._warn(f'message index after the chunk at byte {at} is damaged ({exc}); read the chunk '
-                           'record by record')
+                self._warn(
+                    f'message index after the chunk at byte {at} is damaged ({exc}); read the '
+                    'chunk '
+                    'record by record'
+                )
         self.batch.append((at, records, indexes))
         self.batch_bytes += len(records)
         if self.batch_bytes >= _CHUNK_BATCH_BYTES:
             self._flush_batch()
 
     def _batch_space(self, size: int) -> memoryview:
-        """``size`` bytes of the batch buffer after the chunks already in it, where the next chunk is decompressed
-        (a new buffer per batch: the delivered arrays may be views of it). A batch that has no room is flushed."""
+        """``size`` bytes of the batch buffer after the chunks already in it, where the next chunk
+        is decompressed (a new buffer per batch: the delivered arrays may be views of it). A batch
+        that has no room is flushed."""
         if self.batch_buf is None or self.batch_bytes + size + PADDING > self.batch_buf.size:
             self._flush_batch()
-            self.batch_buf = np.empty(max(_CHUNK_BATCH_BYTES + (1 << 20), size) + PADDING, np.uint8)
-        return self.batch_buf.data[self.batch_bytes:self.batch_bytes + size]
+            self.batch_buf = np.empty(
+                max(_CHUNK_BATCH_BYTES + (1 << 20), size) + PADDING, np.uint8
+            )
+        return self.batch_buf.data[self.batch_bytes : self.batch_bytes + size]
 
     def _flush_batch(self) -> None:
-        """Locate and deliver the batched chunks: their records side by side in one buffer, their indexes
-        shifted to match, checked at once (:func:`.chunks.locate_messages`); if that check fails, chunk by
-        chunk, so that the mismatch is reported for the chunk it is in."""
+        """Locate and deliver the batched chunks: their records side by side in one buffer, their
+        indexes shifted to match, checked at once (:func:`.chunks.locate_messages`); if that check
+        fails, chunk by chunk, so that the mismatch is reported for the chunk it is in."""
         batch, self.batch, self.batch_bytes = self.batch, [], 0
         buf, self.batch_buf = self.batch_buf, None
         if not batch or buf is None:
             return
         if len(batch) > 1 and all(idx for _, _, idx in batch):
-            total = sum(len(r) for _, r, _ in batch)  # the chunks lie side by side at the start of buf
-            buf = buf[:total + PADDING]
+            total = sum(
+                len(r) for _, r, _ in batch
+            )  # the chunks lie side by side at the start of buf
+            buf = buf[: total + PADDING]
             buf[total:] = 0
             merged: dict[int, list[NDArray]] = {}
             bases: dict[int, list[tuple[int, int]]] = {}
@@ -521,7 +659,10 @@ class _FileReader:
                     bases.setdefault(cid, []).append((base, entries.size))
                 base += len(records)
             joined = {}
-            for cid, parts in merged.items():  # one copy per channel, offsets shifted to the merged buffer
+            for (
+                cid,
+                parts,
+            ) in merged.items():  # one copy per channel, offsets shifted to the merged buffer
                 entries = np.concatenate(parts)
                 shift, sizes = zip(*bases[cid])
                 entries['offset'] += np.repeat(np.asarray(shift, np.uint64), sizes)
@@ -539,9 +680,11 @@ class _FileReader:
     def _deliver(self, msgs: ChunkMessages, records: bytes | memoryview) -> None:
         for opcode, pos, length in msgs.others:
             try:
-                self._definition(opcode, memoryview(records)[pos:pos + length])
+                self._definition(opcode, memoryview(records)[pos : pos + length])
             except RecordDamaged as exc:
-                self._warn(f'a definition record inside a chunk does not parse ({exc}); skipped it')
+                self._warn(
+                    f'a definition record inside a chunk does not parse ({exc}); skipped it'
+                )
         for cid, (log_time, starts, lengths) in msgs.channels.items():
             self.read_counts[cid] = self.read_counts.get(cid, 0) + int(log_time.size)
             sink = self._sink(cid)
@@ -557,7 +700,7 @@ class _FileReader:
         msgs, _ = locate_messages(records, None)
         self._deliver(msgs, records)
 
-    # -- the scan --------------------------------------------------------------------------------------------
+    # -- the scan ---------------------------------------------------------------------------------
     def read(self) -> None:
         size = self.path.stat().st_size
         with self.path.open('rb', buffering=1 << 20) as f:
@@ -576,10 +719,14 @@ class _FileReader:
             self._scan(src, data_end, chunks, data_crc)
         self._check_counts(stats)
 
-    def _scan(self, src: _Source, data_end: int, chunks: list[ChunkLocation] | None, data_crc: int) -> None:
+    def _scan(
+        self, src: _Source, data_end: int, chunks: list[ChunkLocation] | None, data_crc: int
+    ) -> None:
         known = {c.start: c for c in chunks} if chunks is not None else {}
         starts = sorted(known)
-        pending: tuple[int, bytes, list[bytes]] | None = None  # a chunk waiting for its message indexes
+        pending: tuple[int, bytes, list[bytes]] | None = (
+            None  # a chunk waiting for its message indexes
+        )
         data_end_seen = False
         last_bar = 0
 
@@ -618,8 +765,12 @@ class _FileReader:
             if loc is not None and (opcode != OP.CHUNK or length != loc.length - 9):
                 flush_pending()
                 src.skip_to(loc.start + loc.length)
-                self._lose(at, f'its record starts as opcode {opcode:#04x} length {length}, not as its index says',
-                           src.read(loc.index_length) if loc.index_length else None)
+                self._lose(
+                    at,
+                    f'its record starts as opcode {opcode:#04x} length {length}, not as its index '
+                    'says',
+                    src.read(loc.index_length) if loc.index_length else None,
+                )
                 continue
             if at + 9 + length > data_end:
                 flush_pending()
@@ -638,11 +789,19 @@ class _FileReader:
             flush_pending()
             if opcode == OP.CHUNK:
                 self._flush_loose()
-                if loc is not None and loc.index_offsets and not self._wants_any(loc.index_offsets):
-                    src.skip_to(loc.start + loc.length + loc.index_length)  # through the CRC if it runs
+                if (
+                    loc is not None
+                    and loc.index_offsets
+                    and not self._wants_any(loc.index_offsets)
+                ):
+                    src.skip_to(
+                        loc.start + loc.length + loc.index_length
+                    )  # through the CRC if it runs
                     continue
                 pending = (at, src.read(length), [])
-                if loc is not None:  # the summary says where its indexes end: one read (through the CRC)
+                if (
+                    loc is not None
+                ):  # the summary says where its indexes end: one read (through the CRC)
                     pending[2].append(src.read(loc.index_length))
                     flush_pending()
                 continue
@@ -658,7 +817,9 @@ class _FileReader:
                     if self.loose_bytes >= _LOOSE_BATCH_BYTES:
                         self._flush_loose()
                 else:
-                    self._warn(f'message record at byte {at} is shorter than its fixed fields; skipped it')
+                    self._warn(
+                        f'message record at byte {at} is shorter than its fixed fields; skipped it'
+                    )
                 continue
             if opcode == OP.DATA_END:
                 data_end_seen = True
@@ -667,8 +828,10 @@ class _FileReader:
                 if not self.check_chunks and not verified:
                     raise _Unverified
                 if data_crc and crc_before is not None and crc_before != expected:
-                    self._warn('data-section CRC mismatch: bytes outside the message chunks are damaged '
-                               '(metadata, definitions or indexes); every chunk read passed its own CRC')
+                    self._warn(
+                        'data-section CRC mismatch: bytes outside the message chunks are damaged '
+                        '(metadata, definitions or indexes); every chunk read passed its own CRC'
+                    )
                 break
             if opcode == OP.FOOTER:
                 break
@@ -676,7 +839,10 @@ class _FileReader:
                 try:
                     self._definition(opcode, body)
                 except RecordDamaged as exc:
-                    self._warn(f'record at byte {at} (opcode {opcode:#04x}) does not parse ({exc}); skipped it')
+                    self._warn(
+                        f'record at byte {at} (opcode {opcode:#04x}) does not parse ({exc}); '
+                        'skipped it'
+                    )
         flush_pending()
         self._flush_loose()
         self._flush_batch()
@@ -685,13 +851,20 @@ class _FileReader:
         if self.bar is not None:
             self.bar.update(max(src.pos - last_bar, 0))
         if self.truncated:
-            self._warn(f'file ends early or is corrupt near byte {src.pos} of {src.size} (no footer); read '
-                       'every complete record before it (killed writer?)')
+            self._warn(
+                f'file ends early or is corrupt near byte {src.pos} of {src.size} (no footer); '
+                'read '
+                'every complete record before it (killed writer?)'
+            )
         elif not data_end_seen:
-            self._warn('no DataEnd record where the footer says the data ends (damaged end of the data section)')
+            self._warn(
+                'no DataEnd record where the footer says the data ends (damaged end of the data '
+                'section)'
+            )
 
     def _partial_chunk(self, at: int, body: bytes) -> None:
-        """The complete records of an uncompressed chunk cut by the end of the file (not CRC-checked)."""
+        """The complete records of an uncompressed chunk cut by the end of the file (not
+        CRC-checked)."""
         self._flush_loose()
         self._flush_batch()
         try:
@@ -704,13 +877,19 @@ class _FileReader:
         except RecordDamaged:
             return
         if compression:
-            self._warn(f'the {compression} chunk at byte {at} is cut by the end of the file; its messages are lost')
+            self._warn(
+                f'the {compression} chunk at byte {at} is cut by the end of the file; its '
+                'messages are lost'
+            )
             return
-        records = memoryview(body)[c.pos:]
+        records = memoryview(body)[c.pos :]
         msgs, _ = locate_messages(records, None)
         if msgs.count:
-            self._warn(f'chunk at byte {at} is cut by the end of the file: kept its {msgs.count} complete '
-                       'message(s), which no CRC can check')
+            self._warn(
+                f'chunk at byte {at} is cut by the end of the file: kept its {msgs.count} '
+                'complete '
+                'message(s), which no CRC can check'
+            )
         self._deliver(msgs, records)
 
     def _check_counts(self, stats: Statistics | None) -> None:
@@ -723,8 +902,10 @@ class _FileReader:
             expected = stats.channel_message_counts[cid]
             got = self.read_counts.get(cid, 0) + self.lost_counts.get(cid, 0)
             if got != expected:
-                self._warn(f'topic {self.channels[cid].topic}: the summary counts {expected} message(s), '
-                           f'{self.read_counts.get(cid, 0)} were read')
+                self._warn(
+                    f'topic {self.channels[cid].topic}: the summary counts {expected} message(s), '
+                    f'{self.read_counts.get(cid, 0)} were read'
+                )
 
 
 _KNOWN_OPCODES = frozenset(range(0x01, 0x10))
@@ -737,27 +918,41 @@ def _progress(total_bytes: int, show: bool | None, label: str):  # noqa: ANN202 
     if not show:
         return None
     from tqdm import tqdm
-    return tqdm(total=total_bytes, unit='B', unit_scale=True, desc=f'reading {label}', file=sys.stderr,
-                leave=False)
+
+    return tqdm(
+        total=total_bytes,
+        unit='B',
+        unit_scale=True,
+        desc=f'reading {label}',
+        file=sys.stderr,
+        leave=False,
+    )
 
 
-def read_raw_bag(path: str | Path, *, topics: Iterable[str] | Callable[[str], bool] | None = None,
-                 decoders: Mapping[str, Decoder] | Callable[[str, str], Decoder | None] | None = None,
-                 progress: bool | None = None) -> RawBag:
-    """Read a bag's messages per topic, checked, streaming, tolerating damage and truncation (module docstring).
+def read_raw_bag(
+    path: str | Path,
+    *,
+    topics: Iterable[str] | Callable[[str], bool] | None = None,
+    decoders: Mapping[str, Decoder] | Callable[[str, str], Decoder | None] | None = None,
+    progress: bool | None = None,
+) -> RawBag:
+    """Read a bag's messages per topic, checked, streaming, tolerating damage and truncation
+    (module docstring).
 
     Parameters
     ----------
     path : str or Path
         Bag directory (all its .mcap files, a split bag in order) or one .mcap file.
     topics : iterable of str or callable, optional, keyword-only
-        Keep only these topics (full names), or those for which ``topics(name)`` is true; default all.
+        Keep only these topics (full names), or those for which ``topics(name)`` is true; default
+        all.
     decoders : mapping or callable, optional, keyword-only
-        Per kept topic, a decoder (:data:`Decoder`) applied chunk by chunk: a mapping from topic name, or
-        ``decoders(topic, schema_name)`` returning a decoder or None. Decoded topics go to
+        Per kept topic, a decoder (:data:`Decoder`) applied chunk by chunk: a mapping from topic
+        name, or ``decoders(topic, schema_name)`` returning a decoder or None. Decoded topics go to
         :attr:`RawBag.decoded` instead of :attr:`RawBag.topics`.
     progress : bool, optional, keyword-only
-        Force the progress bar on or off; default: on for reads >= 32 MiB when stderr is a terminal.
+        Force the progress bar on or off; default: on for reads >= 32 MiB when stderr is a
+        terminal.
 
     Returns
     -------
@@ -790,7 +985,9 @@ def read_raw_bag(path: str | Path, *, topics: Iterable[str] | Callable[[str], bo
             return None
         if topic not in sinks:
             decoder = pick(topic, info.schema_name)
-            sinks[topic] = _RawSink(topic, info) if decoder is None else _DecodedSink(topic, info, decoder)
+            sinks[topic] = (
+                _RawSink(topic, info) if decoder is None else _DecodedSink(topic, info, decoder)
+            )
         return sinks[topic]
 
     warnings: list[str] = []
@@ -806,28 +1003,45 @@ def read_raw_bag(path: str | Path, *, topics: Iterable[str] | Callable[[str], bo
             reader = _FileReader(file, keep, warnings, metadata, channel_types, lost, bar)
             try:
                 reader.read()
-            except _Unverified:  # damage somewhere: forget this file's first pass, check chunk by chunk
+            except (
+                _Unverified
+            ):  # damage somewhere: forget this file's first pass, check chunk by chunk
                 for t in [t for t in sinks if t not in marks]:
                     del sinks[t]
                 for t, m in marks.items():
                     sinks[t].rollback(m)
-                del warnings[before[0]:]
+                del warnings[before[0] :]
                 lost.clear()
                 lost.update(before[1])
                 metadata.clear()
                 metadata.update(before[2])
                 channel_types.clear()
                 channel_types.update(before[3])
-                reader = _FileReader(file, keep, warnings, metadata, channel_types, lost, bar, chunk_crcs=True)
+                reader = _FileReader(
+                    file, keep, warnings, metadata, channel_types, lost, bar, chunk_crcs=True
+                )
                 reader.read()
             truncated |= reader.truncated
             if reader.truncated and not reader.channels:
                 if len(files) == 1:
-                    raise BagError(f'{file}: no complete record could be read (file cut short before the '
-                                   'first channel was written)')
+                    raise BagError(
+                        f'{file}: no complete record could be read (file cut short before the '
+                        'first channel was written)'
+                    )
     finally:
         if bar is not None:
             bar.close()
     raw_topics = {t: s.finish() for t, s in sinks.items() if isinstance(s, _RawSink)}
     decoded = {t: s.finish() for t, s in sinks.items() if isinstance(s, _DecodedSink)}
-    return RawBag(files[0], label, raw_topics, channel_types, metadata, truncated, warnings, decoded, files, lost)
+    return RawBag(
+        files[0],
+        label,
+        raw_topics,
+        channel_types,
+        metadata,
+        truncated,
+        warnings,
+        decoded,
+        files,
+        lost,
+    )

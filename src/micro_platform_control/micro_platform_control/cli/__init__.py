@@ -8,9 +8,9 @@ Each subcommand is one module in this package that defines::
     def add_arguments(parser) -> None
     def run(args) -> int              # exit status
 
-Modules are discovered automatically, so adding a subcommand touches no other file. Errors that the project
-raises on purpose (:class:`~micro_platform_control.errors.MicroPlatformError`) and bad files end the command
-with one line on stderr and a non-zero exit status, never a traceback.
+Modules are discovered automatically, so adding a subcommand touches no other file. Errors that the
+project raises on purpose (:class:`~micro_platform_control.errors.MicroPlatformError`) and bad
+files end the command with one line on stderr and a non-zero exit status, never a traceback.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ typical session:
   micro-platform table2                                     # the paper's Table II beside ours
 
 units: SI everywhere (m, rad, V, s) unless an option says otherwise.
-"""
+"""  # noqa: E501
 
 
 def _subcommand_modules() -> list[ModuleType]:
@@ -53,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='micro-platform',
         description='Control, simulate, record and analyse the dual-stage 3-DOF micro parallel '
-                    'positioning platform (fine stage: PID, mixed-sensitivity H2 and H-infinity laws).',
+        'positioning platform (fine stage: PID, mixed-sensitivity H2 and H-infinity laws).',
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -61,9 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers.required = True
     for module in _subcommand_modules():
         sub = subparsers.add_parser(
-            module.COMMAND, help=module.HELP.replace('%', '%%'),  # argparse formats help with %
+            module.COMMAND,
+            help=module.HELP.replace('%', '%%'),  # argparse formats help with %
             description=getattr(module, 'DESCRIPTION', module.HELP),
-            formatter_class=argparse.RawDescriptionHelpFormatter)
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
         module.add_arguments(sub)
         sub.set_defaults(_run=module.run, _command=module.COMMAND)
     return parser
@@ -79,13 +81,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'micro-platform {args._command}: error: {exc}', file=sys.stderr)
         return 2
     except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
-        print(f'micro-platform {args._command}: error: {exc.strerror}: {exc.filename}', file=sys.stderr)
+        print(
+            f'micro-platform {args._command}: error: {exc.strerror}: {exc.filename}',
+            file=sys.stderr,
+        )
         return 2
     except KeyboardInterrupt:
         print(f'micro-platform {args._command}: interrupted', file=sys.stderr)
         return 130
     except BrokenPipeError:
-        # the reader of our output went away (e.g. `| head`): not an error of ours; silence the final flush
+        # the reader of our output went away (e.g. `| head`): not an error of ours; silence the
+        # final flush
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
 

@@ -1,8 +1,9 @@
 """Strict JSON on stdout for every ``--json``: no NaN or Infinity, which JSON does not have.
 
-A non-finite float (a standard error that could not be computed, a settling time that never came) is
-printed as ``null``; numpy scalars and arrays become plain numbers and lists. ``json.dumps`` then runs with
-``allow_nan=False``, so anything non-finite that slipped through is an error, never invalid output.
+A non-finite float (a standard error that could not be computed, a settling time that never came)
+is printed as ``null``; numpy scalars and arrays become plain numbers and lists. ``json.dumps``
+then runs with ``allow_nan=False``, so anything non-finite that slipped through is an error, never
+invalid output.
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ __all__ = ['strict_json', 'finite_or_null']
 
 
 def finite_or_null(value: Any) -> Any:
-    """``value`` with every non-finite float replaced by None, recursively (dicts, lists, tuples, numpy)."""
+    """``value`` with every non-finite float replaced by None, recursively (dicts, lists, tuples,
+    numpy)."""
     if isinstance(value, dict):
         return {k: finite_or_null(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):

@@ -1,6 +1,6 @@
-"""argparse ``type=`` checkers shared by the subcommands: a bad value ends the command with one line naming it,
-before anything starts (argparse prints ``micro-platform CMD: error: argument --x: must be ..., got 'nan'``
-and exits with status 2)."""
+"""argparse ``type=`` checkers shared by the subcommands: a bad value ends the command with one
+line naming it, before anything starts (argparse prints ``micro-platform CMD: error: argument --x:
+must be ..., got 'nan'`` and exits with status 2)."""
 
 from __future__ import annotations
 

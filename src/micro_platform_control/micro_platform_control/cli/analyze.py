@@ -1,4 +1,5 @@
-"""``micro-platform analyze BAG...``: step metrics, the paper's Index and a Table II-style comparison."""
+"""``micro-platform analyze BAG...``: step metrics, the paper's Index and a Table II-style
+comparison."""
 
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ examples:
   micro-platform analyze run.mcap --json --band 0.05
   micro-platform analyze bags/hinf --plots reports/
   micro-platform analyze bags/moves --json --move-band 5e-8,5e-8,2e-6
-"""
+"""  # noqa: E501
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,13 +36,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bags', nargs='+', metavar='BAG', help='bag directory or .mcap file')
     parser.add_argument('--json', action='store_true', help='print the SPEC section 5 JSON object')
     parser.add_argument('--plots', metavar='DIR', help='write PNG step-response plots into DIR')
-    parser.add_argument('--band', type=float, default=0.02,
-                        help='settling band as a fraction of |step| (default 0.02)')
-    parser.add_argument('--move-band', default=None, metavar='M[,M,RAD]',
-                        help='absolute settling band of dual-stage moves: x,y in m and alpha in rad, or one value '
-                             'for x and y (default 2e-8,2e-8,1e-6: 20 nm, 20 nm, 1 urad)')
-    parser.add_argument('--namespace', default=None,
-                        help='topic namespace (default /platform, or the only */pose_cmd in the bag)')
+    parser.add_argument(
+        '--band',
+        type=float,
+        default=0.02,
+        help='settling band as a fraction of |step| (default 0.02)',
+    )
+    parser.add_argument(
+        '--move-band',
+        default=None,
+        metavar='M[,M,RAD]',
+        help='absolute settling band of dual-stage moves: x,y in m and alpha in rad, or one value '
+        'for x and y (default 2e-8,2e-8,1e-6: 20 nm, 20 nm, 1 urad)',
+    )
+    parser.add_argument(
+        '--namespace',
+        default=None,
+        help='topic namespace (default /platform, or the only */pose_cmd in the bag)',
+    )
     parser.add_argument('--no-progress', action='store_true', help='never show a progress bar')
 
 
@@ -60,7 +72,9 @@ def run(args: argparse.Namespace) -> int:
     failed = 0
     for bag in args.bags:
         try:
-            run_data = load_run(bag, namespace=args.namespace, progress=False if args.no_progress else None)
+            run_data = load_run(
+                bag, namespace=args.namespace, progress=False if args.no_progress else None
+            )
             analyses.append(analyse_run(run_data, band=args.band, move_band=move_band))
         except MicroPlatformError as exc:
             failed += 1
@@ -71,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
             print(f'micro-platform analyze: warning: {w}', file=sys.stderr)
     if analyses and args.plots:
         from micro_platform_control.analysis.plots import plot_step_responses
+
         for path in plot_step_responses(analyses, out_dir=args.plots, band=args.band):
             print(f'micro-platform analyze: wrote {path}', file=sys.stderr)
         for path in _plot_moves(analyses, args.plots, move_band):
@@ -85,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _plot_moves(analyses: list, out_dir: str, band: tuple[float, float, float]) -> list:
-    """``<bag>_moves.png`` for each bag with moves (coarse motion from coarse/state when the bag has it)."""
+    """``<bag>_moves.png`` for each bag with moves (coarse motion from coarse/state when the bag
+    has it)."""
     from pathlib import Path
 
     import numpy as np
@@ -100,14 +116,28 @@ def _plot_moves(analyses: list, out_dir: str, band: tuple[float, float, float]) 
         run = a.run
         try:
             rec = load_coarse(run.path, namespace=run.namespace or '/')
-            # coarse times share the pose time base only through absolute stamps: re-base on the run's t0
+            # coarse times share the pose time base only through absolute stamps: re-base on the
+            # run's t0
             coarse_t = rec.state_t_s + (rec.t0_ns - run.t0_ns) * 1e-9
             coarse_pose = coarse_pose_series(rec.position_m)
         except MicroPlatformError as exc:
-            print(f'micro-platform analyze: warning: {run.bag}: moves plot without the coarse motion ({exc})',
-                  file=sys.stderr)
+            print(
+                f'micro-platform analyze: warning: {run.bag}: moves plot without the coarse '
+                f'motion ({exc})',
+                file=sys.stderr,
+            )
             coarse_t, coarse_pose = np.zeros(0), np.zeros((0, 3))
-        written.append(plot_moves(Path(out_dir) / f'{run.bag}_moves.png', t_s=run.pose_t_s, pose=run.pose,
-                                  coarse_t_s=coarse_t, coarse_pose=coarse_pose, move_t_s=run.move_t_s,
-                                  targets=run.move, title=f'{run.bag}: dual-stage moves', band=band))
+        written.append(
+            plot_moves(
+                Path(out_dir) / f'{run.bag}_moves.png',
+                t_s=run.pose_t_s,
+                pose=run.pose,
+                coarse_t_s=coarse_t,
+                coarse_pose=coarse_pose,
+                move_t_s=run.move_t_s,
+                targets=run.move,
+                title=f'{run.bag}: dual-stage moves',
+                band=band,
+            )
+        )
     return written

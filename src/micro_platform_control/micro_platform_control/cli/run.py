@@ -1,9 +1,11 @@
-"""``micro-platform run``: the whole simulated node graph as separate rclpy processes, recorded to a bag.
+"""``micro-platform run``: the whole simulated node graph as separate rclpy processes, recorded to
+a bag.
 
-Starts plant_simulator (lockstep by default), kinematics, fine_controller, experiment and recorder with
-:mod:`micro_platform_bringup.graph` on a private ROS domain (a free ROS_DOMAIN_ID unless ``$ROS_DOMAIN_ID`` is set)
-with localhost discovery, shows the simulated time as it advances, stops every node cleanly (SIGINT, then
-SIGTERM/SIGKILL after a timeout) and leaves the bag directory ``--out``.
+Starts plant_simulator (lockstep by default), kinematics, fine_controller, experiment and recorder
+with :mod:`micro_platform_bringup.graph` on a private ROS domain (a free ROS_DOMAIN_ID unless
+``$ROS_DOMAIN_ID`` is set) with localhost discovery, shows the simulated time as it advances, stops
+every node cleanly (SIGINT, then SIGTERM/SIGKILL after a timeout) and leaves the bag directory
+``--out``.
 """
 
 from __future__ import annotations
@@ -16,12 +18,16 @@ from pathlib import Path
 
 from micro_platform_control.errors import InvalidInputError
 
-#: Real time with the inner loop: the schedule starts this much later (s), so that every command reaches the loop
-#: before it is due (the experiment publishes the schedule at once, each command stamped when in force).
+#: Real time with the inner loop: the schedule starts this much later (s), so that every command
+#: reaches the loop before it is due (the experiment publishes the schedule at once, each command
+#: stamped when in force).
 REALTIME_SHIFT_S = 1.0
 
 COMMAND = 'run'
-HELP = 'run the simulated node graph (simulator, kinematics, controller, experiment, recorder) into a bag'
+HELP = (
+    'run the simulated node graph (simulator, kinematics, controller, experiment, recorder) '
+    'into a bag'
+)
 DESCRIPTION = """\
 Run the whole node graph as separate processes and record a rosbag2 bag directory (metadata.yaml + .mcap).
 
@@ -48,7 +54,7 @@ examples:
   micro-platform run --experiment sine_dwell --out bags/dwell && micro-platform sysid bags/dwell
   micro-platform autotune bags/dwell --controller fast --loop-rate-hz 1000 --out fast.yaml
   micro-platform run --controller fast_tuned --gains-file fast.yaml --out bags/fast_tuned
-"""
+"""  # noqa: E501
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -56,38 +62,84 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from micro_platform_control.control.laws import LAW_REGISTRY
 
     names = sorted(LAW_REGISTRY)
-    parser.add_argument('--controller', choices=names + [f'{n}_tuned' for n in names], default='hinf',
-                        metavar='LAW', help='control law: pid, h2, hinf (the paper), fast, robust (10 kHz), h2_mimo, '
-                                            'hinf_mimo, or <law>_tuned from --gains-file (default hinf)')
-    parser.add_argument('--gains-file', default='', metavar='YAML',
-                        help='gains file of micro-platform autotune; its laws are offered as <law>_tuned')
-    parser.add_argument('--design-options', default='',
-                        help='JSON object passed to design_laws, e.g. \'{"tau_c_s": 0.002}\'; by default the '
-                             'two-DOF laws are designed for the clock mode\'s computation delay '
-                             '(lockstep 0 samples, realtime 1)')
-    parser.add_argument('--experiment', choices=('steps', 'simultaneous', 'sine_dwell', 'moves'), default='steps',
-                        help="the paper's single-axis steps (default), all axes at once, or the sine-dwell "
-                             'identification run (voltages from the experiment node, no controller)')
-    parser.add_argument('--experiment-file', default='', help='YAML step schedule (overrides --experiment)')
-    parser.add_argument('--out', required=True, type=Path, help='bag directory to create (must not exist)')
-    parser.add_argument('--clock', choices=('lockstep', 'realtime'), default=None,
-                        help='simulator clock (default lockstep; with --hardware: realtime)')
-    parser.add_argument('--hardware', default='', metavar='DEVICE',
-                        help='run on the hardware bridge instead of the simulator: "emulator" (the device emulator, '
-                             'started for the run) or udp://HOST:PORT of a running device; real time with the '
-                             "bridge's inner loop (the run prints the device address it uses)")
-    parser.add_argument('--link-key-file', default='', metavar='KEY',
-                        help='--hardware udp://...: the link key file shared with the device (mode 0600); the '
-                             'emulator gets a fresh one')
+    parser.add_argument(
+        '--controller',
+        choices=names + [f'{n}_tuned' for n in names],
+        default='hinf',
+        metavar='LAW',
+        help='control law: pid, h2, hinf (the paper), fast, robust (10 kHz), h2_mimo, '
+        'hinf_mimo, or <law>_tuned from --gains-file (default hinf)',
+    )
+    parser.add_argument(
+        '--gains-file',
+        default='',
+        metavar='YAML',
+        help='gains file of micro-platform autotune; its laws are offered as <law>_tuned',
+    )
+    parser.add_argument(
+        '--design-options',
+        default='',
+        help='JSON object passed to design_laws, e.g. \'{"tau_c_s": 0.002}\'; by default the '
+        'two-DOF laws are designed for the clock mode\'s computation delay '
+        '(lockstep 0 samples, realtime 1)',
+    )
+    parser.add_argument(
+        '--experiment',
+        choices=('steps', 'simultaneous', 'sine_dwell', 'moves'),
+        default='steps',
+        help="the paper's single-axis steps (default), all axes at once, or the sine-dwell "
+        'identification run (voltages from the experiment node, no controller)',
+    )
+    parser.add_argument(
+        '--experiment-file', default='', help='YAML step schedule (overrides --experiment)'
+    )
+    parser.add_argument(
+        '--out', required=True, type=Path, help='bag directory to create (must not exist)'
+    )
+    parser.add_argument(
+        '--clock',
+        choices=('lockstep', 'realtime'),
+        default=None,
+        help='simulator clock (default lockstep; with --hardware: realtime)',
+    )
+    parser.add_argument(
+        '--hardware',
+        default='',
+        metavar='DEVICE',
+        help='run on the hardware bridge instead of the simulator: "emulator" (the device '
+        'emulator, '
+        'started for the run) or udp://HOST:PORT of a running device; real time with the '
+        "bridge's inner loop (the run prints the device address it uses)",
+    )
+    parser.add_argument(
+        '--link-key-file',
+        default='',
+        metavar='KEY',
+        help='--hardware udp://...: the link key file shared with the device (mode 0600); the '
+        'emulator gets a fresh one',
+    )
     parser.add_argument('--rate-hz', type=float, default=1000.0, help='loop rate (Hz, (0, 20000])')
-    parser.add_argument('--graph-loop', action='store_true',
-                        help='realtime: run kinematics and fine_controller as separate processes (the loop crosses '
-                             'DDS twice) instead of the inner loop')
-    parser.add_argument('--fifo-priority', type=int, default=50, metavar='P',
-                        help='realtime inner loop: SCHED_FIFO priority 1..99 of the loop process where the OS '
-                             'permits (else normal scheduling, with a message in the log); 0 = do not ask (default 50)')
-    parser.add_argument('--seed', type=int, default=0, help='noise seed of the simulator (0..2^32-1)')
-    parser.add_argument('--timeout-s', type=float, default=600.0, help='give up after this much wall time (s, > 0)')
+    parser.add_argument(
+        '--graph-loop',
+        action='store_true',
+        help='realtime: run kinematics and fine_controller as separate processes (the loop '
+        'crosses '
+        'DDS twice) instead of the inner loop',
+    )
+    parser.add_argument(
+        '--fifo-priority',
+        type=int,
+        default=50,
+        metavar='P',
+        help='realtime inner loop: SCHED_FIFO priority 1..99 of the loop process where the OS '
+        'permits (else normal scheduling, with a message in the log); 0 = do not ask (default 50)',
+    )
+    parser.add_argument(
+        '--seed', type=int, default=0, help='noise seed of the simulator (0..2^32-1)'
+    )
+    parser.add_argument(
+        '--timeout-s', type=float, default=600.0, help='give up after this much wall time (s, > 0)'
+    )
     parser.add_argument('--no-progress', action='store_true', help='do not show progress')
 
 
@@ -98,8 +150,15 @@ def _progress(enabled: bool, total_s: float):  # noqa: ANN202 (tqdm or a no-op)
         from tqdm import tqdm
     except ImportError:
         return None
-    return tqdm(total=round(total_s, 3), unit='sim s', desc='run', file=sys.stderr, leave=True, mininterval=0.5,
-                bar_format='{desc}: {percentage:3.0f}%|{bar}| {n:.3f}/{total:.3f} sim s [{elapsed}]')
+    return tqdm(
+        total=round(total_s, 3),
+        unit='sim s',
+        desc='run',
+        file=sys.stderr,
+        leave=True,
+        mininterval=0.5,
+        bar_format='{desc}: {percentage:3.0f}%|{bar}| {n:.3f}/{total:.3f} sim s [{elapsed}]',
+    )
 
 
 def _advance(bar, sim_time_s: float, total_s: float) -> None:  # noqa: ANN001 (a tqdm bar)
@@ -111,7 +170,8 @@ def _advance(bar, sim_time_s: float, total_s: float) -> None:  # noqa: ANN001 (a
 
 
 class _Monitor:
-    """A small rclpy node of the launcher that reads the simulator's /diagnostics (simulated time)."""
+    """A small rclpy node of the launcher that reads the simulator's /diagnostics (simulated
+    time)."""
 
     def __init__(self, domain_id: int) -> None:
         import rclpy
@@ -156,7 +216,9 @@ def run(args: argparse.Namespace) -> int:
         return _run_hardware(args)
     out: Path = args.out
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise InvalidInputError(f'--out {out} already exists and is not empty; choose a new directory')
+        raise InvalidInputError(
+            f'--out {out} already exists and is not empty; choose a new directory'
+        )
     if not (args.rate_hz > 0 and args.rate_hz <= 20000):
         raise InvalidInputError(f'--rate-hz must be in (0, 20000], got {args.rate_hz}')
     if not 0 <= args.seed <= 2**32 - 1:
@@ -165,32 +227,52 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidInputError(f'--timeout-s must be a finite number > 0, got {args.timeout_s}')
     if not 0 <= args.fifo_priority <= 99:
         raise InvalidInputError(f'--fifo-priority must be in 0..99, got {args.fifo_priority}')
-    inner_loop = args.clock == 'realtime' and not args.graph_loop and args.experiment != 'sine_dwell'
+    inner_loop = (
+        args.clock == 'realtime' and not args.graph_loop and args.experiment != 'sine_dwell'
+    )
     experiment_file = args.experiment_file
     log_dir = out.resolve().parent / f'.{out.name}.logs'
     if inner_loop:
-        # the commands are stamped when in force; shifted by REALTIME_SHIFT_S so that they reach the loop
-        # before they are due on a loaded machine (the same file is kept in the logs)
+        # the commands are stamped when in force; shifted by REALTIME_SHIFT_S so that they reach
+        # the loop before they are due on a loaded machine (the same file is kept in the logs)
         from micro_platform_bringup.hw_run import shifted_schedule_file
 
         log_dir.mkdir(parents=True, exist_ok=True)
-        experiment_file = str(shifted_schedule_file(log_dir / 'schedule.yaml', experiment=args.experiment,
-                                                    experiment_file=args.experiment_file, shift_s=REALTIME_SHIFT_S))
+        experiment_file = str(
+            shifted_schedule_file(
+                log_dir / 'schedule.yaml',
+                experiment=args.experiment,
+                experiment_file=args.experiment_file,
+                shift_s=REALTIME_SHIFT_S,
+            )
+        )
     schedule = schedule_for(args.experiment, experiment_file)
-    specs = sim_graph(controller=args.controller, out=out.resolve(), clock_mode=args.clock,
-                      inner_loop=inner_loop, fifo_priority=args.fifo_priority,
-                      experiment=args.experiment, experiment_file=experiment_file, rate_hz=args.rate_hz,
-                      seed=args.seed,
-                      design_options=design_options_for(args.design_options, clock_mode=args.clock,
-                                                        what='--design-options'),
-                      extra_params={'plant_simulator': {'duration_s': schedule.duration_s
-                                                                      + (1.0 if inner_loop else 0.0)},
-                                    'fine_controller': {'gains_file': _gains_path(args.gains_file)}})
+    specs = sim_graph(
+        controller=args.controller,
+        out=out.resolve(),
+        clock_mode=args.clock,
+        inner_loop=inner_loop,
+        fifo_priority=args.fifo_priority,
+        experiment=args.experiment,
+        experiment_file=experiment_file,
+        rate_hz=args.rate_hz,
+        seed=args.seed,
+        design_options=design_options_for(
+            args.design_options, clock_mode=args.clock, what='--design-options'
+        ),
+        extra_params={
+            'plant_simulator': {'duration_s': schedule.duration_s + (1.0 if inner_loop else 0.0)},
+            'fine_controller': {'gains_file': _gains_path(args.gains_file)},
+        },
+    )
     graph = Graph(specs, log_dir=log_dir)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     mode = args.clock + (' inner loop' if inner_loop else '')
-    print(f'run: {args.controller}, {schedule.name} ({schedule.duration_s:g} s simulated, {mode}), '
-          f'ROS_DOMAIN_ID={graph.domain_id}, logs in {graph.log_dir}', file=sys.stderr)
+    print(
+        f'run: {args.controller}, {schedule.name} ({schedule.duration_s:g} s simulated, {mode}), '
+        f'ROS_DOMAIN_ID={graph.domain_id}, logs in {graph.log_dir}',
+        file=sys.stderr,
+    )
     monitor = None
     bar = None
     code = 1
@@ -206,7 +288,9 @@ def run(args: argparse.Namespace) -> int:
         while sim.poll() is None:
             for name, rc in graph.poll().items():
                 if rc not in (None, 0):
-                    raise GraphError(f'node {name} exited with code {rc}:\n{graph.log_text(name)[-1500:]}')
+                    raise GraphError(
+                        f'node {name} exited with code {rc}:\n{graph.log_text(name)[-1500:]}'
+                    )
             if time.monotonic() > deadline:
                 raise GraphError(f'the run did not finish within --timeout-s {args.timeout_s:g} s')
             if monitor is not None:
@@ -216,8 +300,10 @@ def run(args: argparse.Namespace) -> int:
             else:
                 time.sleep(0.1)
         if sim.returncode != 0:
-            raise GraphError(f'plant_simulator exited with code {sim.returncode}:\n'
-                             f'{graph.log_text("plant_simulator")[-1500:]}')
+            raise GraphError(
+                f'plant_simulator exited with code {sim.returncode}:\n'
+                f'{graph.log_text("plant_simulator")[-1500:]}'
+            )
         if bar is not None:
             _advance(bar, schedule.duration_s, schedule.duration_s)
         # let the recorder take what is still in flight (the last samples) before it is stopped
@@ -252,40 +338,69 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_hardware(args: argparse.Namespace) -> int:
-    """``--hardware``: the bridge graph in real time (inner loop), or hardware in the loop (--clock lockstep)."""
+    """``--hardware``: the bridge graph in real time (inner loop), or hardware in the loop (--clock
+    lockstep)."""
     from micro_platform_bringup.graph import Graph, GraphError
     from micro_platform_bringup.hw_run import shifted_schedule_file
-    from micro_platform_bringup.realtime_graph import REALTIME_GRAPH_ENV, inner_loop_hw_specs, start_device
+    from micro_platform_bringup.realtime_graph import (
+        REALTIME_GRAPH_ENV,
+        inner_loop_hw_specs,
+        start_device,
+    )
 
     out: Path = args.out
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise InvalidInputError(f'--out {out} already exists and is not empty; choose a new directory')
+        raise InvalidInputError(
+            f'--out {out} already exists and is not empty; choose a new directory'
+        )
     if args.hardware != 'emulator' and not args.hardware.startswith(('udp://', 'serial://')):
-        raise InvalidInputError(f'--hardware must be "emulator" or udp://HOST:PORT, got {args.hardware!r}')
+        raise InvalidInputError(
+            f'--hardware must be "emulator" or udp://HOST:PORT, got {args.hardware!r}'
+        )
     if args.clock == 'lockstep':
         return _run_hil(args)
     if args.experiment == 'sine_dwell':
-        raise InvalidInputError('--hardware runs step schedules (--experiment steps/simultaneous or --experiment-file)')
+        raise InvalidInputError(
+            '--hardware runs step schedules (--experiment steps/simultaneous or --experiment-file)'
+        )
     log_dir = out.resolve().parent / f'.{out.name}.logs'
     log_dir.mkdir(parents=True, exist_ok=True)
-    schedule_file = shifted_schedule_file(log_dir / 'schedule.yaml', experiment=args.experiment,
-                                          experiment_file=args.experiment_file, shift_s=REALTIME_SHIFT_S)
+    schedule_file = shifted_schedule_file(
+        log_dir / 'schedule.yaml',
+        experiment=args.experiment,
+        experiment_file=args.experiment_file,
+        shift_s=REALTIME_SHIFT_S,
+    )
     from micro_platform_control.experiments import schedule_for
 
     schedule = schedule_for('steps', str(schedule_file))
-    address, stop_device, key_file = start_device(args.hardware, max_run_s=args.timeout_s + 60.0,
-                                                  fifo_priority=args.fifo_priority, key_file=args.link_key_file)
+    address, stop_device, key_file = start_device(
+        args.hardware,
+        max_run_s=args.timeout_s + 60.0,
+        fifo_priority=args.fifo_priority,
+        key_file=args.link_key_file,
+    )
     print(f'run: device {address}', flush=True)
     code = 1
     try:
-        specs = inner_loop_hw_specs(address=address, controller=args.controller, out=out.resolve(),
-                                    experiment_file=str(schedule_file), rate_hz=args.rate_hz,
-                                    fifo_priority=args.fifo_priority, design_options=args.design_options,
-                                    controller_params={'gains_file': _gains_path(args.gains_file)},
-                                    bridge_params={'link_key_file': key_file})
+        specs = inner_loop_hw_specs(
+            address=address,
+            controller=args.controller,
+            out=out.resolve(),
+            experiment_file=str(schedule_file),
+            rate_hz=args.rate_hz,
+            fifo_priority=args.fifo_priority,
+            design_options=args.design_options,
+            controller_params={'gains_file': _gains_path(args.gains_file)},
+            bridge_params={'link_key_file': key_file},
+        )
         graph = Graph(specs, log_dir=log_dir, env=REALTIME_GRAPH_ENV)
-        print(f'run: {args.controller} on {address}, {schedule.duration_s:g} s real time (inner loop), '
-              f'ROS_DOMAIN_ID={graph.domain_id}, logs in {graph.log_dir}', file=sys.stderr)
+        print(
+            f'run: {args.controller} on {address}, {schedule.duration_s:g} s real time (inner '
+            'loop), '
+            f'ROS_DOMAIN_ID={graph.domain_id}, logs in {graph.log_dir}',
+            file=sys.stderr,
+        )
         graph.start()
         try:
             deadline = time.monotonic() + args.timeout_s
@@ -293,9 +408,13 @@ def _run_hardware(args: argparse.Namespace) -> int:
             while experiment.poll() is None:
                 for name, rc in graph.poll().items():
                     if rc not in (None, 0):
-                        raise GraphError(f'node {name} exited with code {rc}:\n{graph.log_text(name)[-1500:]}')
+                        raise GraphError(
+                            f'node {name} exited with code {rc}:\n{graph.log_text(name)[-1500:]}'
+                        )
                 if time.monotonic() > deadline:
-                    raise GraphError(f'the run did not finish within --timeout-s {args.timeout_s:g} s')
+                    raise GraphError(
+                        f'the run did not finish within --timeout-s {args.timeout_s:g} s'
+                    )
                 time.sleep(0.1)
             time.sleep(0.5)  # the last samples reach the recorder
             code = 0
@@ -315,36 +434,53 @@ def _run_hardware(args: argparse.Namespace) -> int:
 
 
 def _run_hil(args: argparse.Namespace) -> int:
-    """``--hardware emulator --clock lockstep``: hardware in the loop (one device sample per command), the
-    graph of :mod:`micro_platform_bringup.hw_run` (steps, or the dual-stage moves with the coarse axes)."""
+    """``--hardware emulator --clock lockstep``: hardware in the loop (one device sample per
+    command), the graph of :mod:`micro_platform_bringup.hw_run` (steps, or the dual-stage moves
+    with the coarse axes)."""
     from micro_platform_bringup.hw_run import run_hw_graph
     from micro_platform_control.errors import MicroPlatformError
 
     if args.hardware != 'emulator':
-        raise InvalidInputError('--clock lockstep with --hardware needs the device emulator (--hardware emulator): '
-                                'a real board runs on its own clock (use --clock realtime)')
+        raise InvalidInputError(
+            '--clock lockstep with --hardware needs the device emulator (--hardware emulator): '
+            'a real board runs on its own clock (use --clock realtime)'
+        )
     try:
-        res = run_hw_graph(controller=args.controller, out=args.out, mode='hil', experiment=args.experiment,
-                           experiment_file=args.experiment_file, rate_hz=args.rate_hz, timeout_s=args.timeout_s,
-                           seed=args.seed, log=lambda m: print(m, file=sys.stderr))
+        res = run_hw_graph(
+            controller=args.controller,
+            out=args.out,
+            mode='hil',
+            experiment=args.experiment,
+            experiment_file=args.experiment_file,
+            rate_hz=args.rate_hz,
+            timeout_s=args.timeout_s,
+            seed=args.seed,
+            log=lambda m: print(m, file=sys.stderr),
+        )
     except MicroPlatformError as exc:
         print(f'run: {exc}', file=sys.stderr)
         return 1
     b = res.get('bridge', {})
-    print(f'run: device {res.get("address", "emulator")}; bridge cycles {b.get("cycles")}, missed replies '
-          f'{b.get("missed_replies")}; emulator frames {res["emulator"].get("frames")}')
+    print(
+        f'run: device {res.get("address", "emulator")}; bridge cycles {b.get("cycles")}, missed '
+        'replies '
+        f'{b.get("missed_replies")}; emulator frames {res["emulator"].get("frames")}'
+    )
     counts = _bag_counts(args.out)
     print(f'run: bag {args.out} ({", ".join(f"{t}: {n}" for t, n in counts.items())})')
     return 0
 
 
 def _gains_path(text: str) -> str:
-    """Absolute path of the gains file ('' for none); a missing file is an error here, not in a node log."""
+    """Absolute path of the gains file ('' for none); a missing file is an error here, not in a
+    node log."""
     if not text:
         return ''
     path = Path(text).expanduser().resolve()
     if not path.is_file():
-        raise InvalidInputError(f'--gains-file {text}: no such file (write one with micro-platform autotune)')
+        raise InvalidInputError(
+            f'--gains-file {text}: no such file (write one with micro-platform autotune)'
+        )
     return str(path)
 
 
@@ -353,6 +489,9 @@ def _bag_counts(out: Path) -> dict[str, int]:
 
     try:
         info = yaml.safe_load((out / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
-        return {t['topic_metadata']['name']: int(t['message_count']) for t in info['topics_with_message_count']}
+        return {
+            t['topic_metadata']['name']: int(t['message_count'])
+            for t in info['topics_with_message_count']
+        }
     except (OSError, KeyError, TypeError, yaml.YAMLError):
         return {}

@@ -1,33 +1,35 @@
-"""One law through the step experiment on many plants at once: batched closed loop and the Index (eq. 12).
+"""One law through the step experiment on many plants at once: batched closed loop and the Index
+(eq. 12).
 
 The per-plant reference is :func:`.table2.run_law` (``closed_loop.simulate`` with a
-:class:`~.runtime.RuntimeController` and a :class:`~micro_platform_control.simulation.PlantSimulator`, then
-``metrics.step_metrics`` and ``metrics.paper_index``). This module computes the same thing for N plants in
-one pass over the samples, with numpy across the plants; the sequence of operations per sample is the
-runtime controller's (module docstring of :mod:`.runtime`)::
+:class:`~.runtime.RuntimeController` and a
+:class:`~micro_platform_control.simulation.PlantSimulator`, then ``metrics.step_metrics`` and
+``metrics.paper_index``). This module computes the same thing for N plants in one pass over the
+samples, with numpy across the plants; the sequence of operations per sample is the runtime
+controller's (module docstring of :mod:`.runtime`)::
 
     y_k = C_i x_k                         e_k = r_k - y_k
     u_k = c x_c + d e_k + d_ref r_k       v_k = clip(bias + u_k, v_min, v_max)
     x_c <- a x_c + b e_k + b_ref r_k + L (v_k - (bias + u_k))
     x_{k+1} = A_i x_k + B_i (v_{k-m} - bias)          (m extra samples of delay, bias before the first)
 
-**Plant-independent states.** The states of the law that neither the error nor the anti-windup correction
-reaches (the smallest set containing the rows where ``b`` or ``L`` is non-zero, closed under "a state that
-reads a state of the set belongs to it") evolve from the reference alone: for a two-degree-of-freedom law
-they are the reference register (hundreds of states for ``robust``), the feedback part is a few states.
-They are simulated once; each plant carries only the rest. Every plant starts at rest at the operating
-point, so the first sample's error, and with it the bumpless initialisation of a law with a reference
-path, is the same for all plants.
+**Plant-independent states.** The states of the law that neither the error nor the anti-windup
+correction reaches (the smallest set containing the rows where ``b`` or ``L`` is non-zero, closed
+under "a state that reads a state of the set belongs to it") evolve from the reference alone: for a
+two-degree-of-freedom law they are the reference register (hundreds of states for ``robust``), the
+feedback part is a few states. They are simulated once; each plant carries only the rest. Every
+plant starts at rest at the operating point, so the first sample's error, and with it the bumpless
+initialisation of a law with a reference path, is the same for all plants.
 
-**Metrics online.** Overshoot (running maximum of the excursion past the target) and settling time (the
-last sample outside the band) are kept per plant and step while the samples pass, with exactly the sample
-windows of ``run_law`` / ``step_metrics``, so no (N, samples) array is stored.
+**Metrics online.** Overshoot (running maximum of the excursion past the target) and settling time
+(the last sample outside the band) are kept per plant and step while the samples pass, with exactly
+the sample windows of ``run_law`` / ``step_metrics``, so no (N, samples) array is stored.
 
 Results equal the per-plant loop up to floating-point summation order (matrix products grouped
-differently): outputs agree to about 1e-15 relative, hence the same samples fall in the settling band
-except for a response that touches the band edge within round-off (not seen in the tests: Index equal to
-1e-9 relative there).
-"""
+differently): outputs agree to about 1e-15 relative, hence the same samples fall in the settling
+band except for a response that touches the band edge within round-off (not seen in the tests:
+Index equal to 1e-9 relative there).
+"""  # noqa: E501
 
 from __future__ import annotations
 
@@ -38,7 +40,11 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from micro_platform_control.control.runtime import DiscreteLaw, default_antiwindup_gain, slow_subspace_initialiser
+from micro_platform_control.control.runtime import (
+    DiscreteLaw,
+    default_antiwindup_gain,
+    slow_subspace_initialiser,
+)
 from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.experiments import StepSchedule
 from micro_platform_control.metrics import INDEX_OVERSHOOT_SCALE_PCT, INDEX_SETTLING_SCALE_S
@@ -49,7 +55,8 @@ __all__ = ['PlantBatch', 'BatchIndex', 'batch_index', 'plant_independent_states'
 
 @dataclass(frozen=True)
 class PlantBatch:
-    """N discrete plants at one sample time: ``ad`` (N, n, n), ``bd`` (N, n, 3), ``c`` (N, 3, n)."""
+    """N discrete plants at one sample time: ``ad`` (N, n, n), ``bd`` (N, n, 3), ``c`` (N, 3,
+    n)."""
 
     ad: NDArray[np.float64]
     bd: NDArray[np.float64]
@@ -62,9 +69,12 @@ class PlantBatch:
         return int(self.ad.shape[0])
 
     @classmethod
-    def from_matrices(cls, plants: Sequence[tuple[NDArray, NDArray, NDArray]], *, dt_s: float) -> PlantBatch:
-        """Continuous (A, B, C) of each plant, discretised as :func:`simulation.zoh_discretise` does (the
-        exponential of the augmented matrix ``[[A, B], [0, 0]] dt``), all N exponentials in one call."""
+    def from_matrices(
+        cls, plants: Sequence[tuple[NDArray, NDArray, NDArray]], *, dt_s: float
+    ) -> PlantBatch:
+        """Continuous (A, B, C) of each plant, discretised as :func:`simulation.zoh_discretise`
+        does (the exponential of the augmented matrix ``[[A, B], [0, 0]] dt``), all N exponentials
+        in one call."""
         import scipy.linalg
 
         if not (math.isfinite(dt_s) and dt_s > 0):
@@ -77,19 +87,28 @@ class PlantBatch:
         aug[:, :n, :n] = a
         aug[:, :n, n:] = b
         phi = scipy.linalg.expm(aug * dt_s)
-        return cls(np.ascontiguousarray(phi[:, :n, :n]), np.ascontiguousarray(phi[:, :n, n:]), c, float(dt_s))
+        return cls(
+            np.ascontiguousarray(phi[:, :n, :n]),
+            np.ascontiguousarray(phi[:, :n, n:]),
+            c,
+            float(dt_s),
+        )
 
     @classmethod
     def from_params(cls, params: Sequence[PlantParameters], *, dt_s: float) -> PlantBatch:
-        """Plants given by their parameters (``state_space_model``, as :class:`PlantSimulator` builds them)."""
+        """Plants given by their parameters (``state_space_model``, as :class:`PlantSimulator`
+        builds them)."""
         models = [state_space_model(p) for p in params]
         return cls.from_matrices([(m.A, m.B, m.C) for m in models], dt_s=dt_s)
 
 
 def plant_independent_states(law: DiscreteLaw) -> NDArray[np.bool_]:
     """Mask of the law's states that evolve from the reference alone (module docstring)."""
-    gain = law.antiwindup_gain if law.antiwindup_gain is not None else \
-        default_antiwindup_gain(law.a, law.c, dt_s=law.dt_s)
+    gain = (
+        law.antiwindup_gain
+        if law.antiwindup_gain is not None
+        else default_antiwindup_gain(law.a, law.c, dt_s=law.dt_s)
+    )
     depends = (np.abs(law.b).sum(axis=1) > 0) | (np.abs(gain).sum(axis=1) > 0)
     reads = np.abs(law.a) > 0  # reads[i, j]: state i reads state j
     while True:
@@ -101,8 +120,8 @@ def plant_independent_states(law: DiscreteLaw) -> NDArray[np.bool_]:
 
 @dataclass(frozen=True)
 class BatchIndex:
-    """Per plant: the Index (inf if a step never settles), overshoot (%) and settling time (s, NaN: never)
-    of the last step of each axis, shapes (N,), (N, 3), (N, 3)."""
+    """Per plant: the Index (inf if a step never settles), overshoot (%) and settling time (s, NaN:
+    never) of the last step of each axis, shapes (N,), (N, 3), (N, 3)."""
 
     index: NDArray[np.float64]
     overshoot_pct: NDArray[np.float64]
@@ -114,10 +133,11 @@ class BatchIndex:
         return float(np.max(self.index)) if self.index.size else math.nan
 
 
-def _step_windows(schedule: StepSchedule, t: NDArray[np.float64], dt: float) -> list[tuple[int, float, float, float,
-                                                                                          NDArray[np.intp]]]:
-    """(axis, t_cmd, initial, target, sample indices) per step, the samples ``run_law`` then ``step_metrics``
-    use (window with the 1e-9 dt tolerance, then t >= t_cmd)."""
+def _step_windows(
+    schedule: StepSchedule, t: NDArray[np.float64], dt: float
+) -> list[tuple[int, float, float, float, NDArray[np.intp]]]:
+    """(axis, t_cmd, initial, target, sample indices) per step, the samples ``run_law`` then
+    ``step_metrics`` use (window with the 1e-9 dt tolerance, then t >= t_cmd)."""
     from micro_platform_control.control.table2 import schedule_steps
 
     out = []
@@ -129,10 +149,19 @@ def _step_windows(schedule: StepSchedule, t: NDArray[np.float64], dt: float) -> 
     return out
 
 
-def batch_index(law: DiscreteLaw, plants: PlantBatch, schedule: StepSchedule, *, band: float = 0.02,
-                extra_delay_samples: int = 0, voltage_bias: float = 5.0, voltage_min: float = 0.0,
-                voltage_max: float = 10.0) -> BatchIndex:
-    """The step experiment of ``schedule`` with ``law`` on every plant of ``plants`` (module docstring).
+def batch_index(
+    law: DiscreteLaw,
+    plants: PlantBatch,
+    schedule: StepSchedule,
+    *,
+    band: float = 0.02,
+    extra_delay_samples: int = 0,
+    voltage_bias: float = 5.0,
+    voltage_min: float = 0.0,
+    voltage_max: float = 10.0,
+) -> BatchIndex:
+    """The step experiment of ``schedule`` with ``law`` on every plant of ``plants`` (module
+    docstring).
 
     Raises
     ------
@@ -141,7 +170,9 @@ def batch_index(law: DiscreteLaw, plants: PlantBatch, schedule: StepSchedule, *,
     """
     dt = law.dt_s
     if not np.isclose(dt, plants.dt_s, rtol=1e-12):
-        raise InvalidInputError(f'law at {dt} s and plants at {plants.dt_s} s: sample times differ')
+        raise InvalidInputError(
+            f'law at {dt} s and plants at {plants.dt_s} s: sample times differ'
+        )
     if extra_delay_samples < 0:
         raise InvalidInputError(f'extra_delay_samples must be >= 0, got {extra_delay_samples}')
     if not (math.isfinite(band) and band > 0):
@@ -149,8 +180,11 @@ def batch_index(law: DiscreteLaw, plants: PlantBatch, schedule: StepSchedule, *,
     ref = schedule.reference_at_samples(dt)
     n_t, n_plants = ref.shape[0], plants.size
     t = np.arange(n_t, dtype=np.float64) * dt
-    gain = law.antiwindup_gain if law.antiwindup_gain is not None else \
-        default_antiwindup_gain(law.a, law.c, dt_s=dt)
+    gain = (
+        law.antiwindup_gain
+        if law.antiwindup_gain is not None
+        else default_antiwindup_gain(law.a, law.c, dt_s=dt)
+    )
     free = plant_independent_states(law)
     p, f = np.flatnonzero(~free), np.flatnonzero(free)
     a_pp, a_pf, a_ff = law.a[np.ix_(p, p)], law.a[np.ix_(p, f)], law.a[np.ix_(f, f)]
@@ -159,12 +193,15 @@ def batch_index(law: DiscreteLaw, plants: PlantBatch, schedule: StepSchedule, *,
     b_ref = law.b_ref if law.b_ref is not None else np.zeros_like(law.b)
     d_ref = law.d_ref if law.d_ref is not None else np.zeros((3, 3))
 
-    # the first sample: every plant at rest, y = 0, so e_0 = r_0 and the bumpless initialisation is common
+    # the first sample: every plant at rest, y = 0, so e_0 = r_0 and the bumpless initialisation is
+    # common
     x0 = np.zeros(law.n_states)
     if has_ref:
         r0 = ref[0]
         x_r = law.ref_init @ r0
-        x0 = x_r + slow_subspace_initialiser(law.a, law.c) @ (-(law.d @ r0) - d_ref @ r0 - law.c @ x_r)
+        x0 = x_r + slow_subspace_initialiser(law.a, law.c) @ (
+            -(law.d @ r0) - d_ref @ r0 - law.c @ x_r
+        )
     # the plant-independent part, once: its share of u and of the dependent states' update
     x_f = x0[f].copy()
     u_common = np.empty((n_t, 3))
@@ -206,7 +243,9 @@ def batch_index(law: DiscreteLaw, plants: PlantBatch, schedule: StepSchedule, *,
         if line:
             line.append(v_sat)
             v_sat = line.pop(0)
-        x_p = np.einsum('nij,nj->ni', ad_t, x_p) + np.einsum('nij,nj->ni', bd_t, v_sat - voltage_bias)
+        x_p = np.einsum('nij,nj->ni', ad_t, x_p) + np.einsum(
+            'nij,nj->ni', bd_t, v_sat - voltage_bias
+        )
 
     overshoot = np.zeros((n_plants, 3))
     settling = np.full((n_plants, 3), np.nan)
@@ -221,8 +260,10 @@ def batch_index(law: DiscreteLaw, plants: PlantBatch, schedule: StepSchedule, *,
         settling[:, axis] = np.where(last_outside[j], np.nan, s)
         have[axis] = True
     if have.all():
-        index = (overshoot.sum(axis=1) / INDEX_OVERSHOOT_SCALE_PCT
-                 + np.nan_to_num(settling, nan=np.inf).sum(axis=1) / INDEX_SETTLING_SCALE_S) / 6.0
+        index = (
+            overshoot.sum(axis=1) / INDEX_OVERSHOOT_SCALE_PCT
+            + np.nan_to_num(settling, nan=np.inf).sum(axis=1) / INDEX_SETTLING_SCALE_S
+        ) / 6.0
     else:
         index = np.full(n_plants, np.inf)
     return BatchIndex(index=index, overshoot_pct=overshoot, settling_time_s=settling)

@@ -1,13 +1,14 @@
-"""Closed-loop simulation of a runtime controller with the sampled plant (the node graph's lockstep, offline).
+"""Closed-loop simulation of a runtime controller with the sampled plant (the node graph's
+lockstep, offline).
 
 Per sample k (zero computation delay, exactly what the lockstep graph does: scales_k -> pose_k ->
 voltage_k -> plant advances)::
 
     y_k = simulator.output();   u_k = controller.step(ref_k, y_k);   simulator.advance(u_{k - delay})
 
-``extra_delay_samples`` inserts whole samples of delay between the controller and the plant (the first
-outputs of the delay line are the bias voltage).
-"""
+``extra_delay_samples`` inserts whole samples of delay between the controller and the plant (the
+first outputs of the delay line are the bias voltage).
+"""  # noqa: E501
 
 from __future__ import annotations
 
@@ -26,7 +27,8 @@ __all__ = ['ClosedLoopResult', 'simulate']
 
 @dataclass(frozen=True)
 class ClosedLoopResult:
-    """Sampled closed-loop run: ``times_s`` (N,), ``reference``, ``outputs`` and ``volts`` (N, 3), SI / V."""
+    """Sampled closed-loop run: ``times_s`` (N,), ``reference``, ``outputs`` and ``volts`` (N, 3),
+    SI / V."""
 
     times_s: NDArray[np.float64]
     reference: NDArray[np.float64]
@@ -37,8 +39,15 @@ class ClosedLoopResult:
     rejected_count: int
 
 
-def simulate(schedule: StepSchedule, *, controller: RuntimeController, simulator: PlantSimulator, dt_s: float,
-             extra_delay_samples: int = 0, reset: bool = True) -> ClosedLoopResult:
+def simulate(
+    schedule: StepSchedule,
+    *,
+    controller: RuntimeController,
+    simulator: PlantSimulator,
+    dt_s: float,
+    extra_delay_samples: int = 0,
+    reset: bool = True,
+) -> ClosedLoopResult:
     """Run ``schedule`` through ``controller`` and ``simulator`` at ``dt_s``.
 
     Parameters
@@ -57,9 +66,13 @@ def simulate(schedule: StepSchedule, *, controller: RuntimeController, simulator
     -------
     ClosedLoopResult
     """
-    if not np.isclose(dt_s, controller.dt_s, rtol=1e-12) or not np.isclose(dt_s, simulator.dt_s, rtol=1e-12):
-        raise InvalidInputError(f'dt_s={dt_s} must match the controller ({controller.dt_s}) and the simulator '
-                                f'({simulator.dt_s})')
+    if not np.isclose(dt_s, controller.dt_s, rtol=1e-12) or not np.isclose(
+        dt_s, simulator.dt_s, rtol=1e-12
+    ):
+        raise InvalidInputError(
+            f'dt_s={dt_s} must match the controller ({controller.dt_s}) and the simulator '
+            f'({simulator.dt_s})'
+        )
     if extra_delay_samples < 0:
         raise InvalidInputError(f'extra_delay_samples must be >= 0, got {extra_delay_samples}')
     if reset:
@@ -81,6 +94,12 @@ def simulate(schedule: StepSchedule, *, controller: RuntimeController, simulator
             simulator.advance(line.pop(0))
         else:
             simulator.advance(u)
-    return ClosedLoopResult(times_s=np.arange(n, dtype=np.float64) * dt_s, reference=ref, outputs=outputs, volts=volts,
-                            controller=controller.active, saturation_count=controller.saturation_count - sat0,
-                            rejected_count=controller.rejected_count - rej0)
+    return ClosedLoopResult(
+        times_s=np.arange(n, dtype=np.float64) * dt_s,
+        reference=ref,
+        outputs=outputs,
+        volts=volts,
+        controller=controller.active,
+        saturation_count=controller.saturation_count - sat0,
+        rejected_count=controller.rejected_count - rej0,
+    )

@@ -1,8 +1,8 @@
 """The design options of the fine controller's laws as one frozen dataclass.
 
-The fine_controller node takes them as the nested parameters ``design.<field>`` (typed, validated by the
-parameter table ``micro_platform_control.params.tables.FINE_CONTROLLER``), builds a :class:`DesignOptions`
-from them and passes :meth:`DesignOptions.as_kwargs` to
+The fine_controller node takes them as the nested parameters ``design.<field>`` (typed, validated
+by the parameter table ``micro_platform_control.params.tables.FINE_CONTROLLER``), builds a
+:class:`DesignOptions` from them and passes :meth:`DesignOptions.as_kwargs` to
 :func:`~micro_platform_control.control.laws.design_laws`. The defaults are those of
 :data:`~micro_platform_control.control.laws.DEFAULT_OPTIONS` (a test checks that they agree).
 """
@@ -14,9 +14,14 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from micro_platform_control.control.defaults import (DEFAULT_DERIVATIVE_FILTER_N, DEFAULT_GAMMA_FACTOR,
-                                                     DEFAULT_TAU_C_S, DEFAULT_TRACKING_TIME_S, ROBUST_PIDF,
-                                                     ROBUST_RISE_TIME_S)
+from micro_platform_control.control.defaults import (
+    DEFAULT_DERIVATIVE_FILTER_N,
+    DEFAULT_GAMMA_FACTOR,
+    DEFAULT_TAU_C_S,
+    DEFAULT_TRACKING_TIME_S,
+    ROBUST_PIDF,
+    ROBUST_RISE_TIME_S,
+)
 from micro_platform_control.errors import InvalidInputError
 
 __all__ = ['DesignOptions', 'PARAMETER_PREFIX', 'design_parameters']
@@ -42,7 +47,8 @@ class DesignOptions:
     hinf_gamma_factor : float
         The H-infinity law uses gamma = factor x the optimal gamma.
     ff_delay_samples : int
-        Computation delay (samples) the feedforward laws are designed for: 0 in lockstep, 1 in real time.
+        Computation delay (samples) the feedforward laws are designed for: 0 in lockstep, 1 in real
+        time.
     ff_substeps : int
         Sub-steps of the feedforward's inverse-model integration per sample.
     ff_voltage_budget : float
@@ -70,7 +76,8 @@ class DesignOptions:
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> DesignOptions:
-        """Options from ``{field: value}`` (e.g. the CLI's ``--design-options`` JSON); unknown fields refused.
+        """Options from ``{field: value}`` (e.g. the CLI's ``--design-options`` JSON); unknown
+        fields refused.
 
         Raises
         ------
@@ -79,30 +86,43 @@ class DesignOptions:
         """
         unknown = sorted(set(values) - set(cls.field_names()))
         if unknown:
-            raise InvalidInputError(f'unknown design option(s) {unknown}; known: {", ".join(cls.field_names())}')
+            raise InvalidInputError(
+                f'unknown design option(s) {unknown}; known: {", ".join(cls.field_names())}'
+            )
         return cls(**{k: _typed(k, v, getattr(_DEFAULTS, k)) for k, v in values.items()})
 
     @classmethod
-    def from_parameters(cls, parameters: Mapping[str, Any], *, prefix: str = PARAMETER_PREFIX) -> DesignOptions:
+    def from_parameters(
+        cls, parameters: Mapping[str, Any], *, prefix: str = PARAMETER_PREFIX
+    ) -> DesignOptions:
         """Options from node parameters named ``<prefix><field>`` (other names are ignored)."""
-        return cls.from_mapping({k[len(prefix):]: v for k, v in parameters.items() if k.startswith(prefix)})
+        return cls.from_mapping(
+            {k[len(prefix) :]: v for k, v in parameters.items() if k.startswith(prefix)}
+        )
 
     def as_kwargs(self) -> dict[str, Any]:
         """``design_laws(**options.as_kwargs())`` (hashable values: the law cache keys on them)."""
         return dataclasses.asdict(self) | {'robust_pidf': tuple(self.robust_pidf)}
 
-    def parameters(self, *, prefix: str = PARAMETER_PREFIX, only: Iterable[str] | None = None) -> dict[str, Any]:
-        """As node parameters ``{'design.tau_c_s': ..., ...}`` (arrays as lists); ``only``: these fields."""
+    def parameters(
+        self, *, prefix: str = PARAMETER_PREFIX, only: Iterable[str] | None = None
+    ) -> dict[str, Any]:
+        """As node parameters ``{'design.tau_c_s': ..., ...}`` (arrays as lists); ``only``: these
+        fields."""
         keep = set(self.field_names() if only is None else only)
-        return {f'{prefix}{k}': (list(v) if isinstance(v, tuple) else v) for k, v in self.as_kwargs().items()
-                if k in keep}
+        return {
+            f'{prefix}{k}': (list(v) if isinstance(v, tuple) else v)
+            for k, v in self.as_kwargs().items()
+            if k in keep
+        }
 
 
 _DEFAULTS = DesignOptions()
 
 
 def _typed(name: str, value: Any, default: Any) -> Any:
-    """``value`` with the type of the field's default (JSON writes 1 for 1.0); InvalidInputError if impossible."""
+    """``value`` with the type of the field's default (JSON writes 1 for 1.0); InvalidInputError if
+    impossible."""
     try:
         if isinstance(default, tuple):
             if isinstance(value, (str, bytes)):
@@ -120,11 +140,15 @@ def _typed(name: str, value: Any, default: Any) -> Any:
             raise TypeError(name)
         return float(value)
     except (TypeError, ValueError, OverflowError):
-        raise InvalidInputError(f'design option {name} = {value!r} must be a {type(default).__name__} '
-                                f'like {default!r}') from None
+        raise InvalidInputError(
+            f'design option {name} = {value!r} must be a {type(default).__name__} like {default!r}'
+        ) from None
 
 
-def design_parameters(options: Mapping[str, Any], *, prefix: str = PARAMETER_PREFIX) -> dict[str, Any]:
-    """The fine_controller parameters ``design.<field>`` for the options given (``{'tau_c_s': 0.002}`` ->
-    ``{'design.tau_c_s': 0.002}``), typed like the fields; InvalidInputError on an unknown field or a bad type."""
+def design_parameters(
+    options: Mapping[str, Any], *, prefix: str = PARAMETER_PREFIX
+) -> dict[str, Any]:
+    """The fine_controller parameters ``design.<field>`` for the options given (``{'tau_c_s':
+    0.002}`` -> ``{'design.tau_c_s': 0.002}``), typed like the fields; InvalidInputError on an
+    unknown field or a bad type."""
     return DesignOptions.from_mapping(options).parameters(prefix=prefix, only=options.keys())

@@ -1,4 +1,5 @@
-"""Gains files: discrete laws written by ``micro-platform autotune`` and loaded by the fine controller.
+"""Gains files: discrete laws written by ``micro-platform autotune`` and loaded by the fine
+controller.
 
 A gains file is YAML (JSON is valid YAML too)::
 
@@ -13,10 +14,10 @@ A gains file is YAML (JSON is valid YAML too)::
         antiwindup_gain: [[...]]                               # optional
         info: {...}                                            # free-form design data
 
-Every matrix is checked for shape and finiteness when loaded (by :class:`DiscreteLaw` itself); a file that is
-not YAML, has the wrong format tag, or holds a bad matrix raises :class:`ControllerError` naming the law and
-the field.
-"""
+Every matrix is checked for shape and finiteness when loaded (by :class:`DiscreteLaw` itself); a
+file that is not YAML, has the wrong format tag, or holds a bad matrix raises
+:class:`ControllerError` naming the law and the field.
+"""  # noqa: E501
 
 from __future__ import annotations
 
@@ -49,8 +50,13 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def save_laws(path: str | Path, laws: Mapping[str, DiscreteLaw], *, plant: Mapping[str, Any] | None = None,
-              created_by: str = 'micro-platform') -> Path:
+def save_laws(
+    path: str | Path,
+    laws: Mapping[str, DiscreteLaw],
+    *,
+    plant: Mapping[str, Any] | None = None,
+    created_by: str = 'micro-platform',
+) -> Path:
     """Write ``laws`` (and what they were designed for) to a gains file; returns the path."""
     entries: dict[str, Any] = {}
     field_names = {f.name for f in dataclasses.fields(DiscreteLaw)}
@@ -61,7 +67,12 @@ def save_laws(path: str | Path, laws: Mapping[str, DiscreteLaw], *, plant: Mappi
                 entry[key] = _plain(np.asarray(getattr(law, key)))
         entry['info'] = _plain(dict(law.info))
         entries[name] = entry
-    doc = {'format': FORMAT, 'created_by': created_by, 'plant': _plain(dict(plant or {})), 'laws': entries}
+    doc = {
+        'format': FORMAT,
+        'created_by': created_by,
+        'plant': _plain(dict(plant or {})),
+        'laws': entries,
+    }
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(yaml.safe_dump(doc, sort_keys=False, width=120))
@@ -74,7 +85,8 @@ def load_laws(path: str | Path) -> dict[str, DiscreteLaw]:
     Raises
     ------
     ControllerError
-        If the file is missing, not YAML, of another format, or holds an invalid law (the message names it).
+        If the file is missing, not YAML, of another format, or holds an invalid law (the message
+        names it).
     """
     p = Path(path)
     try:
@@ -84,8 +96,10 @@ def load_laws(path: str | Path) -> dict[str, DiscreteLaw]:
     except yaml.YAMLError as exc:
         raise ControllerError(f'gains file {p} is not valid YAML: {exc}') from None
     if not isinstance(doc, dict) or doc.get('format') != FORMAT:
-        raise ControllerError(f'gains file {p} is not a {FORMAT} file (format: '
-                              f'{doc.get("format") if isinstance(doc, dict) else type(doc).__name__!r})')
+        raise ControllerError(
+            f'gains file {p} is not a {FORMAT} file (format: '
+            f'{doc.get("format") if isinstance(doc, dict) else type(doc).__name__!r})'
+        )
     laws_doc = doc.get('laws')
     if not isinstance(laws_doc, dict) or not laws_doc:
         raise ControllerError(f'gains file {p} holds no laws')
@@ -104,9 +118,13 @@ def load_laws(path: str | Path) -> dict[str, DiscreteLaw]:
                 if key not in kwargs:
                     raise KeyError(key)
         except KeyError as exc:
-            raise ControllerError(f'gains file {p}: law {name!r} lacks field {exc.args[0]!r}') from None
+            raise ControllerError(
+                f'gains file {p}: law {name!r} lacks field {exc.args[0]!r}'
+            ) from None
         except (TypeError, ValueError) as exc:
-            raise ControllerError(f'gains file {p}: law {name!r} has a malformed matrix: {exc}') from None
+            raise ControllerError(
+                f'gains file {p}: law {name!r} has a malformed matrix: {exc}'
+            ) from None
         kwargs['info'] = dict(entry.get('info') or {})
         try:
             laws[str(name)] = DiscreteLaw(**kwargs)

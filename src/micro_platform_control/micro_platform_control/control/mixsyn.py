@@ -7,27 +7,29 @@ The generalised plant of eq. (11), for reference ``r`` and control ``u``::
     [z3]   [ W_p  -W_p G    ]            z3 = W_p (r - G u)    (W_p S)
     [v ]   [ I    -G        ]            v  = r - G u = e      (what the controller sees)
 
-closed with ``u = K v`` gives ``N = [W_u K S; W_T T; W_p S]`` (eq. 12), minimised in the H-infinity norm
-(:func:`control.hinfsyn`, SLICOT SB10AD) or the H2 norm (:func:`control.h2syn`, SB10HD).
+closed with ``u = K v`` gives ``N = [W_u K S; W_T T; W_p S]`` (eq. 12), minimised in the H-infinity
+norm (:func:`control.hinfsyn`, SLICOT SB10AD) or the H2 norm (:func:`control.h2syn`, SB10HD).
 
 Two structures:
 
 ``'per-axis'`` (the one that gives the paper's **4th-order** controllers)
-    Every entry of eq. (9) shares the denominator, so ``G(s) G(0)^-1 = wn^2/(s^2 + 2 zeta wn s + wn^2) I``:
-    three identical unit-DC-gain second-order loops. Each axis is designed on that scalar plant with its
-    scalar weights: 2 plant + 1 W_p + 1 W_T states = a 4th-order ``K_i(s)`` (W_u is a constant). The law
-    applied to the stage is ``u = G(0)^-1 diag(K_x, K_y, K_alpha) e`` (12 states in all). W_u then weighs
-    the decoupled input (output units), not volts.
+    Every entry of eq. (9) shares the denominator, so ``G(s) G(0)^-1 = wn^2/(s^2 + 2 zeta wn s +
+    wn^2) I``: three identical unit-DC-gain second-order loops. Each axis is designed on that
+    scalar plant with its scalar weights: 2 plant + 1 W_p + 1 W_T states = a 4th-order ``K_i(s)``
+    (W_u is a constant). The law applied to the stage is ``u = G(0)^-1 diag(K_x, K_y, K_alpha) e``
+    (12 states in all). W_u then weighs the decoupled input (output units), not volts.
 ``'mimo'``
-    The full 3x3 problem on the 6-state plant of eq. (8) in the paper's units (mm, mm, rad per V, as eq. 13
-    was tuned against eq. 9 as printed): 6 + 3 + 3 = 12 states; converted to SI on the way out.
+    The full 3x3 problem on the 6-state plant of eq. (8) in the paper's units (mm, mm, rad per V,
+    as eq. 13 was tuned against eq. 9 as printed): 6 + 3 + 3 = 12 states; converted to SI on the
+    way out.
 
-The pole of W_p at s = -0.01 is kept: it is stable, SB10AD/SB10HD accept it, and the controllers inherit it
-(the H-infinity law has a pole at -0.01 rad/s, an almost-integrator). :func:`synthesise` checks the
-reciprocal condition numbers SLICOT reports and raises :class:`SynthesisError` if they are below
-``RCOND_MIN``. The H2 problem must have ``D11 = 0``; W_p's feedthrough ``W_p(inf)`` makes ``D11 != 0`` and no
-strictly proper controller can change that term, so for H2 it is dropped (we minimise
-``||N - N(inf)||_2``, the part of N the controller acts on), see :func:`generalised_plant`.
+The pole of W_p at s = -0.01 is kept: it is stable, SB10AD/SB10HD accept it, and the controllers
+inherit it (the H-infinity law has a pole at -0.01 rad/s, an almost-integrator). :func:`synthesise`
+checks the reciprocal condition numbers SLICOT reports and raises :class:`SynthesisError` if they
+are below ``RCOND_MIN``. The H2 problem must have ``D11 = 0``; W_p's feedthrough ``W_p(inf)`` makes
+``D11 != 0`` and no strictly proper controller can change that term, so for H2 it is dropped (we
+minimise ``||N - N(inf)||_2``, the part of N the controller acts on), see
+:func:`generalised_plant`.
 """
 
 from __future__ import annotations
@@ -69,7 +71,8 @@ RCOND_MIN = 0.0
 
 
 def decoupled_axis_plant(params: PlantParameters) -> control.StateSpace:
-    """One axis of ``G(s) G(0)^-1``: ``wn^2 / (s^2 + 2 zeta wn s + wn^2)``, unit DC gain, state (q, q')."""
+    """One axis of ``G(s) G(0)^-1``: ``wn^2 / (s^2 + 2 zeta wn s + wn^2)``, unit DC gain, state (q,
+    q')."""
     wn2 = params.stiffness_n_per_m / params.mass_kg
     two_zeta_wn = params.damping_n_s_per_m / params.mass_kg
     return control.ss([[0.0, 1.0], [-wn2, -two_zeta_wn]], [[0.0], [wn2]], [[1.0, 0.0]], [[0.0]])
@@ -77,8 +80,12 @@ def decoupled_axis_plant(params: PlantParameters) -> control.StateSpace:
 
 def _diag_weight(weights: tuple[ScalarWeight, ...]) -> tuple[NDArray, NDArray, NDArray, NDArray]:
     parts = [w.state_space() for w in weights]
-    return (np.diag([p[0] for p in parts]), np.diag([p[1] for p in parts]),
-            np.diag([p[2] for p in parts]), np.diag([p[3] for p in parts]))
+    return (
+        np.diag([p[0] for p in parts]),
+        np.diag([p[1] for p in parts]),
+        np.diag([p[2] for p in parts]),
+        np.diag([p[3] for p in parts]),
+    )
 
 
 def generalised_plant(
@@ -91,9 +98,9 @@ def generalised_plant(
 ) -> control.StateSpace:
     """Assemble the generalised plant P of eq. (11) by hand.
 
-    States ``[x_G, x_p, x_T]``; inputs ``[r, u]``; outputs ``[z1, z2, z3, v]`` (each block n wide, n =
-    number of plant outputs = inputs). With ``G = (A, B, C, 0)``, ``W_p = (A_p, B_p, C_p, D_p)``,
-    ``W_T = (A_T, B_T, C_T, D_T)``, ``W_u`` constant:
+    States ``[x_G, x_p, x_T]``; inputs ``[r, u]``; outputs ``[z1, z2, z3, v]`` (each block n wide,
+    n = number of plant outputs = inputs). With ``G = (A, B, C, 0)``, ``W_p = (A_p, B_p, C_p,
+    D_p)``, ``W_T = (A_T, B_T, C_T, D_T)``, ``W_u`` constant:
 
     .. math::
         \\dot x_G = A x_G + B u,\\quad \\dot x_p = A_p x_p + B_p (r - C x_G),\\quad
@@ -118,44 +125,56 @@ def generalised_plant(
     Returns
     -------
     control.StateSpace
-        Inputs ``2n``, outputs ``4n``; the last ``n`` outputs are the measurements, the last ``n`` inputs the
-        controls.
+        Inputs ``2n``, outputs ``4n``; the last ``n`` outputs are the measurements, the last ``n``
+        inputs the controls.
     """
     a, b, c, d = (np.asarray(m, dtype=float) for m in (plant.A, plant.B, plant.C, plant.D))
     n = c.shape[0]
     if b.shape[1] != n or np.any(d != 0.0):
-        raise SynthesisError(f'the plant must be square and strictly proper, got {c.shape[0]}x{b.shape[1]}')
+        raise SynthesisError(
+            f'the plant must be square and strictly proper, got {c.shape[0]}x{b.shape[1]}'
+        )
     if not (len(performance) == len(complementary) == len(control_effort) == n):
-        raise SynthesisError(f'need {n} weights of each kind, got {len(performance)}, {len(complementary)}, '
-                             f'{len(control_effort)}')
+        raise SynthesisError(
+            f'need {n} weights of each kind, got {len(performance)}, {len(complementary)}, '
+            f'{len(control_effort)}'
+        )
     ap, bp, cp, dp = _diag_weight(performance)
     at, bt, ct, dt = _diag_weight(complementary)
     wu = np.diag(np.asarray(control_effort, dtype=float))
     ng = a.shape[0]
     zero = np.zeros
-    big_a = np.block([
-        [a, zero((ng, n)), zero((ng, n))],
-        [-bp @ c, ap, zero((n, n))],
-        [bt @ c, zero((n, n)), at],
-    ])
-    big_b = np.block([
-        [zero((ng, n)), b],
-        [bp, zero((n, n))],
-        [zero((n, n)), zero((n, n))],
-    ])
+    big_a = np.block(
+        [
+            [a, zero((ng, n)), zero((ng, n))],
+            [-bp @ c, ap, zero((n, n))],
+            [bt @ c, zero((n, n)), at],
+        ]
+    )
+    big_b = np.block(
+        [
+            [zero((ng, n)), b],
+            [bp, zero((n, n))],
+            [zero((n, n)), zero((n, n))],
+        ]
+    )
     dp_r = zero((n, n)) if drop_performance_feedthrough else dp
-    big_c = np.block([
-        [zero((n, ng)), zero((n, n)), zero((n, n))],
-        [dt @ c, zero((n, n)), ct],
-        [-dp @ c, cp, zero((n, n))],
-        [-c, zero((n, n)), zero((n, n))],
-    ])
-    big_d = np.block([
-        [zero((n, n)), wu],
-        [zero((n, n)), zero((n, n))],
-        [dp_r, zero((n, n))],
-        [np.eye(n), zero((n, n))],
-    ])
+    big_c = np.block(
+        [
+            [zero((n, ng)), zero((n, n)), zero((n, n))],
+            [dt @ c, zero((n, n)), ct],
+            [-dp @ c, cp, zero((n, n))],
+            [-c, zero((n, n)), zero((n, n))],
+        ]
+    )
+    big_d = np.block(
+        [
+            [zero((n, n)), wu],
+            [zero((n, n)), zero((n, n))],
+            [dp_r, zero((n, n))],
+            [np.eye(n), zero((n, n))],
+        ]
+    )
     return control.ss(big_a, big_b, big_c, big_d)
 
 
@@ -170,7 +189,8 @@ class MixsynDesign:
     controller : control.StateSpace
         The law applied to the stage, error (m, m, rad) -> volts about the bias, 3x3.
     axis_controllers : tuple of control.StateSpace
-        Per-axis K_i(s) on the decoupled plant (per-axis structure), else the MIMO K in the design's units.
+        Per-axis K_i(s) on the decoupled plant (per-axis structure), else the MIMO K in the
+        design's units.
     order : int
         Order of one synthesised controller: of each K_i (per-axis) or of the MIMO K.
     gamma : float or None
@@ -197,14 +217,18 @@ class MixsynDesign:
     rcond: tuple[float, ...]
 
 
-def _hinf(p: control.StateSpace, n: int, gamma_factor: float) -> tuple[control.StateSpace, float, tuple[float, ...]]:
-    """gamma_opt by SB10AD's bisection, then the central controller at ``gamma_factor * gamma_opt`` (job 4).
+def _hinf(
+    p: control.StateSpace, n: int, gamma_factor: float
+) -> tuple[control.StateSpace, float, tuple[float, ...]]:
+    """gamma_opt by SB10AD's bisection, then the central controller at ``gamma_factor * gamma_opt``
+    (job 4).
 
-    The bisection starts from ``GAMMA_START`` (python-control's :func:`control.hinfsyn` starts from 1e100,
-    which costs ~100x more bisection steps for the same answer) and retries from 100x higher if SB10AD finds
-    no admissible controller there.
+    The bisection starts from ``GAMMA_START`` (python-control's :func:`control.hinfsyn` starts from
+    1e100, which costs ~100x more bisection steps for the same answer) and retries from 100x higher
+    if SB10AD finds no admissible controller there.
     """
     from slycot import sb10ad
+
     a, b, c, d = (np.asarray(m, dtype=float) for m in (p.A, p.B, p.C, p.D))
     dims = (a.shape[0], b.shape[1], c.shape[0], n, n)
     gamma_start = GAMMA_START
@@ -219,15 +243,19 @@ def _hinf(p: control.StateSpace, n: int, gamma_factor: float) -> tuple[control.S
     try:
         out = sb10ad(*dims, gamma_factor * gamma_opt, a, b, c, d, job=4)
     except Exception as exc:
-        raise SynthesisError(f'H-infinity controller at gamma = {gamma_factor * gamma_opt:.6g} failed: {exc}') from exc
+        raise SynthesisError(
+            f'H-infinity controller at gamma = {gamma_factor * gamma_opt:.6g} failed: {exc}'
+        ) from exc
     k = control.ss(out[1], out[2], out[3], out[4])
     # rcond = (TU, TY, X, Y); the Riccati solutions X and Y are singular by construction here (the
-    # weight states are not observable from the measurement), so only the transformations are checked.
+    # weight states are not observable from the measurement), so only the transformations are
+    # checked.
     return k, gamma_factor * gamma_opt, tuple(float(r) for r in np.atleast_1d(out[9])[:2])
 
 
-def _h2(p: control.StateSpace, n: int,
-        _gamma_factor: float = 1.0) -> tuple[control.StateSpace, float, tuple[float, ...]]:
+def _h2(
+    p: control.StateSpace, n: int, _gamma_factor: float = 1.0
+) -> tuple[control.StateSpace, float, tuple[float, ...]]:
     try:
         k = control.h2syn(p, n, n)
     except Exception as exc:
@@ -238,7 +266,8 @@ def _h2(p: control.StateSpace, n: int,
 
 
 def _h2_norm(sys: control.StateSpace) -> float:
-    """H2 norm from the controllability Gramian: ||G||_2^2 = trace(C W C^T), A W + W A^T + B B^T = 0."""
+    """H2 norm from the controllability Gramian: ||G||_2^2 = trace(C W C^T), A W + W A^T + B B^T =
+    0."""
     a, b, c, d = (np.asarray(m) for m in (sys.A, sys.B, sys.C, sys.D))
     if np.any(np.abs(d) > 1e-9 * max(1.0, np.abs(c).max())):
         return float('inf')
@@ -246,7 +275,9 @@ def _h2_norm(sys: control.StateSpace) -> float:
     return float(np.sqrt(np.trace(c @ gram @ c.T)))
 
 
-def continuous_loop_poles(plant: control.StateSpace, k: control.StateSpace) -> NDArray[np.complex128]:
+def continuous_loop_poles(
+    plant: control.StateSpace, k: control.StateSpace
+) -> NDArray[np.complex128]:
     """Poles of the negative-feedback loop (plant, K) assembled by hand: u = K e, e = r - y."""
     ag, bg, cg = (np.asarray(m) for m in (plant.A, plant.B, plant.C))
     ak, bk, ck, dk = (np.asarray(m) for m in (k.A, k.B, k.C, k.D))
@@ -309,8 +340,13 @@ def synthesise(
         for i in range(3):
             key = (w.performance[i], w.complementary[i], w.control_effort[i])
             if key not in solved:  # x and y share their weights: one synthesis
-                gp = generalised_plant(axis_plant, (w.performance[i],), (w.complementary[i],),
-                                       (w.control_effort[i],), drop_performance_feedthrough=drop)
+                gp = generalised_plant(
+                    axis_plant,
+                    (w.performance[i],),
+                    (w.complementary[i],),
+                    (w.control_effort[i],),
+                    drop_performance_feedthrough=drop,
+                )
                 solved[key] = solve(gp, 1, gamma_factor)
             k, value, rc = solved[key]
             ks.append(k)
@@ -319,15 +355,24 @@ def synthesise(
             poles.append(continuous_loop_poles(axis_plant, k))
         diag_k = _block_diag_ss(ks)
         g0_inv = np.linalg.inv(p.dc_gain)
-        controller = control.ss(diag_k.A, diag_k.B, g0_inv @ np.asarray(diag_k.C), g0_inv @ np.asarray(diag_k.D))
+        controller = control.ss(
+            diag_k.A, diag_k.B, g0_inv @ np.asarray(diag_k.C), g0_inv @ np.asarray(diag_k.D)
+        )
         order = int(ks[0].nstates)
         cl_poles = np.concatenate(poles)
     elif structure == 'mimo':
         plant_si = state_space_model(p)
         to_paper = np.linalg.inv(MM_RAD_TO_SI)  # m -> mm on x, y
-        plant_paper = control.ss(plant_si.A, plant_si.B, to_paper @ np.asarray(plant_si.C), plant_si.D)
-        gp = generalised_plant(plant_paper, w.performance, w.complementary, w.control_effort,
-                               drop_performance_feedthrough=drop)
+        plant_paper = control.ss(
+            plant_si.A, plant_si.B, to_paper @ np.asarray(plant_si.C), plant_si.D
+        )
+        gp = generalised_plant(
+            plant_paper,
+            w.performance,
+            w.complementary,
+            w.control_effort,
+            drop_performance_feedthrough=drop,
+        )
         k, value, rc = solve(gp, 3, gamma_factor)
         ks, norms, rconds = [k], [value], list(rc)
         controller = control.ss(k.A, np.asarray(k.B) @ to_paper, k.C, np.asarray(k.D) @ to_paper)
@@ -336,14 +381,28 @@ def synthesise(
     else:
         raise SynthesisError(f"structure must be 'per-axis' or 'mimo', got {structure!r}")
     if rconds and min(rconds) < RCOND_MIN:
-        raise SynthesisError(f'{norm} synthesis is ill-conditioned (rcond {min(rconds):.2e} < {RCOND_MIN:.0e}); '
-                             'check the weights (the W_p pole near s = 0)')
+        raise SynthesisError(
+            f'{norm} synthesis is ill-conditioned (rcond {min(rconds):.2e} < {RCOND_MIN:.0e}); '
+            'check the weights (the W_p pole near s = 0)'
+        )
     if np.max(cl_poles.real) >= 0.0:
-        raise SynthesisError(f'{norm} synthesis returned an unstable loop (pole at {np.max(cl_poles.real):.3g} rad/s)')
+        raise SynthesisError(
+            f'{norm} synthesis returned an unstable loop (pole at {np.max(cl_poles.real):.3g} '
+            'rad/s)'
+        )
     if norm == 'hinf':
         gamma, h2_norm = float(max(norms)), None
     else:
         gamma, h2_norm = None, float(np.sqrt(np.sum(np.square(norms))))
-    return MixsynDesign(norm=norm, structure=structure, controller=controller, axis_controllers=tuple(ks),
-                        order=order, gamma=gamma, h2_norm=h2_norm, axis_norms=tuple(norms),
-                        closed_loop_poles=cl_poles, rcond=tuple(sorted(rconds)))
+    return MixsynDesign(
+        norm=norm,
+        structure=structure,
+        controller=controller,
+        axis_controllers=tuple(ks),
+        order=order,
+        gamma=gamma,
+        h2_norm=h2_norm,
+        axis_norms=tuple(norms),
+        closed_loop_poles=cl_poles,
+        rcond=tuple(sorted(rconds)),
+    )

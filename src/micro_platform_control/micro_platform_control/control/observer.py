@@ -1,46 +1,48 @@
-"""Observer-based law for a known computation delay: state feedback on a delay-augmented model, with an
-input-disturbance observer for integral action (the 1 kHz ``robust`` law).
+"""Observer-based law for a known computation delay: state feedback on a delay-augmented model,
+with an input-disturbance observer for integral action (the 1 kHz ``robust`` law).
 
-Per decoupled axis the plant is ``g(s) = wn^2 / (s^2 + 2 zeta wn s + wn^2)`` (eq. 9 through the static
-decoupler ``G(0)^-1``, the same axis model as :mod:`.pid`). Its exact ZOH model at the loop period ``T`` is
-``x[k+1] = A x[k] + B v``, ``y = C x``. The law's output ``v[k]`` reaches the plant one sample later (the
-computation delay), so the plant input during ``[k, k+1)`` is ``q[k] = v[k-1]``, and a constant input
-disturbance ``d`` stands for everything the model gets wrong at low frequency (a DC gain off by a factor of 2
-on the 18-plant grid)::
+Per decoupled axis the plant is ``g(s) = wn^2 / (s^2 + 2 zeta wn s + wn^2)`` (eq. 9 through the
+static decoupler ``G(0)^-1``, the same axis model as :mod:`.pid`). Its exact ZOH model at the loop
+period ``T`` is ``x[k+1] = A x[k] + B v``, ``y = C x``. The law's output ``v[k]`` reaches the plant
+one sample later (the computation delay), so the plant input during ``[k, k+1)`` is ``q[k] =
+v[k-1]``, and a constant input disturbance ``d`` stands for everything the model gets wrong at low
+frequency (a DC gain off by a factor of 2 on the 18-plant grid)::
 
     x[k+1] = A x[k] + B (q[k] + d[k]),   q[k+1] = v[k],   d[k+1] = d[k],   y[k] = C x[k]
 
-**Control.** State feedback on ``[x, q]`` by pole placement (Ackermann's formula), about the steady state
-that the model with the estimated disturbance needs for ``y = r``: ``x_s = (r, 0)`` and ``q_s = r - m_d``
-(unit DC gain)::
+**Control.** State feedback on ``[x, q]`` by pole placement (Ackermann's formula), about the steady
+state that the model with the estimated disturbance needs for ``y = r``: ``x_s = (r, 0)`` and ``q_s
+= r - m_d`` (unit DC gain)::
 
     v[k] = q_s - K_x (m_x[k] - x_s) - K_q (q[k] - q_s)
          = (1 + K_x1 + K_q) r[k] - K_x m_x[k] - K_q q[k] - (1 + K_q) m_d[k]
 
-That is the law's integral action, and it is offset-free for any plant gain: at rest the observer's innovation
-is zero, so ``m_x1 = y`` and ``m_d = y - q``, and the law then holds only at ``y = r``. (Cancelling ``m_d``
-with gain 1 instead, the textbook disturbance feedforward, leaves an offset when the plant's gain is off,
-because ``K_q`` acts on the known ``q`` and not on the disturbance.)
+That is the law's integral action, and it is offset-free for any plant gain: at rest the observer's
+innovation is zero, so ``m_x1 = y`` and ``m_d = y - q``, and the law then holds only at ``y = r``.
+(Cancelling ``m_d`` with gain 1 instead, the textbook disturbance feedforward, leaves an offset
+when the plant's gain is off, because ``K_q`` acts on the known ``q`` and not on the disturbance.)
 
-**Observer** (current form, on ``z = [x, d]``; ``q`` is the law's own past output and needs no estimate)::
+**Observer** (current form, on ``z = [x, d]``; ``q`` is the law's own past output and needs no
+estimate)::
 
     m[k]   = p[k] + L (y[k] - H p[k])            (measurement update with y[k] = r[k] - e[k])
     p[k+1] = F m[k] + G q[k]                     F = [[A, B], [0, 1]], G = [B; 0], H = [C, 0]
 
-with ``F L`` by pole placement on the dual system (the estimation error obeys ``F (I - L H)``). By the separation principle the nominal closed loop has
-exactly the controller poles and the observer poles (plus the delay line's pole at z = 0), which the tests
-check. The law's state is ``[p (3), q (1)]`` per axis; in the project's two-degree-of-freedom form
-(:class:`.runtime.DiscreteLaw`, ``e = r - y``):
+with ``F L`` by pole placement on the dual system (the estimation error obeys ``F (I - L H)``). By
+the separation principle the nominal closed loop has exactly the controller poles and the observer
+poles (plus the delay line's pole at z = 0), which the tests check. The law's state is ``[p (3), q
+(1)]`` per axis; in the project's two-degree-of-freedom form (:class:`.runtime.DiscreteLaw`, ``e =
+r - y``):
 
     a = [[F (I - L H), G], [-K' (I - L H), -K_q]]      K' = [K_x, 1 + K_q],  N = 1 + K_x1 + K_q
     b = [[-F L], [K' L]],   b_ref = [[F L], [N - K' L]]
     c = [-K' (I - L H), -K_q],   d = K' L,   d_ref = N - K' L
 
-The three axes are identical; volts are ``u = G(0)^-1 v``. Anti-windup is exact for this structure: the ``q``
-state is set to the decoupled input actually applied, ``G(0) u_sat`` (the runtime's back-calculation gain has
-rows ``G(0)`` at the ``q`` states and zeros elsewhere). The poles are the design parameters; the ones of the
-registered law come from a worst-case search on the 18-plant grid (``bench/tune_robust.py --structure
-observer``).
+The three axes are identical; volts are ``u = G(0)^-1 v``. Anti-windup is exact for this structure:
+the ``q`` state is set to the decoupled input actually applied, ``G(0) u_sat`` (the runtime's
+back-calculation gain has rows ``G(0)`` at the ``q`` states and zeros elsewhere). The poles are the
+design parameters; the ones of the registered law come from a worst-case search on the 18-plant
+grid (``bench/tune_robust.py --structure observer``).
 """
 
 from __future__ import annotations
@@ -56,13 +58,22 @@ from micro_platform_control.errors import SynthesisError
 from micro_platform_control.plant import PlantParameters
 from micro_platform_control.simulation import zoh_discretise
 
-__all__ = ['AxisDesign', 'ObserverPoles', 'ROBUST_1KHZ_POLES', 'ROBUST_1KHZ_RATE_HZ', 'ackermann_gain', 'axis_design', 'axis_observer_law',
-           'observer_law']
+__all__ = [
+    'AxisDesign',
+    'ObserverPoles',
+    'ROBUST_1KHZ_POLES',
+    'ROBUST_1KHZ_RATE_HZ',
+    'ackermann_gain',
+    'axis_design',
+    'axis_observer_law',
+    'observer_law',
+]
 
 
 @dataclass(frozen=True)
 class ObserverPoles:
-    """Continuous-time pole locations (rad/s) of the observer-based law, mapped by ``z = exp(s T)``.
+    """Continuous-time pole locations (rad/s) of the observer-based law, mapped by ``z = exp(s
+    T)``.
 
     Attributes
     ----------
@@ -85,9 +96,13 @@ class ObserverPoles:
         """Reject non-finite or non-positive frequencies and a damping outside (0, 1)."""
         values = (self.control_rad_s, self.control_real_rad_s, *self.observer_rad_s)
         if not all(np.isfinite(v) and v > 0 for v in values):
-            raise SynthesisError(f'observer-law pole frequencies must be finite and > 0, got {values}')
+            raise SynthesisError(
+                f'observer-law pole frequencies must be finite and > 0, got {values}'
+            )
         if not (0.0 < self.control_damping < 1.0):
-            raise SynthesisError(f'control_damping must be in (0, 1), got {self.control_damping!r}')
+            raise SynthesisError(
+                f'control_damping must be in (0, 1), got {self.control_damping!r}'
+            )
 
     def discrete(self, dt_s: float) -> tuple[NDArray[np.complex128], NDArray[np.complex128]]:
         """(controller poles, observer poles) in the z-plane for sample time ``dt_s``."""
@@ -101,16 +116,23 @@ class ObserverPoles:
 #: Loop rate of the observer-based ``robust`` law (its poles are tuned for it).
 ROBUST_1KHZ_RATE_HZ = 1000.0
 
-#: Poles of the 1 kHz ``robust`` law: the best point of ``bench/tune_robust.py --structure observer`` (worst
-#: Index over the 18-plant grid with one sample of delay, every one of the 128 per-leg corners stable with a
-#: spectral radius below 0.995 for one and two samples of delay; docs/beyond_the_paper.md).
-ROBUST_1KHZ_POLES = ObserverPoles(control_rad_s=2841.7, control_damping=0.308, control_real_rad_s=157.3,
-                                  observer_rad_s=(658.7, 3252.1, 428.9))
+#: Poles of the 1 kHz ``robust`` law: the best point of ``bench/tune_robust.py --structure
+#: observer`` (worst Index over the 18-plant grid with one sample of delay, every one of the 128
+#: per-leg corners stable with a spectral radius below 0.995 for one and two samples of delay;
+#: docs/beyond_the_paper.md).
+ROBUST_1KHZ_POLES = ObserverPoles(
+    control_rad_s=2841.7,
+    control_damping=0.308,
+    control_real_rad_s=157.3,
+    observer_rad_s=(658.7, 3252.1, 428.9),
+)
 
 
-def ackermann_gain(a: NDArray[np.float64], b: NDArray[np.float64],
-                   poles: NDArray[np.complex128]) -> NDArray[np.float64]:
-    """Single-input pole placement ``K = [0 ... 0 1] W_c^-1 phi(A)`` (Ackermann), so that ``eig(A - B K) = poles``.
+def ackermann_gain(
+    a: NDArray[np.float64], b: NDArray[np.float64], poles: NDArray[np.complex128]
+) -> NDArray[np.float64]:
+    """Single-input pole placement ``K = [0 ... 0 1] W_c^-1 phi(A)`` (Ackermann), so that ``eig(A -
+    B K) = poles``.
 
     Raises
     ------
@@ -130,9 +152,9 @@ def ackermann_gain(a: NDArray[np.float64], b: NDArray[np.float64],
 
 @dataclass(frozen=True)
 class AxisDesign:
-    """The pieces of one axis' law in their natural form (module docstring): observer model ``f, g, h``,
-    observer gain ``gain_l`` (current form), state feedback ``k_prime = [K_x, 1 + K_q]`` (on ``[x, d]``) and
-    ``k_q``, reference gain ``n_ref = 1 + K_x1 + K_q``."""
+    """The pieces of one axis' law in their natural form (module docstring): observer model ``f, g,
+    h``, observer gain ``gain_l`` (current form), state feedback ``k_prime = [K_x, 1 + K_q]`` (on
+    ``[x, d]``) and ``k_q``, reference gain ``n_ref = 1 + K_x1 + K_q``."""
 
     f: NDArray[np.float64]
     g: NDArray[np.float64]
@@ -144,9 +166,10 @@ class AxisDesign:
 
 
 def axis_design(params: PlantParameters, poles: ObserverPoles, *, dt_s: float) -> AxisDesign:
-    """Pole placement of the controller and the observer of one decoupled axis (module docstring)."""
+    """Pole placement of the controller and the observer of one decoupled axis (module
+    docstring)."""
     wn, zeta = params.natural_frequency_rad_s, params.damping_ratio
-    a_c = np.array([[0.0, 1.0], [-wn**2, -2.0 * zeta * wn]])
+    a_c = np.array([[0.0, 1.0], [-(wn**2), -2.0 * zeta * wn]])
     b_c = np.array([[0.0], [wn**2]])
     a_d, b_d = zoh_discretise(a_c, b_c, dt_s)
     control_z, observer_z = poles.discrete(dt_s)
@@ -158,17 +181,26 @@ def axis_design(params: PlantParameters, poles: ObserverPoles, *, dt_s: float) -
     f = np.block([[a_d, b_d], [np.zeros((1, 2)), np.ones((1, 1))]])
     g = np.vstack([b_d, [[0.0]]])
     h = np.array([[1.0, 0.0, 0.0]])
-    # the current-form error dynamics are F (I - L H) = F - (F L) H: place F L by duality, then L = F^-1 (F L)
+    # the current-form error dynamics are F (I - L H) = F - (F L) H: place F L by duality, then L =
+    # F^-1 (F L)
     gain_l = np.linalg.solve(f, ackermann_gain(f.T, h.T, observer_z).T)
     k_x1, k_x2, k_q = (float(v) for v in k[0])
-    return AxisDesign(f=f, g=g, h=h, gain_l=gain_l, k_prime=np.array([[k_x1, k_x2, 1.0 + k_q]]), k_q=k_q,
-                      n_ref=1.0 + k_x1 + k_q)
+    return AxisDesign(
+        f=f,
+        g=g,
+        h=h,
+        gain_l=gain_l,
+        k_prime=np.array([[k_x1, k_x2, 1.0 + k_q]]),
+        k_q=k_q,
+        n_ref=1.0 + k_x1 + k_q,
+    )
 
 
-def axis_observer_law(params: PlantParameters, poles: ObserverPoles, *,
-                      dt_s: float) -> dict[str, NDArray[np.float64]]:
-    """The scalar law of one decoupled axis in state-space form (module docstring): ``a, b, b_ref, c, d,
-    d_ref, ref_init``."""
+def axis_observer_law(
+    params: PlantParameters, poles: ObserverPoles, *, dt_s: float
+) -> dict[str, NDArray[np.float64]]:
+    """The scalar law of one decoupled axis in state-space form (module docstring): ``a, b, b_ref,
+    c, d, d_ref, ref_init``."""
     ax = axis_design(params, poles, dt_s=dt_s)
     f, g, h, gain_l, k_prime, k_q = ax.f, ax.g, ax.h, ax.gain_l, ax.k_prime, ax.k_q
     i_lh = np.eye(3) - gain_l @ h
@@ -185,9 +217,15 @@ def axis_observer_law(params: PlantParameters, poles: ObserverPoles, *,
     }
 
 
-def observer_law(params: PlantParameters, poles: ObserverPoles = ROBUST_1KHZ_POLES, *, dt_s: float,
-                 name: str = 'robust') -> DiscreteLaw:
-    """The 3x3 observer-based law (three identical axes, volts through ``G(0)^-1``; module docstring)."""
+def observer_law(
+    params: PlantParameters,
+    poles: ObserverPoles = ROBUST_1KHZ_POLES,
+    *,
+    dt_s: float,
+    name: str = 'robust',
+) -> DiscreteLaw:
+    """The 3x3 observer-based law (three identical axes, volts through ``G(0)^-1``; module
+    docstring)."""
     axis = axis_observer_law(params, poles, dt_s=dt_s)
     g0 = np.asarray(params.dc_gain, dtype=np.float64)
     g0_inv = np.asarray(np.linalg.inv(g0), dtype=np.float64)
@@ -199,10 +237,24 @@ def observer_law(params: PlantParameters, poles: ObserverPoles = ROBUST_1KHZ_POL
     antiwindup = np.zeros((3 * n_axis, 3))
     for i in range(3):
         antiwindup[n_axis * i + n_axis - 1] = g0[i]  # q of axis i holds (G(0) u_sat)_i
-    info = {'variant': 'observer-based, delay-augmented, 1 sample', 'order': 3 * n_axis,
-            'poles_rad_s': {'control': [poles.control_rad_s, poles.control_damping, poles.control_real_rad_s],
-                            'observer': list(poles.observer_rad_s)}}
-    return DiscreteLaw(name=name, a=diag3(axis['a']), b=diag3(axis['b']), c=g0_inv @ diag3(axis['c']),
-                       d=g0_inv * float(axis['d'].item()), dt_s=float(dt_s), antiwindup_gain=antiwindup,
-                       b_ref=diag3(axis['b_ref']), d_ref=g0_inv * float(axis['d_ref'].item()),
-                       ref_init=diag3(axis['ref_init']), info=info)
+    info = {
+        'variant': 'observer-based, delay-augmented, 1 sample',
+        'order': 3 * n_axis,
+        'poles_rad_s': {
+            'control': [poles.control_rad_s, poles.control_damping, poles.control_real_rad_s],
+            'observer': list(poles.observer_rad_s),
+        },
+    }
+    return DiscreteLaw(
+        name=name,
+        a=diag3(axis['a']),
+        b=diag3(axis['b']),
+        c=g0_inv @ diag3(axis['c']),
+        d=g0_inv * float(axis['d'].item()),
+        dt_s=float(dt_s),
+        antiwindup_gain=antiwindup,
+        b_ref=diag3(axis['b_ref']),
+        d_ref=g0_inv * float(axis['d_ref'].item()),
+        ref_init=diag3(axis['ref_init']),
+        info=info,
+    )

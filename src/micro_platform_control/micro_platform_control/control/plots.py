@@ -21,8 +21,10 @@ __all__ = ['plot_weights', 'plot_controller_bode', 'plot_step_responses', 'write
 
 def _pyplot():
     import matplotlib
+
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+
     return plt
 
 
@@ -31,7 +33,9 @@ def _out_dir(directory: str | Path) -> Path:
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise InvalidInputError(f'cannot create plot directory {str(path)!r}: {exc.strerror}') from exc
+        raise InvalidInputError(
+            f'cannot create plot directory {str(path)!r}: {exc.strerror}'
+        ) from exc
     return path
 
 
@@ -59,7 +63,8 @@ def plot_weights(directory: str | Path) -> Path:
 
 
 def plot_controller_bode(directory: str | Path, **options: object) -> Path:
-    """Fig. 9: Bode plots of the per-axis K_i(s) of the H2 and H-infinity designs (x axis and alpha axis)."""
+    """Fig. 9: Bode plots of the per-axis K_i(s) of the H2 and H-infinity designs (x axis and alpha
+    axis)."""
     plt = _pyplot()
     f_hz = np.logspace(-3, 4, 600)
     s = 2j * np.pi * f_hz
@@ -69,10 +74,14 @@ def plot_controller_bode(directory: str | Path, **options: object) -> Path:
         axes = synthesise(name, structure='per-axis', gamma_factor=gamma_factor).axis_controllers
         for k, (ki, label) in enumerate(((axes[0], 'x, y'), (axes[2], 'alpha'))):
             a, b, c, d = (np.asarray(m) for m in (ki.A, ki.B, ki.C, ki.D))
-            resp = np.array([(c @ np.linalg.solve(si * np.eye(a.shape[0]) - a, b) + d)[0, 0] for si in s])
+            resp = np.array(
+                [(c @ np.linalg.solve(si * np.eye(a.shape[0]) - a, b) + d)[0, 0] for si in s]
+            )
             style = '-' if k == 0 else '--'
             ax_m.semilogx(f_hz, 20 * np.log10(np.abs(resp)), style, label=f'{name} {label}')
-            ax_p.semilogx(f_hz, np.degrees(np.unwrap(np.angle(resp))), style, label=f'{name} {label}')
+            ax_p.semilogx(
+                f_hz, np.degrees(np.unwrap(np.angle(resp))), style, label=f'{name} {label}'
+            )
     ax_m.set_ylabel('magnitude (dB)')
     ax_p.set_ylabel('phase (deg)')
     ax_p.set_xlabel('frequency (Hz)')
@@ -87,7 +96,9 @@ def plot_controller_bode(directory: str | Path, **options: object) -> Path:
     return path
 
 
-def plot_step_responses(directory: str | Path, runs: Mapping[str, object], *, title: str = '') -> Path:
+def plot_step_responses(
+    directory: str | Path, runs: Mapping[str, object], *, title: str = ''
+) -> Path:
     """Fig. 11: one column per axis, every law's response to that axis' step (um, um, mdeg)."""
     plt = _pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(13, 4))
@@ -95,7 +106,9 @@ def plot_step_responses(directory: str | Path, runs: Mapping[str, object], *, ti
     units = ('x (um)', 'y (um)', 'alpha (mdeg)')
     for name, run in runs.items():
         res = run.result  # type: ignore[attr-defined]
-        for axis, t_cmd, _initial, _target, t_end in _steps_in_reference(res.times_s, res.reference):
+        for axis, t_cmd, _initial, _target, t_end in _steps_in_reference(
+            res.times_s, res.reference
+        ):
             window = (res.times_s >= t_cmd) & (res.times_s < t_end)
             t_ms = (res.times_s[window] - t_cmd) * 1e3
             axes[axis].plot(t_ms, res.outputs[window, axis] * scale[axis], label=name)
@@ -112,7 +125,9 @@ def plot_step_responses(directory: str | Path, runs: Mapping[str, object], *, ti
     return path
 
 
-def _steps_in_reference(t: np.ndarray, ref: np.ndarray) -> list[tuple[int, float, float, float, float]]:
+def _steps_in_reference(
+    t: np.ndarray, ref: np.ndarray
+) -> list[tuple[int, float, float, float, float]]:
     """(axis, t_cmd, initial, target, window_end) of every change of the sampled reference."""
     steps = []
     change = np.flatnonzero(np.any(np.diff(ref, axis=0) != 0, axis=1)) + 1
@@ -124,7 +139,12 @@ def _steps_in_reference(t: np.ndarray, ref: np.ndarray) -> list[tuple[int, float
     return steps
 
 
-def write_all(directory: str | Path, runs: Mapping[str, object], *, title: str = '', **options: object) -> list[Path]:
+def write_all(
+    directory: str | Path, runs: Mapping[str, object], *, title: str = '', **options: object
+) -> list[Path]:
     """All three figures into ``directory``; returns the paths."""
-    return [plot_weights(directory), plot_controller_bode(directory, **options),
-            plot_step_responses(directory, runs, title=title)]
+    return [
+        plot_weights(directory),
+        plot_controller_bode(directory, **options),
+        plot_step_responses(directory, runs, title=title),
+    ]

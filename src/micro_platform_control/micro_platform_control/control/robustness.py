@@ -1,7 +1,7 @@
 """Robustness of the sampled loops: margins, plant perturbations, extra delay.
 
-Everything here works on the **discrete** loop at the loop rate: the plant discretised with the exact ZOH of
-:func:`simulation.zoh_discretise` and the runtime law (a, b, c, d).
+Everything here works on the **discrete** loop at the loop rate: the plant discretised with the
+exact ZOH of :func:`simulation.zoh_discretise` and the runtime law (a, b, c, d).
 
 Closed loop assembled by hand (zero computation delay, ``m`` extra samples of delay)::
 
@@ -9,16 +9,17 @@ Closed loop assembled by hand (zero computation delay, ``m`` extra samples of de
     law    x_c[k+1] = a x_c + b e,                  u[k] = c x_c + d e
     m = 0: u_applied[k] = u[k];   m >= 1: delay line q_1[k+1] = u[k], q_{j+1}[k+1] = q_j[k], u_applied = q_m
 
-Margins are **loop-at-a-time at the plant input** (one piezo channel broken, the other two closed), from the
-frequency response on a grid up to the Nyquist frequency, ``F(z) = K(z) G_d(z)``:
+Margins are **loop-at-a-time at the plant input** (one piezo channel broken, the other two closed),
+from the frequency response on a grid up to the Nyquist frequency, ``F(z) = K(z) G_d(z)``:
 
 .. math:: l_i = F_{ii} - F_{i,o} (I + F_{oo})^{-1} F_{o,i}
 
-gain margin ``1/|l_i|`` at the phase crossovers (``l_i`` real negative), phase margin ``180 + arg l_i`` at the
-gain crossovers (``|l_i| = 1``), balanced disk margin (skew 0) ``alpha = 2 / max |(1 - l_i)/(1 + l_i)|`` with
-disk gain margin ``(1 + alpha/2)/(1 - alpha/2)`` and disk phase margin ``2 atan(alpha/2)`` (Seiler, Packard &
-Gahinet 2020). The smallest value over the three channels is reported.
-"""
+gain margin ``1/|l_i|`` at the phase crossovers (``l_i`` real negative), phase margin ``180 + arg
+l_i`` at the gain crossovers (``|l_i| = 1``), balanced disk margin (skew 0) ``alpha = 2 / max |(1 -
+l_i)/(1 + l_i)|`` with disk gain margin ``(1 + alpha/2)/(1 - alpha/2)`` and disk phase margin ``2
+atan(alpha/2)`` (Seiler, Packard & Gahinet 2020). The smallest value over the three channels is
+reported.
+"""  # noqa: E501
 
 from __future__ import annotations
 
@@ -83,13 +84,18 @@ def discrete_plant(params: PlantParameters, dt_s: float) -> tuple[NDArray, NDArr
     return ad, bd, np.asarray(sys.C)
 
 
-def discrete_closed_loop_matrix(law: DiscreteLaw, params: PlantParameters, *, delay_samples: int = 0) -> NDArray:
-    """State matrix of the sampled loop of the module docstring, states ``[x_p, x_c, q_1..q_m]``."""
+def discrete_closed_loop_matrix(
+    law: DiscreteLaw, params: PlantParameters, *, delay_samples: int = 0
+) -> NDArray:
+    """State matrix of the sampled loop of the module docstring, states ``[x_p, x_c,
+    q_1..q_m]``."""
     ad, bd, cp = discrete_plant(params, law.dt_s)
     return closed_loop_matrix(law, ad, bd, cp, delay_samples=delay_samples)
 
 
-def closed_loop_matrix(law: DiscreteLaw, ad: NDArray, bd: NDArray, cp: NDArray, *, delay_samples: int = 0) -> NDArray:
+def closed_loop_matrix(
+    law: DiscreteLaw, ad: NDArray, bd: NDArray, cp: NDArray, *, delay_samples: int = 0
+) -> NDArray:
     """The same for any discrete plant ``(ad, bd, cp)`` (e.g. one with different legs)."""
     a, b, c, d = law.a, law.b, law.c, law.d
     n_p, n_c, m = ad.shape[0], a.shape[0], int(delay_samples)
@@ -112,8 +118,11 @@ def closed_loop_matrix(law: DiscreteLaw, ad: NDArray, bd: NDArray, cp: NDArray, 
     return acl
 
 
-def nominal_loop_radius(law: DiscreteLaw, params: PlantParameters | None = None, *, delay_samples: int = 0) -> float:
-    """Spectral radius of the sampled loop of ``law`` on ``params`` (nominal by default); < 1 means stable."""
+def nominal_loop_radius(
+    law: DiscreteLaw, params: PlantParameters | None = None, *, delay_samples: int = 0
+) -> float:
+    """Spectral radius of the sampled loop of ``law`` on ``params`` (nominal by default); < 1 means
+    stable."""
     p = params if params is not None else PlantParameters()
     return spectral_radius(discrete_closed_loop_matrix(law, p, delay_samples=delay_samples))
 
@@ -133,9 +142,11 @@ def _freq_response(a: NDArray, b: NDArray, c: NDArray, d: NDArray, z: NDArray) -
     return out
 
 
-def loop_at_a_time(law: DiscreteLaw, params: PlantParameters, omega_rad_s: NDArray, *,
-                   delay_samples: int = 0) -> NDArray:
-    """Return ratios ``l_i(e^{j omega T})`` at the plant input, shape (len(omega), 3) (module docstring).
+def loop_at_a_time(
+    law: DiscreteLaw, params: PlantParameters, omega_rad_s: NDArray, *, delay_samples: int = 0
+) -> NDArray:
+    """Return ratios ``l_i(e^{j omega T})`` at the plant input, shape (len(omega), 3) (module
+    docstring).
 
     ``delay_samples`` whole samples of computation delay are part of the loop (``K z^-d``).
     """
@@ -156,22 +167,23 @@ def loop_at_a_time(law: DiscreteLaw, params: PlantParameters, omega_rad_s: NDArr
 
 
 def margins_from_return_ratio(ratio: NDArray, omega_rad_s: NDArray) -> Margins:
-    """Classical and disk margins of one SISO return ratio sampled on an increasing grid (module docstring)."""
+    """Classical and disk margins of one SISO return ratio sampled on an increasing grid (module
+    docstring)."""
     w = np.asarray(omega_rad_s, dtype=float)
-    l = np.asarray(ratio)
+    ratio_l = np.asarray(ratio)  # the return ratio L(e^{jwT}) on the grid
     gms = []
-    im = l.imag
+    im = ratio_l.imag
     for k in np.flatnonzero(np.sign(im[:-1]) != np.sign(im[1:])):
         frac = im[k] / (im[k] - im[k + 1])
-        val = l[k] + frac * (l[k + 1] - l[k])
+        val = ratio_l[k] + frac * (ratio_l[k + 1] - ratio_l[k])
         if val.real < 0:
             gms.append(-20.0 * np.log10(abs(val.real)))
-    mag = np.abs(l)
+    mag = np.abs(ratio_l)
     pms, wcs = [], []
     logm = np.log(mag)
     for k in np.flatnonzero(np.sign(logm[:-1]) != np.sign(logm[1:])):
         frac = logm[k] / (logm[k] - logm[k + 1])
-        val = l[k] + frac * (l[k + 1] - l[k])
+        val = ratio_l[k] + frac * (ratio_l[k + 1] - ratio_l[k])
         pms.append(float(np.degrees(np.angle(val)) % 360.0 - 180.0))
         wcs.append(float(w[k] + frac * (w[k + 1] - w[k])))
     pm: float | None = None
@@ -181,21 +193,33 @@ def margins_from_return_ratio(ratio: NDArray, omega_rad_s: NDArray) -> Margins:
         i = int(np.argmin(pms))
         pm, wc = pms[i], wcs[i]
         delay = float(np.radians(pm) / wc) if wc > 0 else None
-    worst = float(np.max(np.abs((1.0 - l) / (1.0 + l))))
+    worst = float(np.max(np.abs((1.0 - ratio_l) / (1.0 + ratio_l))))
     alpha = 2.0 / worst
     if alpha < 2.0:
         dgm = float(20.0 * np.log10((1.0 + alpha / 2.0) / (1.0 - alpha / 2.0)))
     else:
         dgm = float('inf')
     dpm = float(np.degrees(2.0 * np.arctan(alpha / 2.0)))
-    return Margins(gain_margin_db=float(min(gms)) if gms else None, phase_margin_deg=pm, crossover_rad_s=wc,
-                   delay_margin_s=delay, disk_margin=alpha, disk_gain_margin_db=dgm, disk_phase_margin_deg=dpm)
+    return Margins(
+        gain_margin_db=float(min(gms)) if gms else None,
+        phase_margin_deg=pm,
+        crossover_rad_s=wc,
+        delay_margin_s=delay,
+        disk_margin=alpha,
+        disk_gain_margin_db=dgm,
+        disk_phase_margin_deg=dpm,
+    )
 
 
-def loop_margins(law: DiscreteLaw, params: PlantParameters | None = None, *, n_points: int = 4000,
-                 delay_samples: int = 0) -> Margins:
-    """Worst loop-at-a-time margins over the three plant-input channels (grid 0.1 rad/s .. 0.999 Nyquist),
-    with ``delay_samples`` of computation delay in the loop."""
+def loop_margins(
+    law: DiscreteLaw,
+    params: PlantParameters | None = None,
+    *,
+    n_points: int = 4000,
+    delay_samples: int = 0,
+) -> Margins:
+    """Worst loop-at-a-time margins over the three plant-input channels (grid 0.1 rad/s .. 0.999
+    Nyquist), with ``delay_samples`` of computation delay in the loop."""
     p = params if params is not None else PlantParameters()
     omega = np.logspace(-1, np.log10(0.999 * np.pi / law.dt_s), n_points)
     ratios = loop_at_a_time(law, p, omega, delay_samples=delay_samples)

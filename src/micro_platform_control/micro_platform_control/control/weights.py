@@ -10,13 +10,15 @@ with ``(b1, b0, a0) = (0.667, 157, 0.01)`` for x and y and ``(0.4, 157, 0.01)`` 
 
 Notes on eq. (13):
 
-* ``W_p`` has its pole at ``s = -0.01`` (almost an integrator): a DC gain of 157/0.01 = 83.9 dB (|S(0)| must
-  be below -84 dB); it is stable, so the synthesis needs no shift. We keep the pole where the paper puts it
-  and check the Riccati solutions' conditioning instead (see :mod:`mixsyn`).
-* ``W_T`` is biproper: ``W_T(0) = 285/219 = 1.30`` (+2.3 dB), ``W_T(inf) = 1/0.0316 = 31.6`` (+30 dB), corner
-  near 219/0.0316 rad/s; it forces ``|T|`` down at high frequency.
-* The H2 problem needs a strictly proper ``r -> z`` path: ``W_p(inf) = b1`` is a feedthrough that no strictly
-  proper controller can change, so :func:`mixsyn.generalised_plant` can drop it (``h2_feedthrough='drop'``).
+* ``W_p`` has its pole at ``s = -0.01`` (almost an integrator): a DC gain of 157/0.01 = 83.9 dB
+  (|S(0)| must be below -84 dB); it is stable, so the synthesis needs no shift. We keep the pole
+  where the paper puts it and check the Riccati solutions' conditioning instead (see
+  :mod:`mixsyn`).
+* ``W_T`` is biproper: ``W_T(0) = 285/219 = 1.30`` (+2.3 dB), ``W_T(inf) = 1/0.0316 = 31.6`` (+30
+  dB), corner near 219/0.0316 rad/s; it forces ``|T|`` down at high frequency.
+* The H2 problem needs a strictly proper ``r -> z`` path: ``W_p(inf) = b1`` is a feedthrough that
+  no strictly proper controller can change, so :func:`mixsyn.generalised_plant` can drop it
+  (``h2_feedthrough='drop'``).
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ __all__ = ['FirstOrderWeight', 'PaperWeights', 'ScalarWeight', 'paper_weights']
 
 
 class ScalarWeight(Protocol):
-    """Anything with a scalar state-space realisation (a, b, c, d): a continuous or a discretised weight."""
+    """Anything with a scalar state-space realisation (a, b, c, d): a continuous or a discretised
+    weight."""
 
     def state_space(self) -> tuple[float, float, float, float]:
         """Scalar realisation ``(a, b, c, d)``."""
@@ -54,9 +57,14 @@ class FirstOrderWeight:
         """Reject non-finite coefficients and an improper or unstable weight."""
         for name in ('n1', 'n0', 'd1', 'd0'):
             if not np.isfinite(getattr(self, name)):
-                raise SynthesisError(f'weight coefficient {name} must be finite, got {getattr(self, name)!r}')
+                raise SynthesisError(
+                    f'weight coefficient {name} must be finite, got {getattr(self, name)!r}'
+                )
         if self.d1 <= 0 or self.d0 <= 0:
-            raise SynthesisError(f'weight denominator must be {self.d1} s + {self.d0} with both > 0 (stable, proper)')
+            raise SynthesisError(
+                f'weight denominator must be {self.d1} s + {self.d0} with both > 0 (stable, '
+                'proper)'
+            )
 
     @property
     def pole(self) -> float:
@@ -95,5 +103,8 @@ def paper_weights() -> PaperWeights:
     wp_xy = FirstOrderWeight(0.667, 157.0, 1.0, 0.01)
     wp_a = FirstOrderWeight(0.4, 157.0, 1.0, 0.01)
     wt = FirstOrderWeight(1.0, 285.0, 0.0316, 219.0)
-    return PaperWeights(performance=(wp_xy, wp_xy, wp_a), complementary=(wt, wt, wt),
-                        control_effort=(1e-3, 1e-3, 1e-3))
+    return PaperWeights(
+        performance=(wp_xy, wp_xy, wp_a),
+        complementary=(wt, wt, wt),
+        control_effort=(1e-3, 1e-3, 1e-3),
+    )

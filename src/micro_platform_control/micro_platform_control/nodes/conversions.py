@@ -1,11 +1,13 @@
-"""Message conversions and QoS profiles shared by the nodes (SPEC sections 2-3; docs/interfaces.md).
+"""Message conversions and QoS profiles shared by the nodes (SPEC sections 2-3;
+docs/interfaces.md).
 
-Conventions (SI): a 3-DOF pose ``(x, y, alpha)`` (m, m, rad) maps to ``geometry_msgs/Pose`` as position
-``(x, y, 0)`` and the rotation alpha about the x axis, quaternion ``(sin(alpha/2), 0, 0, cos(alpha/2))``.
-Scale readings travel in ``sensor_msgs/JointState`` (names ``scale_1..3``, position in m), voltage commands in
-``micro_platform_interfaces/VoltageCommand`` (``volts = [V1, V2, V3]``, absolute volts; ``header.stamp`` = the
-stamp of the scales sample the command answers). Times are ``builtin_interfaces/Time`` on the graph clock;
-:func:`stamp_to_ns` / :func:`ns_to_stamp` convert exactly (integer nanoseconds).
+Conventions (SI): a 3-DOF pose ``(x, y, alpha)`` (m, m, rad) maps to ``geometry_msgs/Pose`` as
+position ``(x, y, 0)`` and the rotation alpha about the x axis, quaternion ``(sin(alpha/2), 0, 0,
+cos(alpha/2))``. Scale readings travel in ``sensor_msgs/JointState`` (names ``scale_1..3``,
+position in m), voltage commands in ``micro_platform_interfaces/VoltageCommand`` (``volts = [V1,
+V2, V3]``, absolute volts; ``header.stamp`` = the stamp of the scales sample the command answers).
+Times are ``builtin_interfaces/Time`` on the graph clock; :func:`stamp_to_ns` / :func:`ns_to_stamp`
+convert exactly (integer nanoseconds).
 """
 
 from __future__ import annotations
@@ -51,32 +53,60 @@ FRAME_BASE = 'platform_base'
 #: JointState names of the three linear scales.
 SCALE_NAMES: tuple[str, str, str] = ('scale_1', 'scale_2', 'scale_3')
 
-#: Control topics (scales, pose, fine/voltage_cmd), subscribers: every sample matters (a lockstep run waits for
-#: the answer to each sample, named by its stamp), reliable; a small keep-last depth bounds the reader's queue so
-#: a slow loop sees fresh data, not a
-#: backlog.
-CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-#: Control topics, publishers: the same but a deep writer history (1 s at 1 kHz). Depth does not take part in
-#: QoS matching; the writer's history is what a reliable writer can still resend, so a reader that lags (the
-#: recorder during a burst) loses nothing unless it falls more than 1000 samples behind.
-CONTROL_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                             reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-#: pose_cmd publishers (the experiment): it publishes a whole schedule at start; reliable + transient_local so
-#: that a late subscriber that asks for it (transient_local) still gets it; depth >= any schedule we send.
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-#: pose_cmd subscribers (fine_controller, recorder): reliable + volatile, which matches transient_local *and*
-#: volatile publishers (a hand-sent ``ros2 topic pub`` of any durability). The experiment publishes its schedule
-#: once the nodes it needs are matched (by name, whatever else listens), so they need no history.
-COMMAND_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                             reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-#: /diagnostics: reliable, volatile, like diagnostic_updater (depth 10 so bursts from several nodes survive).
-DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                             reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-#: /clock as rclpy's time source subscribes to it (best effort, depth 1) and rosbag2's player offers it.
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                       reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+#: Control topics (scales, pose, fine/voltage_cmd), subscribers: every sample matters (a lockstep
+#: run waits for the answer to each sample, named by its stamp), reliable; a small keep-last depth
+#: bounds the reader's queue so a slow loop sees fresh data, not a backlog.
+CONTROL_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: Control topics, publishers: the same but a deep writer history (1 s at 1 kHz). Depth does not
+#: take part in QoS matching; the writer's history is what a reliable writer can still resend, so a
+#: reader that lags (the recorder during a burst) loses nothing unless it falls more than 1000
+#: samples behind.
+CONTROL_PUB_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: pose_cmd publishers (the experiment): it publishes a whole schedule at start; reliable +
+#: transient_local so that a late subscriber that asks for it (transient_local) still gets it;
+#: depth >= any schedule we send.
+COMMAND_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+#: pose_cmd subscribers (fine_controller, recorder): reliable + volatile, which matches
+#: transient_local *and* volatile publishers (a hand-sent ``ros2 topic pub`` of any durability).
+#: The experiment publishes its schedule once the nodes it needs are matched (by name, whatever
+#: else listens), so they need no history.
+COMMAND_SUB_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: /diagnostics: reliable, volatile, like diagnostic_updater (depth 10 so bursts from several nodes
+#: survive).
+DIAGNOSTICS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: /clock as rclpy's time source subscribes to it (best effort, depth 1) and rosbag2's player
+#: offers it.
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
 
 
 def stamp_to_ns(stamp: Time) -> int:
@@ -108,8 +138,8 @@ def pose_to_msg(pose: ArrayLike) -> Pose:
 
 
 def set_pose(msg: Pose, x: float, y: float, alpha: float) -> None:
-    """Write (x, y, alpha) into an existing ``geometry_msgs/Pose`` in place (as :func:`pose_to_msg`; for
-    publishers that reuse one message per sample)."""
+    """Write (x, y, alpha) into an existing ``geometry_msgs/Pose`` in place (as
+    :func:`pose_to_msg`; for publishers that reuse one message per sample)."""
     msg.position.x, msg.position.y, msg.position.z = x, y, 0.0
     msg.orientation.x = math.sin(alpha / 2.0)
     msg.orientation.y = 0.0
@@ -123,8 +153,9 @@ def pose_from_msg(msg: Pose, *, what: str = 'pose') -> NDArray[np.float64]:
     Raises
     ------
     InvalidInputError
-        If a field is not finite (named in the message), the quaternion is far from unit length, or it
-        rotates about another axis than x (|qy| or |qz| > 1e-6) -- the platform has only these 3 DOF.
+        If a field is not finite (named in the message), the quaternion is far from unit length, or
+        it rotates about another axis than x (|qy| or |qz| > 1e-6) -- the platform has only these 3
+        DOF.
     """
     p, q = msg.position, msg.orientation
     _finite3((p.x, p.y, p.z), f'{what}.position', ('x', 'y', 'z'))
@@ -136,8 +167,10 @@ def pose_from_msg(msg: Pose, *, what: str = 'pose') -> NDArray[np.float64]:
     if abs(norm - 1.0) > 1e-3:
         raise InvalidInputError(f'{what}.orientation is not a unit quaternion (norm {norm:.6f})')
     if abs(q.y) > 1e-6 * norm or abs(q.z) > 1e-6 * norm:
-        raise InvalidInputError(f'{what}.orientation must be a rotation about x only, got '
-                                f'(x={q.x}, y={q.y}, z={q.z}, w={q.w})')
+        raise InvalidInputError(
+            f'{what}.orientation must be a rotation about x only, got '
+            f'(x={q.x}, y={q.y}, z={q.z}, w={q.w})'
+        )
     return np.array([p.x, p.y, 2.0 * math.atan2(q.x, q.w)])
 
 
@@ -167,12 +200,15 @@ def scales_from_msg(msg: JointState) -> NDArray[np.float64]:
     try:
         idx = [names.index(n) for n in SCALE_NAMES]
     except ValueError:
-        raise InvalidInputError(f'scales: names must contain {list(SCALE_NAMES)}, got {names}') from None
+        raise InvalidInputError(
+            f'scales: names must contain {list(SCALE_NAMES)}, got {names}'
+        ) from None
     return _finite3([msg.position[i] for i in idx], 'scales.position', SCALE_NAMES)
 
 
 def voltage_msg(volts: ArrayLike, stamp_ns: int) -> VoltageCommand:
-    """[V1, V2, V3] (absolute volts) answering the sample stamped ``stamp_ns`` -> ``VoltageCommand``."""
+    """[V1, V2, V3] (absolute volts) answering the sample stamped ``stamp_ns`` ->
+    ``VoltageCommand``."""
     msg = VoltageCommand()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.volts = [float(v) for v in np.asarray(volts, dtype=float).reshape(3)]
@@ -187,4 +223,6 @@ def volts_from_msg(msg: VoltageCommand) -> tuple[int, NDArray[np.float64]]:
     InvalidInputError
         A non-finite value (the field is named).
     """
-    return stamp_to_ns(msg.header.stamp), _finite3(list(msg.volts), 'fine/voltage_cmd.volts', ('V1', 'V2', 'V3'))
+    return stamp_to_ns(msg.header.stamp), _finite3(
+        list(msg.volts), 'fine/voltage_cmd.volts', ('V1', 'V2', 'V3')
+    )

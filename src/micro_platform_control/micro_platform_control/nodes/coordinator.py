@@ -1,23 +1,28 @@
-"""coordinator node: serves the ``move_to`` action (micro_platform_interfaces/action/MoveTo) for the dual stage.
+"""coordinator node: serves the ``move_to`` action (micro_platform_interfaces/action/MoveTo) for
+the dual stage.
 
-Wiring only; the decisions are :class:`micro_platform_control.dual_stage.MoveCoordinator` (docs/dual_stage.md):
+Wiring only; the decisions are :class:`micro_platform_control.dual_stage.MoveCoordinator`
+(docs/dual_stage.md):
 
-* each ``coarse/state`` sample (JointState ``coarse_1..3``, m, m/s) is one coordinator step with the newest
-  ``pose`` and ``fine/voltage_cmd``; it answers every sample with ``coarse/position_cmd`` (CoarseCommand
-  stamped with that sample's stamp; before the first goal: hold where the axes were first seen) and, once a
-  move runs, first ``move/reference`` (PoseStamped: the pose the fine stage is asked to hold at the next
-  sample, stamped for it, so that the fine controller holds it before that sample's pose arrives);
-* a goal is checked first: outside the workspace, not finite, beyond a coarse travel -> **rejected**, the
-  reason logged (``/rosout``) and in ``/diagnostics`` (``last_rejection``); an accepted goal is published on
-  ``move_cmd`` (PoseStamped target, for bags and ``analyze``);
-* a new goal while one runs **preempts** it: the old one ends aborted ("preempted by a new goal") and the new
-  plan starts from the running set-points; **cancel** freezes the coarse set-points at the encoders and sends
-  the fine stage back to mid-stroke (goal canceled); a **stalled** coarse axis aborts the goal with the reason
-  and leaves the same safe state;
-* feedback every 50 ms: error (target - pose), fine stroke used, stage (planning, coarse, settling);
-* ``schedule_moves`` > 0 (``micro-platform run --experiment moves``): the node runs that many seeded random
-  moves itself (:func:`~micro_platform_control.dual_stage_sim.move_schedule`, seed ``schedule_seed``), move i
-  at its scheduled time counted in coarse/state samples from the first one, each published on ``move_cmd``.
+* each ``coarse/state`` sample (JointState ``coarse_1..3``, m, m/s) is one coordinator step with
+  the newest ``pose`` and ``fine/voltage_cmd``; it answers every sample with
+  ``coarse/position_cmd`` (CoarseCommand stamped with that sample's stamp; before the first goal:
+  hold where the axes were first seen) and, once a move runs, first ``move/reference``
+  (PoseStamped: the pose the fine stage is asked to hold at the next sample, stamped for it, so
+  that the fine controller holds it before that sample's pose arrives);
+* a goal is checked first: outside the workspace, not finite, beyond a coarse travel ->
+  **rejected**, the reason logged (``/rosout``) and in ``/diagnostics`` (``last_rejection``); an
+  accepted goal is published on ``move_cmd`` (PoseStamped target, for bags and ``analyze``);
+* a new goal while one runs **preempts** it: the old one ends aborted ("preempted by a new goal")
+  and the new plan starts from the running set-points; **cancel** freezes the coarse set-points at
+  the encoders and sends the fine stage back to mid-stroke (goal canceled); a **stalled** coarse
+  axis aborts the goal with the reason and leaves the same safe state;
+* feedback every 50 ms: error (target - pose), fine stroke used, stage (planning, coarse,
+  settling);
+* ``schedule_moves`` > 0 (``micro-platform run --experiment moves``): the node runs that many
+  seeded random moves itself (:func:`~micro_platform_control.dual_stage_sim.move_schedule`, seed
+  ``schedule_seed``), move i at its scheduled time counted in coarse/state samples from the first
+  one, each published on ``move_cmd``.
 """
 
 from __future__ import annotations
@@ -43,8 +48,16 @@ from micro_platform_control.dual_stage import CoordinatorSettings, MoveCoordinat
 from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.nodes import diagnostics as diag
 from micro_platform_control.nodes.conversions import (
-    COMMAND_QOS, CONTROL_PUB_QOS, CONTROL_QOS, DIAGNOSTICS_QOS, NAMESPACE, pose_from_msg, pose_stamped, stamp_to_ns,
-    volts_from_msg)
+    COMMAND_QOS,
+    CONTROL_PUB_QOS,
+    CONTROL_QOS,
+    DIAGNOSTICS_QOS,
+    NAMESPACE,
+    pose_from_msg,
+    pose_stamped,
+    stamp_to_ns,
+    volts_from_msg,
+)
 from micro_platform_control.nodes.parameters import declare_parameters
 from micro_platform_control.nodes.runner import run_node
 from micro_platform_control.params.tables import COORDINATOR
@@ -54,8 +67,15 @@ __all__ = ['CoordinatorNode', 'main', 'COARSE_NAMES']
 #: JointState names of the coarse axes.
 COARSE_NAMES: tuple[str, str, str] = ('coarse_1', 'coarse_2', 'coarse_3')
 _FEEDBACK_PERIOD_S = 0.05
-_STAGE_NAMES = {'planning': 'planning', 'coarse': 'coarse', 'settling': 'settling', 'offload': 'settling',
-                'done': 'settling', 'aborted': 'settling', 'idle': 'planning'}
+_STAGE_NAMES = {
+    'planning': 'planning',
+    'coarse': 'coarse',
+    'settling': 'settling',
+    'offload': 'settling',
+    'done': 'settling',
+    'aborted': 'settling',
+    'idle': 'planning',
+}
 
 
 class CoordinatorNode(Node):
@@ -68,8 +88,12 @@ class CoordinatorNode(Node):
         rate = float(self.get_parameter('rate_hz').value)
         path = str(self.get_parameter('coarse_parameters').value) or None
         axis, limits = load_coarse_parameters(path)
-        settings = CoordinatorSettings(settle_timeout_s=float(self.get_parameter('settle_timeout_s').value))
-        self.coordinator = MoveCoordinator(1.0 / rate, coarse=axis, limits=limits, settings=settings)
+        settings = CoordinatorSettings(
+            settle_timeout_s=float(self.get_parameter('settle_timeout_s').value)
+        )
+        self.coordinator = MoveCoordinator(
+            1.0 / rate, coarse=axis, limits=limits, settings=settings
+        )
         self._dt_ns = int(round(1e9 / rate))
         self._pose: np.ndarray | None = None
         self._volts = np.full(3, settings.voltage_bias)
@@ -87,26 +111,41 @@ class CoordinatorNode(Node):
         if n_moves > 0:
             from micro_platform_control.dual_stage_sim import move_schedule
 
-            self._schedule = move_schedule(n_moves, seed=int(self.get_parameter('schedule_seed').value), limits=limits)
+            self._schedule = move_schedule(
+                n_moves, seed=int(self.get_parameter('schedule_seed').value), limits=limits
+            )
         self._next_move = 0
-        self._cmd_pub = self.create_publisher(CoarseCommand, 'coarse/position_cmd', CONTROL_PUB_QOS)
+        self._cmd_pub = self.create_publisher(
+            CoarseCommand, 'coarse/position_cmd', CONTROL_PUB_QOS
+        )
         self._ref_pub = self.create_publisher(PoseStamped, 'move/reference', COMMAND_QOS)
         self._move_pub = self.create_publisher(PoseStamped, 'move_cmd', COMMAND_QOS)
-        self._diag_pub = self.create_publisher(diag.DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        self._diag_pub = self.create_publisher(
+            diag.DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS
+        )
         self.create_subscription(PoseStamped, 'pose', self._on_pose, CONTROL_QOS)
         self.create_subscription(VoltageCommand, 'fine/voltage_cmd', self._on_volts, CONTROL_QOS)
         self.create_subscription(JointState, 'coarse/state', self._on_coarse, CONTROL_QOS)
-        self._server = ActionServer(self, MoveTo, 'move_to', execute_callback=self._execute,
-                                    goal_callback=self._on_goal, handle_accepted_callback=self._on_accepted,
-                                    cancel_callback=lambda _goal: CancelResponse.ACCEPT)
-        self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._server = ActionServer(
+            self,
+            MoveTo,
+            'move_to',
+            execute_callback=self._execute,
+            goal_callback=self._on_goal,
+            handle_accepted_callback=self._on_accepted,
+            cancel_callback=lambda _goal: CancelResponse.ACCEPT,
+        )
+        self.create_timer(
+            1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
 
-    # -- inputs ---------------------------------------------------------------------------------------------
+    # -- inputs -----------------------------------------------------------------------------------
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
             self._pose = pose_from_msg(msg.pose)
         except InvalidInputError:
-            pass  # a NaN pose (invalid scales) keeps the last good one; the kinematics node reports it
+            # a NaN pose (invalid scales) keeps the last good one; the kinematics node reports it
+            pass
 
     def _on_volts(self, msg: VoltageCommand) -> None:
         try:
@@ -114,7 +153,7 @@ class CoordinatorNode(Node):
         except InvalidInputError:
             pass
 
-    # -- goals ----------------------------------------------------------------------------------------------
+    # -- goals ------------------------------------------------------------------------------------
     def _target(self, goal: Any) -> np.ndarray:
         return pose_from_msg(goal.target, what='target')
 
@@ -148,8 +187,10 @@ class CoordinatorNode(Node):
         finished = Future()
         self._finished = finished
         self._move_pub.publish(pose_stamped(target, self.get_clock().now().nanoseconds))
-        self.get_logger().info(f'move_to accepted: target {np.round(target * [1e3, 1e3, 180 / math.pi], 6).tolist()} '
-                               f'(mm, mm, deg), coarse plan {plan.duration_s:.3f} s')
+        self.get_logger().info(
+            f'move_to accepted: target {np.round(target * [1e3, 1e3, 180 / math.pi], 6).tolist()} '
+            f'(mm, mm, deg), coarse plan {plan.duration_s:.3f} s'
+        )
         outcome, message = await finished
         result = MoveTo.Result()
         error = target - (self._pose if self._pose is not None else target)
@@ -169,14 +210,16 @@ class CoordinatorNode(Node):
             self._goal = None
         return result
 
-    # -- the per-sample step -----------------------------------------------------------------------------------
+    # -- the per-sample step ----------------------------------------------------------------------
     def _on_coarse(self, msg: JointState) -> None:
         try:
             order = [list(msg.name).index(n) for n in COARSE_NAMES]
             enc = np.array([msg.position[i] for i in order], dtype=float)
         except (ValueError, IndexError):
-            self.get_logger().warning(f'coarse/state without {", ".join(COARSE_NAMES)}: ignored',
-                                      throttle_duration_sec=1.0)
+            self.get_logger().warning(
+                f'coarse/state without {", ".join(COARSE_NAMES)}: ignored',
+                throttle_duration_sec=1.0,
+            )
             return
         if not np.all(np.isfinite(enc)):
             return
@@ -188,11 +231,26 @@ class CoordinatorNode(Node):
             self._run_schedule(enc, msg)
         if self._idle_hold is None:
             self._idle_hold = enc.copy()
-        if goal is not None and finished is not None and not finished.done() and goal.is_cancel_requested:
+        if (
+            goal is not None
+            and finished is not None
+            and not finished.done()
+            and goal.is_cancel_requested
+        ):
             coord.abort('cancelled', enc)
-            finished.set_result(('canceled', 'cancelled by the client: coarse held, fine stage at mid-stroke'))
-        pose = self._pose if self._pose is not None else coord.target if coord.target is not None else np.zeros(3)
-        if coord.plan is None and coord.stage == 'idle':  # never commanded: hold where the axes were first seen
+            finished.set_result(
+                ('canceled', 'cancelled by the client: coarse held, fine stage at mid-stroke')
+            )
+        pose = (
+            self._pose
+            if self._pose is not None
+            else coord.target
+            if coord.target is not None
+            else np.zeros(3)
+        )
+        if (
+            coord.plan is None and coord.stage == 'idle'
+        ):  # never commanded: hold where the axes were first seen
             self._answer(msg, self._idle_hold, np.zeros(3), None)
             return
         out = coord.step(enc, pose, self._volts)
@@ -207,16 +265,24 @@ class CoordinatorNode(Node):
         if now - self._last_feedback >= _FEEDBACK_PERIOD_S:
             self._last_feedback = now
             fb = MoveTo.Feedback()
-            fb.error = [float(v) for v in (coord.target - pose)] if coord.target is not None else [0.0] * 3
+            fb.error = (
+                [float(v) for v in (coord.target - pose)]
+                if coord.target is not None
+                else [0.0] * 3
+            )
             fb.fine_stroke_used = float(out.stroke_used)
             fb.stage = _STAGE_NAMES.get(out.stage, out.stage)
             goal.publish_feedback(fb)
 
-    def _answer(self, msg: JointState, position: np.ndarray, velocity: np.ndarray, ahead: np.ndarray | None) -> None:
-        """One coarse set-point per coarse/state sample, stamped with it (the lockstep simulator waits for it).
+    def _answer(
+        self, msg: JointState, position: np.ndarray, velocity: np.ndarray, ahead: np.ndarray | None
+    ) -> None:
+        """One coarse set-point per coarse/state sample, stamped with it (the lockstep simulator
+        waits for it).
 
-        The fine reference goes out first and one sample ahead (stamped for the next sample): it is then in the
-        fine controller's queue before that sample's pose, which exists only once this set-point arrived.
+        The fine reference goes out first and one sample ahead (stamped for the next sample): it is
+        then in the fine controller's queue before that sample's pose, which exists only once this
+        set-point arrived.
         """
         if ahead is not None:
             self._ref_pub.publish(pose_stamped(ahead, stamp_to_ns(msg.header.stamp) + self._dt_ns))
@@ -228,7 +294,8 @@ class CoordinatorNode(Node):
         self._cmd_pub.publish(cmd)
 
     def _run_schedule(self, enc: np.ndarray, msg: JointState) -> None:
-        """Start the scheduled move whose time has come (sample count since the first coarse/state sample)."""
+        """Start the scheduled move whose time has come (sample count since the first coarse/state
+        sample)."""
         sched = self._schedule
         assert sched is not None
         if self._next_move >= len(sched.targets):
@@ -244,13 +311,23 @@ class CoordinatorNode(Node):
 
     def _publish_diagnostics(self) -> None:
         coord = self.coordinator
-        level = diag.WARN if coord.stage == 'aborted' else (diag.OK if self.samples else diag.STALE)
-        text = coord.reason if coord.stage == 'aborted' else \
-            (coord.stage if self.samples else 'waiting for coarse/state')
-        values = {'samples': self.samples, 'stage': coord.stage, 'goals_rejected': self.rejected,
-                  'scheduled_moves_started': self._next_move,
-                  'last_rejection': self.last_rejection, 'last_outcome': self.last_outcome,
-                  'offloads': coord.offload_count}
+        level = (
+            diag.WARN if coord.stage == 'aborted' else (diag.OK if self.samples else diag.STALE)
+        )
+        text = (
+            coord.reason
+            if coord.stage == 'aborted'
+            else (coord.stage if self.samples else 'waiting for coarse/state')
+        )
+        values = {
+            'samples': self.samples,
+            'stage': coord.stage,
+            'goals_rejected': self.rejected,
+            'scheduled_moves_started': self._next_move,
+            'last_rejection': self.last_rejection,
+            'last_outcome': self.last_outcome,
+            'offloads': coord.offload_count,
+        }
         st = diag.status(self.get_fully_qualified_name(), level, text, values)
         self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), [st]))
 

@@ -1,9 +1,10 @@
 """Loop statistics and ``/diagnostics`` messages shared by the nodes.
 
-:class:`WindowStats` keeps the last ``window`` samples of a quantity (loop period, latency) and reports
-p50/p99/max, the same percentile definition as ``numpy.percentile`` (linear interpolation). The message
-builder makes one ``diagnostic_msgs/DiagnosticStatus`` per node (name ``<node fqn>``, values as strings,
-diagnostic_updater's convention), so a pip-only install needs no diagnostic_updater.
+:class:`WindowStats` keeps the last ``window`` samples of a quantity (loop period, latency) and
+reports p50/p99/max, the same percentile definition as ``numpy.percentile`` (linear interpolation).
+The message builder makes one ``diagnostic_msgs/DiagnosticStatus`` per node (name ``<node fqn>``,
+values as strings, diagnostic_updater's convention), so a pip-only install needs no
+diagnostic_updater.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ class WindowStats:
 
     def values(self) -> np.ndarray:
         """The samples in the window (unordered)."""
-        return self._buf[:min(self._n, self._buf.size)]
+        return self._buf[: min(self._n, self._buf.size)]
 
     def summary(self) -> dict[str, float]:
         """``{'p50', 'p99', 'max'}`` over the window (NaN when empty)."""
@@ -56,16 +57,24 @@ class WindowStats:
         return {'p50': float(p50), 'p99': float(p99), 'max': float(np.max(v))}
 
 
-def status(name: str, level: bytes | int, message: str, values: Mapping[str, object], *,
-           hardware_id: str = 'micro_platform') -> DiagnosticStatus:
+def status(
+    name: str,
+    level: bytes | int,
+    message: str,
+    values: Mapping[str, object],
+    *,
+    hardware_id: str = 'micro_platform',
+) -> DiagnosticStatus:
     """One DiagnosticStatus; values are rendered with ``str`` (floats with repr precision)."""
     st = DiagnosticStatus()
     st.level = level if isinstance(level, bytes) else bytes([int(level)])
     st.name = name
     st.message = message
     st.hardware_id = hardware_id
-    st.values = [KeyValue(key=str(k), value=(repr(v) if isinstance(v, float) else str(v)))
-                 for k, v in values.items()]
+    st.values = [
+        KeyValue(key=str(k), value=(repr(v) if isinstance(v, float) else str(v)))
+        for k, v in values.items()
+    ]
     return st
 
 

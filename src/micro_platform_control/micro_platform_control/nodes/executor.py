@@ -1,17 +1,19 @@
 """The executor every node process spins: rclpy's EventsExecutor, driven by ``spin_once`` slices.
 
-Why this executor: rclpy's SingleThreadedExecutor rebuilds a wait set of every entity of the node (the
-subscriptions, timers, the parameter and type-description services) in Python on every callback; in a lockstep
-run each sample passes through three such callbacks in three processes (plus the ``/clock`` callbacks of the
-nodes on simulated time), and that bookkeeping, not the middleware, was most of the cost of a sample. The
-EventsExecutor (``rclpy.experimental``, in rclpy since Jazzy) is the C++ event queue: the middleware posts an
-event per message or timer expiry and the executor calls the Python callback directly. The bare relay ring of
-``bench/bench_lockstep.py`` runs several times faster with it (docs/benchmarks.md).
+Why this executor: rclpy's SingleThreadedExecutor rebuilds a wait set of every entity of the node
+(the subscriptions, timers, the parameter and type-description services) in Python on every
+callback; in a lockstep run each sample passes through three such callbacks in three processes
+(plus the ``/clock`` callbacks of the nodes on simulated time), and that bookkeeping, not the
+middleware, was most of the cost of a sample. The EventsExecutor (``rclpy.experimental``, in rclpy
+since Jazzy) is the C++ event queue: the middleware posts an event per message or timer expiry and
+the executor calls the Python callback directly. The bare relay ring of ``bench/bench_lockstep.py``
+runs several times faster with it (docs/benchmarks.md).
 
-How it is driven: always by ``spin_once(timeout_sec=...)`` slices, never by ``spin()``. In the rclpy build we
-use, ``EventsExecutor.spin()`` can stop the process's DDS reader threads: a node spinning that way stops
-receiving (reliable writers then block on it). ``spin_once`` with a timeout does not show that, and the slices
-are also where the runner checks ``rclpy.ok()`` and a node's ``done``.
+How it is driven: always by ``spin_once(timeout_sec=...)`` slices, never by ``spin()``. In the
+rclpy build we use, ``EventsExecutor.spin()`` can stop the process's DDS reader threads: a node
+spinning that way stops receiving (reliable writers then block on it). ``spin_once`` with a timeout
+does not show that, and the slices are also where the runner checks ``rclpy.ok()`` and a node's
+``done``.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ from rclpy.executors import Executor
 
 __all__ = ['make_executor', 'spin_until', 'SPIN_SLICE_S']
 
-#: Longest wait of one ``spin_once`` slice (s): how quickly shutdown and ``done`` are noticed when idle.
+#: Longest wait of one ``spin_once`` slice (s): how quickly shutdown and ``done`` are noticed when
+#: idle.
 SPIN_SLICE_S = 0.1
 
 
@@ -36,11 +39,13 @@ def make_executor() -> Executor:
 
 
 def spin_until(executor: Executor, stop: Callable[[], bool] = lambda: False) -> None:
-    """Run callbacks until rclpy shuts down (Ctrl-C, SIGTERM, external shutdown) or ``stop()`` is true."""
+    """Run callbacks until rclpy shuts down (Ctrl-C, SIGTERM, external shutdown) or ``stop()`` is
+    true."""
     while rclpy.ok() and not stop():
         try:
             executor.spin_once(timeout_sec=SPIN_SLICE_S)
         except _rclpy.RCLError:
             if rclpy.ok():
                 raise
-            break   # SIGINT shut the context down between the check and the wait: an external shutdown
+            # SIGINT shut the context down between the check and the wait: an external shutdown
+            break

@@ -1,26 +1,28 @@
 """recorder node: records the graph's topics into a rosbag2 bag directory (SPEC section 6).
 
-Wiring only; the file format is :class:`micro_platform_control.bag.writer.BagWriter`. Every topic is taken as
-serialized CDR (``raw=True`` subscriptions, no decode/encode) and written with log time = this node's clock
-(the simulated time under ``use_sim_time``); the publish time is set to the log time.
+Wiring only; the file format is :class:`micro_platform_control.bag.writer.BagWriter`. Every topic
+is taken as serialized CDR (``raw=True`` subscriptions, no decode/encode) and written with log time
+= this node's clock (the simulated time under ``use_sim_time``); the publish time is set to the log
+time.
 
-Parameters: ``out`` (bag directory, required, must not exist or be empty), ``topics`` (names relative to the
-namespace or absolute; default the contract's five), ``run.*`` (the run's description stored as the MCAP metadata
-record ``micro_platform_run``: ``run.controller``, ``run.loop_rate_hz``, ``run.clock_mode``,
-``run.experiment``, ``run.seed``, ``run.params`` and ``run.gains`` (text as the launcher wrote it); values
-left at their "not recorded" default are left out; the recorder adds ``software_version`` and
-``recorder_started_ns`` itself), ``flush_period_s`` (steady time; every
-period the chunk in progress is flushed, so a kill loses at most that much or one chunk),
-``max_bag_size_bytes`` and ``max_bag_duration_s`` (split the bag into files of at most that size or
-recorded duration, as ``ros2 bag record --max-bag-size/--max-bag-duration`` do; 0 = no limit; splitting also
-keeps the writer's memory flat over a long recording).
+Parameters: ``out`` (bag directory, required, must not exist or be empty), ``topics`` (names
+relative to the namespace or absolute; default the contract's five), ``run.*`` (the run's
+description stored as the MCAP metadata record ``micro_platform_run``: ``run.controller``,
+``run.loop_rate_hz``, ``run.clock_mode``, ``run.experiment``, ``run.seed``, ``run.params`` and
+``run.gains`` (text as the launcher wrote it); values left at their "not recorded" default are left
+out; the recorder adds ``software_version`` and ``recorder_started_ns`` itself), ``flush_period_s``
+(steady time; every period the chunk in progress is flushed, so a kill loses at most that much or
+one chunk), ``max_bag_size_bytes`` and ``max_bag_duration_s`` (split the bag into files of at most
+that size or recorded duration, as ``ros2 bag record --max-bag-size/--max-bag-duration`` do; 0 = no
+limit; splitting also keeps the writer's memory flat over a long recording).
 
-QoS: reliable subscriptions (volatile, so they match every publisher of the topic) with deep queues; each
-channel's ``offered_qos_profiles`` is the publishers' QoS as seen on the live graph when the topic is added.
-Topics of the contract have known types and are subscribed at start; other topics are subscribed once their
-type shows up on the graph. On shutdown every message still queued in the subscriptions' reader caches is
-taken and recorded (:mod:`.drain`: a reliable publisher counts a message as delivered once it is queued
-there), then the bag is closed (summary, rosbag2 record, final metadata.yaml).
+QoS: reliable subscriptions (volatile, so they match every publisher of the topic) with deep
+queues; each channel's ``offered_qos_profiles`` is the publishers' QoS as seen on the live graph
+when the topic is added. Topics of the contract have known types and are subscribed at start; other
+topics are subscribed once their type shows up on the graph. On shutdown every message still queued
+in the subscriptions' reader caches is taken and recorded (:mod:`.drain`: a reliable publisher
+counts a message as delivered once it is queued there), then the bag is closed (summary, rosbag2
+record, final metadata.yaml).
 """
 
 from __future__ import annotations
@@ -60,19 +62,30 @@ CONTRACT_TYPES = {
     'move_cmd': 'geometry_msgs/msg/PoseStamped',
     'coarse/state': 'sensor_msgs/msg/JointState',
     'coarse/position_cmd': 'micro_platform_interfaces/msg/CoarseCommand',
-    'realtime/timing': 'std_msgs/msg/Float64MultiArray',  # the inner loop's timing (nodes/inner_loop_host.py)
+    # the inner loop's timing (nodes/inner_loop_host.py)
+    'realtime/timing': 'std_msgs/msg/Float64MultiArray',
 }
 
-#: 10 s at 1 kHz per topic: the recorder is a normal-priority Python process; under load it falls seconds behind
-#: the real-time loop's telemetry (3 topics at 1 kHz), and a KEEP_LAST reader cache drops what it cannot hold.
-_RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
-_CLOCK_RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
-                               reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+#: 10 s at 1 kHz per topic: the recorder is a normal-priority Python process; under load it falls
+#: seconds behind the real-time loop's telemetry (3 topics at 1 kHz), and a KEEP_LAST reader cache
+#: drops what it cannot hold.
+_RECORD_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10_000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+_CLOCK_RECORD_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
 
 
 def get_message(type_name: str) -> Any:
-    """The Python class of a ROS message type ``pkg/msg/Type`` (rosidl_runtime_py is not on PyPI)."""
+    """The Python class of a ROS message type ``pkg/msg/Type`` (rosidl_runtime_py is not on
+    PyPI)."""
     parts = type_name.split('/')
     if len(parts) != 3 or parts[1] != 'msg':
         raise InvalidInputError(f'message type must look like pkg/msg/Type, got {type_name!r}')
@@ -96,10 +109,14 @@ def _dist_version() -> str:
 
 
 def run_metadata(values: dict[str, Any]) -> dict[str, str]:
-    """The ``micro_platform_run`` record from the ``run.*`` parameters (those left at their default are left out)."""
+    """The ``micro_platform_run`` record from the ``run.*`` parameters (those left at their default
+    are left out)."""
     unset = RECORDER.defaults()
-    return {name[len(RUN_PREFIX):]: str(value) for name, value in values.items()
-            if name.startswith(RUN_PREFIX) and value != unset[name]}
+    return {
+        name[len(RUN_PREFIX) :]: str(value)
+        for name, value in values.items()
+        if name.startswith(RUN_PREFIX) and value != unset[name]
+    }
 
 
 class Recorder(Node):
@@ -111,10 +128,15 @@ class Recorder(Node):
         values = declare_parameters(self, RECORDER)
         out = str(values['out'])
         if not out:
-            raise InvalidInputError('recorder needs the parameter out (bag directory), e.g. -p out:=bags/run1')
+            raise InvalidInputError(
+                'recorder needs the parameter out (bag directory), e.g. -p out:=bags/run1'
+            )
         run_meta = run_metadata(values)
-        self.bag = BagWriter(Path(out), max_bag_size_bytes=int(self.get_parameter('max_bag_size_bytes').value),
-                             max_bag_duration_s=float(self.get_parameter('max_bag_duration_s').value))
+        self.bag = BagWriter(
+            Path(out),
+            max_bag_size_bytes=int(self.get_parameter('max_bag_size_bytes').value),
+            max_bag_duration_s=float(self.get_parameter('max_bag_duration_s').value),
+        )
         run_meta.setdefault('software_version', _software_version())
         run_meta['recorder_started_ns'] = str(self.get_clock().now().nanoseconds)
         self.bag.add_metadata('micro_platform_run', run_meta)
@@ -131,7 +153,9 @@ class Recorder(Node):
         self._subscribe_known()
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.1, self._discover, clock=steady)
-        self.create_timer(float(self.get_parameter('flush_period_s').value), self.bag.flush, clock=steady)
+        self.create_timer(
+            float(self.get_parameter('flush_period_s').value), self.bag.flush, clock=steady
+        )
 
     def _subscribe_known(self) -> None:
         for topic, type_name in list(self._pending.items()):
@@ -150,18 +174,27 @@ class Recorder(Node):
         msg_type = get_message(type_name)
         qos = _CLOCK_RECORD_QOS if topic == '/clock' else _RECORD_QOS
         self._subs[topic] = self.create_subscription(
-            msg_type, topic, functools.partial(self._on_message, topic, type_name), qos, raw=True)
+            msg_type, topic, functools.partial(self._on_message, topic, type_name), qos, raw=True
+        )
         del self._pending[topic]
 
     def _offered_qos(self, topic: str) -> list[dict[str, Any]]:
         profiles: list[dict[str, Any]] = []
-        if not self.context.ok():  # a topic first seen while draining at shutdown: the graph cannot be asked
+        if (
+            not self.context.ok()
+        ):  # a topic first seen while draining at shutdown: the graph cannot be asked
             return profiles
         for info in self.get_publishers_info_by_topic(topic):
             q = info.qos_profile
-            profiles.append(qos_profile_dict(
-                reliability=q.reliability.name.lower(), durability=q.durability.name.lower(),
-                history=q.history.name.lower(), depth=int(q.depth), liveliness=q.liveliness.name.lower()))
+            profiles.append(
+                qos_profile_dict(
+                    reliability=q.reliability.name.lower(),
+                    durability=q.durability.name.lower(),
+                    history=q.history.name.lower(),
+                    depth=int(q.depth),
+                    liveliness=q.liveliness.name.lower(),
+                )
+            )
         return profiles
 
     def _on_message(self, topic: str, type_name: str, data: bytes) -> None:
@@ -172,7 +205,8 @@ class Recorder(Node):
         self.received += 1
 
     def close(self) -> None:
-        """Record every message still queued in the subscriptions, then finish the bag (idempotent)."""
+        """Record every message still queued in the subscriptions, then finish the bag
+        (idempotent)."""
         if not self._closed:
             self.drained = drain_subscriptions(self._subs.values())
             self._closed = True
@@ -182,14 +216,19 @@ class Recorder(Node):
 def _close(node: Recorder) -> None:
     started = time.monotonic()
     node.close()
-    print(f'recorder: bag closed ({node.received} messages, {node.drained} of them drained at shutdown, '
-          f'{time.monotonic() - started:.3f} s)', flush=True)
+    print(
+        f'recorder: bag closed ({node.received} messages, {node.drained} of them drained at '
+        'shutdown, '
+        f'{time.monotonic() - started:.3f} s)',
+        flush=True,
+    )
 
 
 def main(args: list[str] | None = None) -> int:
     """Record until Ctrl-C / SIGTERM / external shutdown, then close the bag (Jazzy idiom)."""
     # rclpy's handlers turn SIGINT and SIGTERM into an external shutdown
     return run_node(Recorder, name='recorder', args=args, before_destroy=_close)
+
 
 if __name__ == '__main__':
     raise SystemExit(main())

@@ -1,11 +1,12 @@
-"""The one entry-point lifecycle of every node process (Jazzy idiom), so each node's ``main`` is one call.
+"""The one entry-point lifecycle of every node process (Jazzy idiom), so each node's ``main`` is
+one call.
 
-``rclpy.init``; build the node (a lifecycle node given ``--autostart`` on the command line is configured and
-activated at once, as ``hardware_bridge --autostart``; a failed configure leaves it unconfigured, with its
-reason logged); spin (:mod:`.executor`: forever, or until ``node.done`` for nodes that end by themselves);
-Ctrl-C and external shutdown end quietly; a :class:`MicroPlatformError` (a bad parameter, schedule or file)
-is printed as one line ``<name>: <message>`` and gives exit status 2; the node is always destroyed and rclpy
-shut down.
+``rclpy.init``; build the node (a lifecycle node given ``--autostart`` on the command line is
+configured and activated at once, as ``hardware_bridge --autostart``; a failed configure leaves it
+unconfigured, with its reason logged); spin (:mod:`.executor`: forever, or until ``node.done`` for
+nodes that end by themselves); Ctrl-C and external shutdown end quietly; a
+:class:`MicroPlatformError` (a bad parameter, schedule or file) is printed as one line ``<name>:
+<message>`` and gives exit status 2; the node is always destroyed and rclpy shut down.
 """
 
 from __future__ import annotations
@@ -27,9 +28,15 @@ __all__ = ['run_node']
 N = TypeVar('N', bound=Node)
 
 
-def run_node(factory: Callable[[], N], *, name: str, args: Sequence[str] | None = None, until_done: bool = False,
-             after_spin: Callable[[N], int] | None = None, before_destroy: Callable[[N], None] | None = None
-             ) -> int:
+def run_node(
+    factory: Callable[[], N],
+    *,
+    name: str,
+    args: Sequence[str] | None = None,
+    until_done: bool = False,
+    after_spin: Callable[[N], int] | None = None,
+    before_destroy: Callable[[N], None] | None = None,
+) -> int:
     """Run one node process; returns its exit status.
 
     Parameters
@@ -56,9 +63,13 @@ def run_node(factory: Callable[[], N], *, name: str, args: Sequence[str] | None 
         node = factory()
         executor = make_executor()  # the EventsExecutor, in spin_once slices (nodes/executor.py)
         executor.add_node(node)
-        if autostart and isinstance(node, LifecycleNode):   # in its executor: it may add in-process nodes
+        if autostart and isinstance(
+            node, LifecycleNode
+        ):  # in its executor: it may add in-process nodes
             _autostart(node)
-        spin_until(executor, (lambda: bool(getattr(node, 'done'))) if until_done else (lambda: False))
+        spin_until(
+            executor, (lambda: bool(getattr(node, 'done'))) if until_done else (lambda: False)
+        )
         if after_spin is not None:
             code = after_spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -67,8 +78,9 @@ def run_node(factory: Callable[[], N], *, name: str, args: Sequence[str] | None 
         print(f'{name}: {exc}', flush=True)
         code = 2
     finally:
-        # a SIGINT (launch's shutdown, Ctrl-C) may arrive while the node finishes or is being destroyed: the
-        # cleanup still completes and the process exits with its own status, not killed by the signal
+        # a SIGINT (launch's shutdown, Ctrl-C) may arrive while the node finishes or is being
+        # destroyed: the cleanup still completes and the process exits with its own status, not
+        # killed by the signal
         if node is not None:
             if before_destroy is not None:
                 _uninterrupted(before_destroy, node)
@@ -78,17 +90,20 @@ def run_node(factory: Callable[[], N], *, name: str, args: Sequence[str] | None 
 
 
 def _autostart(node: LifecycleNode) -> None:
-    """Configure, then activate; a failed configure keeps the node unconfigured (the process runs on)."""
+    """Configure, then activate; a failed configure keeps the node unconfigured (the process runs
+    on)."""
     if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
-        node.get_logger().error('autostart: configure failed; staying unconfigured (fix the cause, then '
-                                f'"ros2 lifecycle set {node.get_fully_qualified_name()} configure")')
+        node.get_logger().error(
+            'autostart: configure failed; staying unconfigured (fix the cause, then '
+            f'"ros2 lifecycle set {node.get_fully_qualified_name()} configure")'
+        )
         return
     node.trigger_activate()
 
 
 def _uninterrupted(step: Callable[..., object], *args: object) -> None:
-    """Run one cleanup step; a KeyboardInterrupt during it is the shutdown already under way, not an error
-    (the process is exiting, so a step cut short leaks nothing that outlives it)."""
+    """Run one cleanup step; a KeyboardInterrupt during it is the shutdown already under way, not
+    an error (the process is exiting, so a step cut short leaks nothing that outlives it)."""
     try:
         step(*args)
     except KeyboardInterrupt:

@@ -1,22 +1,24 @@
-"""Parameter schema (ROS-free): one table per node drives declaration, validation, the YAML and the docs.
+"""Parameter schema (ROS-free): one table per node drives declaration, validation, the YAML and the
+docs.
 
-A node's parameters are a :class:`NodeSchema`: a tuple of :class:`ParameterSpec` (name, type, default, unit,
-description, range or choices, read-only, dynamic). From it come
+A node's parameters are a :class:`NodeSchema`: a tuple of :class:`ParameterSpec` (name, type,
+default, unit, description, range or choices, read-only, dynamic). From it come
 
-* the rclpy declaration (``micro_platform_control.nodes.parameters``: a ``ParameterDescriptor`` with the
-  description and unit, ``FloatingPointRange``/``IntegerRange`` for scalars, ``read_only``),
-* the validation of values (:func:`validate`, used by the node's set-parameters callback, at start-up and by
-  ``micro-platform params --check``): wrong type, NaN/Inf, out of range, an unknown choice or a wrong array
-  length are refused with a reason that names the parameter and the value,
+* the rclpy declaration (``micro_platform_control.nodes.parameters``: a ``ParameterDescriptor``
+  with the description and unit, ``FloatingPointRange``/``IntegerRange`` for scalars,
+  ``read_only``),
+* the validation of values (:func:`validate`, used by the node's set-parameters callback, at
+  start-up and by ``micro-platform params --check``): wrong type, NaN/Inf, out of range, an unknown
+  choice or a wrong array length are refused with a reason that names the parameter and the value,
 * the installed YAML ``config/<node>.yaml`` (:func:`yaml_text`) and the parameter tables of
   ``docs/interfaces.md`` (:func:`markdown_table`), both generated and checked by tests.
 
-Dotted names (``design.tau_c_s``) are ROS's nested parameters: the YAML nests them (``design:`` then
-``tau_c_s:``), the node sees the dotted name.
+Dotted names (``design.tau_c_s``) are ROS's nested parameters: the YAML nests them (``design:``
+then ``tau_c_s:``), the node sees the dotted name.
 
-Types: ``bool``, ``int``, ``float``, ``str`` and the arrays ``bool[]``, ``int[]``, ``float[]``, ``str[]``
-(ROS parameter types; a ``float`` must be written as a float, ``5.0`` not ``5``, since ROS fixes the type
-at declaration).
+Types: ``bool``, ``int``, ``float``, ``str`` and the arrays ``bool[]``, ``int[]``, ``float[]``,
+``str[]`` (ROS parameter types; a ``float`` must be written as a float, ``5.0`` not ``5``, since
+ROS fixes the type at declaration).
 """
 
 from __future__ import annotations
@@ -27,8 +29,16 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ['TYPES', 'ParameterSpec', 'NodeSchema', 'check_value', 'validate', 'yaml_text', 'markdown_table',
-           'format_value']
+__all__ = [
+    'TYPES',
+    'ParameterSpec',
+    'NodeSchema',
+    'check_value',
+    'validate',
+    'yaml_text',
+    'markdown_table',
+    'format_value',
+]
 
 #: The parameter types of ROS 2 that the nodes use.
 TYPES = ('bool', 'int', 'float', 'str', 'bool[]', 'int[]', 'float[]', 'str[]')
@@ -61,8 +71,8 @@ class ParameterSpec:
     read_only : bool
         Cannot be set after start (rclpy refuses it).
     dynamic : bool
-        Takes effect at once when set while the node runs (otherwise: read-only, or applied at the next
-        configure, as the description says).
+        Takes effect at once when set while the node runs (otherwise: read-only, or applied at the
+        next configure, as the description says).
     """
 
     name: str
@@ -82,7 +92,10 @@ class ParameterSpec:
         if self.type.endswith('[]'):
             object.__setattr__(self, 'default', tuple(self.default))
             if not self.default:
-                raise ValueError(f'parameter {self.name}: an array default cannot be empty (ROS infers the type)')
+                raise ValueError(
+                    f'parameter {self.name}: an array default cannot be empty (ROS infers the '
+                    'type)'
+                )
         if self.read_only and self.dynamic:
             raise ValueError(f'parameter {self.name}: read_only and dynamic exclude each other')
         problem = check_value(self, self.default)
@@ -157,8 +170,9 @@ class NodeSchema:
         return {p.name: list(p.default) if p.is_array else p.default for p in self.parameters}
 
     def with_prefix(self, prefix: str) -> dict[str, Any]:
-        """The defaults of the parameters under ``prefix`` (e.g. ``'design.'``), keyed without it."""
-        return {k[len(prefix):]: v for k, v in self.defaults().items() if k.startswith(prefix)}
+        """The defaults of the parameters under ``prefix`` (e.g. ``'design.'``), keyed without
+        it."""
+        return {k[len(prefix) :]: v for k, v in self.defaults().items() if k.startswith(prefix)}
 
 
 def _num(v: float) -> str:
@@ -176,8 +190,11 @@ def _type_ok(kind: str, value: Any) -> bool:
 def _element_problem(spec: ParameterSpec, value: Any, where: str) -> str:
     kind = spec.element_type
     if not _type_ok(kind, value):
-        hint = ' (write floats with a decimal point, e.g. 5.0)' if kind == 'float' and isinstance(value, int) \
-            and not isinstance(value, bool) else ''
+        hint = (
+            ' (write floats with a decimal point, e.g. 5.0)'
+            if kind == 'float' and isinstance(value, int) and not isinstance(value, bool)
+            else ''
+        )
         return f'{where} = {value!r} must be of type {kind}{hint}'
     if kind == 'float' and not math.isfinite(value):
         return f'{where} = {value!r} must be finite'
@@ -192,7 +209,8 @@ def _element_problem(spec: ParameterSpec, value: Any, where: str) -> str:
 def check_value(spec: ParameterSpec, value: Any) -> str:
     """The reason ``value`` is not valid for ``spec`` ('' when it is).
 
-    The reason starts with ``parameter <name>`` and shows the value (NaN and Inf are refused for every float).
+    The reason starts with ``parameter <name>`` and shows the value (NaN and Inf are refused for
+    every float).
     """
     where = f'parameter {spec.name}'
     if not spec.is_array:
@@ -209,7 +227,9 @@ def check_value(spec: ParameterSpec, value: Any) -> str:
     return ''
 
 
-def validate(schema: NodeSchema, values: Mapping[str, Any], *, complete: Mapping[str, Any] | None = None) -> str:
+def validate(
+    schema: NodeSchema, values: Mapping[str, Any], *, complete: Mapping[str, Any] | None = None
+) -> str:
     """The reason ``values`` cannot be set on ``schema``'s node ('' when they can).
 
     Parameters
@@ -267,14 +287,22 @@ def _comment(spec: ParameterSpec) -> str:
 
 
 def yaml_text(schema: NodeSchema, *, namespace: str = '/platform', generator: str = '') -> str:
-    """The node's parameter file: every parameter at its default, one comment each (description, unit, range).
+    """The node's parameter file: every parameter at its default, one comment each (description,
+    unit, range).
 
-    Dotted names are written nested. ``generator`` names the command that made the file (first line).
+    Dotted names are written nested. ``generator`` names the command that made the file (first
+    line).
     """
     lines = [f'# {schema.node}: {schema.summary}']
     if generator:
-        lines.append(f'# Generated by `{generator}` from the parameter table; edit the table, not this file.')
-    lines.append('# SI units; floats keep their decimal point (ROS fixes a parameter\'s type when it is declared).')
+        lines.append(
+            f'# Generated by `{generator}` from the parameter table; edit the table, not this '
+            'file.'
+        )
+    lines.append(
+        '# SI units; floats keep their decimal point (ROS fixes a parameter\'s type when it is '
+        'declared).'
+    )
     lines += [f'{namespace}/{schema.node}:', '  ros__parameters:']
     if not schema.parameters:
         lines[-1] += ' {}'
@@ -295,14 +323,21 @@ def yaml_text(schema: NodeSchema, *, namespace: str = '/platform', generator: st
 
 
 def markdown_table(schema: NodeSchema) -> str:
-    """The node's parameters as a Markdown table (name, type, default, unit, range, when, description)."""
+    """The node's parameters as a Markdown table (name, type, default, unit, range, when,
+    description)."""
+
     def cell(text: str) -> str:
         return text.replace('|', '\\|')
 
-    rows = [f'**{schema.node}**: {schema.summary}', '',
-            '| name | type | default | unit | range / choices | set | description |',
-            '|---|---|---|---|---|---|---|']
+    rows = [
+        f'**{schema.node}**: {schema.summary}',
+        '',
+        '| name | type | default | unit | range / choices | set | description |',
+        '|---|---|---|---|---|---|---|',
+    ]
     for p in schema.parameters:
-        rows.append(f'| `{p.name}` | {p.type} | `{cell(format_value(p.default))}` | {p.unit or "-"} | '
-                    f'{cell(p.constraint_text()) or "-"} | {p.mutability_text()} | {cell(p.description)} |')
+        rows.append(
+            f'| `{p.name}` | {p.type} | `{cell(format_value(p.default))}` | {p.unit or "-"} | '
+            f'{cell(p.constraint_text()) or "-"} | {p.mutability_text()} | {cell(p.description)} |'
+        )
     return '\n'.join(rows) + '\n'

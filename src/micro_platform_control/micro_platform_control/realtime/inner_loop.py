@@ -1,9 +1,11 @@
-"""The inner loop beside the I/O: scales -> pose -> active law -> safety -> DAC volts, one function call per sample.
+"""The inner loop beside the I/O: scales -> pose -> active law -> safety -> DAC volts, one function
+call per sample.
 
-At real-time rates nothing in the sample path crosses DDS (SPEC section 8): the hardware bridge (or the
-simulator in real-time mode) calls :meth:`InnerLoop.step` from one dedicated thread, between reading the
-scales and writing the DAC. ROS only sets the reference, switches the law, and takes telemetry, all outside
-the hot path (:meth:`InnerLoop.set_reference`, :meth:`InnerLoop.request_switch`, :meth:`InnerLoop.telemetry`).
+At real-time rates nothing in the sample path crosses DDS (SPEC section 8): the hardware bridge (or
+the simulator in real-time mode) calls :meth:`InnerLoop.step` from one dedicated thread, between
+reading the scales and writing the DAC. ROS only sets the reference, switches the law, and takes
+telemetry, all outside the hot path (:meth:`InnerLoop.set_reference`,
+:meth:`InnerLoop.request_switch`, :meth:`InnerLoop.telemetry`).
 
 One sample (:meth:`InnerLoop.step`)::
 
@@ -12,14 +14,15 @@ One sample (:meth:`InnerLoop.step`)::
     volts = safety(volts)                              non-finite -> held; clamp to [voltage_min, voltage_max];
                                                        after an overrun fault: ramp to the safe voltage
 
-Bad scales (non-finite, or |sin(alpha)| > 1) give ``controller.hold()`` (last output, no integration) and are
-counted. Overrun supervision (:class:`OverrunSupervisor`): ``max_consecutive_misses`` deadline misses in a
-row, or more than ``max_miss_rate`` of the last ``rate_window`` samples, latch the fault OVERRUN; from then on
-the output ramps to the safe voltage at ``slew_v_per_s`` and stays there until :meth:`InnerLoop.reset_fault`.
+Bad scales (non-finite, or |sin(alpha)| > 1) give ``controller.hold()`` (last output, no
+integration) and are counted. Overrun supervision (:class:`OverrunSupervisor`):
+``max_consecutive_misses`` deadline misses in a row, or more than ``max_miss_rate`` of the last
+``rate_window`` samples, latch the fault OVERRUN; from then on the output ramps to the safe voltage
+at ``slew_v_per_s`` and stays there until :meth:`InnerLoop.reset_fault`.
 
-:func:`run_periodic` is the loop: absolute deadlines (:mod:`.timing`), one read -> step -> write per period,
-lateness counted in :class:`~.timing.TimingStats` and fed to the supervisor.
-"""
+:func:`run_periodic` is the loop: absolute deadlines (:mod:`.timing`), one read -> step -> write
+per period, lateness counted in :class:`~.timing.TimingStats` and fed to the supervisor.
+"""  # noqa: E501
 
 from __future__ import annotations
 
@@ -52,9 +55,9 @@ class SupervisorLimits:
     Attributes
     ----------
     max_consecutive_misses : int
-        This many deadline misses in a row latch the fault (default 10: 10 ms without control at 1 kHz; a bare
-        SCHED_FIFO Python loop on the project's VM sees hypervisor stalls of up to 4.4 ms, i.e. 5 misses in a
-        row, docs/benchmarks.md).
+        This many deadline misses in a row latch the fault (default 10: 10 ms without control at 1
+        kHz; a bare SCHED_FIFO Python loop on the project's VM sees hypervisor stalls of up to 4.4
+        ms, i.e. 5 misses in a row, docs/benchmarks.md).
     max_miss_rate : float
         Or more than this fraction of the last ``rate_window`` samples missed (default 0.05).
     rate_window : int
@@ -68,7 +71,9 @@ class SupervisorLimits:
     def __post_init__(self) -> None:
         """Reject limits that can never or always trip."""
         if int(self.max_consecutive_misses) < 1:
-            raise InvalidInputError(f'max_consecutive_misses must be >= 1, got {self.max_consecutive_misses!r}')
+            raise InvalidInputError(
+                f'max_consecutive_misses must be >= 1, got {self.max_consecutive_misses!r}'
+            )
         if not (math.isfinite(self.max_miss_rate) and 0.0 < self.max_miss_rate < 1.0):
             raise InvalidInputError(f'max_miss_rate must be in (0, 1), got {self.max_miss_rate!r}')
         if int(self.rate_window) < 1:
@@ -95,11 +100,19 @@ class OverrunSupervisor:
         if self.fault is None:
             lim = self.limits
             if self.consecutive >= lim.max_consecutive_misses:
-                self.fault = f'OVERRUN: {self.consecutive} deadline misses in a row (limit {lim.max_consecutive_misses})'
-            elif (len(self._window) == self._window.maxlen
-                  and self._misses_in_window > lim.max_miss_rate * lim.rate_window):
-                self.fault = (f'OVERRUN: {self._misses_in_window} of the last {lim.rate_window} samples missed their '
-                              f'deadline (limit {lim.max_miss_rate:.1%})')
+                self.fault = (
+                    f'OVERRUN: {self.consecutive} deadline misses in a row (limit '
+                    f'{lim.max_consecutive_misses})'
+                )
+            elif (
+                len(self._window) == self._window.maxlen
+                and self._misses_in_window > lim.max_miss_rate * lim.rate_window
+            ):
+                self.fault = (
+                    f'OVERRUN: {self._misses_in_window} of the last {lim.rate_window} samples '
+                    'missed their '
+                    f'deadline (limit {lim.max_miss_rate:.1%})'
+                )
         return self.fault
 
     def reset(self) -> None:
@@ -129,15 +142,28 @@ class InnerLoop:
         Bound of the reference queue (:meth:`schedule_references`; default :data:`MAX_SCHEDULED`).
     """
 
-    def __init__(self, controller: RuntimeController, *, reference: Sequence[float] = (0.0, 0.0, 0.0),
-                 safe_voltage: float | Sequence[float] = 0.0, slew_v_per_s: float = 1000.0,
-                 limits: SupervisorLimits | None = None, scale_geometry: ScaleGeometry | None = None,
-                 max_scheduled: int = MAX_SCHEDULED) -> None:
+    def __init__(
+        self,
+        controller: RuntimeController,
+        *,
+        reference: Sequence[float] = (0.0, 0.0, 0.0),
+        safe_voltage: float | Sequence[float] = 0.0,
+        slew_v_per_s: float = 1000.0,
+        limits: SupervisorLimits | None = None,
+        scale_geometry: ScaleGeometry | None = None,
+        max_scheduled: int = MAX_SCHEDULED,
+    ) -> None:
         self.controller = controller
         safe = np.broadcast_to(np.asarray(safe_voltage, dtype=float), (3,)).copy()
-        if not np.all(np.isfinite(safe)) or np.any(safe < controller.voltage_min) or np.any(safe > controller.voltage_max):
-            raise InvalidInputError(f'safe_voltage {safe.tolist()} V must be finite and inside '
-                                    f'[{controller.voltage_min}, {controller.voltage_max}] V')
+        if (
+            not np.all(np.isfinite(safe))
+            or np.any(safe < controller.voltage_min)
+            or np.any(safe > controller.voltage_max)
+        ):
+            raise InvalidInputError(
+                f'safe_voltage {safe.tolist()} V must be finite and inside '
+                f'[{controller.voltage_min}, {controller.voltage_max}] V'
+            )
         if not (math.isfinite(slew_v_per_s) and slew_v_per_s > 0):
             raise InvalidInputError(f'slew_v_per_s must be finite and > 0, got {slew_v_per_s!r}')
         self.safe_voltage = safe
@@ -149,7 +175,9 @@ class InnerLoop:
         if int(max_scheduled) < 1:
             raise InvalidInputError(f'max_scheduled must be >= 1, got {max_scheduled!r}')
         self.max_scheduled = int(max_scheduled)
-        self._scheduled: list[tuple[int, int, tuple[float, float, float]]] = []   # heap by (sample, arrival)
+        self._scheduled: list[
+            tuple[int, int, tuple[float, float, float]]
+        ] = []  # heap by (sample, arrival)
         self._n_scheduled = 0
         self._lock = threading.Lock()
         self.out = np.array(controller.last_output)
@@ -157,42 +185,51 @@ class InnerLoop:
         self.bad_scales = 0
         self.steps = 0
 
-    # -- called from other threads (ROS callbacks): cheap, lock-protected hand-over ------------------------
+    # -- called from other threads (ROS callbacks): cheap, lock-protected hand-over ---------------
     @staticmethod
     def _checked_reference(reference: Sequence[float]) -> tuple[float, float, float]:
         if len(reference) != 3:
-            raise InvalidInputError(f'reference needs 3 entries (x, y, alpha), got {len(reference)}')
+            raise InvalidInputError(
+                f'reference needs 3 entries (x, y, alpha), got {len(reference)}'
+            )
         values = tuple(float(v) for v in reference)
         for name, v in zip(('x', 'y', 'alpha'), values):
             if not math.isfinite(v):
-                raise InvalidInputError(f'reference {name} is not finite ({v!r}); reference unchanged')
+                raise InvalidInputError(
+                    f'reference {name} is not finite ({v!r}); reference unchanged'
+                )
         return values  # type: ignore[return-value]
 
     def set_reference(self, reference: Sequence[float]) -> None:
-        """New target pose, used from the next sample (raises InvalidInputError on a non-finite field)."""
+        """New target pose, used from the next sample (raises InvalidInputError on a non-finite
+        field)."""
         checked = self._checked_reference(reference)
         with self._lock:
             self._reference = checked
 
     def schedule_references(self, commands: Sequence[tuple[int, Sequence[float]]]) -> None:
-        """Targets to take effect at given sample numbers (``steps``: 1 at the first sample; :func:`run_periodic`
-        counts skipped samples too, so that the number is the sample's place on the time grid): a step
-        experiment timed by the loop itself, with no other thread waking per command.
+        """Targets to take effect at given sample numbers (``steps``: 1 at the first sample;
+        :func:`run_periodic` counts skipped samples too, so that the number is the sample's place
+        on the time grid): a step experiment timed by the loop itself, with no other thread waking
+        per command.
 
-        The queue is ordered by sample number (commands may come in any order; of several due at one sample
-        the one scheduled last wins) and bounded: at most ``max_scheduled`` pending.
+        The queue is ordered by sample number (commands may come in any order; of several due at
+        one sample the one scheduled last wins) and bounded: at most ``max_scheduled`` pending.
 
         Raises
         ------
         InvalidInputError
-            A non-finite pose, or more commands than the queue has room for (none of them is queued).
+            A non-finite pose, or more commands than the queue has room for (none of them is
+            queued).
         """
         checked = [(int(k), self._checked_reference(pose)) for k, pose in commands]
         with self._lock:
             room = self.max_scheduled - len(self._scheduled)
             if len(checked) > room:
-                raise InvalidInputError(f'reference queue full: {len(self._scheduled)} of {self.max_scheduled} '
-                                        f'scheduled, {len(checked)} more refused')
+                raise InvalidInputError(
+                    f'reference queue full: {len(self._scheduled)} of {self.max_scheduled} '
+                    f'scheduled, {len(checked)} more refused'
+                )
             for sample, pose in checked:
                 self._n_scheduled += 1
                 heapq.heappush(self._scheduled, (sample, self._n_scheduled, pose))
@@ -203,9 +240,12 @@ class InnerLoop:
         return self._reference
 
     def request_switch(self, name: str) -> None:
-        """Switch the active law at the next sample (bumpless; raises ControllerError for an unknown law)."""
+        """Switch the active law at the next sample (bumpless; raises ControllerError for an
+        unknown law)."""
         if name not in self.controller.laws:
-            raise ControllerError(f'unknown control law {name!r}; known: {sorted(self.controller.laws)}')
+            raise ControllerError(
+                f'unknown control law {name!r}; known: {sorted(self.controller.laws)}'
+            )
         with self._lock:
             self._pending_switch = name
 
@@ -219,7 +259,7 @@ class InnerLoop:
         self.supervisor.reset()
         self.controller.switch(self.controller.active)
 
-    # -- the hot path ----------------------------------------------------------------------------------
+    # -- the hot path -----------------------------------------------------------------------------
     def step(self, scales_m: Sequence[float] | NDArray[np.float64]) -> NDArray[np.float64]:
         """One sample: scales (m) -> DAC volts (3,), always finite and inside the limits.
 
@@ -248,7 +288,8 @@ class InnerLoop:
         return self.out
 
     def hold_sample(self) -> NDArray[np.float64]:
-        """A sample without a reading (link timeout): the held output (or the ramp after a fault), counted."""
+        """A sample without a reading (link timeout): the held output (or the ramp after a fault),
+        counted."""
         self.steps += 1
         self.bad_scales += 1
         if self.supervisor.fault is not None:
@@ -267,31 +308,49 @@ class InnerLoop:
 
     def telemetry(self) -> dict[str, object]:
         """A snapshot for diagnostics (copies)."""
-        return {'active': self.controller.active, 'fault': self.fault, 'bad_scales': self.bad_scales,
-                'steps': self.steps, 'volts': self.out.tolist(), 'pose': self.pose.tolist(),
-                'reference': list(self._reference), 'saturation_count': self.controller.saturation_count}
+        return {
+            'active': self.controller.active,
+            'fault': self.fault,
+            'bad_scales': self.bad_scales,
+            'steps': self.steps,
+            'volts': self.out.tolist(),
+            'pose': self.pose.tolist(),
+            'reference': list(self._reference),
+            'saturation_count': self.controller.saturation_count,
+        }
 
 
-def run_periodic(loop: InnerLoop, *, period_s: float, read: Callable[[], Sequence[float] | None],
-                 write: Callable[[NDArray[np.float64]], None], should_stop: Callable[[], bool],
-                 clock: Clock | None = None, stats: TimingStats | None = None,
-                 on_sample: Callable[[int, NDArray[np.float64]], None] | None = None,
-                 start_ns: int | None = None,
-                 on_timing: Callable[[int, int], None] | None = None) -> TimingStats:
-    """Run ``read -> loop.step -> write`` every ``period_s`` on absolute deadlines until ``should_stop()``.
+def run_periodic(
+    loop: InnerLoop,
+    *,
+    period_s: float,
+    read: Callable[[], Sequence[float] | NDArray[np.float64] | None],
+    write: Callable[[NDArray[np.float64]], None],
+    should_stop: Callable[[], bool],
+    clock: Clock | None = None,
+    stats: TimingStats | None = None,
+    on_sample: Callable[[int, NDArray[np.float64]], None] | None = None,
+    start_ns: int | None = None,
+    on_timing: Callable[[int, int], None] | None = None,
+) -> TimingStats:
+    """Run ``read -> loop.step -> write`` every ``period_s`` on absolute deadlines until
+    ``should_stop()``.
 
-    Sample k is due at ``t_0 + k T`` (``t_0 = start_ns``, default: the first call + one period). After the write, the sample is late
-    by ``t_done - (t_k + T)``; a positive value is a deadline miss; later samples whose own deadlines passed
-    meanwhile (``late // T`` of them) are skipped (counted as misses) and the loop waits for the next grid point, never running a burst. Every miss
-    is fed to the loop's :class:`OverrunSupervisor`. A sample that starts late but can still finish before its own
-deadline runs at once (counted in the jitter, not as a miss). ``read`` returning None (no reading this period: a link
-    timeout) makes the loop hold the last output, counted as a bad sample. ``on_timing(late_ns, skipped)`` is
-    called after each sample.
+        Sample k is due at ``t_0 + k T`` (``t_0 = start_ns``, default: the first call + one
+        period). After the write, the sample is late by ``t_done - (t_k + T)``; a positive value is
+        a deadline miss; later samples whose own deadlines passed meanwhile (``late // T`` of them)
+        are skipped (counted as misses) and the loop waits for the next grid point, never running a
+        burst. Every miss is fed to the loop's :class:`OverrunSupervisor`. A sample that starts
+        late but can still finish before its own
+    deadline runs at once (counted in the jitter, not as a miss). ``read`` returning None (no
+    reading this period: a link
+        timeout) makes the loop hold the last output, counted as a bad sample. ``on_timing(late_ns,
+        skipped)`` is called after each sample.
 
-    Returns
-    -------
-    TimingStats
-        The statistics (``stats`` if given).
+        Returns
+        -------
+        TimingStats
+            The statistics (``stats`` if given).
     """
     clk = clock if clock is not None else MonotonicClock()
     period_ns = int(round(period_s * 1e9))
@@ -311,12 +370,16 @@ deadline runs at once (counted in the jitter, not as a miss). ``read`` returning
             on_sample(k, volts)
         done = clk.now_ns()
         late = done - (due + period_ns)
-        skipped = late // period_ns if late > 0 else 0  # later samples whose own deadline has passed too
+        skipped = (
+            late // period_ns if late > 0 else 0
+        )  # later samples whose own deadline has passed too
         st.on_done(late_ns=late, skipped=int(skipped))
         if on_timing is not None:
             on_timing(int(late), int(skipped))
         for _ in range(1 + int(skipped)):
             loop.record_timing(late > 0)
-        loop.steps += int(skipped)  # ``steps`` numbers the samples of the grid: references are scheduled on it
+        loop.steps += int(
+            skipped
+        )  # ``steps`` numbers the samples of the grid: references are scheduled on it
         k += 1 + int(skipped)
     return st

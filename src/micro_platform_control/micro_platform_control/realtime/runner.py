@@ -1,14 +1,15 @@
 """The inner loop in its own thread, with telemetry handed out off the hot path.
 
-:class:`InnerLoopThread` runs :func:`~.inner_loop.run_periodic` in one dedicated thread (applying the optional
-:class:`~.timing.RealtimeSettings` to that thread), and records every sample (time, scales, pose, volts) in a
-preallocated ring (:class:`TelemetryRing`) that a node drains at its own pace to publish ``scales``, ``pose``
-and ``fine/voltage_cmd`` as telemetry. Nothing the loop thread does waits for the consumer.
+:class:`InnerLoopThread` runs :func:`~.inner_loop.run_periodic` in one dedicated thread (applying
+the optional :class:`~.timing.RealtimeSettings` to that thread), and records every sample (time,
+scales, pose, volts) in a preallocated ring (:class:`TelemetryRing`) that a node drains at its own
+pace to publish ``scales``, ``pose`` and ``fine/voltage_cmd`` as telemetry. Nothing the loop thread
+does waits for the consumer.
 
-CPython runs one thread at a time; a thread that does not block keeps the interpreter for the switch interval
-(5 ms by default), longer than a 1 kHz period. :meth:`InnerLoopThread.start` therefore lowers the process's
-switch interval to a quarter of the period (at most), so that the loop thread gets the interpreter back within
-that time when it wakes.
+CPython runs one thread at a time; a thread that does not block keeps the interpreter for the
+switch interval (5 ms by default), longer than a 1 kHz period. :meth:`InnerLoopThread.start`
+therefore lowers the process's switch interval to a quarter of the period (at most), so that the
+loop thread gets the interpreter back within that time when it wakes.
 """
 
 from __future__ import annotations
@@ -21,19 +22,24 @@ import numpy as np
 from numpy.typing import NDArray
 
 from micro_platform_control.realtime.inner_loop import InnerLoop, run_periodic
-from micro_platform_control.realtime.timing import Clock, MonotonicClock, RealtimeSettings, TimingStats, \
-    apply_realtime_settings
+from micro_platform_control.realtime.timing import (
+    Clock,
+    MonotonicClock,
+    RealtimeSettings,
+    TimingStats,
+    apply_realtime_settings,
+)
 
 __all__ = ['TelemetryRing', 'InnerLoopThread']
 
 
 class TelemetryRing:
-    """Single-producer ring of samples: ``stamp_ns`` (int64) and ``scales``, ``pose``, ``volts``, ``reference``
-    (3 floats each).
+    """Single-producer ring of samples: ``stamp_ns`` (int64) and ``scales``, ``pose``, ``volts``,
+    ``reference`` (3 floats each).
 
-    The producer (the loop thread) writes slot ``n % capacity`` and then advances ``n``; the consumer reads
-    every slot from its last position up to the ``n`` it saw. A consumer that falls behind by more than the
-    capacity loses the oldest samples, counted in ``dropped``.
+    The producer (the loop thread) writes slot ``n % capacity`` and then advances ``n``; the
+    consumer reads every slot from its last position up to the ``n`` it saw. A consumer that falls
+    behind by more than the capacity loses the oldest samples, counted in ``dropped``.
     """
 
     def __init__(self, capacity: int = 1 << 14) -> None:
@@ -47,8 +53,14 @@ class TelemetryRing:
         self._read = 0
         self.dropped = 0
 
-    def put(self, stamp_ns: int, scales: Sequence[float], pose: NDArray[np.float64], volts: NDArray[np.float64],
-            reference: Sequence[float]) -> None:
+    def put(
+        self,
+        stamp_ns: int,
+        scales: Sequence[float] | NDArray[np.float64],
+        pose: NDArray[np.float64],
+        volts: NDArray[np.float64],
+        reference: Sequence[float] | NDArray[np.float64],
+    ) -> None:
         """Record one sample (loop thread)."""
         i = self.n % self.capacity
         self.stamp_ns[i] = stamp_ns
@@ -67,8 +79,13 @@ class TelemetryRing:
             start = end - self.capacity
         idx = np.arange(start, end) % self.capacity
         self._read = end
-        return {'stamp_ns': self.stamp_ns[idx], 'scales': self.scales[idx], 'pose': self.pose[idx],
-                'volts': self.volts[idx], 'reference': self.reference[idx]}
+        return {
+            'stamp_ns': self.stamp_ns[idx],
+            'scales': self.scales[idx],
+            'pose': self.pose[idx],
+            'volts': self.volts[idx],
+            'reference': self.reference[idx],
+        }
 
 
 class InnerLoopThread:
@@ -88,9 +105,18 @@ class InnerLoopThread:
         First sample time (default: one period after :meth:`start`).
     """
 
-    def __init__(self, loop: InnerLoop, *, period_s: float, read: Callable[[], Sequence[float] | None],
-                 write: Callable[[NDArray[np.float64]], None], settings: RealtimeSettings | None = None,
-                 clock: Clock | None = None, start_ns: int | None = None, telemetry_capacity: int = 1 << 14) -> None:
+    def __init__(
+        self,
+        loop: InnerLoop,
+        *,
+        period_s: float,
+        read: Callable[[], Sequence[float] | NDArray[np.float64] | None],
+        write: Callable[[NDArray[np.float64]], None],
+        settings: RealtimeSettings | None = None,
+        clock: Clock | None = None,
+        start_ns: int | None = None,
+        telemetry_capacity: int = 1 << 14,
+    ) -> None:
         self.loop = loop
         self.period_s = float(period_s)
         self._read_fn = read
@@ -107,7 +133,7 @@ class InnerLoopThread:
         self._scales = np.full(3, np.nan)
         self._read_ns = 0
 
-    def _read(self) -> Sequence[float] | None:
+    def _read(self) -> Sequence[float] | NDArray[np.float64] | None:
         self._read_ns = self.clock.now_ns()
         scales = self._read_fn()
         if scales is None:
@@ -123,8 +149,16 @@ class InnerLoopThread:
     def _run(self) -> None:
         try:
             self.notes = apply_realtime_settings(self.settings)
-            run_periodic(self.loop, period_s=self.period_s, read=self._read, write=self._record,
-                         should_stop=self._stop.is_set, clock=self.clock, stats=self.stats, start_ns=self.start_ns)
+            run_periodic(
+                self.loop,
+                period_s=self.period_s,
+                read=self._read,
+                write=self._record,
+                should_stop=self._stop.is_set,
+                clock=self.clock,
+                stats=self.stats,
+                start_ns=self.start_ns,
+            )
         except BaseException as exc:  # noqa: BLE001 - reported to the owner, which goes to its safe state
             self.error = exc
 

@@ -1,11 +1,13 @@
-"""A step experiment through the real-time inner loop on the wall clock, and its offline prediction.
+"""A step experiment through the real-time inner loop on the wall clock, and its offline
+prediction.
 
 :func:`run_realtime_steps` runs a :class:`~micro_platform_control.experiments.StepSchedule` through
-:class:`~.runner.InnerLoopThread` against a device (:class:`~.sim_io.SimulatedDevice` by default, or any
-``read``/``write`` pair such as the hardware bridge's), switching the reference when the loop reaches each
-command's sample, and measures the recorded response with the bag analysis (:mod:`analysis.steps`) exactly as
-``micro-platform analyze`` would. :func:`predicted_index` is the same experiment offline
-(:func:`control.closed_loop.simulate` with the law's design delay), the number a real-time run should reach.
+:class:`~.runner.InnerLoopThread` against a device (:class:`~.sim_io.SimulatedDevice` by default,
+or any ``read``/``write`` pair such as the hardware bridge's), switching the reference when the
+loop reaches each command's sample, and measures the recorded response with the bag analysis
+(:mod:`analysis.steps`) exactly as ``micro-platform analyze`` would. :func:`predicted_index` is the
+same experiment offline (:func:`control.closed_loop.simulate` with the law's design delay), the
+number a real-time run should reach.
 """
 
 from __future__ import annotations
@@ -45,9 +47,11 @@ class RealtimeRun:
     run: RunData
 
 
-def telemetry_as_run(telemetry: dict[str, np.ndarray], *, label: str, controller: str | None) -> RunData:
-    """Telemetry arrays as the analysis's :class:`RunData`: pose at the sample times, a command at every change
-    of the reference (the sample from which the loop used it)."""
+def telemetry_as_run(
+    telemetry: dict[str, np.ndarray], *, label: str, controller: str | None
+) -> RunData:
+    """Telemetry arrays as the analysis's :class:`RunData`: pose at the sample times, a command at
+    every change of the reference (the sample from which the loop used it)."""
     stamp = telemetry['stamp_ns']
     t0 = int(stamp[0]) if stamp.size else 0
     t = (stamp - t0) * 1e-9
@@ -55,51 +59,108 @@ def telemetry_as_run(telemetry: dict[str, np.ndarray], *, label: str, controller
     changed = np.ones(ref.shape[0], dtype=bool)
     changed[1:] = np.any(ref[1:] != ref[:-1], axis=1)
     ok = np.all(np.isfinite(telemetry['pose']), axis=1)
-    return RunData(bag=label, path=Path(label), controller=controller, namespace='/platform', t0_ns=t0,
-                   pose_t_s=t[ok], pose=telemetry['pose'][ok], cmd_t_s=t[changed], cmd=ref[changed],
-                   volts_t_s=t, volts=telemetry['volts'])
+    return RunData(
+        bag=label,
+        path=Path(label),
+        controller=controller,
+        namespace='/platform',
+        t0_ns=t0,
+        pose_t_s=t[ok],
+        pose=telemetry['pose'][ok],
+        cmd_t_s=t[changed],
+        cmd=ref[changed],
+        volts_t_s=t,
+        volts=telemetry['volts'],
+    )
 
 
-def predicted_index(law: str, *, rate_hz: float, schedule: StepSchedule, delay_samples: int | None = None,
-                    params: PlantParameters | None = None) -> float:
-    """The offline Index of ``law`` on ``schedule`` with its design delay (or ``delay_samples``)."""
+def predicted_index(
+    law: str,
+    *,
+    rate_hz: float,
+    schedule: StepSchedule,
+    delay_samples: int | None = None,
+    params: PlantParameters | None = None,
+) -> float:
+    """The offline Index of ``law`` on ``schedule`` with its design delay (or
+    ``delay_samples``)."""
     p = params if params is not None else PlantParameters()
     laws = design_laws(loop_rate_hz=rate_hz, params=p, names=(law,))
-    delay = LAW_REGISTRY[law].design_delay_samples(DEFAULT_OPTIONS) if delay_samples is None else delay_samples
+    delay = (
+        LAW_REGISTRY[law].design_delay_samples(DEFAULT_OPTIONS)
+        if delay_samples is None
+        else delay_samples
+    )
     return run_law(law, laws, schedule=schedule, params=p, extra_delay_samples=delay).index
 
 
-def run_realtime_steps(law: str, *, rate_hz: float, schedule: StepSchedule,
-                       settings: RealtimeSettings | None = None, limits: SupervisorLimits | None = None,
-                       params: PlantParameters | None = None) -> RealtimeRun:
-    """Run ``schedule`` in real time through the inner loop and a simulated device (module docstring).
+def run_realtime_steps(
+    law: str,
+    *,
+    rate_hz: float,
+    schedule: StepSchedule,
+    settings: RealtimeSettings | None = None,
+    limits: SupervisorLimits | None = None,
+    params: PlantParameters | None = None,
+) -> RealtimeRun:
+    """Run ``schedule`` in real time through the inner loop and a simulated device (module
+    docstring).
 
-    The device's ticks sit half a period before the loop's samples (:mod:`.sim_io`), the output starts at the
-    bias, and the safe voltage is the bias (a fault then parks the simulated stage where it started).
+    The device's ticks sit half a period before the loop's samples (:mod:`.sim_io`), the output
+    starts at the bias, and the safe voltage is the bias (a fault then parks the simulated stage
+    where it started).
     """
     p = params if params is not None else PlantParameters()
     laws = design_laws(loop_rate_hz=rate_hz, params=p, names=(law,))
     controller = RuntimeController(laws, active=law)
     period_s = 1.0 / rate_hz
     period_ns = int(round(period_s * 1e9))
-    loop = InnerLoop(controller, reference=schedule.initial_pose, safe_voltage=controller.voltage_bias,
-                     slew_v_per_s=1000.0, limits=limits)
+    loop = InnerLoop(
+        controller,
+        reference=schedule.initial_pose,
+        safe_voltage=controller.voltage_bias,
+        slew_v_per_s=1000.0,
+        limits=limits,
+    )
     clock = MonotonicClock()
     t0 = clock.now_ns() + 50 * period_ns
-    device = SimulatedDevice(PlantSimulator(dt_s=period_s, params=p), clock, start_ns=t0 - period_ns // 2)
+    device = SimulatedDevice(
+        PlantSimulator(dt_s=period_s, params=p), clock, start_ns=t0 - period_ns // 2
+    )
     n_total = int(round(schedule.duration_s * rate_hz))
-    thread = InnerLoopThread(loop, period_s=period_s, read=device.read, write=device.write, settings=settings,
-                             clock=clock, start_ns=t0, telemetry_capacity=n_total + 1000)
-    # sample k (1-based step count) runs at t0 + (k - 1) T: the command at t_s takes effect at k = t_s rate + 1
-    loop.schedule_references([(int(round(cmd.t_s * rate_hz)) + 1, cmd.pose) for cmd in schedule.commands])
+    thread = InnerLoopThread(
+        loop,
+        period_s=period_s,
+        read=device.read,
+        write=device.write,
+        settings=settings,
+        clock=clock,
+        start_ns=t0,
+        telemetry_capacity=n_total + 1000,
+    )
+    # sample k (1-based step count) runs at t0 + (k - 1) T: the command at t_s takes effect at k =
+    # t_s rate + 1
+    loop.schedule_references(
+        [(int(round(cmd.t_s * rate_hz)) + 1, cmd.pose) for cmd in schedule.commands]
+    )
     thread.start()
     try:
         thread.join(max(0.0, (t0 + n_total * period_ns - clock.now_ns()) * 1e-9))
     finally:
         thread.stop()
-    run = telemetry_as_run(thread.telemetry.drain(), label=f'{law} realtime {rate_hz:g} Hz', controller=law)
+    run = telemetry_as_run(
+        thread.telemetry.drain(), label=f'{law} realtime {rate_hz:g} Hz', controller=law
+    )
     index, note = run_index(measure_steps(run))
     if thread.error is not None:
         note = f'loop thread failed: {thread.error!r}'
-    return RealtimeRun(law=law, rate_hz=rate_hz, index=index, note=note, timing=thread.stats.as_dict(),
-                       fault=loop.fault, notes=thread.notes, run=run)
+    return RealtimeRun(
+        law=law,
+        rate_hz=rate_hz,
+        index=index,
+        note=note,
+        timing=thread.stats.as_dict(),
+        fault=loop.fault,
+        notes=thread.notes,
+        run=run,
+    )

@@ -1,14 +1,17 @@
-"""Timing of the inner loop: absolute-deadline clock, lateness statistics, optional real-time OS settings.
+"""Timing of the inner loop: absolute-deadline clock, lateness statistics, optional real-time OS
+settings.
 
-Period scheduling by absolute deadlines: sample ``k`` is due at ``t_0 + k T``; the loop sleeps until that
-instant (``clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`` where libc offers it, else a relative sleep to
-the same absolute target), so a late wake-up never shifts the later samples (no drift).
+Period scheduling by absolute deadlines: sample ``k`` is due at ``t_0 + k T``; the loop sleeps
+until that instant (``clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`` where libc offers it, else
+a relative sleep to the same absolute target), so a late wake-up never shifts the later samples (no
+drift).
 
-A sample **misses its deadline** when its output is written after ``t_k + T`` (it had one period: the law
-is designed for one sample of computation delay, so the output is due before the next sample). A loop that
-overran by more than one period skips the samples whose time has passed (it does not run them in a burst)
-and counts each skipped sample as a miss. **Period jitter** is ``(wake_k - wake_(k-1)) - T`` between
-consecutive samples that ran; its p99 is over the absolute values.
+A sample **misses its deadline** when its output is written after ``t_k + T`` (it had one period:
+the law is designed for one sample of computation delay, so the output is due before the next
+sample). A loop that overran by more than one period skips the samples whose time has passed (it
+does not run them in a burst) and counts each skipped sample as a miss. **Period jitter** is
+``(wake_k - wake_(k-1)) - T`` between consecutive samples that ran; its p99 is over the absolute
+values.
 """
 
 from __future__ import annotations
@@ -52,7 +55,12 @@ def _libc_clock_nanosleep():  # pragma: no cover - platform probe
         fn = libc.clock_nanosleep
     except (OSError, AttributeError):
         return None
-    fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec), ctypes.POINTER(_Timespec)]
+    fn.argtypes = [
+        ctypes.c_int,
+        ctypes.c_int,
+        ctypes.POINTER(_Timespec),
+        ctypes.POINTER(_Timespec),
+    ]
     fn.restype = ctypes.c_int
     return fn
 
@@ -72,7 +80,10 @@ class MonotonicClock:
         """Absolute sleep; retried after a signal (EINTR)."""
         if self._nanosleep is not None:
             self._ts.tv_sec, self._ts.tv_nsec = divmod(int(deadline_ns), 1_000_000_000)
-            while self._nanosleep(_CLOCK_MONOTONIC, _TIMER_ABSTIME, ctypes.byref(self._ts), None) == 4:  # EINTR
+            while (
+                self._nanosleep(_CLOCK_MONOTONIC, _TIMER_ABSTIME, ctypes.byref(self._ts), None)
+                == 4
+            ):  # EINTR
                 pass
             return
         remaining = deadline_ns - time.monotonic_ns()
@@ -88,7 +99,8 @@ class TimingStats:
     period_ns : int
         Nominal period.
     capacity : int, keyword-only
-        Jitter values kept for the percentiles (the most recent ones; a ring buffer, no allocation per sample).
+        Jitter values kept for the percentiles (the most recent ones; a ring buffer, no allocation
+        per sample).
     """
 
     def __init__(self, period_ns: int, *, capacity: int = 1 << 17) -> None:
@@ -106,12 +118,15 @@ class TimingStats:
     def on_wake(self, wake_ns: int) -> None:
         """A sample starts at ``wake_ns``: record the period jitter against the previous one."""
         if self._last_wake_ns is not None:
-            self._jitter[self._n_jitter % self._jitter.size] = wake_ns - self._last_wake_ns - self.period_ns
+            self._jitter[self._n_jitter % self._jitter.size] = (
+                wake_ns - self._last_wake_ns - self.period_ns
+            )
             self._n_jitter += 1
         self._last_wake_ns = wake_ns
 
     def on_done(self, *, late_ns: int, skipped: int) -> None:
-        """A sample ended ``late_ns`` after its deadline (<= 0: in time); ``skipped`` later samples were lost."""
+        """A sample ended ``late_ns`` after its deadline (<= 0: in time); ``skipped`` later samples
+        were lost."""
         self.samples += 1
         if late_ns > 0:
             self.deadline_misses += 1
@@ -134,9 +149,14 @@ class TimingStats:
 
     def as_dict(self) -> dict[str, float | int]:
         """The SPEC ``realtime`` block fields plus the details."""
-        return {'rate_hz': 1e9 / self.period_ns, 'samples': int(self.samples),
-                'deadline_misses': int(self.deadline_misses), 'skipped_samples': int(self.skipped_samples),
-                'period_jitter_p99_s': self.jitter_p99_s(), 'max_late_s': self.max_late_ns * 1e-9}
+        return {
+            'rate_hz': 1e9 / self.period_ns,
+            'samples': int(self.samples),
+            'deadline_misses': int(self.deadline_misses),
+            'skipped_samples': int(self.skipped_samples),
+            'period_jitter_p99_s': self.jitter_p99_s(),
+            'max_late_s': self.max_late_ns * 1e-9,
+        }
 
 
 @dataclass(frozen=True)
@@ -166,10 +186,12 @@ class RealtimeSettings:
 
 
 def apply_realtime_settings(settings: RealtimeSettings) -> list[str]:
-    """Apply ``settings`` to the calling thread; one line per setting saying what was done or why not.
+    """Apply ``settings`` to the calling thread; one line per setting saying what was done or why
+    not.
 
-    Never raises for a setting the OS refuses: the loop then runs with normal scheduling and the message says
-    what to change (``CAP_SYS_NICE`` / an ``rtprio`` limit, ``CAP_IPC_LOCK`` / ``memlock``).
+    Never raises for a setting the OS refuses: the loop then runs with normal scheduling and the
+    message says what to change (``CAP_SYS_NICE`` / an ``rtprio`` limit, ``CAP_IPC_LOCK`` /
+    ``memlock``).
     """
     notes: list[str] = []
     if settings.fifo_priority is not None:
@@ -177,14 +199,20 @@ def apply_realtime_settings(settings: RealtimeSettings) -> list[str]:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(settings.fifo_priority)))
             notes.append(f'SCHED_FIFO priority {settings.fifo_priority}: applied')
         except (PermissionError, OSError, AttributeError) as exc:
-            notes.append(f'SCHED_FIFO priority {settings.fifo_priority} refused ({exc}); running with normal '
-                         'scheduling: grant CAP_SYS_NICE or an rtprio limit (/etc/security/limits.conf)')
+            notes.append(
+                f'SCHED_FIFO priority {settings.fifo_priority} refused ({exc}); running with '
+                'normal '
+                'scheduling: grant CAP_SYS_NICE or an rtprio limit (/etc/security/limits.conf)'
+            )
     if settings.cpus is not None:
         try:
             os.sched_setaffinity(0, set(settings.cpus))
             notes.append(f'CPU affinity {sorted(settings.cpus)}: applied')
         except (OSError, ValueError, AttributeError) as exc:
-            notes.append(f'CPU affinity {sorted(settings.cpus)} refused ({exc}); the loop may run on any CPU')
+            notes.append(
+                f'CPU affinity {sorted(settings.cpus)} refused ({exc}); the loop may run on any '
+                'CPU'
+            )
     if settings.lock_memory:
         try:
             libc = ctypes.CDLL(ctypes.util.find_library('c') or None, use_errno=True)
@@ -193,8 +221,11 @@ def apply_realtime_settings(settings: RealtimeSettings) -> list[str]:
                 raise OSError(err, os.strerror(err))
             notes.append('mlockall: applied')
         except (OSError, AttributeError) as exc:
-            notes.append(f'mlockall refused ({exc}); pages may fault in the loop: raise the memlock limit or grant '
-                         'CAP_IPC_LOCK')
+            notes.append(
+                f'mlockall refused ({exc}); pages may fault in the loop: raise the memlock limit '
+                'or grant '
+                'CAP_IPC_LOCK'
+            )
     return notes
 
 

@@ -1,8 +1,9 @@
 """The one small interface every hardware driver implements.
 
-A driver moves DAC codes out and encoder counts in; it knows nothing about volts limits, slew or faults
-beyond reporting what the device says (the safety logic lives in :mod:`micro_platform_hw.safety`).
-Time is passed in (``now_s``, host monotonic seconds) so that drivers stay testable.
+A driver moves DAC codes out and encoder counts in; it knows nothing about volts limits, slew or
+faults beyond reporting what the device says (the safety logic lives in
+:mod:`micro_platform_hw.safety`). Time is passed in (``now_s``, host monotonic seconds) so that
+drivers stay testable.
 """
 
 from __future__ import annotations
@@ -19,8 +20,9 @@ __all__ = ['DeviceReading', 'DeviceConfig', 'Driver']
 class DeviceReading:
     """One device reply.
 
-    ``counts`` are the raw int32 encoder counters; ``dev_time_us`` the device time (u32, us) at which they
-    were latched; ``sent_s`` the host time the answered command left; ``received_s`` when the reply came.
+    ``counts`` are the raw int32 encoder counters; ``dev_time_us`` the device time (u32, us) at
+    which they were latched; ``sent_s`` the host time the answered command left; ``received_s``
+    when the reply came.
     """
 
     echo_seq: int
@@ -31,8 +33,10 @@ class DeviceReading:
     fault_latched: DeviceFault
     sent_s: float
     received_s: float
-    sent_codes: tuple[int, int, int] | None = None   # the codes of the answered CMD_SET (None: not a set-point)
-    sent_enable: bool = False                         # its ENABLE flag
+    sent_codes: tuple[int, int, int] | None = (
+        None  # the codes of the answered CMD_SET (None: not a set-point)
+    )
+    sent_enable: bool = False  # its ENABLE flag
 
     @property
     def rtt_s(self) -> float:
@@ -57,9 +61,10 @@ class Driver(ABC):
     """
 
     name: str = 'driver'
-    #: True if the driver also offers ``send_set(codes, *, enable, now_s, keepalive=False) -> seq`` and
-    #: ``poll_answer(wait_s) -> DeviceReading | None``: one exchange split in two, so that the answer can be
-    #: collected one period later (:meth:`micro_platform_hw.core.BridgeCore.send_cycle`).
+    #: True if the driver also offers ``send_set(codes, *, enable, now_s, keepalive=False) -> seq``
+    #: and ``poll_answer(wait_s) -> DeviceReading | None``: one exchange split in two, so that the
+    #: answer can be collected one period later
+    #: (:meth:`micro_platform_hw.core.BridgeCore.send_cycle`).
     split_phase: bool = False
 
     @abstractmethod
@@ -71,25 +76,30 @@ class Driver(ABC):
         """Send the configuration and wait for the device's answer (HardwareError if none)."""
 
     @abstractmethod
-    def exchange(self, codes: tuple[int, int, int], *, enable: bool, now_s: float,
-                 keepalive: bool = False) -> DeviceReading | None:
+    def exchange(
+        self, codes: tuple[int, int, int], *, enable: bool, now_s: float, keepalive: bool = False
+    ) -> DeviceReading | None:
         """Send a set-point; return the newest reply received so far (None if none arrived).
 
-        ``keepalive``: not a sample (lockstep devices do not advance); drivers without the notion ignore it.
+        ``keepalive``: not a sample (lockstep devices do not advance); drivers without the notion
+        ignore it.
         """
 
     @abstractmethod
     def clear_fault(self, *, now_s: float, timeout_s: float) -> DeviceReading | None:
         """Ask the device to clear its latched faults; return its answer (None if none in time)."""
 
-    def resync(self, config: DeviceConfig, *, now_s: float, timeout_s: float) -> DeviceReading | None:
+    def resync(
+        self, config: DeviceConfig, *, now_s: float, timeout_s: float
+    ) -> DeviceReading | None:
         """Re-establish the device's session and configuration at a fault reset (drivers without a
         session: nothing to do, None)."""
         return None
 
     @property
     def device_restarted(self) -> bool:
-        """True if the device restarted since the previous configure (drivers that cannot tell: False)."""
+        """True if the device restarted since the previous configure (drivers that cannot tell:
+        False)."""
         return False
 
     @abstractmethod

@@ -1,20 +1,23 @@
-"""``link`` driver: link protocol v2 (:mod:`micro_platform_hw.protocol`) over UDP or a serial stream.
+"""``link`` driver: link protocol v2 (:mod:`micro_platform_hw.protocol`) over UDP or a serial
+stream.
 
-Every frame is authenticated (per-session keys from the pre-shared key file, :mod:`micro_platform_hw.link_session`);
-``configure`` opens a new session (HELLO -> CHALLENGE, verified) and sends CMD_CONFIG in it, so a bridge that
-re-configures, or a device that restarted, always starts from a fresh session with sequence numbers at 1.
+Every frame is authenticated (per-session keys from the pre-shared key file,
+:mod:`micro_platform_hw.link_session`); ``configure`` opens a new session (HELLO -> CHALLENGE,
+verified) and sends CMD_CONFIG in it, so a bridge that re-configures, or a device that restarted,
+always starts from a fresh session with sequence numbers at 1.
 
 Addresses (parameter ``device_address``):
 
-- ``udp://HOST:PORT`` (loopback or a LAN address: the frames are authenticated) - one frame per datagram;
-  the socket is connected, so the kernel delivers only the device's datagrams.
+- ``udp://HOST:PORT`` (loopback or a LAN address: the frames are authenticated) - one frame per
+  datagram; the socket is connected, so the kernel delivers only the device's datagrams.
 - ``serial:///dev/ttyACM0?baudrate=2000000`` or ``serial:///dev/pts/N`` - COBS frames with 0x00
   delimiters over pyserial (USB-CDC, FTDI, pty); any pyserial URL works after ``serial+``, e.g.
   ``serial+socket://127.0.0.1:PORT``.
 
-Each ``exchange`` sends one CMD_SET, then waits at most ``reply_wait_s`` for replies and keeps the newest
-one by echoed sequence number; late replies are picked up by the next cycle. Duplicated or out-of-order
-replies (echo_seq not newer than the newest seen) are counted and dropped, bad frames are counted.
+Each ``exchange`` sends one CMD_SET, then waits at most ``reply_wait_s`` for replies and keeps the
+newest one by echoed sequence number; late replies are picked up by the next cycle. Duplicated or
+out-of-order replies (echo_seq not newer than the newest seen) are counted and dropped, bad frames
+are counted.
 """
 
 from __future__ import annotations
@@ -49,10 +52,13 @@ class UdpTransport:
             self.sock.connect((self.host, self.port))
             self.sock.setblocking(False)
         except OSError as exc:
-            raise HardwareError(f'link driver: cannot open udp://{self.host}:{self.port}: {exc}') from None
+            raise HardwareError(
+                f'link driver: cannot open udp://{self.host}:{self.port}: {exc}'
+            ) from None
 
     def send(self, frame: bytes) -> None:
-        """Send one datagram (errors such as ECONNREFUSED just mean the device is not there: ignored)."""
+        """Send one datagram (errors such as ECONNREFUSED just mean the device is not there:
+        ignored)."""
         assert self.sock is not None
         try:
             self.sock.send(frame)
@@ -71,7 +77,7 @@ class UdpTransport:
                 frames.append(self.sock.recv(2048))
             except (BlockingIOError, InterruptedError):
                 break
-            except OSError:          # ICMP port unreachable surfaces here on Linux
+            except OSError:  # ICMP port unreachable surfaces here on Linux
                 break
         return frames
 
@@ -99,11 +105,17 @@ class SerialTransport:
         try:
             import serial  # noqa: PLC0415 (optional dependency)
         except ImportError:
-            raise HardwareError('link driver over serial needs pyserial: pip install pyserial==3.5') from None
+            raise HardwareError(
+                'link driver over serial needs pyserial: pip install pyserial==3.5'
+            ) from None
         try:
-            self.port = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=0, write_timeout=0.1)
+            self.port = serial.serial_for_url(
+                self.url, baudrate=self.baudrate, timeout=0, write_timeout=0.1
+            )
         except (serial.SerialException, ValueError, OSError) as exc:
-            raise HardwareError(f'link driver: cannot open serial port {self.url}: {exc}') from None
+            raise HardwareError(
+                f'link driver: cannot open serial port {self.url}: {exc}'
+            ) from None
 
     def send(self, frame: bytes) -> None:
         """Write one COBS frame + delimiter."""
@@ -154,7 +166,8 @@ def parse_address(address: str) -> tuple[str, dict[str, object]]:
     Raises
     ------
     HardwareError
-        For an unknown scheme, a missing host or port, or a host name that does not resolve to IPv4.
+        For an unknown scheme, a missing host or port, or a host name that does not resolve to
+        IPv4.
     """
     if address.startswith('udp://'):
         try:
@@ -164,19 +177,24 @@ def parse_address(address: str) -> tuple[str, dict[str, object]]:
             port = None
             u = None
         if u is None or port is None or not u.hostname:
-            raise HardwareError(f'device_address {address!r}: udp needs a host and a port, e.g. udp://127.0.0.1:47000 '
-                                'or udp://192.168.10.20:47000')
+            raise HardwareError(
+                f'device_address {address!r}: udp needs a host and a port, e.g. '
+                'udp://127.0.0.1:47000 '
+                'or udp://192.168.10.20:47000'
+            )
         try:
             host = socket.gethostbyname(u.hostname)
         except OSError:
-            raise HardwareError(f'device_address {address!r}: host {u.hostname!r} does not resolve to an IPv4 '
-                                'address') from None
+            raise HardwareError(
+                f'device_address {address!r}: host {u.hostname!r} does not resolve to an IPv4 '
+                'address'
+            ) from None
         return 'udp', {'host': host, 'port': port}
     if address.startswith('serial://') or address.startswith('serial+'):
         if address.startswith('serial://'):
-            rest = address[len('serial://'):]
+            rest = address[len('serial://') :]
         else:
-            rest = address[len('serial+'):]
+            rest = address[len('serial+') :]
         path, _, query = rest.partition('?')
         opts = parse_qs(query)
         baud = int(opts.get('baudrate', ['2000000'])[0])
@@ -187,16 +205,24 @@ def parse_address(address: str) -> tuple[str, dict[str, object]]:
 
 
 class LinkDriver(Driver):
-    """Host end of the link protocol (see the module docstring). ``key`` is the pre-shared link key."""
+    """Host end of the link protocol (see the module docstring). ``key`` is the pre-shared link
+    key."""
 
     name = 'link'
 
-    def __init__(self, address: str, *, key: LinkKey, reply_wait_s: float = 0.0005, transport: object | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        address: str,
+        *,
+        key: LinkKey,
+        reply_wait_s: float = 0.0005,
+        transport: object | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.address = address
         self.clock = clock
         self.transport: UdpTransport | SerialTransport
-        if transport is not None:            # any object with open/send/recv_frames/close/describe
+        if transport is not None:  # any object with open/send/recv_frames/close/describe
             self.transport = transport  # type: ignore[assignment]
         elif (kind_opts := parse_address(address))[0] == 'udp':
             opts = kind_opts[1]
@@ -220,7 +246,7 @@ class LinkDriver(Driver):
         self.n_auth = 0
         self.n_sessions = 0
         self.last_rtt_s = math.nan
-        self.coarse_state: P.RspCoarseState | None = None   # newest RSP_COARSE_STATE (coarse_link)
+        self.coarse_state: P.RspCoarseState | None = None  # newest RSP_COARSE_STATE (coarse_link)
 
     # -------------------------------------------------------------- helpers
     def _send(self, payload: P.Payload, now_s: float) -> int:
@@ -250,30 +276,42 @@ class LinkDriver(Driver):
                     self.n_bad += 1
                 continue
             rsp = msg.payload
-            if isinstance(rsp, P.RspCoarseState):     # sent just before the RSP_STATE of the same sample
+            if isinstance(
+                rsp, P.RspCoarseState
+            ):  # sent just before the RSP_STATE of the same sample
                 self.coarse_state = rsp
                 continue
             if not isinstance(rsp, P.RspState):
                 self.n_bad += 1
                 continue
             if self._newest_echo is not None and not P.seq_newer(rsp.echo_seq, self._newest_echo):
-                self.n_stale += 1          # answers an older command than one already answered
+                self.n_stale += 1  # answers an older command than one already answered
                 continue
             sent = self._sent.get(rsp.echo_seq)
             if sent is None:
-                self.n_bad += 1            # not an answer to anything we sent in this session
+                self.n_bad += 1  # not an answer to anything we sent in this session
                 continue
             self._newest_echo = rsp.echo_seq
             now = self.clock()
             self.n_replies += 1
-            newest = DeviceReading(rsp.echo_seq, rsp.dev_time_us, rsp.count, rsp.dac_applied, rsp.status,
-                                   rsp.fault_latched, sent[0], now, sent_codes=sent[1], sent_enable=sent[2])
+            newest = DeviceReading(
+                rsp.echo_seq,
+                rsp.dev_time_us,
+                rsp.count,
+                rsp.dac_applied,
+                rsp.status,
+                rsp.fault_latched,
+                sent[0],
+                now,
+                sent_codes=sent[1],
+                sent_enable=sent[2],
+            )
             self.last_rtt_s = now - sent[0]
         return newest
 
     def _await_answer(self, seq: int, timeout_s: float) -> DeviceReading | None:
         deadline = time.monotonic() + timeout_s
-        for _ in range(100000):             # at least one poll, even if the deadline passed meanwhile
+        for _ in range(100000):  # at least one poll, even if the deadline passed meanwhile
             remaining = deadline - time.monotonic()
             reading = self._collect(min(max(0.0, remaining), 0.01))
             if reading is not None and not P.seq_newer(seq, reading.echo_seq):
@@ -283,11 +321,12 @@ class LinkDriver(Driver):
         return None
 
     def _handshake(self, deadline: float) -> None:
-        """HELLO (retried every 50 ms) until a verified CHALLENGE; HandshakeError on a wrong key."""
+        """HELLO (retried every 50 ms) until a verified CHALLENGE; HandshakeError on a wrong
+        key."""
         for _ in range(1000):
             self.transport.send(self.session.hello(host_time_us=int(round(self.clock() * 1e6))))
             until = min(time.monotonic() + 0.05, deadline)
-            while True:                     # poll at least once, even if the process was late getting here
+            while True:  # poll at least once, even if the process was late getting here
                 for frame in self.transport.recv_frames(max(0.0, until - time.monotonic())):
                     if self.session.accept_challenge(frame):
                         self._sent.clear()
@@ -299,8 +338,10 @@ class LinkDriver(Driver):
                     break
             if time.monotonic() >= deadline:
                 break
-        raise HardwareError(f'link driver: no handshake answer from the device at {self.describe()} '
-                            '(is device_emulator or the board running, is the address right?)')
+        raise HardwareError(
+            f'link driver: no handshake answer from the device at {self.describe()} '
+            '(is device_emulator or the board running, is the address right?)'
+        )
 
     # -------------------------------------------------------------- interface
     def open(self) -> None:
@@ -320,7 +361,8 @@ class LinkDriver(Driver):
         return s.previous_boot_id is not None and s.boot_id != s.previous_boot_id
 
     def configure(self, config: DeviceConfig, *, now_s: float, timeout_s: float) -> DeviceReading:
-        """Open a new session, send CMD_CONFIG in it (retried every 50 ms) and wait for the device's state.
+        """Open a new session, send CMD_CONFIG in it (retried every 50 ms) and wait for the
+        device's state.
 
         Raises
         ------
@@ -332,35 +374,50 @@ class LinkDriver(Driver):
         deadline = time.monotonic() + timeout_s
         self._handshake(deadline)
         for _ in range(1000):
-            seq = self._send(P.CmdConfig(config.watchdog_ms, config.slew_codes_per_ms, config.safe_code),
-                             self.clock())
+            seq = self._send(
+                P.CmdConfig(config.watchdog_ms, config.slew_codes_per_ms, config.safe_code),
+                self.clock(),
+            )
             reading = self._await_answer(seq, min(0.05, max(0.0, deadline - time.monotonic())))
             if reading is not None:
-                if reading.status & P.Status.CONFIG_REFUSED or not reading.status & P.Status.CONFIGURED:
-                    raise HardwareError(f'link driver: the device at {self.describe()} refused the configuration '
-                                        f'(watchdog {config.watchdog_ms} ms, slew {config.slew_codes_per_ms} '
-                                        'codes/ms); both must be >= 1')
+                if (
+                    reading.status & P.Status.CONFIG_REFUSED
+                    or not reading.status & P.Status.CONFIGURED
+                ):
+                    raise HardwareError(
+                        f'link driver: the device at {self.describe()} refused the configuration '
+                        f'(watchdog {config.watchdog_ms} ms, slew {config.slew_codes_per_ms} '
+                        'codes/ms); both must be >= 1'
+                    )
                 return reading
             if time.monotonic() >= deadline:
                 break
-        raise HardwareError(f'link driver: no reply from the device at {self.describe()} within {timeout_s:.1f} s '
-                            '(is device_emulator or the board running and is the address right?)')
+        raise HardwareError(
+            f'link driver: no reply from the device at {self.describe()} within {timeout_s:.1f} s '
+            '(is device_emulator or the board running and is the address right?)'
+        )
 
-    def resync(self, config: DeviceConfig, *, now_s: float, timeout_s: float) -> DeviceReading | None:
+    def resync(
+        self, config: DeviceConfig, *, now_s: float, timeout_s: float
+    ) -> DeviceReading | None:
         """A new session and CMD_CONFIG (as :meth:`configure`): used at a fault reset."""
         return self.configure(config, now_s=now_s, timeout_s=timeout_s)
 
-    def exchange(self, codes: tuple[int, int, int], *, enable: bool, now_s: float,
-                 keepalive: bool = False) -> DeviceReading | None:
-        """Send CMD_SET; wait up to ``reply_wait_s`` for the answer to this frame (earlier answers that
-        arrive meanwhile are taken too: the newest one is returned)."""
+    def exchange(
+        self, codes: tuple[int, int, int], *, enable: bool, now_s: float, keepalive: bool = False
+    ) -> DeviceReading | None:
+        """Send CMD_SET; wait up to ``reply_wait_s`` for the answer to this frame (earlier answers
+        that arrive meanwhile are taken too: the newest one is returned)."""
         self.send_set(codes, enable=enable, now_s=now_s, keepalive=keepalive)
         return self.poll_answer(self.reply_wait_s)
 
-    #: :meth:`send_set` and :meth:`poll_answer` split one exchange in two (BridgeCore.send_cycle/finish_cycle).
+    #: :meth:`send_set` and :meth:`poll_answer` split one exchange in two
+    #: (BridgeCore.send_cycle/finish_cycle).
     split_phase = True
 
-    def send_set(self, codes: tuple[int, int, int], *, enable: bool, now_s: float, keepalive: bool = False) -> int:
+    def send_set(
+        self, codes: tuple[int, int, int], *, enable: bool, now_s: float, keepalive: bool = False
+    ) -> int:
         """Send CMD_SET without waiting for its answer; returns its sequence number."""
         flags = P.CmdFlags.REQUEST_STATUS | (P.CmdFlags.ENABLE if enable else P.CmdFlags.NONE)
         if keepalive:
@@ -368,8 +425,9 @@ class LinkDriver(Driver):
         return self._send(P.CmdSet((int(codes[0]), int(codes[1]), int(codes[2])), flags), now_s)
 
     def poll_answer(self, wait_s: float) -> DeviceReading | None:
-        """The newest reply received, waiting at most ``wait_s`` for the answer to the last frame sent (it
-        returns as soon as that answer is in; answers to earlier frames are taken meanwhile)."""
+        """The newest reply received, waiting at most ``wait_s`` for the answer to the last frame
+        sent (it returns as soon as that answer is in; answers to earlier frames are taken
+        meanwhile)."""
         seq = self.last_sent_seq
         deadline = time.monotonic() + wait_s
         newest: DeviceReading | None = None
@@ -382,7 +440,8 @@ class LinkDriver(Driver):
         return newest
 
     def send_coarse(self, set_point: P.CmdCoarseSet, *, now_s: float) -> int:
-        """Send CMD_COARSE_SET (not answered on its own: the coarse state comes with the next exchange)."""
+        """Send CMD_COARSE_SET (not answered on its own: the coarse state comes with the next
+        exchange)."""
         return self._send(set_point, now_s)
 
     def clear_fault(self, *, now_s: float, timeout_s: float) -> DeviceReading | None:
@@ -402,6 +461,12 @@ class LinkDriver(Driver):
 
     def stats(self) -> dict[str, float]:
         """Counters for diagnostics."""
-        return {'frames_sent': self.n_sent, 'replies': self.n_replies, 'bad_frames': self.n_bad,
-                'stale_replies': self.n_stale, 'auth_failures': self.n_auth, 'sessions': self.n_sessions,
-                'last_rtt_s': self.last_rtt_s}
+        return {
+            'frames_sent': self.n_sent,
+            'replies': self.n_replies,
+            'bad_frames': self.n_bad,
+            'stale_replies': self.n_stale,
+            'auth_failures': self.n_auth,
+            'sessions': self.n_sessions,
+            'last_rtt_s': self.last_rtt_s,
+        }
