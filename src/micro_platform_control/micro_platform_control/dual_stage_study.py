@@ -173,7 +173,7 @@ def index_at_poses(
             res = simulate(
                 mapped,
                 controller=RuntimeController(laws, active=name),
-                simulator=sim,  # type: ignore[arg-type]
+                simulator=sim,
                 dt_s=1.0 / loop_rate_hz,
                 extra_delay_samples=delay,
             )

@@ -68,6 +68,11 @@ class MoveMetrics:
         return d
 
 
+def _triple(values: NDArray[np.float64]) -> tuple[float, float, float]:
+    """(x, y, alpha) as plain floats."""
+    return float(values[0]), float(values[1]), float(values[2])
+
+
 def stroke_fraction(
     volts: ArrayLike,
     *,
@@ -186,9 +191,9 @@ def move_metrics(
     st = np.asarray(start, dtype=float).reshape(3)
     return MoveMetrics(
         t_cmd_s=float(t_cmd_s),
-        target=tuple(float(v) for v in tgt),  # type: ignore[arg-type]
-        distance=tuple(float(v) for v in tgt - st),  # type: ignore[arg-type]
-        final_error=tuple(float(v) for v in final_error),  # type: ignore[arg-type]
+        target=_triple(tgt),
+        distance=_triple(tgt - st),
+        final_error=_triple(final_error),
         settle_time_s=settle,
         fine_stroke_peak=peak,
     )

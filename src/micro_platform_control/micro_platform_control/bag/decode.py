@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass, fields
-from typing import Sequence, TypeVar
+from typing import TYPE_CHECKING, Sequence, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -81,7 +81,10 @@ VOLTAGE_COMMAND_TYPE = 'micro_platform_interfaces/msg/VoltageCommand'
 JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
 
 _HEADER = 4  # encapsulation header bytes
-_T = TypeVar('_T')
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+_T = TypeVar('_T', bound='DataclassInstance')
 
 
 def normalise_type_name(name: str) -> str:
@@ -96,7 +99,7 @@ def concatenate_fields(cls: type[_T], parts: Sequence[_T]) -> _T:
     """Join decoded parts of a dataclass (the ``concatenate`` of every result here): arrays along
     axis 0, integer counters summed."""
     values = {}
-    for f in fields(cls):  # type: ignore[arg-type]
+    for f in fields(cls):
         items = [getattr(p, f.name) for p in parts]
         values[f.name] = sum(items) if isinstance(items[0], int) else np.concatenate(items)
     return cls(**values)

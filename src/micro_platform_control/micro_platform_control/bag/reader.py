@@ -654,7 +654,8 @@ class _FileReader:
             bases: dict[int, list[tuple[int, int]]] = {}
             base = 0
             for _, records, indexes in batch:
-                for cid, entries in indexes.items():  # type: ignore[union-attr]
+                assert indexes is not None  # every chunk of this branch has its indexes (above)
+                for cid, entries in indexes.items():
                     merged.setdefault(cid, []).append(entries)
                     bases.setdefault(cid, []).append((base, entries.size))
                 base += len(records)

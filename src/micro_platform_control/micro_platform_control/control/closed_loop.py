@@ -13,6 +13,7 @@ first outputs of the delay line are the bias voltage).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,9 +21,31 @@ from numpy.typing import NDArray
 from micro_platform_control.control.runtime import RuntimeController
 from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.experiments import StepSchedule
-from micro_platform_control.simulation import PlantSimulator
 
-__all__ = ['ClosedLoopResult', 'simulate']
+__all__ = ['ClosedLoopResult', 'SampledPlant', 'simulate']
+
+
+class SampledPlant(Protocol):
+    """What :func:`simulate` needs of a plant: a
+    :class:`~micro_platform_control.simulation.PlantSimulator`, or anything that samples like
+    it."""
+
+    @property
+    def dt_s(self) -> float:
+        """Sample time (s)."""
+        ...
+
+    def output(self) -> NDArray[np.float64]:
+        """The measurement at the current sample (SI)."""
+        ...
+
+    def advance(self, volts: NDArray[np.float64]) -> None:
+        """Hold ``volts`` over one sample."""
+        ...
+
+    def reset(self) -> None:
+        """Back to rest at the start."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -43,7 +66,7 @@ def simulate(
     schedule: StepSchedule,
     *,
     controller: RuntimeController,
-    simulator: PlantSimulator,
+    simulator: SampledPlant,
     dt_s: float,
     extra_delay_samples: int = 0,
     reset: bool = True,
@@ -54,7 +77,9 @@ def simulate(
     ----------
     schedule : StepSchedule
     controller : RuntimeController, keyword-only
-    simulator : PlantSimulator, keyword-only
+    simulator : SampledPlant, keyword-only
+        A :class:`~micro_platform_control.simulation.PlantSimulator`, or anything that samples
+        like it.
     dt_s : float, keyword-only
         Loop period; must equal the controller's and the simulator's.
     extra_delay_samples : int, keyword-only

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Callable, Mapping
+from typing import Callable, Literal, Mapping, TypedDict, cast
 
 import control
 import numpy as np
@@ -47,6 +47,8 @@ from micro_platform_control.control.feedforward import (
     smooth_step_feedforward,
 )
 from micro_platform_control.control.mixsyn import (
+    Norm,
+    Structure,
     DEFAULT_GAMMA_FACTOR,
     continuous_loop_poles,
     synthesise,
@@ -77,6 +79,8 @@ __all__ = [
     'LAW_REGISTRY',
     'PAPER_LAWS',
     'DEFAULT_OPTIONS',
+    'LawOptions',
+    'merged_options',
     'register_law',
     'continuous_design',
     'design_laws',
@@ -129,9 +133,9 @@ class LawSpec:
 
     name: str
     description: str
-    design: Callable[[PlantParameters, Mapping[str, object]], ContinuousDesign]
+    design: Callable[[PlantParameters, LawOptions], ContinuousDesign]
     paper_row: str | None = None
-    wrap: Callable[[DiscreteLaw, PlantParameters, Mapping[str, object]], DiscreteLaw] | None = None
+    wrap: Callable[[DiscreteLaw, PlantParameters, LawOptions], DiscreteLaw] | None = None
     delay_option: str | None = None
     loop_rates_hz: tuple[float, ...] | None = None
     delay_samples: int = 0
@@ -146,7 +150,12 @@ class LawSpec:
     def design_delay_samples(self, options: Mapping[str, object]) -> int:
         """Computation delay (samples) this law is designed for and evaluated with (0 for the
         paper's laws)."""
-        return int(options[self.delay_option]) if self.delay_option else self.delay_samples  # type: ignore[call-overload]
+        if not self.delay_option:
+            return self.delay_samples
+        value = options.get(self.delay_option, DEFAULT_OPTIONS['ff_delay_samples'])
+        if not isinstance(value, int):
+            raise SynthesisError(f'{self.delay_option} must be a whole number, got {value!r}')
+        return value
 
 
 LAW_REGISTRY: dict[str, LawSpec] = {}
@@ -154,8 +163,30 @@ LAW_REGISTRY: dict[str, LawSpec] = {}
 #: The three laws of the paper, in Table II order.
 PAPER_LAWS: tuple[str, ...] = ('pid', 'h2', 'hinf')
 
+
+class _LawOptionsRequired(TypedDict):
+    tau_c_s: float
+    derivative_filter_n: float
+    integral_rule: Literal['tau1', 'simc']
+    tracking_time_s: float
+    hinf_gamma_factor: float
+    ff_delay_samples: int
+    ff_substeps: int
+    ff_voltage_budget: float
+    robust_rise_time_s: float
+    robust_pidf: tuple[float, float, float, float]
+
+
+class LawOptions(_LawOptionsRequired, total=False):
+    """The design options with their types (defaults: :data:`DEFAULT_OPTIONS`; the fine
+    controller's ``design.*`` parameters, :class:`.design_options.DesignOptions`), plus
+    ``loop_rate_hz``, which a rate-dependent law's design receives."""
+
+    loop_rate_hz: float
+
+
 #: Options understood by the built-in laws and their defaults.
-DEFAULT_OPTIONS: dict[str, object] = {
+DEFAULT_OPTIONS: LawOptions = {
     'tau_c_s': DEFAULT_TAU_C_S,
     'derivative_filter_n': DEFAULT_DERIVATIVE_FILTER_N,
     'integral_rule': 'tau1',
@@ -175,13 +206,13 @@ def register_law(spec: LawSpec) -> LawSpec:
     return spec
 
 
-def _pid(params: PlantParameters, options: Mapping[str, object]) -> ContinuousDesign:
+def _pid(params: PlantParameters, options: LawOptions) -> ContinuousDesign:
     d = design_pid(
         params=params,
-        tau_c_s=float(options['tau_c_s']),  # type: ignore[arg-type]
-        derivative_filter_n=float(options['derivative_filter_n']),  # type: ignore[arg-type]
+        tau_c_s=float(options['tau_c_s']),
+        derivative_filter_n=float(options['derivative_filter_n']),
         integral_rule=options['integral_rule'],
-    )  # type: ignore[arg-type]
+    )
     poles = continuous_loop_poles(state_space_model(params), d.controller)
     details = {
         'kc': d.gains.kc,
@@ -205,15 +236,15 @@ def _pid(params: PlantParameters, options: Mapping[str, object]) -> ContinuousDe
 
 
 def _mixsyn_factory(
-    norm: str, structure: str
-) -> Callable[[PlantParameters, Mapping[str, object]], ContinuousDesign]:
-    def design(params: PlantParameters, options: Mapping[str, object]) -> ContinuousDesign:
+    norm: Norm, structure: Structure
+) -> Callable[[PlantParameters, LawOptions], ContinuousDesign]:
+    def design(params: PlantParameters, options: LawOptions) -> ContinuousDesign:
         d = synthesise(
             norm,
             params=params,
-            structure=structure,  # type: ignore[arg-type]
+            structure=structure,
             gamma_factor=float(options['hinf_gamma_factor']),
-        )  # type: ignore[arg-type]
+        )
         name = norm if structure == 'per-axis' else f'{norm}_mimo'
         details: dict[str, object] = {
             'axis_norms': list(d.axis_norms),
@@ -222,7 +253,7 @@ def _mixsyn_factory(
             'total_states': int(d.controller.nstates),
         }
         if d.gamma is not None:
-            factor = float(options['hinf_gamma_factor'])  # type: ignore[arg-type]
+            factor = float(options['hinf_gamma_factor'])
             details['gamma_factor'] = factor
             details['gamma_opt'] = d.gamma / factor
         return ContinuousDesign(
@@ -290,17 +321,17 @@ def _discrete_poles_as_continuous(
 
 
 def _delay_mixsyn_factory(
-    norm: str, delay: int
-) -> Callable[[PlantParameters, Mapping[str, object]], ContinuousDesign]:
-    def design(params: PlantParameters, options: Mapping[str, object]) -> ContinuousDesign:
-        dt_s = 1.0 / float(options['loop_rate_hz'])  # type: ignore[arg-type]
+    norm: Norm, delay: int
+) -> Callable[[PlantParameters, LawOptions], ContinuousDesign]:
+    def design(params: PlantParameters, options: LawOptions) -> ContinuousDesign:
+        dt_s = 1.0 / float(options['loop_rate_hz'])
         d = discrete_mixsyn(
             norm,
             params=params,
             dt_s=dt_s,
             delay_samples=delay,
             gamma_factor=float(options['hinf_gamma_factor']),
-        )  # type: ignore[arg-type]
+        )
         details: dict[str, object] = {
             'gamma_opt': list(d.gamma_opt),
             'delay_samples': delay,
@@ -308,7 +339,7 @@ def _delay_mixsyn_factory(
             'weights': 'eq. (13), Tustin',
         }
         if norm == 'hinf':
-            details['gamma_factor'] = float(options['hinf_gamma_factor'])  # type: ignore[arg-type]
+            details['gamma_factor'] = float(options['hinf_gamma_factor'])
         else:
             details['gamma_factor_h2_limit'] = H2_GAMMA_FACTOR
         return ContinuousDesign(
@@ -327,10 +358,10 @@ def _delay_mixsyn_factory(
 
 def _delay_pid_factory(
     delay: int,
-) -> Callable[[PlantParameters, Mapping[str, object]], ContinuousDesign]:
-    def design(params: PlantParameters, options: Mapping[str, object]) -> ContinuousDesign:
-        dt_s = 1.0 / float(options['loop_rate_hz'])  # type: ignore[arg-type]
-        n_filter = float(options['derivative_filter_n'])  # type: ignore[arg-type]
+) -> Callable[[PlantParameters, LawOptions], ContinuousDesign]:
+    def design(params: PlantParameters, options: LawOptions) -> ContinuousDesign:
+        dt_s = 1.0 / float(options['loop_rate_hz'])
+        n_filter = float(options['derivative_filter_n'])
         theta = delay_pid_theta_s(
             dt_s=dt_s,
             delay_samples=delay,
@@ -422,9 +453,7 @@ def _delayed_disk_margin(law: DiscreteLaw, params: PlantParameters, delay: int) 
     return float(loop_margins(law, params, delay_samples=delay, n_points=800).disk_margin)
 
 
-def _fast_feedback(
-    hinf: DiscreteLaw, params: PlantParameters, options: Mapping[str, object]
-) -> DiscreteLaw:
+def _fast_feedback(hinf: DiscreteLaw, params: PlantParameters, options: LawOptions) -> DiscreteLaw:
     """The per-axis H-infinity law if it keeps FAST_MIN_DISK_MARGIN with the delay, else an
     integral law.
 
@@ -432,7 +461,7 @@ def _fast_feedback(
     whose delayed loop is stable with that disk margin: it only has to remove the plant/model
     mismatch, the feedforward does the step.
     """
-    delay = int(options['ff_delay_samples'])  # type: ignore[call-overload]
+    delay = int(options['ff_delay_samples'])
     if _delayed_disk_margin(hinf, params, delay) >= FAST_MIN_DISK_MARGIN:
         return hinf
     decoupler = np.linalg.inv(params.dc_gain)
@@ -442,7 +471,7 @@ def _fast_feedback(
             control.ss(np.zeros((3, 3)), np.eye(3), decoupler * ki, np.zeros((3, 3))),
             name='fast',
             dt_s=hinf.dt_s,
-            tracking_time_s=float(options['tracking_time_s']),  # type: ignore[arg-type]
+            tracking_time_s=float(options['tracking_time_s']),
             info={
                 'order': 3,
                 'variant': f'integral k_i = {ki:.4g} 1/s',
@@ -468,15 +497,13 @@ def _fast_feedback(
     return integral_law(lo)
 
 
-def _fast_wrap(
-    feedback: DiscreteLaw, params: PlantParameters, options: Mapping[str, object]
-) -> DiscreteLaw:
+def _fast_wrap(feedback: DiscreteLaw, params: PlantParameters, options: LawOptions) -> DiscreteLaw:
     ff = design_step_feedforward(
         dt_s=feedback.dt_s,
-        delay_samples=int(options['ff_delay_samples']),  # type: ignore[call-overload]
+        delay_samples=int(options['ff_delay_samples']),
         params=params,
-        substeps=int(options['ff_substeps']),  # type: ignore[call-overload]
-        voltage_budget=float(options['ff_voltage_budget']),  # type: ignore[arg-type]
+        substeps=int(options['ff_substeps']),
+        voltage_budget=float(options['ff_voltage_budget']),
         max_settle_samples=max(8, int(np.ceil(4e-3 / feedback.dt_s))),
     )
     chosen = _fast_feedback(feedback, params, options)
@@ -484,10 +511,10 @@ def _fast_wrap(
     return _with_info(law, chosen)
 
 
-def _robust_design(params: PlantParameters, options: Mapping[str, object]) -> ContinuousDesign:
+def _robust_design(params: PlantParameters, options: LawOptions) -> ContinuousDesign:
     """10 kHz: the decoupled PIDF of the two-DOF law; 1 kHz: the observer-based law (its feedback
     part, in discrete time, for ``synth``; the wrap builds the whole law)."""
-    rate = float(options['loop_rate_hz'])  # type: ignore[arg-type]
+    rate = float(options['loop_rate_hz'])
     if abs(rate - ROBUST_1KHZ_RATE_HZ) <= 1e-9 * rate:
         law = observer_law(params, dt_s=1.0 / rate)
         from micro_platform_control.control.robustness import discrete_closed_loop_matrix
@@ -504,7 +531,7 @@ def _robust_design(params: PlantParameters, options: Mapping[str, object]) -> Co
             closed_loop_poles=_discrete_poles_as_continuous(z, law.dt_s),
             details=dict(law.info),
         )
-    kp, ki, kd, tf = (float(v) for v in options['robust_pidf'])  # type: ignore[union-attr]
+    kp, ki, kd, tf = (float(v) for v in options['robust_pidf'])
     controller = pidf_controller(params, kp=kp, ki=ki, kd=kd, tf_s=tf)
     poles = continuous_loop_poles(state_space_model(params), controller)
     return ContinuousDesign(
@@ -520,7 +547,7 @@ def _robust_design(params: PlantParameters, options: Mapping[str, object]) -> Co
 
 
 def _robust_wrap(
-    feedback: DiscreteLaw, params: PlantParameters, options: Mapping[str, object]
+    feedback: DiscreteLaw, params: PlantParameters, options: LawOptions
 ) -> DiscreteLaw:
     if abs(1.0 / feedback.dt_s - ROBUST_1KHZ_RATE_HZ) <= 1e-6 * ROBUST_1KHZ_RATE_HZ:
         # the observer-based law has its own reference path and its exact anti-windup
@@ -529,10 +556,10 @@ def _robust_wrap(
         return dataclasses.replace(law, info={**feedback.info, **law.info})
     ff = smooth_step_feedforward(
         dt_s=feedback.dt_s,
-        rise_time_s=float(options['robust_rise_time_s']),  # type: ignore[arg-type]
+        rise_time_s=float(options['robust_rise_time_s']),
         delay_samples=int(options['ff_delay_samples']),
         params=params,
-    )  # type: ignore[call-overload]
+    )
     return _with_info(two_dof_law(feedback=feedback, feedforward=ff, name='robust'), feedback)
 
 
@@ -584,15 +611,22 @@ def _params_key(params: PlantParameters) -> tuple:
     )
 
 
-def _merged_options(options: Mapping[str, object]) -> dict[str, object]:
+def merged_options(options: Mapping[str, object]) -> LawOptions:
+    """:data:`DEFAULT_OPTIONS` updated with ``options``.
+
+    Raises
+    ------
+    SynthesisError
+        On an unknown option. Values are the caller's to check: the node's parameter table and
+        :class:`.design_options.DesignOptions` check types and ranges before they get here.
+    """
     unknown = set(options) - set(DEFAULT_OPTIONS)
     if unknown:
         raise SynthesisError(
             f'unknown design option(s) {sorted(unknown)}; known: {sorted(DEFAULT_OPTIONS)}'
         )
-    merged = dict(DEFAULT_OPTIONS)
-    merged.update(options)
-    return merged
+    # the keys are checked above; the values come from the callers' typed layers
+    return cast(LawOptions, {**DEFAULT_OPTIONS, **options})
 
 
 _CONTINUOUS_CACHE: dict[tuple, ContinuousDesign] = {}
@@ -617,7 +651,7 @@ def continuous_design(
     if name not in LAW_REGISTRY:
         raise SynthesisError(f'unknown control law {name!r}; known: {sorted(LAW_REGISTRY)}')
     p = params if params is not None else PlantParameters()
-    merged = _merged_options(options)
+    merged = merged_options(options)
     if LAW_REGISTRY[name].rate_dependent:
         if loop_rate_hz is None:
             raise SynthesisError(f'law {name!r} is designed for its loop rate: give loop_rate_hz')
@@ -664,7 +698,7 @@ def design_laws(
     if not (np.isfinite(loop_rate_hz) and loop_rate_hz > 0):
         raise SynthesisError(f'loop_rate_hz must be finite and > 0, got {loop_rate_hz!r}')
     p = params if params is not None else PlantParameters()
-    merged = _merged_options(options)
+    merged = merged_options(options)
     chosen = available_laws(loop_rate_hz) if names is None else names
     laws: dict[str, DiscreteLaw] = {}
     for name in chosen:
@@ -691,7 +725,7 @@ def design_laws(
                 'loop_rate_hz': float(loop_rate_hz),
                 'design_delay_samples': spec.design_delay_samples(merged),
             }
-            tracking = float(merged['tracking_time_s'])  # type: ignore[arg-type]
+            tracking = float(merged['tracking_time_s'])
             if discrete:
                 law = discrete_law(cd.controller, name=name, info=info, tracking_time_s=tracking)
             else:

@@ -8,13 +8,17 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Mapping
+from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
-from micro_platform_control.control.mixsyn import DEFAULT_GAMMA_FACTOR, synthesise
+from micro_platform_control.control.laws import merged_options
+from micro_platform_control.control.mixsyn import synthesise
 from micro_platform_control.control.weights import paper_weights
 from micro_platform_control.errors import InvalidInputError
+
+if TYPE_CHECKING:  # table2 imports the laws; plots is imported lazily by the CLI
+    from micro_platform_control.control.table2 import LawRun
 
 __all__ = ['plot_weights', 'plot_controller_bode', 'plot_step_responses', 'write_all']
 
@@ -69,7 +73,7 @@ def plot_controller_bode(directory: str | Path, **options: object) -> Path:
     f_hz = np.logspace(-3, 4, 600)
     s = 2j * np.pi * f_hz
     fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    gamma_factor = float(options.get('hinf_gamma_factor', DEFAULT_GAMMA_FACTOR))  # type: ignore[arg-type]
+    gamma_factor = merged_options(options)['hinf_gamma_factor']
     for name in ('h2', 'hinf'):
         axes = synthesise(name, structure='per-axis', gamma_factor=gamma_factor).axis_controllers
         for k, (ki, label) in enumerate(((axes[0], 'x, y'), (axes[2], 'alpha'))):
@@ -97,7 +101,7 @@ def plot_controller_bode(directory: str | Path, **options: object) -> Path:
 
 
 def plot_step_responses(
-    directory: str | Path, runs: Mapping[str, object], *, title: str = ''
+    directory: str | Path, runs: Mapping[str, LawRun], *, title: str = ''
 ) -> Path:
     """Fig. 11: one column per axis, every law's response to that axis' step (um, um, mdeg)."""
     plt = _pyplot()
@@ -105,7 +109,7 @@ def plot_step_responses(
     scale = (1e6, 1e6, np.degrees(1.0) * 1e3)
     units = ('x (um)', 'y (um)', 'alpha (mdeg)')
     for name, run in runs.items():
-        res = run.result  # type: ignore[attr-defined]
+        res = run.result
         for axis, t_cmd, _initial, _target, t_end in _steps_in_reference(
             res.times_s, res.reference
         ):
@@ -140,7 +144,7 @@ def _steps_in_reference(
 
 
 def write_all(
-    directory: str | Path, runs: Mapping[str, object], *, title: str = '', **options: object
+    directory: str | Path, runs: Mapping[str, LawRun], *, title: str = '', **options: object
 ) -> list[Path]:
     """All three figures into ``directory``; returns the paths."""
     return [

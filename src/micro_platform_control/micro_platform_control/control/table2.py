@@ -17,11 +17,11 @@ import numpy as np
 
 from micro_platform_control.control.closed_loop import ClosedLoopResult, simulate
 from micro_platform_control.control.laws import (
-    DEFAULT_OPTIONS,
     LAW_REGISTRY,
     PAPER_LAWS,
     available_laws,
     design_laws,
+    merged_options,
 )
 from micro_platform_control.control.robustness import (
     discrete_closed_loop_matrix,
@@ -157,7 +157,10 @@ def feedback_part(law: DiscreteLaw) -> DiscreteLaw:
     margins, on a system tens of times smaller (the 10 kHz ``robust`` law has 423 states, its
     feedback 6).
     """
-    register = int(dict(law.info.get('details', {}) or {}).get('register_states', 0))
+    details = law.info.get('details')
+    register = details.get('register_states', 0) if isinstance(details, Mapping) else 0
+    if not isinstance(register, int):
+        register = 0
     if not law.has_reference_path or register <= 0:
         return law
     return DiscreteLaw(
@@ -223,8 +226,7 @@ def table2(
                 'disk_margin': None,
             }
         )
-    merged = dict(DEFAULT_OPTIONS)
-    merged.update(options)
+    merged = merged_options(options)
     runs: dict[str, LawRun] = {}
     delays = {
         name: (
@@ -260,7 +262,7 @@ def table2(
                 'settling_time_s': [_finite_or_none(run.metrics[a].settling_time_s) for a in AXES],
                 'index': _finite_or_none(run.index),
                 'stable': bool(run.stable),
-                'order': int(info['order']),
+                'order': info['order'] if isinstance(info['order'], int) else None,
                 'delay_samples': int(delay),
                 'disk_margin': disk,
             }
@@ -271,10 +273,10 @@ def table2(
                 loop_rate_hz=loop_rate_hz,
                 params=p,
                 band=band,
-                delay_samples=int(merged['ff_delay_samples']),  # type: ignore[call-overload]
+                delay_samples=int(merged['ff_delay_samples']),
                 substeps=int(merged['ff_substeps']),
             )
-        )  # type: ignore[call-overload]
+        )
     assumptions = {
         'loop_rate_hz': float(loop_rate_hz),
         'band': float(band),
@@ -294,10 +296,10 @@ def table2(
         '3x3 (h2_mimo, '
         'hinf_mimo; 12th order); W_p pole at -0.01 kept; H2 with the W_p feedthrough dropped (D11 '
         '= 0)',
-        'hinf_gamma_factor': float(merged['hinf_gamma_factor']),  # type: ignore[arg-type]
-        'tracking_time_s': float(merged['tracking_time_s']),  # type: ignore[arg-type]
-        'derivative_filter_n': float(merged['derivative_filter_n']),  # type: ignore[arg-type]
-        'tau_c_s': float(merged['tau_c_s']),  # type: ignore[arg-type]
+        'hinf_gamma_factor': float(merged['hinf_gamma_factor']),
+        'tracking_time_s': float(merged['tracking_time_s']),
+        'derivative_filter_n': float(merged['derivative_filter_n']),
+        'tau_c_s': float(merged['tau_c_s']),
     }
     return {'assumptions': assumptions, 'rows': rows}, runs
 
@@ -322,13 +324,13 @@ def robustness_table(
     laws = design_laws(loop_rate_hz=loop_rate_hz, params=p, names=tuple(chosen), **options)
     schedule = paper_steps()
     cases: list[tuple[str, PlantParameters, int]] = [('nominal', p, 0)]
-    for label, kw in (
-        (f'wn x{1 + factor:g}', {'frequency_factor': 1 + factor}),
-        (f'wn x{1 - factor:g}', {'frequency_factor': 1 - factor}),
-        (f'zeta x{1 + factor:g}', {'damping_factor': 1 + factor}),
-        (f'zeta x{1 - factor:g}', {'damping_factor': 1 - factor}),
+    for label, wn_factor, zeta_factor in (
+        (f'wn x{1 + factor:g}', 1 + factor, 1.0),
+        (f'wn x{1 - factor:g}', 1 - factor, 1.0),
+        (f'zeta x{1 + factor:g}', 1.0, 1 + factor),
+        (f'zeta x{1 - factor:g}', 1.0, 1 - factor),
     ):
-        cases.append((label, p.scaled(**kw), 0))
+        cases.append((label, p.scaled(frequency_factor=wn_factor, damping_factor=zeta_factor), 0))
     cases.append(('+1 sample delay', p, 1))
     out = []
     for name in chosen:
@@ -374,24 +376,27 @@ def limit_rows(
 
     rows: list[dict[str, object]] = []
     dt_s = 1.0 / loop_rate_hz
+    # (variant, grid dt_s, delay_samples, substeps, max_settle_s)
     cases = [
         (
             f'minimum-time bound at {loop_rate_hz:g} Hz, delay {delay_samples}, band held between '
             'samples',
-            dict(
-                dt_s=dt_s,
-                delay_samples=delay_samples,
-                substeps=substeps,
-                max_settle_s=max(6e-3, 8 * dt_s),
-            ),
+            dt_s,
+            delay_samples,
+            substeps,
+            max(6e-3, 8 * dt_s),
         ),
-        (
-            'minimum-time bound of the continuous plant (0.05 ms grid, no delay)',
-            dict(dt_s=5e-5, delay_samples=0, substeps=1, max_settle_s=2e-3),
-        ),
+        ('minimum-time bound of the continuous plant (0.05 ms grid, no delay)', 5e-5, 0, 1, 2e-3),
     ]
-    for variant, kwargs in cases:
-        lim = settling_limit(band=band, params=params, **kwargs)  # type: ignore[arg-type]
+    for variant, grid_dt_s, delay, steps, max_settle_s in cases:
+        lim = settling_limit(
+            band=band,
+            params=params,
+            dt_s=grid_dt_s,
+            delay_samples=delay,
+            substeps=steps,
+            max_settle_s=max_settle_s,
+        )
         rows.append(
             {
                 'controller': 'limit',
@@ -402,7 +407,7 @@ def limit_rows(
                 'index': float(lim.index_lower_bound),
                 'stable': None,
                 'order': None,
-                'delay_samples': int(kwargs['delay_samples']),
+                'delay_samples': int(delay),
                 'disk_margin': None,
             }
         )
@@ -431,8 +436,7 @@ def grid_table(
     )
 
     p = PlantParameters()
-    merged = dict(DEFAULT_OPTIONS)
-    merged.update(options)
+    merged = merged_options(options)
     chosen = list(names) if names is not None else list(available_laws(loop_rate_hz))
     laws = design_laws(loop_rate_hz=loop_rate_hz, params=p, names=tuple(chosen), **options)
     grid = perturbation_grid(p)

@@ -192,13 +192,13 @@ class InnerLoop:
             raise InvalidInputError(
                 f'reference needs 3 entries (x, y, alpha), got {len(reference)}'
             )
-        values = tuple(float(v) for v in reference)
+        values = (float(reference[0]), float(reference[1]), float(reference[2]))
         for name, v in zip(('x', 'y', 'alpha'), values):
             if not math.isfinite(v):
                 raise InvalidInputError(
                     f'reference {name} is not finite ({v!r}); reference unchanged'
                 )
-        return values  # type: ignore[return-value]
+        return values
 
     def set_reference(self, reference: Sequence[float]) -> None:
         """New target pose, used from the next sample (raises InvalidInputError on a non-finite
