@@ -6,8 +6,9 @@ callback; in a lockstep run each sample passes through three such callbacks in t
 (plus the ``/clock`` callbacks of the nodes on simulated time), and that bookkeeping, not the
 middleware, was most of the cost of a sample. The EventsExecutor (``rclpy.experimental``, in rclpy
 since Jazzy) is the C++ event queue: the middleware posts an event per message or timer expiry and
-the executor calls the Python callback directly. The bare relay ring of ``bench/bench_lockstep.py``
-runs several times faster with it (docs/benchmarks.md).
+the executor calls the Python callback directly (an rclpy without it, such as Jazzy's 7.1.3,
+gets the SingleThreadedExecutor: the same behaviour, slower lockstep). The bare relay ring of
+``bench/bench_lockstep.py`` runs several times faster with it (docs/benchmarks.md).
 
 How it is driven: always by ``spin_once(timeout_sec=...)`` slices, never by ``spin()``. In the
 rclpy build we use, ``EventsExecutor.spin()`` can stop the process's DDS reader threads: a node
@@ -22,7 +23,7 @@ from typing import Callable
 
 import rclpy
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-from rclpy.executors import Executor
+from rclpy.executors import Executor, SingleThreadedExecutor
 
 __all__ = ['make_executor', 'spin_until', 'SPIN_SLICE_S']
 
@@ -32,9 +33,12 @@ SPIN_SLICE_S = 0.1
 
 
 def make_executor() -> Executor:
-    """A new EventsExecutor on the default context (module docstring)."""
-    from rclpy.experimental import EventsExecutor
-
+    """A new EventsExecutor on the default context (module docstring); the SingleThreadedExecutor
+    where this rclpy has no ``rclpy.experimental`` (early Jazzy patch releases, e.g. 7.1.3)."""
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:
+        return SingleThreadedExecutor()
     return EventsExecutor()
 
 
