@@ -1,4 +1,6 @@
-"""The executor every node process spins: rclpy's EventsExecutor, driven by ``spin_once`` slices.
+"""The executor every node process spins, driven by ``spin_once`` slices: the
+SingleThreadedExecutor, or rclpy's EventsExecutor on request
+(``MICRO_PLATFORM_EVENTS_EXECUTOR=1``).
 
 Why this executor: rclpy's SingleThreadedExecutor rebuilds a wait set of every entity of the node
 (the subscriptions, timers, the parameter and type-description services) in Python on every
@@ -19,27 +21,41 @@ does not show that, and the slices are also where the runner checks ``rclpy.ok()
 
 from __future__ import annotations
 
+import os
 from typing import Callable
 
 import rclpy
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.executors import Executor, SingleThreadedExecutor
 
-__all__ = ['make_executor', 'spin_until', 'SPIN_SLICE_S']
+__all__ = ['EVENTS_EXECUTOR_ENV', 'make_executor', 'spin_until', 'SPIN_SLICE_S']
 
 #: Longest wait of one ``spin_once`` slice (s): how quickly shutdown and ``done`` are noticed when
 #: idle.
 SPIN_SLICE_S = 0.1
 
 
+#: Environment variable that selects the EventsExecutor (``1``); the default is the
+#: SingleThreadedExecutor.
+EVENTS_EXECUTOR_ENV = 'MICRO_PLATFORM_EVENTS_EXECUTOR'
+
+
 def make_executor() -> Executor:
-    """A new EventsExecutor on the default context (module docstring); the SingleThreadedExecutor
-    where this rclpy has no ``rclpy.experimental`` (early Jazzy patch releases, e.g. 7.1.3)."""
-    try:
-        from rclpy.experimental import EventsExecutor
-    except ImportError:
-        return SingleThreadedExecutor()
-    return EventsExecutor()
+    """A new executor on the default context: the SingleThreadedExecutor, or the EventsExecutor
+    when ``MICRO_PLATFORM_EVENTS_EXECUTOR=1`` and this rclpy has ``rclpy.experimental`` (early
+    Jazzy patch releases, e.g. 7.1.3, do not).
+
+    The EventsExecutor is opt-in: in full-suite runs it left the recorder and a probe without
+    messages now and then (a lockstep bag with 213 of 460 poses), the same kind of delivery stall
+    as its ``spin()`` (module docstring).
+    """
+    if os.environ.get(EVENTS_EXECUTOR_ENV, '') == '1':
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError:
+            return SingleThreadedExecutor()
+        return EventsExecutor()
+    return SingleThreadedExecutor()
 
 
 def spin_until(executor: Executor, stop: Callable[[], bool] = lambda: False) -> None:
