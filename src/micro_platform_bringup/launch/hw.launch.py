@@ -97,7 +97,7 @@ def _nodes(context, *args, **kwargs):
             **INNER_LOOP_BRIDGE_PARAMS,
             'inner_loop_fifo_priority': int(value['fifo_priority']),
             'inner_loop_controller': json.dumps(
-                {'controller': value['controller'], 'design_options': '{"ff_delay_samples": 1}'}
+                {'controller': value['controller'], 'design.ff_delay_samples': 1}
             ),
         }
     nodes = {
