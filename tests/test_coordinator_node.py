@@ -87,10 +87,16 @@ class _Graph:
             self.probe.wait_for(
                 lambda: len(self.coarse) > 20, timeout_s=60.0, what='coarse/state samples'
             )
+            # the coordinator answers every coarse/state sample: once one answer is here, this
+            # probe's coarse/position_cmd subscription is matched (under load that can take longer
+            # than a short move)
+            self.probe.wait_for(
+                lambda: len(self.cmd) > 0, timeout_s=30.0, what='coarse/position_cmd samples'
+            )
             self.probe.wait_for(
                 self._coordinator_has_samples,
                 timeout_s=30.0,
-                what='the coordinator receiving coarse/state (its diagnostics)',
+                what='the coordinator receiving coarse/state and pose (its diagnostics)',
             )
         except AssertionError as exc:
             logs = '\n'.join(
@@ -100,10 +106,13 @@ class _Graph:
             raise AssertionError(f'{exc}\n{logs}') from None
 
     def _coordinator_has_samples(self) -> bool:
+        """The coordinator's diagnostics count coarse/state samples and poses (goals are refused
+        until both arrive)."""
         for msg in self.diag.messages:
             for st in msg.status:
                 if st.name == '/platform/coordinator':
-                    if int({kv.key: kv.value for kv in st.values}.get('samples', '0')) > 0:
+                    values = {kv.key: kv.value for kv in st.values}
+                    if int(values.get('samples', '0')) > 0 and int(values.get('poses', '0')) > 0:
                         return True
         return False
 
@@ -165,7 +174,12 @@ def test_goal_succeeds_with_its_result(graph: _Graph) -> None:
     assert 0.0 < r.move_time_s <= r.settle_time_s + 1e-9
     assert feedback and {fb.stage for fb in feedback} <= {'planning', 'coarse', 'settling'}
     assert all(0.0 <= fb.fine_stroke_used <= 1.0 for fb in feedback)
-    # the coarse set-points ended at inverse_coarse(target, fine = 0)
+    # the coarse set-points ended at inverse_coarse(target, fine = 0); the coordinator keeps
+    # answering every sample, so wait for one answer sent after the result
+    seen = len(graph.cmd)
+    graph.probe.wait_for(
+        lambda: len(graph.cmd) > seen, timeout_s=10.0, what='a coarse set-point after the result'
+    )
     last = np.asarray(graph.cmd.messages[-1].position)
     np.testing.assert_allclose(last, kin.inverse_coarse(target, np.zeros(3)), rtol=0, atol=1e-12)
 

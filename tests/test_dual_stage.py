@@ -261,6 +261,31 @@ def test_a_stalled_coarse_axis_aborts_and_leaves_the_fine_stage_safe() -> None:
     assert np.max(np.abs(tail - 5.0)) < 0.05 * 5.0
 
 
+def test_a_measured_pose_the_encoders_cannot_reach_aborts_the_move_instead_of_raising() -> None:
+    """A pose 15 deg from where the coarse axes are (a faulty scale, or a pose never received) has
+    no fine inputs (inverse_fine raises): the running move stops with the reason, the set-points
+    freeze at the encoders and the law sees no error (measurement = reference, both mid-stroke)."""
+    coord = MoveCoordinator(1e-3)
+    enc = kin.inverse_coarse(np.zeros(3), np.zeros(3))
+    far = np.array([0.0, 0.0, -15 * DEG])
+    with pytest.raises(UnreachablePoseError):
+        kin.inverse_fine(far, enc)  # the premise: no fine stroke closes the legs
+    coord.begin(far, enc)
+    out = coord.step(enc, far, np.full(3, 5.0))
+    assert out.stage == 'aborted'
+    assert coord.reason.startswith('the measured pose and the coarse encoders disagree')
+    assert 'leg' in coord.reason and 'check the scales and the encoders' in coord.reason
+    np.testing.assert_array_equal(out.coarse_position_m, enc)
+    np.testing.assert_array_equal(out.coarse_velocity_m_s, np.zeros(3))
+    np.testing.assert_array_equal(out.fine_measurement, out.fine_reference)
+    mid = kin.forward_closed_form(np.zeros(3), enc)
+    np.testing.assert_allclose(out.planned_pose, mid, rtol=0, atol=1e-15)
+    # idle (no plan) with the same disagreement: no raise, nothing to abort
+    again = coord.step(enc, far, np.full(3, 5.0))
+    assert again.stage == 'aborted'
+    np.testing.assert_array_equal(again.fine_measurement, again.fine_reference)
+
+
 def test_governor_slows_the_coarse_motion_instead_of_saturating_the_fine_stage() -> None:
     """A drive slower than the plan (20 mm/s against 25 mm/s): the following error grows during the
     cruise.

@@ -120,16 +120,28 @@ def test_loop_process_runs_the_paper_steps_on_the_wall_clock_to_the_predicted_in
     """Real process, real clock, SCHED_FIFO where permitted. Tolerance 15 %: a sample that runs
     late on this shared 2-core machine shifts the measured sample times (the stamps are the real
     read times), not the plant's (the device keeps its own grid); measured 0.4336 against 0.4333 at
-    load 10."""
-    tel, lp, final = _run_in_process('hinf_d1', RealtimeSettings(fifo_priority=50))
-    assert lp.error is None, lp.error
-    index, note = run_index(measure_steps(telemetry_as_run(tel, label='rt', controller='hinf_d1')))
+    load 10.
+
+    A run with more than 1 % of its samples late is a run the loop did not hold (it counts them:
+    14 of 181 late gave 0.736 in one loaded CI run), not a wrong Index: up to three runs are made
+    and the first that held is judged; the test fails if none did, with the late counts.
+    """
     predicted = predicted_index('hinf_d1', rate_hz=RATE, schedule=SCHEDULE)
-    timing = lp.timing()
+    attempts = []
+    for _ in range(3):
+        tel, lp, final = _run_in_process('hinf_d1', RealtimeSettings(fifo_priority=50))
+        assert lp.error is None, lp.error
+        timing = lp.timing()
+        assert timing['samples'] >= tel['stamp_ns'].size
+        assert final is not None and final['active'] == 'hinf_d1'
+        attempts.append(timing)
+        if timing['deadline_misses'] <= 0.01 * timing['samples']:
+            break
+    else:
+        pytest.fail(f'the loop did not hold in any of 3 runs (machine loaded): {attempts}')
+    index, note = run_index(measure_steps(telemetry_as_run(tel, label='rt', controller='hinf_d1')))
     assert index is not None, (note, timing, lp.notes)
     assert index == pytest.approx(predicted, rel=0.15), (timing, lp.notes)
-    assert timing['samples'] >= tel['stamp_ns'].size
-    assert final is not None and final['active'] == 'hinf_d1'
 
 
 def test_loop_process_reports_a_device_that_cannot_be_built():

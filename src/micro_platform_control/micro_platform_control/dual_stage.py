@@ -582,24 +582,37 @@ class MoveCoordinator:
         y = np.asarray(pose, dtype=float).reshape(3)
         used = self.stroke_used(volts)
         dt = self.dt_s
+        try:
+            z_meas: NDArray[np.float64] | None = self.fine_coordinates(y, enc)
+        except KinematicsError as exc:
+            # a measured pose that no fine stroke reaches from these encoders: the scales or the
+            # encoders are wrong; a running move stops (safe state), the law sees no error
+            z_meas = None
+            if self.plan is not None:
+                self.abort(
+                    f'the measured pose and the coarse encoders disagree ({exc}): check the '
+                    'scales and the encoders',
+                    enc,
+                )
         self.elapsed_s += dt
         if self.plan is None:
             hold = self._hold_m if self._hold_m is not None else enc
             mid = kin.forward_closed_form(
                 np.zeros(3), enc, self.geo
             )  # the fine stage at mid-stroke
+            z_mid = self.fine_coordinates(mid, enc)
             return CoordinatorOutput(
                 hold.copy(),
                 np.zeros(3),
-                self.fine_coordinates(mid, enc),
-                self.fine_coordinates(y, enc),
+                z_mid,
+                z_mid if z_meas is None else z_meas,
                 mid,
                 self.stage,
                 used,
                 0.0,
                 mid,
             )
-        assert self.target is not None
+        assert self.target is not None and z_meas is not None  # a disagreement aborted above
         stopping = self.stage == 'planning' and self._pending is not None
         if self.stage == 'planning' and not stopping:
             self.stage = 'coarse'
@@ -689,7 +702,7 @@ class MoveCoordinator:
             c_cmd,
             v_cmd,
             self.fine_coordinates(planned, enc),
-            self.fine_coordinates(y, enc),
+            z_meas,
             planned,
             self.stage,
             used,

@@ -10,9 +10,11 @@ Wiring only; the decisions are :class:`micro_platform_control.dual_stage.MoveCoo
   hold where the axes were first seen) and, once a move runs, first ``move/reference``
   (PoseStamped: the pose the fine stage is asked to hold at the next sample, stamped for it, so
   that the fine controller holds it before that sample's pose arrives);
-* a goal is checked first: outside the workspace, not finite, beyond a coarse travel ->
-  **rejected**, the reason logged (``/rosout``) and in ``/diagnostics`` (``last_rejection``); an
-  accepted goal is published on ``move_cmd`` (PoseStamped target, for bags and ``analyze``);
+* a goal is checked first: outside the workspace, not finite, beyond a coarse travel, no
+  ``coarse/state`` or no ``pose`` received yet -> **rejected**, the reason logged (``/rosout``)
+  and in ``/diagnostics`` (``last_rejection``); an accepted goal is published on ``move_cmd``
+  (PoseStamped target, for bags and ``analyze``); a measured pose that the coarse encoders cannot
+  reach with any fine stroke aborts the goal (the reason says to check scales and encoders);
 * a new goal while one runs **preempts** it: the old one ends aborted ("preempted by a new goal")
   and the new plan starts from the running set-points; **cancel** freezes the coarse set-points at
   the encoders and sends the fine stage back to mid-stroke (goal canceled); a **stalled** coarse
@@ -43,6 +45,7 @@ from sensor_msgs.msg import JointState
 from micro_platform_interfaces.action import MoveTo
 from micro_platform_interfaces.msg import CoarseCommand, VoltageCommand
 
+from micro_platform_control import kinematics as kin
 from micro_platform_control.coarse import load_coarse_parameters
 from micro_platform_control.dual_stage import CoordinatorSettings, MoveCoordinator
 from micro_platform_control.errors import InvalidInputError
@@ -103,6 +106,7 @@ class CoordinatorNode(Node):
         self._finished: Future | None = None
         self._last_feedback = 0.0
         self.samples = 0
+        self.poses = 0
         self.rejected = 0
         self.last_rejection = ''
         self.last_outcome = ''
@@ -143,6 +147,7 @@ class CoordinatorNode(Node):
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
             self._pose = pose_from_msg(msg.pose)
+            self.poses += 1
         except InvalidInputError:
             # a NaN pose (invalid scales) keeps the last good one; the kinematics node reports it
             pass
@@ -165,6 +170,8 @@ class CoordinatorNode(Node):
                 reason = f'tolerance must be 3 finite values >= 0, got {tol.tolist()}'
             if reason is None and self._enc is None:
                 reason = 'no coarse/state received yet: the coarse axes are not running'
+            if reason is None and self._pose is None:
+                reason = 'no pose received yet: the scales (kinematics node) are not running'
         except InvalidInputError as exc:
             reason = str(exc)
         if reason is not None:
@@ -241,13 +248,9 @@ class CoordinatorNode(Node):
             finished.set_result(
                 ('canceled', 'cancelled by the client: coarse held, fine stage at mid-stroke')
             )
-        pose = (
-            self._pose
-            if self._pose is not None
-            else coord.target
-            if coord.target is not None
-            else np.zeros(3)
-        )
+        # no pose yet (only before a goal: goals wait for one): where the coarse axes put the
+        # platform with the fine stage at mid-stroke
+        pose = self._pose if self._pose is not None else kin.forward_closed_form(np.zeros(3), enc)
         if (
             coord.plan is None and coord.stage == 'idle'
         ):  # never commanded: hold where the axes were first seen
@@ -321,6 +324,7 @@ class CoordinatorNode(Node):
         )
         values = {
             'samples': self.samples,
+            'poses': self.poses,
             'stage': coord.stage,
             'goals_rejected': self.rejected,
             'scheduled_moves_started': self._next_move,
