@@ -43,6 +43,7 @@ from micro_platform_control.experiments import paper_steps  # noqa: E402
 from micro_platform_control.realtime.process import LoopProcess  # noqa: E402
 from micro_platform_control.realtime.session import predicted_index, telemetry_as_run  # noqa: E402
 from micro_platform_control.realtime.timing import RealtimeSettings  # noqa: E402
+from micro_platform_hw.emulator import EmulatorConfig  # noqa: E402
 
 BASELINE = textwrap.dedent('''
     import json, os, sys, time
@@ -84,6 +85,27 @@ def cycled_schedule(
         for c in base.commands:
             cmds.append((t + 0.05 + c.t_s, tuple(c.pose)))
     return cmds, cycle
+
+
+def cycle_indexes(
+    tel: dict[str, np.ndarray], *, cycle_s: float, n_cycles: int, law: str
+) -> list[tuple[float | None, str | None]]:
+    """The Index (and the analysis's note) of each cycle of :func:`cycled_schedule`, measured by
+    the bag analysis on that cycle's window of the telemetry (by sample time: skipped samples have
+    no row). Cycle 0 starts with the run; a later one 40 ms after its return to the nominal pose,
+    so that the return is settled and not measured as a step."""
+    t = (tel['stamp_ns'] - tel['stamp_ns'][0]) * 1e-9
+    lead = 1.0
+    out: list[tuple[float | None, str | None]] = []
+    for i in range(n_cycles):
+        lo = 0.0 if i == 0 else lead + i * cycle_s + 0.04
+        hi = lead + (i + 1) * cycle_s
+        if hi > t[-1]:
+            break
+        sel = (t >= lo) & (t < hi)
+        window = {k: v[sel] for k, v in tel.items()}
+        out.append(run_index(measure_steps(telemetry_as_run(window, label=law, controller=law))))
+    return out
 
 
 def run_law(law: str, args: argparse.Namespace, start_hogs) -> dict:  # noqa: ANN001
@@ -128,6 +150,7 @@ def run_law(law: str, args: argparse.Namespace, start_hogs) -> dict:  # noqa: AN
             'device_watchdog_ms': 250,
             'reply_wait_s': args.reply_wait_s,
             'link_key_file': emulator.key_file,
+            'slew_rate_v_per_s': args.slew_v_per_s,
         }
     else:
         factory = 'micro_platform_control.realtime.process:simulated_device'
@@ -143,6 +166,7 @@ def run_law(law: str, args: argparse.Namespace, start_hogs) -> dict:  # noqa: AN
         settings=settings,
         start_delay_s=0.5,
         telemetry_capacity=int(rate * (args.seconds + 5)),
+        align_to_device_grid=not args.no_grid_align,
     )
     cmds, cycle = cycled_schedule(args.seconds)
     try:
@@ -174,10 +198,17 @@ def run_law(law: str, args: argparse.Namespace, start_hogs) -> dict:  # noqa: AN
         if emulator is not None:
             emulator.stop()
     tel = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
-    first = {k: v[: int(round((1.0 + cycle) * rate))] for k, v in tel.items()}
-    index, note = run_index(measure_steps(telemetry_as_run(first, label=law, controller=law)))
+    if args.telemetry_out is not None:
+        args.telemetry_out.mkdir(parents=True, exist_ok=True)
+        np.savez(args.telemetry_out / f'{law}_{args.path}_{rate:g}hz.npz', **tel)
+    cycles = cycle_indexes(tel, cycle_s=cycle, n_cycles=len(cmds) // 4 + 1, law=law)
+    index, note = cycles[0]
     schedule = paper_steps(hold_s=0.15)
-    predicted = predicted_index(law, rate_hz=rate, schedule=schedule)
+    # through the emulator the loop reads whole counts of its scales: the prediction does too
+    resolution = EmulatorConfig().resolution_m if args.path == 'emulator' else None
+    predicted = predicted_index(
+        law, rate_hz=rate, schedule=schedule, scale_resolution_m=resolution
+    )
     return {
         'law': law,
         'path': args.path,
@@ -185,6 +216,7 @@ def run_law(law: str, args: argparse.Namespace, start_hogs) -> dict:  # noqa: AN
         'note': note,
         'predicted_index': predicted,
         'ratio': None if index is None else index / predicted,
+        'cycle_indexes': [c[0] for c in cycles],
         'timing': lp.timing(),
         'notes': lp.notes,
         'fault': lp.fault,
@@ -224,6 +256,24 @@ def main() -> None:
         default=5.0,
         help="emulator path: the bridge's safe voltage (the emulated plant starts settled there)",
     )
+    parser.add_argument(
+        '--telemetry-out',
+        type=Path,
+        default=None,
+        help='write each run\'s loop telemetry to DIR/<law>_<path>_<rate>hz.npz',
+    )
+    parser.add_argument(
+        '--slew-v-per-s',
+        type=float,
+        default=1000.0,
+        help="emulator path: the bridge's slew limit (V/s, default 1000: the bridge's default)",
+    )
+    parser.add_argument(
+        '--no-grid-align',
+        action='store_true',
+        help="emulator path: start the loop at any phase of the device's sample grid (shows "
+        'what alignment buys)',
+    )
     parser.add_argument('--json', action='store_true')
     args = parser.parse_args()
     results = []
@@ -243,6 +293,13 @@ def main() -> None:
                 h.wait()
         r = results[-1]
         t, b = r['timing'], r['baseline_bare_loop'] or {}
+        ratios = np.asarray(
+            [np.inf if i is None else i / r['predicted_index'] for i in r['cycle_indexes']]
+        )
+        cycles_text = (
+            f"cycles: {ratios.size}, median ratio {np.median(ratios):.3f}, "
+            f"{np.mean(ratios <= 1.15) * 100:.0f} % within 1.15x"
+        )
         print(
             f"{law:>8} {args.path}: Index "
             f"{r['index'] if r['index'] is None else round(r['index'], 4)} "
@@ -253,7 +310,7 @@ def main() -> None:
             f"max late {t['max_late_s'] * 1e3:.2f} ms | bare loop: {b.get('deadline_misses')} "
             "misses of "
             f"{b.get('samples')}, jitter p99 {b.get('period_jitter_p99_s', 0) * 1e6:.0f} us | "
-            f"fault {r['fault']} "
+            f"{cycles_text} | fault {r['fault']} | grid slips {(r['device'] or {}).get('grid_slips')} "
             f"| {r['notes']} {r['error'] or ''}",
             flush=True,
         )

@@ -49,14 +49,27 @@ from numpy.typing import NDArray
 from micro_platform_control.errors import MicroPlatformError
 from micro_platform_hw.config import validate_params
 from micro_platform_hw.core import BridgeCore
+from micro_platform_hw import protocol as P
 from micro_platform_hw.drivers import make_driver
 from micro_platform_hw.safety import Fault
 
-__all__ = ['BridgeDevice', 'bridge_device', 'RTT_PROBES', 'LOOP_WORK_BUDGET_S']
+__all__ = [
+    'BridgeDevice',
+    'bridge_device',
+    'RTT_PROBES',
+    'LOOP_WORK_BUDGET_S',
+    'LOOP_SEND_OFFSET_S',
+    'PHASE_STEPS',
+]
 
 #: Frames sent at start to measure the link round trip (one period apart, outputs at the safe
 #: codes).
 RTT_PROBES = 100
+#: The probes' send phase sweeps the period in this many steps (:meth:`BridgeDevice.aligned_start_ns`).
+PHASE_STEPS = 20
+#: When, after its sample starts, the loop sends its frame (read, law, telemetry; about 0.1 ms
+#: in Python here, p50 under load): the offset :meth:`BridgeDevice.aligned_start_ns` aligns.
+LOOP_SEND_OFFSET_S = 0.25e-3
 #: What the loop needs of each period besides the round trip (read, law, telemetry, send; measured
 #: about 0.1 ms p99 in Python on the project machine, docs/benchmarks.md), with margin.
 LOOP_WORK_BUDGET_S = 0.25e-3
@@ -92,13 +105,18 @@ class BridgeDevice:
         )
         self.split = False
         self.rtt_probe_s: list[float] = []
+        self.grid_offsets_s: list[float] = []
         self.notes: list[str] = []
+        #: answers whose device sample did not advance by the host's samples since the last one
+        #: (the law then saw another delay than its design's): :meth:`aligned_start_ns`
+        self.grid_slips = 0
+        self._last_grid: tuple[float, float] | None = None  # (host send s, device time s)
 
     def start(self) -> None:
         """Open and configure the device (raises HardwareError naming the device), then measure the
-        round trip (:meth:`measure_round_trip`). The supervisor is armed at the loop's first sample
-        (:meth:`read`): until then no frames flow, and the link and device watchdogs must not count
-        that wait."""
+        round trip and the device's sample grid (:meth:`measure_round_trip`). The supervisor is
+        armed at the loop's first sample (:meth:`read`): until then no frames flow, and the link
+        and device watchdogs must not count that wait."""
         self.core.open(timeout_s=self.cfg.configure_timeout_s)
         self._armed = False
         self.split = bool(self.core.driver.split_phase)
@@ -106,22 +124,66 @@ class BridgeDevice:
         self.notes = self._round_trip_notes()
 
     def measure_round_trip(self, n: int = RTT_PROBES) -> list[float]:
-        """Round trips (s) of ``n`` CMD_SET frames at the safe codes with outputs disabled, one
-        period apart, each awaited for up to one period (the loop's budget); unanswered ones are
-        left out."""
+        """Round trips (s) of ``n`` CMD_SET frames at the safe codes with outputs disabled, each
+        awaited for up to one period (the loop's budget); unanswered ones are left out.
+
+        The probes are spaced ``T (1 + 1/PHASE_STEPS)`` apart, so that their send phase sweeps the
+        period evenly; each answer's ``sent_s - dev_time`` (host send time minus the device time of
+        the latched sample) goes to :attr:`grid_offsets_s` for :meth:`aligned_start_ns`.
+        """
         driver = self.core.driver
         period = 1.0 / self.cfg.sample_rate_hz
         safe = self.core.safe_codes()
         rtts: list[float] = []
+        offsets: list[float] = []
+        dev0: int | None = None
         t_next = time.monotonic()
         for _ in range(n):
             seq = driver.send_set(safe, enable=False, now_s=self.core.clock())  # type: ignore[attr-defined]
             reading = driver.poll_answer(period)  # type: ignore[attr-defined]
             if reading is not None and reading.echo_seq == seq:
                 rtts.append(reading.rtt_s)
-            t_next += period
+                if dev0 is None:
+                    dev0 = reading.dev_time_us
+                offsets.append(reading.sent_s - P.u32_delta(reading.dev_time_us, dev0) * 1e-6)
+            t_next += period * (1.0 + 1.0 / PHASE_STEPS)
             time.sleep(max(0.0, t_next - time.monotonic()))
+        self.grid_offsets_s = offsets
         return rtts
+
+    def aligned_start_ns(self, start_ns: int) -> int:
+        """The first loop start at or after ``start_ns`` whose frames reach the device in the
+        middle of its sample period.
+
+        The device samples on its own grid ``c + j T`` and latches, for a frame arriving at ``a``,
+        the sample ``j = floor((a - c)/T)``; the codes it applies are those in force at each grid
+        instant. A frame sent at host time ``s`` arrives at ``s + delta``; the probes of
+        :meth:`measure_round_trip` give ``w = s - j T = c - delta + f T`` with the arrival phase
+        ``f`` in [0, 1) swept evenly, so the median of ``w`` is the send phase that arrives at
+        ``f = 1/2``. A loop whose frames leave at ``t_0 + k T + LOOP_SEND_OFFSET_S`` then keeps
+        half a period of margin on both sides for the link's jitter: every frame's codes act at
+        the next grid instant and every answer holds the next sample, exactly the one sample of
+        delay the ``*_d1`` laws are designed for. Unaligned, a frame whose arrival jitters across a
+        grid instant has its codes held for two samples or never applied, and its answer repeats
+        or skips a sample (counted as :attr:`grid_slips`).
+
+        Without grid measurements (a blocking driver, or too few answers) ``start_ns`` is
+        returned unchanged. The device and the host must share the clock rate: the emulator on
+        this host does; a board with its own oscillator drifts by its ppm off the host's, which
+        the slips then show.
+        """
+        offsets = np.asarray(getattr(self, 'grid_offsets_s', []), dtype=float)
+        if offsets.size < RTT_PROBES // 2:
+            return start_ns
+        period_ns = int(round(1e9 / self.cfg.sample_rate_hz))
+        target_ns = int(round((float(np.median(offsets)) - LOOP_SEND_OFFSET_S) * 1e9))
+        shift = (target_ns - start_ns) % period_ns
+        self.notes.append(
+            f'device sample grid: loop start moved by {shift / 1e3:.0f} us so that frames reach '
+            'the device in the middle of its sample period (the law sees exactly one sample of '
+            'delay)'
+        )
+        return start_ns + shift
 
     def _round_trip_notes(self) -> list[str]:
         if not self.split:
@@ -182,9 +244,20 @@ class BridgeDevice:
             return None
         if not sample.answered:
             self.late_answers += 1
+        elif sample.reading is not None and sample.device_time_s is not None:
+            self._count_slip(sample.reading.sent_s, sample.device_time_s)
         if sample.new_faults:
             self.last_fault = f'{sample.new_faults.name}: {self.core.supervisor.fault_detail}'
         return sample.positions_m
+
+    def _count_slip(self, sent_s: float, device_time_s: float) -> None:
+        if self._last_grid is not None:
+            period = 1.0 / self.cfg.sample_rate_hz
+            host_steps = round((sent_s - self._last_grid[0]) / period)
+            device_steps = round((device_time_s - self._last_grid[1]) / period)
+            if host_steps != device_steps:
+                self.grid_slips += 1
+        self._last_grid = (sent_s, device_time_s)
 
     def write(self, volts: NDArray[np.float64]) -> None:
         """The loop's volts: sent at once (pipelined), else with the next exchange."""
@@ -214,6 +287,7 @@ class BridgeDevice:
             'replies': self.core.stats.replies,
             'missed_replies': self.core.stats.missed,
             'late_answers': self.late_answers,
+            'grid_slips': self.grid_slips,
             'round_trip': self.notes,
         }
 

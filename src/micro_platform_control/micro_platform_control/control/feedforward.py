@@ -90,11 +90,13 @@ def _program(
     share_cross: float,
     budget: float,
     leg_weights: NDArray[np.float64],
+    step_budget: float | None = None,
 ) -> NDArray[np.float64] | None:
-    """Variables: s (3 axes x H, per paper-size step) then |s| bounds t (same size); returns s or
-    None."""
+    """Variables: s (3 axes x H, per paper-size step), |s| bounds t (same size), then, with a
+    ``step_budget``, bounds r on the sample-to-sample changes |s[j] - s[j-1]| (same size);
+    returns s or None."""
     n_s = 3 * horizon
-    n_var = 2 * n_s
+    n_var = (3 if step_budget is not None else 2) * n_s
     sizes = np.abs(PAPER_STEP_SIZES)
     rows: list[NDArray[np.float64]] = []
     rhs: list[float] = []
@@ -132,6 +134,26 @@ def _program(
                 row[n_s + axis * horizon + j] = leg_weights[leg, axis]
             rows.append(row)
             rhs.append(budget)
+    if step_budget is not None:
+        # r >= |s[j] - s[j-1]| (s[-1] = 0), and per leg sum over axes of |change| <= step_budget
+        for axis in range(3):
+            off = axis * horizon
+            for j in range(horizon):
+                for sign in (1.0, -1.0):
+                    row = np.zeros(n_var)
+                    row[off + j] = sign
+                    if j:
+                        row[off + j - 1] = -sign
+                    row[2 * n_s + off + j] = -1.0
+                    rows.append(row)
+                    rhs.append(0.0)
+        for j in range(horizon):
+            for leg in range(3):
+                row = np.zeros(n_var)
+                for axis in range(3):
+                    row[2 * n_s + axis * horizon + j] = leg_weights[leg, axis]
+                rows.append(row)
+                rhs.append(step_budget)
     eq_rows, eq_rhs = [], []
     for axis in range(3):
         norms = np.linalg.norm(psis[axis], axis=1)
@@ -143,9 +165,9 @@ def _program(
     bounds: list[tuple[float | None, float | None]] = []
     for axis in range(3):
         bounds += [(0.0, 0.0) if j < delay else (None, None) for j in range(horizon)]
-    bounds += [(0.0, None)] * n_s
+    bounds += [(0.0, None)] * (n_var - n_s)
     cost = np.zeros(n_var)
-    cost[n_s:] = 1e-3  # among feasible inputs prefer small ones
+    cost[n_s : 2 * n_s] = 1e-3  # among feasible inputs prefer small ones
     res = linprog(
         cost,
         A_ub=np.array(rows),
@@ -170,6 +192,7 @@ def design_step_feedforward(
     max_settle_samples: int = 40,
     tail_samples: int = 8,
     substeps: int = 4,
+    max_step_v: float | None = None,
 ) -> StepFeedforward:
     """Design the unit-step feedforward sequences (module docstring).
 
@@ -194,6 +217,11 @@ def design_step_feedforward(
         The band and overshoot constraints also hold at ``substeps - 1`` instants between loop
         samples, so the continuous response settles, not just its samples (an input that only
         zeroes the sampled error rings between samples through the sampling zero near z = -1).
+    max_step_v : float or None, keyword-only
+        Largest change per leg from one sample to the next (V), summed over axes like the budget
+        (``sum_a |G(0)^-1[i, a]| |s_a[j] - s_a[j-1]| |step_a| <= max_step_v``): a slew limit
+        downstream (the hardware bridge's ``slew_rate_v_per_s`` times the period) then passes the
+        sequence unchanged. None: no limit (the paper-faithful design).
 
     Raises
     ------
@@ -230,6 +258,7 @@ def design_step_feedforward(
         share_cross=share_cross,
         budget=voltage_budget,
         leg_weights=leg_weights,
+        step_budget=max_step_v,
     )
     best = program(max_settle_samples)
     if best is None:

@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from micro_platform_control.control.closed_loop import ClosedLoopResult, simulate
+from micro_platform_control.control.closed_loop import ClosedLoopResult, SampledPlant, simulate
 from micro_platform_control.control.laws import (
     LAW_REGISTRY,
     PAPER_LAWS,
@@ -111,12 +111,17 @@ def run_law(
     band: float = 0.02,
     sim_params: PlantParameters | None = None,
     extra_delay_samples: int = 0,
+    measure: Callable[[SampledPlant], SampledPlant] | None = None,
 ) -> LawRun:
-    """Simulate one law on ``sim_params`` (default: the design plant) and measure its steps."""
+    """Simulate one law on ``sim_params`` (default: the design plant) and measure its steps;
+    ``measure`` wraps the simulated plant in what the loop reads of it (e.g. quantised scales,
+    :class:`~micro_platform_control.realtime.session.QuantisedScales`)."""
     law = laws[name]
     plant = sim_params if sim_params is not None else params
     controller = RuntimeController(laws, active=name)
-    sim = PlantSimulator(dt_s=law.dt_s, params=plant)
+    sim: SampledPlant = PlantSimulator(dt_s=law.dt_s, params=plant)
+    if measure is not None:
+        sim = measure(sim)
     result = simulate(
         schedule,
         controller=controller,

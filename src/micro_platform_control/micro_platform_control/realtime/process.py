@@ -208,6 +208,8 @@ def _child(
         )  # before start: a device may measure its link there
         if hasattr(device, 'start'):
             device.start()
+        if spec['align_to_device_grid'] and hasattr(device, 'aligned_start_ns'):
+            t0 = int(device.aligned_start_ns(t0))  # a device on its own sample grid
         notes += list(getattr(device, 'notes', []))
         if clock.now_ns() > t0 - int(round(0.5e9 / spec['rate_hz'])):
             raise InvalidInputError(
@@ -330,6 +332,10 @@ class LoopProcess:
         The first sample runs this long after the child has built the laws (before the device is
         opened); a factory with a ``loop_start_ns`` parameter gets that time (CLOCK_MONOTONIC).
     telemetry_capacity : int, keyword-only
+    align_to_device_grid : bool, keyword-only
+        Start the loop at the phase of the device's sample grid that its ``aligned_start_ns``
+        names (default True; a device without it starts at ``start_delay_s``). False is for
+        showing what an unaligned loop costs (``bench/bench_realtime.py --no-grid-align``).
     """
 
     def __init__(
@@ -350,6 +356,7 @@ class LoopProcess:
         settings: RealtimeSettings | None = None,
         start_delay_s: float = 0.2,
         telemetry_capacity: int = 1 << 16,
+        align_to_device_grid: bool = True,
     ) -> None:
         if active not in laws:
             raise ControllerError(f'unknown control law {active!r}; known: {sorted(laws)}')
@@ -369,6 +376,7 @@ class LoopProcess:
             'voltage_max': float(voltage_max),
             'settings': settings or RealtimeSettings(),
             'start_delay_s': float(start_delay_s),
+            'align_to_device_grid': bool(align_to_device_grid),
         }
         self.ring = SharedRing(telemetry_capacity)
         self.stats = TimingStats(int(round(1e9 / self.rate_hz)))

@@ -12,17 +12,22 @@ number a real-time run should reach.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from micro_platform_control.analysis.run import RunData
 from micro_platform_control.analysis.steps import measure_steps, run_index
+from micro_platform_control.control.closed_loop import SampledPlant
 from micro_platform_control.control.laws import DEFAULT_OPTIONS, LAW_REGISTRY, design_laws
 from micro_platform_control.control.runtime import RuntimeController
 from micro_platform_control.control.table2 import run_law
+from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.experiments import StepSchedule
+from micro_platform_control.kinematics import pose_from_scales, scales_from_pose
 from micro_platform_control.plant import PlantParameters
 from micro_platform_control.realtime.inner_loop import InnerLoop, SupervisorLimits
 from micro_platform_control.realtime.runner import InnerLoopThread
@@ -30,7 +35,49 @@ from micro_platform_control.realtime.sim_io import SimulatedDevice
 from micro_platform_control.realtime.timing import MonotonicClock, RealtimeSettings
 from micro_platform_control.simulation import PlantSimulator
 
-__all__ = ['RealtimeRun', 'predicted_index', 'run_realtime_steps', 'telemetry_as_run']
+__all__ = [
+    'QuantisedScales',
+    'RealtimeRun',
+    'predicted_index',
+    'run_realtime_steps',
+    'telemetry_as_run',
+]
+
+
+class QuantisedScales:
+    """A sampled plant read as a device reads it: through its scales, in whole counts.
+
+    ``output()`` is ``pose_from_scales(resolution_m * round(scales_from_pose(y) / resolution_m))``
+    of the wrapped plant's pose ``y``: the device emulator's counters (``round(s /
+    resolution_m)``, 5 nm per count by default) and the inner loop's kinematics, so that the
+    offline closed loop sees the same measurement as a loop through the bridge. A 1 um step's
+    2 % band is 20 nm, four counts: a response that settles just inside it offline can sit on
+    its edge in counts.
+    """
+
+    def __init__(self, plant: SampledPlant, *, resolution_m: float) -> None:
+        if not (np.isfinite(resolution_m) and resolution_m > 0):
+            raise InvalidInputError(f'resolution_m must be finite and > 0, got {resolution_m!r}')
+        self.plant = plant
+        self.resolution_m = float(resolution_m)
+
+    @property
+    def dt_s(self) -> float:
+        """Sample time (s) of the wrapped plant."""
+        return self.plant.dt_s
+
+    def output(self) -> NDArray[np.float64]:
+        """The pose from the quantised scales (m, m, rad)."""
+        counts = np.rint(scales_from_pose(self.plant.output()) / self.resolution_m)
+        return pose_from_scales(counts * self.resolution_m)
+
+    def advance(self, volts: NDArray[np.float64]) -> None:
+        """Hold ``volts`` over one sample."""
+        self.plant.advance(volts)
+
+    def reset(self) -> None:
+        """Back to rest at the start."""
+        self.plant.reset()
 
 
 @dataclass
@@ -81,9 +128,11 @@ def predicted_index(
     schedule: StepSchedule,
     delay_samples: int | None = None,
     params: PlantParameters | None = None,
+    scale_resolution_m: float | None = None,
 ) -> float:
     """The offline Index of ``law`` on ``schedule`` with its design delay (or
-    ``delay_samples``)."""
+    ``delay_samples``); with ``scale_resolution_m``, measured through scales quantised to that
+    resolution (:class:`QuantisedScales`: what a loop through a device reads)."""
     p = params if params is not None else PlantParameters()
     laws = design_laws(loop_rate_hz=rate_hz, params=p, names=(law,))
     delay = (
@@ -91,7 +140,14 @@ def predicted_index(
         if delay_samples is None
         else delay_samples
     )
-    return run_law(law, laws, schedule=schedule, params=p, extra_delay_samples=delay).index
+    measure = (
+        None
+        if scale_resolution_m is None
+        else functools.partial(QuantisedScales, resolution_m=scale_resolution_m)
+    )
+    return run_law(
+        law, laws, schedule=schedule, params=p, extra_delay_samples=delay, measure=measure
+    ).index
 
 
 def run_realtime_steps(
