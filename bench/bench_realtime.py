@@ -108,53 +108,63 @@ def cycle_indexes(
     return out
 
 
+def start_device(args: argparse.Namespace, rate: float, run_s: float):  # noqa: ANN201
+    """The device of ``args.path``: (the emulator process or None, the loop's device factory,
+    its keyword arguments)."""
+    if args.path != 'emulator':
+        return None, 'micro_platform_control.realtime.process:simulated_device', {'rate_hz': rate}
+    from micro_platform_hw.emulator_process import start_emulator
+
+    emulator = start_emulator(
+        '--port',
+        '0',
+        '--stepping',
+        'wall',
+        '--rate-hz',
+        str(rate),
+        max_run_s=run_s + 120,
+        ready_timeout_s=120.0,
+    )
+    if args.fifo_priority:
+        # the emulator stands in for the board, which has its own processor: the hogs must not
+        # become board latency, so it runs SCHED_FIFO just below the loop
+        import os
+
+        try:
+            for task in os.listdir(f'/proc/{emulator.proc.pid}/task'):  # every thread
+                os.sched_setscheduler(
+                    int(task), os.SCHED_FIFO, os.sched_param(args.fifo_priority - 5)
+                )
+        except OSError as exc:
+            print(f'emulator stays at normal scheduling: {exc}', file=sys.stderr)
+    kwargs = {
+        'device_address': emulator.address,
+        'sample_rate_hz': rate,
+        'safe_voltage': [args.safe_volts] * 3,
+        'watchdog_s': 0.25,
+        'reply_timeout_s': 0.25,
+        'stale_s': 0.25,
+        'device_watchdog_ms': 250,
+        'reply_wait_s': args.reply_wait_s,
+        'link_key_file': emulator.key_file,
+        'slew_rate_v_per_s': args.slew_v_per_s,
+    }
+    return emulator, 'micro_platform_hw.inner_loop_device:bridge_device', kwargs
+
+
+def start_baseline(args: argparse.Namespace, rate: float, seconds: float) -> subprocess.Popen:
+    """The bare SCHED_FIFO loop (module docstring), run beside for ``seconds``."""
+    return subprocess.Popen(
+        [sys.executable, '-c', BASELINE, str(rate), str(seconds), str(args.fifo_priority)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+
+
 def run_law(law: str, args: argparse.Namespace, start_hogs) -> dict:  # noqa: ANN001
     rate = args.rate_hz
     laws = design_laws(loop_rate_hz=rate, names=(law,))
-    emulator = None
-    if args.path == 'emulator':
-        from micro_platform_hw.emulator_process import start_emulator
-
-        emulator = start_emulator(
-            '--port',
-            '0',
-            '--stepping',
-            'wall',
-            '--rate-hz',
-            str(rate),
-            max_run_s=args.seconds + 120,
-            ready_timeout_s=120.0,
-        )
-        if args.fifo_priority:
-            # the emulator stands in for the board, which has its own processor: the hogs must not
-            # become board latency, so it runs SCHED_FIFO just below the loop
-            import os
-
-            try:
-                for task in os.listdir(
-                    f'/proc/{emulator.proc.pid}/task'
-                ):  # every thread of the emulator
-                    os.sched_setscheduler(
-                        int(task), os.SCHED_FIFO, os.sched_param(args.fifo_priority - 5)
-                    )
-            except OSError as exc:
-                print(f'emulator stays at normal scheduling: {exc}', file=sys.stderr)
-        factory = 'micro_platform_hw.inner_loop_device:bridge_device'
-        kwargs = {
-            'device_address': emulator.address,
-            'sample_rate_hz': rate,
-            'safe_voltage': [args.safe_volts] * 3,
-            'watchdog_s': 0.25,
-            'reply_timeout_s': 0.25,
-            'stale_s': 0.25,
-            'device_watchdog_ms': 250,
-            'reply_wait_s': args.reply_wait_s,
-            'link_key_file': emulator.key_file,
-            'slew_rate_v_per_s': args.slew_v_per_s,
-        }
-    else:
-        factory = 'micro_platform_control.realtime.process:simulated_device'
-        kwargs = {'rate_hz': rate}
+    emulator, factory, kwargs = start_device(args, rate, args.seconds)
     settings = RealtimeSettings(fifo_priority=args.fifo_priority or None)
     lp = LoopProcess(
         laws=laws,
@@ -173,18 +183,7 @@ def run_law(law: str, args: argparse.Namespace, start_hogs) -> dict:  # noqa: AN
         lp.start(timeout_s=120)
         lp.schedule_references([(int(round(t * rate)) + 1, pose) for t, pose in cmds])
         start_hogs()
-        baseline = subprocess.Popen(
-            [
-                sys.executable,
-                '-c',
-                BASELINE,
-                str(rate),
-                str(args.seconds),
-                str(args.fifo_priority),
-            ],
-            stdout=subprocess.PIPE,
-            text=True,
-        )
+        baseline = start_baseline(args, rate, args.seconds)
         chunks = []
         end = time.monotonic() + args.seconds + 0.6
         while time.monotonic() < end and lp.alive:
@@ -228,17 +227,10 @@ def run_law(law: str, args: argparse.Namespace, start_hogs) -> dict:  # noqa: AN
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+def device_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of the device path and the loop's scheduling (shared with soak_realtime)."""
     parser.add_argument('--path', choices=('sim', 'emulator'), default='sim')
-    parser.add_argument('--laws', nargs='+', default=['fast', 'robust', 'hinf_d1'])
     parser.add_argument('--rate-hz', type=float, default=1000.0)
-    parser.add_argument('--seconds', type=float, default=60.0)
-    parser.add_argument(
-        '--hogs', type=int, default=2, help='CPU hog processes beside the loop (default 2)'
-    )
     parser.add_argument(
         '--fifo-priority', type=int, default=50, help='SCHED_FIFO priority (0: normal scheduling)'
     )
@@ -257,12 +249,6 @@ def main() -> None:
         help="emulator path: the bridge's safe voltage (the emulated plant starts settled there)",
     )
     parser.add_argument(
-        '--telemetry-out',
-        type=Path,
-        default=None,
-        help='write each run\'s loop telemetry to DIR/<law>_<path>_<rate>hz.npz',
-    )
-    parser.add_argument(
         '--slew-v-per-s',
         type=float,
         default=1000.0,
@@ -273,6 +259,24 @@ def main() -> None:
         action='store_true',
         help="emulator path: start the loop at any phase of the device's sample grid (shows "
         'what alignment buys)',
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    device_arguments(parser)
+    parser.add_argument('--laws', nargs='+', default=['fast', 'robust', 'hinf_d1'])
+    parser.add_argument('--seconds', type=float, default=60.0)
+    parser.add_argument(
+        '--hogs', type=int, default=2, help='CPU hog processes beside the loop (default 2)'
+    )
+    parser.add_argument(
+        '--telemetry-out',
+        type=Path,
+        default=None,
+        help='write each run\'s loop telemetry to DIR/<law>_<path>_<rate>hz.npz',
     )
     parser.add_argument('--json', action='store_true')
     args = parser.parse_args()
@@ -310,7 +314,8 @@ def main() -> None:
             f"max late {t['max_late_s'] * 1e3:.2f} ms | bare loop: {b.get('deadline_misses')} "
             "misses of "
             f"{b.get('samples')}, jitter p99 {b.get('period_jitter_p99_s', 0) * 1e6:.0f} us | "
-            f"{cycles_text} | fault {r['fault']} | grid slips {(r['device'] or {}).get('grid_slips')} "
+            f"{cycles_text} | fault {r['fault']} | "
+            f"grid slips {(r['device'] or {}).get('grid_slips')} "
             f"| {r['notes']} {r['error'] or ''}",
             flush=True,
         )

@@ -65,10 +65,11 @@ __all__ = [
 #: Frames sent at start to measure the link round trip (one period apart, outputs at the safe
 #: codes).
 RTT_PROBES = 100
-#: The probes' send phase sweeps the period in this many steps (:meth:`BridgeDevice.aligned_start_ns`).
+#: The probes' send phase sweeps the period in this many steps
+#: (:meth:`BridgeDevice.aligned_start_ns`).
 PHASE_STEPS = 20
-#: When, after its sample starts, the loop sends its frame (read, law, telemetry; about 0.1 ms
-#: in Python here, p50 under load): the offset :meth:`BridgeDevice.aligned_start_ns` aligns.
+#: When, after its sample starts, the loop sends its frame (read, law, telemetry: 0.25 ms p50
+#: measured here at load 20): the offset :meth:`BridgeDevice.aligned_start_ns` aligns.
 LOOP_SEND_OFFSET_S = 0.25e-3
 #: What the loop needs of each period besides the round trip (read, law, telemetry, send; measured
 #: about 0.1 ms p99 in Python on the project machine, docs/benchmarks.md), with margin.

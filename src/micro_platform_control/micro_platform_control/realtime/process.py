@@ -431,6 +431,11 @@ class LoopProcess:
         return self.notes
 
     @property
+    def pid(self) -> int | None:
+        """The child's process id (None before :meth:`start`)."""
+        return None if self._proc is None else self._proc.pid
+
+    @property
     def alive(self) -> bool:
         """True while the child runs."""
         return self._proc is not None and self._proc.poll() is None
