@@ -38,12 +38,17 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 from micro_platform_control.analysis.steps import measure_steps, run_index  # noqa: E402
+from micro_platform_control.control.defaults import REALTIME_FF_SLEW_V_PER_S  # noqa: E402
 from micro_platform_control.control.laws import design_laws  # noqa: E402
 from micro_platform_control.experiments import paper_steps  # noqa: E402
 from micro_platform_control.realtime.process import LoopProcess  # noqa: E402
 from micro_platform_control.realtime.session import predicted_index, telemetry_as_run  # noqa: E402
 from micro_platform_control.realtime.timing import RealtimeSettings  # noqa: E402
 from micro_platform_hw.emulator import EmulatorConfig  # noqa: E402
+
+#: The design options of real time (as ``micro-platform run --clock realtime`` sets them): one
+#: sample of computation delay, the fast law's steps inside the bridge's slew limit.
+REALTIME_DESIGN = {'ff_delay_samples': 1, 'ff_slew_v_per_s': REALTIME_FF_SLEW_V_PER_S}
 
 BASELINE = textwrap.dedent('''
     import json, os, sys, time
@@ -163,7 +168,7 @@ def start_baseline(args: argparse.Namespace, rate: float, seconds: float) -> sub
 
 def run_law(law: str, args: argparse.Namespace, start_hogs) -> dict:  # noqa: ANN001
     rate = args.rate_hz
-    laws = design_laws(loop_rate_hz=rate, names=(law,))
+    laws = design_laws(loop_rate_hz=rate, names=(law,), **REALTIME_DESIGN)
     emulator, factory, kwargs = start_device(args, rate, args.seconds)
     settings = RealtimeSettings(fifo_priority=args.fifo_priority or None)
     lp = LoopProcess(
@@ -206,7 +211,7 @@ def run_law(law: str, args: argparse.Namespace, start_hogs) -> dict:  # noqa: AN
     # through the emulator the loop reads whole counts of its scales: the prediction does too
     resolution = EmulatorConfig().resolution_m if args.path == 'emulator' else None
     predicted = predicted_index(
-        law, rate_hz=rate, schedule=schedule, scale_resolution_m=resolution
+        law, rate_hz=rate, schedule=schedule, scale_resolution_m=resolution, **REALTIME_DESIGN
     )
     return {
         'law': law,

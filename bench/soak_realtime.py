@@ -36,6 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_realtime import (  # noqa: E402
+    REALTIME_DESIGN,
     cycled_schedule,
     device_arguments,
     start_baseline,
@@ -80,7 +81,7 @@ def soak(args: argparse.Namespace) -> dict:
     """Run the soak (module docstring) and return its figures."""
     rate = args.rate_hz
     seconds = args.minutes * 60.0
-    laws = design_laws(loop_rate_hz=rate, names=(args.law,))
+    laws = design_laws(loop_rate_hz=rate, names=(args.law,), **REALTIME_DESIGN)
     emulator, factory, kwargs = start_device(args, rate, seconds)
     lp = LoopProcess(
         laws=laws,

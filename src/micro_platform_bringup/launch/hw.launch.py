@@ -31,6 +31,7 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import LifecycleNode, Node
+from micro_platform_control.control.defaults import REALTIME_FF_SLEW_V_PER_S
 
 NAMESPACE = '/platform'
 
@@ -97,7 +98,11 @@ def _nodes(context, *args, **kwargs):
             **INNER_LOOP_BRIDGE_PARAMS,
             'inner_loop_fifo_priority': int(value['fifo_priority']),
             'inner_loop_controller': json.dumps(
-                {'controller': value['controller'], 'design.ff_delay_samples': 1}
+                {
+                    'controller': value['controller'],
+                    'design.ff_delay_samples': 1,
+                    'design.ff_slew_v_per_s': REALTIME_FF_SLEW_V_PER_S,
+                }
             ),
         }
     nodes = {
@@ -136,7 +141,11 @@ def _nodes(context, *args, **kwargs):
             ros_arguments=_enclave('fine_controller', value),
             parameters=[
                 _config('fine_controller.yaml'),
-                {'controller': value['controller'], 'design.ff_delay_samples': 1},
+                {
+                    'controller': value['controller'],
+                    'design.ff_delay_samples': 1,
+                    'design.ff_slew_v_per_s': REALTIME_FF_SLEW_V_PER_S,
+                },
             ],
             output='screen',
         ),

@@ -41,6 +41,7 @@ from typing import Any, Iterator, Literal, Mapping, Sequence
 
 import yaml
 
+from micro_platform_control.control.defaults import REALTIME_FF_SLEW_V_PER_S
 from micro_platform_control.control.design_options import design_parameters
 from micro_platform_control.errors import InvalidInputError, MicroPlatformError
 from micro_platform_control.nodes.conversions import NAMESPACE
@@ -423,6 +424,8 @@ def design_options_for(text: str, *, clock_mode: str, what: str = 'design_option
     if not isinstance(options, dict):
         raise InvalidInputError(f'{what} must be a JSON object, e.g. \'{{"tau_c_s": 0.002}}\'')
     options.setdefault('ff_delay_samples', 0 if clock_mode == 'lockstep' else 1)
+    if clock_mode != 'lockstep':  # the fast law's steps inside the bridge's slew limit
+        options.setdefault('ff_slew_v_per_s', REALTIME_FF_SLEW_V_PER_S)
     return json.dumps(options)
 
 

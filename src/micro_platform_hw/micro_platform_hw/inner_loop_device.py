@@ -41,7 +41,7 @@ delay the laws are not designed for.
 from __future__ import annotations
 
 import time
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -60,6 +60,7 @@ __all__ = [
     'LOOP_WORK_BUDGET_S',
     'LOOP_SEND_OFFSET_S',
     'PHASE_STEPS',
+    'grid_aligned_start_ns',
 ]
 
 #: Frames sent at start to measure the link round trip (one period apart, outputs at the safe
@@ -74,6 +75,21 @@ LOOP_SEND_OFFSET_S = 0.25e-3
 #: What the loop needs of each period besides the round trip (read, law, telemetry, send; measured
 #: about 0.1 ms p99 in Python on the project machine, docs/benchmarks.md), with margin.
 LOOP_WORK_BUDGET_S = 0.25e-3
+
+
+def grid_aligned_start_ns(
+    start_ns: int,
+    offsets_s: Sequence[float],
+    *,
+    period_ns: int,
+    send_offset_s: float = LOOP_SEND_OFFSET_S,
+) -> int:
+    """The first time at or after ``start_ns`` (ns) at which a loop whose frames leave
+    ``send_offset_s`` after each sample start sends them at the median of ``offsets_s``, modulo
+    the period: the send phase that reaches the device half-way between two of its samples
+    (:meth:`BridgeDevice.aligned_start_ns`)."""
+    target_ns = int(round((float(np.median(np.asarray(offsets_s))) - send_offset_s) * 1e9))
+    return start_ns + (target_ns - start_ns) % period_ns
 
 
 class BridgeDevice:
@@ -173,18 +189,17 @@ class BridgeDevice:
         this host does; a board with its own oscillator drifts by its ppm off the host's, which
         the slips then show.
         """
-        offsets = np.asarray(getattr(self, 'grid_offsets_s', []), dtype=float)
-        if offsets.size < RTT_PROBES // 2:
+        offsets = self.grid_offsets_s
+        if len(offsets) < RTT_PROBES // 2:
             return start_ns
         period_ns = int(round(1e9 / self.cfg.sample_rate_hz))
-        target_ns = int(round((float(np.median(offsets)) - LOOP_SEND_OFFSET_S) * 1e9))
-        shift = (target_ns - start_ns) % period_ns
+        aligned = grid_aligned_start_ns(start_ns, offsets, period_ns=period_ns)
         self.notes.append(
-            f'device sample grid: loop start moved by {shift / 1e3:.0f} us so that frames reach '
-            'the device in the middle of its sample period (the law sees exactly one sample of '
-            'delay)'
+            f'device sample grid: loop start moved by {(aligned - start_ns) / 1e3:.0f} us so '
+            'that frames reach the device in the middle of its sample period (the law sees '
+            'exactly one sample of delay)'
         )
-        return start_ns + shift
+        return aligned
 
     def _round_trip_notes(self) -> list[str]:
         if not self.split:

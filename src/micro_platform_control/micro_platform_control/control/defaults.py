@@ -12,6 +12,7 @@ __all__ = [
     'ROBUST_RISE_TIME_S',
     'DEFAULT_GAMMA_FACTOR',
     'DEFAULT_TRACKING_TIME_S',
+    'REALTIME_FF_SLEW_V_PER_S',
 ]
 
 #: SIMC closed-loop time constant that reproduces the paper's gains (s).
@@ -44,3 +45,10 @@ DEFAULT_GAMMA_FACTOR = 1.05
 #: Anti-windup tracking time T_t (s): sqrt(tau_I tau_D) of the paper's PID (Astrom's rule), 4.48
 #: ms.
 DEFAULT_TRACKING_TIME_S = 4.48e-3
+
+#: The ``ff_slew_v_per_s`` of real time (V/s per leg): 90 % of the hardware bridge's default slew
+#: limit (``slew_rate_v_per_s`` = 1000 V/s), which measures its step on the wall clock, so that a
+#: sample that comes up to 0.1 ms early still passes the sequence unclipped. Unlimited, the
+#: minimum-time input at 1 kHz changes a leg by 1.5 V in one sample; the bridge cut that to 1 V,
+#: the braking pulse was lost and the 1 um step overshot by 125 % (docs/benchmarks.md).
+REALTIME_FF_SLEW_V_PER_S = 900.0

@@ -53,6 +53,10 @@ class DesignOptions:
         Sub-steps of the feedforward's inverse-model integration per sample.
     ff_voltage_budget : float
         Largest feedforward voltage excursion about the bias (V).
+    ff_slew_v_per_s : float
+        Largest rate of the fast law's step feedforward per leg (V/s); 0: unlimited (simulation,
+        Table II). Real time sets :data:`~.defaults.REALTIME_FF_SLEW_V_PER_S`, inside the hardware
+        bridge's slew limit.
     robust_rise_time_s : float
         Duration of the robust law's minimum-jerk reference (s).
     robust_pidf : tuple of 4 float
@@ -67,6 +71,7 @@ class DesignOptions:
     ff_delay_samples: int = 1
     ff_substeps: int = 4
     ff_voltage_budget: float = 4.5
+    ff_slew_v_per_s: float = 0.0
     robust_rise_time_s: float = ROBUST_RISE_TIME_S
     robust_pidf: tuple[float, float, float, float] = ROBUST_PIDF
 

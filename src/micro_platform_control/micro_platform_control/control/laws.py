@@ -173,6 +173,7 @@ class _LawOptionsRequired(TypedDict):
     ff_delay_samples: int
     ff_substeps: int
     ff_voltage_budget: float
+    ff_slew_v_per_s: float
     robust_rise_time_s: float
     robust_pidf: tuple[float, float, float, float]
 
@@ -195,6 +196,7 @@ DEFAULT_OPTIONS: LawOptions = {
     'ff_delay_samples': 1,
     'ff_substeps': 4,
     'ff_voltage_budget': 4.5,
+    'ff_slew_v_per_s': 0.0,
     'robust_rise_time_s': ROBUST_RISE_TIME_S,
     'robust_pidf': ROBUST_PIDF,
 }
@@ -437,12 +439,6 @@ register_law(
 
 #: Disk margin the fast law's feedback must keep with its computation delay (the target is 0.67).
 FAST_MIN_DISK_MARGIN = 0.8
-#: Largest rate (V/s per leg) of the fast law's step feedforward: 90 % of the hardware bridge's
-#: default slew limit (``slew_rate_v_per_s`` = 1000 V/s), which measures its step on the wall
-#: clock, so that a sample that comes up to 0.1 ms early still passes the sequence unclipped.
-#: Unlimited, the minimum-time input changed a leg by 1.5 V in one sample; the bridge cut that to
-#: 1 V, the braking pulse was lost and the 1 um step overshot by 125 % (docs/benchmarks.md).
-FAST_FF_SLEW_V_PER_S = 900.0
 
 
 def _delayed_disk_margin(law: DiscreteLaw, params: PlantParameters, delay: int) -> float:
@@ -511,7 +507,11 @@ def _fast_wrap(feedback: DiscreteLaw, params: PlantParameters, options: LawOptio
         substeps=int(options['ff_substeps']),
         voltage_budget=float(options['ff_voltage_budget']),
         max_settle_samples=max(8, int(np.ceil(4e-3 / feedback.dt_s))),
-        max_step_v=FAST_FF_SLEW_V_PER_S * feedback.dt_s,
+        max_step_v=(
+            float(options['ff_slew_v_per_s']) * feedback.dt_s
+            if float(options.get('ff_slew_v_per_s', 0.0)) > 0
+            else None
+        ),
     )
     chosen = _fast_feedback(feedback, params, options)
     law = two_dof_law(feedback=chosen, feedforward=ff, name='fast')

@@ -110,6 +110,15 @@ _DESIGN = (
         range=(0.0, 10.0),
     ),
     P(
+        f'{PARAMETER_PREFIX}ff_slew_v_per_s',
+        'float',
+        _D.ff_slew_v_per_s,
+        "largest rate of the fast law's step feedforward per leg, 0: unlimited (real time: 900, "
+        "inside the bridge's slew limit)",
+        'V/s',
+        range=(0.0, 1e6),
+    ),
+    P(
         f'{PARAMETER_PREFIX}robust_rise_time_s',
         'float',
         _D.robust_rise_time_s,

@@ -129,14 +129,16 @@ def predicted_index(
     delay_samples: int | None = None,
     params: PlantParameters | None = None,
     scale_resolution_m: float | None = None,
+    **design_options: object,
 ) -> float:
-    """The offline Index of ``law`` on ``schedule`` with its design delay (or
-    ``delay_samples``); with ``scale_resolution_m``, measured through scales quantised to that
-    resolution (:class:`QuantisedScales`: what a loop through a device reads)."""
+    """The offline Index of ``law`` (designed with ``design_options``) on ``schedule`` with its
+    design delay (or ``delay_samples``); with ``scale_resolution_m``, measured through scales
+    quantised to that resolution (:class:`QuantisedScales`: what a loop through a device
+    reads)."""
     p = params if params is not None else PlantParameters()
-    laws = design_laws(loop_rate_hz=rate_hz, params=p, names=(law,))
+    laws = design_laws(loop_rate_hz=rate_hz, params=p, names=(law,), **design_options)
     delay = (
-        LAW_REGISTRY[law].design_delay_samples(DEFAULT_OPTIONS)
+        LAW_REGISTRY[law].design_delay_samples({**DEFAULT_OPTIONS, **design_options})
         if delay_samples is None
         else delay_samples
     )
