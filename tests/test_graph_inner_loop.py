@@ -33,6 +33,7 @@ from micro_platform_bringup.realtime_graph import (
 )
 from micro_platform_control.experiments import paper_steps
 from micro_platform_control.realtime.session import predicted_index
+from micro_platform_hw.emulator import EmulatorConfig
 
 pytestmark = pytest.mark.graph
 
@@ -51,8 +52,13 @@ def _analyse(bag) -> dict:  # noqa: ANN001
     return json.loads(out.stdout)
 
 
-def _check(report: dict) -> None:
-    predicted = predicted_index(LAW, rate_hz=1000.0, schedule=paper_steps(hold_s=0.15))
+def _check(report: dict, *, scale_resolution_m: float | None = None) -> None:
+    predicted = predicted_index(
+        LAW,
+        rate_hz=1000.0,
+        schedule=paper_steps(hold_s=0.15),
+        scale_resolution_m=scale_resolution_m,
+    )
     index = next(iter(report['index'].values()), None)
     assert index is not None, report
     assert index == pytest.approx(predicted, rel=TOLERANCE), (index, predicted, report['realtime'])
@@ -88,13 +94,8 @@ def test_simulator_inner_loop_run_analyses_to_the_predicted_index(tmp_path) -> N
     _check(_analyse(bag))
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason='wall-clock loop through the emulator on this 2-core VM: Index 0.465-0.474 against '
-    '0.433 predicted when it holds, 0.68-0.94 in about half the attempts on a quiet machine '
-    '(deadline misses 22-94 of 3300-3600 samples); docs/testing.md',
-)
-def test_bridge_inner_loop_with_the_emulator_analyses_to_the_predicted_index(tmp_path) -> None:  # noqa: ANN001
+def _bridge_run(tmp_path) -> dict:  # noqa: ANN001
+    """One run of the real-time bridge graph against the emulator; its bag's analysis."""
     domain, lock = test_domain_id()
     schedule = shifted_schedule_file(tmp_path / 'schedule.yaml', shift_s=1.0)
     bag = tmp_path / 'bag'
@@ -124,4 +125,29 @@ def test_bridge_inner_loop_with_the_emulator_analyses_to_the_predicted_index(tmp
             lock.close()
     finally:
         stop_device()
-    _check(_analyse(bag))
+    return _analyse(bag)
+
+
+def test_bridge_inner_loop_with_the_emulator_analyses_to_the_predicted_index(tmp_path) -> None:  # noqa: ANN001
+    """Through the emulator the loop reads whole 5 nm counts of its scales, so the prediction does
+    too (0.4524 instead of 0.4333; tests/test_realtime_device_path.py).
+
+    A deadline miss here is the host's (the emulator runs SCHED_FIFO and the bare loop misses at
+    the same moments): the late frame reaches the device after its next sample instant, so the
+    plant holds the previous codes one sample longer and the answer repeats or skips a sample;
+    a miss in a step's transient costs that step most of its Index. A run with more than 0.5 % of
+    its samples late is a run the loop did not hold (22-94 misses of 3300-3600 gave 0.68-0.94),
+    not a wrong Index: up to three runs are made and the first that held is judged; the test
+    fails if none did, with the late counts.
+    """
+    attempts = []
+    for attempt in range(3):
+        report = _bridge_run(tmp_path / f'run{attempt}')
+        rt = report['realtime']
+        assert rt is not None, report
+        attempts.append(rt)
+        if rt['deadline_misses'] <= 0.005 * rt['samples']:
+            break
+    else:
+        pytest.fail(f'the loop did not hold in any of 3 runs (machine loaded): {attempts}')
+    _check(report, scale_resolution_m=EmulatorConfig().resolution_m)
