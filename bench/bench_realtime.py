@@ -98,13 +98,14 @@ def cycle_indexes(
     """The Index (and the analysis's note) of each cycle of :func:`cycled_schedule`, measured by
     the bag analysis on that cycle's window of the telemetry (by sample time: skipped samples have
     no row). Cycle 0 starts with the run; a later one 40 ms after its return to the nominal pose,
-    so that the return is settled and not measured as a step."""
+    so that the return is settled and not measured as a step; each ends 5 ms before the next
+    return (commands act from the sample after their time)."""
     t = (tel['stamp_ns'] - tel['stamp_ns'][0]) * 1e-9
     lead = 1.0
     out: list[tuple[float | None, str | None]] = []
     for i in range(n_cycles):
         lo = 0.0 if i == 0 else lead + i * cycle_s + 0.04
-        hi = lead + (i + 1) * cycle_s
+        hi = lead + (i + 1) * cycle_s - 0.005  # the next cycle's return is not in the window
         if hi > t[-1]:
             break
         sel = (t >= lo) & (t < hi)

@@ -202,7 +202,7 @@ def test_forged_config_and_clear_fault_are_rejected() -> None:
     stats = _end_safe(core, emu)
     assert stats['config'] == {
         'watchdog_ms': DEVICE_WATCHDOG_MS,
-        'slew_codes_per_ms': 6553,
+        'slew_codes_per_ms': 13107,  # 2 x 1000 V/s (core.DEVICE_SLEW_MARGIN)
         'safe_code': [0, 0, 0],
     }, stats
     assert stats['config_refused'] == 1 and stats['watchdog_trips'] == 1, stats

@@ -41,6 +41,13 @@ from micro_platform_hw.safety import (
 __all__ = ['ScaleConversion', 'Sample', 'BridgeCore']
 
 
+#: The device's own slew limit is this many times the host's (``slew_rate_v_per_s``): a backstop
+#: for a host that misbehaves, not a second shaping of every ramp. At 1x the device, which slews in
+#: wall time from each frame's arrival (mid-period in the real-time loop), lagged every step the
+#: host had already slew-limited, and the fast law's 1 um step overshot (docs/benchmarks.md).
+DEVICE_SLEW_MARGIN = 2.0
+
+
 @dataclass(frozen=True)
 class ScaleConversion:
     """Counts -> metres: ``sign * counts * resolution_m`` per channel."""
@@ -152,6 +159,7 @@ class BridgeCore:
                         0xFFFF,
                         math.floor(
                             self.limits.slew_rate_v_per_s
+                            * DEVICE_SLEW_MARGIN
                             * 1e-3
                             / (self.v_hi - self.v_lo)
                             * P.CODE_MAX
