@@ -96,6 +96,7 @@ def test_simulator_inner_loop_run_analyses_to_the_predicted_index(tmp_path) -> N
 
 def _bridge_run(tmp_path) -> dict:  # noqa: ANN001
     """One run of the real-time bridge graph against the emulator; its bag's analysis."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
     domain, lock = test_domain_id()
     schedule = shifted_schedule_file(tmp_path / 'schedule.yaml', shift_s=1.0)
     bag = tmp_path / 'bag'
