@@ -23,9 +23,30 @@
     coarse_stall_after_s: 0.0  # simulated time of the stall (s); 0..1e+06; read-only
     start_resend_s: 0.5  # lockstep: re-send sample 0 after this long without its answer (s); 0.01..60; read-only
     inner_loop: false  # run the fine loop inside this node's sample loop (real time): the fine_controller is built in this process and hands its laws to the loop; read-only
-    inner_loop_controller: "{}"  # JSON object of the in-process fine_controller's parameters, e.g. {"controller": "hinf", "design.ff_delay_samples": 1}; read-only
     inner_loop_fifo_priority: 0  # SCHED_FIFO priority of the loop process (0 = normal scheduling); 0..99; read-only
     inner_loop_cpus: [-1]  # CPU affinity of the loop process ([-1] = any CPU); -1..4095; read-only
     inner_loop_lock_memory: false  # mlockall in the loop process; read-only
     inner_loop_max_consecutive_misses: 10  # deadline misses in a row that latch the OVERRUN fault; 1..1e+06; read-only
     inner_loop_max_miss_rate: 0.05  # fraction of missed deadlines over the last 1000 samples that latches OVERRUN; 0..1; read-only
+    fine_controller:
+      controller: "hinf"  # inner loop: the in-process fine_controller's controller (active law: pid, h2, hinf (the paper), fast, robust (10 kHz and 1 kHz), h2_mimo, hinf_mimo, or <law>_tuned from gains_file; switched bumplessly; a law unstable at rate_hz is refused); read-only
+      rate_hz: 1000.0  # inner loop: the in-process fine_controller's rate_hz (loop rate the laws are discretised for) (Hz); 1..20000; read-only
+      voltage_min: 0.0  # inner loop: the in-process fine_controller's voltage_min (lowest amplifier command) (V); 0..10; read-only
+      voltage_max: 10.0  # inner loop: the in-process fine_controller's voltage_max (highest amplifier command) (V); 0..10; read-only
+      voltage_bias: 5.0  # inner loop: the in-process fine_controller's voltage_bias (operating-point voltage of every leg) (V); 0..10; read-only
+      stale_timeout_s: 0.05  # inner loop: the in-process fine_controller's stale_timeout_s (no pose sample for this long (steady time): hold the output and report) (s); 0.001..10; read-only
+      diagnostics_period_s: 1.0  # inner loop: the in-process fine_controller's diagnostics_period_s (period of /diagnostics) (s); 0.05..60; read-only
+      start_after_commands: 0  # inner loop: the in-process fine_controller's start_after_commands (start gate: answer pose samples only once this many pose_cmd arrived (the launcher sets the schedule length in lockstep); 0 = at once); 0..100000; read-only
+      start_voltage_readers: 0  # inner loop: the in-process fine_controller's start_voltage_readers (start gate: the first answer waits until this many readers matched the voltage publisher); 0..100; read-only
+      gains_file: ""  # inner loop: the in-process fine_controller's gains_file (gains file of micro-platform autotune; its laws are added as <law>_tuned); read-only
+      design:
+        tau_c_s: 0.0006  # inner loop: the in-process fine_controller's design.tau_c_s (SIMC closed-loop time constant of the PID) (s); 1e-05..1; read-only
+        derivative_filter_n: 10.0  # inner loop: the in-process fine_controller's design.derivative_filter_n (PID derivative filter ratio N = tau_D / tau_F); 1..1000; read-only
+        integral_rule: "tau1"  # inner loop: the in-process fine_controller's design.integral_rule (PID integral time: tau1 (the paper) or simc); tau1 | simc; read-only
+        tracking_time_s: 0.00448  # inner loop: the in-process fine_controller's design.tracking_time_s (anti-windup back-calculation time constant of every law) (s); 1e-06..10; read-only
+        hinf_gamma_factor: 1.05  # inner loop: the in-process fine_controller's design.hinf_gamma_factor (H-infinity law: gamma = factor x optimal gamma); 1..10; read-only
+        ff_delay_samples: 1  # inner loop: the in-process fine_controller's design.ff_delay_samples (computation delay the feedforward laws are designed for (0 lockstep, 1 real time)) (samples); 0..10; read-only
+        ff_substeps: 4  # inner loop: the in-process fine_controller's design.ff_substeps (feedforward inverse-model integration sub-steps per sample); 1..64; read-only
+        ff_voltage_budget: 4.5  # inner loop: the in-process fine_controller's design.ff_voltage_budget (largest feedforward voltage about the bias) (V); 0..10; read-only
+        robust_rise_time_s: 0.013510403260942126  # inner loop: the in-process fine_controller's design.robust_rise_time_s (robust law at 10 kHz: duration of the minimum-jerk reference) (s); 0.0001..1; read-only
+        robust_pidf: [26.84691628678764, 1243.329743804532, 0.04605920669469877, 0.000156609549104247]  # inner loop: the in-process fine_controller's design.robust_pidf (robust law at 10 kHz: parallel PIDF gains kp (V/unit), ki (V/(unit s)), kd (V s/unit), tf (s)); 0..1e+09, 4 values; read-only

@@ -89,15 +89,14 @@ def _nodes(context, *args, **kwargs):
     inner_loop = value['inner_loop'].lower() == 'true'
     loop_params = {}
     if inner_loop:
-        import json
-
         from micro_platform_bringup.realtime_graph import INNER_LOOP_BRIDGE_PARAMS
+        from micro_platform_control.params.tables import inner_loop_controller_parameters
 
         loop_params = {
             **INNER_LOOP_BRIDGE_PARAMS,
             'inner_loop_fifo_priority': int(value['fifo_priority']),
-            'inner_loop_controller': json.dumps(
-                {'controller': value['controller'], 'design_options': '{"ff_delay_samples": 1}'}
+            **inner_loop_controller_parameters(
+                {'controller': value['controller'], 'design.ff_delay_samples': 1}
             ),
         }
     nodes = {

@@ -44,7 +44,7 @@ import yaml
 from micro_platform_control.control.design_options import design_parameters
 from micro_platform_control.errors import InvalidInputError, MicroPlatformError
 from micro_platform_control.nodes.conversions import NAMESPACE
-from micro_platform_control.params.tables import RUN_PREFIX
+from micro_platform_control.params.tables import RUN_PREFIX, inner_loop_controller_parameters
 
 __all__ = [
     'NAMESPACE',
@@ -461,7 +461,7 @@ def sim_graph(
 
     ``inner_loop`` (real time only): the fine loop runs in the simulator's inner loop (SPEC section
     8): the fine_controller is built inside the plant_simulator process (its parameters in
-    ``inner_loop_controller``) and no kinematics node runs (the loop computes the pose and
+    ``fine_controller.*``) and no kinematics node runs (the loop computes the pose and
     publishes it as telemetry); ``fifo_priority`` > 0 asks SCHED_FIFO for the loop process.
     """
     from micro_platform_control.experiments import schedule_for
@@ -520,7 +520,7 @@ def sim_graph(
         sim_params.update(
             {
                 'inner_loop': True,
-                'inner_loop_controller': json.dumps(controller_params),
+                **inner_loop_controller_parameters(controller_params),
                 'inner_loop_fifo_priority': int(fifo_priority),
             }
         )

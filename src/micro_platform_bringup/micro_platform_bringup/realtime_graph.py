@@ -6,8 +6,8 @@ recorder run beside.
 
 * ``hardware_bridge`` with ``inner_loop: true`` and ``--autostart``: the loop process opens the
   device and runs BridgeCore + scales -> pose -> law -> DAC per sample; the fine_controller node
-  lives in the bridge's process (its parameters in ``inner_loop_controller``) and hands its laws
-  over (docs/architecture.md, "Real time");
+  lives in the bridge's process (its parameters are the bridge's ``fine_controller.*``) and hands
+  its laws over (docs/architecture.md, "Real time");
 * ``experiment`` (the schedule shifted by ``shift_s``, so that it reaches the loop before it is
   due) and ``recorder``. No kinematics node: the loop computes the pose and publishes it as
   telemetry.
@@ -23,6 +23,7 @@ import json
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
+from micro_platform_control.params.tables import inner_loop_controller_parameters
 from micro_platform_control.control.design_options import design_parameters
 
 from micro_platform_bringup.graph import NodeSpec, config_file, design_options_for, sim_graph
@@ -76,7 +77,7 @@ def inner_loop_hw_specs(
             'device_address': address,
             'sample_rate_hz': float(rate_hz),
             **INNER_LOOP_BRIDGE_PARAMS,
-            'inner_loop_controller': json.dumps(fc),
+            **inner_loop_controller_parameters(fc),
             'inner_loop_fifo_priority': int(fifo_priority),
             **dict(bridge_params or {}),
         },

@@ -20,8 +20,8 @@ it on ``/clock`` so the rest of the graph can run with ``use_sim_time``.
 Inner-loop mode (``inner_loop: true``, with ``--autostart``; SPEC section 8): the sample loop runs
 the fine loop in its own process beside the I/O (:mod:`micro_platform_hw.inner_loop_device`:
 BridgeCore per sample, every safety rule unchanged), with the fine_controller node built in this
-process handing it its laws (``inner_loop_controller``); ``scales``, ``pose``, ``fine/voltage_cmd``
-and ``realtime/timing`` are published as telemetry
+process handing it its laws (its parameters: ``fine_controller.*``); ``scales``, ``pose``,
+``fine/voltage_cmd`` and ``realtime/timing`` are published as telemetry
 (:mod:`micro_platform_control.nodes.inner_loop_host`). Deactivate/shutdown stop the loop, which
 ramps the outputs to the safe voltage and closes the device.
 

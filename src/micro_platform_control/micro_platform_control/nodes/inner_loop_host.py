@@ -359,23 +359,18 @@ def inner_loop_settings(node: Node) -> 'tuple[RealtimeSettings, SupervisorLimits
 
 
 def controller_overrides(node: Node) -> list:
-    """``inner_loop_controller`` as rclpy parameter overrides for the fine_controller
-    (InvalidInputError if bad)."""
-    import json
-
+    """The ``fine_controller.*`` parameters of the host node as rclpy parameter overrides for the
+    in-process fine_controller (the prefix removed; the table
+    :data:`~micro_platform_control.params.tables.INNER_LOOP_CONTROLLER_PARAMETERS`)."""
     from rclpy.parameter import Parameter
 
-    from micro_platform_control.errors import InvalidInputError
+    from micro_platform_control.params.tables import (
+        INNER_LOOP_CONTROLLER_PARAMETERS,
+        INNER_LOOP_CONTROLLER_PREFIX,
+    )
 
-    text = str(node.get_parameter('inner_loop_controller').value or '{}')
-    try:
-        values = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InvalidInputError(
-            f'inner_loop_controller is not JSON ({exc.msg}); e.g. \'{{"controller": "hinf_d1"}}\''
-        ) from None
-    if not isinstance(values, dict):
-        raise InvalidInputError(
-            'inner_loop_controller must be a JSON object, e.g. \'{"controller": "hinf_d1"}\''
-        )
-    return [Parameter(k, value=v) for k, v in values.items()]
+    n = len(INNER_LOOP_CONTROLLER_PREFIX)
+    return [
+        Parameter(spec.name[n:], value=node.get_parameter(spec.name).value)
+        for spec in INNER_LOOP_CONTROLLER_PARAMETERS
+    ]

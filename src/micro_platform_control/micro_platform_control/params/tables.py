@@ -16,6 +16,7 @@ cross-checks (watchdog against the sample period, limits inside the DAC range, .
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
@@ -34,6 +35,9 @@ __all__ = [
     'HARDWARE_BRIDGE',
     'BRIDGE_DEVICE_PARAMETERS',
     'INNER_LOOP_PARAMETERS',
+    'INNER_LOOP_CONTROLLER_PARAMETERS',
+    'INNER_LOOP_CONTROLLER_PREFIX',
+    'inner_loop_controller_parameters',
     'DEFAULT_TOPICS',
     'TABLES',
     'table',
@@ -211,6 +215,23 @@ FINE_CONTROLLER = NodeSchema(
 )
 
 # -- inner loop (hosted by the plant_simulator or the hardware_bridge) ----------------------------
+#: Prefix of the in-process fine_controller's parameters on a node that hosts the inner loop.
+INNER_LOOP_CONTROLLER_PREFIX = 'fine_controller.'
+
+#: The fine_controller's table under :data:`INNER_LOOP_CONTROLLER_PREFIX` (taken at configure), for
+#: the node that builds it in its own process (inner loop).
+INNER_LOOP_CONTROLLER_PARAMETERS: tuple[ParameterSpec, ...] = tuple(
+    dataclasses.replace(
+        spec,
+        name=INNER_LOOP_CONTROLLER_PREFIX + spec.name,
+        description=f'inner loop: the in-process fine_controller\'s {spec.name} '
+        f'({spec.description})',
+        read_only=True,
+        dynamic=False,
+    )
+    for spec in FINE_CONTROLLER.parameters
+)
+
 INNER_LOOP_PARAMETERS: tuple[ParameterSpec, ...] = (
     P(
         'inner_loop',
@@ -218,13 +239,6 @@ INNER_LOOP_PARAMETERS: tuple[ParameterSpec, ...] = (
         False,
         'run the fine loop inside this node\'s sample loop (real time): the '
         'fine_controller is built in this process and hands its laws to the loop',
-    ),
-    P(
-        'inner_loop_controller',
-        'str',
-        '{}',
-        'JSON object of the in-process fine_controller\'s parameters, e.g. '
-        '{"controller": "hinf", "design.ff_delay_samples": 1}',
     ),
     P(
         'inner_loop_fifo_priority',
@@ -256,6 +270,14 @@ INNER_LOOP_PARAMETERS: tuple[ParameterSpec, ...] = (
         range=(0.0, 1.0),
     ),
 )
+INNER_LOOP_PARAMETERS += INNER_LOOP_CONTROLLER_PARAMETERS
+
+
+def inner_loop_controller_parameters(values: Mapping[str, Any]) -> dict[str, Any]:
+    """The fine_controller's parameters ``values`` as the host node's ``fine_controller.*``
+    parameters (inner loop)."""
+    return {INNER_LOOP_CONTROLLER_PREFIX + name: value for name, value in values.items()}
+
 
 # -- plant_simulator ------------------------------------------------------------------------------
 PLANT_SIMULATOR = NodeSchema(
