@@ -15,7 +15,7 @@ from micro_platform_control.cli import main
             ['synth', '--controller', 'hinf', '--loop-rate-hz', 'nan'],
             '--loop-rate-hz: must be a finite number > 0',
         ),
-        (['table2', '--tau-c-s', '0'], '--tau-c-s: must be a finite number > 0'),
+        (['table2', '--band', '0'], '--band: must be a finite number > 0'),
         (
             ['autotune', 'B', '--controller', 'hinf', '--out', 'g.yaml', '--loop-rate-hz', '-5'],
             'must be a finite number > 0',

@@ -188,14 +188,14 @@ def test_design_options_agree_with_the_laws_and_the_table() -> None:
         options.tau_c_s = 1.0  # type: ignore[misc]
 
 
-def test_design_parameters_from_the_cli_json_form() -> None:
+def test_design_parameters_from_a_mapping() -> None:
     assert design_parameters({'tau_c_s': 0.002, 'ff_delay_samples': 1}) == {
         'design.tau_c_s': 0.002,
         'design.ff_delay_samples': 1,
     }
     assert design_parameters({'ff_voltage_budget': 4}) == {
         'design.ff_voltage_budget': 4.0
-    }  # JSON's 4 is 4.0
+    }  # a file's or a hand-typed 4 is 4.0
     assert type(design_parameters({'ff_voltage_budget': 4})['design.ff_voltage_budget']) is float
     with pytest.raises(
         InvalidInputError, match=r"unknown design option\(s\) \['antiwindup_rho'\]"

@@ -22,6 +22,10 @@ is a lifecycle node, configured and activated by the launch (a failed configure 
 with exit 1); the bridge follows ``autostart:=``. The launch ends when the experiment has finished,
 and shuts everything down (the bridge ramps to its safe voltage) when any node exits. Without
 ``ros2``: ``micro-platform run --hardware udp://HOST:PORT``.
+
+The laws' design options (the fine_controller's ``design.*``) are one launch argument each
+(``design.tau_c_s:=0.002``); ``params_file:=FILE`` lays a ROS parameter file over the installed
+ones (any node's section; the fine_controller's reaches the one in the bridge's process too).
 """
 
 import os
@@ -78,14 +82,31 @@ ARGUMENTS = {
 }
 
 
+def _arguments():
+    """ARGUMENTS, then ``params_file`` and one ``design.KEY`` per design option (generated from the
+    fine controller's parameter table)."""
+    from micro_platform_bringup.launch_arguments import OVERRIDE_ARGUMENTS
+
+    return {**ARGUMENTS, **OVERRIDE_ARGUMENTS}
+
+
 def _config(name):
     return os.path.join(get_package_share_directory('micro_platform_bringup'), 'config', name)
 
 
 def _nodes(context, *args, **kwargs):
+    from micro_platform_bringup.graph import design_for_clock
     from micro_platform_bringup.launch_actions import BringUp, RunEnd
+    from micro_platform_bringup.launch_arguments import launch_overrides
+    from micro_platform_control.control.design_options import design_parameters
 
-    value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    value = {name: LaunchConfiguration(name).perform(context) for name in _arguments()}
+    design, overlay = launch_overrides(value)
+    controller = {
+        'controller': value['controller'],
+        **design_parameters(design_for_clock(design, clock_mode='realtime')),
+        **overlay.get('fine_controller', {}),
+    }
     inner_loop = value['inner_loop'].lower() == 'true'
     loop_params = {}
     if inner_loop:
@@ -95,9 +116,7 @@ def _nodes(context, *args, **kwargs):
         loop_params = {
             **INNER_LOOP_BRIDGE_PARAMS,
             'inner_loop_fifo_priority': int(value['fifo_priority']),
-            **inner_loop_controller_parameters(
-                {'controller': value['controller'], 'design.ff_delay_samples': 1}
-            ),
+            **inner_loop_controller_parameters(controller),
         }
     nodes = {
         'hardware_bridge': Node(
@@ -114,6 +133,7 @@ def _nodes(context, *args, **kwargs):
                     'link_key_file': os.path.expanduser(value['link_key_file']),
                     **loop_params,
                     'autostart': value['autostart'].lower() == 'true',
+                    **overlay.get('hardware_bridge', {}),
                 },
             ],
             output='screen',
@@ -124,7 +144,7 @@ def _nodes(context, *args, **kwargs):
             name='kinematics',
             namespace=NAMESPACE,
             ros_arguments=_enclave('kinematics', value),
-            parameters=[_config('kinematics.yaml')],
+            parameters=[_config('kinematics.yaml'), overlay.get('kinematics', {})],
             output='screen',
         ),
         'fine_controller': LifecycleNode(
@@ -133,10 +153,7 @@ def _nodes(context, *args, **kwargs):
             name='fine_controller',
             namespace=NAMESPACE,
             ros_arguments=_enclave('fine_controller', value),
-            parameters=[
-                _config('fine_controller.yaml'),
-                {'controller': value['controller'], 'design.ff_delay_samples': 1},
-            ],
+            parameters=[_config('fine_controller.yaml'), controller],
             output='screen',
         ),
     }
@@ -152,7 +169,10 @@ def _nodes(context, *args, **kwargs):
             name='recorder',
             namespace=NAMESPACE,
             ros_arguments=_enclave('recorder', value),
-            parameters=[_config('recorder.yaml'), {'out': value['out']}],
+            parameters=[
+                _config('recorder.yaml'),
+                {'out': value['out'], **overlay.get('recorder', {})},
+            ],
             output='screen',
         )
         readers.append('recorder')
@@ -165,7 +185,11 @@ def _nodes(context, *args, **kwargs):
             ros_arguments=_enclave('experiment', value),
             parameters=[
                 _config('experiment.yaml'),
-                {'experiment': value['experiment'], 'wait_for_nodes': readers},
+                {
+                    'experiment': value['experiment'],
+                    'wait_for_nodes': readers,
+                    **overlay.get('experiment', {}),
+                },
             ],
             output='screen',
         )
@@ -212,7 +236,7 @@ def generate_launch_description():
     return LaunchDescription(
         [
             DeclareLaunchArgument(name, default_value=default, description=text)
-            for name, (default, text) in ARGUMENTS.items()
+            for name, (default, text) in _arguments().items()
         ]
         + [OpaqueFunction(function=_nodes)]
     )

@@ -1,8 +1,12 @@
 """The simulator graph on a ROS 2 Jazzy install (without ``ros2``: ``micro-platform run``, the same
 graph).
 
-    ros2 launch micro_platform_bringup sim.launch.py controller:=hinf out:=bags/hinf ros2 launch
-    micro_platform_bringup sim.launch.py controller:=hinf_d1 clock_mode:=realtime out:=bags/hinf_rt
+    ros2 launch micro_platform_bringup sim.launch.py controller:=hinf out:=bags/hinf
+    ros2 launch micro_platform_bringup sim.launch.py controller:=hinf_d1 clock_mode:=realtime \\
+        out:=bags/hinf_rt
+    ros2 launch micro_platform_bringup sim.launch.py controller:=pid design.tau_c_s:=0.002 \\
+        out:=bags/pid_slow
+    ros2 launch micro_platform_bringup sim.launch.py params_file:=my_params.yaml out:=bags/mine
     ros2 launch micro_platform_bringup sim.launch.py --show-args
 
 The nodes and their parameters come from ``micro_platform_bringup.graph.sim_graph``, the function
@@ -17,6 +21,11 @@ exit 1. With ``clock_mode:=realtime`` the fine loop runs in the simulator's inne
 beside the plant, ``fifo_priority:=``), as ``micro-platform run --clock realtime`` runs it: no
 kinematics or fine_controller process; the laws for real time are the delay-designed ones
 (``hinf_d1``).
+
+The laws' design options are the fine_controller's ``design.*`` parameters: one launch argument
+each (``design.tau_c_s:=0.002``; typed and range-checked by the parameter table), or a
+``params_file:=`` with a ``/platform/fine_controller`` section; ``params_file`` may set any node's
+parameters (micro_platform_bringup.launch_arguments).
 """
 
 from launch import LaunchDescription
@@ -60,21 +69,26 @@ ARGUMENTS = {
         'YAML step schedule (overrides experiment); format in docs/interfaces.md',
     ),
     'rate_hz': ('1000.0', 'loop rate of simulator and controller (Hz)'),
-    'design_options': (
-        '',
-        'JSON object of design options of the laws, e.g. {"tau_c_s": 0.002}; empty: the '
-        "clock mode's computation delay only",
-    ),
     'seed': ('0', 'noise seed of the simulator'),
     'out': ('', 'bag directory the recorder creates (must not exist); empty: no recorder'),
 }
 
 
+def _arguments():
+    """ARGUMENTS, then ``params_file`` and one ``design.KEY`` per design option (generated from the
+    fine controller's parameter table)."""
+    from micro_platform_bringup.launch_arguments import OVERRIDE_ARGUMENTS
+
+    return {**ARGUMENTS, **OVERRIDE_ARGUMENTS}
+
+
 def _nodes(context, *args, **kwargs):
     from micro_platform_bringup.graph import NAMESPACE, sim_graph
     from micro_platform_bringup.launch_actions import BringUp, RunEnd
+    from micro_platform_bringup.launch_arguments import launch_overrides
 
-    value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    value = {name: LaunchConfiguration(name).perform(context) for name in _arguments()}
+    design, overlay = launch_overrides(value)
     include = ['plant_simulator', 'kinematics', 'fine_controller', 'experiment']
     if value['out']:
         include.append('recorder')
@@ -87,7 +101,8 @@ def _nodes(context, *args, **kwargs):
         experiment_file=value['experiment_file'],
         rate_hz=float(value['rate_hz']),
         seed=int(value['seed']),
-        design_options=value['design_options'],
+        design=design,
+        extra_params=overlay,
         include=tuple(include),
         inner_loop=realtime,
         fifo_priority=int(value['fifo_priority']) if realtime else 0,
@@ -128,7 +143,7 @@ def generate_launch_description():
     return LaunchDescription(
         [
             DeclareLaunchArgument(name, default_value=default, description=text)
-            for name, (default, text) in ARGUMENTS.items()
+            for name, (default, text) in _arguments().items()
         ]
         + [OpaqueFunction(function=_nodes)]
     )

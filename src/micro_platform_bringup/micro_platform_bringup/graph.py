@@ -42,7 +42,7 @@ from typing import Any, Iterator, Literal, Mapping, Sequence
 import yaml
 
 from micro_platform_control.control.design_options import design_parameters
-from micro_platform_control.errors import InvalidInputError, MicroPlatformError
+from micro_platform_control.errors import MicroPlatformError
 from micro_platform_control.nodes.conversions import NAMESPACE
 from micro_platform_control.params.tables import RUN_PREFIX, inner_loop_controller_parameters
 
@@ -54,7 +54,7 @@ __all__ = [
     'free_domain_id',
     'config_file',
     'sim_graph',
-    'design_options_for',
+    'design_for_clock',
 ]
 
 
@@ -401,29 +401,23 @@ class Graph:
         return False
 
 
-def design_options_for(text: str, *, clock_mode: str, what: str = 'design_options') -> str:
-    """The fine controller's ``design_options`` JSON: the user's, plus the clock mode's computation
-    delay.
+def design_for_clock(design: Mapping[str, Any] | None, *, clock_mode: str) -> dict[str, Any]:
+    """The fine controller's design options (``{field: value}``, the fields of
+    :class:`~micro_platform_control.control.design_options.DesignOptions`): the user's, plus the
+    clock mode's computation delay.
 
     In lockstep the controller's answer to sample k is applied at k (no delay); in real time at k +
-    1 or later, so ``ff_delay_samples`` defaults to 0 or 1. ``micro-platform run`` and
-    ``sim.launch.py`` both use this, so they design the same laws.
+    1 or later, so ``ff_delay_samples`` defaults to 0 or 1. ``micro-platform run`` and the launch
+    files all use this, so they design the same laws.
 
     Raises
     ------
     InvalidInputError
-        ``text`` is not a JSON object (the message names ``what`` and shows an example).
+        An unknown field or a value of the wrong type (the message names it).
     """
-    try:
-        options = json.loads(text) if text.strip() else {}
-    except json.JSONDecodeError as exc:
-        raise InvalidInputError(
-            f'{what} is not JSON ({exc.msg}); e.g. \'{{"tau_c_s": 0.002}}\''
-        ) from None
-    if not isinstance(options, dict):
-        raise InvalidInputError(f'{what} must be a JSON object, e.g. \'{{"tau_c_s": 0.002}}\'')
-    options.setdefault('ff_delay_samples', 0 if clock_mode == 'lockstep' else 1)
-    return json.dumps(options)
+    options = {'ff_delay_samples': 0 if clock_mode == 'lockstep' else 1, **dict(design or {})}
+    design_parameters(options)  # refuses an unknown field or a bad type here, not in a node log
+    return options
 
 
 def sim_graph(
@@ -436,7 +430,7 @@ def sim_graph(
     duration_s: float | None = None,
     rate_hz: float = 1000.0,
     seed: int = 0,
-    design_options: str = '',
+    design: Mapping[str, Any] | None = None,
     extra_params: Mapping[str, Mapping[str, Any]] | None = None,
     include: Sequence[str] = (
         'plant_simulator',
@@ -456,8 +450,9 @@ def sim_graph(
     (``start_after_commands``), and the simulator sends sample 0 once its ``scales`` writer is
     matched by kinematics and the recorder and its ``fine/voltage_cmd`` reader by the controller
     (or the sine-dwell experiment). It runs for the schedule's duration (``duration_s`` overrides)
-    and exits. ``design_options`` (JSON object text) goes to the controller with the clock mode's
-    computation delay added (:func:`design_options_for`).
+    and exits. ``design`` (``{field: value}`` of the laws' design options, e.g. ``{'tau_c_s':
+    0.002}``) goes to the controller as its ``design.*`` parameters, with the clock mode's
+    computation delay added (:func:`design_for_clock`).
 
     ``inner_loop`` (real time only): the fine loop runs in the simulator's inner loop (SPEC section
     8): the fine_controller is built inside the plant_simulator process (its parameters in
@@ -479,7 +474,7 @@ def sim_graph(
     rec = 1 if 'recorder' in include else 0
     has = {n: (n in include) for n in ('kinematics', 'fine_controller', 'experiment')}
     extra = {k: dict(v) for k, v in (extra_params or {}).items()}
-    options = design_options_for(design_options, clock_mode=clock_mode)
+    options = design_for_clock(design, clock_mode=clock_mode)
     sim_params: dict[str, Any] = {
         'clock_mode': clock_mode,
         'rate_hz': float(rate_hz),
@@ -508,7 +503,7 @@ def sim_graph(
         'rate_hz': float(rate_hz),
         'start_after_commands': gate,
         'start_voltage_readers': (int('plant_simulator' in include) + rec) if gate else 0,
-        **design_parameters(json.loads(options)),
+        **design_parameters(options),
         **extra.get('fine_controller', {}),
     }
     if inner_loop:
@@ -607,7 +602,7 @@ def sim_graph(
             'experiment': experiment_file or experiment,
             'seed': int(seed),
             'params': json.dumps({k: v for k, v in extra.items()}, sort_keys=True),
-            'gains': options,
+            'gains': json.dumps(options, sort_keys=True),
         }
         specs.append(
             NodeSpec(

@@ -33,7 +33,14 @@ from typing import Any, Mapping
 from micro_platform_control.errors import InvalidInputError, MicroPlatformError
 from micro_platform_hw.emulator_process import start_emulator
 
-__all__ = ['hw_specs', 'run_hw_graph', 'shifted_schedule_file', 'HIL_BRIDGE_PARAMS', 'main']
+__all__ = [
+    'hw_specs',
+    'run_hw_graph',
+    'run_and_report',
+    'shifted_schedule_file',
+    'HIL_BRIDGE_PARAMS',
+    'main',
+]
 
 
 #: Bridge parameters of the HIL mode (the rest from config/hardware_bridge.yaml). Thresholds are
@@ -117,12 +124,14 @@ def hw_specs(
     bridge_params: Mapping[str, Any] | None = None,
     moves: int | None = None,
     seed: int = 0,
+    design: Mapping[str, Any] | None = None,
 ) -> list:
     """NodeSpecs of the hardware graph: bridge + the simulator graph's nodes without
     plant_simulator.
 
     ``moves`` (experiment moves): number of scheduled moves of the coordinator (default: the
-    graph's 10; 0: none, goals from ``move_to`` clients only); ``seed`` draws the move schedule.
+    graph's 10; 0: none, goals from ``move_to`` clients only); ``seed`` draws the move schedule;
+    ``design``: the laws' design options (:func:`~micro_platform_bringup.graph.design_for_clock`).
     """
     from micro_platform_bringup.graph import NodeSpec, config_file, sim_graph
 
@@ -149,6 +158,7 @@ def hw_specs(
         experiment_file=experiment_file,
         rate_hz=rate_hz,
         seed=seed,
+        design=design,
         include=('kinematics', 'fine_controller', 'experiment', 'recorder'),
         # hil: a stalled process pauses the whole loop (plant included), so a longer wall-time
         # stale limit only avoids needless "stale" holds
@@ -239,6 +249,7 @@ def run_hw_graph(
     domain_id: int | None = None,
     moves: int | None = None,
     seed: int = 0,
+    design: Mapping[str, Any] | None = None,
     log=print,
 ) -> dict[str, Any]:  # noqa: ANN001
     """Run the hardware graph once (module docstring).
@@ -311,6 +322,7 @@ def run_hw_graph(
         rate_hz=rate_hz,
         moves=moves,
         seed=seed,
+        design=design,
         bridge_params={'link_key_file': emu.key_file, **dict(bridge_params or {})},
     )
     exp = next((s for s in specs if s.name == 'experiment'), None)
@@ -430,6 +442,24 @@ def _wait_graph_clock(
         watch.spin(0.05)
 
 
+def run_and_report(*, prog: str, **options: Any) -> dict[str, Any] | None:
+    """:func:`run_hw_graph` (``options``) for a command line: its log on stderr, then one summary
+    line on stdout (device, bridge cycles, missed replies, round trips, emulator frames), each line
+    starting with ``prog:``. None when the run failed (the reason printed on stderr)."""
+    try:
+        res = run_hw_graph(**options, log=lambda m: print(m, file=sys.stderr))
+    except MicroPlatformError as exc:
+        print(f'{prog}: {exc}', file=sys.stderr)
+        return None
+    b = res.get('bridge', {})
+    print(
+        f'{prog}: device {res.get("address", "emulator")}; bridge cycles {b.get("cycles")}, '
+        f'missed replies {b.get("missed_replies")}, rtt p50 {b.get("rtt_p50_s")} s, p99 '
+        f'{b.get("rtt_p99_s")} s; emulator frames {res["emulator"].get("frames")}'
+    )
+    return res
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line."""
     p = argparse.ArgumentParser(
@@ -452,28 +482,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--out', type=Path, required=True)
     p.add_argument('--timeout-s', type=float, default=120.0)
     args = p.parse_args(argv)
-    try:
-        res = run_hw_graph(
-            controller=args.controller,
-            out=args.out,
-            mode=args.mode,
-            experiment=args.experiment,
-            experiment_file=args.experiment_file,
-            shift_s=args.shift_s,
-            timeout_s=args.timeout_s,
-            lockstep_delay=args.lockstep_delay,
-            log=lambda m: print(m, file=sys.stderr),
-        )
-    except MicroPlatformError as exc:
-        print(f'hw_run: {exc}', file=sys.stderr)
-        return 2
-    b = res.get('bridge', {})
-    print(
-        f'hw_run: bag {args.out}; bridge cycles {b.get("cycles")}, rtt p50 {b.get("rtt_p50_s")} '
-        's, '
-        f'p99 {b.get("rtt_p99_s")} s; emulator frames {res["emulator"].get("frames")}'
+    res = run_and_report(
+        prog='hw_run',
+        controller=args.controller,
+        out=args.out,
+        mode=args.mode,
+        experiment=args.experiment,
+        experiment_file=args.experiment_file,
+        shift_s=args.shift_s,
+        timeout_s=args.timeout_s,
+        lockstep_delay=args.lockstep_delay,
     )
-    return 0
+    return 0 if res is not None else 2
 
 
 if __name__ == '__main__':

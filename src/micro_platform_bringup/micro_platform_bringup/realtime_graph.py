@@ -19,14 +19,13 @@ device must be running.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from micro_platform_control.params.tables import inner_loop_controller_parameters
 from micro_platform_control.control.design_options import design_parameters
+from micro_platform_control.params.tables import inner_loop_controller_parameters
 
-from micro_platform_bringup.graph import NodeSpec, config_file, design_options_for, sim_graph
+from micro_platform_bringup.graph import NodeSpec, config_file, design_for_clock, sim_graph
 from micro_platform_bringup.hw_run import REALTIME_BRIDGE_PARAMS
 
 __all__ = ['INNER_LOOP_BRIDGE_PARAMS', 'REALTIME_GRAPH_ENV', 'inner_loop_hw_specs', 'start_device']
@@ -58,16 +57,17 @@ def inner_loop_hw_specs(
     experiment_file: str,
     rate_hz: float = 1000.0,
     fifo_priority: int = 50,
-    design_options: str = '',
+    design: Mapping[str, Any] | None = None,
     bridge_params: Mapping[str, Any] | None = None,
     controller_params: Mapping[str, Any] | None = None,
 ) -> list[NodeSpec]:
-    """NodeSpecs of the real-time bridge graph (module docstring)."""
-    options = design_options_for(design_options, clock_mode='realtime')
+    """NodeSpecs of the real-time bridge graph (module docstring); ``design``: the laws' design
+    options (:func:`~micro_platform_bringup.graph.design_for_clock`)."""
+    options = design_for_clock(design, clock_mode='realtime')
     fc = {
         'controller': controller,
         'rate_hz': float(rate_hz),
-        **design_parameters(json.loads(options)),
+        **design_parameters(options),
         **dict(controller_params or {}),
     }
     bridge = NodeSpec(
@@ -91,7 +91,7 @@ def inner_loop_hw_specs(
         experiment_file=experiment_file,
         rate_hz=rate_hz,
         include=('experiment', 'recorder'),
-        design_options=options,
+        design=options,
     )
     for spec in rest:
         if spec.name == 'experiment':

@@ -46,6 +46,7 @@ examples:
   micro-platform run --controller hinf --out bags/hinf
   micro-platform run --controller pid --rate-hz 10000 --experiment simultaneous --out bags/pid_sim
   micro-platform run --controller hinf_d1 --clock realtime --out bags/hinf_rt
+  micro-platform run --controller pid --design tau_c_s=0.002 --design derivative_filter_n=8 --out bags/pid_slow
   micro-platform run --controller hinf_d1 --hardware emulator --out bags/hinf_hw
   micro-platform run --controller fast --hardware udp://127.0.0.1:47000 --out bags/fast_lab
   micro-platform run --hardware emulator --clock lockstep --out bags/hinf_hil
@@ -59,6 +60,7 @@ examples:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``run``."""
+    from micro_platform_control.cli._design import add_design_arguments
     from micro_platform_control.control.laws import LAW_REGISTRY
 
     names = sorted(LAW_REGISTRY)
@@ -76,12 +78,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar='YAML',
         help='gains file of micro-platform autotune; its laws are offered as <law>_tuned',
     )
-    parser.add_argument(
-        '--design-options',
-        default='',
-        help='JSON object passed to design_laws, e.g. \'{"tau_c_s": 0.002}\'; by default the '
-        'two-DOF laws are designed for the clock mode\'s computation delay '
-        '(lockstep 0 samples, realtime 1)',
+    add_design_arguments(
+        parser,
+        note='By default the two-DOF laws are designed for the clock mode\'s computation delay '
+        '(ff_delay_samples: lockstep 0, realtime 1).',
     )
     parser.add_argument(
         '--experiment',
@@ -207,9 +207,11 @@ def run(args: argparse.Namespace) -> int:
     """Run the graph; 0 when the simulator finished and the bag was written."""
     import os
 
-    from micro_platform_bringup.graph import Graph, GraphError, design_options_for, sim_graph
+    from micro_platform_bringup.graph import Graph, GraphError, sim_graph
+    from micro_platform_control.cli._design import design_options
     from micro_platform_control.experiments import schedule_for
 
+    args.design_options = design_options(args)
     if args.clock is None:
         args.clock = 'realtime' if args.hardware else 'lockstep'
     if args.hardware:
@@ -257,9 +259,7 @@ def run(args: argparse.Namespace) -> int:
         experiment_file=experiment_file,
         rate_hz=args.rate_hz,
         seed=args.seed,
-        design_options=design_options_for(
-            args.design_options, clock_mode=args.clock, what='--design-options'
-        ),
+        design=args.design_options,
         extra_params={
             'plant_simulator': {'duration_s': schedule.duration_s + (1.0 if inner_loop else 0.0)},
             'fine_controller': {'gains_file': _gains_path(args.gains_file)},
@@ -390,7 +390,7 @@ def _run_hardware(args: argparse.Namespace) -> int:
             experiment_file=str(schedule_file),
             rate_hz=args.rate_hz,
             fifo_priority=args.fifo_priority,
-            design_options=args.design_options,
+            design=args.design_options,
             controller_params={'gains_file': _gains_path(args.gains_file)},
             bridge_params={'link_key_file': key_file},
         )
@@ -437,35 +437,27 @@ def _run_hil(args: argparse.Namespace) -> int:
     """``--hardware emulator --clock lockstep``: hardware in the loop (one device sample per
     command), the graph of :mod:`micro_platform_bringup.hw_run` (steps, or the dual-stage moves
     with the coarse axes)."""
-    from micro_platform_bringup.hw_run import run_hw_graph
-    from micro_platform_control.errors import MicroPlatformError
+    from micro_platform_bringup.hw_run import run_and_report
 
     if args.hardware != 'emulator':
         raise InvalidInputError(
             '--clock lockstep with --hardware needs the device emulator (--hardware emulator): '
             'a real board runs on its own clock (use --clock realtime)'
         )
-    try:
-        res = run_hw_graph(
-            controller=args.controller,
-            out=args.out,
-            mode='hil',
-            experiment=args.experiment,
-            experiment_file=args.experiment_file,
-            rate_hz=args.rate_hz,
-            timeout_s=args.timeout_s,
-            seed=args.seed,
-            log=lambda m: print(m, file=sys.stderr),
-        )
-    except MicroPlatformError as exc:
-        print(f'run: {exc}', file=sys.stderr)
-        return 1
-    b = res.get('bridge', {})
-    print(
-        f'run: device {res.get("address", "emulator")}; bridge cycles {b.get("cycles")}, missed '
-        'replies '
-        f'{b.get("missed_replies")}; emulator frames {res["emulator"].get("frames")}'
+    res = run_and_report(
+        prog='run',
+        controller=args.controller,
+        out=args.out,
+        mode='hil',
+        experiment=args.experiment,
+        experiment_file=args.experiment_file,
+        rate_hz=args.rate_hz,
+        timeout_s=args.timeout_s,
+        seed=args.seed,
+        design=args.design_options,
     )
+    if res is None:
+        return 1
     counts = _bag_counts(args.out)
     print(f'run: bag {args.out} ({", ".join(f"{t}: {n}" for t, n in counts.items())})')
     return 0

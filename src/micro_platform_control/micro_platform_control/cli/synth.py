@@ -10,6 +10,11 @@ from typing import Any, Mapping, cast
 import numpy as np
 
 from micro_platform_control.cli._json import strict_json
+from micro_platform_control.cli._design import (
+    COMMON_SHORTCUTS,
+    add_design_arguments,
+    design_options,
+)
 from micro_platform_control.cli._types import positive
 from micro_platform_control.control.laws import (
     DEFAULT_OPTIONS,
@@ -54,35 +59,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=10000.0,
         help='loop rate for discretisation and margins (default 10000)',
     )
-    parser.add_argument(
-        '--tau-c-s',
-        type=positive,
-        default=DEFAULT_OPTIONS['tau_c_s'],
-        help='PID: SIMC closed-loop time constant (default 6e-4 s)',
-    )
-    parser.add_argument(
-        '--derivative-filter-n',
-        type=positive,
-        default=DEFAULT_OPTIONS['derivative_filter_n'],
-        help='PID: derivative filter ratio N = tau_D / tau_F (default 10)',
-    )
-    parser.add_argument(
-        '--hinf-gamma-factor',
-        type=positive,
-        default=DEFAULT_OPTIONS['hinf_gamma_factor'],
-        help='H-infinity: controller at this multiple of the optimal gamma (default 1.05)',
-    )
+    add_design_arguments(parser, shortcuts=COMMON_SHORTCUTS)
     parser.add_argument(
         '--plots', metavar='DIR', help='write weights.png, controllers_bode.png into DIR'
     )
-
-
-def _options(args: argparse.Namespace) -> dict[str, object]:
-    return {
-        'tau_c_s': args.tau_c_s,
-        'derivative_filter_n': args.derivative_filter_n,
-        'hinf_gamma_factor': args.hinf_gamma_factor,
-    }
 
 
 def _clean(value: object) -> Any:
@@ -162,7 +142,7 @@ def _fmt(value: float | None, unit: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Print the report (text or JSON); write plots if asked."""
-    options = _options(args)
+    options = design_options(args)
     rep = report(args.controller, loop_rate_hz=args.loop_rate_hz, **options)
     if args.plots:
         from micro_platform_control.control.plots import plot_controller_bode, plot_weights

@@ -6,9 +6,14 @@ import argparse
 import math
 
 from micro_platform_control.cli._json import strict_json
+from micro_platform_control.cli._design import (
+    COMMON_SHORTCUTS,
+    add_design_arguments,
+    design_options,
+)
 from micro_platform_control.cli._types import positive
 from micro_platform_control.cli.synth import _clean
-from micro_platform_control.control.laws import DEFAULT_OPTIONS, LAW_REGISTRY
+from micro_platform_control.control.laws import LAW_REGISTRY
 from micro_platform_control.errors import InvalidInputError
 from micro_platform_control.control.table2 import (
     DEFAULT_TABLE_RATE_HZ,
@@ -62,21 +67,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         '--controllers', nargs='+', choices=sorted(LAW_REGISTRY), help='subset of laws'
     )
-    parser.add_argument(
-        '--tau-c-s', type=positive, default=DEFAULT_OPTIONS['tau_c_s'], help='PID tau_c (s)'
-    )
-    parser.add_argument(
-        '--derivative-filter-n',
-        type=positive,
-        default=DEFAULT_OPTIONS['derivative_filter_n'],
-        help='PID derivative filter ratio N',
-    )
-    parser.add_argument(
-        '--hinf-gamma-factor',
-        type=positive,
-        default=DEFAULT_OPTIONS['hinf_gamma_factor'],
-        help='H-infinity gamma relative to the optimum',
-    )
+    add_design_arguments(parser, shortcuts=COMMON_SHORTCUTS)
     parser.add_argument(
         '--delay-samples',
         type=int,
@@ -111,11 +102,7 @@ def _fmt(values: list, spec: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Compute and print the table."""
-    options = {
-        'tau_c_s': args.tau_c_s,
-        'derivative_filter_n': args.derivative_filter_n,
-        'hinf_gamma_factor': args.hinf_gamma_factor,
-    }
+    options = design_options(args)
     if args.delay_samples is not None and not 0 <= args.delay_samples <= 10:
         raise InvalidInputError(f'--delay-samples must be in 0..10, got {args.delay_samples}')
     table, runs = table2(

@@ -76,8 +76,8 @@ class DesignOptions:
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> DesignOptions:
-        """Options from ``{field: value}`` (e.g. the CLI's ``--design-options`` JSON); unknown
-        fields refused.
+        """Options from ``{field: value}`` (e.g. ``micro-platform run --design KEY=VALUE``);
+        unknown fields refused.
 
         Raises
         ------
@@ -121,8 +121,8 @@ _DEFAULTS = DesignOptions()
 
 
 def _typed(name: str, value: Any, default: Any) -> Any:
-    """``value`` with the type of the field's default (JSON writes 1 for 1.0); InvalidInputError if
-    impossible."""
+    """``value`` with the type of the field's default (YAML and hand-typed text write 1 for 1.0);
+    InvalidInputError if impossible."""
     try:
         if isinstance(default, tuple):
             if isinstance(value, (str, bytes)):

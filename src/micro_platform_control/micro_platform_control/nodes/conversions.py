@@ -26,6 +26,7 @@ from sensor_msgs.msg import JointState
 from micro_platform_control.errors import InvalidInputError
 
 __all__ = [
+    'keep_last',
     'NAMESPACE',
     'FRAME_BASE',
     'SCALE_NAMES',
@@ -53,60 +54,43 @@ FRAME_BASE = 'platform_base'
 #: JointState names of the three linear scales.
 SCALE_NAMES: tuple[str, str, str] = ('scale_1', 'scale_2', 'scale_3')
 
+
+def keep_last(
+    depth: int, reliability: ReliabilityPolicy, durability: DurabilityPolicy
+) -> QoSProfile:
+    """A keep-last QoS profile of ``depth`` messages (every profile of the graph is one)."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=reliability,
+        durability=durability,
+    )
+
+
 #: Control topics (scales, pose, fine/voltage_cmd), subscribers: every sample matters (a lockstep
 #: run waits for the answer to each sample, named by its stamp), reliable; a small keep-last depth
 #: bounds the reader's queue so a slow loop sees fresh data, not a backlog.
-CONTROL_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+CONTROL_QOS = keep_last(10, ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE)
 #: Control topics, publishers: the same but a deep writer history (1 s at 1 kHz). Depth does not
 #: take part in QoS matching; the writer's history is what a reliable writer can still resend, so a
 #: reader that lags (the recorder during a burst) loses nothing unless it falls more than 1000
 #: samples behind.
-CONTROL_PUB_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+CONTROL_PUB_QOS = keep_last(1000, ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE)
 #: pose_cmd publishers (the experiment): it publishes a whole schedule at start; reliable +
 #: transient_local so that a late subscriber that asks for it (transient_local) still gets it;
 #: depth >= any schedule we send.
-COMMAND_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+COMMAND_QOS = keep_last(1000, ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
 #: pose_cmd subscribers (fine_controller, recorder): reliable + volatile, which matches
 #: transient_local *and* volatile publishers (a hand-sent ``ros2 topic pub`` of any durability).
 #: The experiment publishes its schedule once the nodes it needs are matched (by name, whatever
 #: else listens), so they need no history.
-COMMAND_SUB_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+COMMAND_SUB_QOS = keep_last(1000, ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE)
 #: /diagnostics: reliable, volatile, like diagnostic_updater (depth 10 so bursts from several nodes
 #: survive).
-DIAGNOSTICS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+DIAGNOSTICS_QOS = keep_last(10, ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE)
 #: /clock as rclpy's time source subscribes to it (best effort, depth 1) and rosbag2's player
 #: offers it.
-CLOCK_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.BEST_EFFORT,
-    durability=DurabilityPolicy.VOLATILE,
-)
+CLOCK_QOS = keep_last(1, ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.VOLATILE)
 
 
 def stamp_to_ns(stamp: Time) -> int:

@@ -35,12 +35,12 @@ from typing import Any
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
 import micro_platform_control
 from micro_platform_control.bag.writer import BagWriter, qos_profile_dict
 from micro_platform_control.errors import InvalidInputError
-from micro_platform_control.nodes.conversions import NAMESPACE
+from micro_platform_control.nodes.conversions import NAMESPACE, keep_last
 from micro_platform_control.nodes.parameters import declare_parameters
 from micro_platform_control.nodes.drain import drain_subscriptions
 from micro_platform_control.nodes.runner import run_node
@@ -69,18 +69,8 @@ CONTRACT_TYPES = {
 #: 10 s at 1 kHz per topic: the recorder is a normal-priority Python process; under load it falls
 #: seconds behind the real-time loop's telemetry (3 topics at 1 kHz), and a KEEP_LAST reader cache
 #: drops what it cannot hold.
-_RECORD_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10_000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-_CLOCK_RECORD_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=100,
-    reliability=ReliabilityPolicy.BEST_EFFORT,
-    durability=DurabilityPolicy.VOLATILE,
-)
+_RECORD_QOS = keep_last(10_000, ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE)
+_CLOCK_RECORD_QOS = keep_last(100, ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.VOLATILE)
 
 
 def get_message(type_name: str) -> Any:
