@@ -28,6 +28,9 @@ from micro_platform_control.params.overrides import (
 
 __all__ = ['PARAMS_FILE', 'OVERRIDE_ARGUMENTS', 'launch_overrides']
 
+#: The design option whose default follows the clock mode (graph.design_for_clock).
+_DELAY = f'{PARAMETER_PREFIX}ff_delay_samples'
+
 #: Name of the parameter file argument.
 PARAMS_FILE = 'params_file'
 
@@ -43,7 +46,11 @@ OVERRIDE_ARGUMENTS: dict[str, tuple[str, str]] = {
         spec.name: (
             '',
             f'fine_controller {spec.name}: {design_option_help(spec)}; empty: from params_file '
-            'or the default',
+            + (
+                'or the clock mode\'s (lockstep 0, real time 1)'
+                if spec.name == _DELAY
+                else 'or the default'
+            ),
         )
         for spec in DESIGN_SPECS
     },
