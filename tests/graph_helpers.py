@@ -28,6 +28,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 
 from micro_platform_bringup.graph import Graph, NodeSpec, free_domain_id
+from micro_platform_bringup.lifecycle import LifecycleClient
 
 #: What rmw reports for an endpoint whose participant (node) has not been discovered yet.
 UNKNOWN_NODE = '_UNKNOWN_'
@@ -117,6 +118,8 @@ class Probe:
         self, domain_id: int, *, name: str = 'test_probe', namespace: str = '/platform'
     ) -> None:
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        self.domain_id = domain_id
+        self._lifecycle_client: LifecycleClient | None = None
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node(name, namespace=namespace, context=self.context)
@@ -125,6 +128,8 @@ class Probe:
 
     def close(self) -> None:
         """Destroy the node and shut the context down."""
+        if self._lifecycle_client is not None:
+            self._lifecycle_client.close()
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
@@ -222,29 +227,18 @@ class Probe:
         return list(future.result().results)
 
     def change_state(self, node_fqn: str, transition: str, *, timeout_s: float = 180.0) -> bool:
-        """``ros2 lifecycle set <node> <transition>`` through ``<node>/change_state``; True if it
-        succeeded."""
-        from lifecycle_msgs.srv import ChangeState
-
-        from micro_platform_bringup.lifecycle import TRANSITIONS
-
-        request = ChangeState.Request()
-        request.transition.id = TRANSITIONS[transition]
-        return bool(
-            self.call(
-                ChangeState, f'{node_fqn}/change_state', request, timeout_s=timeout_s
-            ).success
-        )
+        """``ros2 lifecycle set <node> <transition>``, through the launcher's own client (which
+        survives a lost reply); True if it succeeded."""
+        return self._lifecycle().change_state(node_fqn, transition, timeout_s=timeout_s)
 
     def lifecycle_state(self, node_fqn: str, *, timeout_s: float = 180.0) -> str:
-        """``ros2 lifecycle get <node>`` through ``<node>/get_state``: the state's label."""
-        from lifecycle_msgs.srv import GetState
+        """``ros2 lifecycle get <node>``: the state's label."""
+        return self._lifecycle().get_state(node_fqn, timeout_s=timeout_s)
 
-        return str(
-            self.call(
-                GetState, f'{node_fqn}/get_state', GetState.Request(), timeout_s=timeout_s
-            ).current_state.label
-        )
+    def _lifecycle(self) -> LifecycleClient:
+        if self._lifecycle_client is None:
+            self._lifecycle_client = LifecycleClient(self.domain_id)
+        return self._lifecycle_client
 
     def call(self, srv_type: Any, name: str, request: Any, *, timeout_s: float = 10.0) -> Any:
         """Call a service and return its response."""

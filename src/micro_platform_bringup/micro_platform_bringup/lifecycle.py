@@ -13,13 +13,14 @@ is in its log (``configure failed: ...``), which the launcher adds to the messag
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from typing import Any, Callable, Literal, Mapping, Sequence
 
 from micro_platform_control.errors import MicroPlatformError
 
-__all__ = ['LifecycleError', 'LifecycleClient', 'TRANSITIONS']
+__all__ = ['LifecycleError', 'LifecycleClient', 'TRANSITIONS', 'TRANSITION_GOALS']
 
 #: Transition label -> lifecycle_msgs/msg/Transition id (the ones ``ros2 lifecycle set`` takes).
 TRANSITIONS: Mapping[str, int] = {
@@ -29,6 +30,20 @@ TRANSITIONS: Mapping[str, int] = {
     'deactivate': 4,
     'shutdown': 5,
 }
+
+#: Transition label -> the primary state it ends in when it succeeds.
+TRANSITION_GOALS: Mapping[str, str] = {
+    'configure': 'inactive',
+    'cleanup': 'unconfigured',
+    'activate': 'active',
+    'deactivate': 'inactive',
+    'shutdown': 'finalized',
+}
+
+#: A service response not here this long after its request is asked for again (or, for a
+#: transition, looked up with get_state): DDS can drop the reply to a client whose reply reader the
+#: server has not matched yet, and a lost reply must not hang the launcher for its whole timeout.
+RESEND_AFTER_S = 15.0
 
 
 class LifecycleError(MicroPlatformError, RuntimeError):
@@ -117,14 +132,24 @@ class LifecycleClient:
         timeout_s: float,
         alive: Callable[[], str],
     ) -> Any:
+        """Call one service; a request unanswered after :data:`RESEND_AFTER_S` is sent again (the
+        callers' requests are idempotent: get_state, or change_state guarded by
+        :meth:`change_state`)."""
         client = self._client(node_fqn, service)
         deadline = time.monotonic() + timeout_s
-        self._wait(
-            client.service_is_ready, deadline=deadline, alive=alive, what=f'{node_fqn}/{service}'
-        )
-        future = client.call_async(request)
-        self._wait(future.done, deadline=deadline, alive=alive, what=f'{node_fqn}/{service}')
-        return future.result()
+        what = f'{node_fqn}/{service}'
+        self._wait(client.service_is_ready, deadline=deadline, alive=alive, what=what)
+        while True:
+            future = client.call_async(request)
+            attempt_end = min(deadline, time.monotonic() + RESEND_AFTER_S)
+            try:
+                self._wait(future.done, deadline=attempt_end, alive=alive, what=what)
+            except LifecycleError:
+                if time.monotonic() >= deadline or alive():
+                    raise
+                client.remove_pending_request(future)
+                continue
+            return future.result()
 
     def change_state(
         self,
@@ -139,13 +164,62 @@ class LifecycleClient:
         ``alive()`` returns '' while the node can still answer, else why not (its process exited);
         it ends the wait at once.
         """
+        deadline = time.monotonic() + timeout_s
+        future = self._request_transition(node_fqn, transition, deadline=deadline, alive=alive)
+        return self._await_transition(node_fqn, transition, future, deadline=deadline, alive=alive)
+
+    def _request_transition(
+        self, node_fqn: str, transition: str, *, deadline: float, alive: Callable[[], str]
+    ) -> Any:
         from lifecycle_msgs.srv import ChangeState
 
+        client = self._client(node_fqn, 'change_state')
+        self._wait(
+            client.service_is_ready,
+            deadline=deadline,
+            alive=alive,
+            what=f'{node_fqn}/change_state',
+        )
         request = ChangeState.Request()
         request.transition.id = TRANSITIONS[transition]
-        return bool(
-            self._call(node_fqn, 'change_state', request, timeout_s=timeout_s, alive=alive).success
-        )
+        return client.call_async(request)
+
+    def _await_transition(
+        self,
+        node_fqn: str,
+        transition: str,
+        future: Any,
+        *,
+        deadline: float,
+        alive: Callable[[], str],
+    ) -> bool:
+        """The reply to a change_state request; True if the transition succeeded.
+
+        A reply not here after :data:`RESEND_AFTER_S` is looked up with get_state (answered once
+        a running transition ended, as the node serves its services in turn): the goal state means
+        the transition happened and its reply was lost; any other state means the request or a
+        refusal's reply was lost, and the request goes out again (a refused transition is refused
+        again).
+        """
+        client = self._client(node_fqn, 'change_state')
+        what = f'{node_fqn}/change_state {transition}'
+        while True:
+            attempt_end = min(deadline, time.monotonic() + RESEND_AFTER_S)
+            try:
+                self._wait(future.done, deadline=attempt_end, alive=alive, what=what)
+                return bool(future.result().success)
+            except LifecycleError:
+                if time.monotonic() >= deadline or alive():
+                    raise
+            state = self.get_state(
+                node_fqn, timeout_s=max(1.0, deadline - time.monotonic()), alive=alive
+            )
+            if future.done():
+                return bool(future.result().success)
+            client.remove_pending_request(future)
+            if state == TRANSITION_GOALS[transition]:
+                return True
+            future = self._request_transition(node_fqn, transition, deadline=deadline, alive=alive)
 
     def get_state(
         self, node_fqn: str, *, timeout_s: float = 300.0, alive: Callable[[], str] = lambda: ''
@@ -177,28 +251,17 @@ class LifecycleClient:
             A transition failed (message: node and transition) or a node did not answer within
             ``timeout_s``.
         """
-        from lifecycle_msgs.srv import ChangeState
-
         for transition in ('configure', 'activate'):
             deadline = time.monotonic() + timeout_s
-            futures = {}
-            for fqn in node_fqns:
-                client = self._client(fqn, 'change_state')
-                self._wait(
-                    client.service_is_ready,
-                    deadline=deadline,
-                    alive=lambda: alive(fqn),
-                    what=f'{fqn}/change_state',
+            futures = {
+                fqn: self._request_transition(
+                    fqn, transition, deadline=deadline, alive=functools.partial(alive, fqn)
                 )
-                request = ChangeState.Request()
-                request.transition.id = TRANSITIONS[transition]
-                futures[fqn] = client.call_async(request)
+                for fqn in node_fqns
+            }
             for fqn, future in futures.items():
-                self._wait(
-                    future.done,
-                    deadline=deadline,
-                    alive=lambda: alive(fqn),
-                    what=f'{fqn}/change_state',
+                ok = self._await_transition(
+                    fqn, transition, future, deadline=deadline, alive=functools.partial(alive, fqn)
                 )
-                if not future.result().success:
+                if not ok:
                     raise LifecycleError(f'{fqn}: {transition} failed')
