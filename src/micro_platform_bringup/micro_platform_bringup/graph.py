@@ -15,7 +15,9 @@ inherited.
 
 Stopping (:meth:`Graph.stop`): SIGINT to every node (the recorder last, so it records to the end),
 then SIGTERM after ``timeout_s`` and SIGKILL after another ``timeout_s``; every process is waited
-for, so none is left behind. Only the launcher's own children are signalled, by pid.
+for, so none is left behind. Only the launcher's own children are signalled, by pid. A launcher that
+dies without stopping them (killed, crashed) leaves none running either: each node asked the kernel
+for SIGINT when its parent dies (``nodes.runner``, ``MICRO_PLATFORM_LAUNCHER_PID``).
 
 The standard simulator graph (:func:`sim_graph`) uses the parameter files in this package's
 ``config/`` that the launch files for a real Jazzy install use too (``sim.launch.py``), plus
@@ -44,6 +46,7 @@ import yaml
 from micro_platform_control.control.design_options import design_parameters
 from micro_platform_control.errors import InvalidInputError, MicroPlatformError
 from micro_platform_control.nodes.conversions import NAMESPACE
+from micro_platform_control.nodes.runner import LAUNCHER_PID_ENV
 from micro_platform_control.params.tables import RUN_PREFIX
 
 __all__ = [
@@ -210,6 +213,7 @@ class Graph:
         self.env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         self.env.pop('ROS_LOCALHOST_ONLY', None)
         self.env['PYTHONUNBUFFERED'] = '1'
+        self.env[LAUNCHER_PID_ENV] = str(os.getpid())  # the nodes stop if the launcher dies
         if env:
             self.env.update(env)
         self.procs: dict[str, subprocess.Popen] = {}

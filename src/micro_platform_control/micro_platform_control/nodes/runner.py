@@ -4,16 +4,22 @@ one call.
 ``rclpy.init``; build the node (a lifecycle node given ``--autostart`` on the command line is
 configured and activated at once, as ``hardware_bridge --autostart``; a failed configure leaves it
 unconfigured, with its reason logged); spin (:mod:`.executor`: forever, or until ``node.done`` for
-nodes that end by themselves); Ctrl-C and external shutdown end quietly; a
-:class:`MicroPlatformError` (a bad parameter, schedule or file) is printed as one line ``<name>:
-<message>`` and gives exit status 2; the node is always destroyed and rclpy shut down.
+nodes that end by themselves); Ctrl-C and external shutdown end quietly; a node started by the
+project's launcher (environment ``MICRO_PLATFORM_LAUNCHER_PID``) gets SIGINT when the launcher
+dies, however it dies (Linux ``PR_SET_PDEATHSIG``), so it shuts down in order (the bridge to its
+safe voltage, the recorder closing its bag) instead of running on unsupervised, and it does not
+start at all if the launcher is already gone; a :class:`MicroPlatformError` (a bad parameter,
+schedule or file) is printed as one line ``<name>: <message>`` and gives exit status 2; the node
+is always destroyed and rclpy shut down.
 """
 
 from __future__ import annotations
 
-from typing import Callable, Sequence, TypeVar
-
+import ctypes
+import os
+import signal
 import sys
+from typing import Callable, MutableMapping, Sequence, TypeVar
 
 import rclpy
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
@@ -23,9 +29,35 @@ from rclpy.node import Node
 from micro_platform_control.errors import MicroPlatformError
 from micro_platform_control.nodes.executor import make_executor, spin_until
 
-__all__ = ['run_node']
+__all__ = ['run_node', 'LAUNCHER_PID_ENV', 'follow_launcher']
 
 N = TypeVar('N', bound=Node)
+
+#: Set by the project's launcher (graph.Graph) in every child's environment: its own pid.
+LAUNCHER_PID_ENV = 'MICRO_PLATFORM_LAUNCHER_PID'
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def follow_launcher(environ: MutableMapping[str, str] | None = None) -> str:
+    """Ask the kernel for SIGINT when the launcher dies (module docstring).
+
+    Returns
+    -------
+    str
+        '' when there is nothing to do or it is arranged; else why this process must not start
+        (the launcher it was started by is gone already).
+    """
+    env = os.environ if environ is None else environ
+    text = env.pop(LAUNCHER_PID_ENV, '')  # not inherited by this node's own children
+    if not text or not sys.platform.startswith('linux'):
+        return ''
+    gone = f'the launcher (pid {text}) is gone: not starting'
+    if os.getppid() != int(text):
+        return gone
+    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGINT), 0, 0, 0)
+    if os.getppid() != int(text):  # it died before the request took effect: no signal will come
+        return gone
+    return ''
 
 
 def run_node(
@@ -54,6 +86,10 @@ def run_node(
     before_destroy : callable, optional, keyword-only
         Called with the node before it is destroyed, whatever happened (e.g. close a bag).
     """
+    orphan = follow_launcher()
+    if orphan:
+        print(f'{name}: {orphan}', flush=True)
+        return 1
     argv = list(sys.argv if args is None else args)
     autostart = '--autostart' in argv
     rclpy.init(args=[a for a in argv if a != '--autostart'])
@@ -61,7 +97,7 @@ def run_node(
     code = 0
     try:
         node = factory()
-        executor = make_executor()  # the EventsExecutor, in spin_once slices (nodes/executor.py)
+        executor = make_executor()  # nodes/executor.py
         executor.add_node(node)
         if autostart and isinstance(
             node, LifecycleNode
