@@ -16,7 +16,9 @@ import os
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
@@ -41,6 +43,59 @@ def _rss_kib(pid: int) -> int:
         if line.startswith('VmRSS:'):
             return int(line.split()[1])
     raise AssertionError(f'no VmRSS for pid {pid}')
+
+
+@dataclass
+class _FloodRun:
+    """Two windows of ``FLOOD_S`` (``clock`` ns): the flood publisher on a topic nobody reads (its
+    CPU load alone: what this shared machine does to the loop anyway), then the flood on
+    pose_cmd; the publisher's ``SENT n rate`` line and the RSS (KiB) of ``pids`` around the
+    flood."""
+
+    baseline_ns: tuple[int, int]
+    flood_ns: tuple[int, int]
+    sent: list[str]
+    rss_before: list[int]
+    rss_after: list[int]
+
+
+def _baseline_then_flood(
+    probe: Probe, domain: int, pids: list[int], *, clock: Callable[[], int]
+) -> _FloodRun:
+    env = {
+        **os.environ,
+        'ROS_DOMAIN_ID': str(domain),
+        'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+    }
+
+    def window(*topic: str) -> tuple[subprocess.Popen, tuple[int, int]]:
+        proc = subprocess.Popen(
+            [sys.executable, str(HERE / 'pose_cmd_flood.py'), str(FLOOD_HZ), str(FLOOD_S), *topic],
+            env=env,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            assert proc.stdout is not None and proc.stdout.readline().strip() == 'FLOODING'
+            start = clock()
+            probe.spin(FLOOD_S)
+            return proc, (start, clock())
+        except BaseException:
+            proc.kill()
+            raise
+
+    hog, baseline = window('flood_sink')
+    hog.wait(timeout=30)
+    rss_before = [_rss_kib(p) for p in pids]
+    flood, flooded = window()
+    try:
+        assert flood.stdout is not None
+        sent = flood.stdout.readline().split()
+        flood.wait(timeout=30)
+    finally:
+        if flood.poll() is None:
+            flood.kill()
+    return _FloodRun(baseline, flooded, sent, rss_before, [_rss_kib(p) for p in pids])
 
 
 def _unanswered(
@@ -70,7 +125,6 @@ def test_pose_cmd_flood_keeps_the_loop_and_memory_bounded(tmp_path: Path) -> Non
         extra_params={'plant_simulator': {'duration_s': 0.0}},
     )
     graph = start_graph(specs, domain_id=domain, log_dir=tmp_path)
-    flood = None
     try:
         with Probe(domain) as probe:
             scales = probe.collect(JointState, 'scales', CONTROL_QOS)
@@ -81,46 +135,9 @@ def test_pose_cmd_flood_keeps_the_loop_and_memory_bounded(tmp_path: Path) -> Non
             )
             pid = graph.procs['fine_controller'].pid
             probe.spin(1.0)
-            # the same window with the same publisher on a topic nobody reads: the CPU it burns,
-            # without the flood reaching the controller; what this (shared, 2-core) machine does to
-            # the loop anyway
-            env = {
-                **os.environ,
-                'ROS_DOMAIN_ID': str(domain),
-                'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
-            }
-            hog = subprocess.Popen(
-                [
-                    sys.executable,
-                    str(HERE / 'pose_cmd_flood.py'),
-                    str(FLOOD_HZ),
-                    str(FLOOD_S),
-                    'flood_sink',
-                ],
-                env=env,
-                stdout=subprocess.PIPE,
-                text=True,
-            )
-            assert hog.stdout is not None and hog.stdout.readline().strip() == 'FLOODING'
-            base_start_ns = time.time_ns()
-            probe.spin(FLOOD_S)
-            base_end_ns = time.time_ns()
-            hog.wait(timeout=30)
-            rss_before = _rss_kib(pid)
-            flood = subprocess.Popen(
-                [sys.executable, str(HERE / 'pose_cmd_flood.py'), str(FLOOD_HZ), str(FLOOD_S)],
-                env=env,
-                stdout=subprocess.PIPE,
-                text=True,
-            )
-            assert flood.stdout is not None
-            assert flood.stdout.readline().strip() == 'FLOODING'
-            t_start_ns = time.time_ns()
-            probe.spin(FLOOD_S)
-            t_end_ns = time.time_ns()
-            sent = flood.stdout.readline().split()
-            flood.wait(timeout=30)
-            rss_after = _rss_kib(pid)
+            run = _baseline_then_flood(probe, domain, [pid], clock=time.time_ns)
+            (base_start_ns, base_end_ns), (t_start_ns, t_end_ns) = run.baseline_ns, run.flood_ns
+            sent, (rss_before,), (rss_after,) = run.sent, run.rss_before, run.rss_after
             probe.spin(1.5)  # the controller's periodic diagnostics (1 s) after the flood
 
             def controller_status() -> dict[str, str]:
@@ -132,8 +149,6 @@ def test_pose_cmd_flood_keeps_the_loop_and_memory_bounded(tmp_path: Path) -> Non
 
             status = controller_status()
     finally:
-        if flood is not None and flood.poll() is None:
-            flood.kill()
         graph.stop()
         lock.close()
     assert sent[0] == 'SENT', sent
@@ -226,7 +241,6 @@ def test_pose_cmd_flood_leaves_the_realtime_inner_loop_on_its_rate(tmp_path: Pat
         extra_params={'plant_simulator': {'duration_s': 0.0}},
     )
     graph = start_graph(specs, domain_id=domain, log_dir=tmp_path)
-    flood = None
     try:
         with Probe(domain) as probe:
             timing = probe.collect(Float64MultiArray, 'realtime/timing', CONTROL_QOS)
@@ -243,45 +257,13 @@ def test_pose_cmd_flood_leaves_the_realtime_inner_loop_on_its_rate(tmp_path: Pat
                 in Path(f'/proc/{p}/cmdline').read_bytes()
             ]
             assert len(loop_pids) == 1, loop_pids
-            env = {
-                **os.environ,
-                'ROS_DOMAIN_ID': str(domain),
-                'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
-            }
-            hog = subprocess.Popen(
-                [
-                    sys.executable,
-                    str(HERE / 'pose_cmd_flood.py'),
-                    str(FLOOD_HZ),
-                    str(FLOOD_S),
-                    'flood_sink',
-                ],
-                env=env,
-                stdout=subprocess.PIPE,
-                text=True,
+            run = _baseline_then_flood(
+                probe, domain, [node_pid, *loop_pids], clock=time.monotonic_ns
             )
-            assert hog.stdout is not None and hog.stdout.readline().strip() == 'FLOODING'
-            base = (time.monotonic_ns(), None)
-            probe.spin(FLOOD_S)
-            base = (base[0], time.monotonic_ns())
-            hog.wait(timeout=30)
-            rss_before = [_rss_kib(p) for p in (node_pid, *loop_pids)]
-            flood = subprocess.Popen(
-                [sys.executable, str(HERE / 'pose_cmd_flood.py'), str(FLOOD_HZ), str(FLOOD_S)],
-                env=env,
-                stdout=subprocess.PIPE,
-                text=True,
-            )
-            assert flood.stdout is not None and flood.stdout.readline().strip() == 'FLOODING'
-            t_start = time.monotonic_ns()
-            probe.spin(FLOOD_S)
-            t_end = time.monotonic_ns()
-            sent = flood.stdout.readline().split()
-            flood.wait(timeout=30)
-            rss_after = [_rss_kib(p) for p in (node_pid, *loop_pids)]
+            sent, rss_before, rss_after = run.sent, run.rss_before, run.rss_after
             probe.spin(2.5)  # the timing records that close both windows (published each second)
             windows = {}
-            for name, (t0, t1) in {'baseline': base, 'flood': (t_start, t_end)}.items():
+            for name, (t0, t1) in {'baseline': run.baseline_ns, 'flood': run.flood_ns}.items():
                 a = _timing_at(timing, t0)
                 b = _timing_at(timing, t1 + 1_100_000_000)
                 windows[name] = {
@@ -290,8 +272,6 @@ def test_pose_cmd_flood_leaves_the_realtime_inner_loop_on_its_rate(tmp_path: Pat
                 windows[name]['span_s'] = (t1 - t0) * 1e-9
             final = _timing_at(timing, time.monotonic_ns())
     finally:
-        if flood is not None and flood.poll() is None:
-            flood.kill()
         graph.stop()
         lock.close()
     assert sent[0] == 'SENT', sent
