@@ -53,6 +53,7 @@ from micro_platform_control.bag.decode import (
 )
 from micro_platform_control.bag.reader import Decoder, RawTopic, read_raw_bag
 from micro_platform_control.errors import BagError
+from micro_platform_control.realtime.timing import TIMING_FIELDS, TIMING_TOPIC
 
 __all__ = [
     'RunData',
@@ -64,18 +65,6 @@ __all__ = [
     'RUN_METADATA_NAME',
     'QUATERNION_OFF_AXIS_TOL',
 ]
-
-#: The real-time inner loop's timing topic (relative to the namespace; std_msgs/Float64MultiArray)
-#: and its values, as published by ``nodes/inner_loop_host.py``.
-TIMING_TOPIC = 'realtime/timing'
-TIMING_FIELDS = (
-    'rate_hz',
-    'samples',
-    'deadline_misses',
-    'skipped_samples',
-    'period_jitter_p99_s',
-    'max_late_s',
-)
 
 #: Name of our recorder's MCAP metadata record (holds ``controller`` and other run facts).
 RUN_METADATA_NAME = 'micro_platform_run'

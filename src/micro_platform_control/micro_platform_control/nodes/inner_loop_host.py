@@ -46,7 +46,7 @@ from micro_platform_control.nodes.conversions import (
     set_pose,
     voltage_msg,
 )
-from micro_platform_control.realtime.timing import RealtimeSettings
+from micro_platform_control.realtime.timing import TIMING_FIELDS, TIMING_TOPIC, RealtimeSettings
 
 if (
     TYPE_CHECKING
@@ -74,17 +74,6 @@ TELEMETRY_PUB_QOS = QoSProfile(
     depth=10_000,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
-)
-
-#: Topic of the loop's timing (relative to the namespace) and the order of its values.
-TIMING_TOPIC = 'realtime/timing'
-TIMING_FIELDS = (
-    'rate_hz',
-    'samples',
-    'deadline_misses',
-    'skipped_samples',
-    'period_jitter_p99_s',
-    'max_late_s',
 )
 
 

@@ -28,7 +28,28 @@ import numpy as np
 
 from micro_platform_control.errors import InvalidInputError
 
-__all__ = ['Clock', 'MonotonicClock', 'TimingStats', 'RealtimeSettings', 'apply_realtime_settings']
+__all__ = [
+    'Clock',
+    'MonotonicClock',
+    'TimingStats',
+    'RealtimeSettings',
+    'apply_realtime_settings',
+    'TIMING_TOPIC',
+    'TIMING_FIELDS',
+]
+
+#: The loop's timing record as its host publishes it (``realtime/timing``, relative to the
+#: namespace; std_msgs/Float64MultiArray, once a second) and as ``analyze`` reads it from a bag:
+#: the order of its values.
+TIMING_TOPIC = 'realtime/timing'
+TIMING_FIELDS = (
+    'rate_hz',
+    'samples',
+    'deadline_misses',
+    'skipped_samples',
+    'period_jitter_p99_s',
+    'max_late_s',
+)
 
 
 class Clock(Protocol):
