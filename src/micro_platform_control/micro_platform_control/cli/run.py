@@ -14,6 +14,7 @@ import argparse
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from micro_platform_control.errors import InvalidInputError
@@ -135,7 +136,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         'permits (else normal scheduling, with a message in the log); 0 = do not ask (default 50)',
     )
     parser.add_argument(
-        '--seed', type=int, default=0, help='noise seed of the simulator (0..2^32-1)'
+        '--seed',
+        type=int,
+        default=0,
+        help='noise seed of the simulator and, with --experiment moves, the seed of the move '
+        'schedule (0..2^32-1)',
+    )
+    parser.add_argument(
+        '--moves',
+        type=int,
+        default=None,
+        metavar='N',
+        help='--experiment moves: number of seeded random moves the coordinator runs (default 10)',
     )
     parser.add_argument(
         '--timeout-s', type=float, default=600.0, help='give up after this much wall time (s, > 0)'
@@ -223,6 +235,7 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidInputError(f'--rate-hz must be in (0, 20000], got {args.rate_hz}')
     if not 0 <= args.seed <= 2**32 - 1:
         raise InvalidInputError(f'--seed must be in 0..{2**32 - 1}, got {args.seed}')
+    moves = _moves_count(args)
     if not (math.isfinite(args.timeout_s) and args.timeout_s > 0):
         raise InvalidInputError(f'--timeout-s must be a finite number > 0, got {args.timeout_s}')
     if not 0 <= args.fifo_priority <= 99:
@@ -247,6 +260,12 @@ def run(args: argparse.Namespace) -> int:
             )
         )
     schedule = schedule_for(args.experiment, experiment_file)
+    moves_params: dict[str, dict[str, object]] = {}
+    if moves is not None:  # the coordinator's schedule and the simulator's duration follow N
+        from micro_platform_control.dual_stage_sim import move_schedule
+
+        schedule = replace(schedule, duration_s=move_schedule(moves, seed=args.seed).duration_s)
+        moves_params = {'coordinator': {'schedule_moves': moves}}
     specs = sim_graph(
         controller=args.controller,
         out=out.resolve(),
@@ -263,6 +282,7 @@ def run(args: argparse.Namespace) -> int:
         extra_params={
             'plant_simulator': {'duration_s': schedule.duration_s + (1.0 if inner_loop else 0.0)},
             'fine_controller': {'gains_file': _gains_path(args.gains_file)},
+            **moves_params,
         },
     )
     graph = Graph(specs, log_dir=log_dir)
@@ -455,6 +475,7 @@ def _run_hil(args: argparse.Namespace) -> int:
             rate_hz=args.rate_hz,
             timeout_s=args.timeout_s,
             seed=args.seed,
+            moves=_moves_count(args),
             log=lambda m: print(m, file=sys.stderr),
         )
     except MicroPlatformError as exc:
@@ -469,6 +490,18 @@ def _run_hil(args: argparse.Namespace) -> int:
     counts = _bag_counts(args.out)
     print(f'run: bag {args.out} ({", ".join(f"{t}: {n}" for t, n in counts.items())})')
     return 0
+
+
+def _moves_count(args: argparse.Namespace) -> int | None:
+    """``--moves`` checked: None (the default schedule) or a count >= 1 with ``--experiment
+    moves``."""
+    if args.moves is None:
+        return None
+    if args.experiment != 'moves' or args.experiment_file:
+        raise InvalidInputError('--moves needs --experiment moves (and no --experiment-file)')
+    if args.moves < 1:
+        raise InvalidInputError(f'--moves must be at least 1, got {args.moves}')
+    return int(args.moves)
 
 
 def _gains_path(text: str) -> str:
