@@ -256,6 +256,18 @@ class Probe:
         return future.result()
 
 
+def coordinator_has_samples(diagnostics: Sequence[Any]) -> bool:
+    """True once the coordinator's diagnostics (DiagnosticArray messages) count coarse/state
+    samples and poses: it refuses goals until both have arrived."""
+    for msg in diagnostics:
+        for st in msg.status:
+            if st.name == '/platform/coordinator':
+                values = {kv.key: kv.value for kv in st.values}
+                if int(values.get('samples', '0')) > 0 and int(values.get('poses', '0')) > 0:
+                    return True
+    return False
+
+
 def assert_configure_refused(probe: Probe, graph: Graph, name: str, expected: str) -> None:
     """Node ``name`` of ``graph`` (started unmanaged) refuses ``configure``: the transition fails,
     the node stays unconfigured and its process runs on, and its log has ``configure failed:

@@ -22,9 +22,10 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import Log
 from rclpy.action import ActionClient
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from graph_helpers import Probe, start_graph, test_domain_id
+from graph_helpers import Probe, coordinator_has_samples, start_graph, test_domain_id
 from micro_platform_bringup.graph import NodeSpec, config_file
 from micro_platform_control import kinematics as kin
 from micro_platform_control.nodes.conversions import (
@@ -39,6 +40,9 @@ from micro_platform_interfaces.msg import CoarseCommand
 pytestmark = pytest.mark.graph
 
 RATE_HZ = 500.0
+ROSOUT_QOS = QoSProfile(
+    depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
 LOOSE = (
     5e-6,
     5e-6,
@@ -75,7 +79,9 @@ class _Graph:
         self.graph = start_graph(_specs(stall_leg), domain_id=self.domain, log_dir=tmp)
         self.probe = Probe(self.domain)
         self.client = ActionClient(self.probe.node, MoveTo, 'move_to')
-        self.rosout = self.probe.collect(Log, '/rosout', 100)
+        # rcl's /rosout writers keep their last 1000 messages (transient local, 10 s lifespan):
+        # a reader that matches late still gets the rejection reason
+        self.rosout = self.probe.collect(Log, '/rosout', ROSOUT_QOS)
         self.coarse = self.probe.collect(JointState, 'coarse/state', CONTROL_QOS)
         self.cmd = self.probe.collect(CoarseCommand, 'coarse/position_cmd', CONTROL_QOS)
         self.ref = self.probe.collect(PoseStamped, 'move/reference', COMMAND_QOS)
@@ -94,7 +100,7 @@ class _Graph:
                 lambda: len(self.cmd) > 0, timeout_s=30.0, what='coarse/position_cmd samples'
             )
             self.probe.wait_for(
-                self._coordinator_has_samples,
+                lambda: coordinator_has_samples(self.diag.messages),
                 timeout_s=30.0,
                 what='the coordinator receiving coarse/state and pose (its diagnostics)',
             )
@@ -104,17 +110,6 @@ class _Graph:
             )
             self.close()
             raise AssertionError(f'{exc}\n{logs}') from None
-
-    def _coordinator_has_samples(self) -> bool:
-        """The coordinator's diagnostics count coarse/state samples and poses (goals are refused
-        until both arrive)."""
-        for msg in self.diag.messages:
-            for st in msg.status:
-                if st.name == '/platform/coordinator':
-                    values = {kv.key: kv.value for kv in st.values}
-                    if int(values.get('samples', '0')) > 0 and int(values.get('poses', '0')) > 0:
-                        return True
-        return False
 
     def close(self) -> None:
         self.client.destroy()
@@ -293,17 +288,13 @@ def test_move_with_the_fine_stage_settles_in_the_nanometre_band(tmp_path: Path) 
     try:
         probe.wait_for(client.server_is_ready, timeout_s=60.0, what='the move_to action server')
 
-        def coordinator_running() -> bool:
-            return any(
-                st.name == '/platform/coordinator'
-                and int({kv.key: kv.value for kv in st.values}['samples']) > 0
-                for m in diag.messages
-                for st in m.status
-            )
-
         probe.wait_for(
-            coordinator_running, timeout_s=60.0, what='the coordinator receiving coarse/state'
+            lambda: coordinator_has_samples(diag.messages),
+            timeout_s=60.0,
+            what='the coordinator receiving coarse/state and pose (its diagnostics)',
         )
+        # this probe's voltage subscription matched before the move (one sample is enough)
+        probe.wait_for(lambda: len(volts) > 0, timeout_s=60.0, what='fine/voltage_cmd samples')
         goal = MoveTo.Goal()
         goal.target = pose_to_msg((2e-4, -1e-4, math.radians(2.0)))
         goal.tolerance = [0.0, 0.0, 0.0]  # the defaults: 20 nm, 20 nm, 1 urad

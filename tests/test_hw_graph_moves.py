@@ -147,7 +147,7 @@ def test_hil_stalled_coarse_axis_aborts_the_goal_and_leaves_the_fine_stage_safe(
     from geometry_msgs.msg import PoseStamped
     from rclpy.action import ActionClient
 
-    from graph_helpers import Probe, start_graph
+    from graph_helpers import Probe, coordinator_has_samples, start_graph
     from micro_platform_bringup.hw_run import HIL_MOVES_EMULATOR_ARGS, hw_specs
     from micro_platform_control.nodes.conversions import CONTROL_QOS, DIAGNOSTICS_QOS, pose_to_msg
     from micro_platform_hw.emulator_process import start_emulator
@@ -193,6 +193,12 @@ def test_hil_stalled_coarse_axis_aborts_the_goal_and_leaves_the_fine_stage_safe(
         probe.wait_for(client.server_is_ready, timeout_s=120.0, what='the move_to action server')
         probe.wait_for(
             lambda: len(poses) > 50, timeout_s=120.0, what='the HIL loop running (pose samples)'
+        )
+        # goals are rejected until the coordinator has both coarse/state and pose
+        probe.wait_for(
+            lambda: coordinator_has_samples(diag.messages),
+            timeout_s=60.0,
+            what='the coordinator receiving coarse/state and pose (its diagnostics)',
         )
         goal = MoveTo.Goal()
         goal.target = pose_to_msg((0.0, 0.0, math.radians(10.0)))

@@ -538,7 +538,8 @@ def sim_graph(
             'kinematics',
             'micro_platform_control.nodes.kinematics',
             {
-                'start_pose_readers': (int(has['fine_controller'] or dwell) + rec)
+                # moves: the coordinator reads pose too (settling, the pose/encoder check)
+                'start_pose_readers': (int(has['fine_controller'] or dwell) + rec + int(moves))
                 if lockstep
                 else 0,
                 **extra.get('kinematics', {}),
