@@ -58,14 +58,16 @@ HIL_BRIDGE_PARAMS: dict[str, Any] = {
 #: (+ the coordinator) and the coordinator's coarse/position_cmd writer. In lockstep a late answer
 #: pauses the loop (plant included), so the wall-time limits only have to catch a process that is
 #: gone; with two more processes in the loop than the step HIL (coordinator, coarse frames), pauses
-#: of 0.5 .. 0.6 s were seen on the loaded 2-core VM, hence 2 s (5 s for the coarse answer).
+#: of 0.5 .. 0.6 s were seen on the loaded 2-core VM, and in a 50-move run at a load average of
+#: about 27 one of 2.08 s (the fine controller without a pose for 2 s) tripped the 2 s watchdog,
+#: hence 5 s (the coarse answer's limit; the device watchdog twice that).
 HIL_MOVES_BRIDGE_PARAMS: dict[str, Any] = {
     'coarse_axes': True,
     'coarse_stale_s': 5.0,
-    'watchdog_s': 2.0,
-    'reply_timeout_s': 2.0,
-    'stale_s': 2.0,
-    'device_watchdog_ms': 4000,
+    'watchdog_s': 5.0,
+    'reply_timeout_s': 5.0,
+    'stale_s': 5.0,
+    'device_watchdog_ms': 10000,
     'start_wait_subscribers': 'scales:2,pose:4,coarse/state:3',
     'start_wait_publishers': 'fine/voltage_cmd:1,pose:1,coarse/position_cmd:1',
 }
@@ -153,7 +155,7 @@ def hw_specs(
         # hil: a stalled process pauses the whole loop (plant included), so a longer wall-time
         # stale limit only avoids needless "stale" holds
         extra_params={
-            'fine_controller': {'stale_timeout_s': 2.0 if experiment == 'moves' else 0.5},
+            'fine_controller': {'stale_timeout_s': 5.0 if experiment == 'moves' else 0.5},
             **({'coordinator': {'schedule_moves': int(moves)}} if moves is not None else {}),
         }
         if mode == 'hil'
@@ -415,12 +417,20 @@ def _wait_graph_clock(
     watch: _PoseWatch, until_s: float, *, timeout_s: float, check_alive: Any
 ) -> None:
     """Spin until the pose stamps (graph clock) reach ``until_s``; GraphError after ``timeout_s``
-    of wall time."""
+    of wall time, or as soon as the bridge reports a state other than RUNNING after it ran (a
+    fault: the outputs are at the safe voltage, the rest of the schedule would measure nothing)."""
     from micro_platform_bringup.graph import GraphError
 
     deadline = time.monotonic() + timeout_s
+    ran = False
     while watch.last_pose_stamp_s < until_s:
         check_alive()
+        ran = ran or watch.bridge_state == 'RUNNING'
+        if ran and watch.bridge_state not in ('RUNNING', ''):
+            raise GraphError(
+                f'the bridge left RUNNING at graph time {watch.last_pose_stamp_s:.3f} s '
+                f'({watch.bridge_state}): {watch.bridge_values.get("fault_detail")}'
+            )
         if time.monotonic() > deadline:
             raise GraphError(
                 f'the moves schedule did not finish within {timeout_s:g} s (graph clock at '
