@@ -179,6 +179,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         '--timeout-s', type=float, default=5400.0, help='wall-time limit of each graph run (s)'
     )
+    p.add_argument(
+        '--first',
+        type=int,
+        default=None,
+        metavar='K',
+        help='compare only the first K moves (e.g. those before a run stopped or faulted)',
+    )
     p.add_argument('--per-move', action='store_true', help='print the per-move table')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     args = p.parse_args(argv)
@@ -196,13 +203,15 @@ def main(argv: list[str] | None = None) -> int:
         'offline': offline_table(args.moves, args.seed),
     }
     wall['offline_and_analysis'] = time.monotonic() - t0
+    compared = args.moves if args.first is None else max(1, min(args.first, args.moves))
+    tables = {k: v[:compared] for k, v in tables.items()}
     pairs: dict[str, MoveAgreement] = {
         f'{a}-{b}': compare_move_tables(tables[a], tables[b], labels=(a, b))
         for a, b in (('hil', 'sim'), ('hil', 'offline'), ('sim', 'offline'))
     }
     figures = {k: run_figures(v) for k, v in tables.items()}
     requirement = all(
-        f['inside_band'] == f['moves'] == args.moves and f['saturated_samples'] == 0
+        f['inside_band'] == f['moves'] == compared and f['saturated_samples'] == 0
         for f in figures.values()
     )
     ok = requirement and all(a.ok for a in pairs.values())
@@ -211,6 +220,7 @@ def main(argv: list[str] | None = None) -> int:
             json.dumps(
                 {
                     'moves': args.moves,
+                    'compared': compared,
                     'seed': args.seed,
                     'wall_s': wall,
                     'runs': figures,
@@ -224,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
             )
         )
         return 0 if ok else 1
-    print(f'{args.moves} moves, seed {args.seed}; wall time (s): {wall}')
+    print(f'{args.moves} moves ({compared} compared), seed {args.seed}; wall time (s): {wall}')
     for name, f in figures.items():
         print(f'{name}: {f}')
     for a in pairs.values():
