@@ -11,12 +11,14 @@ emulator --experiment moves --clock lockstep`` starts them
    analyze --json``, against the simulator run of the same schedule
    (:func:`micro_platform_control.dual_stage_sim.run_moves`, lockstep, the same coarse model and
    non-idealities, fine stage without hysteresis or scale noise as in the graph's simulator).
-   Tolerances: every move ends inside the band (20 nm, 20 nm, 1 urad), as in the simulator; the
-   final errors agree within one scale count of the emulator (5 nm for x, y; for alpha two counts
-   of s3 - s2 over the scale radius, 0.32 urad), because the emulator's scales quantise to 5 nm and
-   the simulator's do not; the settle times agree within 5 ms (the 20 nm band is 4 counts wide, so
-   the last band entry can move by a few samples when the pose crosses it slowly; measured: within
-   +/-1 ms on all 10 moves of the schedule, docs/dual_stage.md section 8).
+   Compared by :func:`micro_platform_control.analysis.move_agreement.compare_move_tables` with the
+   emulator's tolerance: every move ends inside the band (20 nm, 20 nm, 1 urad), as in the
+   simulator; the final errors agree within one scale count of the emulator (5 nm for x, y; for
+   alpha two counts of s3 - s2 over the scale radius, 0.32 urad), because the emulator's scales
+   quantise to 5 nm and the simulator's do not; the settle times agree within 5 ms (the 20 nm band
+   is 4 counts wide, so the last band entry can move by a few samples when the pose crosses it
+   slowly; measured: within +/-2 ms on the 31 moves of the 50-move run before its fault,
+   docs/dual_stage.md section 9); the stroke peaks within 0.01 (measured: 0.001).
 2. A stalled coarse axis (emulator fault ``--coarse-stall 3``) aborts the ``move_to`` goal (an
    rclpy action client) with the reason, and the fine stage ends at its safe voltage (5 V, the
    bias, the bridge's safe voltage in HIL).
@@ -42,8 +44,6 @@ CLI = [
     'import sys; from micro_platform_control.cli import main; sys.exit(main(sys.argv[1:]))',
 ]
 BAND = np.array([20e-9, 20e-9, 1e-6])
-SCALE_COUNT_M = 5e-9
-SETTLE_TOL_S = 0.005
 #: The first moves of the graph's schedule (the corner, the full diagonal, one random move): the
 #: longest coarse travel and the largest fine stroke of the schedule, at a third of its run time on
 #: a shared machine.
@@ -63,12 +63,16 @@ def test_hil_moves_agree_with_the_simulator(tmp_path: Path) -> None:
     time within 5 ms of the simulator's; no voltage at the amplifier limits in the whole run (0
     saturated samples); no bad frame on the link, no rejected coarse command."""
     from micro_platform_bringup.hw_run import run_hw_graph
+    from micro_platform_control.analysis.move_agreement import (
+        MoveRow,
+        compare_move_tables,
+        emulator_tolerance,
+    )
     from micro_platform_control.dual_stage_sim import (
         GRAPH_SETTLE_WINDOW_S,
         move_schedule,
         run_moves,
     )
-    from micro_platform_control.kinematics import ScaleGeometry
 
     domain, lock = _domain()
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -112,27 +116,19 @@ def test_hil_moves_agree_with_the_simulator(tmp_path: Path) -> None:
         settle_window_s=GRAPH_SETTLE_WINDOW_S,
     )
     assert len(hil) == len(schedule.targets) == len(ref.moves)
-    alpha_count = 2 * SCALE_COUNT_M / ScaleGeometry().radius_m
-    tol = np.array([SCALE_COUNT_M, SCALE_COUNT_M, alpha_count])
-    rows = []
-    for move, rec in zip(hil, (m.metrics for m in ref.moves)):
-        np.testing.assert_allclose(move['target'], rec.target, rtol=0, atol=1e-12)
-        e_hil = np.abs(np.asarray(move['final_error']))
-        e_sim = np.abs(np.asarray(rec.final_error))
-        rows.append((move['settle_time_s'], rec.settle_time_s, e_hil, e_sim))
-        assert np.all(e_hil <= BAND), (move, rec)
-        assert np.all(np.abs(e_hil - e_sim) <= tol + 1e-15), (move, rec)
-        assert move['settle_time_s'] is not None and rec.settle_time_s is not None
-        assert abs(move['settle_time_s'] - rec.settle_time_s) <= SETTLE_TOL_S, (move, rec)
-        assert (
-            move['fine_stroke_peak'] < 1.0
-        )  # never at the amplifier limits (reference paired by stamp)
-    print('HIL vs simulator (settle s, |final error| nm/urad):')
-    for hs, ss, eh, es in rows:
-        print(
-            f'  {hs:.4f} {ss:.4f} {np.round(eh * [1e9, 1e9, 1e6], 3)} '
-            f'{np.round(es * [1e9, 1e9, 1e6], 3)}'
-        )
+    for move in hil:
+        assert np.all(np.abs(move['final_error']) <= BAND), move
+        assert move['fine_stroke_peak'] < 1.0  # never at the amplifier limits
+    # per move: final error within one scale count, settle within 5 ms, the same saturated samples
+    # (none, checked above on the whole run), stroke peak within 0.01 (module docstring)
+    agreement = compare_move_tables(
+        [MoveRow.from_dict(m) for m in hil],
+        [MoveRow.from_record(m) for m in ref.moves],
+        tolerance=emulator_tolerance(),
+        labels=('hil', 'simulator'),
+    )
+    print('\n'.join(agreement.format()))
+    assert agreement.ok, agreement.failures
 
 
 def test_hil_stalled_coarse_axis_aborts_the_goal_and_leaves_the_fine_stage_safe(
