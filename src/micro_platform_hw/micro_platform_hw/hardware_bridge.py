@@ -43,6 +43,7 @@ from typing import Any
 import rclpy
 import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException
 from rosgraph_msgs.msg import Clock
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -672,6 +673,12 @@ def main(args: list[str] | None = None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        # a SIGINT that shuts the context down while the executor builds its wait set ends the
+        # spin with "the given context is not valid": the normal stop, not a failure (seen in
+        # HIL test runs under load: the bridge exited 1 after a good run)
+        if rclpy.ok():
+            raise
     except MicroPlatformError as exc:
         print(f'hardware_bridge: {exc}', flush=True)
         return 2
