@@ -164,7 +164,7 @@ _QUEUE_REFUSALS = {
 #: The lockstep plant waits for the coordinator's coarse answer anyway, so this only guards
 #: against a coordinator that stopped sending references; at 0.2 s a 50-move simulator run on a
 #: loaded 2-core machine (load ~27) answered 2 samples with the reference one sample old (25 um
-#: behind at 25 mm/s) and saturated 4 samples; 2 s is the HIL graph's wall-time limit too.
+#: behind at 25 mm/s); 2 s is the HIL graph's wall-time limit too.
 REFERENCE_WAIT_S = 2.0
 #: The paper's laws (SPEC section 4); the ``controller`` parameter accepts every law the node has
 #: built.
