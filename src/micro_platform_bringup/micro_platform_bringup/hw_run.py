@@ -33,7 +33,14 @@ from typing import Any, Mapping
 from micro_platform_control.errors import InvalidInputError, MicroPlatformError
 from micro_platform_hw.emulator_process import start_emulator
 
-__all__ = ['hw_specs', 'run_hw_graph', 'shifted_schedule_file', 'HIL_BRIDGE_PARAMS', 'main']
+__all__ = [
+    'hw_specs',
+    'run_hw_graph',
+    'run_and_report',
+    'shifted_schedule_file',
+    'HIL_BRIDGE_PARAMS',
+    'main',
+]
 
 
 #: Bridge parameters of the HIL mode (the rest from config/hardware_bridge.yaml). Thresholds are
@@ -58,14 +65,16 @@ HIL_BRIDGE_PARAMS: dict[str, Any] = {
 #: (+ the coordinator) and the coordinator's coarse/position_cmd writer. In lockstep a late answer
 #: pauses the loop (plant included), so the wall-time limits only have to catch a process that is
 #: gone; with two more processes in the loop than the step HIL (coordinator, coarse frames), pauses
-#: of 0.5 .. 0.6 s were seen on the loaded 2-core VM, hence 2 s (5 s for the coarse answer).
+#: of 0.5 .. 0.6 s were seen on the loaded 2-core VM, and in a 50-move run at a load average of
+#: about 27 one of 2.08 s (the fine controller without a pose for 2 s) tripped the 2 s watchdog,
+#: hence 5 s (the coarse answer's limit; the device watchdog twice that).
 HIL_MOVES_BRIDGE_PARAMS: dict[str, Any] = {
     'coarse_axes': True,
     'coarse_stale_s': 5.0,
-    'watchdog_s': 2.0,
-    'reply_timeout_s': 2.0,
-    'stale_s': 2.0,
-    'device_watchdog_ms': 4000,
+    'watchdog_s': 5.0,
+    'reply_timeout_s': 5.0,
+    'stale_s': 5.0,
+    'device_watchdog_ms': 10000,
     'start_wait_subscribers': 'scales:2,pose:4,coarse/state:3',
     'start_wait_publishers': 'fine/voltage_cmd:1,pose:1,coarse/position_cmd:1',
 }
@@ -117,12 +126,14 @@ def hw_specs(
     bridge_params: Mapping[str, Any] | None = None,
     moves: int | None = None,
     seed: int = 0,
+    design: Mapping[str, Any] | None = None,
 ) -> list:
     """NodeSpecs of the hardware graph: bridge + the simulator graph's nodes without
     plant_simulator.
 
     ``moves`` (experiment moves): number of scheduled moves of the coordinator (default: the
-    graph's 10; 0: none, goals from ``move_to`` clients only); ``seed`` draws the move schedule.
+    graph's 10; 0: none, goals from ``move_to`` clients only); ``seed`` draws the move schedule;
+    ``design``: the laws' design options (:func:`~micro_platform_bringup.graph.design_for_clock`).
     """
     from micro_platform_bringup.graph import NodeSpec, config_file, sim_graph
 
@@ -149,11 +160,12 @@ def hw_specs(
         experiment_file=experiment_file,
         rate_hz=rate_hz,
         seed=seed,
+        design=design,
         include=('kinematics', 'fine_controller', 'experiment', 'recorder'),
         # hil: a stalled process pauses the whole loop (plant included), so a longer wall-time
         # stale limit only avoids needless "stale" holds
         extra_params={
-            'fine_controller': {'stale_timeout_s': 2.0 if experiment == 'moves' else 0.5},
+            'fine_controller': {'stale_timeout_s': 5.0 if experiment == 'moves' else 0.5},
             **({'coordinator': {'schedule_moves': int(moves)}} if moves is not None else {}),
         }
         if mode == 'hil'
@@ -239,6 +251,7 @@ def run_hw_graph(
     domain_id: int | None = None,
     moves: int | None = None,
     seed: int = 0,
+    design: Mapping[str, Any] | None = None,
     log=print,
 ) -> dict[str, Any]:  # noqa: ANN001
     """Run the hardware graph once (module docstring).
@@ -311,6 +324,7 @@ def run_hw_graph(
         rate_hz=rate_hz,
         moves=moves,
         seed=seed,
+        design=design,
         bridge_params={'link_key_file': emu.key_file, **dict(bridge_params or {})},
     )
     exp = next((s for s in specs if s.name == 'experiment'), None)
@@ -415,12 +429,20 @@ def _wait_graph_clock(
     watch: _PoseWatch, until_s: float, *, timeout_s: float, check_alive: Any
 ) -> None:
     """Spin until the pose stamps (graph clock) reach ``until_s``; GraphError after ``timeout_s``
-    of wall time."""
+    of wall time, or as soon as the bridge reports a state other than RUNNING after it ran (a
+    fault: the outputs are at the safe voltage, the rest of the schedule would measure nothing)."""
     from micro_platform_bringup.graph import GraphError
 
     deadline = time.monotonic() + timeout_s
+    ran = False
     while watch.last_pose_stamp_s < until_s:
         check_alive()
+        ran = ran or watch.bridge_state == 'RUNNING'
+        if ran and watch.bridge_state not in ('RUNNING', ''):
+            raise GraphError(
+                f'the bridge left RUNNING at graph time {watch.last_pose_stamp_s:.3f} s '
+                f'({watch.bridge_state}): {watch.bridge_values.get("fault_detail")}'
+            )
         if time.monotonic() > deadline:
             raise GraphError(
                 f'the moves schedule did not finish within {timeout_s:g} s (graph clock at '
@@ -428,6 +450,24 @@ def _wait_graph_clock(
                 f'bridge {watch.bridge_state or "silent"})'
             )
         watch.spin(0.05)
+
+
+def run_and_report(*, prog: str, **options: Any) -> dict[str, Any] | None:
+    """:func:`run_hw_graph` (``options``) for a command line: its log on stderr, then one summary
+    line on stdout (device, bridge cycles, missed replies, round trips, emulator frames), each line
+    starting with ``prog:``. None when the run failed (the reason printed on stderr)."""
+    try:
+        res = run_hw_graph(**options, log=lambda m: print(m, file=sys.stderr))
+    except MicroPlatformError as exc:
+        print(f'{prog}: {exc}', file=sys.stderr)
+        return None
+    b = res.get('bridge', {})
+    print(
+        f'{prog}: device {res.get("address", "emulator")}; bridge cycles {b.get("cycles")}, '
+        f'missed replies {b.get("missed_replies")}, rtt p50 {b.get("rtt_p50_s")} s, p99 '
+        f'{b.get("rtt_p99_s")} s; emulator frames {res["emulator"].get("frames")}'
+    )
+    return res
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -452,28 +492,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--out', type=Path, required=True)
     p.add_argument('--timeout-s', type=float, default=120.0)
     args = p.parse_args(argv)
-    try:
-        res = run_hw_graph(
-            controller=args.controller,
-            out=args.out,
-            mode=args.mode,
-            experiment=args.experiment,
-            experiment_file=args.experiment_file,
-            shift_s=args.shift_s,
-            timeout_s=args.timeout_s,
-            lockstep_delay=args.lockstep_delay,
-            log=lambda m: print(m, file=sys.stderr),
-        )
-    except MicroPlatformError as exc:
-        print(f'hw_run: {exc}', file=sys.stderr)
-        return 2
-    b = res.get('bridge', {})
-    print(
-        f'hw_run: bag {args.out}; bridge cycles {b.get("cycles")}, rtt p50 {b.get("rtt_p50_s")} '
-        's, '
-        f'p99 {b.get("rtt_p99_s")} s; emulator frames {res["emulator"].get("frames")}'
+    res = run_and_report(
+        prog='hw_run',
+        controller=args.controller,
+        out=args.out,
+        mode=args.mode,
+        experiment=args.experiment,
+        experiment_file=args.experiment_file,
+        shift_s=args.shift_s,
+        timeout_s=args.timeout_s,
+        lockstep_delay=args.lockstep_delay,
     )
-    return 0
+    return 0 if res is not None else 2
 
 
 if __name__ == '__main__':
