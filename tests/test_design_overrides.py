@@ -36,7 +36,8 @@ ROOT = Path(__file__).resolve().parents[1]
 LAUNCH = ROOT / 'src' / 'micro_platform_bringup' / 'launch'
 ALL_KEYS = (
     'tau_c_s, derivative_filter_n, integral_rule, tracking_time_s, hinf_gamma_factor, '
-    'ff_delay_samples, ff_substeps, ff_voltage_budget, robust_rise_time_s, robust_pidf'
+    'ff_delay_samples, ff_substeps, ff_voltage_budget, ff_slew_v_per_s, robust_rise_time_s, '
+    'robust_pidf'
 )
 
 
@@ -145,8 +146,10 @@ def test_synth_takes_design_and_its_shortcut_alike(capsys: pytest.CaptureFixture
 
 def test_the_clock_mode_sets_the_feedforward_delay_unless_given() -> None:
     assert design_for_clock(None, clock_mode='lockstep') == {'ff_delay_samples': 0}
+    # real time also keeps the fast law's feedforward inside the bridge's slew limit
     assert design_for_clock({'tau_c_s': 0.002}, clock_mode='realtime') == {
         'ff_delay_samples': 1,
+        'ff_slew_v_per_s': 900.0,
         'tau_c_s': 0.002,
     }
     assert design_for_clock({'ff_delay_samples': 2}, clock_mode='lockstep') == {
