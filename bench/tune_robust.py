@@ -21,12 +21,22 @@ plants). Two structures:
       .venv/bin/python bench/tune_robust.py --structure observer --loop-rate-hz 1000 \
           --method differential-evolution --evaluations 6000
 
-  gave ``control.observer.ROBUST_1KHZ_POLES``.
+  gave the feedback of ``control.observer.ROBUST_1KHZ_POLES`` before it had a reference model.
+* ``observer-reference`` (the 1 kHz law, two degrees of freedom): the same feedback plus the
+  reference model of ``control.observer.ReferencePoles``, searched over the six feedback poles and
+  log(w_r, zeta_r, w_r3);
+
+      .venv/bin/python bench/tune_robust.py --structure observer-reference --loop-rate-hz 1000 \
+          --method differential-evolution --evaluations 6000
+
+  gave ``control.observer.ROBUST_1KHZ_POLES``. The reference model does not enter the loop, so the
+  corners are checked on the feedback alone (``observer_law`` without the reference model).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -45,18 +55,24 @@ sys.path.insert(0, str(ROOT / 'src' / 'micro_platform_control'))
 
 from micro_platform_control.control.feedforward import smooth_step_feedforward  # noqa: E402
 from micro_platform_control.control.pid import ROBUST_PIDF, ROBUST_RISE_TIME_S, pidf_controller  # noqa: E402
-from micro_platform_control.control.observer import ROBUST_1KHZ_POLES, ObserverPoles, observer_law  # noqa: E402
+from micro_platform_control.control.observer import (  # noqa: E402
+    ROBUST_1KHZ_POLES,
+    ObserverPoles,
+    ReferencePoles,
+    observer_law,
+)
 from micro_platform_control.control.runtime import DiscreteLaw, discretise  # noqa: E402
 from micro_platform_control.control.batch import PlantBatch, batch_index  # noqa: E402
 from micro_platform_control.control.two_dof import two_dof_law  # noqa: E402
+from micro_platform_control.control.robustness import closed_loop_matrix, spectral_radius  # noqa: E402
 from micro_platform_control.control.uncertainty import (  # noqa: E402
-    closed_loop_radius,
     per_leg_corners,
     perturbation_grid,
     sampled_plants,
 )
 from micro_platform_control.experiments import paper_steps  # noqa: E402
 from micro_platform_control.plant import PlantParameters  # noqa: E402
+from micro_platform_control.simulation import zoh_discretise  # noqa: E402
 
 
 #: Search box of the global search for each structure (log-uniform between the bounds).
@@ -68,16 +84,30 @@ OBSERVER_BOX = (
     (50.0, 5000.0),
     (50.0, 5000.0),
 )
+#: The reference model's (w_r, zeta_r, w_r3) box of the ``observer-reference`` search, after the
+#: feedback's six.
+REFERENCE_BOX = (
+    (100.0, 4000.0),
+    (0.3, 1.5),
+    (50.0, 4000.0),
+)
+#: Number of values of a point of each structure (``--start``).
+STRUCTURE_SIZE = {'pidf': 5, 'observer': 6, 'observer-reference': 9}
 
 
 def build_law(
     structure: str, values: np.ndarray, *, nominal: PlantParameters, dt_s: float
 ) -> tuple[DiscreteLaw, DiscreteLaw]:
     """(feedback part, whole law) of ``structure`` at the point ``values`` (module docstring)."""
-    if structure == 'observer':
-        wc, zc, w3, wo1, wo2, wo3 = (float(v) for v in values)
-        law = observer_law(nominal, ObserverPoles(wc, zc, w3, (wo1, wo2, wo3)), dt_s=dt_s)
-        return law, law
+    if structure in ('observer', 'observer-reference'):
+        wc, zc, w3, wo1, wo2, wo3 = (float(v) for v in values[:6])
+        feedback = ObserverPoles(wc, zc, w3, (wo1, wo2, wo3))
+        fb = observer_law(nominal, feedback, dt_s=dt_s)
+        if structure == 'observer':
+            return fb, fb
+        wr, zr, wr3 = (float(v) for v in values[6:])
+        poles = dataclasses.replace(feedback, reference=ReferencePoles(wr, zr, wr3))
+        return fb, observer_law(nominal, poles, dt_s=dt_s)
     kp, ki, kd, tf, rise = (float(v) for v in values)
     fb = discretise(pidf_controller(nominal, kp=kp, ki=ki, kd=kd, tf_s=tf), name='fb', dt_s=dt_s)
     ff = smooth_step_feedforward(dt_s=dt_s, rise_time_s=rise, delay_samples=1, params=nominal)
@@ -95,22 +125,32 @@ def main() -> None:
         type=float,
         nargs='+',
         default=None,
-        help='start point: KP KI KD TF_S RISE_S (pidf) or W_C ZETA_C W_3 W_O1 W_O2 W_O3 '
-        '(observer); default: the registered law',
+        help='start point: KP KI KD TF_S RISE_S (pidf), W_C ZETA_C W_3 W_O1 W_O2 W_O3 '
+        '(observer), the same and W_R ZETA_R W_R3 (observer-reference); default: the '
+        'registered law',
     )
     parser.add_argument(
         '--method',
         choices=('nelder-mead', 'differential-evolution'),
         default='nelder-mead',
         help='local search from --start, or a global search (seeded): within 1/30..30x of '
-        '--start (pidf), or over OBSERVER_BOX (observer)',
+        '--start (pidf), or over OBSERVER_BOX (observer; and REFERENCE_BOX: '
+        'observer-reference)',
     )
     parser.add_argument(
         '--structure',
-        choices=('pidf', 'observer'),
+        choices=tuple(STRUCTURE_SIZE),
         default='pidf',
-        help='decoupled PIDF with smooth feedforward (the 10 kHz robust law) or the '
-        'observer-based law (1 kHz)',
+        help='decoupled PIDF with smooth feedforward (the 10 kHz robust law), the '
+        'observer-based law, or the observer-based law with a reference model (1 kHz)',
+    )
+    parser.add_argument(
+        '--objective',
+        choices=('sampled', 'interpolated'),
+        default='sampled',
+        help='worst Index with settling times at the sample (the reported one; it moves in steps '
+        'of one sample, which stalls a local search) or at the interpolated band crossing '
+        '(continuous: for Nelder-Mead); the result is reported with both',
     )
     parser.add_argument(
         '--sampled',
@@ -122,12 +162,20 @@ def main() -> None:
     args = parser.parse_args()
     if args.start is None:
         p = ROBUST_1KHZ_POLES
-        args.start = (
-            [p.control_rad_s, p.control_damping, p.control_real_rad_s, *p.observer_rad_s]
-            if args.structure == 'observer'
-            else [*ROBUST_PIDF, ROBUST_RISE_TIME_S]
-        )
-    expected = 6 if args.structure == 'observer' else 5
+        observer = [p.control_rad_s, p.control_damping, p.control_real_rad_s, *p.observer_rad_s]
+        ref = p.reference
+        args.start = {
+            'pidf': [*ROBUST_PIDF, ROBUST_RISE_TIME_S],
+            'observer': observer,
+            # without a registered reference model: the controller's own poles
+            'observer-reference': observer
+            + (
+                [ref.rad_s, ref.damping, ref.real_rad_s]
+                if ref is not None
+                else [p.control_rad_s, p.control_damping, p.control_real_rad_s]
+            ),
+        }[args.structure]
+    expected = STRUCTURE_SIZE[args.structure]
     if len(args.start) != expected:
         parser.error(
             f'--start takes {expected} values for --structure {args.structure}, got '
@@ -136,11 +184,13 @@ def main() -> None:
     dt = 1.0 / args.loop_rate_hz
     nominal = PlantParameters()
     grid = perturbation_grid(nominal)
+    nominal_row = [g.label for g in grid].index('wn x1, zeta x1, numerator')
     plant_params = [g.params for g in grid] + (
         sampled_plants(args.sampled, seed=0) if args.sampled > 0 else []
     )
     plants = PlantBatch.from_params(plant_params, dt_s=dt)
-    corners = per_leg_corners(nominal)
+    # the corners' ZOH models once (closed_loop_radius would discretise them at every evaluation)
+    corners = [(*zoh_discretise(c.a, c.b, dt), c.c) for c in per_leg_corners(nominal)]
     schedule = paper_steps(hold_s=0.06)
     count = [0]
 
@@ -149,18 +199,26 @@ def main() -> None:
             fb, law = build_law(args.structure, np.exp(x), nominal=nominal, dt_s=dt)
         except Exception:  # noqa: BLE001 - an infeasible point of the search
             return 1e3
-        radius = max(closed_loop_radius(fb, c, delay_samples=d) for c in corners for d in (1, 2))
+        radius = max(
+            spectral_radius(closed_loop_matrix(fb, ad, bd, c, delay_samples=d))
+            for ad, bd, c in corners
+            for d in (1, 2)
+        )
         penalty = 0.0 if radius < 0.995 else 10.0 + 100.0 * (radius - 0.995)
         result = batch_index(law, plants, schedule, extra_delay_samples=1)
         indices = np.where(np.isfinite(result.index), result.index, 50.0)
-        worst = float(indices.max())
+        searched = result.index if args.objective == 'sampled' else result.index_interpolated
+        worst = float(np.where(np.isfinite(searched), searched, 50.0).max())
         count[0] += 1
         if verbose:
             print(
                 'grid indices',
                 [round(float(v), 3) for v in indices[: len(grid)]],
                 f'worst of {indices.size} plants',
-                round(worst, 4),
+                round(float(indices.max()), 4),
+                f'(interpolated {float(result.index_interpolated.max()):.4f})',
+                'nominal',
+                round(float(indices[nominal_row]), 4),
                 'radius',
                 round(radius, 5),
             )
@@ -177,8 +235,9 @@ def main() -> None:
             options={'maxfev': args.evaluations, 'xatol': 1e-3, 'fatol': 1e-4},
         )
     else:
-        if args.structure == 'observer':
-            bounds = [(float(np.log(lo)), float(np.log(hi))) for lo, hi in OBSERVER_BOX]
+        if args.structure in ('observer', 'observer-reference'):
+            box = OBSERVER_BOX + (REFERENCE_BOX if args.structure == 'observer-reference' else ())
+            bounds = [(float(np.log(lo)), float(np.log(hi))) for lo, hi in box]
         else:
             width = np.log(30.0)
             bounds = [(v - width, v + width) for v in x0]
@@ -195,15 +254,21 @@ def main() -> None:
         )
     best = np.exp(res.x)
     print(
-        f'best worst-case Index {res.fun:.4f} after {count[0]} evaluations, '
+        f'best objective ({args.objective}) {res.fun:.4f} after {count[0]} evaluations, '
         f'{time.perf_counter() - t0:.0f} s'
     )
-    if args.structure == 'observer':
+    if args.structure in ('observer', 'observer-reference'):
+        reference = (
+            f', reference=ReferencePoles(rad_s={best[6]:.1f}, damping={best[7]:.3f}, '
+            f'real_rad_s={best[8]:.1f})'
+            if args.structure == 'observer-reference'
+            else ''
+        )
         print(
             f'ROBUST_1KHZ_POLES = ObserverPoles(control_rad_s={best[0]:.1f}, '
             f'control_damping={best[1]:.3f}, '
             f'control_real_rad_s={best[2]:.1f}, observer_rad_s=({best[3]:.1f}, {best[4]:.1f}, '
-            f'{best[5]:.1f}))'
+            f'{best[5]:.1f}){reference})'
         )
     else:
         print('ROBUST_PIDF =', tuple(float(v) for v in best[:4]))

@@ -94,3 +94,42 @@ def test_sampled_plants_are_seeded_and_in_the_box() -> None:
     assert ratios.min() >= 0.7 - 1e-12 and ratios.max() <= 1.3 + 1e-12
     with pytest.raises(InvalidInputError):
         sampled_plants(0)
+
+
+def test_interpolated_index_reads_settling_at_the_band_crossing() -> None:
+    """``index_interpolated`` takes each step's settling time where ``|y - target|`` crosses the
+    band, linearly interpolated between the last sample outside and the next one: recomputed here
+    from the outputs of the per-plant loop (``run_law``) of the 1 kHz robust law on six grid
+    plants (1e-9 relative, as the Index). It is at most the sampled Index, by less than one sample
+    of settling time per axis."""
+    from micro_platform_control.control.table2 import schedule_steps
+    from micro_platform_control.metrics import INDEX_OVERSHOOT_SCALE_PCT, INDEX_SETTLING_SCALE_S
+
+    plants = [g.params for g in perturbation_grid(NOMINAL)][::3]
+    schedule = paper_steps(hold_s=0.06)
+    laws = design_laws(loop_rate_hz=1000.0, params=NOMINAL, names=('robust',))
+    law = laws['robust']
+    batch = batch_index(
+        law, PlantBatch.from_params(plants, dt_s=law.dt_s), schedule, extra_delay_samples=1
+    )
+    for k, p in enumerate(plants):
+        run = run_law(
+            'robust', laws, schedule=schedule, params=NOMINAL, sim_params=p, extra_delay_samples=1
+        )
+        t, y = run.result.times_s, run.result.outputs
+        total = 0.0
+        for axis, t_cmd, initial, target, t_end in schedule_steps(schedule):
+            window = (t >= t_cmd) & (t < t_end - 1e-9 * law.dt_s)
+            err = np.abs(y[window, axis] - target)
+            edge = 0.02 * abs(target - initial)
+            outside = np.flatnonzero(err > edge)
+            assert outside.size and outside[-1] < err.size - 1
+            j = outside[-1]
+            crossing = j + (err[j] - edge) / (err[j] - err[j + 1])
+            total += crossing * law.dt_s / INDEX_SETTLING_SCALE_S
+            total += run.metrics[('x', 'y', 'alpha')[axis]].overshoot_pct / (
+                INDEX_OVERSHOOT_SCALE_PCT
+            )
+        assert batch.index_interpolated[k] == pytest.approx(total / 6.0, rel=1e-9)
+    gap = batch.index - batch.index_interpolated
+    assert np.all(gap >= 0) and np.all(gap < 3 * law.dt_s / INDEX_SETTLING_SCALE_S / 6.0)

@@ -3,6 +3,8 @@ integral action, anti-windup and bad input."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.signal
@@ -11,6 +13,7 @@ from micro_platform_control.control.closed_loop import simulate
 from micro_platform_control.control.observer import (
     ROBUST_1KHZ_POLES,
     ObserverPoles,
+    ReferencePoles,
     ackermann_gain,
     axis_design,
     axis_observer_law,
@@ -21,7 +24,7 @@ from micro_platform_control.control.runtime import RuntimeController
 from micro_platform_control.errors import SynthesisError
 from micro_platform_control.experiments import paper_steps
 from micro_platform_control.plant import PlantParameters
-from micro_platform_control.simulation import PlantSimulator
+from micro_platform_control.simulation import PlantSimulator, zoh_discretise
 
 DT_S = 1e-3
 NOMINAL = PlantParameters()
@@ -44,50 +47,139 @@ def test_ackermann_matches_scipy_place_poles() -> None:
     )
 
 
-def test_nominal_closed_loop_has_exactly_the_designed_poles() -> None:
+#: The registered poles without their reference model (the one-degree-of-freedom law).
+ONE_DOF_POLES = dataclasses.replace(ROBUST_1KHZ_POLES, reference=None)
+
+
+@pytest.mark.parametrize('poles', [ROBUST_1KHZ_POLES, ONE_DOF_POLES], ids=['2dof', '1dof'])
+def test_nominal_closed_loop_has_exactly_the_designed_poles(poles: ObserverPoles) -> None:
     """Separation principle: with one sample of delay on the nominal plant the closed loop's
-    eigenvalues are the controller's three poles and the observer's three, per axis, plus the delay
-    line's z = 0 (atol 1e-9: eigenvalues of a 21x21 matrix with entries of order 1e3)."""
-    law = observer_law(NOMINAL, dt_s=DT_S)
+    eigenvalues are the controller's three poles and the observer's three, per axis, the reference
+    model's three if there is one, plus the delay line's z = 0 (atol 1e-8: eigenvalues of a matrix
+    of up to 30x30 with entries of order 1e3)."""
+    law = observer_law(NOMINAL, poles, dt_s=DT_S)
     eig = np.linalg.eigvals(discrete_closed_loop_matrix(law, NOMINAL, delay_samples=1))
-    control_z, observer_z = ROBUST_1KHZ_POLES.discrete(DT_S)
-    expected = np.concatenate([np.tile(np.concatenate([control_z, observer_z]), 3), np.zeros(3)])
+    control_z, observer_z = poles.discrete(DT_S)
+    axis_z = [control_z, observer_z]
+    if poles.reference is not None:
+        axis_z.append(poles.reference.discrete(DT_S))
+    expected = np.concatenate([np.tile(np.concatenate(axis_z), 3), np.zeros(3)])
     np.testing.assert_allclose(
         np.sort_complex(np.round(eig, 9)), np.sort_complex(np.round(expected, 9)), atol=1e-8
     )
 
 
-def test_state_space_form_equals_the_observer_equations() -> None:
+@pytest.mark.parametrize('poles', [ROBUST_1KHZ_POLES, ONE_DOF_POLES], ids=['2dof', '1dof'])
+def test_state_space_form_equals_the_observer_equations(poles: ObserverPoles) -> None:
     """The law's (a, b, b_ref, c, d, d_ref) reproduce, sample by sample, the natural form of the
-    module docstring run from its own equations on a random sequence of references and errors
-    (1e-12 relative)."""
-    ax = axis_design(NOMINAL, ROBUST_1KHZ_POLES, dt_s=DT_S)
-    ss = axis_observer_law(NOMINAL, ROBUST_1KHZ_POLES, dt_s=DT_S)
+    module docstring run from its own equations (with the reference model, or without one: then
+    ``v = N r - K' m - K_q q``) on a random sequence of references and errors (1e-12 relative;
+    1e-10 absolute on the states, which reach about 1e2)."""
+    ax = axis_design(NOMINAL, poles, dt_s=DT_S)
+    ss = axis_observer_law(NOMINAL, poles, dt_s=DT_S)
+    k_x, k_q = ax.k_prime[:, :2], ax.k_q
+    a_d, b_d = ax.f[:2, :2], ax.g[:2]
     rng = np.random.default_rng(3)
     r_seq, e_seq = rng.normal(size=40), rng.normal(size=40)
     p, q = np.zeros((3, 1)), 0.0
-    x = np.zeros((4, 1))
+    xr, qr = np.zeros((2, 1)), 0.0
+    x = np.zeros((ss['a'].shape[0], 1))
     for r, e in zip(r_seq, e_seq):
         y = r - e
         m = p + ax.gain_l * (y - (ax.h @ p).item())
-        v = ax.n_ref * r - (ax.k_prime @ m).item() - ax.k_q * q
+        if poles.reference is None:
+            v = ax.n_ref * r - (ax.k_prime @ m).item() - k_q * q
+        else:
+            vr = ax.n_ref * r - (ax.k_ref @ np.vstack([xr, [[qr]]])).item()
+            m_x, m_d = m[:2], m[2, 0]
+            v = vr - m_d - (k_x @ (m_x - xr)).item() - k_q * (q - qr + m_d)
+            xr, qr = a_d @ xr + b_d * qr, vr
         p, q = ax.f @ m + ax.g * q, v
         u = (ss['c'] @ x).item() + ss['d'].item() * e + ss['d_ref'].item() * r
         x = ss['a'] @ x + ss['b'] * e + ss['b_ref'] * r
         assert u == pytest.approx(v, rel=1e-12, abs=1e-12)
-    np.testing.assert_allclose(x[:3], p, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(x[:3], p, rtol=1e-12, atol=1e-10)
     assert x[3, 0] == pytest.approx(q, rel=1e-12)
+    if poles.reference is not None:
+        np.testing.assert_allclose(x[4:6], xr, rtol=1e-12, atol=1e-10)
+        assert x[6, 0] == pytest.approx(qr, rel=1e-12)
 
 
-def test_reference_gain_is_the_closed_loop_dc_gain_formula() -> None:
-    """``n_ref = 1 + K_x1 + K_q`` (the steady-state target form) equals the classical reference
-    gain ``1 / (C (I - A + B K)^-1 B)`` of the state-feedback loop on the model (1e-12
-    relative)."""
-    ax = axis_design(NOMINAL, ROBUST_1KHZ_POLES, dt_s=DT_S)
+def test_reference_model_with_the_controller_poles_is_the_one_dof_law() -> None:
+    """With reference poles equal to the controller's (``K_r = K``) the seven-state law has the
+    input-output behaviour of the four-state one: the same outputs on a random sequence of
+    references and errors (1e-9 relative: two realisations of one system)."""
+    same = dataclasses.replace(
+        ONE_DOF_POLES,
+        reference=ReferencePoles(
+            ONE_DOF_POLES.control_rad_s,
+            ONE_DOF_POLES.control_damping,
+            ONE_DOF_POLES.control_real_rad_s,
+        ),
+    )
+    seven = axis_observer_law(NOMINAL, same, dt_s=DT_S)
+    four = axis_observer_law(NOMINAL, ONE_DOF_POLES, dt_s=DT_S)
+    assert seven['a'].shape == (7, 7) and four['a'].shape == (4, 4)
+    rng = np.random.default_rng(5)
+    outputs = []
+    for ss in (seven, four):
+        x = np.zeros((ss['a'].shape[0], 1))
+        rng = np.random.default_rng(5)
+        out = []
+        for r, e in zip(rng.normal(size=60), rng.normal(size=60)):
+            out.append((ss['c'] @ x).item() + ss['d'].item() * e + ss['d_ref'].item() * r)
+            x = ss['a'] @ x + ss['b'] * e + ss['b_ref'] * r
+        outputs.append(np.array(out))
+    np.testing.assert_allclose(outputs[0], outputs[1], rtol=1e-9, atol=1e-9)
+
+
+def test_nominal_plant_follows_the_reference_model_exactly() -> None:
+    """On the nominal plant with one sample of delay the output is the reference model's: the step
+    response of the delay-augmented nominal axis under the state feedback that scipy's place_poles
+    (an independent pole-placement algorithm) computes for the reference poles, with the reference
+    gain that makes its DC gain 1, run by scipy.signal.dlsim. Each axis steps alone, through the
+    full 3x3 law and plant simulator; tolerance 1e-9 of the step (round-off through G(0) and its
+    inverse)."""
+    ref = ROBUST_1KHZ_POLES.reference
+    assert ref is not None
+    wn, zeta = NOMINAL.natural_frequency_rad_s, NOMINAL.damping_ratio
+    a_d, b_d = zoh_discretise(
+        np.array([[0.0, 1.0], [-(wn**2), -2.0 * zeta * wn]]), np.array([[0.0], [wn**2]]), DT_S
+    )
+    a3 = np.block([[a_d, b_d], [np.zeros((1, 3))]])
+    b3 = np.array([[0.0], [0.0], [1.0]])
+    c3 = np.array([[1.0, 0.0, 0.0]])
+    k_r = scipy.signal.place_poles(a3, b3, ref.discrete(DT_S)).gain_matrix
+    a_cl = a3 - b3 @ k_r
+    n_r = 1.0 / (c3 @ np.linalg.solve(np.eye(3) - a_cl, b3)).item()
+    schedule = paper_steps(hold_s=0.05)
+    law = observer_law(NOMINAL, dt_s=DT_S)
+    result = simulate(
+        schedule,
+        controller=RuntimeController({'robust': law}, active='robust'),
+        simulator=PlantSimulator(dt_s=DT_S, params=NOMINAL),
+        dt_s=DT_S,
+        extra_delay_samples=1,
+    )
+    for axis in range(3):
+        r = result.reference[:, axis]
+        _, y_model, _ = scipy.signal.dlsim((a_cl, b3 * n_r, c3, np.zeros((1, 1)), DT_S), r)
+        step = float(np.max(np.abs(r)))
+        np.testing.assert_allclose(result.outputs[:, axis], y_model[:, 0], atol=1e-9 * step)
+
+
+@pytest.mark.parametrize('poles', [ROBUST_1KHZ_POLES, ONE_DOF_POLES], ids=['2dof', '1dof'])
+def test_reference_gain_is_the_closed_loop_dc_gain_formula(poles: ObserverPoles) -> None:
+    """``n_ref = 1 + K_r1 + K_r3`` (the steady-state target form; ``K_r = K`` without a reference
+    model) equals the classical reference gain ``1 / (C (I - A + B K_r)^-1 B)`` of that state
+    feedback on the model (1e-12 relative)."""
+    ax = axis_design(NOMINAL, poles, dt_s=DT_S)
     a_d, b_d = ax.f[:2, :2], ax.g[:2]
     a3 = np.block([[a_d, b_d], [np.zeros((1, 3))]])
     b3 = np.array([[0.0], [0.0], [1.0]])
-    k = np.array([[ax.k_prime[0, 0], ax.k_prime[0, 1], ax.k_q]])
+    k = ax.k_ref
+    if poles.reference is None:
+        np.testing.assert_array_equal(k, [[ax.k_prime[0, 0], ax.k_prime[0, 1], ax.k_q]])
     classical = (
         1.0 / (np.array([[1.0, 0.0, 0.0]]) @ np.linalg.solve(np.eye(3) - a3 + b3 @ k, b3)).item()
     )
@@ -122,9 +214,12 @@ def test_antiwindup_sets_the_delay_state_to_the_applied_input() -> None:
     law = observer_law(NOMINAL, dt_s=DT_S)
     gain = np.asarray(law.antiwindup_gain)
     g0 = np.asarray(NOMINAL.dc_gain)
+    n_axis = law.n_states // 3
     for axis in range(3):
-        np.testing.assert_array_equal(gain[4 * axis + 3], g0[axis])
-        np.testing.assert_array_equal(gain[4 * axis : 4 * axis + 3], 0.0)
+        q = n_axis * axis + 3
+        np.testing.assert_array_equal(gain[q], g0[axis])
+        np.testing.assert_array_equal(gain[n_axis * axis : q], 0.0)
+        np.testing.assert_array_equal(gain[q + 1 : n_axis * (axis + 1)], 0.0)
 
 
 @pytest.mark.parametrize(
@@ -145,3 +240,16 @@ def test_bad_poles_are_refused_with_the_value(kwargs: dict, needle: str) -> None
     } | kwargs
     with pytest.raises(SynthesisError, match=needle):
         ObserverPoles(**values)
+
+
+@pytest.mark.parametrize(
+    'values, needle',
+    [((500.0, 0.0, 150.0), '0.0'), ((float('inf'), 0.9, 150.0), 'inf'), ((500.0, 0.9, -1.0), '-1')],
+)
+def test_bad_reference_poles_are_refused_with_the_value(
+    values: tuple[float, float, float], needle: str
+) -> None:
+    """A reference model with a non-finite or non-positive frequency or damping raises
+    SynthesisError naming the value."""
+    with pytest.raises(SynthesisError, match=needle):
+        ReferencePoles(*values)

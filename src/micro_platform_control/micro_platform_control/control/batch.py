@@ -121,11 +121,18 @@ def plant_independent_states(law: DiscreteLaw) -> NDArray[np.bool_]:
 @dataclass(frozen=True)
 class BatchIndex:
     """Per plant: the Index (inf if a step never settles), overshoot (%) and settling time (s, NaN:
-    never) of the last step of each axis, shapes (N,), (N, 3), (N, 3)."""
+    never) of the last step of each axis, shapes (N,), (N, 3), (N, 3).
+
+    ``index_interpolated`` (N,) is the Index with each settling time taken where the error crosses
+    the band, interpolated linearly between the last sample outside and the next one (at most the
+    sampled settling time, and continuous in the law's parameters where the sampled one moves in
+    steps of a sample: for searches).
+    """
 
     index: NDArray[np.float64]
     overshoot_pct: NDArray[np.float64]
     settling_time_s: NDArray[np.float64]
+    index_interpolated: NDArray[np.float64]
 
     @property
     def worst(self) -> float:
@@ -219,6 +226,10 @@ def batch_index(
     peak = np.full((len(steps), n_plants), -np.inf)
     last_out = np.full((len(steps), n_plants), -1)
     last_outside = np.zeros((len(steps), n_plants), bool)
+    # |error| at the last sample outside the band and at the sample after it (interpolated
+    # settling)
+    err_out = np.zeros((len(steps), n_plants))
+    err_next = np.zeros((len(steps), n_plants))
 
     x_c = np.tile(x0[p], (n_plants, 1))
     x_p = np.zeros((n_plants, plants.ad.shape[1]))
@@ -232,8 +243,12 @@ def batch_index(
             size = target - initial
             yy = y[:, axis]
             np.maximum(peak[j], (yy - target) * np.sign(size), out=peak[j])
-            outside = np.abs(yy - target) > band * abs(size)
+            err = np.abs(yy - target)
+            outside = err > band * abs(size)
+            just_in = ~outside & (last_out[j] == k - 1)
+            err_next[j][just_in] = err[just_in]
             last_out[j][outside] = k
+            err_out[j][outside] = err[outside]
             last_outside[j] = outside
         e = ref[k] - y
         u = x_c @ c_p.T + e @ law.d.T + u_common[k]
@@ -249,6 +264,7 @@ def batch_index(
 
     overshoot = np.zeros((n_plants, 3))
     settling = np.full((n_plants, 3), np.nan)
+    settling_interp = np.full((n_plants, 3), np.nan)
     have = np.zeros(3, bool)
     for j, (axis, t_cmd, initial, target, idx) in enumerate(steps):
         if idx.size == 0:
@@ -258,12 +274,31 @@ def batch_index(
         after = np.minimum(last_out[j] + 1, n_t - 1)
         s = np.where(last_out[j] < 0, first_t[j] - t_cmd, t[after] - t_cmd)
         settling[:, axis] = np.where(last_outside[j], np.nan, s)
+        # the band crossing between sample last_out and the next one (inside: err_next <= band)
+        edge = band * size
+        gap = np.where(last_out[j] < 0, 1.0, err_out[j] - err_next[j])
+        frac = np.clip((err_out[j] - edge) / np.where(gap > 0, gap, 1.0), 0.0, 1.0)
+        s_interp = np.where(
+            last_out[j] < 0, first_t[j] - t_cmd, t[np.maximum(last_out[j], 0)] + frac * dt - t_cmd
+        )
+        settling_interp[:, axis] = np.where(last_outside[j], np.nan, s_interp)
         have[axis] = True
-    if have.all():
-        index = (
-            overshoot.sum(axis=1) / INDEX_OVERSHOOT_SCALE_PCT
-            + np.nan_to_num(settling, nan=np.inf).sum(axis=1) / INDEX_SETTLING_SCALE_S
-        ) / 6.0
-    else:
-        index = np.full(n_plants, np.inf)
-    return BatchIndex(index=index, overshoot_pct=overshoot, settling_time_s=settling)
+
+    def index_of(settling_s: NDArray[np.float64]) -> NDArray[np.float64]:
+        if not have.all():
+            return np.full(n_plants, np.inf)
+        return np.asarray(
+            (
+                overshoot.sum(axis=1) / INDEX_OVERSHOOT_SCALE_PCT
+                + np.nan_to_num(settling_s, nan=np.inf).sum(axis=1) / INDEX_SETTLING_SCALE_S
+            )
+            / 6.0,
+            dtype=np.float64,
+        )
+
+    return BatchIndex(
+        index=index_of(settling),
+        overshoot_pct=overshoot,
+        settling_time_s=settling,
+        index_interpolated=index_of(settling_interp),
+    )

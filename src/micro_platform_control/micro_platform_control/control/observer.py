@@ -38,11 +38,38 @@ r - y``):
     b = [[-F L], [K' L]],   b_ref = [[F L], [N - K' L]]
     c = [-K' (I - L H), -K_q],   d = K' L,   d_ref = N - K' L
 
+With a reference model the state is ``[p (3), q, xr (2), qr]`` and ``K_r = [K_rx, K_rq]``::
+
+    a = [[F (I - L H), G, 0, 0], [c], [0, 0, A, B], [0, 0, -K_rx, -K_rq]]
+    c = [-K' (I - L H), -K_q, K_x - K_rx, K_q - K_rq],   d = K' L,   d_ref = N_r - K' L
+    b = [[-F L], [d], [0], [0]],   b_ref = [[F L], [d_ref], [0], [N_r]]
+
+**Reference model** (optional, :class:`ReferencePoles`: the second degree of freedom). Without it
+the reference response has the controller's poles, so a fast response to the reference and a loop
+that is gentle with a plant unlike the model are one choice. With it, the reference drives a copy of
+the nominal delay-augmented axis under its own state feedback ``K_r`` (placing the reference
+poles), a trajectory that the nominal plant can follow exactly::
+
+    xr[k+1] = A xr[k] + B qr[k],   qr[k+1] = vr[k],   vr[k] = N_r r[k] - K_r [xr[k]; qr[k]]
+    N_r = 1 + K_r1 + K_r3                               (steady state xr = (r, 0), qr = vr = r)
+
+and the feedback acts on the deviation from it (``(xr, qr - m_d)`` in place of ``(x_s, q_s)``)::
+
+    v[k] = vr[k] - m_d[k] - K_x (m_x[k] - xr[k]) - K_q (q[k] - qr[k] + m_d[k])
+
+On the model the tracking error ``xi = [m_x - xr; q - qr + m_d]`` obeys ``xi[k+1] = (A_3 - B_3 K)
+xi[k]``: on the nominal plant the output is the reference model's ``C xr`` exactly, and the feedback
+poles only act on what the model gets wrong. At rest ``xr = (r, 0)``, ``qr = vr = r``, and the same
+argument as above gives ``y = r``. With ``K_r = K`` the reference-model states drop out of the output
+and the law is the one above.
+
 The three axes are identical; volts are ``u = G(0)^-1 v``. Anti-windup is exact for this structure:
 the ``q`` state is set to the decoupled input actually applied, ``G(0) u_sat`` (the runtime's
 back-calculation gain has rows ``G(0)`` at the ``q`` states and zeros elsewhere). The poles are the
 design parameters; the ones of the registered law come from a worst-case search on the 18-plant
-grid (``bench/tune_robust.py --structure observer``).
+grid (``bench/tune_robust.py --structure observer-reference``). The reference-model states evolve from
+the reference alone: the feedback ``(a, b, c, d)`` restricted to ``[p, q]`` is the one-DOF law's,
+so margins and stability on the corners do not depend on the reference poles.
 """
 
 from __future__ import annotations
@@ -61,6 +88,7 @@ from micro_platform_control.simulation import zoh_discretise
 __all__ = [
     'AxisDesign',
     'ObserverPoles',
+    'ReferencePoles',
     'ROBUST_1KHZ_POLES',
     'ROBUST_1KHZ_RATE_HZ',
     'ackermann_gain',
@@ -68,6 +96,50 @@ __all__ = [
     'axis_observer_law',
     'observer_law',
 ]
+
+
+def _pair_and_real(rad_s: float, damping: float, real_rad_s: float) -> NDArray[np.complex128]:
+    """The s-plane poles of a pair ``s^2 + 2 damping rad_s s + rad_s^2`` (two real poles for damping
+    >= 1) and a real pole ``-real_rad_s``."""
+    if damping < 1.0:
+        pair = -damping * rad_s + 1j * rad_s * np.sqrt(1.0 - damping**2)
+        first, second = pair, np.conj(pair)
+    else:
+        root = np.sqrt(damping**2 - 1.0)
+        first, second = -rad_s * (damping - root), -rad_s * (damping + root)
+    return np.array([first, second, -real_rad_s], dtype=np.complex128)
+
+
+@dataclass(frozen=True)
+class ReferencePoles:
+    """Continuous-time poles (rad/s) of the reference model (module docstring), mapped by ``z =
+    exp(s T)``.
+
+    Attributes
+    ----------
+    rad_s : float
+        Natural frequency of its pair, > 0.
+    damping : float
+        Damping ratio of the pair, > 0 (from 1 on, two real poles).
+    real_rad_s : float
+        Its real pole, > 0.
+    """
+
+    rad_s: float
+    damping: float
+    real_rad_s: float
+
+    def __post_init__(self) -> None:
+        """Reject non-finite or non-positive values."""
+        values = (self.rad_s, self.damping, self.real_rad_s)
+        if not all(np.isfinite(v) and v > 0 for v in values):
+            raise SynthesisError(
+                f'reference-model poles and damping must be finite and > 0, got {values}'
+            )
+
+    def discrete(self, dt_s: float) -> NDArray[np.complex128]:
+        """The three poles in the z-plane for sample time ``dt_s``."""
+        return np.exp(_pair_and_real(self.rad_s, self.damping, self.real_rad_s) * dt_s)
 
 
 @dataclass(frozen=True)
@@ -85,12 +157,16 @@ class ObserverPoles:
         The controller's real pole (the reference response's slow mode), > 0.
     observer_rad_s : tuple of 3 float
         The observer's three real poles, > 0.
+    reference : ReferencePoles or None
+        Poles of the reference model; None: none (the reference response has the controller's
+        poles).
     """
 
     control_rad_s: float
     control_damping: float
     control_real_rad_s: float
     observer_rad_s: tuple[float, float, float]
+    reference: ReferencePoles | None = None
 
     def __post_init__(self) -> None:
         """Reject non-finite or non-positive frequencies and a damping outside (0, 1)."""
@@ -106,9 +182,9 @@ class ObserverPoles:
 
     def discrete(self, dt_s: float) -> tuple[NDArray[np.complex128], NDArray[np.complex128]]:
         """(controller poles, observer poles) in the z-plane for sample time ``dt_s``."""
-        wc, zc = self.control_rad_s, self.control_damping
-        pair = -zc * wc + 1j * wc * np.sqrt(1.0 - zc**2)
-        control_s = np.array([pair, np.conj(pair), -self.control_real_rad_s])
+        control_s = _pair_and_real(
+            self.control_rad_s, self.control_damping, self.control_real_rad_s
+        )
         observer_s = -np.asarray(self.observer_rad_s, dtype=np.complex128)
         return np.exp(control_s * dt_s), np.exp(observer_s * dt_s)
 
@@ -121,10 +197,11 @@ ROBUST_1KHZ_RATE_HZ = 1000.0
 #: per-leg corners stable with a spectral radius below 0.995 for one and two samples of delay;
 #: docs/beyond_the_paper.md).
 ROBUST_1KHZ_POLES = ObserverPoles(
-    control_rad_s=2841.7,
-    control_damping=0.308,
-    control_real_rad_s=157.3,
-    observer_rad_s=(658.7, 3252.1, 428.9),
+    control_rad_s=2008.0,
+    control_damping=0.109,
+    control_real_rad_s=203.5,
+    observer_rad_s=(468.7, 3793.2, 439.4),
+    reference=ReferencePoles(rad_s=1361.8, damping=0.265, real_rad_s=158.5),
 )
 
 
@@ -154,7 +231,9 @@ def ackermann_gain(
 class AxisDesign:
     """The pieces of one axis' law in their natural form (module docstring): observer model ``f, g,
     h``, observer gain ``gain_l`` (current form), state feedback ``k_prime = [K_x, 1 + K_q]`` (on
-    ``[x, d]``) and ``k_q``, reference gain ``n_ref = 1 + K_x1 + K_q``."""
+    ``[x, d]``) and ``k_q``; the reference model's state feedback ``k_ref = [K_rx, K_rq]`` and
+    reference gain ``n_ref = 1 + K_r1 + K_r3`` (without a reference model ``K_r = K``, so ``n_ref =
+    1 + K_x1 + K_q``)."""
 
     f: NDArray[np.float64]
     g: NDArray[np.float64]
@@ -162,6 +241,7 @@ class AxisDesign:
     gain_l: NDArray[np.float64]
     k_prime: NDArray[np.float64]
     k_q: float
+    k_ref: NDArray[np.float64]
     n_ref: float
 
 
@@ -185,6 +265,7 @@ def axis_design(params: PlantParameters, poles: ObserverPoles, *, dt_s: float) -
     # F^-1 (F L)
     gain_l = np.linalg.solve(f, ackermann_gain(f.T, h.T, observer_z).T)
     k_x1, k_x2, k_q = (float(v) for v in k[0])
+    k_ref = k if poles.reference is None else ackermann_gain(a3, b3, poles.reference.discrete(dt_s))
     return AxisDesign(
         f=f,
         g=g,
@@ -192,7 +273,8 @@ def axis_design(params: PlantParameters, poles: ObserverPoles, *, dt_s: float) -
         gain_l=gain_l,
         k_prime=np.array([[k_x1, k_x2, 1.0 + k_q]]),
         k_q=k_q,
-        n_ref=1.0 + k_x1 + k_q,
+        k_ref=k_ref,
+        n_ref=1.0 + float(k_ref[0, 0]) + float(k_ref[0, 2]),
     )
 
 
@@ -200,20 +282,42 @@ def axis_observer_law(
     params: PlantParameters, poles: ObserverPoles, *, dt_s: float
 ) -> dict[str, NDArray[np.float64]]:
     """The scalar law of one decoupled axis in state-space form (module docstring): ``a, b, b_ref,
-    c, d, d_ref, ref_init``."""
+    c, d, d_ref, ref_init``; states ``[p, q, xr, qr]`` (7) with a reference model, ``[p, q]`` (4)
+    without one (where ``K_r = K`` makes ``xr, qr`` unobservable: they are dropped)."""
     ax = axis_design(params, poles, dt_s=dt_s)
     f, g, h, gain_l, k_prime, k_q = ax.f, ax.g, ax.h, ax.gain_l, ax.k_prime, ax.k_q
+    k_x, k_rx, k_rq = k_prime[:, :2], ax.k_ref[:, :2], float(ax.k_ref[0, 2])
     i_lh = np.eye(3) - gain_l @ h
     kl = float((k_prime @ gain_l).item())
-    return {
-        'a': np.block([[f @ i_lh, g], [-k_prime @ i_lh, np.array([[-k_q]])]]),
-        'b': np.vstack([-f @ gain_l, [[kl]]]),
-        'b_ref': np.vstack([f @ gain_l, [[ax.n_ref - kl]]]),
-        'c': np.hstack([-k_prime @ i_lh, np.array([[-k_q]])]),
+    d_ref = ax.n_ref - kl
+    c = np.hstack([-k_prime @ i_lh, [[-k_q]], k_x - k_rx, [[k_q - k_rq]]])
+    a = np.zeros((7, 7))
+    a[:3, :3], a[:3, 3:4] = f @ i_lh, g
+    a[3] = c[0]
+    a[4:6, 4:6], a[4:6, 6:7] = f[:2, :2], g[:2]
+    a[6, 4:6], a[6, 6] = -k_rx[0], -k_rq
+    law = {
+        'a': a,
+        'b': np.vstack([-f @ gain_l, [[kl]], np.zeros((3, 1))]),
+        'b_ref': np.vstack([f @ gain_l, [[d_ref]], [[0.0], [0.0], [ax.n_ref]]]),
+        'c': c,
         'd': np.array([[kl]]),
-        'd_ref': np.array([[ax.n_ref - kl]]),
-        # steady reference r on the model: x = (r, 0), d = 0, q = v = r (unit DC gain)
-        'ref_init': np.array([[1.0], [0.0], [0.0], [1.0]]),
+        'd_ref': np.array([[d_ref]]),
+        # steady reference r on the model: x = (r, 0), d = 0, q = v = r (unit DC gain); xr = (r,
+        # 0), qr = r
+        'ref_init': np.array([[1.0], [0.0], [0.0], [1.0], [1.0], [0.0], [1.0]]),
+    }
+    if poles.reference is not None:
+        return law
+    n = 4
+    return {
+        'a': law['a'][:n, :n],
+        'b': law['b'][:n],
+        'b_ref': law['b_ref'][:n],
+        'c': law['c'][:, :n],
+        'd': law['d'],
+        'd_ref': law['d_ref'],
+        'ref_init': law['ref_init'][:n],
     }
 
 
@@ -236,13 +340,16 @@ def observer_law(
     n_axis = axis['a'].shape[0]
     antiwindup = np.zeros((3 * n_axis, 3))
     for i in range(3):
-        antiwindup[n_axis * i + n_axis - 1] = g0[i]  # q of axis i holds (G(0) u_sat)_i
+        antiwindup[n_axis * i + 3] = g0[i]  # q (state 3) of axis i holds (G(0) u_sat)_i
+    ref = poles.reference
     info = {
-        'variant': 'observer-based, delay-augmented, 1 sample',
+        'variant': 'observer-based, delay-augmented, 1 sample'
+        + (', reference model' if ref is not None else ''),
         'order': 3 * n_axis,
         'poles_rad_s': {
             'control': [poles.control_rad_s, poles.control_damping, poles.control_real_rad_s],
             'observer': list(poles.observer_rad_s),
+            'reference': None if ref is None else [ref.rad_s, ref.damping, ref.real_rad_s],
         },
     }
     return DiscreteLaw(
