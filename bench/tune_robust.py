@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -66,6 +67,7 @@ from micro_platform_control.control.batch import PlantBatch, batch_index  # noqa
 from micro_platform_control.control.two_dof import two_dof_law  # noqa: E402
 from micro_platform_control.control.robustness import closed_loop_matrix, spectral_radius  # noqa: E402
 from micro_platform_control.control.uncertainty import (  # noqa: E402
+    closed_loop_radius,
     per_leg_corners,
     perturbation_grid,
     sampled_plants,
@@ -93,6 +95,12 @@ REFERENCE_BOX = (
 )
 #: Number of values of a point of each structure (``--start``).
 STRUCTURE_SIZE = {'pidf': 5, 'observer': 6, 'observer-reference': 9}
+
+
+def _legs_alike(label: str) -> bool:
+    """True for a corner label (``per_leg_corners``) whose three legs have the same factors."""
+    match = re.match(r'k x\((.*?)\), c x\((.*?)\)', label)
+    return match is not None and all(len(set(g.split(', '))) == 1 for g in match.groups())
 
 
 def build_law(
@@ -189,8 +197,16 @@ def main() -> None:
         sampled_plants(args.sampled, seed=0) if args.sampled > 0 else []
     )
     plants = PlantBatch.from_params(plant_params, dt_s=dt)
+    all_corners = per_leg_corners(nominal)
+    if args.structure != 'pidf':
+        # the observer laws are one scalar law per axis through G(0)^-1, and the legs are
+        # independent: in leg coordinates each corner's loop is three scalar loops, one per leg, so
+        # the largest radius over the 128 is the largest over the 8 corners whose legs are all
+        # alike (checked on all 128 at the end; tests/test_control_observer.py)
+        all_corners = [c for c in all_corners if _legs_alike(c.label)]
     # the corners' ZOH models once (closed_loop_radius would discretise them at every evaluation)
-    corners = [(*zoh_discretise(c.a, c.b, dt), c.c) for c in per_leg_corners(nominal)]
+    corners = [(*zoh_discretise(c.a, c.b, dt), c.c) for c in all_corners]
+    best_value = [np.inf]
     schedule = paper_steps(hold_s=0.06)
     count = [0]
 
@@ -210,6 +226,12 @@ def main() -> None:
         searched = result.index if args.objective == 'sampled' else result.index_interpolated
         worst = float(np.where(np.isfinite(searched), searched, 50.0).max())
         count[0] += 1
+        if worst + penalty < best_value[0]:
+            best_value[0] = worst + penalty
+            print(
+                f'evaluation {count[0]}: {best_value[0]:.4f} at {np.round(np.exp(x), 4).tolist()}',
+                flush=True,
+            )
         if verbose:
             print(
                 'grid indices',
@@ -232,7 +254,15 @@ def main() -> None:
             evaluate,
             x0,
             method='Nelder-Mead',
-            options={'maxfev': args.evaluations, 'xatol': 1e-3, 'fatol': 1e-4},
+            # adaptive coefficients (Gao and Han) for the nine values of observer-reference, where
+            # the standard ones stall; the five- and six-value searches keep the standard ones
+            # they were run with
+            options={
+                'maxfev': args.evaluations,
+                'xatol': 1e-3,
+                'fatol': 1e-4,
+                'adaptive': len(x0) > 6,
+            },
         )
     else:
         if args.structure in ('observer', 'observer-reference'):
@@ -274,6 +304,12 @@ def main() -> None:
         print('ROBUST_PIDF =', tuple(float(v) for v in best[:4]))
         print('ROBUST_RISE_TIME_S =', float(best[4]))
     evaluate(res.x, verbose=True)
+    fb, _ = build_law(args.structure, best, nominal=nominal, dt_s=dt)
+    for d in (1, 2):
+        worst_radius = max(
+            closed_loop_radius(fb, c, delay_samples=d) for c in per_leg_corners(nominal)
+        )
+        print(f'128 corners, {d} sample(s) of delay: largest spectral radius {worst_radius:.5f}')
 
 
 if __name__ == '__main__':

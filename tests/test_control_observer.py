@@ -244,7 +244,11 @@ def test_bad_poles_are_refused_with_the_value(kwargs: dict, needle: str) -> None
 
 @pytest.mark.parametrize(
     'values, needle',
-    [((500.0, 0.0, 150.0), '0.0'), ((float('inf'), 0.9, 150.0), 'inf'), ((500.0, 0.9, -1.0), '-1')],
+    [
+        ((500.0, 0.0, 150.0), '0.0'),
+        ((float('inf'), 0.9, 150.0), 'inf'),
+        ((500.0, 0.9, -1.0), '-1'),
+    ],
 )
 def test_bad_reference_poles_are_refused_with_the_value(
     values: tuple[float, float, float], needle: str
@@ -253,3 +257,92 @@ def test_bad_reference_poles_are_refused_with_the_value(
     SynthesisError naming the value."""
     with pytest.raises(SynthesisError, match=needle):
         ReferencePoles(*values)
+
+
+def _axis_grid_indices(poles: ObserverPoles) -> dict[str, float]:
+    """The Index of one axis law on each of the 18 grid plants, recomputed without the runtime
+    controller, the plant simulator or the batch: on a grid plant every leg is the same, so the
+    decoupled loop is the scalar plant ``k g(s)`` (``k`` the DC-gain ratio, ``g`` the plant's own
+    second-order axis model, exact ZOH) in closed loop with the scalar law of
+    :func:`axis_observer_law` and one sample of delay, run as one linear recursion on a unit step
+    of 60 samples (the window of ``grid_table``), measured by ``step_metrics``; every axis has that
+    response, so the Index is ``overshoot / 20 + settling / 0.04``."""
+    from micro_platform_control.control.uncertainty import perturbation_grid
+    from micro_platform_control.metrics import step_metrics
+
+    ss = axis_observer_law(NOMINAL, poles, dt_s=DT_S)
+    n_c = ss['a'].shape[0]
+    out = {}
+    for plant in perturbation_grid(NOMINAL):
+        p = plant.params
+        assert p is not None
+        ratio = np.asarray(p.dc_gain) @ np.linalg.inv(NOMINAL.dc_gain)
+        k = float(ratio[0, 0])
+        np.testing.assert_allclose(ratio, k * np.eye(3), atol=1e-12)
+        wn, zeta = p.natural_frequency_rad_s, p.damping_ratio
+        a_p, b_p = zoh_discretise(
+            np.array([[0.0, 1.0], [-(wn**2), -2.0 * zeta * wn]]),
+            np.array([[0.0], [k * wn**2]]),
+            DT_S,
+        )
+        # state [plant (2), law (n_c), delayed output (1)], input r = 1
+        n = 3 + n_c
+        a_cl, b_cl = np.zeros((n, n)), np.zeros((n, 1))
+        c_p = np.array([[1.0, 0.0]])
+        a_cl[:2, :2], a_cl[:2, -1:] = a_p, b_p
+        a_cl[2:-1, :2], a_cl[2:-1, 2:-1] = -ss['b'] @ c_p, ss['a']
+        b_cl[2:-1] = ss['b'] + ss['b_ref']
+        a_cl[-1:, :2], a_cl[-1:, 2:-1] = -ss['d'] @ c_p, ss['c']
+        b_cl[-1] = ss['d'] + ss['d_ref']
+        x, y = np.zeros((n, 1)), []
+        for _ in range(60):
+            y.append(x[0, 0])
+            x = a_cl @ x + b_cl
+        m = step_metrics(np.arange(60) * DT_S, np.array(y), t_cmd_s=0.0, initial=0.0, target=1.0)
+        assert m.settling_time_s is not None
+        out[plant.label] = m.overshoot_pct / 20.0 + m.settling_time_s / 0.04
+    return out
+
+
+def test_registered_law_grid_index_matches_a_recomputation_and_beats_the_one_dof_law() -> None:
+    """The 1 kHz ``robust`` row of ``grid_table`` (per-plant loop through the runtime controller
+    and the simulator) equals the scalar recomputation of :func:`_axis_grid_indices` on each of the
+    18 plants (1e-9 relative: the same samples fall in the band). Its worst Index is below the
+    one-DOF law's with the same feedback poles, recomputed the same way (what the reference model
+    buys), and its nominal Index is not worse than the one-DOF law's before it (0.650)."""
+    from micro_platform_control.control.table2 import grid_table
+
+    (row,) = grid_table(loop_rate_hz=1000.0, names=['robust'])
+    indices = row['indices']
+    assert isinstance(indices, dict)
+    recomputed = _axis_grid_indices(ROBUST_1KHZ_POLES)
+    assert indices.keys() == recomputed.keys()
+    for label, value in recomputed.items():
+        assert indices[label] == pytest.approx(value, rel=1e-9), label
+    worst = max(recomputed.values())
+    assert row['worst_index'] == pytest.approx(worst, rel=1e-9)
+    assert worst < max(_axis_grid_indices(ONE_DOF_POLES).values())
+    assert recomputed['wn x1, zeta x1, numerator'] <= 0.650 + 1e-9
+    assert row['stable_128_delay_1'] and row['stable_128_delay_2']
+
+
+def test_largest_corner_radius_is_on_a_corner_whose_legs_are_alike() -> None:
+    """The law is one scalar law per axis through ``G(0)^-1`` and the legs are independent, so in
+    leg coordinates a corner's loop is three scalar loops, one per leg: the largest spectral radius
+    over the 128 corners is the largest over the 8 whose three legs share their factors (the
+    reduction ``bench/tune_robust.py`` searches with). Equal to 1e-12: the same eigenvalues from
+    matrices of different size."""
+    from micro_platform_control.control.uncertainty import closed_loop_radius, per_leg_corners
+
+    law = observer_law(NOMINAL, dt_s=DT_S)
+    corners = per_leg_corners(NOMINAL)
+    alike = [
+        c
+        for c in corners
+        if all(len(set(part.split(')')[0].split(', '))) == 1 for part in c.label.split('x(')[1:])
+    ]
+    assert len(alike) == 8
+    for delay in (1, 2):
+        every = max(closed_loop_radius(law, c, delay_samples=delay) for c in corners)
+        few = max(closed_loop_radius(law, c, delay_samples=delay) for c in alike)
+        assert every == pytest.approx(few, abs=1e-12)

@@ -19,7 +19,8 @@ Laws (all act on ``e = r - y`` in SI and return volts about the bias):
 ``robust``     tuned for the worst case over the 18-plant grid and stable on the 128 per-leg corners
                (:mod:`uncertainty`). At 10 kHz two-degree-of-freedom: smooth minimum-jerk
                feedforward (``robust_rise_time_s``) + a PIDF feedback; at 1 kHz the observer-based
-               law of :mod:`observer` (designed for one sample of computation delay).
+               law of :mod:`observer` with a reference model (designed for one sample of
+               computation delay).
 
 Two-degree-of-freedom laws are registered with a ``wrap`` that turns the discretised feedback into
 the full law; their continuous design (for ``synth``: order, gamma, closed-loop poles) is that of
@@ -62,7 +63,11 @@ from micro_platform_control.control.pid import (
     design_pid,
     pidf_controller,
 )
-from micro_platform_control.control.observer import ROBUST_1KHZ_RATE_HZ, observer_law
+from micro_platform_control.control.observer import (
+    ROBUST_1KHZ_POLES,
+    ROBUST_1KHZ_RATE_HZ,
+    observer_law,
+)
 from micro_platform_control.control.two_dof import two_dof_law
 from micro_platform_control.control.runtime import (
     DEFAULT_TRACKING_TIME_S,
@@ -513,10 +518,14 @@ def _fast_wrap(feedback: DiscreteLaw, params: PlantParameters, options: LawOptio
 
 def _robust_design(params: PlantParameters, options: LawOptions) -> ContinuousDesign:
     """10 kHz: the decoupled PIDF of the two-DOF law; 1 kHz: the observer-based law (its feedback
-    part, in discrete time, for ``synth``; the wrap builds the whole law)."""
+    part, in discrete time, for ``synth``: the law without its reference model, which is outside
+    the loop; the wrap builds the whole law)."""
     rate = float(options['loop_rate_hz'])
     if abs(rate - ROBUST_1KHZ_RATE_HZ) <= 1e-9 * rate:
-        law = observer_law(params, dt_s=1.0 / rate)
+        whole = observer_law(params, dt_s=1.0 / rate)
+        law = observer_law(
+            params, dataclasses.replace(ROBUST_1KHZ_POLES, reference=None), dt_s=1.0 / rate
+        )
         from micro_platform_control.control.robustness import discrete_closed_loop_matrix
 
         z = np.linalg.eigvals(discrete_closed_loop_matrix(law, params, delay_samples=1))
@@ -525,11 +534,12 @@ def _robust_design(params: PlantParameters, options: LawOptions) -> ContinuousDe
             name='robust',
             controller=feedback,
             order=law.n_states // 3,
-            variant='observer-based (delay-augmented state feedback + disturbance observer)',
+            variant='observer-based (delay-augmented state feedback + disturbance observer, '
+            'reference model)',
             gamma=None,
             h2_norm=None,
             closed_loop_poles=_discrete_poles_as_continuous(z, law.dt_s),
-            details=dict(law.info),
+            details=dict(whole.info),
         )
     kp, ki, kd, tf = (float(v) for v in options['robust_pidf'])
     controller = pidf_controller(params, kp=kp, ki=ki, kd=kd, tf_s=tf)
@@ -586,7 +596,8 @@ register_law(
     LawSpec(
         'robust',
         'tuned for the worst case of the 18-plant grid: at 10 kHz two-DOF smooth feedforward + '
-        'PIDF feedback, at 1 kHz an observer-based law for the one sample of delay',
+        'PIDF feedback, at 1 kHz an observer-based law with a reference model for the one sample '
+        'of delay',
         _robust_design,
         wrap=_robust_wrap,
         delay_option='ff_delay_samples',

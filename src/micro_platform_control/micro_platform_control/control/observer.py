@@ -44,11 +44,11 @@ With a reference model the state is ``[p (3), q, xr (2), qr]`` and ``K_r = [K_rx
     c = [-K' (I - L H), -K_q, K_x - K_rx, K_q - K_rq],   d = K' L,   d_ref = N_r - K' L
     b = [[-F L], [d], [0], [0]],   b_ref = [[F L], [d_ref], [0], [N_r]]
 
-**Reference model** (optional, :class:`ReferencePoles`: the second degree of freedom). Without it
-the reference response has the controller's poles, so a fast response to the reference and a loop
-that is gentle with a plant unlike the model are one choice. With it, the reference drives a copy of
-the nominal delay-augmented axis under its own state feedback ``K_r`` (placing the reference
-poles), a trajectory that the nominal plant can follow exactly::
+**Reference model** (optional, :class:`ReferencePoles`: the second degree of freedom). Without
+it the reference response has the controller's poles, so a fast response to the reference and a
+loop that is gentle with a plant unlike the model are one choice. With it, the reference drives a
+copy of the nominal delay-augmented axis under its own state feedback ``K_r`` (placing the
+reference poles), a trajectory that the nominal plant can follow exactly::
 
     xr[k+1] = A xr[k] + B qr[k],   qr[k+1] = vr[k],   vr[k] = N_r r[k] - K_r [xr[k]; qr[k]]
     N_r = 1 + K_r1 + K_r3                               (steady state xr = (r, 0), qr = vr = r)
@@ -57,19 +57,19 @@ and the feedback acts on the deviation from it (``(xr, qr - m_d)`` in place of `
 
     v[k] = vr[k] - m_d[k] - K_x (m_x[k] - xr[k]) - K_q (q[k] - qr[k] + m_d[k])
 
-On the model the tracking error ``xi = [m_x - xr; q - qr + m_d]`` obeys ``xi[k+1] = (A_3 - B_3 K)
-xi[k]``: on the nominal plant the output is the reference model's ``C xr`` exactly, and the feedback
-poles only act on what the model gets wrong. At rest ``xr = (r, 0)``, ``qr = vr = r``, and the same
-argument as above gives ``y = r``. With ``K_r = K`` the reference-model states drop out of the output
-and the law is the one above.
+On the model the tracking error ``xi = [m_x - xr; q - qr + m_d]`` obeys ``xi[k+1] = (A_3 - B_3
+K) xi[k]``: on the nominal plant the output is the reference model's ``C xr`` exactly, and the
+feedback poles only act on what the model gets wrong. At rest ``xr = (r, 0)``, ``qr = vr = r``, and
+the same argument as above gives ``y = r``. With ``K_r = K`` the reference-model states drop out of
+the output and the law is the one above.
 
 The three axes are identical; volts are ``u = G(0)^-1 v``. Anti-windup is exact for this structure:
 the ``q`` state is set to the decoupled input actually applied, ``G(0) u_sat`` (the runtime's
 back-calculation gain has rows ``G(0)`` at the ``q`` states and zeros elsewhere). The poles are the
 design parameters; the ones of the registered law come from a worst-case search on the 18-plant
-grid (``bench/tune_robust.py --structure observer-reference``). The reference-model states evolve from
-the reference alone: the feedback ``(a, b, c, d)`` restricted to ``[p, q]`` is the one-DOF law's,
-so margins and stability on the corners do not depend on the reference poles.
+grid (``bench/tune_robust.py --structure observer-reference``). The reference-model states evolve
+from the reference alone: the feedback ``(a, b, c, d)`` restricted to ``[p, q]`` is the one-DOF
+law's, so margins and stability on the corners do not depend on the reference poles.
 """
 
 from __future__ import annotations
@@ -99,8 +99,8 @@ __all__ = [
 
 
 def _pair_and_real(rad_s: float, damping: float, real_rad_s: float) -> NDArray[np.complex128]:
-    """The s-plane poles of a pair ``s^2 + 2 damping rad_s s + rad_s^2`` (two real poles for damping
-    >= 1) and a real pole ``-real_rad_s``."""
+    """The s-plane poles of a pair ``s^2 + 2 damping rad_s s + rad_s^2`` (two real poles for
+    damping >= 1) and a real pole ``-real_rad_s``."""
     if damping < 1.0:
         pair = -damping * rad_s + 1j * rad_s * np.sqrt(1.0 - damping**2)
         first, second = pair, np.conj(pair)
@@ -265,7 +265,8 @@ def axis_design(params: PlantParameters, poles: ObserverPoles, *, dt_s: float) -
     # F^-1 (F L)
     gain_l = np.linalg.solve(f, ackermann_gain(f.T, h.T, observer_z).T)
     k_x1, k_x2, k_q = (float(v) for v in k[0])
-    k_ref = k if poles.reference is None else ackermann_gain(a3, b3, poles.reference.discrete(dt_s))
+    reference = poles.reference
+    k_ref = k if reference is None else ackermann_gain(a3, b3, reference.discrete(dt_s))
     return AxisDesign(
         f=f,
         g=g,
