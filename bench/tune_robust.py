@@ -4,9 +4,10 @@ Objective: the worst eq.-(12) Index over the 18 perturbed plants
 (``control.uncertainty.perturbation_grid``), plus ``--sampled N`` plants drawn from the same box
 (``control.uncertainty.sampled_plants``), simulated at the loop rate with one sample of computation
 delay, plus a penalty unless the loop is stable with a margin (spectral radius < 0.995) on all 128
-per-leg corner plants with one and two samples of delay. Every evaluation simulates all plants at
-once (``control.batch.batch_index``: the same closed loop as ``table2.run_law``, vectorised across
-plants). Two structures:
+per-leg corner plants with one and two samples of delay (and, with ``--min-disk-margin``, unless
+the feedback keeps that disk margin on the nominal plant with one sample). Every evaluation
+simulates all plants at once (``control.batch.batch_index``: the same closed loop as
+``table2.run_law``, vectorised across plants). Three structures:
 
 * ``pidf`` (the 10 kHz law): "minimum-jerk feedforward of duration T_r + decoupled PIDF feedback",
   searched over log(kp, ki, kd, tf, T_r);
@@ -65,7 +66,11 @@ from micro_platform_control.control.observer import (  # noqa: E402
 from micro_platform_control.control.runtime import DiscreteLaw, discretise  # noqa: E402
 from micro_platform_control.control.batch import PlantBatch, batch_index  # noqa: E402
 from micro_platform_control.control.two_dof import two_dof_law  # noqa: E402
-from micro_platform_control.control.robustness import closed_loop_matrix, spectral_radius  # noqa: E402
+from micro_platform_control.control.robustness import (  # noqa: E402
+    closed_loop_matrix,
+    loop_margins,
+    spectral_radius,
+)
 from micro_platform_control.control.uncertainty import (  # noqa: E402
     closed_loop_radius,
     per_leg_corners,
@@ -161,6 +166,15 @@ def main() -> None:
         '(continuous: for Nelder-Mead); the result is reported with both',
     )
     parser.add_argument(
+        '--min-disk-margin',
+        type=float,
+        default=0.0,
+        metavar='ALPHA',
+        help='also penalise a feedback whose balanced disk margin on the nominal plant with one '
+        'sample of delay is below ALPHA (200 frequencies in the search, 800 as table2 at the '
+        'end; default 0: no margin asked)',
+    )
+    parser.add_argument(
         '--sampled',
         type=int,
         default=0,
@@ -221,6 +235,10 @@ def main() -> None:
             for d in (1, 2)
         )
         penalty = 0.0 if radius < 0.995 else 10.0 + 100.0 * (radius - 0.995)
+        if args.min_disk_margin > 0.0 and penalty == 0.0:
+            disk = loop_margins(fb, nominal, delay_samples=1, n_points=200).disk_margin
+            if disk < args.min_disk_margin:
+                penalty = 10.0 + 100.0 * (args.min_disk_margin - disk)
         result = batch_index(law, plants, schedule, extra_delay_samples=1)
         indices = np.where(np.isfinite(result.index), result.index, 50.0)
         searched = result.index if args.objective == 'sampled' else result.index_interpolated
@@ -310,6 +328,8 @@ def main() -> None:
             closed_loop_radius(fb, c, delay_samples=d) for c in per_leg_corners(nominal)
         )
         print(f'128 corners, {d} sample(s) of delay: largest spectral radius {worst_radius:.5f}')
+    margins = loop_margins(fb, nominal, delay_samples=1, n_points=800)
+    print(f'nominal plant, one sample of delay: disk margin {margins.disk_margin:.4f}')
 
 
 if __name__ == '__main__':

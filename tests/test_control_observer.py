@@ -346,3 +346,13 @@ def test_largest_corner_radius_is_on_a_corner_whose_legs_are_alike() -> None:
         every = max(closed_loop_radius(law, c, delay_samples=delay) for c in corners)
         few = max(closed_loop_radius(law, c, delay_samples=delay) for c in alike)
         assert every == pytest.approx(few, abs=1e-12)
+
+
+def test_registered_feedback_keeps_a_disk_margin_of_0_8_with_its_delay() -> None:
+    """The tuner asks the feedback for a balanced disk margin of at least 0.8 on the nominal plant
+    with one sample of delay (``--min-disk-margin 0.8``, 200 frequencies); at table2's 800 it still
+    holds (the one-DOF law before it had 0.810)."""
+    from micro_platform_control.control.robustness import loop_margins
+
+    law = observer_law(NOMINAL, ONE_DOF_POLES, dt_s=DT_S)
+    assert loop_margins(law, NOMINAL, delay_samples=1, n_points=800).disk_margin >= 0.8
