@@ -193,15 +193,16 @@ class ObserverPoles:
 ROBUST_1KHZ_RATE_HZ = 1000.0
 
 #: Poles of the 1 kHz ``robust`` law: the best point of ``bench/tune_robust.py --structure
-#: observer`` (worst Index over the 18-plant grid with one sample of delay, every one of the 128
-#: per-leg corners stable with a spectral radius below 0.995 for one and two samples of delay;
-#: docs/beyond_the_paper.md).
+#: observer-reference --objective interpolated --min-disk-margin 0.8`` from the one-DOF law of
+#: ``--structure observer`` (worst Index over the 18-plant grid with one sample of delay 0.900,
+#: every one of the 128 per-leg corners stable with a spectral radius below 0.995 for one and two
+#: samples of delay, disk margin 0.822 with one sample; docs/beyond_the_paper.md).
 ROBUST_1KHZ_POLES = ObserverPoles(
-    control_rad_s=2008.0,
-    control_damping=0.109,
-    control_real_rad_s=203.5,
-    observer_rad_s=(468.7, 3793.2, 439.4),
-    reference=ReferencePoles(rad_s=1361.8, damping=0.265, real_rad_s=158.5),
+    control_rad_s=3617.2,
+    control_damping=0.177,
+    control_real_rad_s=169.7,
+    observer_rad_s=(656.7, 1992.1, 427.0),
+    reference=ReferencePoles(rad_s=2479.9, damping=0.238, real_rad_s=158.0),
 )
 
 
