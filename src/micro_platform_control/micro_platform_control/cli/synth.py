@@ -100,7 +100,9 @@ def _clean(value: object) -> Any:
 def report(name: str, *, loop_rate_hz: float, **options: object) -> dict[str, Any]:
     """The ``synth --json`` object for one law (a JSON object: its values are JSON values)."""
     params = PlantParameters()
-    design = continuous_design(name, params=params, **cast('dict[str, Any]', options))
+    design = continuous_design(
+        name, params=params, loop_rate_hz=loop_rate_hz, **cast('dict[str, Any]', options)
+    )
     law = design_laws(loop_rate_hz=loop_rate_hz, params=params, names=(name,), **options)[name]
     merged = dict(DEFAULT_OPTIONS)
     merged.update(options)
