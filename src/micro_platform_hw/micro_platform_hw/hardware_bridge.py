@@ -20,8 +20,8 @@ it on ``/clock`` so the rest of the graph can run with ``use_sim_time``.
 Inner-loop mode (``inner_loop: true``, with ``--autostart``; SPEC section 8): the sample loop runs
 the fine loop in its own process beside the I/O (:mod:`micro_platform_hw.inner_loop_device`:
 BridgeCore per sample, every safety rule unchanged), with the fine_controller node built in this
-process handing it its laws (``inner_loop_controller``); ``scales``, ``pose``, ``fine/voltage_cmd``
-and ``realtime/timing`` are published as telemetry
+process handing it its laws (its parameters: ``fine_controller.*``); ``scales``, ``pose``,
+``fine/voltage_cmd`` and ``realtime/timing`` are published as telemetry
 (:mod:`micro_platform_control.nodes.inner_loop_host`). Deactivate/shutdown stop the loop, which
 ramps the outputs to the safe voltage and closes the device.
 
@@ -43,6 +43,7 @@ from typing import Any
 import rclpy
 import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException
 from rosgraph_msgs.msg import Clock
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -672,6 +673,12 @@ def main(args: list[str] | None = None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        # a SIGINT that shuts the context down while the executor builds its wait set ends the
+        # spin with "the given context is not valid": the normal stop, not a failure (seen in
+        # HIL test runs under load: the bridge exited 1 after a good run)
+        if rclpy.ok():
+            raise
     except MicroPlatformError as exc:
         print(f'hardware_bridge: {exc}', flush=True)
         return 2

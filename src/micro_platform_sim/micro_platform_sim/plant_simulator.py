@@ -38,8 +38,8 @@ Two clock modes (parameter ``clock_mode``):
     The fine loop does not cross DDS (SPEC section 8): the node hosts the inner loop
     (:class:`~micro_platform_control.nodes.inner_loop_host.InnerLoopHost`) on a simulated device
     (the plant on its own wall-clock tick grid, :mod:`micro_platform_control.realtime.sim_io`), and
-    builds the ``fine_controller`` node in the same process (parameters from
-    ``inner_loop_controller``, JSON), which hands its laws to the loop. ``scales``, ``pose`` and
+    builds the ``fine_controller`` node in the same process (its parameters are this node's
+    ``fine_controller.*``), which hands its laws to the loop. ``scales``, ``pose`` and
     ``fine/voltage_cmd`` are published as telemetry of every loop sample; ``realtime/timing`` and
     ``/diagnostics`` carry the deadline misses and the period jitter. No kinematics node is needed.
     Non-idealities apply as in the other modes except the input delay, which must stay 0 (the
