@@ -30,25 +30,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-_SRC = [
-    str(ROOT / 'src' / p)
-    for p in (
-        'micro_platform_control',
-        'micro_platform_sim',
-        'micro_platform_hw',
-        'micro_platform_bringup',
-    )
-]
-sys.path[:0] = _SRC
-os.environ['PYTHONPATH'] = os.pathsep.join(_SRC + [os.environ.get('PYTHONPATH', '')])
-os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+import _sources  # noqa: E402, F401  (first: the sources on the path)
 
 import numpy as np  # noqa: E402
 
