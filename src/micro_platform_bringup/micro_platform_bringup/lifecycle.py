@@ -40,6 +40,11 @@ TRANSITION_GOALS: Mapping[str, str] = {
     'shutdown': 'finalized',
 }
 
+#: The intermediate states a node reports while a transition runs (lifecycle_msgs/msg/State).
+_TRANSITION_STATES = frozenset(
+    ('configuring', 'cleaningup', 'shuttingdown', 'activating', 'deactivating', 'errorprocessing')
+)
+
 #: A service response not here this long after its request is asked for again (or, for a
 #: transition, looked up with get_state): DDS can drop the reply to a client whose reply reader the
 #: server has not matched yet, and a lost reply must not hang the launcher for its whole timeout.
@@ -197,9 +202,9 @@ class LifecycleClient:
 
         A reply not here after :data:`RESEND_AFTER_S` is looked up with get_state (answered once
         a running transition ended, as the node serves its services in turn): the goal state means
-        the transition happened and its reply was lost; any other state means the request or a
-        refusal's reply was lost, and the request goes out again (a refused transition is refused
-        again).
+        the transition happened and its reply was lost; a transition state (``configuring``, ...)
+        means it still runs; any other state means the request or a refusal's reply was lost, and
+        the request goes out again (a refused transition is refused again).
         """
         client = self._client(node_fqn, 'change_state')
         what = f'{node_fqn}/change_state {transition}'
@@ -216,6 +221,8 @@ class LifecycleClient:
             )
             if future.done():
                 return bool(future.result().success)
+            if state in _TRANSITION_STATES:  # still running (a node serving get_state meanwhile)
+                continue
             client.remove_pending_request(future)
             if state == TRANSITION_GOALS[transition]:
                 return True
