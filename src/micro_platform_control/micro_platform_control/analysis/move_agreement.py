@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -249,6 +249,28 @@ def compare_move_tables(
     )
 
 
+def _optional_difference(
+    values: tuple[float | None, float | None],
+    labels: Sequence[str],
+    *,
+    missing: str,
+    limit: float,
+    differs: Callable[[float], str],
+    failures: list[str],
+) -> float:
+    """a - b of a figure either run may lack (NaN then): each missing one adds the failure
+    ``'<label> <missing>'``, a difference beyond ``limit`` adds ``differs(a - b)``."""
+    for label, value in zip(labels, values):
+        if value is None:
+            failures.append(f'{label} {missing}')
+    a, b = values
+    if a is None or b is None:
+        return math.nan
+    if abs(a - b) > limit:
+        failures.append(differs(a - b))
+    return a - b
+
+
 def _difference(
     i: int, ra: MoveRow, rb: MoveRow, tol: AgreementTolerance, labels: tuple[str, str]
 ) -> MoveDifference:
@@ -263,33 +285,32 @@ def _difference(
                 f'final error {axis} differs by {d * scale:+.3f} {unit} '
                 f'(tolerance {limit * scale:.3g} {unit})'
             )
-    ds = math.nan
-    for label, row in zip(labels, (ra, rb)):
-        if row.settle_time_s is None:
-            failures.append(f'{label} does not settle')
-    if ra.settle_time_s is not None and rb.settle_time_s is not None:
-        ds = ra.settle_time_s - rb.settle_time_s
-        if abs(ds) > tol.settle_time_s:
-            failures.append(
-                f'settle time differs by {ds * 1e3:+.3f} ms (tolerance {tol.settle_time_s * 1e3:g}'
-                ' ms)'
-            )
+    ds = _optional_difference(
+        (ra.settle_time_s, rb.settle_time_s),
+        labels,
+        missing='does not settle',
+        limit=tol.settle_time_s,
+        differs=lambda d: (
+            f'settle time differs by {d * 1e3:+.3f} ms (tolerance {tol.settle_time_s * 1e3:g} ms)'
+        ),
+        failures=failures,
+    )
     dn = ra.saturated_samples - rb.saturated_samples
     if abs(dn) > tol.saturated_samples:
         failures.append(
             f'saturated samples differ: {labels[0]} {ra.saturated_samples}, '
             f'{labels[1]} {rb.saturated_samples}'
         )
-    dp = math.nan
-    for label, row in zip(labels, (ra, rb)):
-        if row.fine_stroke_peak is None:
-            failures.append(f'{label} has no fine stroke peak (no voltages)')
-    if ra.fine_stroke_peak is not None and rb.fine_stroke_peak is not None:
-        dp = ra.fine_stroke_peak - rb.fine_stroke_peak
-        if abs(dp) > tol.fine_stroke_peak:
-            failures.append(
-                f'fine stroke peak differs by {dp:+.4f} (tolerance {tol.fine_stroke_peak:g})'
-            )
+    dp = _optional_difference(
+        (ra.fine_stroke_peak, rb.fine_stroke_peak),
+        labels,
+        missing='has no fine stroke peak (no voltages)',
+        limit=tol.fine_stroke_peak,
+        differs=lambda d: (
+            f'fine stroke peak differs by {d:+.4f} (tolerance {tol.fine_stroke_peak:g})'
+        ),
+        failures=failures,
+    )
     return MoveDifference(
         index=i,
         final_error=(float(de[0]), float(de[1]), float(de[2])),
