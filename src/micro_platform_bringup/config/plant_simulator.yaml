@@ -13,7 +13,8 @@
     noise_std: [0.0, 0.0, 0.0]  # output noise standard deviation of x, y, alpha (m, m, rad); 0..1, 3 values; read-only
     quantisation: [0.0, 0.0, 0.0]  # output quantisation step of x, y, alpha (0 = none) (m, m, rad); 0..1, 3 values; read-only
     seed: 0  # noise seed; 0..4.61169e+18; read-only
-    command_timeout_s: 0.5  # steady time without a command before the input is held (lockstep: per sample) (s); 0.0001..60; read-only
+    command_timeout_s: 0.5  # steady time without a command before the input is held (realtime) or a missing answer is reported (lockstep: per sample; the sample keeps waiting) (s); 0.0001..60; read-only
+    lockstep_abort_s: 30.0  # lockstep: steady time a sample waits for its answers before the run exits (code 3, naming the missing answer) (s); 0.01..3600; read-only
     start_timeout_s: 60.0  # lockstep: longest wait for the graph (s); 0.1..3600; read-only
     wait_subscribers: ["scales:1"]  # lockstep: "topic:count" subscribers to wait for; read-only
     wait_publishers: ["fine/voltage_cmd:1"]  # lockstep: "topic:count" publishers to wait for; read-only

@@ -24,8 +24,13 @@ Two clock modes (parameter ``clock_mode``):
     sample k), advances with it (zero computation delay: scales_k -> pose_k -> volts_k, then the
     plant moves with volts_k held), and only then publishes sample k + 1. A command with another
     stamp is not the answer: an older one is counted as late and dropped, a newer one (no such
-    sample yet) is rejected as invalid. If no answer comes within ``command_timeout_s`` (steady
-    time) the last command is held for that sample and the timeout is counted and reported.
+    sample yet) is rejected as invalid. A sample never advances without its answers: the run is
+    then the offline closed loop whatever the load. If they are not in within
+    ``command_timeout_s`` (steady time), the sample keeps waiting and the wait is counted
+    (``command_timeouts``) and reported once (WARN, naming the missing answer:
+    ``fine/voltage_cmd`` and/or ``coarse/position_cmd``; ``/diagnostics`` ``waiting_for``); after
+    ``lockstep_abort_s`` the node exits with code 3 and an error naming what is missing (a dead or
+    stopped node).
     Start-up is ordered by events, not by reports: sample 0 goes out once the simulator's own
     endpoints are matched (``wait_subscribers`` on its ``scales`` writer, ``wait_publishers`` on
     its ``fine/voltage_cmd`` reader; other topics in those lists are counted on the live graph).
@@ -207,6 +212,7 @@ class PlantSimulatorNode(LifecycleNode):
         )
         self.command = np.full(3, float(gp('voltage_bias')))
         self.command_timeout_s = float(gp('command_timeout_s'))
+        self.lockstep_abort_s = float(gp('lockstep_abort_s'))
         self.start_timeout_s = float(gp('start_timeout_s'))
         self.wait_subscribers = parse_count_spec(list(gp('wait_subscribers')))
         self.wait_publishers = parse_count_spec(list(gp('wait_publishers')))
@@ -229,7 +235,8 @@ class PlantSimulatorNode(LifecycleNode):
         self.timeouts = 0
         self.late = 0
         self.invalid = 0
-        self.holding = False
+        self.holding = False  # realtime: no command for command_timeout_s, the last one held
+        self.waiting_for = ''  # lockstep: the answers sample k waits for beyond command_timeout_s
         self._sent_at = 0.0
         self._last_cmd_at: float | None = None
         self._t0 = time.monotonic()
@@ -468,7 +475,6 @@ class PlantSimulatorNode(LifecycleNode):
             return
         self.command = volts
         self._last_cmd_at = now
-        self.holding = False
         self.answered = True
         self._volts_ready = True
         self._try_advance_lockstep()
@@ -616,17 +622,35 @@ class PlantSimulatorNode(LifecycleNode):
                 self.get_logger().info('no answer to sample 0 yet: sending it again')
                 self._publish_lockstep_sample()
             return
-        if now - self._sent_at > self.command_timeout_s:
+        waited = now - self._sent_at
+        if waited > self.lockstep_abort_s:
+            self.get_logger().error(
+                f'lockstep: sample {self.k} got no {self._missing_answers()} within '
+                f'{self.lockstep_abort_s:g} s (lockstep_abort_s): is that node alive? exiting'
+            )
+            self.exit_code = 3
+            self._finish()
+        elif waited > self.command_timeout_s and not self.waiting_for:
             self.timeouts += 1
-            if not self.holding:
-                self.get_logger().warning(
-                    f'no command for sample {self.k} within {self.command_timeout_s:g} s: '
-                    f'holding {np.round(self.command, 4).tolist()} V'
-                )
-            self.holding = True
-            self._advance_lockstep()
+            self.waiting_for = self._missing_answers()
+            self.get_logger().warning(
+                f'lockstep: sample {self.k} has no {self.waiting_for} after '
+                f'{self.command_timeout_s:g} s: still waiting (the run exits after '
+                f'lockstep_abort_s = {self.lockstep_abort_s:g} s)'
+            )
+
+    def _missing_answers(self) -> str:
+        """The answers sample k still lacks, by topic (``'fine/voltage_cmd and
+        coarse/position_cmd'``)."""
+        missing = [] if self._volts_ready else ['fine/voltage_cmd']
+        if self.coarse is not None and not self._coarse_ready:
+            missing.append('coarse/position_cmd')
+        return ' and '.join(missing) or 'answer'
 
     def _advance_lockstep(self) -> None:
+        if self.waiting_for:
+            self.get_logger().info(f'lockstep: sample {self.k} answered; going on')
+        self.waiting_for = ''
         self._volts_ready = False
         self._coarse_ready = False
         self._advance_plant()
@@ -659,6 +683,8 @@ class PlantSimulatorNode(LifecycleNode):
     def _publish_diagnostics(self) -> None:
         if self.holding:
             level, text = diag.WARN, 'no command: holding the last one'
+        elif self.waiting_for and not self.done:
+            level, text = diag.WARN, f'sample {self.k} waits for {self.waiting_for}'
         elif not self.started:
             level, text = diag.STALE, 'waiting for the graph'
         else:
@@ -675,6 +701,7 @@ class PlantSimulatorNode(LifecycleNode):
             'invalid_commands': self.invalid,
             'missed_ticks': self.missed,
             'holding': str(self.holding).lower(),
+            'waiting_for': self.waiting_for,
             'tick_period_p50_s': period['p50'],
             'tick_period_p99_s': period['p99'],
             'tick_period_max_s': period['max'],

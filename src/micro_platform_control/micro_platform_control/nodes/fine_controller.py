@@ -50,14 +50,20 @@ with the laws of :func:`~micro_platform_control.control.laws.design_laws`.
 * Dual stage (docs/dual_stage.md): ``move/reference`` (PoseStamped, one per sample from the
   coordinator during a ``move_to`` goal) goes into the same bounded queue (its capacity, not its
   rate limit: one per sample is the design), quietly. Once ``coarse/state`` reports the coarse
-  axes, reference and measurement reach the law mapped into fine actuator space with the newest
-  coarse positions, ``z = J_f0 inverse_fine(p, Y_c)``
+  axes, reference and measurement reach the law mapped into fine actuator space with the coarse
+  positions of the pose's sample, ``z = J_f0 inverse_fine(p, Y_c)``
   (:func:`~micro_platform_control.dual_stage.fine_coordinates`: the law sees the nominal plant at
-  every coarse pose), and the fine-stroke check applies to ``z``. On the simulated clock
-  (lockstep), once references come, a pose sample is answered only with the reference stamped for
-  it: a pose that arrives before its reference (another DDS connection) waits for it, at most
-  :data:`REFERENCE_WAIT_S` of wall time (then it is answered with the newest one, counted in
-  ``move_reference_late``).
+  every coarse pose). A move/reference is checked for finite values only: the stroke it needs
+  depends on the coarse positions of the sample it is for, which do not exist when it arrives (the
+  coordinator keeps the fine stage inside its stroke; the law's output limits are the bound). On
+  the simulated clock (lockstep, HIL lockstep) the pairing is exact, as in the offline run
+  (:func:`~micro_platform_control.dual_stage_sim.run_moves`): once references come, a pose sample
+  is answered only with the reference stamped for it, and once coarse/state comes, only with the
+  coarse positions stamped for it; a pose that arrives before them (other DDS connections) waits,
+  without a time limit (the simulated clock waits with it). A wait longer than
+  :data:`PAIRING_REPORT_S` of wall time is reported once (WARN, naming what is missing) and
+  counted in ``pairing_late``. On the wall clock the newest reference and coarse positions are
+  used.
 * Stale pose: no sample for ``stale_timeout_s`` of steady (wall) time after the first one -> the
   output is held (nothing is published or integrated; the actuator keeps the last command) and
   ``/diagnostics`` reports it (WARN) until samples resume. Before the first sample the status is
@@ -160,12 +166,13 @@ _QUEUE_REFUSALS = {
     'dropped',
 }
 
-#: Longest wall-time wait of a pose sample for the move/reference stamped for it (lockstep), s.
-#: The lockstep plant waits for the coordinator's coarse answer anyway, so this only guards
-#: against a coordinator that stopped sending references; at 0.2 s a 50-move simulator run on a
-#: loaded 2-core machine (load ~27) answered 2 samples with the reference one sample old (25 um
-#: behind at 25 mm/s); 2 s is the HIL graph's wall-time limit too.
-REFERENCE_WAIT_S = 2.0
+#: Simulated clock: a pose sample that waited this long (wall time, s) for its move/reference or
+#: its coarse/state is reported once; it keeps waiting (answering it with another sample's
+#: reference would put the law 25 um off at 25 mm/s and saturate it). A node that stopped is
+#: found by the lockstep plant (``lockstep_abort_s``) or the bridge's watchdog.
+PAIRING_REPORT_S = 2.0
+#: Coarse positions kept by stamp for the pairing (a few samples are ever pending).
+_COARSE_KEPT = 64
 #: The paper's laws (SPEC section 4); the ``controller`` parameter accepts every law the node has
 #: built.
 LAW_NAMES: tuple[str, ...] = ('pid', 'h2', 'hinf')
@@ -281,8 +288,12 @@ class FineController(LifecycleNode):
         self._switches = 0
         self._repeated = 0
         self._ref_stamp_ns: int | None = None  # newest move/reference stamp (lockstep pairing)
-        self._awaiting_ref: tuple[PoseStamped, float] | None = None
-        self._ref_late = 0
+        # sim time: the pose that waits for its reference / coarse positions, since (monotonic s),
+        # reported
+        self._awaiting: tuple[PoseStamped, float, bool] | None = None
+        self._pairing_late = 0
+        self._coarse_at: dict[int, np.ndarray] = {}  # coarse positions by stamp (sim time)
+        self._coarse_stamp_ns: int | None = None  # newest coarse/state stamp
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
         self._last_stamp_ns: int | None = None
         self._last_volts: np.ndarray | None = None
@@ -337,7 +348,7 @@ class FineController(LifecycleNode):
             self._open_gate()
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         own(self.create_timer(0.005, self._answer_deferred, clock=steady))
-        own(self.create_timer(0.005, self._answer_without_reference, clock=steady))
+        own(self.create_timer(0.05, self._report_awaiting, clock=steady))
         self._stale_timer = own(
             self.create_timer(self._stale_timeout_s() / 4.0, self._check_stale, clock=steady)
         )
@@ -474,27 +485,59 @@ class FineController(LifecycleNode):
             coarse = np.array([msg.position[i] for i in order], dtype=float)
         except (ValueError, IndexError):
             return
-        if np.all(np.isfinite(coarse)):
-            self._coarse = coarse
+        if not np.all(np.isfinite(coarse)):
+            return
+        self._coarse = coarse
+        if self._sim_time and self._inner is None:
+            stamp_ns = stamp_to_ns(msg.header.stamp)
+            self._coarse_at[stamp_ns] = coarse
+            while len(self._coarse_at) > _COARSE_KEPT:
+                del self._coarse_at[min(self._coarse_at)]
+            self._coarse_stamp_ns = (
+                stamp_ns
+                if self._coarse_stamp_ns is None
+                else max(self._coarse_stamp_ns, stamp_ns)
+            )
+            self._answer_awaiting()
 
-    def _law_coordinates(self, pose: np.ndarray) -> np.ndarray:
+    def _law_coordinates(
+        self, pose: np.ndarray, coarse: np.ndarray | None = None
+    ) -> np.ndarray:
         """The pose as the law sees it: itself, or z = J_f0 inverse_fine(pose, Y_c) once the coarse
-        axes report."""
-        if self._coarse is None:
+        axes report (``coarse``: the positions to use, default the newest)."""
+        coarse = self._coarse if coarse is None else coarse
+        if coarse is None:
             return pose
         try:
-            return fine_coordinates(pose, self._coarse)
+            return fine_coordinates(pose, coarse)
         except KinematicsError as exc:
             raise InvalidInputError(str(exc)) from None
+
+    def _pairing_missing(self, t_ns: int) -> str:
+        """Sim time: what the pose sample stamped ``t_ns`` still waits for ('' if nothing)."""
+        if not self._sim_time or self._inner is not None:
+            return ''
+        missing = []
+        if self._ref_stamp_ns is not None and self._ref_stamp_ns < t_ns:
+            missing.append('move/reference')
+        if self._coarse_stamp_ns is not None and self._coarse_stamp_ns < t_ns:
+            missing.append('coarse/state')
+        return ' and '.join(missing)
+
+    def _answer_awaiting(self) -> None:
+        """Answer the waiting pose sample once its reference and coarse positions are in."""
+        waiting = self._awaiting
+        if waiting is not None and not self._pairing_missing(stamp_to_ns(waiting[0].header.stamp)):
+            self._awaiting = None
+            if waiting[2]:
+                self.get_logger().info('pose sample paired: answering')
+            self._on_pose(waiting[0])
 
     def _on_move_reference(self, msg: PoseStamped) -> None:
         """The coordinator's reference (one per sample during a move): queued like a pose_cmd,
         quietly."""
-        try:
+        try:  # finite values only (module docstring: the stroke depends on the coarse positions)
             pose = pose_from_msg(msg.pose, what='move/reference.pose')
-            problem = self._stroke.violation(self._law_coordinates(pose))
-            if problem:
-                raise InvalidInputError(problem)
         except InvalidInputError as exc:
             self._cmd_rejected += 1
             self._last_problem = f'move/reference rejected: {exc}'
@@ -512,19 +555,22 @@ class FineController(LifecycleNode):
             self._ref_stamp_ns = (
                 stamp_ns if self._ref_stamp_ns is None else max(self._ref_stamp_ns, stamp_ns)
             )
-            waiting = self._awaiting_ref
-            if waiting is not None and stamp_to_ns(waiting[0].header.stamp) <= stamp_ns:
-                self._awaiting_ref = None
-                self._on_pose(waiting[0])
+            self._answer_awaiting()
 
-    def _answer_without_reference(self) -> None:
-        """A pose that waited REFERENCE_WAIT_S for its move/reference is answered with the newest
-        one."""
-        waiting = self._awaiting_ref
-        if waiting is not None and time.monotonic() - waiting[1] > REFERENCE_WAIT_S:
-            self._awaiting_ref = None
-            self._ref_late += 1
-            self._on_pose(waiting[0], waited=True)
+    def _report_awaiting(self) -> None:
+        """A pose that waited PAIRING_REPORT_S for its pairing is reported once (it keeps
+        waiting)."""
+        waiting = self._awaiting
+        if waiting is None or waiting[2] or time.monotonic() - waiting[1] <= PAIRING_REPORT_S:
+            return
+        self._awaiting = (waiting[0], waiting[1], True)
+        self._pairing_late += 1
+        t_ns = stamp_to_ns(waiting[0].header.stamp)
+        self._last_problem = (
+            f'pose sample at {t_ns * 1e-9:.3f} s waits for its '
+            f'{self._pairing_missing(t_ns)} (> {PAIRING_REPORT_S:g} s)'
+        )
+        self.get_logger().warning(f'{self._last_problem}: still waiting')
 
     def _answer_deferred(self) -> None:
         if (
@@ -548,7 +594,7 @@ class FineController(LifecycleNode):
                 self.get_logger().info(f'start gate open: {self._start_after} pose commands held')
 
     # -- the loop ---------------------------------------------------------------------------------
-    def _on_pose(self, msg: PoseStamped, *, waited: bool = False) -> None:
+    def _on_pose(self, msg: PoseStamped) -> None:
         if (
             self._pub is None
         ):  # start gate closed: the simulator has not started (it waits for the publisher)
@@ -563,17 +609,10 @@ class FineController(LifecycleNode):
             self._repeated += 1  # a re-sent sample: the same answer, the law does not step
             self._pub.publish(voltage_msg(self._last_volts, t_ns))
             return
-        if (
-            not waited
-            and self._ref_stamp_ns is not None
-            and self._ref_stamp_ns < t_ns
-            and self._inner is None
-            and self._sim_time
-        ):
-            self._awaiting_ref = (
-                msg,
-                time.monotonic(),
-            )  # its reference is on the way (module docstring)
+        if self._pairing_missing(t_ns):  # its reference / coarse positions are on the way
+            waiting = self._awaiting
+            since = waiting[1] if waiting is not None else time.monotonic()
+            self._awaiting = (msg, since, waiting is not None and waiting[2])
             return
         arrival = time.monotonic()
         if self._last_arrival is not None:
@@ -595,9 +634,10 @@ class FineController(LifecycleNode):
             self.get_logger().warning(f'pose sample held: {exc}', throttle_duration_sec=1.0)
         if measurement is not None and self._coarse is not None:
             try:  # dual stage: reference and measurement mapped with the same coarse positions
+                coarse = self._coarse_at.get(t_ns, self._coarse)  # the sample's own (sim time)
                 reference, measurement = (
-                    self._law_coordinates(self._reference),
-                    self._law_coordinates(measurement),
+                    self._law_coordinates(self._reference, coarse),
+                    self._law_coordinates(measurement, coarse),
                 )
             except InvalidInputError as exc:
                 measurement = None
@@ -661,7 +701,7 @@ class FineController(LifecycleNode):
             'pose_cmd_accepted': self._cmd_accepted,
             'pose_cmd_rejected': self._cmd_rejected,
             'pose_cmd_queued': len(self._queue),
-            'move_reference_late': self._ref_late,
+            'pairing_late': self._pairing_late,
             'pose_cmd_rejected_rate': self._queue.rejected['rate'],
             'pose_cmd_rejected_full': self._queue.rejected['full'],
             'pose_cmd_rejected_future': self._queue.rejected['future'],

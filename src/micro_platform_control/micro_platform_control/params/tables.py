@@ -337,9 +337,19 @@ PLANT_SIMULATOR = NodeSchema(
             'command_timeout_s',
             'float',
             0.5,
-            'steady time without a command before the input is held (lockstep: per sample)',
+            'steady time without a command before the input is held (realtime) or a missing '
+            'answer is reported (lockstep: per sample; the sample keeps waiting)',
             's',
             range=(1e-4, 60.0),
+        ),
+        P(
+            'lockstep_abort_s',
+            'float',
+            30.0,
+            'lockstep: steady time a sample waits for its answers before the run exits '
+            '(code 3, naming the missing answer)',
+            's',
+            range=(0.01, 3600.0),
         ),
         P(
             'start_timeout_s',
