@@ -5,7 +5,11 @@ Wiring only; the decisions are :class:`micro_platform_control.dual_stage.MoveCoo
 (docs/dual_stage.md):
 
 * each ``coarse/state`` sample (JointState ``coarse_1..3``, m, m/s) is one coordinator step with
-  the newest ``pose`` and ``fine/voltage_cmd``; it answers every sample with
+  the newest ``pose`` and ``fine/voltage_cmd`` (on the simulated clock: with the pose of the same
+  sample and the voltages that answered the sample before, as the offline run
+  :func:`~micro_platform_control.dual_stage_sim.run_moves` pairs them; the step waits for both
+  once they flow, and a coarse sample with the stamp of the one stepped last is answered again
+  without a step); it answers every sample with
   ``coarse/position_cmd`` (CoarseCommand stamped with that sample's stamp; before the first goal:
   hold where the axes were first seen) and, once a move runs, first ``move/reference``
   (PoseStamped: the pose the fine stage is asked to hold at the next sample, stamped for it, so
@@ -98,6 +102,14 @@ class CoordinatorNode(Node):
             1.0 / rate, coarse=axis, limits=limits, settings=settings
         )
         self._dt_ns = int(round(1e9 / rate))
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        # sim time: poses (the last good one as of each stamp) and voltages by stamp, the coarse
+        # samples waiting for them, the stamp stepped last and its answer
+        self._pose_at: dict[int, np.ndarray] = {}
+        self._volts_at: dict[int, np.ndarray] = {}
+        self._pending: list[tuple[JointState, np.ndarray]] = []
+        self._stepped_ns: int | None = None
+        self._last_cmd: CoarseCommand | None = None
         self._pose: np.ndarray | None = None
         self._volts = np.full(3, settings.voltage_bias)
         self._enc: np.ndarray | None = None
@@ -151,12 +163,18 @@ class CoordinatorNode(Node):
         except InvalidInputError:
             # a NaN pose (invalid scales) keeps the last good one; the kinematics node reports it
             pass
+        if self._sim_time and self._pose is not None:
+            _keep(self._pose_at, stamp_to_ns(msg.header.stamp), self._pose)
+            self._step_pending()
 
     def _on_volts(self, msg: VoltageCommand) -> None:
         try:
-            _, self._volts = volts_from_msg(msg)
+            stamp_ns, self._volts = volts_from_msg(msg)
         except InvalidInputError:
-            pass
+            return
+        if self._sim_time:
+            _keep(self._volts_at, stamp_ns, self._volts)
+            self._step_pending()
 
     # -- goals ------------------------------------------------------------------------------------
     def _target(self, goal: Any) -> np.ndarray:
@@ -230,6 +248,43 @@ class CoordinatorNode(Node):
             return
         if not np.all(np.isfinite(enc)):
             return
+        if not self._sim_time:
+            self._step(msg, enc, self._pose, self._volts)
+            return
+        self._pending.append((msg, enc))
+        self._step_pending()
+
+    def _step_pending(self) -> None:
+        """Sim time: step the waiting coarse samples, in order, once each has its pose and the
+        voltages of the sample before (each awaited once that topic has delivered anything)."""
+        while self._pending:
+            msg, enc = self._pending[0]
+            stamp_ns = stamp_to_ns(msg.header.stamp)
+            if stamp_ns == self._stepped_ns and self._last_cmd is not None:
+                self._pending.pop(0)  # a repeated sample: the same answer, no step
+                self._cmd_pub.publish(self._last_cmd)
+                continue
+            if self._pose_at and stamp_ns not in self._pose_at:
+                return
+            prev = self._stepped_ns
+            if (
+                self._volts_at
+                and prev is not None
+                and prev < stamp_ns
+                and prev not in self._volts_at
+            ):
+                return
+            self._pending.pop(0)
+            pose = self._pose_at.get(stamp_ns, self._pose)
+            volts = self._volts_at.get(prev, self._volts) if prev is not None else self._volts
+            self._stepped_ns = stamp_ns
+            self._step(msg, enc, pose, volts)
+
+    def _step(
+        self, msg: JointState, enc: np.ndarray, pose_in: np.ndarray | None, volts: np.ndarray
+    ) -> None:
+        """One coordinator step for coarse sample ``msg`` (encoders ``enc``) with its pose and
+        applied voltages."""
         self._enc = enc
         self.samples += 1
         coord = self.coordinator
@@ -250,13 +305,13 @@ class CoordinatorNode(Node):
             )
         # no pose yet (only before a goal: goals wait for one): where the coarse axes put the
         # platform with the fine stage at mid-stroke
-        pose = self._pose if self._pose is not None else kin.forward_closed_form(np.zeros(3), enc)
+        pose = pose_in if pose_in is not None else kin.forward_closed_form(np.zeros(3), enc)
         if (
             coord.plan is None and coord.stage == 'idle'
         ):  # never commanded: hold where the axes were first seen
             self._answer(msg, self._idle_hold, np.zeros(3), None)
             return
-        out = coord.step(enc, pose, self._volts)
+        out = coord.step(enc, pose, volts)
         self._answer(msg, out.coarse_position_m, out.coarse_velocity_m_s, out.next_planned_pose)
         if goal is None or finished is None or finished.done():
             return
@@ -295,6 +350,7 @@ class CoordinatorNode(Node):
         cmd.position = [float(v) for v in position]
         cmd.velocity = [float(v) for v in velocity]
         self._cmd_pub.publish(cmd)
+        self._last_cmd = cmd
 
     def _run_schedule(self, enc: np.ndarray, msg: JointState) -> None:
         """Start the scheduled move whose time has come (sample count since the first coarse/state
@@ -334,6 +390,17 @@ class CoordinatorNode(Node):
         }
         st = diag.status(self.get_fully_qualified_name(), level, text, values)
         self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), [st]))
+
+
+#: Sim time: poses and voltages kept by stamp for the pairing (a few samples are ever pending).
+_KEPT = 64
+
+
+def _keep(table: dict[int, np.ndarray], stamp_ns: int, value: np.ndarray) -> None:
+    """``table[stamp_ns] = value``, the oldest entries dropped beyond :data:`_KEPT`."""
+    table[stamp_ns] = value
+    while len(table) > _KEPT:
+        del table[min(table)]
 
 
 def main(args: list[str] | None = None) -> int:

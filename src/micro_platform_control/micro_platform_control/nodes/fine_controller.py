@@ -494,15 +494,11 @@ class FineController(LifecycleNode):
             while len(self._coarse_at) > _COARSE_KEPT:
                 del self._coarse_at[min(self._coarse_at)]
             self._coarse_stamp_ns = (
-                stamp_ns
-                if self._coarse_stamp_ns is None
-                else max(self._coarse_stamp_ns, stamp_ns)
+                stamp_ns if self._coarse_stamp_ns is None else max(self._coarse_stamp_ns, stamp_ns)
             )
             self._answer_awaiting()
 
-    def _law_coordinates(
-        self, pose: np.ndarray, coarse: np.ndarray | None = None
-    ) -> np.ndarray:
+    def _law_coordinates(self, pose: np.ndarray, coarse: np.ndarray | None = None) -> np.ndarray:
         """The pose as the law sees it: itself, or z = J_f0 inverse_fine(pose, Y_c) once the coarse
         axes report (``coarse``: the positions to use, default the newest)."""
         coarse = self._coarse if coarse is None else coarse
