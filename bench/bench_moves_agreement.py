@@ -22,8 +22,11 @@ Usage::
     nice -n 5 .venv/bin/python bench/bench_moves_agreement.py --moves 50 --seed 0 \\
         --sim /tmp/moves50/sim --hil /tmp/moves50/hil [--json]
 
-Exit status 0 if every pair agrees on every move and every run ends every move inside the band
-with 0 saturated samples, 1 otherwise.
+Each run's own figures (min / median / max over the moves) include the move-and-settle time over
+the coarse stage's minimum-time trajectory plus the fine settling time (both from the offline run:
+the plan's duration at the planner limits, and the law's settling on the paper's steps), and the
+moves within 1.2 x that bound. Exit status 0 if every pair agrees on every move and every run ends
+every move inside the band and the time bound with 0 saturated samples, 1 otherwise.
 """
 
 from __future__ import annotations
@@ -82,8 +85,9 @@ def bag_table(path: Path) -> list[MoveRow]:
     return rows
 
 
-def offline_table(moves: int, seed: int) -> list[MoveRow]:
-    """The offline experiment with the graph's settings (module docstring)."""
+def offline_table(moves: int, seed: int) -> tuple[list[MoveRow], list[float]]:
+    """The offline experiment with the graph's settings (module docstring), and per move the
+    coarse minimum time plus the fine settling time (s; the time bound is 1.2 x this)."""
     from micro_platform_control.dual_stage_sim import (
         GRAPH_SETTLE_WINDOW_S,
         move_schedule,
@@ -97,13 +101,19 @@ def offline_table(moves: int, seed: int) -> list[MoveRow]:
         coarse_nonideal=True,
         settle_window_s=GRAPH_SETTLE_WINDOW_S,
     )
-    return [MoveRow.from_record(m) for m in run.moves]
+    rows = [MoveRow.from_record(m) for m in run.moves]
+    return rows, [m.coarse_min_time_s + run.fine_settle_s for m in run.moves]
 
 
-def run_figures(rows: list[MoveRow]) -> dict[str, object]:
+def run_figures(rows: list[MoveRow], min_plus_fine_s: list[float]) -> dict[str, object]:
     """One run's own figures: |final error| (min / median / max), moves inside the band, settle
-    time, stroke peak, saturated samples."""
+    time and its ratio to the coarse minimum time plus the fine settling (``min_plus_fine_s``, per
+    move), moves within 1.2 x that, stroke peak, saturated samples."""
     err = np.abs(np.array([r.final_error for r in rows]))
+    ratio = [
+        (r.settle_time_s if r.settle_time_s is not None else np.inf) / ref
+        for r, ref in zip(rows, min_plus_fine_s)
+    ]
     band = np.asarray(DEFAULT_MOVE_BAND)
     settle = [r.settle_time_s for r in rows if r.settle_time_s is not None]
     stroke = [r.fine_stroke_peak for r in rows if r.fine_stroke_peak is not None]
@@ -120,6 +130,8 @@ def run_figures(rows: list[MoveRow]) -> dict[str, object]:
         'final_error_y_nm': dist(err[:, 1] * 1e9),
         'final_error_alpha_urad': dist(err[:, 2] * 1e6),
         'settle_time_s': dist(settle),
+        'settle_over_min_plus_fine': dist(ratio),
+        'within_time_bound': int(np.sum(np.asarray(ratio) <= 1.2)),
         'fine_stroke_peak': dist(stroke),
         'saturated_samples': int(sum(r.saturated_samples for r in rows)),
     }
@@ -184,11 +196,8 @@ def main(argv: list[str] | None = None) -> int:
                 kind, path, moves=args.moves, seed=args.seed, timeout_s=args.timeout_s
             )
     t0 = time.monotonic()
-    tables = {
-        'hil': bag_table(args.hil),
-        'sim': bag_table(args.sim),
-        'offline': offline_table(args.moves, args.seed),
-    }
+    offline, min_plus_fine = offline_table(args.moves, args.seed)
+    tables = {'hil': bag_table(args.hil), 'sim': bag_table(args.sim), 'offline': offline}
     wall['offline_and_analysis'] = time.monotonic() - t0
     compared = args.moves if args.first is None else max(1, min(args.first, args.moves))
     tables = {k: v[:compared] for k, v in tables.items()}
@@ -196,9 +205,10 @@ def main(argv: list[str] | None = None) -> int:
         f'{a}-{b}': compare_move_tables(tables[a], tables[b], labels=(a, b))
         for a, b in (('hil', 'sim'), ('hil', 'offline'), ('sim', 'offline'))
     }
-    figures = {k: run_figures(v) for k, v in tables.items()}
+    figures = {k: run_figures(v, min_plus_fine[:compared]) for k, v in tables.items()}
     requirement = all(
-        f['inside_band'] == f['moves'] == compared and f['saturated_samples'] == 0
+        f['inside_band'] == f['moves'] == f['within_time_bound'] == compared
+        and f['saturated_samples'] == 0
         for f in figures.values()
     )
     ok = requirement and all(a.ok for a in pairs.values())
@@ -228,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
         print('\n'.join(a.format()))
     if args.per_move:
         print('\n'.join(per_move_lines(tables)))
-    print('agree and inside the band, 0 saturated: ' + ('yes' if ok else 'NO'))
+    print('agree, inside the band and the time bound, 0 saturated: ' + ('yes' if ok else 'NO'))
     return 0 if ok else 1
 
 

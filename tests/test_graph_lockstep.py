@@ -61,6 +61,12 @@ def lockstep_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
         lock.close()
     assert proc.returncode == 0, proc.stdout + proc.stderr
     data: dict = {'out': out, 'domain': domain, 'stdout': proc.stdout, 'stderr': proc.stderr}
+    return {**data, **read_run_topics(out)}
+
+
+def read_run_topics(out: Path) -> dict[str, list]:
+    """(log time, message) per topic of a lockstep steps run's bag."""
+    data = {}
     with AnyReader([out]) as reader:
         conns = {c.topic: c for c in reader.connections}
         for topic in (
@@ -81,6 +87,13 @@ def lockstep_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
 def test_lockstep_recording_equals_offline_closed_loop(lockstep_run: dict) -> None:
     """Recorded pose and voltages equal closed_loop.simulate to 1e-9 relative, sample for
     sample."""
+    assert_equals_offline_closed_loop(lockstep_run)
+
+
+def assert_equals_offline_closed_loop(run: dict) -> None:
+    """``run``'s recorded ``pose`` and ``fine/voltage_cmd`` (rosbags messages by topic) equal
+    closed_loop.simulate of the paper's steps (hinf, 1 kHz, seed 0) to 1e-9 relative, every sample
+    once, in order."""
     from micro_platform_control.control.closed_loop import simulate
     from micro_platform_control.control.laws import design_laws
     from micro_platform_control.control.runtime import RuntimeController
@@ -94,7 +107,7 @@ def test_lockstep_recording_equals_offline_closed_loop(lockstep_run: dict) -> No
     ref = simulate(schedule, controller=ctl, simulator=sim, dt_s=dt_s)
     n = ref.outputs.shape[0]
 
-    poses = lockstep_run['/platform/pose']
+    poses = run['/platform/pose']
     stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in poses])
     np.testing.assert_array_equal(stamps, np.arange(n) * 1_000_000)  # every sample once, in order
     y = np.array([_pose_of(m) for _, m in poses])
@@ -103,7 +116,7 @@ def test_lockstep_recording_equals_offline_closed_loop(lockstep_run: dict) -> No
     rel = np.max(np.abs(y - ref.outputs), axis=0) / scale
     assert np.all(rel <= 1e-9), f'pose deviates from the offline loop by {rel} (relative per axis)'
 
-    commands = lockstep_run['/platform/fine/voltage_cmd']
+    commands = run['/platform/fine/voltage_cmd']
     volts = np.array([list(m.volts) for _, m in commands])
     assert volts.shape == (n, 3)
     # every command names the sample it answers: command k carries pose sample k's stamp
