@@ -187,6 +187,25 @@ def test_missing_topic_is_named(tmp_path: Path) -> None:
         load_run(fac.write_rosbags(tmp_path / 'b', series))
 
 
+def test_a_topic_present_without_messages_is_named_as_empty_not_missing(tmp_path: Path) -> None:
+    """A pose_cmd channel with no message (a recorder that subscribed after a one-message command
+    was sent) is reported as empty, with what to do, not as missing; a topic that is truly absent
+    in the same bag is still named as missing."""
+    series = fac.step_run_series(dt_s=1e-3)
+    series['/platform/pose_cmd'] = (series['/platform/pose_cmd'][0], [])
+    with pytest.raises(BagError) as err:
+        load_run(fac.write_rosbags(tmp_path / 'empty', series))
+    message = str(err.value)
+    assert 'no message on /platform/pose_cmd' in message
+    assert '-w 2' in message and 'missing topic' not in message
+    del series['/platform/pose']
+    with pytest.raises(BagError) as err:
+        load_run(fac.write_rosbags(tmp_path / 'both', series))
+    message = str(err.value)
+    assert 'missing topic(s) /platform/pose ' in message
+    assert 'no message on /platform/pose_cmd' in message
+
+
 def test_first_command_restating_rest_pose_and_hand_sent_stamp_zero(tmp_path: Path) -> None:
     """A first command equal to the resting pose is no step; a stamp-0 command takes effect at its
     log time."""

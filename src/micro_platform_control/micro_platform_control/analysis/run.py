@@ -33,6 +33,7 @@ than ~2 urad about another axis), or of zero norm, is skipped with a warning.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -352,10 +353,7 @@ def load_run(
     required = ['pose'] + (['volts'] if need_volts else commands)
     missing = [topics[k] for k in required if not raw.has_topic(topics[k])]
     if missing:
-        listing = ', '.join(sorted(raw.channel_types)) or '(none)'
-        raise BagError(
-            f'{raw.path}: missing topic(s) {", ".join(missing)} (the bag has: {listing})'
-        )
+        raise BagError(_missing_topics_message(raw.path, missing, raw.channel_types))
     controller = raw.metadata.get(RUN_METADATA_NAME, {}).get('controller') or None
 
     rows = _decoded(raw, topics['pose'], pose_rows)
@@ -487,3 +485,27 @@ def _first_of_each_stamp(
         return t_ns, values
     keep = np.concatenate([[True], np.diff(t_ns) != 0])
     return t_ns[keep], values[keep]
+
+
+def _missing_topics_message(
+    path: Path, missing: list[str], channel_types: Mapping[str, str]
+) -> str:
+    """The error for required topics without messages: absent, or present but never written to.
+
+    A topic whose channel is in the bag but holds no message is named as such: a recorder that
+    subscribed too late for a one-message command (``ros2 topic pub --once`` before the recorder's
+    subscription was matched) leaves exactly that.
+    """
+    empty = [t for t in missing if t in channel_types]
+    absent = [t for t in missing if t not in channel_types]
+    listing = ', '.join(sorted(channel_types)) or '(none)'
+    parts = []
+    if absent:
+        parts.append(f'missing topic(s) {", ".join(absent)} (the bag has: {listing})')
+    if empty:
+        parts.append(
+            f'no message on {", ".join(empty)} (the channel is there but empty: was it '
+            'recorded before its publisher sent? `ros2 topic pub --once -w 2` waits for two '
+            'subscribers, the controller and the recorder)'
+        )
+    return f'{path}: ' + '; '.join(parts)
