@@ -157,3 +157,41 @@ def test_margins_of_a_two_dof_law_are_those_of_its_feedback_states():
     part = loop_margins(small, P, delay_samples=1, n_points=400)
     assert part.disk_margin == pytest.approx(full.disk_margin, rel=1e-9)
     assert part.phase_margin_deg == pytest.approx(full.phase_margin_deg, rel=1e-9)
+
+
+def test_delay_mismatch_names_the_laws_the_inner_loop_should_not_run_and_their_variant():
+    """The paper's zero-delay laws are flagged where the loop gives one sample of delay, with their
+    delay-designed variant; the delay-designed laws are not; fast follows its ff_delay_samples."""
+    from micro_platform_control.control.laws import delay_mismatch
+
+    assert delay_mismatch('hinf', {}, delay_samples=1) == (
+        'law hinf is designed for 0 sample(s) of computation delay and this loop gives it 1: '
+        'use hinf_d1'
+    )
+    assert delay_mismatch('h2_mimo', {}, delay_samples=1).endswith('gives it 1')  # no variant
+    for name in ('pid_d1', 'h2_d1', 'hinf_d1', 'robust', 'fast'):
+        assert delay_mismatch(name, {}, delay_samples=1) is None, name
+    assert delay_mismatch('hinf', {}, delay_samples=0) is None
+    assert 'designed for 0' in delay_mismatch('fast', {'ff_delay_samples': 0}, delay_samples=1)
+    assert delay_mismatch('from_a_gains_file', {}, delay_samples=1) is None
+
+
+def test_the_inner_loop_controller_defaults_design_what_micro_platform_run_designs_in_real_time():
+    """A simulator or bridge started on its own with the inner loop (``ros2 run``) builds the same
+    laws as ``micro-platform run`` and the launch files in real time (``design_for_clock``): the
+    in-process fine_controller's design defaults are the real-time ones (fast's feedforward
+    inside the bridge's slew limit, one sample of delay)."""
+    from micro_platform_bringup.graph import design_for_clock
+    from micro_platform_control.params.tables import (
+        INNER_LOOP_CONTROLLER_PARAMETERS,
+        INNER_LOOP_CONTROLLER_PREFIX,
+    )
+
+    inner = {
+        spec.name[len(INNER_LOOP_CONTROLLER_PREFIX + 'design.') :]: spec.default
+        for spec in INNER_LOOP_CONTROLLER_PARAMETERS
+        if spec.name.startswith(INNER_LOOP_CONTROLLER_PREFIX + 'design.')
+    }
+    for field, value in design_for_clock(None, clock_mode='realtime').items():
+        assert inner[field] == value, field
+    assert inner['ff_slew_v_per_s'] > 0  # unlimited (0) is what lockstep designs

@@ -58,6 +58,6 @@
         ff_delay_samples: 1  # inner loop: the in-process fine_controller's design.ff_delay_samples (computation delay the feedforward laws are designed for (0 lockstep, 1 real time)) (samples); 0..10; read-only
         ff_substeps: 4  # inner loop: the in-process fine_controller's design.ff_substeps (feedforward inverse-model integration sub-steps per sample); 1..64; read-only
         ff_voltage_budget: 4.5  # inner loop: the in-process fine_controller's design.ff_voltage_budget (largest feedforward voltage about the bias) (V); 0..10; read-only
-        ff_slew_v_per_s: 0.0  # inner loop: the in-process fine_controller's design.ff_slew_v_per_s (largest rate of the fast law's step feedforward per leg, 0: unlimited (real time: 900, inside the bridge's slew limit)) (V/s); 0..1e+06; read-only
+        ff_slew_v_per_s: 900.0  # inner loop: the in-process fine_controller's design.ff_slew_v_per_s (largest rate of the fast law's step feedforward per leg, 0: unlimited (real time: 900, inside the bridge's slew limit)) (V/s); 0..1e+06; read-only
         robust_rise_time_s: 0.013510403260942126  # inner loop: the in-process fine_controller's design.robust_rise_time_s (robust law at 10 kHz: duration of the minimum-jerk reference) (s); 0.0001..1; read-only
         robust_pidf: [26.84691628678764, 1243.329743804532, 0.04605920669469877, 0.000156609549104247]  # inner loop: the in-process fine_controller's design.robust_pidf (robust law at 10 kHz: parallel PIDF gains kp (V/unit), ki (V/(unit s)), kd (V s/unit), tf (s)); 0..1e+09, 4 values; read-only

@@ -90,6 +90,7 @@ __all__ = [
     'continuous_design',
     'design_laws',
     'available_laws',
+    'delay_mismatch',
 ]
 
 
@@ -617,6 +618,30 @@ register_law(
 def available_laws(loop_rate_hz: float) -> tuple[str, ...]:
     """Names of the registered laws that can be built at ``loop_rate_hz`` (registry order)."""
     return tuple(name for name, spec in LAW_REGISTRY.items() if spec.available_at(loop_rate_hz))
+
+
+def delay_mismatch(name: str, options: Mapping[str, object], *, delay_samples: int) -> str | None:
+    """Why law ``name`` should not run where the loop gives it ``delay_samples`` of computation
+    delay, or None if it is designed for that delay (or is not a registered law: a law loaded
+    from a gains file carries no design delay).
+
+    A law sees its output applied ``delay_samples`` after the sample it answers (the inner loop
+    beside the I/O: one sample); a law designed for less (the paper's zero-delay laws) loses its
+    margins (hinf: Index 1.69 with no delay, 3.40 with one). The message names the delay-designed
+    variant when one is registered (``<name>_d1``).
+    """
+    spec = LAW_REGISTRY.get(name)
+    if spec is None:
+        return None
+    designed = spec.design_delay_samples({**DEFAULT_OPTIONS, **options})
+    if designed == delay_samples:
+        return None
+    variant = f'{name}_d{delay_samples}'
+    hint = f': use {variant}' if variant in LAW_REGISTRY else ''
+    return (
+        f'law {name} is designed for {designed} sample(s) of computation delay and this loop '
+        f'gives it {delay_samples}{hint}'
+    )
 
 
 def _params_key(params: PlantParameters) -> tuple:

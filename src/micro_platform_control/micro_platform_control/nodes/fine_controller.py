@@ -110,7 +110,7 @@ from micro_platform_interfaces.msg import VoltageCommand
 from micro_platform_control.command_queue import EventThrottle, PoseCommandQueue, QueueLimits
 from micro_platform_control.control.design_options import DesignOptions
 from micro_platform_control.control.gains_file import load_laws
-from micro_platform_control.control.laws import design_laws
+from micro_platform_control.control.laws import delay_mismatch, design_laws
 from micro_platform_control.control.robustness import nominal_loop_radius
 from micro_platform_control.control.runtime import DiscreteLaw, RuntimeController
 from micro_platform_control.dual_stage import fine_coordinates
@@ -146,6 +146,7 @@ from micro_platform_control.nodes.parameters import (
 from micro_platform_control.nodes.runner import run_node
 from micro_platform_control.nodes.stroke import FineStroke
 from micro_platform_control.params.tables import FINE_CONTROLLER
+from micro_platform_control.realtime.timing import LOOP_DELAY_SAMPLES
 
 __all__ = ['FineController', 'main', 'LAW_NAMES', 'tuned_laws', 'unstable_laws']
 
@@ -198,6 +199,7 @@ class FineController(LifecycleNode):
         refuse_unavailable_transitions(self)
         self._ctl: RuntimeController | None = None  # the law set: built by on_configure
         self._unstable: dict[str, str] = {}
+        self._design_options = DesignOptions()  # the configured laws' options (configure)
         self.configure_problem = ''
         self._configured = Owned(self)  # entities of the inactive state (diagnostics)
         self._running = Owned(self)  # entities of the active state (inputs, output, timers)
@@ -355,7 +357,19 @@ class FineController(LifecycleNode):
             f'fine_controller active: law {ctl.active}'
             + (' (in the inner loop of this process)' if self._inner is not None else '')
         )
+        self._warn_on_delay_mismatch(ctl.active)
         return super().on_activate(state)
+
+    def _warn_on_delay_mismatch(self, law: str) -> None:
+        """In the inner loop every law sees one sample of computation delay: say so when ``law``
+        is designed for another (the paper's zero-delay laws lose their margins there)."""
+        if self._inner is None:
+            return
+        reason = delay_mismatch(
+            law, self._design_options.as_kwargs(), delay_samples=LOOP_DELAY_SAMPLES
+        )
+        if reason is not None:
+            self.get_logger().warning(f'{reason} (it runs, with less margin than designed)')
 
     def _stop_running(self) -> None:
         """Destroy the active state's inputs, output and timers; the inner loop (if hosted) stops
@@ -416,6 +430,7 @@ class FineController(LifecycleNode):
                     self._inner.switch(p.value)
                 self._switches += 1
                 self.get_logger().info(f'control law switched {old} -> {p.value} (bumpless)')
+                self._warn_on_delay_mismatch(p.value)
             elif p.name == 'stale_timeout_s' and self._stale_timer is not None:
                 self._stale_timer.timer_period_ns = int(p.value / 4.0 * 1e9)
 

@@ -21,6 +21,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from micro_platform_control.analysis.sine_dwell import SineDwellPlan
+from micro_platform_control.control.defaults import REALTIME_FF_SLEW_V_PER_S
 from micro_platform_control.control.design_options import PARAMETER_PREFIX, DesignOptions
 from micro_platform_control.experiments import EXPERIMENTS
 from micro_platform_control.params.schema import NodeSchema, ParameterSpec
@@ -227,12 +228,21 @@ FINE_CONTROLLER = NodeSchema(
 #: Prefix of the in-process fine_controller's parameters on a node that hosts the inner loop.
 INNER_LOOP_CONTROLLER_PREFIX = 'fine_controller.'
 
+#: The design options whose default differs in the inner loop, which always runs in real time: the
+#: fast law's step feedforward inside the hardware bridge's slew limit (as ``micro-platform run``
+#: and the launch files design it for real time), also when the node is started on its own.
+INNER_LOOP_CONTROLLER_DEFAULTS: dict[str, Any] = {
+    f'{PARAMETER_PREFIX}ff_slew_v_per_s': REALTIME_FF_SLEW_V_PER_S,
+}
+
 #: The fine_controller's table under :data:`INNER_LOOP_CONTROLLER_PREFIX` (taken at configure), for
-#: the node that builds it in its own process (inner loop).
+#: the node that builds it in its own process (inner loop), with the real-time defaults of
+#: :data:`INNER_LOOP_CONTROLLER_DEFAULTS`.
 INNER_LOOP_CONTROLLER_PARAMETERS: tuple[ParameterSpec, ...] = tuple(
     dataclasses.replace(
         spec,
         name=INNER_LOOP_CONTROLLER_PREFIX + spec.name,
+        default=INNER_LOOP_CONTROLLER_DEFAULTS.get(spec.name, spec.default),
         description=f'inner loop: the in-process fine_controller\'s {spec.name} '
         f'({spec.description})',
         read_only=True,

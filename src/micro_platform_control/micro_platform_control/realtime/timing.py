@@ -36,7 +36,12 @@ __all__ = [
     'apply_realtime_settings',
     'TIMING_TOPIC',
     'TIMING_FIELDS',
+    'LOOP_DELAY_SAMPLES',
 ]
+
+#: Computation delay every law sees in the inner loop (samples): the output answering sample k is
+#: written before k + 1 and applied there (module docstring).
+LOOP_DELAY_SAMPLES = 1
 
 #: The loop's timing record as its host publishes it (``realtime/timing``, relative to the
 #: namespace; std_msgs/Float64MultiArray, once a second) and as ``analyze`` reads it from a bag:
