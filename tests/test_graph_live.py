@@ -1,7 +1,7 @@
 """The running node graph: contract, hand-sent steps, law switch, bad input, faults.
 
 One graph (plant_simulator, kinematics, fine_controller at 1 kHz) is shared by the tests of this
-module, which run in file order; the last one kills the controller. The simulator runs free in
+module, which run in file order; the last but one kills the controller. The simulator runs free in
 lockstep (it owns /clock and waits for each command), so the loop's behaviour does not depend on
 how busy this shared machine is; the realtime mode is exercised in test_graph_realtime.py and
 measured in bench/. Everything goes through real processes and real messages; the test talks to the
@@ -222,30 +222,37 @@ def test_bad_pose_commands_are_rejected_and_change_nothing(live) -> None:  # noq
     assert np.all(np.abs(xs - x_now) < 0.05e-6)
 
 
-def test_killed_controller_makes_the_simulator_hold_and_report(live) -> None:  # noqa: ANN001
-    """Kill -9 the controller: the simulator reports holding, keeps the last command, and the stage
-    stays.
-
-    In lockstep the simulator then advances one sample per command timeout (20 ms here) with the
-    held command.
+def test_killed_controller_makes_the_lockstep_simulator_wait_and_report(live) -> None:  # noqa: ANN001
+    """Kill -9 the controller: the lockstep simulator reports what it waits for, keeps the last
+    command, and does not advance (a sample never advances without its answer; it would exit after
+    lockstep_abort_s, 30 s, which tests/test_graph_lockstep_pause.py covers).
     """
     graph, probe, box, _ = live
     graph.procs['fine_controller'].kill()
     graph.procs['fine_controller'].wait(timeout=10)
-    last_cmd = list(box['volts'].messages[-1].volts)
     probe.wait_for(
-        lambda: _status(box, 'plant_simulator').get('holding') == 'true',
+        lambda: _status(box, 'plant_simulator').get('waiting_for') == 'fine/voltage_cmd',
         timeout_s=10.0,
-        what='the simulator reporting that it holds',
+        what='the simulator reporting that it waits for fine/voltage_cmd',
     )
     st = _status(box, 'plant_simulator')
     assert st['_level'] == b'\x01'  # WARN
+    waiting_ns = int(st['samples']) * 1_000_000  # the sample that waits (1 kHz)
+
+    def stamps(topic: str) -> list[int]:
+        return [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in box[topic].messages]
+
+    # the probe's copies may lag the graph: await the waiting sample and the last answer
+    probe.wait_for(
+        lambda: waiting_ns in stamps('scales') and waiting_ns - 1_000_000 in stamps('volts'),
+        timeout_s=10.0,
+        what='the waiting sample and the last answer at the probe',
+    )
+    last_cmd = box['volts'].messages[stamps('volts').index(waiting_ns - 1_000_000)].volts
     held = [float(v) for v in st['command_v'].strip('[]').split(',')]
-    assert np.allclose(held, last_cmd, atol=1e-6)
-    start = len(box['scales'])
-    probe.wait_for(lambda: len(box['scales']) > start + 30, timeout_s=20.0, what='30 held samples')
-    s = np.array([m.position for m in box['scales'].messages[start:]])
-    assert np.max(np.ptp(s, axis=0)) < 1e-12, 'the stage drifts while the command is held'
+    assert np.allclose(held, list(last_cmd), atol=1e-6)
+    probe.spin(0.5)  # a window (25 x the 20 ms command_timeout_s) in which no sample may come
+    assert max(stamps('scales')) == waiting_ns, 'the simulator advanced without an answer'
 
 
 def test_kinematics_services_answer_like_the_core(live) -> None:  # noqa: ANN001
