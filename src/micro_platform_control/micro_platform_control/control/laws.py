@@ -18,9 +18,9 @@ Laws (all act on ``e = r - y`` in SI and return volts about the bias):
                computation delay of ``ff_delay_samples``.
 ``robust``     tuned for the worst case over the 18-plant grid and stable on the 128 per-leg corners
                (:mod:`uncertainty`). At 10 kHz two-degree-of-freedom: smooth minimum-jerk
-               feedforward (``robust_rise_time_s``) + a PIDF feedback; at 1 kHz the observer-based
-               law of :mod:`observer` with a reference model (designed for one sample of
-               computation delay).
+               feedforward (``robust_rise_time_s``) + a PIDF feedback; at 1 kHz the law of
+               :mod:`worst_case`: a sixth-order feedback designed for one sample of computation
+               delay + a feedforward that is a linear program over the uncertainty box.
 
 Two-degree-of-freedom laws are registered with a ``wrap`` that turns the discretised feedback into
 the full law; their continuous design (for ``synth``: order, gamma, closed-loop poles) is that of
@@ -63,10 +63,11 @@ from micro_platform_control.control.pid import (
     design_pid,
     pidf_controller,
 )
-from micro_platform_control.control.observer import (
-    ROBUST_1KHZ_POLES,
+from micro_platform_control.control.worst_case import (
+    ROBUST_1KHZ_FEEDBACK,
     ROBUST_1KHZ_RATE_HZ,
-    observer_law,
+    feedback_law,
+    worst_case_law,
 )
 from micro_platform_control.control.two_dof import two_dof_law
 from micro_platform_control.control.runtime import (
@@ -524,15 +525,12 @@ def _fast_wrap(feedback: DiscreteLaw, params: PlantParameters, options: LawOptio
 
 
 def _robust_design(params: PlantParameters, options: LawOptions) -> ContinuousDesign:
-    """10 kHz: the decoupled PIDF of the two-DOF law; 1 kHz: the observer-based law (its feedback
-    part, in discrete time, for ``synth``: the law without its reference model, which is outside
-    the loop; the wrap builds the whole law)."""
+    """10 kHz: the decoupled PIDF of the two-DOF law; 1 kHz: the worst-case feedback of
+    :mod:`.worst_case` (in discrete time, for ``synth``: the feedback alone, which is the whole
+    loop; the wrap adds the worst-case feedforward)."""
     rate = float(options['loop_rate_hz'])
     if abs(rate - ROBUST_1KHZ_RATE_HZ) <= 1e-9 * rate:
-        whole = observer_law(params, dt_s=1.0 / rate)
-        law = observer_law(
-            params, dataclasses.replace(ROBUST_1KHZ_POLES, reference=None), dt_s=1.0 / rate
-        )
+        law = feedback_law(params, ROBUST_1KHZ_FEEDBACK, dt_s=1.0 / rate)
         from micro_platform_control.control.robustness import discrete_closed_loop_matrix
 
         z = np.linalg.eigvals(discrete_closed_loop_matrix(law, params, delay_samples=1))
@@ -541,12 +539,12 @@ def _robust_design(params: PlantParameters, options: LawOptions) -> ContinuousDe
             name='robust',
             controller=feedback,
             order=law.n_states // 3,
-            variant='observer-based (delay-augmented state feedback + disturbance observer, '
-            'reference model)',
+            variant='worst-case fixed-order feedback on the model error + worst-case '
+            'feedforward (a linear program over the uncertainty box)',
             gamma=None,
             h2_norm=None,
             closed_loop_poles=_discrete_poles_as_continuous(z, law.dt_s),
-            details=dict(whole.info),
+            details=dict(law.info),
         )
     kp, ki, kd, tf = (float(v) for v in options['robust_pidf'])
     controller = pidf_controller(params, kp=kp, ki=ki, kd=kd, tf_s=tf)
@@ -567,9 +565,8 @@ def _robust_wrap(
     feedback: DiscreteLaw, params: PlantParameters, options: LawOptions
 ) -> DiscreteLaw:
     if abs(1.0 / feedback.dt_s - ROBUST_1KHZ_RATE_HZ) <= 1e-6 * ROBUST_1KHZ_RATE_HZ:
-        # the observer-based law has its own reference path and its exact anti-windup
-        # (control/observer.py)
-        law = observer_law(params, dt_s=feedback.dt_s)
+        # the worst-case feedforward is designed for this feedback (control/worst_case.py)
+        law = worst_case_law(params, dt_s=feedback.dt_s)
         return dataclasses.replace(law, info={**feedback.info, **law.info})
     ff = smooth_step_feedforward(
         dt_s=feedback.dt_s,
@@ -603,8 +600,8 @@ register_law(
     LawSpec(
         'robust',
         'tuned for the worst case of the 18-plant grid: at 10 kHz two-DOF smooth feedforward + '
-        'PIDF feedback, at 1 kHz an observer-based law with a reference model for the one sample '
-        'of delay',
+        'PIDF feedback, at 1 kHz a fixed-order feedback designed for the one sample of delay + '
+        'a worst-case feedforward (a linear program over the uncertainty box)',
         _robust_design,
         wrap=_robust_wrap,
         delay_option='ff_delay_samples',
