@@ -119,9 +119,9 @@ def test_robust_law_worst_case_and_robust_stability() -> None:
 
 
 def test_robust_law_is_offered_only_at_its_tuning_rates() -> None:
-    """Tuned at 10 kHz (PIDF) and 1 kHz (observer-based); the 10 kHz gains are unstable at 1 kHz
-    (spectral radius 3.3 on the corners), so at any other rate it is not built, and asking fails
-    with the command that re-tunes it."""
+    """Tuned at 10 kHz (PIDF) and 1 kHz (worst-case feedback); the 10 kHz gains are unstable at
+    1 kHz (spectral radius 3.3 on the corners), so at any other rate it is not built, and asking
+    fails with the command that re-tunes it."""
     from micro_platform_control.control.laws import available_laws
     from micro_platform_control.errors import SynthesisError
 
@@ -129,8 +129,8 @@ def test_robust_law_is_offered_only_at_its_tuning_rates() -> None:
     assert 'robust' not in available_laws(2000.0)
     assert (
         design_laws(loop_rate_hz=1000.0, names=('robust',))['robust']
-        .info['variant']
-        .startswith('observer')
+        .info['feedback_variant']
+        .startswith('worst-case')
     )
     with pytest.raises(
         SynthesisError, match="'robust' is tuned for 10000, 1000 Hz only.*tune_robust"
@@ -139,11 +139,10 @@ def test_robust_law_is_offered_only_at_its_tuning_rates() -> None:
 
 
 def test_1khz_robust_law_settles_on_every_grid_plant_and_is_stable_on_the_corners() -> None:
-    """At 1 kHz with one sample of delay the observer-based law settles on all 18 grid plants
-    within the 60 ms windows and is stable on the 128 per-leg corners with one and two samples of
-    delay. Its worst Index (0.900 after tuning, docs/beyond_the_paper.md) is short of the 0.6 the
-    project aims at; the bound 0.95 leaves room for re-tuning only. Every other 1 kHz law either
-    leaves a grid plant unsettled or has a worst Index above 2.5 times the robust law's."""
+    """At 1 kHz with one sample of delay the worst-case law has a worst Index of at most 0.6 on the
+    18 grid plants (60 ms windows) and is stable on the 128 per-leg corners with one and two
+    samples of delay (the project's targets). Every other 1 kHz law either leaves a grid plant
+    unsettled or has a worst Index above 2.5 times the robust law's."""
     rows = {
         r['controller']: r
         for r in grid_table(
@@ -151,7 +150,7 @@ def test_1khz_robust_law_settles_on_every_grid_plant_and_is_stable_on_the_corner
         )
     }
     robust = rows['robust']
-    assert robust['worst_index'] is not None and robust['worst_index'] <= 0.95
+    assert robust['worst_index'] is not None and robust['worst_index'] <= 0.6
     assert robust['stable_128_delay_1'] and robust['stable_128_delay_2']
     for name in ('pid_d1', 'h2_d1', 'hinf_d1', 'fast'):
         worst = rows[name]['worst_index']
