@@ -1,13 +1,13 @@
 """Reproduce the gains of the ``robust`` law: worst-case search over the 18-plant grid.
 
-Objective: the worst eq.-(12) Index over the 18 perturbed plants
+Objective (``pidf``): the worst eq.-(12) Index over the 18 perturbed plants
 (``control.uncertainty.perturbation_grid``), plus ``--sampled N`` plants drawn from the same box
 (``control.uncertainty.sampled_plants``), simulated at the loop rate with one sample of computation
 delay, plus a penalty unless the loop is stable with a margin (spectral radius < 0.995) on all 128
 per-leg corner plants with one and two samples of delay (and, with ``--min-disk-margin``, unless
 the feedback keeps that disk margin on the nominal plant with one sample). Every evaluation
 simulates all plants at once (``control.batch.batch_index``: the same closed loop as
-``table2.run_law``, vectorised across plants). Three structures:
+``table2.run_law``, vectorised across plants). Two structures:
 
 * ``pidf`` (the 10 kHz law): "minimum-jerk feedforward of duration T_r + decoupled PIDF feedback",
   searched over log(kp, ki, kd, tf, T_r);
@@ -15,29 +15,29 @@ simulates all plants at once (``control.batch.batch_index``: the same closed loo
       .venv/bin/python bench/tune_robust.py --evaluations 150 [--sampled 2000]
 
   gave ``control.pid.ROBUST_PIDF`` / ``ROBUST_RISE_TIME_S``.
-* ``observer`` (the 1 kHz law, ``control.observer``): state feedback on the delay-augmented model
-  with an input-disturbance observer, searched over log(w_c, zeta_c, w_3, w_o1, w_o2, w_o3) (its
-  poles, rad/s);
+* ``worst-case`` (the 1 kHz law, ``control.worst_case``): the fixed-order feedback ``C(z) = k
+  N(z) / ((z - 1) D(z))`` with N three quadratic factors and D two quadratic factors and a real
+  root (each factor ``z^2 + a z + b`` with ``b = tanh(u)``, ``a = (1 + b) tanh(v)``, inside the
+  stability triangle; the real root ``tanh(w)``), searched over (log k, u, v, ..., w) by
+  Nelder-Mead. The objective is the slack of the feedforward program of
+  ``control.worst_case.grid_feedforward`` for that feedback (``--settle-samples``, ``--overshoot``,
+  ``--taps``, ``--max-input``, ``--design-points``): the program picks the best feedforward for
+  each candidate feedback, and a slack <= 0 means a worst Index of at most ``(o/10 % + K/20 ms)/2``
+  on the design plants. Penalty unless the 8 corners with alike legs (the largest radius of the
+  128) are below 0.995 with one and two samples of delay and the 18 grid plants with one;
 
-      .venv/bin/python bench/tune_robust.py --structure observer --loop-rate-hz 1000 \
-          --method differential-evolution --evaluations 6000
+      .venv/bin/python bench/tune_robust.py --structure worst-case --loop-rate-hz 1000 \
+          --settle-samples 22 --overshoot 0.01 --taps 45 --max-input 10 --design-points 3 \
+          --evaluations 4000
 
-  gave the feedback of ``control.observer.ROBUST_1KHZ_POLES`` before it had a reference model.
-* ``observer-reference`` (the 1 kHz law, two degrees of freedom): the same feedback plus the
-  reference model of ``control.observer.ReferencePoles``, searched over the six feedback poles and
-  log(w_r, zeta_r, w_r3);
-
-      .venv/bin/python bench/tune_robust.py --structure observer-reference --loop-rate-hz 1000 \
-          --method differential-evolution --evaluations 6000
-
-  gave ``control.observer.ROBUST_1KHZ_POLES``. The reference model does not enter the loop, so the
-  corners are checked on the feedback alone (``observer_law`` without the reference model).
+  (from its default start, the registered point) gave ``control.worst_case.ROBUST_1KHZ_FEEDBACK``;
+  the registered law then solves its feedforward program with ``--max-input 20
+  --design-points 7`` (docs/beyond_the_paper.md has the whole chain).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import re
 import sys
@@ -57,12 +57,6 @@ sys.path.insert(0, str(ROOT / 'src' / 'micro_platform_control'))
 
 from micro_platform_control.control.feedforward import smooth_step_feedforward  # noqa: E402
 from micro_platform_control.control.pid import ROBUST_PIDF, ROBUST_RISE_TIME_S, pidf_controller  # noqa: E402
-from micro_platform_control.control.observer import (  # noqa: E402
-    ROBUST_1KHZ_POLES,
-    ObserverPoles,
-    ReferencePoles,
-    observer_law,
-)
 from micro_platform_control.control.runtime import DiscreteLaw, discretise  # noqa: E402
 from micro_platform_control.control.batch import PlantBatch, batch_index  # noqa: E402
 from micro_platform_control.control.two_dof import two_dof_law  # noqa: E402
@@ -77,29 +71,37 @@ from micro_platform_control.control.uncertainty import (  # noqa: E402
     perturbation_grid,
     sampled_plants,
 )
+from micro_platform_control.control.worst_case import (  # noqa: E402
+    AxisFeedback,
+    feedback_law,
+    grid_feedforward,
+    worst_case_law,
+)
+from micro_platform_control.errors import SynthesisError  # noqa: E402
 from micro_platform_control.experiments import paper_steps  # noqa: E402
 from micro_platform_control.plant import PlantParameters  # noqa: E402
 from micro_platform_control.simulation import zoh_discretise  # noqa: E402
 
-
-#: Search box of the global search for each structure (log-uniform between the bounds).
-OBSERVER_BOX = (
-    (100.0, 3000.0),
-    (0.3, 0.99),
-    (50.0, 3000.0),
-    (50.0, 5000.0),
-    (50.0, 5000.0),
-    (50.0, 5000.0),
-)
-#: The reference model's (w_r, zeta_r, w_r3) box of the ``observer-reference`` search, after the
-#: feedback's six.
-REFERENCE_BOX = (
-    (100.0, 4000.0),
-    (0.3, 1.5),
-    (50.0, 4000.0),
+#: The registered point of ``worst-case`` (log k, then (u, v) of the three numerator factors, of
+#: the two denominator factors, and w of the real denominator root): module docstring.
+WORST_CASE_START = (
+    3.6754,
+    0.0284,
+    -0.137,
+    0.7914,
+    -1.6596,
+    0.0298,
+    -0.0205,
+    0.5908,
+    1.0295,
+    0.0203,
+    0.0507,
+    -0.0518,
 )
 #: Number of values of a point of each structure (``--start``).
-STRUCTURE_SIZE = {'pidf': 5, 'observer': 6, 'observer-reference': 9}
+STRUCTURE_SIZE = {'pidf': 5, 'worst-case': len(WORST_CASE_START)}
+#: Spectral radius below which a loop counts as stable with a margin.
+RADIUS_LIMIT = 0.995
 
 
 def _legs_alike(label: str) -> bool:
@@ -108,19 +110,36 @@ def _legs_alike(label: str) -> bool:
     return match is not None and all(len(set(g.split(', '))) == 1 for g in match.groups())
 
 
+def _quadratic(u: float, v: float) -> np.ndarray:
+    """``z^2 + a z + b`` with ``b = tanh(u)``, ``a = (1 + b) tanh(v)``: roots inside |z| < 1."""
+    b = float(np.tanh(u))
+    return np.array([1.0, (1.0 + b) * float(np.tanh(v)), b])
+
+
+def worst_case_feedback(values: np.ndarray, args: argparse.Namespace) -> AxisFeedback:
+    """The ``worst-case`` feedback at a point (module docstring)."""
+    num = np.array([np.exp(values[0])])
+    den = np.array([1.0, -1.0])
+    for i in range(3):
+        num = np.polymul(num, _quadratic(values[1 + 2 * i], values[2 + 2 * i]))
+    for i in range(2):
+        den = np.polymul(den, _quadratic(values[7 + 2 * i], values[8 + 2 * i]))
+    den = np.polymul(den, [1.0, -float(np.tanh(values[11]))])
+    return AxisFeedback(
+        numerator=tuple(float(v) for v in num),
+        denominator=tuple(float(v) for v in den),
+        settle_samples=args.settle_samples,
+        overshoot=args.overshoot,
+        taps=args.taps,
+        max_input=args.max_input,
+        design_points=args.design_points,
+    )
+
+
 def build_law(
     structure: str, values: np.ndarray, *, nominal: PlantParameters, dt_s: float
 ) -> tuple[DiscreteLaw, DiscreteLaw]:
-    """(feedback part, whole law) of ``structure`` at the point ``values`` (module docstring)."""
-    if structure in ('observer', 'observer-reference'):
-        wc, zc, w3, wo1, wo2, wo3 = (float(v) for v in values[:6])
-        feedback = ObserverPoles(wc, zc, w3, (wo1, wo2, wo3))
-        fb = observer_law(nominal, feedback, dt_s=dt_s)
-        if structure == 'observer':
-            return fb, fb
-        wr, zr, wr3 = (float(v) for v in values[6:])
-        poles = dataclasses.replace(feedback, reference=ReferencePoles(wr, zr, wr3))
-        return fb, observer_law(nominal, poles, dt_s=dt_s)
+    """(feedback part, whole law) of the ``pidf`` structure at the point ``values``."""
     kp, ki, kd, tf, rise = (float(v) for v in values)
     fb = discretise(pidf_controller(nominal, kp=kp, ki=ki, kd=kd, tf_s=tf), name='fb', dt_s=dt_s)
     ff = smooth_step_feedforward(dt_s=dt_s, rise_time_s=rise, delay_samples=1, params=nominal)
@@ -138,31 +157,29 @@ def main() -> None:
         type=float,
         nargs='+',
         default=None,
-        help='start point: KP KI KD TF_S RISE_S (pidf), W_C ZETA_C W_3 W_O1 W_O2 W_O3 '
-        '(observer), the same and W_R ZETA_R W_R3 (observer-reference); default: the '
-        'registered law',
+        help='start point: KP KI KD TF_S RISE_S (pidf), the 12 values of the module docstring '
+        '(worst-case); default: the registered law',
     )
     parser.add_argument(
         '--method',
         choices=('nelder-mead', 'differential-evolution'),
         default='nelder-mead',
-        help='local search from --start, or a global search (seeded): within 1/30..30x of '
-        '--start (pidf), or over OBSERVER_BOX (observer; and REFERENCE_BOX: '
-        'observer-reference)',
+        help='local search from --start, or a global search (seeded) within 1/30..30x of '
+        '--start (pidf only)',
     )
     parser.add_argument(
         '--structure',
         choices=tuple(STRUCTURE_SIZE),
         default='pidf',
-        help='decoupled PIDF with smooth feedforward (the 10 kHz robust law), the '
-        'observer-based law, or the observer-based law with a reference model (1 kHz)',
+        help='decoupled PIDF with smooth feedforward (the 10 kHz robust law), or the fixed-order '
+        'feedback with the worst-case feedforward program (the 1 kHz robust law)',
     )
     parser.add_argument(
         '--objective',
         choices=('sampled', 'interpolated'),
         default='sampled',
-        help='worst Index with settling times at the sample (the reported one; it moves in steps '
-        'of one sample, which stalls a local search) or at the interpolated band crossing '
+        help='pidf: worst Index with settling times at the sample (the reported one; it moves in '
+        'steps of one sample, which stalls a local search) or at the interpolated band crossing '
         '(continuous: for Nelder-Mead); the result is reported with both',
     )
     parser.add_argument(
@@ -170,32 +187,59 @@ def main() -> None:
         type=float,
         default=0.0,
         metavar='ALPHA',
-        help='also penalise a feedback whose balanced disk margin on the nominal plant with one '
-        'sample of delay is below ALPHA (200 frequencies in the search, 800 as table2 at the '
-        'end; default 0: no margin asked)',
+        help='pidf: also penalise a feedback whose balanced disk margin on the nominal plant with '
+        'one sample of delay is below ALPHA (200 frequencies in the search, 800 at the end; '
+        'default 0: no margin asked)',
     )
     parser.add_argument(
         '--sampled',
         type=int,
         default=0,
         metavar='N',
-        help='also take the worst case over N plants sampled from the grid box (seed 0)',
+        help='also take the worst case over N plants sampled from the grid box (seed 0); '
+        'worst-case: reported at the end only',
+    )
+    defaults = AxisFeedback(numerator=(1.0, 0.0), denominator=(1.0, -1.0))
+    parser.add_argument(
+        '--settle-samples',
+        type=int,
+        default=defaults.settle_samples,
+        metavar='K',
+        help='worst-case: the sample from which every design plant must stay in the band',
+    )
+    parser.add_argument(
+        '--overshoot',
+        type=float,
+        default=defaults.overshoot,
+        metavar='O',
+        help='worst-case: the largest overshoot, fraction of the step',
+    )
+    parser.add_argument(
+        '--taps',
+        type=int,
+        default=defaults.taps,
+        metavar='M',
+        help='worst-case: free samples of the feedforward',
+    )
+    parser.add_argument(
+        '--max-input',
+        type=float,
+        default=defaults.max_input,
+        metavar='U',
+        help='worst-case: bound of the feedforward in units of its steady value',
+    )
+    parser.add_argument(
+        '--design-points',
+        type=int,
+        default=defaults.design_points,
+        metavar='P',
+        help='worst-case: factors per parameter of the design plants (3: the 18-plant grid)',
     )
     args = parser.parse_args()
     if args.start is None:
-        p = ROBUST_1KHZ_POLES
-        observer = [p.control_rad_s, p.control_damping, p.control_real_rad_s, *p.observer_rad_s]
-        ref = p.reference
         args.start = {
             'pidf': [*ROBUST_PIDF, ROBUST_RISE_TIME_S],
-            'observer': observer,
-            # without a registered reference model: the controller's own poles
-            'observer-reference': observer
-            + (
-                [ref.rad_s, ref.damping, ref.real_rad_s]
-                if ref is not None
-                else [p.control_rad_s, p.control_damping, p.control_real_rad_s]
-            ),
+            'worst-case': list(WORST_CASE_START),
         }[args.structure]
     expected = STRUCTURE_SIZE[args.structure]
     if len(args.start) != expected:
@@ -203,6 +247,113 @@ def main() -> None:
             f'--start takes {expected} values for --structure {args.structure}, got '
             f'{len(args.start)}'
         )
+    if args.structure == 'worst-case':
+        tune_worst_case(args)
+    else:
+        tune_pidf(args)
+
+
+def _report(fb: DiscreteLaw, law: DiscreteLaw, nominal: PlantParameters, sampled: int) -> None:
+    """The grid Index of the whole law and the feedback's radii on all 128 corners and margin."""
+    grid = perturbation_grid(nominal)
+    plants = PlantBatch.from_params([g.params for g in grid], dt_s=law.dt_s)
+    schedule = paper_steps(hold_s=0.06)
+    result = batch_index(law, plants, schedule, extra_delay_samples=1)
+    nominal_row = [g.label for g in grid].index('wn x1, zeta x1, numerator')
+    print(
+        'grid indices',
+        [round(float(v), 3) for v in result.index],
+        'worst',
+        round(result.worst, 4),
+        'nominal',
+        round(float(result.index[nominal_row]), 4),
+    )
+    if sampled > 0:
+        more = batch_index(
+            law,
+            PlantBatch.from_params(sampled_plants(sampled, seed=0), dt_s=law.dt_s),
+            schedule,
+            extra_delay_samples=1,
+        )
+        print(f'{sampled} sampled plants: worst Index {more.worst:.4f}')
+    for d in (1, 2):
+        worst_radius = max(
+            closed_loop_radius(fb, c, delay_samples=d) for c in per_leg_corners(nominal)
+        )
+        print(f'128 corners, {d} sample(s) of delay: largest spectral radius {worst_radius:.5f}')
+    margins = loop_margins(fb, nominal, delay_samples=1, n_points=800)
+    print(f'nominal plant, one sample of delay: disk margin {margins.disk_margin:.4f}')
+
+
+def tune_worst_case(args: argparse.Namespace) -> None:
+    """Nelder-Mead on the feedforward program's slack (module docstring)."""
+    dt = 1.0 / args.loop_rate_hz
+    nominal = PlantParameters()
+    alike = [c for c in per_leg_corners(nominal) if _legs_alike(c.label)]
+    loops = [(*zoh_discretise(c.a, c.b, dt), c.c, d) for c in alike for d in (1, 2)]
+    loops += [(*zoh_discretise(g.a, g.b, dt), g.c, 1) for g in perturbation_grid(nominal)]
+    best = [np.inf]
+    count = [0]
+
+    def evaluate(x: np.ndarray) -> float:
+        count[0] += 1
+        try:
+            axis = worst_case_feedback(x, args)
+        except SynthesisError:
+            return 1e3
+        fb = feedback_law(nominal, axis, dt_s=dt)
+        radius = max(
+            spectral_radius(closed_loop_matrix(fb, ad, bd, c, delay_samples=d))
+            for ad, bd, c, d in loops
+        )
+        if radius >= RADIUS_LIMIT:
+            return 1.0 + 10.0 * (radius - RADIUS_LIMIT)
+        try:
+            slack = grid_feedforward(nominal, axis, dt_s=dt).slack
+        except SynthesisError:
+            return 1.0
+        if slack < best[0]:
+            best[0] = slack
+            print(
+                f'evaluation {count[0]}: slack {slack:.5f}, radius {radius:.4f} at '
+                f'{np.round(x, 4).tolist()}',
+                flush=True,
+            )
+        return slack
+
+    x0 = np.array(args.start, dtype=float)
+    t0 = time.perf_counter()
+    step = 0.05
+    simplex = np.vstack([x0] + [x0 + step * e for e in np.eye(x0.size)])
+    res = minimize(
+        evaluate,
+        x0,
+        method='Nelder-Mead',
+        options={
+            'maxfev': args.evaluations,
+            'adaptive': True,
+            'initial_simplex': simplex,
+            'xatol': 1e-5,
+            'fatol': 1e-7,
+        },
+    )
+    print(
+        f'best slack {res.fun:.5f} after {count[0]} evaluations, {time.perf_counter() - t0:.0f} s'
+    )
+    print('point', np.round(res.x, 4).tolist())
+    axis = worst_case_feedback(np.round(res.x, 4), args)
+    print(f'numerator={axis.numerator!r}')
+    print(f'denominator={axis.denominator!r}')
+    _report(
+        feedback_law(nominal, axis, dt_s=dt),
+        worst_case_law(nominal, axis, dt_s=dt),
+        nominal,
+        args.sampled,
+    )
+
+
+def tune_pidf(args: argparse.Namespace) -> None:
+    """The worst-case search of the ``pidf`` structure (module docstring)."""
     dt = 1.0 / args.loop_rate_hz
     nominal = PlantParameters()
     grid = perturbation_grid(nominal)
@@ -212,12 +363,6 @@ def main() -> None:
     )
     plants = PlantBatch.from_params(plant_params, dt_s=dt)
     all_corners = per_leg_corners(nominal)
-    if args.structure != 'pidf':
-        # the observer laws are one scalar law per axis through G(0)^-1, and the legs are
-        # independent: in leg coordinates each corner's loop is three scalar loops, one per leg, so
-        # the largest radius over the 128 is the largest over the 8 corners whose legs are all
-        # alike (checked on all 128 at the end; tests/test_control_observer.py)
-        all_corners = [c for c in all_corners if _legs_alike(c.label)]
     # the corners' ZOH models once (closed_loop_radius would discretise them at every evaluation)
     corners = [(*zoh_discretise(c.a, c.b, dt), c.c) for c in all_corners]
     best_value = [np.inf]
@@ -272,23 +417,11 @@ def main() -> None:
             evaluate,
             x0,
             method='Nelder-Mead',
-            # adaptive coefficients (Gao and Han) for the nine values of observer-reference, where
-            # the standard ones stall; the five- and six-value searches keep the standard ones
-            # they were run with
-            options={
-                'maxfev': args.evaluations,
-                'xatol': 1e-3,
-                'fatol': 1e-4,
-                'adaptive': len(x0) > 6,
-            },
+            options={'maxfev': args.evaluations, 'xatol': 1e-3, 'fatol': 1e-4},
         )
     else:
-        if args.structure in ('observer', 'observer-reference'):
-            box = OBSERVER_BOX + (REFERENCE_BOX if args.structure == 'observer-reference' else ())
-            bounds = [(float(np.log(lo)), float(np.log(hi))) for lo, hi in box]
-        else:
-            width = np.log(30.0)
-            bounds = [(v - width, v + width) for v in x0]
+        width = np.log(30.0)
+        bounds = [(v - width, v + width) for v in x0]
         popsize = 15
         res = differential_evolution(
             evaluate,
@@ -305,22 +438,8 @@ def main() -> None:
         f'best objective ({args.objective}) {res.fun:.4f} after {count[0]} evaluations, '
         f'{time.perf_counter() - t0:.0f} s'
     )
-    if args.structure in ('observer', 'observer-reference'):
-        reference = (
-            f', reference=ReferencePoles(rad_s={best[6]:.1f}, damping={best[7]:.3f}, '
-            f'real_rad_s={best[8]:.1f})'
-            if args.structure == 'observer-reference'
-            else ''
-        )
-        print(
-            f'ROBUST_1KHZ_POLES = ObserverPoles(control_rad_s={best[0]:.1f}, '
-            f'control_damping={best[1]:.3f}, '
-            f'control_real_rad_s={best[2]:.1f}, observer_rad_s=({best[3]:.1f}, {best[4]:.1f}, '
-            f'{best[5]:.1f}){reference})'
-        )
-    else:
-        print('ROBUST_PIDF =', tuple(float(v) for v in best[:4]))
-        print('ROBUST_RISE_TIME_S =', float(best[4]))
+    print('ROBUST_PIDF =', tuple(float(v) for v in best[:4]))
+    print('ROBUST_RISE_TIME_S =', float(best[4]))
     evaluate(res.x, verbose=True)
     fb, _ = build_law(args.structure, best, nominal=nominal, dt_s=dt)
     for d in (1, 2):
