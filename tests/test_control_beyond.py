@@ -130,7 +130,7 @@ def test_robust_law_is_offered_only_at_its_tuning_rates() -> None:
     assert (
         design_laws(loop_rate_hz=1000.0, names=('robust',))['robust']
         .info['feedback_variant']
-        .startswith('worst-case')
+        .startswith('worst-case order-6')
     )
     with pytest.raises(
         SynthesisError, match="'robust' is tuned for 10000, 1000 Hz only.*tune_robust"

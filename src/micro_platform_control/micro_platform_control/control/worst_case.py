@@ -1,5 +1,5 @@
 """The 1 kHz ``robust`` law: a fixed-order feedback designed for the computation delay, acting on
-the model error, and a feedforward designed for the worst case of the 18-plant grid.
+the model error, and a feedforward designed for the worst case over the uncertainty box.
 
 Per decoupled axis (the plant through the static decoupler ``G(0)^-1``, normalised to unit DC
 gain on the nominal plant) the plant seen by the law is the exact ZOH model of ``g(s) = b / (s^2 +
@@ -31,16 +31,22 @@ responses ``y_p[k]``, ``k < N``::
     minimise s   subject to, for every design plant p:
         y_p[k] - 1 <= o + s                   (every k: overshoot at most o)
         |y_p[k] - 1| <= band + s              (k >= K: inside the band from sample K on)
-        |u_ff[j]| <= u_max                    (a gentle input, in units of the steady input)
+        |u_ff[j]| <= u_max                    (bounded, in units of the steady input)
         x_0[M + 1] = x_ss                     (the nominal model at rest at the target when the
                                                free samples end, so y_m = 1 from M + 1 on)
 
 ``s <= 0`` means every design plant settles by sample K with an overshoot of at most ``o``: an
-Index of at most ``(o / 1 % / 10 + K T / 0.02 s) / 2`` on each (all three axes respond alike). The
-plants between the 18 matter: a feedforward fitted to those 18 alone reached the same worst Index
-on them but 1.06 on 300 plants drawn from the box, against 0.73 with the finer grid. The three axes use the same scalar
-sequences along ``G(0)^-1 e_a`` (:class:`.feedforward.StepFeedforward`), so a step of any size and
-sign, and simultaneous steps, are sums of unit steps.
+Index of at most ``(o / 1 % / 10 + K T / 0.02 s) / 2`` on each (all three axes respond alike).
+The plants between the 18 matter: a feedforward fitted to those 18 alone reached the same worst
+Index on them but 1.06 on 300 plants drawn from the box, against 0.73 with the finer grid. The
+three axes use the same scalar sequences along ``G(0)^-1 e_a``
+(:class:`.feedforward.StepFeedforward`), so a step of any size and sign, and simultaneous steps,
+are sums of unit steps.
+
+**What it costs.** The sequence uses its bound (20 times the steady input, 0.9 V per leg for the
+paper's 1 um step of x: steps above about 5 um saturate it), the feedback's disk margin is 0.51
+(the observer-based law before it had 0.82), and the feedforward is exact for one sample of delay:
+with a second sample the nominal Index is 1.82 (docs/beyond_the_paper.md).
 """
 
 from __future__ import annotations
@@ -354,8 +360,7 @@ def feedback_law(
         dt_s=float(dt_s),
         antiwindup_gain=default_antiwindup_gain(law_a, law_c, dt_s=dt_s),
         info={
-            'variant': f'worst-case fixed-order feedback (order {order} per axis, integral '
-            'action), 1 sample of delay',
+            'variant': f'worst-case order-{order} (per axis, integral action, 1 sample of delay)',
             'order': 3 * order,
             'numerator': list(feedback.numerator),
             'denominator': list(feedback.denominator),
@@ -384,7 +389,7 @@ def worst_case_law(
         settle_samples=fb_axis.settle_samples,
         dt_s=float(dt_s),
         delay_samples=1,
-        kind='worst-case (18-plant grid)',
+        kind='worst-case (uncertainty box)',
     )
     fb = feedback_law(nominal, fb_axis, dt_s=dt_s)
     law = two_dof_law(feedback=fb, feedforward=step_ff, name=name)
