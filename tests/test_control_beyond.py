@@ -127,10 +127,8 @@ def test_robust_law_is_offered_only_at_its_tuning_rates() -> None:
 
     assert 'robust' in available_laws(10000.0) and 'robust' in available_laws(1000.0)
     assert 'robust' not in available_laws(2000.0)
-    assert (
-        design_laws(loop_rate_hz=1000.0, names=('robust',))['robust']
-        .info['feedback_variant']
-        .startswith('worst-case order-6')
+    assert 'worst-case order-6' in str(
+        design_laws(loop_rate_hz=1000.0, names=('robust',))['robust'].info['variant']
     )
     with pytest.raises(
         SynthesisError, match="'robust' is tuned for 10000, 1000 Hz only.*tune_robust"

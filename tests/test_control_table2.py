@@ -145,10 +145,10 @@ def test_synth_json(capsys):
 
 def test_synth_of_a_law_designed_for_its_loop_rate(capsys):
     """synth builds a law whose design needs the loop rate (the 1 kHz robust law: its feedback of
-    four states per axis, stable with the one sample it is designed for)."""
+    six states per axis, stable with the one sample it is designed for)."""
     assert main(['synth', '--controller', 'robust', '--loop-rate-hz', '1000', '--json']) == 0
     rep = json.loads(capsys.readouterr().out)
-    assert rep['order'] == 4 and rep['loop_rate_hz'] == 1000.0
+    assert rep['order'] == 6 and rep['loop_rate_hz'] == 1000.0
     assert np.all(np.array(rep['closed_loop_poles'])[:, 0] < 0)
 
 

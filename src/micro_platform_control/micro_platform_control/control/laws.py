@@ -567,7 +567,8 @@ def _robust_wrap(
     if abs(1.0 / feedback.dt_s - ROBUST_1KHZ_RATE_HZ) <= 1e-6 * ROBUST_1KHZ_RATE_HZ:
         # the worst-case feedforward is designed for this feedback (control/worst_case.py)
         law = worst_case_law(params, dt_s=feedback.dt_s)
-        return dataclasses.replace(law, info={**feedback.info, **law.info})
+        info = {**feedback.info, **law.info, 'feedback_variant': feedback.info.get('variant')}
+        return dataclasses.replace(law, info=info)
     ff = smooth_step_feedforward(
         dt_s=feedback.dt_s,
         rise_time_s=float(options['robust_rise_time_s']),
