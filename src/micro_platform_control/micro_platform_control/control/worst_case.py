@@ -45,8 +45,9 @@ are sums of unit steps.
 
 **What it costs.** The sequence uses its bound (20 times the steady input, 0.9 V per leg for the
 paper's 1 um step of x: steps above about 5 um saturate it), the feedback's disk margin is 0.51
-(the observer-based law before it had 0.82), and the feedforward is exact for one sample of delay:
-with a second sample the nominal Index is 1.82 (docs/beyond_the_paper.md).
+(the observer-based law before it had 0.82), the feedforward is exact for one sample of delay (with
+a second sample the nominal Index is 1.82), and the band is held at the samples, as the Index
+measures it: between samples the error after K reaches 4.6 % (docs/beyond_the_paper.md).
 """
 
 from __future__ import annotations
