@@ -273,7 +273,9 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     device_arguments(parser)
-    parser.add_argument('--laws', nargs='+', default=['fast', 'robust', 'hinf_d1'])
+    parser.add_argument(
+        '--laws', nargs='+', default=['fast', 'robust', 'robust_observer', 'hinf_d1']
+    )
     parser.add_argument('--seconds', type=float, default=60.0)
     parser.add_argument(
         '--hogs', type=int, default=2, help='CPU hog processes beside the loop (default 2)'

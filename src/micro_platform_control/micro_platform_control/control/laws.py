@@ -21,6 +21,9 @@ Laws (all act on ``e = r - y`` in SI and return volts about the bias):
                feedforward (``robust_rise_time_s``) + a PIDF feedback; at 1 kHz the law of
                :mod:`worst_case`: a sixth-order feedback designed for one sample of computation
                delay + a feedforward that is a linear program over the uncertainty box.
+``robust_observer`` 1 kHz only: the observer-based law of :mod:`observer` with a reference model,
+               for a loop that sometimes gives two samples of delay (a device whose sample grid
+               slips against the host's): it keeps its margins there, where ``robust`` does not.
 
 Two-degree-of-freedom laws are registered with a ``wrap`` that turns the discretised feedback into
 the full law; their continuous design (for ``synth``: order, gamma, closed-loop poles) is that of
@@ -63,6 +66,7 @@ from micro_platform_control.control.pid import (
     design_pid,
     pidf_controller,
 )
+from micro_platform_control.control.observer import ROBUST_1KHZ_POLES, observer_law
 from micro_platform_control.control.worst_case import (
     ROBUST_1KHZ_FEEDBACK,
     ROBUST_1KHZ_RATE_HZ,
@@ -579,6 +583,40 @@ def _robust_wrap(
     return _with_info(two_dof_law(feedback=feedback, feedforward=ff, name='robust'), feedback)
 
 
+def _robust_observer_design(params: PlantParameters, options: LawOptions) -> ContinuousDesign:
+    """The observer-based law of :mod:`.observer` at 1 kHz, its feedback part in discrete time
+    (for ``synth``: the law without its reference model, which is outside the loop; the wrap
+    builds the whole law)."""
+    rate = float(options['loop_rate_hz'])
+    whole = observer_law(params, dt_s=1.0 / rate)
+    law = observer_law(
+        params, dataclasses.replace(ROBUST_1KHZ_POLES, reference=None), dt_s=1.0 / rate
+    )
+    from micro_platform_control.control.robustness import discrete_closed_loop_matrix
+
+    z = np.linalg.eigvals(discrete_closed_loop_matrix(law, params, delay_samples=1))
+    return ContinuousDesign(
+        name='robust_observer',
+        controller=control.ss(law.a, law.b, law.c, law.d, law.dt_s),
+        order=law.n_states // 3,
+        variant='observer-based (delay-augmented state feedback + disturbance observer, '
+        'reference model)',
+        gamma=None,
+        h2_norm=None,
+        closed_loop_poles=_discrete_poles_as_continuous(z, law.dt_s),
+        details=dict(whole.info),
+    )
+
+
+def _robust_observer_wrap(
+    feedback: DiscreteLaw, params: PlantParameters, options: LawOptions
+) -> DiscreteLaw:
+    # the observer-based law has its own reference path and its exact anti-windup
+    # (control/observer.py)
+    law = observer_law(params, dt_s=feedback.dt_s)
+    return dataclasses.replace(law, info={**feedback.info, **law.info})
+
+
 def _with_info(law: DiscreteLaw, feedback: DiscreteLaw) -> DiscreteLaw:
     """The two-DOF law with the feedback's design data merged into its info."""
     info = dict(feedback.info)
@@ -608,6 +646,22 @@ register_law(
         wrap=_robust_wrap,
         delay_option='ff_delay_samples',
         loop_rates_hz=(ROBUST_LOOP_RATE_HZ, ROBUST_1KHZ_RATE_HZ),
+        rate_dependent=True,
+    )
+)
+
+
+register_law(
+    LawSpec(
+        'robust_observer',
+        'at 1 kHz, for a loop whose delay is not always one sample: an observer-based law '
+        '(delay-augmented state feedback + disturbance observer) with a reference model; '
+        'worse on the 18-plant grid than robust, but with a disk margin of 0.82 and tolerant '
+        'of a second sample of delay',
+        _robust_observer_design,
+        wrap=_robust_observer_wrap,
+        delay_samples=1,
+        loop_rates_hz=(ROBUST_1KHZ_RATE_HZ,),
         rate_dependent=True,
     )
 )
