@@ -305,14 +305,14 @@ def _axis_grid_indices(poles: ObserverPoles) -> dict[str, float]:
 
 
 def test_registered_law_grid_index_matches_a_recomputation_and_beats_the_one_dof_law() -> None:
-    """The 1 kHz ``robust`` row of ``grid_table`` (per-plant loop through the runtime controller
-    and the simulator) equals the scalar recomputation of :func:`_axis_grid_indices` on each of the
+    """The 1 kHz ``robust_observer`` row of ``grid_table`` (per-plant loop through the runtime
+    controller and the simulator) equals the scalar recomputation of :func:`_axis_grid_indices` on
     18 plants (1e-9 relative: the same samples fall in the band). Its worst Index is below the
     one-DOF law's with the same feedback poles, recomputed the same way (what the reference model
     buys), and its nominal Index is not worse than the one-DOF law's before it (0.650)."""
     from micro_platform_control.control.table2 import grid_table
 
-    (row,) = grid_table(loop_rate_hz=1000.0, names=['robust'])
+    (row,) = grid_table(loop_rate_hz=1000.0, names=['robust_observer'])
     indices = row['indices']
     assert isinstance(indices, dict)
     recomputed = _axis_grid_indices(ROBUST_1KHZ_POLES)
