@@ -64,11 +64,12 @@ def start_emulator(
     *args: str,
     transport: str = 'udp',
     max_run_s: float = 120.0,
-    ready_timeout_s: float = 20.0,
+    ready_timeout_s: float = 60.0,
     key_file: str | None = None,
 ) -> EmulatorProcess:
     """Launch ``python -m micro_platform_hw.device_emulator --transport T ARGS`` and wait for
-    READY.
+    READY (at most ``ready_timeout_s``: its imports alone took 3.7 s of wall time at a load
+    average of 6 on a 2-core machine, and 20 s was once too short at 25).
 
     Without ``key_file`` a fresh link key is written (mode 0600) into the emulator's temporary
     directory and removed with it.
