@@ -150,7 +150,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help='--experiment moves: number of seeded random moves the coordinator runs (default 10)',
     )
     parser.add_argument(
-        '--timeout-s', type=float, default=600.0, help='give up after this much wall time (s, > 0)'
+        '--timeout-s',
+        type=float,
+        default=None,
+        help='give up after this much wall time (s, > 0; default: 600 s, or 60 wall seconds per '
+        'simulated second of the schedule if that is longer: a 50-move schedule, 67 s simulated, '
+        'took 10 to 45 minutes on a shared 2-core machine)',
     )
     parser.add_argument('--no-progress', action='store_true', help='do not show progress')
 
@@ -238,8 +243,7 @@ def run(args: argparse.Namespace) -> int:
     if not 0 <= args.seed <= 2**32 - 1:
         raise InvalidInputError(f'--seed must be in 0..{2**32 - 1}, got {args.seed}')
     moves = _moves_count(args)
-    if not (math.isfinite(args.timeout_s) and args.timeout_s > 0):
-        raise InvalidInputError(f'--timeout-s must be a finite number > 0, got {args.timeout_s}')
+    args.timeout_s = _wall_timeout_s(args)
     if not 0 <= args.fifo_priority <= 99:
         raise InvalidInputError(f'--fifo-priority must be in 0..99, got {args.fifo_priority}')
     inner_loop = (
@@ -377,6 +381,7 @@ def _run_hardware(args: argparse.Namespace) -> int:
         raise InvalidInputError(
             f'--hardware must be "emulator" or udp://HOST:PORT, got {args.hardware!r}'
         )
+    args.timeout_s = _wall_timeout_s(args)
     if args.clock == 'lockstep':
         return _run_hil(args)
     if args.experiment == 'sine_dwell':
@@ -482,6 +487,38 @@ def _run_hil(args: argparse.Namespace) -> int:
     counts = _bag_counts(args.out)
     print(f'run: bag {args.out} ({", ".join(f"{t}: {n}" for t, n in counts.items())})')
     return 0
+
+
+#: Wall time a run may take at least (s), and per simulated second of its schedule.
+MIN_TIMEOUT_S = 600.0
+TIMEOUT_S_PER_SIMULATED_S = 60.0
+
+
+def _wall_timeout_s(args: argparse.Namespace) -> float:
+    """``--timeout-s`` checked, or its default: :data:`MIN_TIMEOUT_S`, or
+    :data:`TIMEOUT_S_PER_SIMULATED_S` per simulated second of the schedule if that is longer.
+
+    Raises
+    ------
+    InvalidInputError
+        A value that is not a finite number > 0.
+    """
+    if args.timeout_s is not None:
+        if not (math.isfinite(args.timeout_s) and args.timeout_s > 0):
+            raise InvalidInputError(
+                f'--timeout-s must be a finite number > 0, got {args.timeout_s}'
+            )
+        return float(args.timeout_s)
+    moves = _moves_count(args)
+    if moves is not None:
+        from micro_platform_control.dual_stage_sim import move_schedule
+
+        simulated_s = move_schedule(moves, seed=args.seed).duration_s
+    else:
+        from micro_platform_control.experiments import schedule_for
+
+        simulated_s = schedule_for(args.experiment, args.experiment_file).duration_s
+    return max(MIN_TIMEOUT_S, TIMEOUT_S_PER_SIMULATED_S * simulated_s)
 
 
 def _moves_count(args: argparse.Namespace) -> int | None:
