@@ -1,6 +1,7 @@
 """Nodes started by the project's launcher do not outlive it: a launcher killed with SIGKILL (no
 chance to stop them) leaves no node running, and a node whose launcher is already gone does not
-start (nodes.runner.follow_launcher)."""
+start (launcher_lifetime.follow_launcher); the device emulator started by emulator_process
+likewise."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from graph_helpers import Probe, test_domain_id
-from micro_platform_control.nodes.runner import LAUNCHER_PID_ENV, follow_launcher
+from micro_platform_control.launcher_lifetime import LAUNCHER_PID_ENV, follow_launcher
 
 _LAUNCHER = """
 import sys, time
@@ -71,3 +72,39 @@ def test_follow_launcher_refuses_to_start_when_the_launcher_is_gone() -> None:
     else:
         assert reason == ''
     assert follow_launcher({}) == ''  # not started by the launcher (ros2 run, ros2 launch)
+
+
+_EMULATOR_LAUNCHER = """
+import time
+from micro_platform_hw.emulator_process import start_emulator
+emu = start_emulator(max_run_s=600)
+print(emu.proc.pid, flush=True)
+time.sleep(600)  # killed by the test
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, 'pidfd_open'), reason='PR_SET_PDEATHSIG and pidfd are Linux')
+def test_a_killed_launcher_leaves_no_device_emulator_running() -> None:
+    """The emulator started by ``emulator_process`` (``micro-platform run --hardware emulator``,
+    the HIL runs) stops with the process that started it: without it, it served its port for its
+    whole ``--max-run-s`` (600 s here) after a ``micro-platform run`` was killed."""
+    launcher = subprocess.Popen(
+        [sys.executable, '-c', _EMULATOR_LAUNCHER], stdout=subprocess.PIPE, text=True
+    )
+    emu_fd = -1
+    try:
+        assert launcher.stdout is not None
+        emu_pid = int(launcher.stdout.readline())  # printed once the emulator is READY
+        emu_fd = os.pidfd_open(emu_pid)
+        launcher.send_signal(signal.SIGKILL)
+        launcher.wait(timeout=10.0)
+        ready, _, _ = select.select([emu_fd], [], [], 30.0)  # readable once it exited
+        assert ready, f'device emulator pid {emu_pid} outlived its launcher by 30 s'
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+        if emu_fd >= 0:
+            if not select.select([emu_fd], [], [], 0)[0]:  # still running: the test failed
+                signal.pidfd_send_signal(emu_fd, signal.SIGKILL)
+            os.close(emu_fd)

@@ -47,7 +47,7 @@ from micro_platform_control.control.defaults import REALTIME_FF_SLEW_V_PER_S
 from micro_platform_control.control.design_options import design_parameters
 from micro_platform_control.errors import MicroPlatformError
 from micro_platform_control.nodes.conversions import NAMESPACE
-from micro_platform_control.nodes.runner import LAUNCHER_PID_ENV
+from micro_platform_control.launcher_lifetime import LAUNCHER_PID_ENV
 from micro_platform_control.params.tables import RUN_PREFIX, inner_loop_controller_parameters
 
 __all__ = [

@@ -26,6 +26,7 @@ import sys
 import time
 import tty
 
+from micro_platform_control.launcher_lifetime import follow_launcher
 from micro_platform_hw import protocol as P
 from micro_platform_hw.coarse_link import CoarseDeviceConfig
 from micro_platform_hw.emulator import DeviceEmulator, EmulatorConfig, FaultPlan
@@ -188,7 +189,7 @@ def _validate(args: argparse.Namespace) -> str | None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point."""
     args = build_parser().parse_args(argv)
-    err = _validate(args)
+    err = follow_launcher() or _validate(args)  # stops with the process that started it
     if err:
         print(f'device_emulator: {err}', file=sys.stderr)
         return 2

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from micro_platform_control.errors import HardwareError
+from micro_platform_control.launcher_lifetime import LAUNCHER_PID_ENV
 from micro_platform_hw.link_crypto import write_new_key
 
 __all__ = ['EmulatorProcess', 'start_emulator']
@@ -93,7 +94,10 @@ def start_emulator(
         key_file,
         *args,
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=None, env=dict(os.environ))
+    # the emulator stops (SIGINT) when this process dies, however it dies: it must not serve a
+    # bridge nobody supervises
+    env = {**os.environ, LAUNCHER_PID_ENV: str(os.getpid())}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=None, env=env)
     assert proc.stdout is not None
     deadline = time.monotonic() + ready_timeout_s
     line = b''

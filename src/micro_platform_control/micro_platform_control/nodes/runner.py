@@ -15,11 +15,8 @@ is always destroyed and rclpy shut down.
 
 from __future__ import annotations
 
-import ctypes
-import os
-import signal
 import sys
-from typing import Callable, MutableMapping, Sequence, TypeVar
+from typing import Callable, Sequence, TypeVar
 
 import rclpy
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
@@ -27,37 +24,12 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from micro_platform_control.errors import MicroPlatformError
+from micro_platform_control.launcher_lifetime import follow_launcher
 from micro_platform_control.nodes.executor import make_executor, spin_until
 
-__all__ = ['run_node', 'LAUNCHER_PID_ENV', 'follow_launcher']
+__all__ = ['run_node']
 
 N = TypeVar('N', bound=Node)
-
-#: Set by the project's launcher (graph.Graph) in every child's environment: its own pid.
-LAUNCHER_PID_ENV = 'MICRO_PLATFORM_LAUNCHER_PID'
-_PR_SET_PDEATHSIG = 1  # linux/prctl.h
-
-
-def follow_launcher(environ: MutableMapping[str, str] | None = None) -> str:
-    """Ask the kernel for SIGINT when the launcher dies (module docstring).
-
-    Returns
-    -------
-    str
-        '' when there is nothing to do or it is arranged; else why this process must not start
-        (the launcher it was started by is gone already).
-    """
-    env = os.environ if environ is None else environ
-    text = env.pop(LAUNCHER_PID_ENV, '')  # not inherited by this node's own children
-    if not text or not sys.platform.startswith('linux'):
-        return ''
-    gone = f'the launcher (pid {text}) is gone: not starting'
-    if os.getppid() != int(text):
-        return gone
-    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGINT), 0, 0, 0)
-    if os.getppid() != int(text):  # it died before the request took effect: no signal will come
-        return gone
-    return ''
 
 
 def run_node(
