@@ -37,16 +37,18 @@ PAUSE_S = 1.5
 
 
 def _stop_controller_mid_run(graph, domain: int) -> int:  # noqa: ANN001 (Graph)
-    """Wait (events: the graph clock) until the run is 0.1 s of simulated time in, then SIGSTOP
-    the fine controller; returns its pid."""
+    """Wait (events: the graph clock) until the run is 10 ms of simulated time in (the first
+    ``/clock`` after sample 0), then SIGSTOP the fine controller; returns its pid. Early, because
+    the probe sees the clock late on a loaded machine and the paper's steps last 0.46 s: stopped
+    at 0.1 s, a run once ended before the signal."""
     with Probe(domain, name='pause_probe') as probe:
         clock = probe.collect(ClockMsg, '/clock', CLOCK_QOS)
         probe.wait_for(
             lambda: any(
-                m.clock.sec * 10**9 + m.clock.nanosec >= 100_000_000 for m in clock.messages
+                m.clock.sec * 10**9 + m.clock.nanosec >= 10_000_000 for m in clock.messages
             ),
             timeout_s=240.0,
-            what='the lockstep run at 0.1 s of simulated time',
+            what='the lockstep run at 10 ms of simulated time',
         )
         pid = graph.procs['fine_controller'].pid
         os.kill(pid, signal.SIGSTOP)
@@ -102,7 +104,8 @@ def test_a_controller_that_stays_stopped_ends_the_lockstep_run_naming_the_missin
     try:
         specs = sim_graph(
             include=('plant_simulator', 'kinematics', 'fine_controller', 'experiment'),
-            extra_params={'plant_simulator': {'lockstep_abort_s': 3.0}},
+            # a 5 s schedule: the stop comes long before its end, however late the probe is
+            extra_params={'plant_simulator': {'lockstep_abort_s': 3.0, 'duration_s': 5.0}},
         )
         graph = start_graph(specs, domain_id=domain, log_dir=tmp_path / 'logs')
         pid = _stop_controller_mid_run(graph, domain)
